@@ -1,0 +1,66 @@
+// Pointwise family: softmax over channels, sigmoid, elementwise add.
+
+struct Params {
+    batch: u32, channels: u32, plane: u32, len: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> input: array<f32>;
+@group(0) @binding(2) var<storage, read> other: array<f32>;
+@group(0) @binding(3) var<storage, read_write> output: array<f32>;
+
+fn flat_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wg.y * nwg.x + wg.x) * 64u + lid;
+}
+
+// Softmax across the channels of each pixel: one invocation per (n, pixel).
+@compute @workgroup_size(64)
+fn softmax_channels(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = flat_id(wg, nwg, lid);
+    if (id >= p.batch * p.plane) {
+        return;
+    }
+    let n = id / p.plane;
+    let base = n * p.channels * p.plane + id % p.plane;
+    var top = -3.4028235e38;
+    for (var c = 0u; c < p.channels; c++) {
+        top = max(top, input[base + c * p.plane]);
+    }
+    var sum = 0.0;
+    for (var c = 0u; c < p.channels; c++) {
+        sum += exp(input[base + c * p.plane] - top);
+    }
+    for (var c = 0u; c < p.channels; c++) {
+        output[base + c * p.plane] = exp(input[base + c * p.plane] - top) / sum;
+    }
+}
+
+@compute @workgroup_size(64)
+fn sigmoid(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = flat_id(wg, nwg, lid);
+    if (id >= p.len) {
+        return;
+    }
+    output[id] = 1.0 / (1.0 + exp(-input[id]));
+}
+
+@compute @workgroup_size(64)
+fn add(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = flat_id(wg, nwg, lid);
+    if (id >= p.len) {
+        return;
+    }
+    output[id] = input[id] + other[id];
+}

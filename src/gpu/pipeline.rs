@@ -1,0 +1,85 @@
+//! Compiled compute pipelines, one per shader entry point, compiled on first use.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// One WGSL file under `shaders/`: a family of related kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ShaderFamily {
+    /// `shaders/conv2d.wgsl`: direct and depthwise convolution with fused epilogues.
+    Conv2d,
+    /// `shaders/resize.wgsl`: bilinear resizing.
+    Resize,
+    /// `shaders/pool.wgsl`: global average pooling, its broadcast back, max pooling.
+    Pool,
+    /// `shaders/pointwise.wgsl`: softmax over channels, sigmoid, elementwise add.
+    Pointwise,
+    /// `shaders/concat.wgsl`: copying a tensor into channels of another.
+    Concat,
+}
+
+impl ShaderFamily {
+    /// The WGSL source of the family.
+    pub fn source(self) -> &'static str {
+        match self {
+            Self::Conv2d => include_str!("../../shaders/conv2d.wgsl"),
+            Self::Resize => include_str!("../../shaders/resize.wgsl"),
+            Self::Pool => include_str!("../../shaders/pool.wgsl"),
+            Self::Pointwise => include_str!("../../shaders/pointwise.wgsl"),
+            Self::Concat => include_str!("../../shaders/concat.wgsl"),
+        }
+    }
+
+    /// Every family, for warming up and for tests.
+    pub const ALL: [ShaderFamily; 5] = [Self::Conv2d, Self::Resize, Self::Pool, Self::Pointwise, Self::Concat];
+}
+
+/// Caches shader modules and compute pipelines (each shader variant compiles once).
+#[derive(Default)]
+pub struct PipelineCache {
+    modules: Mutex<HashMap<ShaderFamily, wgpu::ShaderModule>>,
+    pipelines: Mutex<HashMap<(ShaderFamily, &'static str), Arc<wgpu::ComputePipeline>>>,
+}
+
+impl PipelineCache {
+    /// The pipeline for `entry_point` in `family`, compiling it on first use. Bind group
+    /// layouts are derived from the shader (`layout: None`).
+    pub fn get(&self, device: &wgpu::Device, family: ShaderFamily, entry_point: &'static str) -> Arc<wgpu::ComputePipeline> {
+        let key = (family, entry_point);
+        if let Some(p) = self.pipelines.lock().expect("pipeline cache poisoned").get(&key) {
+            return p.clone();
+        }
+        let module = {
+            let mut modules = self.modules.lock().expect("pipeline cache poisoned");
+            modules
+                .entry(family)
+                .or_insert_with(|| {
+                    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(entry_point),
+                        source: wgpu::ShaderSource::Wgsl(family.source().into()),
+                    })
+                })
+                .clone()
+        };
+        let pipeline = Arc::new(device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry_point),
+            layout: None,
+            module: &module,
+            entry_point: Some(entry_point),
+            compilation_options: Default::default(),
+            cache: None,
+        }));
+        self.pipelines.lock().expect("pipeline cache poisoned").insert(key, pipeline.clone());
+        pipeline
+    }
+
+    /// Number of pipelines compiled so far.
+    pub fn len(&self) -> usize {
+        self.pipelines.lock().expect("pipeline cache poisoned").len()
+    }
+
+    /// True before any pipeline was compiled.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}

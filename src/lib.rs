@@ -1,0 +1,8 @@
+//! trigrasp: three-finger grasp detection (GNAC, DeepLab V3+ with ASPP) on WGSL compute kernels
+//! and a native CPU path. Layers, each depending only on those before it:
+//! `tensor` -> `gpu` -> `ops` -> `model` -> `grasp` -> CLI / server.
+
+pub mod gpu;
+pub mod grasp;
+pub mod ops;
+pub mod tensor;

@@ -1,0 +1,76 @@
+//! A prepared dispatch: pipeline, bind group and grid, built once and recorded as often as
+//! needed (the model records all of its dispatches into one compute pass per inference).
+
+use std::sync::Arc;
+
+use wgpu::util::DeviceExt;
+
+use super::{to_u32, OpError};
+use crate::gpu::{Dispatch, GpuContext, GpuError, ShaderFamily};
+
+/// One kernel launch with all its bindings fixed.
+pub struct PreparedDispatch {
+    pipeline: Arc<wgpu::ComputePipeline>,
+    bind_group: wgpu::BindGroup,
+    grid: Dispatch,
+    /// The kernel's entry point, for benchmarks and traces.
+    pub entry_point: &'static str,
+    _params: wgpu::Buffer,
+}
+
+impl PreparedDispatch {
+    /// Prepares `entry_point` of `family` with `params` at binding 0 and `buffers` at the
+    /// given bindings, covering `invocations` flat invocations.
+    pub(crate) fn new<P: bytemuck::Pod>(
+        ctx: &GpuContext,
+        family: ShaderFamily,
+        entry_point: &'static str,
+        params: &P,
+        buffers: &[(u32, &wgpu::Buffer)],
+        invocations: usize,
+    ) -> Result<Self, OpError> {
+        to_u32(entry_point, invocations)?;
+        let max = ctx.limits.max_compute_workgroups_per_dimension;
+        let grid = Dispatch::covering(invocations as u64, max);
+        if grid.y > max {
+            return Err(GpuError::TooLarge { bytes: invocations as u64 * 4, limit: ctx.max_binding_bytes() }.into());
+        }
+        let pipeline = ctx.pipelines.get(&ctx.device, family, entry_point);
+        let params_buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(entry_point),
+            contents: bytemuck::bytes_of(params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() }];
+        entries.extend(buffers.iter().map(|(binding, buffer)| wgpu::BindGroupEntry {
+            binding: *binding,
+            resource: buffer.as_entire_binding(),
+        }));
+        let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(entry_point),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
+        Ok(Self { pipeline, bind_group, grid, entry_point, _params: params_buffer })
+    }
+
+    /// Records the dispatch into a compute pass.
+    pub fn record(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.dispatch_workgroups(self.grid.x, self.grid.y, 1);
+    }
+}
+
+/// Records `dispatches` in order into one compute pass, submits, and waits for completion.
+pub fn submit(ctx: &GpuContext, dispatches: &[&PreparedDispatch]) -> Result<(), GpuError> {
+    let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("ops") });
+    {
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ops"), timestamp_writes: None });
+        for d in dispatches {
+            d.record(&mut pass);
+        }
+    }
+    ctx.queue.submit([encoder.finish()]);
+    ctx.wait_idle()
+}

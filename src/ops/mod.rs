@@ -1,0 +1,92 @@
+//! Layer operations. Each kernel family has one module here and one WGSL file under
+//! `shaders/`; each module holds the family's specification types, its CPU twin (plain Rust,
+//! obviously correct: the oracle the WGSL kernels are tested against) and the constructor of
+//! its prepared GPU dispatch.
+//!
+//! | module      | shader                 | kernels |
+//! |-------------|------------------------|---------|
+//! | `conv2d`    | `shaders/conv2d.wgsl`  | conv with stride, padding, dilation, groups; bias, ReLU/ReLU6, residual |
+//! | `resize`    | `shaders/resize.wgsl`  | bilinear resize, both `align_corners` |
+//! | `pool`      | `shaders/pool.wgsl`    | global average pool, broadcast, max pool |
+//! | `pointwise` | `shaders/pointwise.wgsl` | softmax over channels, sigmoid, add |
+//! | `concat`    | `shaders/concat.wgsl`  | copy into a channel offset |
+
+pub mod concat;
+pub mod conv2d;
+mod kernel;
+pub mod pointwise;
+pub mod pool;
+pub mod resize;
+
+pub use kernel::{submit, PreparedDispatch};
+
+use thiserror::Error;
+
+use crate::gpu::GpuError;
+use crate::tensor::Shape;
+
+/// Errors from building or running an operation.
+#[derive(Debug, Error)]
+pub enum OpError {
+    #[error("{op}: {detail}")]
+    Shape { op: &'static str, detail: String },
+    #[error("{op}: invalid parameters: {detail}")]
+    Spec { op: &'static str, detail: String },
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+}
+
+/// Activation applied in a fused epilogue.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// Identity.
+    #[default]
+    None,
+    /// max(x, 0).
+    Relu,
+    /// min(max(x, 0), 6).
+    Relu6,
+}
+
+impl Activation {
+    /// Applies the activation to one value.
+    #[inline]
+    pub fn apply(self, v: f32) -> f32 {
+        match self {
+            Self::None => v,
+            Self::Relu => v.max(0.0),
+            Self::Relu6 => v.clamp(0.0, 6.0),
+        }
+    }
+
+    /// The code the shaders use.
+    pub(crate) fn code(self) -> u32 {
+        match self {
+            Self::None => 0,
+            Self::Relu => 1,
+            Self::Relu6 => 2,
+        }
+    }
+}
+
+/// Where an operation writes: channels `[channel_offset, channel_offset + C)` of a tensor that
+/// may be wider than the result (a concatenation target).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ChannelOffset(pub usize);
+
+/// Checks that `out` can hold a result of `result` shape at `offset`.
+pub(crate) fn check_output(op: &'static str, result: Shape, out: Shape, offset: ChannelOffset) -> Result<(), OpError> {
+    if out.n != result.n || out.h != result.h || out.w != result.w || offset.0 + result.c > out.c {
+        return Err(OpError::Shape {
+            op,
+            detail: format!("a {result} result at channel offset {} does not fit an output of shape {out}", offset.0),
+        });
+    }
+    Ok(())
+}
+
+/// Converts a size to the u32 the shaders index with, or fails.
+pub(crate) fn to_u32(op: &'static str, v: usize) -> Result<u32, OpError> {
+    u32::try_from(v).map_err(|_| OpError::Shape { op, detail: format!("size {v} exceeds u32 indexing") })
+}

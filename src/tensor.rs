@@ -1,0 +1,129 @@
+//! Host tensors: dense NCHW `f32` arrays, the currency between image decoding, the backends and
+//! grasp decoding.
+
+use thiserror::Error;
+
+/// A shape in NCHW order: batch, channels, height, width.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Shape {
+    pub n: usize,
+    pub c: usize,
+    pub h: usize,
+    pub w: usize,
+}
+
+impl Shape {
+    /// Builds a shape from its four extents.
+    pub const fn new(n: usize, c: usize, h: usize, w: usize) -> Self {
+        Self { n, c, h, w }
+    }
+
+    /// Number of elements.
+    pub const fn len(&self) -> usize {
+        self.n * self.c * self.h * self.w
+    }
+
+    /// True when the shape holds no element.
+    pub const fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Elements in one spatial plane (h * w).
+    pub const fn plane(&self) -> usize {
+        self.h * self.w
+    }
+
+    /// Linear index of element (n, c, y, x).
+    #[inline]
+    pub const fn index(&self, n: usize, c: usize, y: usize, x: usize) -> usize {
+        ((n * self.c + c) * self.h + y) * self.w + x
+    }
+}
+
+impl std::fmt::Display for Shape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "[{}, {}, {}, {}]", self.n, self.c, self.h, self.w)
+    }
+}
+
+/// Errors when building a tensor from parts.
+#[derive(Debug, Error, PartialEq, Eq)]
+pub enum TensorError {
+    #[error("tensor data holds {actual} values but shape {shape} needs {expected}")]
+    LengthMismatch { shape: Shape, expected: usize, actual: usize },
+}
+
+/// A dense NCHW tensor of `f32` in host memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tensor {
+    shape: Shape,
+    data: Vec<f32>,
+}
+
+impl Tensor {
+    /// A tensor of zeros.
+    pub fn zeros(shape: Shape) -> Self {
+        Self { shape, data: vec![0.0; shape.len()] }
+    }
+
+    /// Wraps `data` (NCHW order) as a tensor of `shape`.
+    pub fn from_vec(shape: Shape, data: Vec<f32>) -> Result<Self, TensorError> {
+        if data.len() != shape.len() {
+            return Err(TensorError::LengthMismatch { shape, expected: shape.len(), actual: data.len() });
+        }
+        Ok(Self { shape, data })
+    }
+
+    /// The tensor's shape.
+    pub fn shape(&self) -> Shape {
+        self.shape
+    }
+
+    /// The values, NCHW order.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+
+    /// The values, mutable, NCHW order.
+    pub fn data_mut(&mut self) -> &mut [f32] {
+        &mut self.data
+    }
+
+    /// Consumes the tensor, returning its values.
+    pub fn into_vec(self) -> Vec<f32> {
+        self.data
+    }
+
+    /// Value at (n, c, y, x).
+    #[inline]
+    pub fn at(&self, n: usize, c: usize, y: usize, x: usize) -> f32 {
+        self.data[self.shape.index(n, c, y, x)]
+    }
+
+    /// One channel plane of one batch item, `h * w` values in row-major order.
+    pub fn plane(&self, n: usize, c: usize) -> &[f32] {
+        let start = self.shape.index(n, c, 0, 0);
+        &self.data[start..start + self.shape.plane()]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn index_is_nchw_row_major() {
+        let s = Shape::new(2, 3, 4, 5);
+        assert_eq!(s.index(0, 0, 0, 1), 1);
+        assert_eq!(s.index(0, 0, 1, 0), 5);
+        assert_eq!(s.index(0, 1, 0, 0), 20);
+        assert_eq!(s.index(1, 0, 0, 0), 60);
+        assert_eq!(s.len(), 120);
+    }
+
+    #[test]
+    fn from_vec_checks_length() {
+        let err = Tensor::from_vec(Shape::new(1, 1, 2, 2), vec![0.0; 3]).unwrap_err();
+        assert_eq!(err, TensorError::LengthMismatch { shape: Shape::new(1, 1, 2, 2), expected: 4, actual: 3 });
+    }
+}
