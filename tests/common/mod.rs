@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::tensor::{Shape, Tensor};
@@ -42,7 +42,12 @@ fn preference() -> AdapterPreference {
 /// The process's GPU context. Fails the test (never skips) when no adapter can be created.
 /// Where `TRIGRASP_REQUIRE_ADAPTER` is set, the adapter's name must contain it (CI: llvmpipe).
 pub fn gpu() -> &'static GpuContext {
-    static CONTEXT: OnceLock<GpuContext> = OnceLock::new();
+    gpu_shared()
+}
+
+/// The same context, as a shared handle (engines own one).
+pub fn gpu_shared() -> &'static Arc<GpuContext> {
+    static CONTEXT: OnceLock<Arc<GpuContext>> = OnceLock::new();
     CONTEXT.get_or_init(|| {
         let ctx = GpuContext::new(GpuOptions { adapter: preference(), apis: None })
             .unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
@@ -54,7 +59,7 @@ pub fn gpu() -> &'static GpuContext {
                 ctx.adapter
             );
         }
-        ctx
+        Arc::new(ctx)
     })
 }
 

@@ -1,0 +1,174 @@
+//! `trigrasp bench kernels`: times each kernel family on representative GNAC layer shapes, on
+//! the GPU adapter and for its CPU twin, and reports milliseconds and GFLOP/s.
+
+use std::time::Instant;
+
+use crate::gpu::{GpuContext, GpuTensor};
+use crate::ops::conv2d::{conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
+use crate::ops::pointwise::{softmax_channels_cpu, softmax_channels_gpu};
+use crate::ops::pool::{global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu, max_pool2d_gpu, MaxPoolSpec};
+use crate::ops::resize::{resize_bilinear_cpu, resize_bilinear_gpu, CornerAlignment, ResizeSpec};
+use crate::ops::{submit, Activation, ChannelOffset, OpError, PreparedDispatch};
+use crate::tensor::{Shape, Tensor};
+
+/// How long to measure.
+#[derive(Clone, Copy, Debug)]
+pub struct BenchConfig {
+    /// Timed repetitions per kernel (after one untimed warm-up that compiles the pipeline).
+    pub repeats: usize,
+    /// Also time the CPU twins.
+    pub cpu_twins: Option<usize>,
+}
+
+/// One measured kernel.
+#[derive(Clone, Debug)]
+pub struct BenchRow {
+    /// Kernel and layer description.
+    pub name: String,
+    /// Input shape.
+    pub input: Shape,
+    /// Floating-point operations of one run (2 per multiply-accumulate).
+    pub flops: u64,
+    /// Median GPU milliseconds, when a GPU context was given.
+    pub gpu_ms: Option<f64>,
+    /// Median CPU-twin milliseconds, when measured.
+    pub cpu_ms: Option<f64>,
+}
+
+impl BenchRow {
+    /// GFLOP/s at `ms`.
+    pub fn gflops(&self, ms: f64) -> f64 {
+        self.flops as f64 / (ms * 1e6)
+    }
+}
+
+fn median_ms(repeats: usize, mut run: impl FnMut() -> Result<(), OpError>) -> Result<f64, OpError> {
+    let mut times = Vec::with_capacity(repeats);
+    for _ in 0..repeats.max(1) {
+        let start = Instant::now();
+        run()?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}
+
+/// A deterministic, non-trivial fill.
+fn filled(shape: Shape) -> Tensor {
+    let data = (0..shape.len()).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+    Tensor::from_vec(shape, data).expect("length matches shape")
+}
+
+/// One benchmark case: how to run it on the CPU and how to prepare it on the GPU.
+struct Case {
+    name: String,
+    input: Shape,
+    flops: u64,
+    cpu: Box<dyn Fn(&Tensor) -> Result<(), OpError>>,
+    gpu: Box<dyn Fn(&GpuContext, &GpuTensor) -> Result<(PreparedDispatch, Vec<GpuTensor>), OpError>>,
+}
+
+fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError> {
+    let out = spec.output_shape(input)?;
+    let weights = Conv2dWeights { weight: filled(Shape::new(1, 1, 1, spec.weight_len())).into_vec(), bias: vec![0.1; spec.out_channels] };
+    let cpu_weights = weights.clone();
+    Ok(Case {
+        name: format!("conv2d {name}"),
+        input,
+        flops: 2 * spec.macs(input)?,
+        cpu: Box::new(move |x| {
+            let mut y = Tensor::zeros(out);
+            conv2d_cpu_into(x, &cpu_weights, &spec, None, &mut y, ChannelOffset(0))
+        }),
+        gpu: Box::new(move |ctx, x| {
+            let w = GpuConv2dWeights::new(ctx, spec, &weights)?;
+            let y = GpuTensor::new(ctx, out)?;
+            let d = conv2d_gpu(ctx, x, &w, None, &y, ChannelOffset(0))?;
+            Ok((d, vec![y]))
+        }),
+    })
+}
+
+fn cases() -> Result<Vec<Case>, OpError> {
+    let relu = Activation::Relu;
+    let mut cases = vec![
+        conv_case("stem 3x3/2 3->32", Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(Activation::Relu6), Shape::new(1, 3, 320, 320))?,
+        conv_case("1x1 24->144", Conv2dSpec::new(24, 144, 1).activation(Activation::Relu6), Shape::new(1, 24, 80, 80))?,
+        conv_case("depthwise 3x3 144", Conv2dSpec::new(144, 144, 3).groups(144).padding(1).activation(Activation::Relu6), Shape::new(1, 144, 80, 80))?,
+        conv_case("aspp 1x1 320->256", Conv2dSpec::new(320, 256, 1).activation(relu), Shape::new(1, 320, 20, 20))?,
+        conv_case("aspp 3x3 rate 6 320->256", Conv2dSpec::new(320, 256, 3).dilation(6).padding(6).activation(relu), Shape::new(1, 320, 20, 20))?,
+        conv_case("head 3x3 304->64", Conv2dSpec::new(304, 64, 3).padding(1).activation(relu), Shape::new(1, 304, 80, 80))?,
+    ];
+    let up = ResizeSpec { out_h: 320, out_w: 320, alignment: CornerAlignment::HalfPixel };
+    cases.push(Case {
+        name: "resize bilinear x4".into(),
+        input: Shape::new(1, 36, 80, 80),
+        flops: 36 * 320 * 320 * 8,
+        cpu: Box::new(move |x| resize_bilinear_cpu(x, &up).map(drop)),
+        gpu: Box::new(move |ctx, x| {
+            let y = GpuTensor::new(ctx, up.output_shape(x.shape)?)?;
+            Ok((resize_bilinear_gpu(ctx, x, &up, &y, ChannelOffset(0))?, vec![y]))
+        }),
+    });
+    cases.push(Case {
+        name: "softmax over 2 channels".into(),
+        input: Shape::new(1, 2, 320, 320),
+        flops: 2 * 320 * 320 * 6,
+        cpu: Box::new(|x| {
+            softmax_channels_cpu(x);
+            Ok(())
+        }),
+        gpu: Box::new(|ctx, x| {
+            let y = GpuTensor::new(ctx, x.shape)?;
+            Ok((softmax_channels_gpu(ctx, x, &y)?, vec![y]))
+        }),
+    });
+    cases.push(Case {
+        name: "global average pool".into(),
+        input: Shape::new(1, 320, 20, 20),
+        flops: 320 * 400,
+        cpu: Box::new(|x| {
+            global_avg_pool_cpu(x);
+            Ok(())
+        }),
+        gpu: Box::new(|ctx, x| {
+            let y = GpuTensor::new(ctx, Shape::new(1, x.shape.c, 1, 1))?;
+            Ok((global_avg_pool_gpu(ctx, x, &y)?, vec![y]))
+        }),
+    });
+    let pool = MaxPoolSpec { kernel: 3, stride: 2, padding: 1 };
+    cases.push(Case {
+        name: "max pool 3x3/2".into(),
+        input: Shape::new(1, 64, 160, 160),
+        flops: 64 * 80 * 80 * 9,
+        cpu: Box::new(move |x| max_pool2d_cpu(x, &pool).map(drop)),
+        gpu: Box::new(move |ctx, x| {
+            let y = GpuTensor::new(ctx, pool.output_shape(x.shape)?)?;
+            Ok((max_pool2d_gpu(ctx, x, &pool, &y, ChannelOffset(0))?, vec![y]))
+        }),
+    });
+    Ok(cases)
+}
+
+/// Runs every case on `gpu` (when given) and, when asked, on the CPU twins.
+pub fn bench_kernels(gpu: Option<&GpuContext>, config: BenchConfig) -> Result<Vec<BenchRow>, OpError> {
+    let mut rows = Vec::new();
+    for case in cases()? {
+        let input = filled(case.input);
+        let gpu_ms = match gpu {
+            Some(ctx) => {
+                let x = GpuTensor::upload(ctx, &input)?;
+                let (dispatch, _outputs) = (case.gpu)(ctx, &x)?;
+                submit(ctx, &[&dispatch])?; // compiles the pipeline
+                Some(median_ms(config.repeats, || submit(ctx, &[&dispatch]).map_err(OpError::from))?)
+            }
+            None => None,
+        };
+        let cpu_ms = match config.cpu_twins {
+            Some(repeats) => Some(median_ms(repeats, || (case.cpu)(&input))?),
+            None => None,
+        };
+        rows.push(BenchRow { name: case.name, input: case.input, flops: case.flops, gpu_ms, cpu_ms });
+    }
+    Ok(rows)
+}

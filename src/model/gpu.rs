@@ -1,0 +1,87 @@
+//! Runs a plan on wgpu: weights uploaded once, every value a device buffer allocated when the
+//! plan is prepared, every dispatch prepared once; an inference is one upload, one compute
+//! pass, one submit and the read-back of the three outputs.
+
+use std::sync::Arc;
+
+use super::graph::{Network, Node, Plan, ValueId};
+use super::{MapOutputs, ModelError};
+use crate::gpu::{GpuContext, GpuTensor, Readback};
+use crate::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
+use crate::ops::pool::{broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu};
+use crate::ops::resize::resize_bilinear_gpu;
+use crate::ops::{ChannelOffset, PreparedDispatch};
+use crate::tensor::Tensor;
+
+/// A network's weights on the device, shared by its prepared plans.
+pub struct GpuWeights {
+    layers: Vec<GpuConv2dWeights>,
+}
+
+impl GpuWeights {
+    /// Uploads every layer of `network`.
+    pub fn upload(ctx: &GpuContext, network: &Network) -> Result<Self, ModelError> {
+        let layers = network
+            .layers
+            .iter()
+            .map(|l| GpuConv2dWeights::new(ctx, l.spec, &l.weights).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name))))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { layers })
+    }
+}
+
+/// A plan ready to run on the device.
+pub struct GpuPlan {
+    ctx: Arc<GpuContext>,
+    input: ValueId,
+    values: Vec<GpuTensor>,
+    dispatches: Vec<PreparedDispatch>,
+    outputs: [(ValueId, Readback); 3],
+}
+
+impl GpuPlan {
+    /// Allocates the plan's values and prepares its dispatches.
+    pub fn new(ctx: Arc<GpuContext>, weights: &GpuWeights, network: &Network, plan: &Plan) -> Result<Self, ModelError> {
+        let values = plan.values.iter().map(|s| GpuTensor::new(&ctx, *s)).collect::<Result<Vec<_>, _>>()?;
+        let dispatches = {
+            let v = |id: ValueId| &values[id.0];
+            plan.nodes
+                .iter()
+                .map(|node| -> Result<PreparedDispatch, ModelError> {
+                    Ok(match node {
+                        Node::Conv { layer, input, residual, output, offset } => {
+                            conv2d_gpu(&ctx, v(*input), &weights.layers[layer.0], residual.map(v), v(*output), *offset)
+                                .map_err(|e| ModelError::Graph(format!("{}: {e}", network.layers[layer.0].name)))?
+                        }
+                        Node::Resize { spec, input, output, offset } => resize_bilinear_gpu(&ctx, v(*input), spec, v(*output), *offset)?,
+                        Node::GlobalAvgPool { input, output } => global_avg_pool_gpu(&ctx, v(*input), v(*output))?,
+                        Node::Broadcast { input, output, offset } => broadcast_plane_gpu(&ctx, v(*input), v(*output), *offset)?,
+                        Node::MaxPool { spec, input, output } => max_pool2d_gpu(&ctx, v(*input), spec, v(*output), ChannelOffset(0))?,
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        };
+        let o = plan.outputs;
+        let readback = |id: ValueId| (id, Readback::new(&ctx, plan.values[id.0]));
+        let outputs = [readback(o.confidence), readback(o.angle), readback(o.width)];
+        Ok(Self { ctx, input: plan.input, values, dispatches, outputs })
+    }
+
+    /// Runs one inference.
+    pub fn run(&self, input: &Tensor) -> Result<MapOutputs, ModelError> {
+        self.values[self.input.0].write(&self.ctx, input)?;
+        let mut encoder = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gnac") });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("gnac"), timestamp_writes: None });
+            for d in &self.dispatches {
+                d.record(&mut pass);
+            }
+        }
+        for (id, readback) in &self.outputs {
+            readback.record_copy(&mut encoder, &self.values[id.0]);
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        let [c, a, w] = &self.outputs;
+        Ok(MapOutputs { confidence: c.1.read(&self.ctx)?, angle: a.1.read(&self.ctx)?, width: w.1.read(&self.ctx)? })
+    }
+}

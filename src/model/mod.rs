@@ -1,0 +1,176 @@
+//! The GNAC model: configuration ([`ModelConfig`]), weights files ([`WeightsFile`]), the
+//! architecture as a plan of kernel calls ([`gnac::build`] -> [`Plan`]) and the engines that
+//! run a plan on the CPU twins or on wgpu ([`Engine`]). The network contract is docs/model.md.
+
+mod config;
+pub mod cpu;
+pub mod gnac;
+pub mod gpu;
+pub mod graph;
+mod weights;
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use thiserror::Error;
+
+pub use config::{Backbone, ModelConfig};
+pub use graph::{Network, Plan};
+pub use weights::{StoredTensor, WeightsFile, CARD_KEY, CONFIG_KEY, MODEL_ID_KEY};
+
+use crate::gpu::{GpuContext, GpuError};
+use crate::ops::OpError;
+use crate::tensor::{Shape, Tensor};
+
+/// Errors from loading or running a model.
+#[derive(Debug, Error)]
+pub enum ModelError {
+    #[error("cannot read {path}: {message}")]
+    Io { path: String, message: String },
+    #[error("not a valid weights file: {0}")]
+    Format(String),
+    #[error("invalid model configuration: {0}")]
+    Config(String),
+    #[error("the weights file lacks tensor {0}")]
+    MissingTensor(String),
+    #[error("tensor {name} has shape {actual:?}, the configuration needs {expected:?}")]
+    TensorShape { name: String, expected: Vec<usize>, actual: Vec<usize> },
+    #[error("the weights file holds tensors the configuration does not use: {}", .0.join(", "))]
+    ExtraTensors(Vec<String>),
+    #[error("model graph: {0}")]
+    Graph(String),
+    #[error(transparent)]
+    Op(#[from] OpError),
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+}
+
+/// The three maps the network outputs, at input resolution.
+#[derive(Clone, Debug)]
+pub struct MapOutputs {
+    /// Confidence logits `[N, 2, H, W]` (class 1: graspable).
+    pub confidence: Tensor,
+    /// Angle-bin logits `[N, k, H, W]`.
+    pub angle: Tensor,
+    /// Opening / width_scale `[N, 1, H, W]`.
+    pub width: Tensor,
+}
+
+/// A loaded model: configuration, identity and layers.
+pub struct Model {
+    /// The variant.
+    pub config: ModelConfig,
+    /// Short name from the weights file.
+    pub model_id: String,
+    /// Model card from the weights file.
+    pub card: Option<serde_json::Value>,
+    network: Network,
+}
+
+impl Model {
+    /// Loads a weights file: every tensor the configuration needs must be there with its
+    /// shape, and nothing else.
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        Self::from_file(WeightsFile::open(path)?)
+    }
+
+    /// Builds the model from a decoded weights file.
+    pub fn from_file(file: WeightsFile) -> Result<Self, ModelError> {
+        let size = file.config.input_size;
+        let mut layers = graph::FileLayers::new(&file);
+        gnac::build(&file.config, Shape::new(1, 3, size, size), &mut layers)?;
+        layers.check_all_used()?;
+        let network = layers.network;
+        Ok(Self { config: file.config, model_id: file.model_id, card: file.card, network })
+    }
+
+    /// A model from layers built elsewhere (tests, random initialisation); the layers must
+    /// cover the configuration.
+    pub fn from_network(config: ModelConfig, model_id: String, network: Network) -> Result<Self, ModelError> {
+        let size = config.input_size;
+        gnac::build(&config, Shape::new(1, 3, size, size), &mut &network)?;
+        Ok(Self { config, model_id, card: None, network })
+    }
+
+    /// The layers.
+    pub fn network(&self) -> &Network {
+        &self.network
+    }
+
+    /// The plan for an input of `input` shape.
+    pub fn plan(&self, input: Shape) -> Result<Plan, ModelError> {
+        gnac::build(&self.config, input, &mut &self.network)
+    }
+}
+
+/// Where a model runs.
+#[derive(Clone)]
+pub enum Backend {
+    /// The CPU twins of the kernels.
+    CpuReference,
+    /// WGSL kernels on a wgpu device (hardware or software adapter).
+    Wgpu(Arc<GpuContext>),
+}
+
+impl Backend {
+    /// A short description for logs and responses.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::CpuReference => "cpu-reference".into(),
+            Self::Wgpu(ctx) => format!("wgpu: {}", ctx.adapter),
+        }
+    }
+}
+
+struct PreparedPlan {
+    plan: Plan,
+    gpu: Option<gpu::GpuPlan>,
+}
+
+/// A model bound to a backend, with a prepared plan per input shape seen.
+pub struct Engine {
+    model: Arc<Model>,
+    backend: Backend,
+    gpu_weights: Option<gpu::GpuWeights>,
+    plans: HashMap<Shape, PreparedPlan>,
+}
+
+impl Engine {
+    /// Binds `model` to `backend` (uploads the weights for wgpu).
+    pub fn new(model: Arc<Model>, backend: Backend) -> Result<Self, ModelError> {
+        let gpu_weights = match &backend {
+            Backend::Wgpu(ctx) => Some(gpu::GpuWeights::upload(ctx, model.network())?),
+            Backend::CpuReference => None,
+        };
+        Ok(Self { model, backend, gpu_weights, plans: HashMap::new() })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+
+    /// The backend.
+    pub fn backend(&self) -> &Backend {
+        &self.backend
+    }
+
+    /// Runs the network on a normalised `[N, 3, H, W]` input.
+    pub fn run(&mut self, input: &Tensor) -> Result<MapOutputs, ModelError> {
+        let shape = input.shape();
+        if !self.plans.contains_key(&shape) {
+            let plan = self.model.plan(shape)?;
+            let gpu = match (&self.backend, &self.gpu_weights) {
+                (Backend::Wgpu(ctx), Some(weights)) => Some(gpu::GpuPlan::new(ctx.clone(), weights, self.model.network(), &plan)?),
+                _ => None,
+            };
+            self.plans.insert(shape, PreparedPlan { plan, gpu });
+        }
+        let prepared = &self.plans[&shape];
+        match &prepared.gpu {
+            Some(gpu_plan) => gpu_plan.run(input),
+            None => cpu::run(self.model.network(), &prepared.plan, input),
+        }
+    }
+}
