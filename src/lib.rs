@@ -2,9 +2,11 @@
 //! and a native CPU path. Layers, each depending only on those before it:
 //! `tensor` -> `gpu` -> `ops` -> `model` -> `grasp` -> CLI / server.
 
+pub mod api;
 pub mod bench;
 pub mod gpu;
 pub mod grasp;
 pub mod model;
+pub mod server;
 pub mod ops;
 pub mod tensor;

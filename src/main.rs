@@ -1,13 +1,19 @@
-//! The `trigrasp` command line: inspect devices, benchmark kernels (more subcommands join as
-//! the model, evaluation and service land).
+//! The `trigrasp` command line: predict grasps on an image, serve them over HTTP, inspect
+//! devices, benchmark kernels.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
+use trigrasp::api::DetectionJson;
 use trigrasp::bench::{bench_kernels, BenchConfig};
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
+use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
+use trigrasp::model::{default_weights_path, BackendChoice, Engine, Model};
+use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
 #[command(name = "trigrasp", version, about = "Three-finger grasp detection (GNAC) on WGSL kernels and a native CPU path")]
@@ -16,8 +22,58 @@ struct Cli {
     command: Command,
 }
 
+/// Which weights and backend run the model.
+#[derive(clap::Args, Debug, Clone)]
+struct ModelArgs {
+    /// Weights file (safetensors); default: the shipped weights.
+    #[arg(long, env = "TRIGRASP_WEIGHTS")]
+    weights: Option<PathBuf>,
+    /// Backend: auto (a hardware GPU, else the CPU), cpu, gpu, software (wgpu on lavapipe).
+    #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto")]
+    backend: String,
+}
+
+impl ModelArgs {
+    fn load(&self) -> Result<Engine> {
+        let path = match &self.weights {
+            Some(p) => p.clone(),
+            None => default_weights_path(),
+        };
+        let model = Model::load(&path).with_context(|| format!("loading weights {}", path.display()))?;
+        let backend = self.backend.parse::<BackendChoice>()?.open()?;
+        Ok(Engine::new(Arc::new(model), backend)?)
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Detect grasps in a PNG or JPEG image.
+    Predict {
+        /// The image.
+        image: PathBuf,
+        /// Print the JSON answer of the service instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Most grasps to return.
+        #[arg(long, default_value_t = 5)]
+        top_k: usize,
+        /// Smallest confidence to return, in [0, 1].
+        #[arg(long, default_value_t = 0.1)]
+        min_confidence: f32,
+        /// Region of interest "x,y,w,h" in image pixels (default: the centred square).
+        #[arg(long)]
+        roi: Option<Roi>,
+        /// Base d (distance between the two base fingers) in image pixels.
+        #[arg(long)]
+        base: Option<f32>,
+        /// Write the image with the grasps drawn on it to this PNG.
+        #[arg(long)]
+        overlay: Option<PathBuf>,
+        #[command(flatten)]
+        model: ModelArgs,
+    },
+    /// Serve grasps over HTTP.
+    Serve(ServeArgs),
     /// Show the GPU adapter that would be used.
     Devices {
         /// Which adapter: auto (hardware GPU, else software), hardware, software.
@@ -54,6 +110,37 @@ fn open_gpu(adapter: &str) -> Result<GpuContext> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Predict { image, json, top_k, min_confidence, roi, base, overlay, model } => {
+            let engine = model.load()?;
+            let (model_id, backend) = (engine.model().model_id.clone(), engine.backend().describe());
+            let mut detector = Detector::new(engine, ImageLimits::default());
+            let bytes = std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
+            let options = DetectOptions { roi, top_k, min_confidence, base };
+            let detection = detector.detect_bytes(&bytes, &options)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&DetectionJson::new(&detection, &model_id, &backend))?);
+            } else {
+                println!("{} ({}x{}), model {model_id} on {backend}", image.display(), detection.width, detection.height);
+                println!("{:>4} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}", "rank", "x", "y", "theta°", "w", "d", "conf");
+                for (i, g) in detection.grasps.iter().enumerate() {
+                    println!(
+                        "{:>4} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>6.3}",
+                        i + 1, g.x, g.y, g.theta.to_degrees(), g.width, g.base, g.confidence
+                    );
+                }
+                let t = detection.timings;
+                println!(
+                    "ms: decode {:.1}, preprocess {:.1}, inference {:.1}, postprocess {:.1}",
+                    t.decode_ms, t.preprocess_ms, t.inference_ms, t.postprocess_ms
+                );
+            }
+            if let Some(path) = overlay {
+                let mut picture = trigrasp::grasp::decode_image(&bytes, &detector.limits)?;
+                draw_grasps(&mut picture, &detection.grasps, &OverlayStyle::default());
+                picture.save(&path).with_context(|| format!("writing {}", path.display()))?;
+            }
+        }
+        Command::Serve(args) => trigrasp::server::run(args)?,
         Command::Devices { adapter } => {
             let ctx = open_gpu(&adapter)?;
             println!("adapter: {}", ctx.adapter);

@@ -174,3 +174,63 @@ impl Engine {
         }
     }
 }
+
+/// Which backend to run on, as a user picks it (`--backend`, `TRIGRASP_BACKEND`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// wgpu on a hardware GPU when there is one, else the CPU path.
+    #[default]
+    Auto,
+    /// The CPU path.
+    Cpu,
+    /// wgpu on a hardware GPU.
+    Gpu,
+    /// wgpu on the software adapter (Mesa lavapipe): the GPU kernels, run on the CPU.
+    Software,
+}
+
+impl std::str::FromStr for BackendChoice {
+    type Err = ModelError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            "gpu" | "wgpu" => Ok(Self::Gpu),
+            "software" | "wgpu-software" | "lavapipe" => Ok(Self::Software),
+            other => Err(ModelError::Config(format!("unknown backend {other:?}: use auto, cpu, gpu or software"))),
+        }
+    }
+}
+
+impl BackendChoice {
+    /// Opens the backend: creates the GPU context where one is needed.
+    pub fn open(self) -> Result<Backend, ModelError> {
+        use crate::gpu::{AdapterPreference, GpuOptions};
+        let wgpu = |adapter| GpuContext::new(GpuOptions { adapter, apis: None }).map(|ctx| Backend::Wgpu(Arc::new(ctx)));
+        match self {
+            Self::Cpu => Ok(Backend::CpuReference),
+            Self::Gpu => Ok(wgpu(AdapterPreference::Hardware)?),
+            Self::Software => Ok(wgpu(AdapterPreference::Software)?),
+            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Backend::CpuReference)),
+        }
+    }
+}
+
+/// The shipped weights, relative to the repository root.
+pub const SHIPPED_WEIGHTS: &str = "weights/gnac-mbv2.safetensors";
+
+/// Where the shipped weights are: under the working directory, else under the source tree this
+/// binary was built from (so `cargo run` works from any folder of a clone).
+pub fn default_weights_path() -> std::path::PathBuf {
+    let local = std::path::PathBuf::from(SHIPPED_WEIGHTS);
+    if local.exists() {
+        return local;
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_WEIGHTS);
+    if built.exists() {
+        built
+    } else {
+        local
+    }
+}

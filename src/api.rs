@@ -1,0 +1,99 @@
+//! The JSON wire format of a detection, shared by `trigrasp predict --json` and the HTTP
+//! service (SPEC section 4). Inner types know nothing of it.
+
+use serde::Serialize;
+
+use crate::grasp::{Detection, Grasp};
+
+/// One grasp on the wire.
+#[derive(Debug, Serialize)]
+pub struct GraspJson {
+    /// Grasp point, image pixels.
+    pub x: f32,
+    pub y: f32,
+    /// Radians in [0, 2*pi), counter-clockwise on screen from +x, apex towards base.
+    pub theta: f32,
+    /// The same in degrees.
+    pub theta_deg: f32,
+    /// Opening: apex to base line, pixels.
+    pub w: f32,
+    /// Base: distance between the two base fingers, pixels.
+    pub d: f32,
+    /// In [0, 1].
+    pub confidence: f32,
+    /// The single finger, [x, y].
+    pub apex: [f32; 2],
+    /// The two base fingers, [[x, y], [x, y]].
+    pub fingers: [[f32; 2]; 2],
+}
+
+impl From<&Grasp> for GraspJson {
+    fn from(g: &Grasp) -> Self {
+        let apex = g.apex();
+        let [f1, f2] = g.fingers();
+        Self {
+            x: g.x,
+            y: g.y,
+            theta: g.theta,
+            theta_deg: g.theta.to_degrees(),
+            w: g.width,
+            d: g.base,
+            confidence: g.confidence,
+            apex: [apex.x, apex.y],
+            fingers: [[f1.x, f1.y], [f2.x, f2.y]],
+        }
+    }
+}
+
+/// Image size on the wire.
+#[derive(Debug, Serialize)]
+pub struct ImageJson {
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Per-stage milliseconds on the wire.
+#[derive(Debug, Serialize)]
+pub struct TimingsJson {
+    pub decode: f64,
+    pub preprocess: f64,
+    pub inference: f64,
+    pub postprocess: f64,
+    pub total: f64,
+}
+
+/// The answer to one detection request.
+#[derive(Debug, Serialize)]
+pub struct DetectionJson {
+    pub grasps: Vec<GraspJson>,
+    pub image: ImageJson,
+    /// Region of interest used, [x, y, w, h].
+    pub roi: [u32; 4],
+    /// Model id of the weights.
+    pub model: String,
+    /// Backend that ran the network.
+    pub backend: String,
+    pub timings_ms: TimingsJson,
+}
+
+impl DetectionJson {
+    /// The wire form of `detection`, made by `model` on `backend`.
+    pub fn new(detection: &Detection, model: &str, backend: &str) -> Self {
+        let t = &detection.timings;
+        let r = detection.roi;
+        Self {
+            grasps: detection.grasps.iter().map(GraspJson::from).collect(),
+            image: ImageJson { width: detection.width, height: detection.height },
+            roi: [r.x, r.y, r.w, r.h],
+            model: model.to_string(),
+            backend: backend.to_string(),
+            timings_ms: TimingsJson {
+                decode: t.decode_ms,
+                preprocess: t.preprocess_ms,
+                inference: t.inference_ms,
+                postprocess: t.postprocess_ms,
+                total: t.total_ms(),
+            },
+        }
+    }
+}

@@ -1,0 +1,32 @@
+//! Grasps: from a client's image to the network input, and from GNAC's output maps to ranked
+//! three-finger grasps in the client's pixels (SPEC sections 1, 3, 4).
+//!
+//! - [`triangle`]: the oriented base-fixed triangle [`Grasp`] {x, y, theta, w, d}, the Cornell
+//!   [`GraspRectangle`], exact convex-polygon IoU, angle distances and the paper's match test.
+//! - [`mod@preprocess`]: safe PNG/JPEG decoding under a pixel limit ([`decode_image`]), the region of
+//!   interest ([`Roi`]), crop + bilinear resize + normalisation ([`preprocess()`]) and the
+//!   [`Transform`] back to image pixels.
+//! - [`mod@decode`]: output maps to grasps ([`decode()`]): softmax, smoothing, peaks
+//!   with non-maximum suppression, angle bins with sub-bin refinement, width.
+//! - [`overlay`]: grasps drawn on an image ([`draw_grasps`]).
+//! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
+//!   per-stage timings.
+//!
+//! Units: pixels (f32), x right, y down; angles in radians, counter-clockwise on screen.
+
+pub mod decode;
+pub mod detector;
+pub mod overlay;
+pub mod preprocess;
+pub mod triangle;
+
+pub use decode::{decode, decode_batch, decode_item, DecodeConfig, DecodeError};
+pub use detector::{DetectError, DetectOptions, Detection, Detector, StageTimings, MAX_TOP_K};
+pub use overlay::{draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle, RANK_PALETTE};
+pub use preprocess::{
+    decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi, RoiError, Transform,
+};
+pub use triangle::{
+    angle_distance, axis_distance, convex_intersection, convex_iou, normalize_angle, polygon_area, Grasp,
+    GraspRectangle, MatchCriteria, Point,
+};
