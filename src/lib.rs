@@ -7,6 +7,7 @@ pub mod bench;
 pub mod gpu;
 pub mod grasp;
 pub mod model;
+pub mod native;
 pub mod server;
 pub mod ops;
 pub mod tensor;

@@ -75,6 +75,13 @@ fn cpu_twins_match_pytorch() {
 }
 
 #[test]
+fn native_cpu_matches_pytorch() {
+    for dir in cases() {
+        check_case(&dir, Backend::Native(trigrasp::native::NativeOptions::default()));
+    }
+}
+
+#[test]
 fn wgpu_matches_pytorch() {
     for dir in cases() {
         check_case(&dir, Backend::Wgpu(gpu_shared().clone()));

@@ -5,141 +5,70 @@
 
 mod common;
 
-use common::{assert_close, gpu, Rng};
+use common::{assert_close, atrous_cases, dense_cases, fused_cases, gpu, grouped_cases, strided_cases, ConvCase, Rng};
 use trigrasp::gpu::GpuTensor;
 use trigrasp::ops::concat::{concat_cpu, copy_channels_gpu};
-use trigrasp::ops::conv2d::{conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
+use trigrasp::ops::conv2d::{conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
 use trigrasp::ops::pointwise::{add_cpu, add_gpu, sigmoid_cpu, sigmoid_gpu, softmax_channels_cpu, softmax_channels_gpu};
 use trigrasp::ops::pool::{
     broadcast_plane_cpu_into, broadcast_plane_gpu, global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu_into, max_pool2d_gpu,
     MaxPoolSpec,
 };
 use trigrasp::ops::resize::{resize_bilinear_cpu_into, resize_bilinear_gpu, CornerAlignment, ResizeSpec};
-use trigrasp::ops::{submit, Activation, ChannelOffset};
+use trigrasp::ops::{submit, ChannelOffset};
 use trigrasp::tensor::{Shape, Tensor};
 
 const TOLERANCE: f32 = 1e-4;
 
-/// One convolution case: the result is written at `offset` into an output with `extra`
-/// channels beyond it, with an optional residual.
-struct ConvCase {
-    spec: Conv2dSpec,
-    input: Shape,
-    residual: bool,
-    offset: usize,
-}
-
 fn run_conv_case(case: &ConvCase, seed: u64) {
     let ctx = gpu();
-    let mut rng = Rng::new(seed);
-    let spec = case.spec;
-    let input = rng.tensor(case.input);
-    let weights = Conv2dWeights { weight: rng.vec(spec.weight_len()), bias: rng.vec(spec.out_channels) };
-    let result = spec.output_shape(case.input).unwrap();
-    let residual = case.residual.then(|| rng.tensor(result));
-    let out_shape = Shape::new(result.n, result.c + case.offset + 1, result.h, result.w);
-    // Prefill the output so that writes outside the slot would show.
-    let prefill = rng.tensor(out_shape);
-    let mut expected = prefill.clone();
-    conv2d_cpu_into(&input, &weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(case.offset)).unwrap();
-
-    let g_input = GpuTensor::upload(ctx, &input).unwrap();
-    let g_weights = GpuConv2dWeights::new(ctx, spec, &weights).unwrap();
-    let g_residual = residual.as_ref().map(|r| GpuTensor::upload(ctx, r).unwrap());
-    let g_out = GpuTensor::upload(ctx, &prefill).unwrap();
+    let d = case.data(seed);
+    let g_input = GpuTensor::upload(ctx, &d.input).unwrap();
+    let g_weights = GpuConv2dWeights::new(ctx, case.spec, &d.weights).unwrap();
+    let g_residual = d.residual.as_ref().map(|r| GpuTensor::upload(ctx, r).unwrap());
+    let g_out = GpuTensor::upload(ctx, &d.prefill).unwrap();
     let dispatch = conv2d_gpu(ctx, &g_input, &g_weights, g_residual.as_ref(), &g_out, ChannelOffset(case.offset)).unwrap();
     submit(ctx, &[&dispatch]).unwrap();
     let actual = g_out.download(ctx).unwrap();
-    assert_close(&format!("conv {:?} on {}", spec, case.input), &actual, &expected, TOLERANCE);
+    assert_close(&format!("conv {:?} on {}", case.spec, case.input), &actual, &d.expected, TOLERANCE);
 }
 
-fn conv(spec: Conv2dSpec, input: Shape) -> ConvCase {
-    ConvCase { spec, input, residual: false, offset: 0 }
+fn run_all(cases: Vec<ConvCase>, seed: u64) {
+    for (i, case) in cases.iter().enumerate() {
+        run_conv_case(case, seed + i as u64);
+    }
 }
 
 #[test]
 fn conv_dense_odd_and_prime_sizes() {
-    let cases = [
-        conv(Conv2dSpec::new(3, 5, 3).padding(1).activation(Activation::Relu), Shape::new(2, 3, 17, 13)),
-        conv(Conv2dSpec::new(7, 9, 3).padding(1), Shape::new(1, 7, 11, 7)),
-        conv(Conv2dSpec::new(5, 3, 1), Shape::new(1, 5, 1, 1)),
-        conv(Conv2dSpec::new(6, 10, 3).padding(1), Shape::new(1, 6, 1, 1)),
-        conv(Conv2dSpec::new(4, 4, 1).activation(Activation::Relu6), Shape::new(1, 4, 5, 3)),
-        conv(Conv2dSpec::new(1, 1, 3), Shape::new(1, 1, 3, 3)),
-    ];
-    for (i, case) in cases.iter().enumerate() {
-        run_conv_case(case, i as u64);
-    }
+    run_all(dense_cases(), 0);
 }
 
 #[test]
 fn conv_atrous_rates_with_padding_smaller_equal_and_larger_than_dilation() {
-    for (i, &rate) in [1usize, 2, 4, 6, 12, 18].iter().enumerate() {
-        for (j, pad) in [rate, rate / 2, rate + 3].into_iter().enumerate() {
-            let spec = Conv2dSpec::new(6, 5, 3).dilation(rate).padding(pad).activation(Activation::Relu);
-            let input = Shape::new(1, 6, 2 * rate + 7, rate + 11);
-            if spec.output_shape(input).is_ok() {
-                run_conv_case(&conv(spec, input), (10 * i + j) as u64);
-            }
-        }
-    }
+    run_all(atrous_cases(), 20);
 }
 
 #[test]
 fn conv_strided_including_the_resnet_stem() {
-    let cases = [
-        conv(Conv2dSpec::new(3, 8, 3).stride(2).padding(1), Shape::new(1, 3, 31, 29)),
-        conv(Conv2dSpec::new(3, 16, 7).stride(2).padding(3).activation(Activation::Relu), Shape::new(1, 3, 37, 41)),
-        conv(Conv2dSpec::new(8, 12, 1).stride(2), Shape::new(1, 8, 9, 10)),
-        conv(Conv2dSpec::new(5, 6, 3).stride(2).dilation(2).padding(2), Shape::new(1, 5, 19, 14)),
-    ];
-    for (i, case) in cases.iter().enumerate() {
-        run_conv_case(case, 100 + i as u64);
-    }
+    run_all(strided_cases(), 100);
 }
 
 #[test]
 fn conv_depthwise_and_grouped() {
-    let cases = [
-        conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).activation(Activation::Relu6), Shape::new(1, 13, 15, 9)),
-        conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).stride(2), Shape::new(2, 13, 15, 9)),
-        conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(2).dilation(2), Shape::new(1, 8, 7, 23)),
-        conv(Conv2dSpec::new(12, 18, 3).groups(3).padding(1), Shape::new(1, 12, 9, 11)),
-        conv(Conv2dSpec::new(6, 6, 1).groups(2), Shape::new(1, 6, 5, 5)),
-        conv(Conv2dSpec::new(4, 8, 3).groups(4).padding(1), Shape::new(1, 4, 6, 6)),
-    ];
-    for (i, case) in cases.iter().enumerate() {
-        run_conv_case(case, 200 + i as u64);
-    }
+    run_all(grouped_cases(), 200);
 }
 
 #[test]
 fn conv_fused_residual_and_channel_offset() {
-    let cases = [
-        ConvCase {
-            spec: Conv2dSpec::new(16, 24, 1).activation(Activation::None),
-            input: Shape::new(1, 16, 9, 9),
-            residual: true,
-            offset: 0,
-        },
-        ConvCase {
-            spec: Conv2dSpec::new(7, 6, 3).padding(1).activation(Activation::Relu),
-            input: Shape::new(2, 7, 5, 6),
-            residual: true,
-            offset: 5,
-        },
-        ConvCase { spec: Conv2dSpec::new(9, 9, 3).groups(9).padding(1), input: Shape::new(1, 9, 8, 8), residual: true, offset: 3 },
-    ];
-    for (i, case) in cases.iter().enumerate() {
-        run_conv_case(case, 300 + i as u64);
-    }
+    run_all(fused_cases(), 300);
 }
 
 #[test]
 fn conv_large_enough_for_a_two_dimensional_dispatch() {
     // 17 channels x 1000 rows x 250 pixel blocks = 4.25 M invocations > 65,535 x 64.
     let spec = Conv2dSpec::new(17, 17, 3).groups(17).padding(1);
-    run_conv_case(&conv(spec, Shape::new(1, 17, 1000, 1000)), 400);
+    run_conv_case(&ConvCase { spec, input: Shape::new(1, 17, 1000, 1000), residual: false, offset: 0 }, 400);
 }
 
 fn run_resize_case(input: Shape, spec: ResizeSpec, offset: usize, seed: u64) {

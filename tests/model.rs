@@ -1,7 +1,7 @@
-//! Every GNAC variant builds and runs on both paths, and the wgpu path agrees with the CPU
-//! twins. Weights are random here (the golden test checks against PyTorch).
+//! Every GNAC variant builds and runs on every backend, and the wgpu and native paths agree
+//! with the CPU twins. Weights are random here (the golden test checks against PyTorch).
 //!
-//! Tolerance: `max |gpu - cpu| <= 1e-3 * max(1, max |cpu|)` per output map.
+//! Tolerance: `max |backend - twins| <= 1e-3 * max(1, max |twins|)` per output map.
 
 mod common;
 
@@ -10,6 +10,7 @@ use std::sync::Arc;
 use common::{assert_close, gpu_shared, Rng};
 use trigrasp::model::graph::{ConvLayer, LayerId, LayerSource};
 use trigrasp::model::{Backbone, Backend, Engine, Model, ModelConfig, ModelError, Network};
+use trigrasp::native::NativeOptions;
 use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::tensor::Shape;
 
@@ -58,10 +59,15 @@ fn check_variant(config: ModelConfig, seed: u64) {
     let k = config.angle_bins;
     let model = Arc::new(random_model(config, seed));
     let input = Rng::new(seed + 1).tensor(Shape::new(1, 3, size, size));
+    let model_for_native = model.clone();
     let mut cpu = Engine::new(model.clone(), Backend::CpuReference).unwrap();
     let mut wgpu = Engine::new(model, Backend::Wgpu(gpu_shared().clone())).unwrap();
     let expected = cpu.run(&input).unwrap();
     let actual = wgpu.run(&input).unwrap();
+    let native = Engine::new(model_for_native, Backend::Native(NativeOptions { threads: 2 })).unwrap().run(&input).unwrap();
+    assert_close("native confidence", &native.confidence, &expected.confidence, 1e-3);
+    assert_close("native angle", &native.angle, &expected.angle, 1e-3);
+    assert_close("native width", &native.width, &expected.width, 1e-3);
     assert_eq!(expected.confidence.shape(), Shape::new(1, 2, size, size));
     assert_eq!(expected.angle.shape(), Shape::new(1, k, size, size));
     assert_eq!(expected.width.shape(), Shape::new(1, 1, size, size));
@@ -110,3 +116,4 @@ fn paper_variants_all_build_at_full_size() {
         assert!(plan.macs(model.network()) > 1_000_000_000);
     }
 }
+

@@ -7,6 +7,7 @@ pub mod cpu;
 pub mod gnac;
 pub mod gpu;
 pub mod graph;
+pub mod native;
 mod weights;
 
 use std::collections::HashMap;
@@ -107,7 +108,9 @@ impl Model {
 /// Where a model runs.
 #[derive(Clone)]
 pub enum Backend {
-    /// The CPU twins of the kernels.
+    /// The native CPU kernels (GEMM, multithreaded): the default without a hardware GPU.
+    Native(crate::native::NativeOptions),
+    /// The CPU twins of the kernels: slow, obviously correct, the reference.
     CpuReference,
     /// WGSL kernels on a wgpu device (hardware or software adapter).
     Wgpu(Arc<GpuContext>),
@@ -117,16 +120,27 @@ impl Backend {
     /// A short description for logs and responses.
     pub fn describe(&self) -> String {
         match self {
+            Self::Native(o) => format!("cpu ({} threads)", o.threads),
             Self::CpuReference => "cpu-reference".into(),
             Self::Wgpu(ctx) => format!("wgpu: {}", ctx.adapter),
         }
     }
 }
 
+/// A plan with what its backend prepared for it.
+enum Runner {
+    Reference,
+    Native(native::NativePlan),
+    Gpu(gpu::GpuPlan),
+}
+
 struct PreparedPlan {
     plan: Plan,
-    gpu: Option<gpu::GpuPlan>,
+    runner: Runner,
 }
+
+/// Plans kept per engine; more input shapes than this evict the oldest.
+const MAX_PLANS: usize = 4;
 
 /// A model bound to a backend, with a prepared plan per input shape seen.
 pub struct Engine {
@@ -134,6 +148,7 @@ pub struct Engine {
     backend: Backend,
     gpu_weights: Option<gpu::GpuWeights>,
     plans: HashMap<Shape, PreparedPlan>,
+    plan_order: Vec<Shape>,
 }
 
 impl Engine {
@@ -141,9 +156,9 @@ impl Engine {
     pub fn new(model: Arc<Model>, backend: Backend) -> Result<Self, ModelError> {
         let gpu_weights = match &backend {
             Backend::Wgpu(ctx) => Some(gpu::GpuWeights::upload(ctx, model.network())?),
-            Backend::CpuReference => None,
+            Backend::CpuReference | Backend::Native(_) => None,
         };
-        Ok(Self { model, backend, gpu_weights, plans: HashMap::new() })
+        Ok(Self { model, backend, gpu_weights, plans: HashMap::new(), plan_order: Vec::new() })
     }
 
     /// The model.
@@ -161,16 +176,24 @@ impl Engine {
         let shape = input.shape();
         if !self.plans.contains_key(&shape) {
             let plan = self.model.plan(shape)?;
-            let gpu = match (&self.backend, &self.gpu_weights) {
-                (Backend::Wgpu(ctx), Some(weights)) => Some(gpu::GpuPlan::new(ctx.clone(), weights, self.model.network(), &plan)?),
-                _ => None,
+            let runner = match (&self.backend, &self.gpu_weights) {
+                (Backend::Wgpu(ctx), Some(weights)) => Runner::Gpu(gpu::GpuPlan::new(ctx.clone(), weights, self.model.network(), &plan)?),
+                (Backend::Native(options), _) => Runner::Native(native::NativePlan::new(&plan, *options)),
+                _ => Runner::Reference,
             };
-            self.plans.insert(shape, PreparedPlan { plan, gpu });
+            if self.plan_order.len() == MAX_PLANS {
+                let oldest = self.plan_order.remove(0);
+                self.plans.remove(&oldest);
+            }
+            self.plan_order.push(shape);
+            self.plans.insert(shape, PreparedPlan { plan, runner });
         }
-        let prepared = &self.plans[&shape];
-        match &prepared.gpu {
-            Some(gpu_plan) => gpu_plan.run(input),
-            None => cpu::run(self.model.network(), &prepared.plan, input),
+        let network = self.model.network();
+        let prepared = self.plans.get_mut(&shape).expect("inserted above");
+        match &mut prepared.runner {
+            Runner::Gpu(gpu_plan) => gpu_plan.run(input),
+            Runner::Native(native_plan) => native_plan.run(network, &prepared.plan, input),
+            Runner::Reference => cpu::run(network, &prepared.plan, input),
         }
     }
 }
@@ -178,11 +201,13 @@ impl Engine {
 /// Which backend to run on, as a user picks it (`--backend`, `TRIGRASP_BACKEND`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum BackendChoice {
-    /// wgpu on a hardware GPU when there is one, else the CPU path.
+    /// wgpu on a hardware GPU when there is one, else the native CPU kernels.
     #[default]
     Auto,
-    /// The CPU path.
+    /// The native CPU kernels.
     Cpu,
+    /// The CPU twins (slow; for checking).
+    CpuReference,
     /// wgpu on a hardware GPU.
     Gpu,
     /// wgpu on the software adapter (Mesa lavapipe): the GPU kernels, run on the CPU.
@@ -195,10 +220,11 @@ impl std::str::FromStr for BackendChoice {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s.to_ascii_lowercase().as_str() {
             "auto" => Ok(Self::Auto),
-            "cpu" => Ok(Self::Cpu),
+            "cpu" | "native" => Ok(Self::Cpu),
+            "cpu-reference" | "reference" => Ok(Self::CpuReference),
             "gpu" | "wgpu" => Ok(Self::Gpu),
             "software" | "wgpu-software" | "lavapipe" => Ok(Self::Software),
-            other => Err(ModelError::Config(format!("unknown backend {other:?}: use auto, cpu, gpu or software"))),
+            other => Err(ModelError::Config(format!("unknown backend {other:?}: use auto, cpu, gpu, software or cpu-reference"))),
         }
     }
 }
@@ -209,10 +235,11 @@ impl BackendChoice {
         use crate::gpu::{AdapterPreference, GpuOptions};
         let wgpu = |adapter| GpuContext::new(GpuOptions { adapter, apis: None }).map(|ctx| Backend::Wgpu(Arc::new(ctx)));
         match self {
-            Self::Cpu => Ok(Backend::CpuReference),
+            Self::Cpu => Ok(Backend::Native(crate::native::NativeOptions::default())),
+            Self::CpuReference => Ok(Backend::CpuReference),
             Self::Gpu => Ok(wgpu(AdapterPreference::Hardware)?),
             Self::Software => Ok(wgpu(AdapterPreference::Software)?),
-            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Backend::CpuReference)),
+            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Backend::Native(crate::native::NativeOptions::default()))),
         }
     }
 }

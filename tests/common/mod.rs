@@ -6,6 +6,8 @@
 use std::sync::{Arc, OnceLock};
 
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
+use trigrasp::ops::conv2d::{conv2d_cpu_into, Conv2dSpec, Conv2dWeights};
+use trigrasp::ops::{Activation, ChannelOffset};
 use trigrasp::tensor::{Shape, Tensor};
 
 /// xorshift64*: a small deterministic generator, so failures reproduce.
@@ -75,4 +77,116 @@ pub fn assert_close(what: &str, actual: &Tensor, expected: &Tensor, tolerance: f
     let scale = expected.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
     let diff = max_abs_diff(actual, expected);
     assert!(diff <= tolerance * scale, "{what}: max |diff| {diff} > {tolerance} * {scale}");
+}
+
+/// One convolution case: the result is written at `offset` into an output with channels
+/// beyond it, with an optional residual. Shared by the GPU and the native kernel tests.
+pub struct ConvCase {
+    pub spec: Conv2dSpec,
+    pub input: Shape,
+    pub residual: bool,
+    pub offset: usize,
+}
+
+fn conv(spec: Conv2dSpec, input: Shape) -> ConvCase {
+    ConvCase { spec, input, residual: false, offset: 0 }
+}
+
+/// Odd and prime sizes, 1x1 spatial inputs, channel counts not a multiple of 4.
+pub fn dense_cases() -> Vec<ConvCase> {
+    vec![
+        conv(Conv2dSpec::new(3, 5, 3).padding(1).activation(Activation::Relu), Shape::new(2, 3, 17, 13)),
+        conv(Conv2dSpec::new(7, 9, 3).padding(1), Shape::new(1, 7, 11, 7)),
+        conv(Conv2dSpec::new(5, 3, 1), Shape::new(1, 5, 1, 1)),
+        conv(Conv2dSpec::new(6, 10, 3).padding(1), Shape::new(1, 6, 1, 1)),
+        conv(Conv2dSpec::new(4, 4, 1).activation(Activation::Relu6), Shape::new(1, 4, 5, 3)),
+        conv(Conv2dSpec::new(1, 1, 3), Shape::new(1, 1, 3, 3)),
+    ]
+}
+
+/// Atrous rates 1..18 with padding equal to, smaller and larger than the dilation.
+pub fn atrous_cases() -> Vec<ConvCase> {
+    let mut cases = Vec::new();
+    for rate in [1usize, 2, 4, 6, 12, 18] {
+        for pad in [rate, rate / 2, rate + 3] {
+            let spec = Conv2dSpec::new(6, 5, 3).dilation(rate).padding(pad).activation(Activation::Relu);
+            let input = Shape::new(1, 6, 2 * rate + 7, rate + 11);
+            if spec.output_shape(input).is_ok() {
+                cases.push(conv(spec, input));
+            }
+        }
+    }
+    cases
+}
+
+/// Stride 2, including the ResNet stem.
+pub fn strided_cases() -> Vec<ConvCase> {
+    vec![
+        conv(Conv2dSpec::new(3, 8, 3).stride(2).padding(1), Shape::new(1, 3, 31, 29)),
+        conv(Conv2dSpec::new(3, 16, 7).stride(2).padding(3).activation(Activation::Relu), Shape::new(1, 3, 37, 41)),
+        conv(Conv2dSpec::new(8, 12, 1).stride(2), Shape::new(1, 8, 9, 10)),
+        conv(Conv2dSpec::new(5, 6, 3).stride(2).dilation(2).padding(2), Shape::new(1, 5, 19, 14)),
+    ]
+}
+
+/// Depthwise and grouped layers.
+pub fn grouped_cases() -> Vec<ConvCase> {
+    vec![
+        conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).activation(Activation::Relu6), Shape::new(1, 13, 15, 9)),
+        conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).stride(2), Shape::new(2, 13, 15, 9)),
+        conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(2).dilation(2), Shape::new(1, 8, 7, 23)),
+        conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(12).dilation(12), Shape::new(1, 8, 30, 5)),
+        conv(Conv2dSpec::new(12, 18, 3).groups(3).padding(1), Shape::new(1, 12, 9, 11)),
+        conv(Conv2dSpec::new(6, 6, 1).groups(2), Shape::new(1, 6, 5, 5)),
+        conv(Conv2dSpec::new(4, 8, 3).groups(4).padding(1), Shape::new(1, 4, 6, 6)),
+    ]
+}
+
+/// Fused residual and writes at a channel offset.
+pub fn fused_cases() -> Vec<ConvCase> {
+    vec![
+        ConvCase { spec: Conv2dSpec::new(16, 24, 1), input: Shape::new(1, 16, 9, 9), residual: true, offset: 0 },
+        ConvCase {
+            spec: Conv2dSpec::new(7, 6, 3).padding(1).activation(Activation::Relu),
+            input: Shape::new(2, 7, 5, 6),
+            residual: true,
+            offset: 5,
+        },
+        ConvCase { spec: Conv2dSpec::new(9, 9, 3).groups(9).padding(1), input: Shape::new(1, 9, 8, 8), residual: true, offset: 3 },
+    ]
+}
+
+/// Random data of a case: input, weights, residual, and a prefilled output (so that writes
+/// outside the slot would show) with the CPU twin's expected result.
+pub struct ConvData {
+    pub input: Tensor,
+    pub weights: Conv2dWeights,
+    pub residual: Option<Tensor>,
+    pub prefill: Tensor,
+    pub expected: Tensor,
+}
+
+impl ConvCase {
+    pub fn data(&self, seed: u64) -> ConvData {
+        let mut rng = Rng::new(seed);
+        let spec = self.spec;
+        let input = rng.tensor(self.input);
+        let weights = Conv2dWeights { weight: rng.vec(spec.weight_len()), bias: rng.vec(spec.out_channels) };
+        let result = spec.output_shape(self.input).unwrap();
+        let residual = self.residual.then(|| rng.tensor(result));
+        let prefill = rng.tensor(Shape::new(result.n, result.c + self.offset + 1, result.h, result.w));
+        let mut expected = prefill.clone();
+        conv2d_cpu_into(&input, &weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(self.offset)).unwrap();
+        ConvData { input, weights, residual, prefill, expected }
+    }
+}
+
+/// Every conv case with its seed.
+pub fn all_conv_cases() -> Vec<(u64, ConvCase)> {
+    [dense_cases(), atrous_cases(), strided_cases(), grouped_cases(), fused_cases()]
+        .into_iter()
+        .flatten()
+        .enumerate()
+        .map(|(i, c)| (i as u64, c))
+        .collect()
 }

@@ -1,0 +1,72 @@
+//! Runs a plan on the native CPU kernels: every value preallocated when the plan is prepared,
+//! so an inference allocates nothing but its three output copies.
+
+use super::graph::{Network, Node, Plan, ValueId};
+use super::{MapOutputs, ModelError};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::ops::concat::copy_channels_cpu_into;
+use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
+use crate::ops::resize::resize_bilinear_cpu_into;
+use crate::ops::ChannelOffset;
+use crate::tensor::Tensor;
+
+/// A plan with its value arena and scratch space.
+pub struct NativePlan {
+    values: Vec<Tensor>,
+    scratch: ConvScratch,
+    options: NativeOptions,
+}
+
+fn output_of(node: &Node) -> ValueId {
+    match node {
+        Node::Conv { output, .. }
+        | Node::Resize { output, .. }
+        | Node::GlobalAvgPool { output, .. }
+        | Node::Broadcast { output, .. }
+        | Node::MaxPool { output, .. } => *output,
+    }
+}
+
+impl NativePlan {
+    /// Allocates the plan's values.
+    pub fn new(plan: &Plan, options: NativeOptions) -> Self {
+        Self { values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(), scratch: ConvScratch::default(), options }
+    }
+
+    /// Runs one inference.
+    pub fn run(&mut self, network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, ModelError> {
+        let slot = &mut self.values[plan.input.0];
+        if input.shape() != slot.shape() {
+            return Err(ModelError::Graph(format!("input {} does not match the plan's {}", input.shape(), slot.shape())));
+        }
+        slot.data_mut().copy_from_slice(input.data());
+        for node in &plan.nodes {
+            let out_id = output_of(node);
+            // Nodes never read the value they write: move it out while writing.
+            let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(crate::tensor::Shape::new(0, 0, 0, 0)));
+            let v = &self.values;
+            let result = match node {
+                Node::Conv { layer, input, residual, offset, .. } => {
+                    let l = &network.layers[layer.0];
+                    let residual = residual.map(|r| &v[r.0]);
+                    conv2d_native_into(&v[input.0], &l.weights, &l.spec, residual, &mut out, *offset, &mut self.scratch, self.options)
+                        .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                }
+                Node::Resize { spec, input, offset, .. } => resize_bilinear_cpu_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
+                Node::GlobalAvgPool { input, .. } => {
+                    copy_channels_cpu_into(&global_avg_pool_cpu(&v[input.0]), &mut out, ChannelOffset(0)).map_err(Into::into)
+                }
+                Node::Broadcast { input, offset, .. } => broadcast_plane_cpu_into(&v[input.0], &mut out, *offset).map_err(Into::into),
+                Node::MaxPool { spec, input, .. } => max_pool2d_cpu_into(&v[input.0], spec, &mut out, ChannelOffset(0)).map_err(Into::into),
+            };
+            self.values[out_id.0] = out;
+            result?;
+        }
+        let o = plan.outputs;
+        Ok(MapOutputs {
+            confidence: self.values[o.confidence.0].clone(),
+            angle: self.values[o.angle.0].clone(),
+            width: self.values[o.width.0].clone(),
+        })
+    }
+}
