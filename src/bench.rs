@@ -1,9 +1,11 @@
 //! `trigrasp bench kernels`: times each kernel family on representative GNAC layer shapes, on
-//! the GPU adapter and for its CPU twin, and reports milliseconds and GFLOP/s.
+//! the GPU adapter, for its CPU twin and (convolutions) on the native CPU backend, and reports
+//! milliseconds and GFLOP/s.
 
 use std::time::Instant;
 
 use crate::gpu::{GpuContext, GpuTensor};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
 use crate::ops::conv2d::{conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
 use crate::ops::pointwise::{softmax_channels_cpu, softmax_channels_gpu};
 use crate::ops::pool::{global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu, max_pool2d_gpu, MaxPoolSpec};
@@ -33,6 +35,8 @@ pub struct BenchRow {
     pub gpu_ms: Option<f64>,
     /// Median CPU-twin milliseconds, when measured.
     pub cpu_ms: Option<f64>,
+    /// Median native-CPU milliseconds, for kernels the native backend implements itself.
+    pub native_ms: Option<f64>,
 }
 
 impl BenchRow {
@@ -65,6 +69,7 @@ struct Case {
     input: Shape,
     flops: u64,
     cpu: Box<dyn Fn(&Tensor) -> Result<(), OpError>>,
+    native: Option<Box<dyn Fn(&Tensor) -> Result<(), OpError>>>,
     gpu: Box<dyn Fn(&GpuContext, &GpuTensor) -> Result<(PreparedDispatch, Vec<GpuTensor>), OpError>>,
 }
 
@@ -72,6 +77,12 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError
     let out = spec.output_shape(input)?;
     let weights = Conv2dWeights { weight: filled(Shape::new(1, 1, 1, spec.weight_len())).into_vec(), bias: vec![0.1; spec.out_channels] };
     let cpu_weights = weights.clone();
+    let native_weights = weights.clone();
+    let native = move |x: &Tensor| {
+        let mut y = Tensor::zeros(out);
+        let mut scratch = ConvScratch::default();
+        conv2d_native_into(x, &native_weights, &spec, None, &mut y, ChannelOffset(0), &mut scratch, NativeOptions::default())
+    };
     Ok(Case {
         name: format!("conv2d {name}"),
         input,
@@ -80,6 +91,7 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError
             let mut y = Tensor::zeros(out);
             conv2d_cpu_into(x, &cpu_weights, &spec, None, &mut y, ChannelOffset(0))
         }),
+        native: Some(Box::new(native)),
         gpu: Box::new(move |ctx, x| {
             let w = GpuConv2dWeights::new(ctx, spec, &weights)?;
             let y = GpuTensor::new(ctx, out)?;
@@ -105,6 +117,7 @@ fn cases() -> Result<Vec<Case>, OpError> {
         input: Shape::new(1, 36, 80, 80),
         flops: 36 * 320 * 320 * 8,
         cpu: Box::new(move |x| resize_bilinear_cpu(x, &up).map(drop)),
+        native: None,
         gpu: Box::new(move |ctx, x| {
             let y = GpuTensor::new(ctx, up.output_shape(x.shape)?)?;
             Ok((resize_bilinear_gpu(ctx, x, &up, &y, ChannelOffset(0))?, vec![y]))
@@ -118,6 +131,7 @@ fn cases() -> Result<Vec<Case>, OpError> {
             softmax_channels_cpu(x);
             Ok(())
         }),
+        native: None,
         gpu: Box::new(|ctx, x| {
             let y = GpuTensor::new(ctx, x.shape)?;
             Ok((softmax_channels_gpu(ctx, x, &y)?, vec![y]))
@@ -131,6 +145,7 @@ fn cases() -> Result<Vec<Case>, OpError> {
             global_avg_pool_cpu(x);
             Ok(())
         }),
+        native: None,
         gpu: Box::new(|ctx, x| {
             let y = GpuTensor::new(ctx, Shape::new(1, x.shape.c, 1, 1))?;
             Ok((global_avg_pool_gpu(ctx, x, &y)?, vec![y]))
@@ -142,6 +157,7 @@ fn cases() -> Result<Vec<Case>, OpError> {
         input: Shape::new(1, 64, 160, 160),
         flops: 64 * 80 * 80 * 9,
         cpu: Box::new(move |x| max_pool2d_cpu(x, &pool).map(drop)),
+        native: None,
         gpu: Box::new(move |ctx, x| {
             let y = GpuTensor::new(ctx, pool.output_shape(x.shape)?)?;
             Ok((max_pool2d_gpu(ctx, x, &pool, &y, ChannelOffset(0))?, vec![y]))
@@ -168,7 +184,14 @@ pub fn bench_kernels(gpu: Option<&GpuContext>, config: BenchConfig) -> Result<Ve
             Some(repeats) => Some(median_ms(repeats, || (case.cpu)(&input))?),
             None => None,
         };
-        rows.push(BenchRow { name: case.name, input: case.input, flops: case.flops, gpu_ms, cpu_ms });
+        let native_ms = match &case.native {
+            Some(run) => {
+                run(&input)?;
+                Some(median_ms(config.repeats, || run(&input))?)
+            }
+            None => None,
+        };
+        rows.push(BenchRow { name: case.name, input: case.input, flops: case.flops, gpu_ms, cpu_ms, native_ms });
     }
     Ok(rows)
 }

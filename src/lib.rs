@@ -6,6 +6,7 @@ pub mod api;
 pub mod bench;
 pub mod gpu;
 pub mod grasp;
+pub mod eval;
 pub mod model;
 pub mod native;
 pub mod server;

@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 use trigrasp::api::DetectionJson;
 use trigrasp::bench::{bench_kernels, BenchConfig};
+use trigrasp::eval::{self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Split, SplitKind};
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
 use trigrasp::model::{default_weights_path, BackendChoice, Engine, Model};
@@ -72,6 +73,29 @@ enum Command {
         #[command(flatten)]
         model: ModelArgs,
     },
+    /// Accuracy on the test images of a split: the paper's triangle metric and the rectangle metric.
+    Eval {
+        /// Which split: iw (image-wise) or ow (object-wise).
+        #[arg(long)]
+        split: SplitKind,
+        /// Cornell data folder (default: ../shared/data/cornell).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Folder of the split files iw.json and ow.json (default: train/splits).
+        #[arg(long)]
+        splits: Option<PathBuf>,
+        /// Images: crops (crops224, the whole crop as ROI) or raw (640x480 frames, the crops' window).
+        #[arg(long, default_value = "crops")]
+        set: EvalSet,
+        /// Evaluate only the first N images (by name).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Print every image's grasp and verdict.
+        #[arg(long)]
+        verbose: bool,
+        #[command(flatten)]
+        model: ModelArgs,
+    },
     /// Serve grasps over HTTP.
     Serve(ServeArgs),
     /// Show the GPU adapter that would be used.
@@ -108,6 +132,55 @@ fn open_gpu(adapter: &str) -> Result<GpuContext> {
     GpuContext::new(GpuOptions { adapter: preference, apis: None }).context("creating the GPU context")
 }
 
+/// `trigrasp eval`: the test images of a split through the detector; progress and failures on
+/// stderr, the summary on stdout ending with the `triangle:` and `rectangle:` lines.
+fn eval_command(
+    kind: SplitKind,
+    data: Option<PathBuf>,
+    splits: Option<PathBuf>,
+    set: EvalSet,
+    limit: Option<usize>,
+    verbose: bool,
+    model: &ModelArgs,
+) -> Result<()> {
+    let root = eval::data_root(data.as_deref())?;
+    let split = Split::load(&eval::splits_dir(splits.as_deref()), kind)?;
+    let mut samples = eval::list_samples(&root, set, &split.test)?;
+    samples.truncate(limit.unwrap_or(usize::MAX));
+    let engine = model.load()?;
+    let (model_id, backend) = (engine.model().model_id.clone(), engine.backend().describe());
+    let mut detector = Detector::new(engine, ImageLimits::default());
+    let what = format!(
+        "model {model_id} on {backend}, split {kind} (seed {}), set {set}: {} images of {} test ids",
+        split.seed, samples.len(), split.test.len()
+    );
+    eprintln!("eval: {what}, data {}", root.display());
+    let start = std::time::Instant::now();
+    let report = eval::evaluate(&mut detector, &samples, &EvalConfig::default(), &mut |event| match event {
+        EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => eprintln!("{}: failed: {why}", sample.name),
+        EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
+            let mark = |ok: bool| if ok { "ok" } else { "miss" };
+            let grasp = grasp.map_or("no grasp".into(), |g| {
+                format!("x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}", g.x, g.y, g.theta.to_degrees(), g.width, g.confidence)
+            });
+            println!("{}: {grasp} triangle={} rectangle={}", sample.name, mark(verdict.triangle), mark(verdict.rectangle));
+        }
+        EvalEvent::Image { .. } => {}
+        EvalEvent::Progress { done, total, report } => eprintln!(
+            "[{done}/{total}] triangle {}, rectangle {} ({:.1} s)",
+            report.triangle(), report.rectangle(), start.elapsed().as_secs_f64()
+        ),
+    });
+    let seconds = start.elapsed().as_secs_f64();
+    println!("{what}, {seconds:.1} s ({:.1} ms per image)", 1e3 * seconds / report.images.max(1) as f64);
+    println!("skipped: {} images without labels (not counted)", report.skipped);
+    println!("failed: {} images (counted wrong); no grasp: {} images (counted wrong)", report.failed, report.no_grasp);
+    for line in report.metric_lines() {
+        println!("{line}");
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Predict { image, json, top_k, min_confidence, roi, base, overlay, model } => {
@@ -140,6 +213,9 @@ fn run(cli: Cli) -> Result<()> {
                 picture.save(&path).with_context(|| format!("writing {}", path.display()))?;
             }
         }
+        Command::Eval { split, data, splits, set, limit, verbose, model } => {
+            eval_command(split, data, splits, set, limit, verbose, &model)?
+        }
         Command::Serve(args) => trigrasp::server::run(args)?,
         Command::Devices { adapter } => {
             let ctx = open_gpu(&adapter)?;
@@ -151,7 +227,10 @@ fn run(cli: Cli) -> Result<()> {
             println!("adapter: {}", ctx.adapter);
             let config = BenchConfig { repeats, cpu_twins: (cpu_repeats > 0).then_some(cpu_repeats) };
             let rows = bench_kernels(Some(&ctx), config)?;
-            println!("{:<34} {:>18} {:>10} {:>9} {:>10} {:>9}", "kernel", "input", "gpu ms", "GFLOP/s", "twin ms", "GFLOP/s");
+            println!(
+                "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
+                "kernel", "input", "gpu ms", "GFLOP/s", "twin ms", "GFLOP/s", "native ms", "GFLOP/s"
+            );
             for row in rows {
                 let fmt = |ms: Option<f64>| match ms {
                     Some(ms) => (format!("{ms:.3}"), format!("{:.2}", row.gflops(ms))),
@@ -159,7 +238,8 @@ fn run(cli: Cli) -> Result<()> {
                 };
                 let (g, gf) = fmt(row.gpu_ms);
                 let (c, cf) = fmt(row.cpu_ms);
-                println!("{:<34} {:>18} {:>10} {:>9} {:>10} {:>9}", row.name, row.input.to_string(), g, gf, c, cf);
+                let (n, nf) = fmt(row.native_ms);
+                println!("{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}", row.name, row.input.to_string(), g, gf, c, cf, n, nf);
             }
         }
     }

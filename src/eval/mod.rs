@@ -1,0 +1,118 @@
+//! Accuracy of the product's own inference path ([`Detector`]) on the test images of a split:
+//! the paper's top-1 triangle metric and the rectangle metric (SPEC section 3). `trigrasp eval`
+//! is its command line; docs/accuracy.md ("How `trigrasp eval` scores") says what is counted.
+//!
+//! - [`dataset`]: label files, split files, the list of test images ([`Sample`]).
+//! - [`metric`]: one prediction against its labels ([`score`]), and the tally ([`Report`]).
+//!
+//! Each image is decoded, run through [`Detector::detect`] with the image's region of interest
+//! (the whole crop, or [`dataset::RAW_ROI`] of a raw frame), top-1 and no confidence threshold,
+//! and its best grasp scored. A failing image is counted wrong and the run goes on.
+
+pub mod dataset;
+pub mod metric;
+
+pub use dataset::{
+    data_root, list_samples, parse_crop_labels, parse_raw_labels, splits_dir, DatasetError, EvalSet, RawLabels, Sample,
+    Split, SplitKind, RAW_ROI,
+};
+pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict};
+
+use crate::grasp::{decode_image, DetectOptions, Detector, MatchCriteria, Roi};
+
+/// How a run is done.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalConfig {
+    /// Thresholds of a match.
+    pub criteria: MatchCriteria,
+    /// Jaw size of the predicted rectangle.
+    pub jaw: JawSize,
+    /// A progress event every this many images (0: none).
+    pub progress_every: usize,
+}
+
+impl Default for EvalConfig {
+    /// 30 degrees / 0.25, jaw w/2, progress every 50 images.
+    fn default() -> Self {
+        Self { criteria: MatchCriteria::default(), jaw: JawSize::default(), progress_every: 50 }
+    }
+}
+
+/// What a run tells its caller as it goes.
+#[derive(Debug)]
+pub enum Event<'a> {
+    /// One image is done.
+    Image {
+        /// The image.
+        sample: &'a Sample,
+        /// What became of it.
+        outcome: &'a Outcome,
+    },
+    /// Every [`EvalConfig::progress_every`] images.
+    Progress {
+        /// Images done.
+        done: usize,
+        /// Images in the run.
+        total: usize,
+        /// The tally so far.
+        report: &'a Report,
+    },
+}
+
+/// The base d, in the pixels of an image whose region of interest is `roi`, of a model whose
+/// `base` is `model_base` network-input pixels at input side `input_size` (the scale the
+/// detector maps its grasps by).
+pub fn base_in_image(model_base: f32, input_size: usize, roi: &Roi) -> f32 {
+    model_base * roi.w as f32 / input_size as f32
+}
+
+/// Detects and scores one image. Any failure (image, labels, detection) is an
+/// [`Outcome::Failed`] naming it; an image without ground truth is [`Outcome::Unlabelled`] and is
+/// not run.
+pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalConfig) -> Outcome {
+    let truths = match sample.read_labels() {
+        Ok(t) if t.is_empty() => return Outcome::Unlabelled,
+        Ok(t) => t,
+        Err(e) => return Outcome::Failed(e.to_string()),
+    };
+    let bytes = match std::fs::read(&sample.image) {
+        Ok(b) => b,
+        Err(e) => return Outcome::Failed(format!("cannot read {}: {e}", sample.image.display())),
+    };
+    let image = match decode_image(&bytes, &detector.limits) {
+        Ok(img) => img,
+        Err(e) => return Outcome::Failed(format!("{}: {e}", sample.image.display())),
+    };
+    let roi = sample.roi(image.width(), image.height());
+    let model = &detector.engine().model().config;
+    let base = base_in_image(model.base, model.input_size, &roi);
+    let options = DetectOptions { roi: Some(roi), top_k: 1, min_confidence: 0.0, base: Some(base) };
+    match detector.detect(&image, &options) {
+        Ok(detection) => {
+            let grasp = detection.grasps.first().copied();
+            let scoring = ScoringConfig { criteria: config.criteria, base, jaw: config.jaw };
+            Outcome::Scored { grasp, verdict: score(grasp.as_ref(), &truths, &scoring) }
+        }
+        Err(e) => Outcome::Failed(format!("{}: {e}", sample.image.display())),
+    }
+}
+
+/// Evaluates every sample in order, telling `observer` about each image and the progress.
+pub fn evaluate(
+    detector: &mut Detector,
+    samples: &[Sample],
+    config: &EvalConfig,
+    observer: &mut dyn FnMut(Event<'_>),
+) -> Report {
+    let mut report = Report::default();
+    for (i, sample) in samples.iter().enumerate() {
+        let outcome = evaluate_sample(detector, sample, config);
+        report.record(&outcome);
+        observer(Event::Image { sample, outcome: &outcome });
+        let done = i + 1;
+        if config.progress_every > 0 && (done % config.progress_every == 0 || done == samples.len()) {
+            observer(Event::Progress { done, total: samples.len(), report: &report });
+        }
+    }
+    report
+}
