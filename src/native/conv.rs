@@ -4,8 +4,8 @@
 use rayon::prelude::*;
 
 use super::NativeOptions;
-use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
-use crate::ops::{check_output, ChannelOffset, OpError};
+use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
+use crate::ops::{ChannelOffset, OpError};
 use crate::tensor::{Shape, Tensor};
 
 /// Reusable im2col buffer: grows to the largest layer once, then allocates nothing.
@@ -126,14 +126,7 @@ pub fn conv2d_native_into(
     options: NativeOptions,
 ) -> Result<(), OpError> {
     let is = input.shape();
-    let os = spec.output_shape(is)?;
-    weights.check(spec)?;
-    if let Some(r) = residual {
-        if r.shape() != os {
-            return Err(OpError::Shape { op: "conv2d", detail: format!("residual {} does not match the result {os}", r.shape()) });
-        }
-    }
-    check_output("conv2d", os, out.shape(), offset)?;
+    let os = check_call(spec, is, Some(weights), residual.map(Tensor::shape), out.shape(), offset)?;
     let total = out.shape();
     let plane = os.h * os.w;
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());

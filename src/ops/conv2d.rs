@@ -166,13 +166,28 @@ impl Conv2dWeights {
     }
 }
 
-fn check_residual(residual: Option<&Tensor>, result: Shape) -> Result<(), OpError> {
-    match residual {
-        Some(r) if r.shape() != result => {
-            Err(OpError::Shape { op: OP, detail: format!("residual {} does not match the result {result}", r.shape()) })
-        }
-        _ => Ok(()),
+/// Checks one convolution call (input, weights when given, residual, output slot) and returns
+/// the result's shape. Shared by the twin, the GPU kernel and the native backend.
+pub fn check_call(
+    spec: &Conv2dSpec,
+    input: Shape,
+    weights: Option<&Conv2dWeights>,
+    residual: Option<Shape>,
+    out: Shape,
+    offset: ChannelOffset,
+) -> Result<Shape, OpError> {
+    let result = spec.output_shape(input)?;
+    if let Some(w) = weights {
+        w.check(spec)?;
     }
+    match residual {
+        Some(r) if r != result => {
+            return Err(OpError::Shape { op: OP, detail: format!("residual {r} does not match the result {result}") });
+        }
+        _ => {}
+    }
+    check_output(OP, result, out, offset)?;
+    Ok(result)
 }
 
 /// CPU twin: the convolution computed directly from its definition, written into channels
@@ -186,10 +201,7 @@ pub fn conv2d_cpu_into(
     offset: ChannelOffset,
 ) -> Result<(), OpError> {
     let is = input.shape();
-    let os = spec.output_shape(is)?;
-    weights.check(spec)?;
-    check_residual(residual, os)?;
-    check_output(OP, os, out.shape(), offset)?;
+    let os = check_call(spec, is, Some(weights), residual.map(Tensor::shape), out.shape(), offset)?;
     let (kh, kw) = spec.kernel;
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
     let total = out.shape();
@@ -331,13 +343,7 @@ pub fn conv2d_gpu(
 ) -> Result<PreparedDispatch, OpError> {
     let spec = &weights.spec;
     let is = input.shape;
-    let os = spec.output_shape(is)?;
-    check_output(OP, os, output.shape, offset)?;
-    if let Some(r) = residual {
-        if r.shape != os {
-            return Err(OpError::Shape { op: OP, detail: format!("residual {} does not match the result {os}", r.shape) });
-        }
-    }
+    let os = check_call(spec, is, None, residual.map(|r| r.shape), output.shape, offset)?;
     let u = |v: usize| to_u32(OP, v);
     let x_blocks = os.w.div_ceil(LANES);
     let bpg = if spec.is_depthwise() { 1 } else { spec.out_per_group().div_ceil(LANES) };

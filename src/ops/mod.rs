@@ -76,7 +76,7 @@ impl Activation {
 pub struct ChannelOffset(pub usize);
 
 /// Checks that `out` can hold a result of `result` shape at `offset`.
-pub fn check_output(op: &'static str, result: Shape, out: Shape, offset: ChannelOffset) -> Result<(), OpError> {
+pub(crate) fn check_output(op: &'static str, result: Shape, out: Shape, offset: ChannelOffset) -> Result<(), OpError> {
     if out.n != result.n || out.h != result.h || out.w != result.w || offset.0 + result.c > out.c {
         return Err(OpError::Shape {
             op,
