@@ -1,0 +1,82 @@
+//! The `trigrasp` binary end to end: `predict` on a real Cornell frame with the shipped
+//! weights prints grasps inside the image, and `--overlay` draws them.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn unlabelled_frame() -> PathBuf {
+    let dir = repo().join("../shared/data/cornell/unlabelled");
+    let mut frames: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .collect();
+    frames.sort();
+    frames.into_iter().next().expect("an unlabelled frame")
+}
+
+fn trigrasp(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_trigrasp")).current_dir(repo()).args(args).output().expect("the binary runs")
+}
+
+#[test]
+fn predict_json_gives_grasps_inside_the_image_and_draws_them() {
+    let frame = unlabelled_frame();
+    let overlay = std::env::temp_dir().join(format!("trigrasp-cli-test-{}.png", std::process::id()));
+    let out = trigrasp(&[
+        "predict",
+        frame.to_str().unwrap(),
+        "--json",
+        "--top-k",
+        "3",
+        "--min-confidence",
+        "0",
+        "--backend",
+        "cpu",
+        "--overlay",
+        overlay.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "predict failed: {}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let (w, h) = (json["image"]["width"].as_f64().unwrap(), json["image"]["height"].as_f64().unwrap());
+    assert_eq!((w, h), (640.0, 480.0));
+    let grasps = json["grasps"].as_array().unwrap();
+    assert!(!grasps.is_empty() && grasps.len() <= 3);
+    for g in grasps {
+        let (x, y, theta) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap(), g["theta"].as_f64().unwrap());
+        assert!((0.0..w).contains(&x) && (0.0..h).contains(&y), "grasp at ({x}, {y}) outside the image");
+        assert!((0.0..std::f64::consts::TAU).contains(&theta), "theta {theta}");
+        assert!((g["theta_deg"].as_f64().unwrap() - theta.to_degrees()).abs() < 1e-3);
+        assert!(g["w"].as_f64().unwrap() > 0.0 && g["d"].as_f64().unwrap() > 0.0);
+        assert_eq!(g["fingers"].as_array().unwrap().len(), 2);
+    }
+    let confidences: Vec<f64> = grasps.iter().map(|g| g["confidence"].as_f64().unwrap()).collect();
+    assert!(confidences.windows(2).all(|p| p[0] >= p[1]), "best first: {confidences:?}");
+    for key in ["decode", "preprocess", "inference", "postprocess", "total"] {
+        assert!(json["timings_ms"][key].as_f64().unwrap() >= 0.0, "{key}");
+    }
+
+    let original = image::open(&frame).unwrap().to_rgb8();
+    let drawn = image::open(&overlay).unwrap().to_rgb8();
+    std::fs::remove_file(&overlay).ok();
+    assert_eq!(drawn.dimensions(), original.dimensions());
+    let changed = original.pixels().zip(drawn.pixels()).filter(|(a, b)| a != b).count();
+    assert!(changed > 100, "the overlay changed only {changed} pixels");
+}
+
+#[test]
+fn predict_refuses_bad_input_with_a_message() {
+    let not_an_image = repo().join("Cargo.toml");
+    let out = trigrasp(&["predict", not_an_image.to_str().unwrap(), "--backend", "cpu"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("unsupported image format") || err.contains("PNG or JPEG"), "{err}");
+    let frame = unlabelled_frame();
+    let out = trigrasp(&["predict", frame.to_str().unwrap(), "--roi", "600,400,100,100", "--backend", "cpu"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("does not fit inside"), "{}", String::from_utf8_lossy(&out.stderr));
+}
