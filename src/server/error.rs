@@ -1,0 +1,263 @@
+//! Every error the service answers, with its HTTP status and a stable machine-readable code.
+//! On the wire: `{"error": {"code": "...", "message": "..."}}`; 503s carry `Retry-After`.
+//!
+//! | status | codes |
+//! |---|---|
+//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image` |
+//! | 404 / 405 | `not_found`, `method_not_allowed` |
+//! | 408 | `request_timeout` (the client was too slow sending the request) |
+//! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
+//! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi` |
+//! | 500 | `internal` |
+//! | 503 | `queue_full`, `overloaded` (too many requests in progress), `not_ready`, `timeout` |
+
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Serialize;
+use thiserror::Error;
+
+use super::worker::JobError;
+use crate::grasp::{DetectError, ImageError, PreprocessError};
+
+/// An error answer.
+#[derive(Debug, Error)]
+pub enum ApiError {
+    /// The request had no body.
+    #[error("the request body is empty: send a PNG or JPEG image")]
+    EmptyBody,
+    /// A query parameter is malformed or out of range.
+    #[error("{0}")]
+    InvalidQuery(String),
+    /// The multipart body could not be read.
+    #[error("the multipart body is malformed: {0}")]
+    InvalidMultipart(String),
+    /// A multipart body without a field `image`.
+    #[error("the multipart body has no field named \"image\"")]
+    MissingImage,
+    /// The Content-Type is not one the endpoint takes.
+    #[error("unsupported Content-Type {0:?}: send image/png, image/jpeg, application/octet-stream or multipart/form-data with a field \"image\"")]
+    UnsupportedMediaType(String),
+    /// The body is larger than the configured limit.
+    #[error("the request body is larger than the limit of {limit} bytes")]
+    BodyTooLarge {
+        /// The limit, bytes.
+        limit: usize,
+    },
+    /// The image could not be used.
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    /// The region of interest does not fit the image.
+    #[error("{0}")]
+    InvalidRoi(String),
+    /// The queue of waiting requests is full.
+    #[error("the service is busy: {capacity} requests are already waiting; retry after {retry_after_s} s")]
+    QueueFull {
+        /// Queue capacity.
+        capacity: usize,
+        /// Seconds to wait.
+        retry_after_s: u64,
+    },
+    /// Too many grasp requests are being read or served.
+    #[error("the service is overloaded: {limit} requests are in progress; retry after {retry_after_s} s")]
+    Overloaded {
+        /// The limit.
+        limit: usize,
+        /// Seconds to wait.
+        retry_after_s: u64,
+    },
+    /// The model is not loaded yet (or failed to load).
+    #[error("the service is not ready: {reason}")]
+    NotReady {
+        /// Why.
+        reason: String,
+        /// Seconds to wait.
+        retry_after_s: u64,
+    },
+    /// The request took longer than the configured limit.
+    #[error("the request took longer than the limit of {limit_ms} ms")]
+    Timeout {
+        /// The limit.
+        limit_ms: u128,
+        /// Seconds to wait.
+        retry_after_s: u64,
+    },
+    /// Anything else: the service's fault.
+    #[error("internal error: {0}")]
+    Internal(String),
+    /// Another status from a layer below the handlers (routing, timeouts).
+    #[error("{message}")]
+    Status {
+        /// The status.
+        status: StatusCode,
+        /// What to say.
+        message: String,
+    },
+}
+
+impl From<DetectError> for ApiError {
+    fn from(e: DetectError) -> Self {
+        match e {
+            DetectError::Image(e) => ApiError::Image(e),
+            DetectError::Preprocess(PreprocessError::Roi(e)) => ApiError::InvalidRoi(e.to_string()),
+            DetectError::Options(m) => ApiError::InvalidQuery(m),
+            other => ApiError::Internal(other.to_string()),
+        }
+    }
+}
+
+impl From<JobError> for ApiError {
+    fn from(e: JobError) -> Self {
+        match e {
+            JobError::Detect(e) => e.into(),
+            other => ApiError::Internal(other.to_string()),
+        }
+    }
+}
+
+/// The message of a panic payload (`&str` or `String`; else "panic").
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic".into())
+}
+
+/// The JSON body of an error.
+#[derive(Debug, Serialize)]
+pub struct ErrorBody {
+    /// The error.
+    pub error: ErrorDetail,
+}
+
+/// Code and message of an error.
+#[derive(Debug, Serialize)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code.
+    pub code: &'static str,
+    /// For people.
+    pub message: String,
+}
+
+/// The code of a status with no more specific error.
+pub fn status_code_name(status: StatusCode) -> &'static str {
+    match status.as_u16() {
+        400 => "bad_request",
+        404 => "not_found",
+        405 => "method_not_allowed",
+        408 => "request_timeout",
+        413 => "body_too_large",
+        415 => "unsupported_media_type",
+        422 => "unprocessable",
+        503 => "unavailable",
+        s if s >= 500 => "internal",
+        _ => "error",
+    }
+}
+
+impl ApiError {
+    /// The HTTP status.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ApiError::EmptyBody | ApiError::InvalidQuery(_) | ApiError::InvalidMultipart(_) | ApiError::MissingImage => {
+                StatusCode::BAD_REQUEST
+            }
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::Image(ImageError::Empty) => StatusCode::BAD_REQUEST,
+            ApiError::Image(ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }) => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::Image(ImageError::UnsupportedFormat { .. } | ImageError::Corrupt { .. }) | ApiError::InvalidRoi(_) => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
+            ApiError::QueueFull { .. } | ApiError::Overloaded { .. } | ApiError::NotReady { .. } | ApiError::Timeout { .. } => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
+            ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ApiError::Status { status, .. } => *status,
+        }
+    }
+
+    /// The stable code.
+    pub fn code(&self) -> &'static str {
+        match self {
+            ApiError::EmptyBody | ApiError::Image(ImageError::Empty) => "empty_body",
+            ApiError::InvalidQuery(_) => "invalid_query",
+            ApiError::InvalidMultipart(_) => "invalid_multipart",
+            ApiError::MissingImage => "missing_image",
+            ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
+            ApiError::BodyTooLarge { .. } => "body_too_large",
+            ApiError::Image(ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }) => "image_too_large",
+            ApiError::Image(ImageError::UnsupportedFormat { .. }) => "not_an_image",
+            ApiError::Image(ImageError::Corrupt { .. }) => "corrupt_image",
+            ApiError::InvalidRoi(_) => "invalid_roi",
+            ApiError::QueueFull { .. } => "queue_full",
+            ApiError::Overloaded { .. } => "overloaded",
+            ApiError::NotReady { .. } => "not_ready",
+            ApiError::Timeout { .. } => "timeout",
+            ApiError::Internal(_) => "internal",
+            ApiError::Status { status, .. } => status_code_name(*status),
+        }
+    }
+
+    fn retry_after_s(&self) -> Option<u64> {
+        match self {
+            ApiError::QueueFull { retry_after_s, .. }
+            | ApiError::Overloaded { retry_after_s, .. }
+            | ApiError::NotReady { retry_after_s, .. }
+            | ApiError::Timeout { retry_after_s, .. } => Some(*retry_after_s),
+            _ => None,
+        }
+    }
+
+    /// The JSON body.
+    pub fn body(&self) -> ErrorBody {
+        ErrorBody { error: ErrorDetail { code: self.code(), message: self.to_string() } }
+    }
+}
+
+impl IntoResponse for ApiError {
+    /// The error JSON with its status; logged in the request's span (500 as an error, 503 as a warning).
+    fn into_response(self) -> Response {
+        let status = self.status();
+        if status == StatusCode::INTERNAL_SERVER_ERROR {
+            tracing::error!(status = status.as_u16(), code = self.code(), message = %self, "request failed");
+        } else if status.is_server_error() {
+            tracing::warn!(status = status.as_u16(), code = self.code(), message = %self, "request not served");
+        } else {
+            tracing::info!(status = status.as_u16(), code = self.code(), message = %self, "request refused");
+        }
+        let mut response = (status, Json(self.body())).into_response();
+        if let Some(seconds) = self.retry_after_s() {
+            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(seconds));
+        }
+        response
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_errors_map_to_their_statuses() {
+        let cases = [
+            (ImageError::Empty, 400, "empty_body"),
+            (ImageError::UnsupportedFormat { detected: None }, 422, "not_an_image"),
+            (ImageError::Corrupt { reason: "x".into() }, 422, "corrupt_image"),
+            (ImageError::TooManyPixels { width: 9, height: 9, max_pixels: 1 }, 413, "image_too_large"),
+        ];
+        for (e, status, code) in cases {
+            let api = ApiError::from(e);
+            assert_eq!((api.status().as_u16(), api.code()), (status, code));
+        }
+    }
+
+    #[test]
+    fn busy_answers_say_when_to_retry() {
+        let r = ApiError::QueueFull { capacity: 4, retry_after_s: 2 }.into_response();
+        assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(r.headers()[header::RETRY_AFTER], "2");
+    }
+}

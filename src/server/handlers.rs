@@ -1,0 +1,120 @@
+//! The endpoint handlers: grasps (JSON and overlay PNG), health, model, metrics, latency.
+//! The demo page and the OpenAPI document have their own modules.
+
+use std::time::Instant;
+
+use axum::extract::{Request, State};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Serialize;
+
+use super::error::ApiError;
+use super::input::{image_bytes, GraspQuery};
+use super::latency::LatencyReport;
+use super::metrics::CONTENT_TYPE as METRICS_CONTENT_TYPE;
+use super::stages::StageSample;
+use super::state::{AppState, ModelInfo, Phase};
+use super::worker::{Job, JobResult, Output, SubmitError};
+use crate::api::DetectionJson;
+
+/// Header of the overlay answer: how many grasps were drawn.
+pub const GRASP_COUNT_HEADER: &str = "x-grasp-count";
+
+/// Parses, queues and awaits one grasp job; records its stage times.
+async fn detect(state: &AppState, request: Request, output: Output) -> Result<(JobResult, &ModelInfo), ApiError> {
+    let started = Instant::now();
+    let config = state.config();
+    let pool = state.pool()?;
+    let _admitted = state.admit()?;
+    let model = state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
+    let options = GraspQuery::from_uri(request.uri())?.options()?;
+    let bytes = image_bytes(request, config.max_body_bytes).await?;
+    let receiver = pool.submit(Job { bytes, options, output }).map_err(|e| match e {
+        SubmitError::Full => {
+            state.metrics().record_queue_full();
+            ApiError::QueueFull { capacity: config.queue, retry_after_s: config.retry_after_s }
+        }
+        SubmitError::Closed => {
+            ApiError::NotReady { reason: "the service is shutting down".into(), retry_after_s: config.retry_after_s }
+        }
+    })?;
+    let remaining = config.request_timeout.saturating_sub(started.elapsed());
+    let timeout = || ApiError::Timeout { limit_ms: config.request_timeout.as_millis(), retry_after_s: config.retry_after_s };
+    let answer = tokio::time::timeout(remaining, receiver).await.map_err(|_| timeout())?;
+    let result = answer.map_err(|_| ApiError::Internal("the worker dropped the request".into()))??;
+    let sample = StageSample {
+        queue_ms: result.queue_ms,
+        detector: result.detection.timings,
+        extra_postprocess_ms: result.overlay_ms,
+        request_ms: started.elapsed().as_secs_f64() * 1e3,
+    };
+    state.metrics().record_stages(&sample);
+    state.latency().record(&sample);
+    Ok((result, model))
+}
+
+/// `POST /v1/grasps`: the grasps as JSON.
+pub async fn grasps(State(state): State<AppState>, request: Request) -> Result<Json<DetectionJson>, ApiError> {
+    let (result, model) = detect(&state, request, Output::Grasps).await?;
+    Ok(Json(DetectionJson::new(&result.detection, &model.model_id, &model.backend)))
+}
+
+/// `POST /v1/grasps/overlay`: the image with the grasps drawn, as PNG.
+pub async fn overlay(State(state): State<AppState>, request: Request) -> Result<Response, ApiError> {
+    let (result, _) = detect(&state, request, Output::Overlay).await?;
+    let count = result.detection.grasps.len();
+    let png = result.overlay_png.ok_or_else(|| ApiError::Internal("the worker made no overlay".into()))?;
+    let mut response = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+    response.headers_mut().insert(GRASP_COUNT_HEADER, HeaderValue::from(count));
+    Ok(response)
+}
+
+/// The body of the health endpoints.
+#[derive(Debug, Serialize)]
+pub struct Health {
+    /// `alive`, or the phase: `loading`, `ready`, `failed`, `draining`.
+    pub status: &'static str,
+    /// Why not ready, when there is a reason.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// `GET /health/live`: the process answers.
+pub async fn live() -> Json<Health> {
+    Json(Health { status: "alive", reason: None })
+}
+
+/// `GET /health/ready`: 200 once the model is loaded and warmed up, 503 while loading,
+/// draining or failed.
+pub async fn ready(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
+    let phase = state.phase();
+    let status = if phase == Phase::Ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let reason = match &phase {
+        Phase::Failed(reason) => Some(reason.clone()),
+        _ => None,
+    };
+    (status, Json(Health { status: phase.name(), reason }))
+}
+
+/// `GET /v1/model`: configuration, weights id, card accuracy, backend and adapter.
+pub async fn model(State(state): State<AppState>) -> Result<Json<ModelInfo>, ApiError> {
+    state.pool()?;
+    state.model().cloned().map(Json).ok_or_else(|| ApiError::Internal("no model".into()))
+}
+
+/// `GET /metrics`: Prometheus text.
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    let text = state.metrics().render(&state.gauges());
+    ([(header::CONTENT_TYPE, METRICS_CONTENT_TYPE)], text).into_response()
+}
+
+/// `GET /v1/latency`: recent p50 / p90 / p99 / max per stage.
+pub async fn latency(State(state): State<AppState>) -> Json<LatencyReport> {
+    Json(state.latency().report())
+}
+
+/// Any unknown path.
+pub async fn not_found(request: Request) -> ApiError {
+    ApiError::Status { status: StatusCode::NOT_FOUND, message: format!("no endpoint {} {}", request.method(), request.uri().path()) }
+}

@@ -1,0 +1,185 @@
+//! What a grasp request carries: the detection options from the query string, and the image
+//! bytes from the body, raw (`image/png`, `image/jpeg`, `application/octet-stream`) or as the
+//! field `image` of a `multipart/form-data` body, under the body limit.
+
+use std::str::FromStr;
+
+use axum::body::Bytes;
+use axum::extract::rejection::{BytesRejection, FailedToBufferBody};
+use axum::extract::{FromRequest, Multipart, Query, Request};
+use axum::http::{header, HeaderMap, StatusCode, Uri};
+use serde::Deserialize;
+
+use super::error::ApiError;
+use crate::grasp::{DetectOptions, Roi, MAX_TOP_K};
+
+/// The query string of the grasp endpoints; values are parsed by [`GraspQuery::options`] so
+/// that each error names its parameter.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraspQuery {
+    /// Most grasps, 1..=100.
+    pub top_k: Option<String>,
+    /// Smallest confidence, [0, 1].
+    pub min_confidence: Option<String>,
+    /// Region of interest `x,y,w,h`.
+    pub roi: Option<String>,
+    /// Base d, pixels.
+    pub base: Option<String>,
+}
+
+fn parse<T: FromStr>(name: &str, value: &str, what: &str) -> Result<T, ApiError> {
+    value.trim().parse().map_err(|_| ApiError::InvalidQuery(format!("{name} must be {what}, not {:?}", clip(value))))
+}
+
+fn clip(value: &str) -> String {
+    value.chars().take(64).collect()
+}
+
+impl GraspQuery {
+    /// Parses the query string of `uri`.
+    pub fn from_uri(uri: &Uri) -> Result<Self, ApiError> {
+        Query::<Self>::try_from_uri(uri)
+            .map(|Query(q)| q)
+            .map_err(|e| ApiError::InvalidQuery(format!("bad query string: {}; parameters are top_k, min_confidence, roi, base", e.body_text())))
+    }
+
+    /// The detection options, checked.
+    pub fn options(&self) -> Result<DetectOptions, ApiError> {
+        let defaults = DetectOptions::default();
+        let top_k = match &self.top_k {
+            Some(v) => parse("top_k", v, &format!("an integer from 1 to {MAX_TOP_K}"))?,
+            None => defaults.top_k,
+        };
+        let min_confidence = match &self.min_confidence {
+            Some(v) => parse("min_confidence", v, "a number in [0, 1]")?,
+            None => defaults.min_confidence,
+        };
+        let roi = match &self.roi {
+            Some(v) => Some(Roi::from_str(v).map_err(|e| ApiError::InvalidQuery(e.to_string()))?),
+            None => None,
+        };
+        let base = match &self.base {
+            Some(v) => Some(parse("base", v, "a positive number of pixels")?),
+            None => None,
+        };
+        let options = DetectOptions { roi, top_k, min_confidence, base };
+        options.validate()?;
+        Ok(options)
+    }
+}
+
+/// How the body carries the image.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BodyKind {
+    /// The body is the image.
+    Raw,
+    /// A multipart form with a field `image`.
+    Multipart,
+}
+
+/// Content types taken as a raw image (the bytes decide PNG or JPEG).
+const RAW_TYPES: [&str; 4] = ["image/png", "image/jpeg", "image/jpg", "application/octet-stream"];
+
+fn media_type(value: &str) -> String {
+    value.split(';').next().unwrap_or("").trim().to_ascii_lowercase()
+}
+
+/// Whether a content type names a raw image (also true for none: a multipart part may omit it).
+fn is_raw_image(content_type: Option<&str>) -> bool {
+    content_type.is_none_or(|t| RAW_TYPES.contains(&media_type(t).as_str()))
+}
+
+/// The body kind from the Content-Type header (415 for any other or none).
+pub fn body_kind(headers: &HeaderMap) -> Result<BodyKind, ApiError> {
+    let value = headers.get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap_or("(not text)"));
+    match value {
+        None => Err(ApiError::UnsupportedMediaType("(none)".into())),
+        Some(v) if media_type(v) == "multipart/form-data" => Ok(BodyKind::Multipart),
+        Some(v) if is_raw_image(Some(v)) => Ok(BodyKind::Raw),
+        Some(v) => Err(ApiError::UnsupportedMediaType(clip(v))),
+    }
+}
+
+/// Refuses a body whose declared length is over `limit` before reading any of it.
+pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), ApiError> {
+    let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse::<u64>().ok());
+    match declared {
+        Some(n) if n > limit as u64 => Err(ApiError::BodyTooLarge { limit }),
+        _ => Ok(()),
+    }
+}
+
+fn buffer_error(rejection: BytesRejection, limit: usize) -> ApiError {
+    match rejection {
+        BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => ApiError::BodyTooLarge { limit },
+        other => ApiError::Status { status: other.status(), message: other.body_text() },
+    }
+}
+
+/// The image bytes of a request (the body limit is the router's `DefaultBodyLimit`, `limit`).
+pub async fn image_bytes(request: Request, limit: usize) -> Result<Bytes, ApiError> {
+    check_declared_length(request.headers(), limit)?;
+    let bytes = match body_kind(request.headers())? {
+        BodyKind::Raw => Bytes::from_request(request, &()).await.map_err(|r| buffer_error(r, limit))?,
+        BodyKind::Multipart => multipart_image(request, limit).await?,
+    };
+    if bytes.is_empty() {
+        return Err(ApiError::EmptyBody);
+    }
+    Ok(bytes)
+}
+
+async fn multipart_image(request: Request, limit: usize) -> Result<Bytes, ApiError> {
+    let mut form = Multipart::from_request(request, &()).await.map_err(|e| ApiError::InvalidMultipart(e.body_text()))?;
+    let field_error = |e: axum::extract::multipart::MultipartError| match e.status() {
+        StatusCode::PAYLOAD_TOO_LARGE => ApiError::BodyTooLarge { limit },
+        _ => ApiError::InvalidMultipart(e.body_text()),
+    };
+    while let Some(field) = form.next_field().await.map_err(field_error)? {
+        if field.name() != Some("image") {
+            continue;
+        }
+        if !is_raw_image(field.content_type()) {
+            return Err(ApiError::UnsupportedMediaType(clip(field.content_type().unwrap_or_default())));
+        }
+        return field.bytes().await.map_err(field_error);
+    }
+    Err(ApiError::MissingImage)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query(q: &str) -> Result<DetectOptions, ApiError> {
+        GraspQuery::from_uri(&format!("/v1/grasps?{q}").parse().unwrap())?.options()
+    }
+
+    #[test]
+    fn query_values_are_parsed_and_checked() {
+        let o = query("top_k=3&min_confidence=0.5&roi=10,20,300,200&base=12.5").unwrap();
+        assert_eq!((o.top_k, o.min_confidence, o.base), (3, 0.5, Some(12.5)));
+        assert_eq!(o.roi, Some(Roi { x: 10, y: 20, w: 300, h: 200 }));
+        assert_eq!(query("").unwrap(), DetectOptions::default());
+        for bad in ["top_k=0", "top_k=abc", "top_k=101", "min_confidence=2", "min_confidence=nan", "base=-1", "roi=1,2,3", "topk=3"] {
+            let e = query(bad).unwrap_err();
+            assert_eq!(e.code(), "invalid_query", "{bad}: {e}");
+        }
+        assert!(query("top_k=abc").unwrap_err().to_string().contains("top_k"));
+    }
+
+    #[test]
+    fn content_types_pick_the_body_kind() {
+        let kind = |t: &str| {
+            let mut h = HeaderMap::new();
+            h.insert(header::CONTENT_TYPE, t.parse().unwrap());
+            body_kind(&h).map_err(|e| e.code())
+        };
+        assert_eq!(kind("image/png"), Ok(BodyKind::Raw));
+        assert_eq!(kind("IMAGE/JPEG; q=1"), Ok(BodyKind::Raw));
+        assert_eq!(kind("multipart/form-data; boundary=x"), Ok(BodyKind::Multipart));
+        assert_eq!(kind("text/plain"), Err("unsupported_media_type"));
+        assert_eq!(body_kind(&HeaderMap::new()).map_err(|e| e.code()), Err("unsupported_media_type"));
+    }
+}

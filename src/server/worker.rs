@@ -1,0 +1,296 @@
+//! The inference workers: threads that each own one [`Detector`] (engines are not shared
+//! between threads), fed by one bounded queue. The async handlers never run the model: they
+//! [`WorkerPool::submit`] a job and await its answer; a full queue is refused at once
+//! ([`SubmitError::Full`]), never waited on.
+
+use std::io::Cursor;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use axum::body::Bytes;
+use image::{ImageFormat, Rgb, RgbImage};
+use thiserror::Error;
+use tokio::sync::oneshot;
+
+use super::error::panic_message;
+use crate::grasp::{decode_image, draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle};
+use crate::model::{Backend, Engine, Model, ModelError};
+
+/// What a job answers with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Output {
+    /// The grasps only.
+    Grasps,
+    /// The grasps and a PNG of the image with them drawn.
+    Overlay,
+}
+
+/// One request for the model.
+#[derive(Debug)]
+pub struct Job {
+    /// PNG or JPEG bytes.
+    pub bytes: Bytes,
+    /// Detection options (already validated by the handler).
+    pub options: DetectOptions,
+    /// What to make.
+    pub output: Output,
+}
+
+/// A finished job.
+#[derive(Debug)]
+pub struct JobResult {
+    /// The grasps and the detector's stage times.
+    pub detection: Detection,
+    /// The overlay PNG, for [`Output::Overlay`].
+    pub overlay_png: Option<Vec<u8>>,
+    /// Milliseconds the job waited in the queue.
+    pub queue_ms: f64,
+    /// Milliseconds spent drawing and encoding the overlay.
+    pub overlay_ms: f64,
+}
+
+/// Why a job failed.
+#[derive(Debug, Error)]
+pub enum JobError {
+    /// The detector refused or failed.
+    #[error(transparent)]
+    Detect(#[from] DetectError),
+    /// The overlay could not be encoded.
+    #[error("encoding the overlay PNG failed: {0}")]
+    Encode(String),
+    /// The worker panicked on this job (it survives and goes on with the next).
+    #[error("the inference worker failed on this request: {0}")]
+    Panicked(String),
+}
+
+/// Why a job was not queued.
+#[derive(Debug, Error, PartialEq, Eq)]
+pub enum SubmitError {
+    /// The queue is full.
+    #[error("the queue is full")]
+    Full,
+    /// The pool is shutting down.
+    #[error("the workers have stopped")]
+    Closed,
+}
+
+/// Why the pool could not start.
+#[derive(Debug, Error)]
+pub enum StartError {
+    /// A worker's engine could not be made or its warm-up inference failed.
+    #[error("worker {worker}: {source}")]
+    Engine {
+        /// Which worker.
+        worker: usize,
+        /// Why.
+        source: ModelError,
+    },
+    /// The warm-up detection failed.
+    #[error("worker {worker}: warm-up failed: {message}")]
+    WarmUp {
+        /// Which worker.
+        worker: usize,
+        /// Why.
+        message: String,
+    },
+    /// A worker thread could not be started.
+    #[error("cannot start a worker thread: {0}")]
+    Thread(String),
+}
+
+/// Sizes of the pool.
+#[derive(Clone, Copy, Debug)]
+pub struct PoolConfig {
+    /// Worker threads, each with its own engine.
+    pub workers: usize,
+    /// Jobs that may wait.
+    pub queue: usize,
+    /// Limits on decoded images.
+    pub limits: ImageLimits,
+}
+
+type Reply = oneshot::Sender<Result<JobResult, JobError>>;
+
+struct Envelope {
+    job: Job,
+    enqueued: Instant,
+    reply: Reply,
+}
+
+/// Worker threads and their queue.
+pub struct WorkerPool {
+    sender: Mutex<Option<SyncSender<Envelope>>>,
+    depth: Arc<AtomicUsize>,
+    workers: usize,
+    threads: Mutex<Vec<JoinHandle<()>>>,
+}
+
+fn ms_since(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1e3
+}
+
+/// Runs one job on `detector`.
+fn process(detector: &mut Detector, job: &Job) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
+    let start = Instant::now();
+    let mut image = decode_image(&job.bytes, &detector.limits).map_err(DetectError::from)?;
+    let decode_ms = ms_since(start);
+    let mut detection = detector.detect(&image, &job.options)?;
+    detection.timings.decode_ms = decode_ms;
+    let start = Instant::now();
+    let overlay = match job.output {
+        Output::Grasps => None,
+        Output::Overlay => {
+            draw_grasps(&mut image, &detection.grasps, &OverlayStyle::default());
+            let mut png = Vec::new();
+            image.write_to(&mut Cursor::new(&mut png), ImageFormat::Png).map_err(|e| JobError::Encode(e.to_string()))?;
+            Some(png)
+        }
+    };
+    Ok((detection, overlay, ms_since(start)))
+}
+
+/// A worker's life: make the engine, warm up, report, then serve jobs until the queue closes.
+fn work(
+    index: usize,
+    model: Arc<Model>,
+    backend: Backend,
+    limits: ImageLimits,
+    queue: Arc<Mutex<Receiver<Envelope>>>,
+    depth: Arc<AtomicUsize>,
+    started: mpsc::Sender<Result<(), StartError>>,
+) {
+    let warm = || -> Result<Detector, StartError> {
+        let engine = Engine::new(model, backend).map_err(|source| StartError::Engine { worker: index, source })?;
+        let mut detector = Detector::new(engine, limits);
+        let side = detector.engine().model().config.input_size as u32;
+        let start = Instant::now();
+        detector
+            .detect(&RgbImage::from_pixel(side, side, Rgb([128, 128, 128])), &DetectOptions::default())
+            .map_err(|e| StartError::WarmUp { worker: index, message: e.to_string() })?;
+        tracing::info!(worker = index, warm_up_ms = ms_since(start), "worker warmed up");
+        Ok(detector)
+    };
+    let mut detector = match catch_unwind(AssertUnwindSafe(warm)) {
+        Ok(Ok(d)) => {
+            let _ = started.send(Ok(()));
+            d
+        }
+        Ok(Err(e)) => {
+            let _ = started.send(Err(e));
+            return;
+        }
+        Err(p) => {
+            let _ = started.send(Err(StartError::WarmUp { worker: index, message: panic_message(p.as_ref()) }));
+            return;
+        }
+    };
+    drop(started);
+    loop {
+        let next = queue.lock().unwrap_or_else(|e| e.into_inner()).recv();
+        let Ok(envelope) = next else { break };
+        depth.fetch_sub(1, Ordering::Relaxed);
+        if envelope.reply.is_closed() {
+            continue; // the client gave up (timeout, disconnect): do not spend the model on it
+        }
+        let queue_ms = ms_since(envelope.enqueued);
+        let outcome = catch_unwind(AssertUnwindSafe(|| process(&mut detector, &envelope.job)));
+        let result = match outcome {
+            Ok(r) => r.map(|(detection, overlay_png, overlay_ms)| JobResult { detection, overlay_png, queue_ms, overlay_ms }),
+            Err(p) => {
+                let message = panic_message(p.as_ref());
+                tracing::error!(worker = index, %message, "worker panicked on a job");
+                Err(JobError::Panicked(message))
+            }
+        };
+        let _ = envelope.reply.send(result);
+    }
+    tracing::debug!(worker = index, "worker stopped");
+}
+
+impl WorkerPool {
+    /// Starts `config.workers` workers for `model` on `backend` and waits until each has made
+    /// its engine and run one warm-up inference. Blocking.
+    pub fn start(model: Arc<Model>, backend: Backend, config: PoolConfig) -> Result<Self, StartError> {
+        let (sender, receiver) = mpsc::sync_channel(config.queue);
+        let receiver = Arc::new(Mutex::new(receiver));
+        let depth = Arc::new(AtomicUsize::new(0));
+        let (started_tx, started_rx) = mpsc::channel();
+        let mut threads = Vec::with_capacity(config.workers);
+        for index in 0..config.workers {
+            let (model, backend, queue, depth, started) =
+                (model.clone(), backend.clone(), receiver.clone(), depth.clone(), started_tx.clone());
+            let handle = std::thread::Builder::new()
+                .name(format!("trigrasp-worker-{index}"))
+                .spawn(move || work(index, model, backend, config.limits, queue, depth, started))
+                .map_err(|e| StartError::Thread(e.to_string()))?;
+            threads.push(handle);
+        }
+        drop(started_tx);
+        let pool = Self {
+            sender: Mutex::new(Some(sender)),
+            depth,
+            workers: config.workers,
+            threads: Mutex::new(threads),
+        };
+        for report in started_rx.iter() {
+            if let Err(e) = report {
+                pool.close();
+                pool.join();
+                return Err(e);
+            }
+        }
+        Ok(pool)
+    }
+
+    /// Queues a job; the receiver yields its result. Never blocks.
+    pub fn submit(&self, job: Job) -> Result<oneshot::Receiver<Result<JobResult, JobError>>, SubmitError> {
+        let (reply, receiver) = oneshot::channel();
+        let guard = self.sender.lock().unwrap_or_else(|e| e.into_inner());
+        let sender = guard.as_ref().ok_or(SubmitError::Closed)?;
+        // Count first so that a worker taking the job at once never sees the depth below zero.
+        self.depth.fetch_add(1, Ordering::Relaxed);
+        match sender.try_send(Envelope { job, enqueued: Instant::now(), reply }) {
+            Ok(()) => Ok(receiver),
+            Err(e) => {
+                self.depth.fetch_sub(1, Ordering::Relaxed);
+                Err(match e {
+                    TrySendError::Full(_) => SubmitError::Full,
+                    TrySendError::Disconnected(_) => SubmitError::Closed,
+                })
+            }
+        }
+    }
+
+    /// Jobs waiting for a worker now.
+    pub fn depth(&self) -> usize {
+        self.depth.load(Ordering::Relaxed)
+    }
+
+    /// Worker threads.
+    pub fn workers(&self) -> usize {
+        self.workers
+    }
+
+    /// Stops taking jobs; workers finish the queued ones, then exit.
+    pub fn close(&self) {
+        self.sender.lock().unwrap_or_else(|e| e.into_inner()).take();
+    }
+
+    /// Waits for the workers to exit (after [`WorkerPool::close`]).
+    pub fn join(&self) {
+        let threads = std::mem::take(&mut *self.threads.lock().unwrap_or_else(|e| e.into_inner()));
+        for t in threads {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for WorkerPool {
+    fn drop(&mut self) {
+        self.close();
+    }
+}

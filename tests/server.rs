@@ -1,0 +1,547 @@
+//! The grasp service, end to end: a real server on a loopback port with the small test model
+//! on the CPU backend, real Cornell frames, every bad input, metrics, concurrency, a full
+//! queue, panics, timeouts, and graceful shutdown (in process and by SIGTERM to the binary).
+
+mod server_common;
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Barrier};
+use std::time::{Duration, Instant};
+
+use axum::routing::get as get_route;
+use axum::Router;
+use image::codecs::jpeg::JpegEncoder;
+use image::codecs::png::PngEncoder;
+use image::{ExtendedColorType, ImageEncoder, RgbImage};
+use serde_json::Value;
+use server_common::*;
+use trigrasp::server::{AppState, Phase, ServerError};
+
+fn encode_png(img: &RgbImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    PngEncoder::new(&mut out).write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8).unwrap();
+    out
+}
+
+fn encode_jpeg(img: &RgbImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    JpegEncoder::new_with_quality(&mut out, 90).write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8).unwrap();
+    out
+}
+
+fn frame_image() -> RgbImage {
+    image::load_from_memory(&frame_png()).unwrap().to_rgb8()
+}
+
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for b in bytes {
+        crc ^= u32::from(*b);
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+/// A PNG whose header declares `width x height` RGB pixels, with an empty data stream: what a
+/// decompression bomb looks like until its pixels are decoded.
+fn png_header_only(width: u32, height: u32) -> Vec<u8> {
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut chunk = |kind: &[u8], data: &[u8]| {
+        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        let typed: Vec<u8> = kind.iter().chain(data).copied().collect();
+        out.extend_from_slice(&typed);
+        out.extend_from_slice(&crc32(&typed).to_be_bytes());
+    };
+    let mut ihdr = Vec::new();
+    ihdr.extend_from_slice(&width.to_be_bytes());
+    ihdr.extend_from_slice(&height.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+    chunk(b"IHDR", &ihdr);
+    chunk(b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]); // an empty zlib stream
+    chunk(b"IEND", &[]);
+    out
+}
+
+/// Checks a detection answer against its image: every grasp (centre, apex, fingers) inside
+/// it, confidences in [0, 1] and sorted, the wire fields present.
+fn check_detection(json: &Value, width: u32, height: u32, top_k: usize) -> Vec<Value> {
+    assert_eq!(json["image"]["width"], width);
+    assert_eq!(json["image"]["height"], height);
+    assert_eq!(json["model"], "golden-mbv2_aspp1246");
+    assert!(json["backend"].as_str().unwrap().starts_with("cpu"), "{}", json["backend"]);
+    for stage in ["decode", "preprocess", "inference", "postprocess", "total"] {
+        assert!(json["timings_ms"][stage].as_f64().unwrap() >= 0.0, "timing {stage}");
+    }
+    let grasps = json["grasps"].as_array().unwrap().clone();
+    assert!(!grasps.is_empty() && grasps.len() <= top_k, "{} grasps for top_k {top_k}", grasps.len());
+    let mut last = f64::INFINITY;
+    for g in &grasps {
+        let (x, y) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap());
+        assert!((0.0..width as f64).contains(&x) && (0.0..height as f64).contains(&y), "grasp centre ({x}, {y}) outside the image");
+        let c = g["confidence"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&c) && c <= last, "confidences not in [0, 1] best first");
+        last = c;
+        let theta = g["theta"].as_f64().unwrap();
+        assert!((0.0..std::f64::consts::TAU).contains(&theta));
+        assert!((g["theta_deg"].as_f64().unwrap() - theta.to_degrees()).abs() < 1e-3);
+        assert!(g["w"].as_f64().unwrap() > 0.0 && g["d"].as_f64().unwrap() > 0.0);
+        assert_eq!(g["apex"].as_array().unwrap().len(), 2);
+        assert_eq!(g["fingers"].as_array().unwrap().len(), 2);
+    }
+    grasps
+}
+
+#[test]
+fn cornell_frames_give_grasps_inside_the_image() {
+    let server = TestServer::start(test_config());
+    for path in cornell_frames().iter().take(4) {
+        let png = std::fs::read(path).unwrap();
+        let answer = post_png(server.addr, "/v1/grasps?top_k=3&min_confidence=0", &png);
+        assert_eq!(answer.status, 200, "{}: {}", path.display(), answer.text());
+        assert_eq!(answer.header("content-type"), Some("application/json"));
+        check_detection(&answer.json(), 640, 480, 3);
+    }
+    // The same frame as JPEG, as a multipart upload, and with every option.
+    let jpeg = encode_jpeg(&frame_image());
+    let answer = post(server.addr, "/v1/grasps?min_confidence=0", "image/jpeg", &jpeg);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    check_detection(&answer.json(), 640, 480, 5);
+    let (content_type, body) = multipart(&[("note", "n.txt", "text/plain", b"ignored"), ("image", "frame.png", "image/png", &frame_png())]);
+    let answer = post(server.addr, "/v1/grasps?top_k=2&min_confidence=0", &content_type, &body);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    check_detection(&answer.json(), 640, 480, 2);
+    let answer = post_png(server.addr, "/v1/grasps?top_k=4&min_confidence=0&roi=200,100,240,240&base=33", &frame_png());
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let json = answer.json();
+    assert_eq!(json["roi"], serde_json::json!([200, 100, 240, 240]));
+    for g in check_detection(&json, 640, 480, 4) {
+        let (x, y) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap());
+        assert!((199.0..=440.0).contains(&x) && (99.0..=340.0).contains(&y), "grasp ({x}, {y}) outside the ROI");
+        assert_eq!(g["d"].as_f64().unwrap(), 33.0);
+    }
+}
+
+#[test]
+fn the_overlay_is_the_image_with_the_triangles_drawn() {
+    let server = TestServer::start(test_config());
+    let answer = post_png(server.addr, "/v1/grasps/overlay?top_k=3&min_confidence=0", &frame_png());
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    assert_eq!(answer.header("content-type"), Some("image/png"));
+    let count: usize = answer.header("x-grasp-count").unwrap().parse().unwrap();
+    assert!((1..=3).contains(&count));
+    let drawn = image::load_from_memory(&answer.body).unwrap().to_rgb8();
+    let original = frame_image();
+    assert_eq!(drawn.dimensions(), original.dimensions());
+    let changed = drawn.pixels().zip(original.pixels()).filter(|(a, b)| a != b).count();
+    assert!(changed > 100, "only {changed} pixels changed");
+}
+
+/// (what, method, path, headers, body, expected status, expected code).
+type Case = (&'static str, &'static str, String, Vec<(&'static str, String)>, Vec<u8>, u16, &'static str);
+
+#[test]
+fn every_bad_input_gets_its_status_and_a_json_error() {
+    let server = TestServer::start_with(|c| {
+        c.max_body_bytes = 1 << 20;
+        c.image_limits.max_pixels = 4_000_000;
+    });
+    let png = frame_png();
+    let jpeg = encode_jpeg(&frame_image());
+    let mut seed = 0x2545_F491_4F6C_DD1Du64;
+    let mut noise = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed as u8
+    };
+    let big = encode_png(&RgbImage::from_fn(800, 600, |_, _| image::Rgb([noise(), noise(), noise()])));
+    assert!(png.len() < 1 << 20 && big.len() > 1 << 20, "the frame must fit the body limit, the noise image not");
+    let gif = b"GIF89a\x01\x00\x01\x00\x80\x00\x00\xff\xff\xff\x00\x00\x00!\xf9\x04\x00\x00\x00\x00\x00,\x00\x00\x00\x00\x01\x00\x01\x00\x00\x02\x02D\x01\x00;".to_vec();
+    let (missing_ct, missing_body) = multipart(&[("file", "x.png", "image/png", &png)]);
+    let (text_part_ct, text_part_body) = multipart(&[("image", "x.txt", "text/plain", b"hello")]);
+    let ct = |v: &str| vec![("Content-Type", v.to_string())];
+    let grasps = |q: &str| format!("/v1/grasps{q}");
+    let cases: Vec<Case> = vec![
+        ("empty body", "POST", grasps(""), ct("image/png"), vec![], 400, "empty_body"),
+        ("text, not an image", "POST", grasps(""), ct("image/png"), b"hello, I am not an image".to_vec(), 422, "not_an_image"),
+        ("GIF bytes sent as PNG", "POST", grasps(""), ct("image/png"), gif.clone(), 422, "not_an_image"),
+        ("truncated PNG", "POST", grasps(""), ct("image/png"), png[..png.len() / 2].to_vec(), 422, "corrupt_image"),
+        ("PNG with its data zeroed", "POST", grasps(""), ct("image/png"), [&png[..100], &vec![0u8; 4000][..]].concat(), 422, "corrupt_image"),
+        ("JPEG cut before its scan", "POST", grasps(""), ct("image/jpeg"), jpeg[..300].to_vec(), 422, "corrupt_image"),
+        ("GIF content type", "POST", grasps(""), ct("image/gif"), gif, 415, "unsupported_media_type"),
+        ("text content type", "POST", grasps(""), ct("text/plain"), png.clone(), 415, "unsupported_media_type"),
+        ("no content type", "POST", grasps(""), vec![], png.clone(), 415, "unsupported_media_type"),
+        ("form-urlencoded (curl -d)", "POST", grasps(""), ct("application/x-www-form-urlencoded"), png.clone(), 415, "unsupported_media_type"),
+        ("body over the limit", "POST", grasps(""), ct("image/png"), big.clone(), 413, "body_too_large"),
+        ("multipart over the limit", "POST", grasps(""), ct("multipart/form-data; boundary=b"), big, 413, "body_too_large"),
+        ("pixel bomb header", "POST", grasps(""), ct("image/png"), png_header_only(100_000, 100_000), 413, "image_too_large"),
+        ("over the pixel limit", "POST", grasps(""), ct("image/png"), png_header_only(2500, 2000), 413, "image_too_large"),
+        ("ROI outside the image", "POST", grasps("?roi=600,400,100,100"), ct("image/png"), png.clone(), 422, "invalid_roi"),
+        ("ROI syntax", "POST", grasps("?roi=1,2,three,4"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("ROI of zero size", "POST", grasps("?roi=0,0,0,10"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("top_k zero", "POST", grasps("?top_k=0"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("top_k too large", "POST", grasps("?top_k=1000"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("top_k not a number", "POST", grasps("?top_k=five"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("min_confidence over 1", "POST", grasps("?min_confidence=1.5"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("negative base", "POST", grasps("?base=-3"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("unknown parameter", "POST", grasps("?topk=3"), ct("image/png"), png.clone(), 400, "invalid_query"),
+        ("multipart without image", "POST", grasps(""), vec![("Content-Type", missing_ct)], missing_body, 400, "missing_image"),
+        ("multipart image part of text", "POST", grasps(""), vec![("Content-Type", text_part_ct)], text_part_body, 415, "unsupported_media_type"),
+        ("multipart without boundary", "POST", grasps(""), ct("multipart/form-data"), png.clone(), 400, "invalid_multipart"),
+        ("multipart garbage", "POST", grasps(""), ct("multipart/form-data; boundary=zz"), b"not multipart at all".to_vec(), 400, "invalid_multipart"),
+        ("overlay: corrupt PNG", "POST", "/v1/grasps/overlay".into(), ct("image/png"), png[..1000].to_vec(), 422, "corrupt_image"),
+        ("unknown path", "GET", "/v2/grasps".into(), vec![], vec![], 404, "not_found"),
+        ("wrong method", "GET", grasps(""), vec![], vec![], 405, "method_not_allowed"),
+    ];
+    for (what, method, path, headers, body, status, code) in cases {
+        let headers: Vec<(&str, &str)> = headers.iter().map(|(n, v)| (*n, v.as_str())).collect();
+        let answer = request(server.addr, method, &path, &headers, &body);
+        assert_eq!(answer.status, status, "{what}: {}", answer.text());
+        assert_eq!(answer.error_code(), code, "{what}");
+        assert_eq!(answer.header("content-type"), Some("application/json"), "{what}");
+        assert!(answer.header("x-request-id").is_some(), "{what}: no request id");
+    }
+    // A chunked body over the limit (no Content-Length to check up front).
+    let mut stream = connect(server.addr);
+    let head = "POST /v1/grasps HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: image/png\r\nTransfer-Encoding: chunked\r\n\r\n";
+    stream.write_all(head.as_bytes()).unwrap();
+    for _ in 0..80 {
+        if stream.write_all(format!("{:x}\r\n", 16 << 10).as_bytes()).is_err() || stream.write_all(&[7u8; 16 << 10]).is_err() {
+            break;
+        }
+        let _ = stream.write_all(b"\r\n");
+    }
+    let _ = stream.write_all(b"0\r\n\r\n");
+    let answer = read_answer(&mut stream);
+    assert_eq!((answer.status, answer.error_code().as_str()), (413, "body_too_large"));
+    // After all that, the server serves as before.
+    let answer = post_png(server.addr, "/v1/grasps?min_confidence=0", &png);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+}
+
+#[test]
+fn metrics_and_latency_count_what_happened() {
+    let server = TestServer::start(test_config());
+    let png = frame_png();
+    for _ in 0..3 {
+        assert_eq!(post_png(server.addr, "/v1/grasps", &png).status, 200);
+    }
+    assert_eq!(post_png(server.addr, "/v1/grasps/overlay", &png).status, 200);
+    assert_eq!(post(server.addr, "/v1/grasps", "text/plain", b"x").status, 415);
+    assert_eq!(post_png(server.addr, "/v1/grasps", b"garbage").status, 422);
+    assert_eq!(get(server.addr, "/nowhere").status, 404);
+    let answer = get(server.addr, "/metrics");
+    assert_eq!(answer.status, 200);
+    assert!(answer.header("content-type").unwrap().starts_with("text/plain; version=0.0.4"));
+    let text = answer.text();
+    let count = |s: &str| metric(&text, s).unwrap_or_else(|| panic!("no series {s} in\n{text}"));
+    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#), 3.0);
+    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps/overlay",method="POST",status="200"}"#), 1.0);
+    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="415"}"#), 1.0);
+    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="422"}"#), 1.0);
+    assert_eq!(count(r#"trigrasp_http_requests_total{route="unmatched",method="GET",status="404"}"#), 1.0);
+    assert_eq!(count(r#"trigrasp_http_request_duration_seconds_count{route="/v1/grasps"}"#), 5.0);
+    assert_eq!(count(r#"trigrasp_http_request_duration_seconds_bucket{route="/v1/grasps",le="+Inf"}"#), 5.0);
+    for stage in ["queue", "decode", "preprocess", "inference", "postprocess", "request"] {
+        assert_eq!(count(&format!(r#"trigrasp_stage_duration_seconds_count{{stage="{stage}"}}"#)), 4.0, "{stage}");
+        assert!(count(&format!(r#"trigrasp_stage_duration_seconds_sum{{stage="{stage}"}}"#)) >= 0.0);
+    }
+    assert!(count(r#"trigrasp_stage_duration_seconds_sum{stage="inference"}"#) > 0.0);
+    assert_eq!(count("trigrasp_http_requests_in_flight"), 1.0, "only the metrics request itself");
+    assert_eq!(count("trigrasp_queue_depth"), 0.0);
+    assert_eq!(count("trigrasp_queue_capacity"), 16.0);
+    assert_eq!(count("trigrasp_ready"), 1.0);
+    assert_eq!(count("trigrasp_queue_full_total"), 0.0);
+    assert!(text.contains(r#"trigrasp_model_info{model_id="golden-mbv2_aspp1246""#));
+
+    let latency = get(server.addr, "/v1/latency").json();
+    assert_eq!(latency["window"], 1024);
+    for stage in ["queue", "decode", "preprocess", "inference", "postprocess", "request"] {
+        let s = &latency["stages"][stage];
+        assert_eq!(s["count"], 4, "{stage}");
+        let [p50, p90, p99, max] = ["p50_ms", "p90_ms", "p99_ms", "max_ms"].map(|k| s[k].as_f64().unwrap());
+        assert!(0.0 <= p50 && p50 <= p90 && p90 <= p99 && p99 <= max, "{stage}: {s}");
+    }
+    println!("latency after 4 requests (ms): {}", latency["stages"]);
+}
+
+/// POSTs each PNG from its own client thread, all released at the same moment; the answers in
+/// order.
+fn post_all_at_once(addr: SocketAddr, path: &'static str, pngs: Vec<Vec<u8>>) -> Vec<Answer> {
+    let barrier = Arc::new(Barrier::new(pngs.len()));
+    let handles: Vec<_> = pngs
+        .into_iter()
+        .map(|png| {
+            let barrier = barrier.clone();
+            std::thread::spawn(move || {
+                barrier.wait();
+                post_png(addr, path, &png)
+            })
+        })
+        .collect();
+    handles.into_iter().map(|h| h.join().unwrap()).collect()
+}
+
+#[test]
+fn concurrent_requests_all_succeed_with_the_same_answers() {
+    let server = TestServer::start_with(|c| {
+        c.workers = 2;
+        c.queue = 32;
+    });
+    let frames: Vec<Vec<u8>> = cornell_frames().iter().take(4).map(|p| std::fs::read(p).unwrap()).collect();
+    let expected: Vec<Value> = frames.iter().map(|f| post_png(server.addr, "/v1/grasps?min_confidence=0", f).json()["grasps"].clone()).collect();
+    let clients = 16;
+    let start = Instant::now();
+    let answers = post_all_at_once(server.addr, "/v1/grasps?min_confidence=0", (0..clients).map(|i| frames[i % frames.len()].clone()).collect());
+    let elapsed = start.elapsed();
+    let mut ids = std::collections::HashSet::new();
+    for (i, answer) in answers.iter().enumerate() {
+        assert_eq!(answer.status, 200, "client {i}: {}", answer.text());
+        assert_eq!(answer.json()["grasps"], expected[i % frames.len()], "client {i} got another frame's grasps");
+        assert!(ids.insert(answer.header("x-request-id").unwrap().to_string()), "request ids must differ");
+    }
+    println!("{clients} concurrent requests, 2 workers: {:.0} ms in all, {:.1} requests/s", elapsed.as_secs_f64() * 1e3, clients as f64 / elapsed.as_secs_f64());
+}
+
+#[test]
+fn a_full_queue_answers_503_with_retry_after() {
+    let server = TestServer::start_with(|c| {
+        c.queue = 1;
+        c.retry_after_s = 3;
+    });
+    // A large image keeps the one worker busy decoding it.
+    let png = encode_png(&RgbImage::from_fn(1600, 1200, |x, y| image::Rgb([(x ^ y) as u8, (x * 3) as u8, (y * 5) as u8])));
+    let clients = 12;
+    let answers = post_all_at_once(server.addr, "/v1/grasps", vec![png; clients]);
+    let ok = answers.iter().filter(|a| a.status == 200).count();
+    let busy: Vec<_> = answers.iter().filter(|a| a.status == 503).collect();
+    assert_eq!(ok + busy.len(), clients, "only 200 or 503: {:?}", answers.iter().map(|a| a.status).collect::<Vec<_>>());
+    assert!(ok >= 1 && !busy.is_empty(), "{ok} served, {} refused", busy.len());
+    for a in &busy {
+        assert_eq!(a.error_code(), "queue_full");
+        assert_eq!(a.header("retry-after"), Some("3"));
+    }
+    let text = get(server.addr, "/metrics").text();
+    assert_eq!(metric(&text, "trigrasp_queue_full_total"), Some(busy.len() as f64));
+    println!("{clients} simultaneous requests, queue 1: {ok} served, {} refused with 503", busy.len());
+}
+
+#[test]
+fn too_many_requests_in_progress_get_503_overloaded() {
+    let server = TestServer::start_with(|c| c.max_in_flight = 1);
+    let png = frame_png();
+    let mut slow = start_slow_upload(server.addr, &png);
+    std::thread::sleep(Duration::from_millis(200));
+    let refused = post_png(server.addr, "/v1/grasps", &png);
+    assert_eq!((refused.status, refused.error_code().as_str()), (503, "overloaded"));
+    assert_eq!(refused.header("retry-after"), Some("1"));
+    slow.write_all(&png[png.len() / 2..]).unwrap();
+    assert_eq!(read_answer(&mut slow).status, 200);
+    assert_eq!(post_png(server.addr, "/v1/grasps", &png).status, 200, "the permit is given back");
+}
+
+#[test]
+fn a_panicking_handler_gives_500_and_the_server_goes_on() {
+    let extra: Router<AppState> = Router::new().route("/test/panic", get_route(|| async { panic!("boom") as &'static str }));
+    let server = TestServer::spawn(test_config(), extra);
+    server.wait_ready();
+    for _ in 0..2 {
+        let answer = get(server.addr, "/test/panic");
+        assert_eq!((answer.status, answer.error_code().as_str()), (500, "internal"));
+    }
+    assert_eq!(get(server.addr, "/health/live").status, 200);
+    assert_eq!(post_png(server.addr, "/v1/grasps", &frame_png()).status, 200);
+    let text = get(server.addr, "/metrics").text();
+    assert_eq!(metric(&text, r#"trigrasp_http_requests_total{route="/test/panic",method="GET",status="500"}"#), Some(2.0));
+}
+
+#[test]
+fn slow_requests_time_out_with_json_errors() {
+    let server = TestServer::start_with(|c| c.request_timeout = Duration::from_millis(1));
+    // The model cannot answer within 1 ms: the handler gives up with 503.
+    let answer = post_png(server.addr, "/v1/grasps", &frame_png());
+    assert_eq!((answer.status, answer.error_code().as_str()), (503, "timeout"));
+    assert!(answer.header("retry-after").is_some());
+    // A client that stops sending its body gets 408 from the outer timeout.
+    let mut stream = connect(server.addr);
+    stream.write_all(head("POST", "/v1/grasps", &[("Content-Type", "image/png")], Some(1000)).as_bytes()).unwrap();
+    stream.write_all(&[0x89, b'P']).unwrap();
+    let start = Instant::now();
+    let answer = read_answer(&mut stream);
+    assert_eq!((answer.status, answer.error_code().as_str()), (408, "request_timeout"));
+    assert!(start.elapsed() < Duration::from_secs(10));
+}
+
+#[test]
+fn model_health_page_and_openapi_endpoints() {
+    let server = TestServer::start(test_config());
+    let live = get(server.addr, "/health/live");
+    assert_eq!((live.status, live.json()["status"].as_str()), (200, Some("alive")));
+    let ready = get(server.addr, "/health/ready");
+    assert_eq!((ready.status, ready.json()["status"].as_str()), (200, Some("ready")));
+
+    let model = get(server.addr, "/v1/model").json();
+    assert_eq!(model["model_id"], "golden-mbv2_aspp1246");
+    assert_eq!(model["config"]["input_size"], 96);
+    assert_eq!(model["config"]["aspp_rates"], serde_json::json!([1, 2, 4, 6]));
+    assert!(model["backend"].as_str().unwrap().starts_with("cpu"));
+    assert!(model["adapter"].is_null(), "no GPU adapter on the cpu backend");
+    assert_eq!(model["card"]["golden"], true);
+    assert!(model["accuracy"].is_null(), "the golden card has no accuracy");
+    assert!(model["weights"].as_str().unwrap().ends_with("weights.safetensors"));
+
+    let page = get(server.addr, "/");
+    assert_eq!(page.status, 200);
+    assert!(page.header("content-type").unwrap().starts_with("text/html"));
+    assert!(page.header("content-security-policy").unwrap().contains("default-src 'none'"));
+    let html = page.text();
+    assert!(html.contains("<canvas") && html.contains("/v1/grasps") && html.contains("grasp-count"));
+    assert!(!html.contains("http://") && !html.contains("https://"), "the page must load nothing from elsewhere");
+
+    let doc = get(server.addr, "/openapi.json");
+    assert_eq!(doc.header("content-type"), Some("application/json"));
+    let doc = doc.json();
+    assert_eq!(doc["openapi"], "3.1.0");
+    assert!(doc["paths"]["/v1/grasps"]["post"]["requestBody"]["content"]["multipart/form-data"].is_object());
+
+    // A client's request id is kept; otherwise one is made.
+    let answer = request(server.addr, "GET", "/health/live", &[("x-request-id", "cell-7-frame-42")], &[]);
+    assert_eq!(answer.header("x-request-id"), Some("cell-7-frame-42"));
+    assert!(!get(server.addr, "/health/live").header("x-request-id").unwrap().is_empty());
+}
+
+#[test]
+fn grasps_before_the_model_is_up_get_503_not_ready() {
+    use tower::ServiceExt;
+    let state = AppState::new(test_config());
+    let app = trigrasp::server::routes::with_layers(trigrasp::server::routes::routes(), state.clone());
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let call = |method: &str, path: &str| {
+        let request = axum::http::Request::builder().method(method).uri(path).header("content-type", "image/png").body(axum::body::Body::from(frame_png())).unwrap();
+        runtime.block_on(app.clone().oneshot(request)).unwrap()
+    };
+    let answer = call("POST", "/v1/grasps");
+    assert_eq!(answer.status(), 503);
+    assert!(answer.headers().contains_key("retry-after"));
+    let body = runtime.block_on(axum::body::to_bytes(answer.into_body(), 1 << 16)).unwrap();
+    let json: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(json["error"]["code"], "not_ready");
+    assert_eq!(call("GET", "/health/ready").status(), 503);
+    assert_eq!(call("GET", "/health/live").status(), 200);
+    assert_eq!(call("GET", "/v1/model").status(), 503);
+    state.set_phase(Phase::Draining);
+    state.set_phase(Phase::Ready);
+    assert_eq!(state.phase(), Phase::Draining, "a draining service never becomes ready again");
+}
+
+#[test]
+fn a_missing_weights_file_stops_the_server_with_the_reason() {
+    let mut config = test_config();
+    config.weights = "/nonexistent/weights.safetensors".into();
+    let server = TestServer::spawn(config, Router::new());
+    let state = server.state.clone();
+    match server.join() {
+        Err(ServerError::Load(message)) => assert!(message.contains("/nonexistent/weights.safetensors"), "{message}"),
+        other => panic!("expected a load error, got {other:?}"),
+    }
+    assert!(matches!(state.phase(), Phase::Failed(_)));
+}
+
+/// Sends the head and the first half of a grasp request; the caller sends the rest.
+fn start_slow_upload(addr: SocketAddr, png: &[u8]) -> TcpStream {
+    let mut stream = connect(addr);
+    stream.write_all(head("POST", "/v1/grasps?min_confidence=0", &[("Content-Type", "image/png")], Some(png.len())).as_bytes()).unwrap();
+    stream.write_all(&png[..png.len() / 2]).unwrap();
+    stream
+}
+
+#[test]
+fn shutdown_turns_readiness_off_and_drains_in_flight_requests() {
+    let mut server = TestServer::start_with(|c| c.drain_delay = Duration::from_millis(400));
+    let addr = server.addr;
+    let png = frame_png();
+    let mut in_flight = start_slow_upload(addr, &png);
+    std::thread::sleep(Duration::from_millis(100));
+    server.signal_shutdown();
+    std::thread::sleep(Duration::from_millis(100));
+    // During the drain delay: still answering, but not ready.
+    let ready = get(addr, "/health/ready");
+    assert_eq!((ready.status, ready.json()["status"].as_str()), (503, Some("draining")));
+    // After the delay the listener is closed, yet the request in flight is served.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(TcpStream::connect(addr).is_err(), "new connections must be refused while draining");
+    in_flight.write_all(&png[png.len() / 2..]).unwrap();
+    let answer = read_answer(&mut in_flight);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    check_detection(&answer.json(), 640, 480, 5);
+    server.shutdown().expect("a clean stop");
+}
+
+#[test]
+fn sigterm_drains_and_exits_the_binary() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .arg("serve")
+        .env("TRIGRASP_ADDR", "127.0.0.1:0")
+        .env("TRIGRASP_WEIGHTS", test_weights())
+        .env("TRIGRASP_BACKEND", "cpu")
+        .env("TRIGRASP_QUEUE", "4")
+        .env("TRIGRASP_DRAIN_DELAY_MS", "200")
+        .env("TRIGRASP_LOG_FORMAT", "text")
+        .env("TRIGRASP_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (lines_tx, lines_rx) = std::sync::mpsc::channel::<String>();
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = lines_tx.send(line);
+        }
+    });
+    let mut log = Vec::new();
+    let addr: SocketAddr = loop {
+        let line = lines_rx.recv_timeout(Duration::from_secs(60)).expect("no 'listening' line");
+        log.push(line.clone());
+        if let Some(rest) = line.split("listening addr=").nth(1) {
+            break rest.trim().parse().unwrap();
+        }
+    };
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while get(addr, "/health/ready").status != 200 {
+        assert!(Instant::now() < deadline, "not ready: {log:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(get(addr, "/metrics").text().lines().find(|l| l.starts_with("trigrasp_queue_capacity ")), Some("trigrasp_queue_capacity 4"));
+    let png = frame_png();
+    let mut in_flight = start_slow_upload(addr, &png);
+    std::thread::sleep(Duration::from_millis(100));
+    let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    std::thread::sleep(Duration::from_millis(300));
+    in_flight.write_all(&png[png.len() / 2..]).unwrap();
+    let answer = read_answer(&mut in_flight);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("the server did not exit after SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "exit status {status}");
+    while let Ok(line) = lines_rx.recv_timeout(Duration::from_secs(5)) {
+        log.push(line);
+    }
+    let log = log.join("\n");
+    assert!(log.contains("shutdown signal"), "{log}");
+    assert!(log.contains("request{id="), "request spans with ids in the log: {log}");
+}
