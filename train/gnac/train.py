@@ -1,0 +1,475 @@
+"""Training GNAC on the Cornell copy.
+
+    cd train && python -m gnac.train --name mbv2-iw --epochs 40 --milestones 20,30,36
+
+Adam (lr 1e-3, halved at fixed epoch milestones); loss = class-weighted softmax cross-entropy
+(confidence) + w_angle * sigmoid BCE (angle bins, graspable pixels) + w_width * MSE (width,
+graspable pixels). MobileNetV2 starts from the ImageNet weights. After every epoch the model is
+validated (paper metric, top-1, on the split's test crops) as the exported file will compute it
+(folded, f16, evaluated in f32); the weights are exported with a model card on improvement
+(`--select best`) or every validated epoch (`--select last`: the final epoch of the schedule is
+the result, no test set picks it).
+
+`--split iw,ow` trains on the ids that both splits train on and validates on both test sets, so
+one model has an honest image-wise and an object-wise accuracy (the committed model). Everything under `runs/<name>/`: log, `metrics.csv`,
+`metrics.png`, `last.pt` (resume with `--resume auto`), `best.pt`. All files are written
+atomically (temp file + rename), so killing the run at any time leaves usable files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from .augment import AugmentParams
+from .config import BackboneConfig, GnacConfig
+from .data import REPO_ROOT, load_crops, load_raw, resolve_data_root
+from .dataset import GraspDataset
+from .evaluate import Accuracy, evaluate_model, test_samples
+from .export import (DTYPES, atomic_write, calibrate_batch_norm, export, folded_tensors, load_folded_into,
+                     read_folded)
+from .model import Gnac
+from .pretrained import load_imagenet_mobilenet_v2
+from .splits import SPLITS_DIR, read_split
+
+RUNS_DIR = REPO_ROOT / "train" / "runs"
+SHORT_NAMES = {"mobilenet_v2": "mbv2", "resnet": "resnet", "plain": "plain"}
+LOSS_KEYS = ("loss", "loss_confidence", "loss_angle", "loss_width")
+
+
+def csv_fields(kinds: list[str]) -> list[str]:
+    """metrics.csv columns: losses, then triangle/rectangle accuracy per validated split."""
+    accs = [f"{m}_{k}" for k in kinds for m in ("triangle", "rectangle")]
+    return ["epoch", "steps", "lr", *LOSS_KEYS, *accs, "train_s", "val_s", "elapsed_s"]
+
+
+# --------------------------------------------------------------------------- configuration
+def build_config(args) -> GnacConfig:
+    """The model config: `--config` JSON file if given, else docs/model.md's default; then the
+    command-line overrides."""
+    cfg = GnacConfig.from_json(Path(args.config).read_text()) if args.config else GnacConfig()
+    changes = {}
+    if args.backbone:
+        changes["backbone"] = BackboneConfig.from_dict(json.loads(args.backbone))
+    if args.aspp_rates is not None:
+        changes["aspp_rates"] = [int(r) for r in args.aspp_rates.split(",") if r.strip()]
+    if args.output_stride:
+        changes["output_stride"] = args.output_stride
+    return cfg.replace(**changes) if changes else cfg
+
+
+# The committed model trains on the ids both splits train on; its files carry no split suffix.
+SHIPPED_SPLIT = "iw+ow"
+
+
+def split_suffix(split_kind: str) -> str:
+    return "" if split_kind in ("iw", SHIPPED_SPLIT) else f"-{split_kind.replace('+', '-')}"
+
+
+def default_model_id(cfg: GnacConfig, split_kind: str) -> str:
+    rates = "".join(str(r) for r in cfg.aspp_rates) or "none"
+    return f"gnac-{SHORT_NAMES[cfg.backbone.kind]}-aspp{rates}{split_suffix(split_kind)}-v2"
+
+
+def default_export_path(cfg: GnacConfig, split_kind: str) -> Path:
+    return REPO_ROOT / "weights" / f"gnac-{SHORT_NAMES[cfg.backbone.kind]}{split_suffix(split_kind)}.safetensors"
+
+
+def combined_split(splits: list[dict]) -> dict:
+    """Several splits as one: train on the ids every one of them trains on (so no id of any test
+    set is trained on), test sets kept apart by kind."""
+    train = set.intersection(*(set(sp["train"]) for sp in splits))
+    assert not any(train & set(sp["test"]) for sp in splits)
+    return {"kind": "+".join(sp["kind"] for sp in splits), "seed": splits[0]["seed"],
+            "train": sorted(train), "tests": {sp["kind"]: set(sp["test"]) for sp in splits}}
+
+
+class Schedule:
+    """Step learning-rate schedule: `lr` halved at each fixed milestone reached.
+
+    Milestones are epochs (counted from 0), or, with a time budget (`budget_s`), fractions of that
+    budget of training time: on a shared 2-core machine where other builds take priority, the
+    time an epoch takes varies tenfold, so a fixed epoch count cannot be sized in advance. With a
+    budget, training stops (mid-epoch if need be) once the budget is spent, `epochs` capping it."""
+
+    def __init__(self, lr: float, epochs: int, milestones: list[int],
+                 budget_s: float | None = None, fractions: list[float] | None = None) -> None:
+        self.base, self.epochs, self.milestones = lr, epochs, milestones
+        self.budget_s, self.fractions = budget_s, fractions or []
+
+    def lr(self, epoch: int, elapsed_s: float) -> float:
+        if self.budget_s:
+            return self.base * 0.5 ** sum(elapsed_s >= f * self.budget_s for f in self.fractions)
+        return self.base * 0.5 ** sum(epoch >= m for m in self.milestones)
+
+    def out_of_time(self, elapsed_s: float) -> bool:
+        return bool(self.budget_s) and elapsed_s >= self.budget_s
+
+    def describe(self) -> str:
+        if self.budget_s:
+            return (f"time budget {self.budget_s / 60:g} min (at most {self.epochs} epochs), "
+                    f"lr {self.base:g} halved at {self.fractions} of the budget")
+        return f"{self.epochs} epochs, lr {self.base:g} halved at epochs {self.milestones}"
+
+
+# --------------------------------------------------------------------------- loss
+class GraspLoss:
+    """Softmax CE on confidence (class weights [1, pos_weight]) + w_angle * BCE on the angle bins
+    + w_width * MSE on width; the last two only over graspable pixels (target confidence 1)."""
+
+    def __init__(self, pos_weight: float, w_angle: float, w_width: float) -> None:
+        self.class_weight = torch.tensor([1.0, pos_weight])
+        self.w_angle, self.w_width = w_angle, w_width
+
+    def __call__(self, outputs, conf_t, angle_t, width_t) -> dict[str, torch.Tensor]:
+        conf, angle, width = (o.float() for o in outputs)
+        l_conf = F.cross_entropy(conf, conf_t, weight=self.class_weight)
+        mask = conf_t == 1
+        if mask.any():
+            a = angle.permute(0, 2, 3, 1)[mask]
+            l_angle = F.binary_cross_entropy_with_logits(a, angle_t.permute(0, 2, 3, 1)[mask])
+            l_width = F.mse_loss(width[:, 0][mask], width_t[:, 0][mask])
+        else:
+            l_angle = l_width = conf.sum() * 0.0
+        total = l_conf + self.w_angle * l_angle + self.w_width * l_width
+        return {"loss": total, "loss_confidence": l_conf, "loss_angle": l_angle, "loss_width": l_width}
+
+
+# --------------------------------------------------------------------------- run artefacts
+def save_checkpoint(path: Path, state: dict) -> None:
+    atomic_write(path, lambda tmp: torch.save(state, tmp))
+
+
+def write_csv(path: Path, rows: list[dict], kinds: list[str]) -> None:
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=csv_fields(kinds), restval="")
+            w.writeheader()
+            w.writerows(rows)
+    atomic_write(path, write)
+
+
+def plot_history(path: Path, rows: list[dict], kinds: list[str]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [r["epoch"] for r in rows]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for k in ("loss", "loss_confidence", "loss_angle", "loss_width"):
+        a1.plot(ep, [r[k] for r in rows], label=k)
+    a1.set_yscale("log")
+    a1.set_xlabel("epoch")
+    a1.legend()
+    a1.set_title("training loss")
+    for kind in kinds:
+        for m in ("triangle", "rectangle"):
+            pts = [(r["epoch"], r[f"{m}_{kind}"]) for r in rows if r.get(f"{m}_{kind}") not in (None, "")]
+            a2.plot([e for e, _ in pts], [v for _, v in pts], marker=".", label=f"{m} {kind}")
+    a2.set_xlabel("epoch")
+    a2.set_ylabel("top-1 accuracy (%)")
+    a2.legend()
+    a2.grid(alpha=0.3)
+    a2.set_title("validation accuracy")
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90))
+    plt.close(fig)
+
+
+def model_card(path: Path, info: dict, cfg: GnacConfig) -> None:
+    """The markdown model card beside the exported weights."""
+    rows = "\n".join(
+        f"| {kind} | triangle (paper metric: angle < 30 deg, triangle IoU > 0.25, base d = {cfg.base:g}) "
+        f"| {a['triangle']:.2f}% ({a['triangle_k']}/{a['n']}) |\n"
+        f"| {kind} | rectangle (angle < 30 deg mod pi, IoU > 0.25) | {a['rectangle']:.2f}% ({a['rectangle_k']}/{a['n']}) |"
+        for kind, a in info["accuracy"].items())
+    splits = ", ".join(f"`train/splits/{k}.json`" for k in info["accuracy"])
+    if info["select"] == "last":
+        chosen = ("This is the last epoch validated under a fixed schedule: the test sets measured it but "
+                  "chose nothing.")
+    else:
+        chosen = ("Validation ran on the test split itself and picked this epoch, so the figures are "
+                  "slightly optimistic (no separate validation set: the data copy is small).")
+    text = f"""# {info['model_id']}
+
+GNAC (DeepLab V3+ with ASPP) for the three-finger gripper, trained by `train/gnac/train.py`.
+Exported (batch norm folded, {info['dtype']}) to `{info['weights']}`; the same facts are in its
+`trigrasp.card` metadata. Written automatically by the training run.
+
+## Accuracy (top-1 on the crops224 crops of each split's test ids; `trigrasp eval --split <split>`)
+| split | metric | accuracy |
+|---|---|---|
+{rows}
+
+{chosen} Figures are those of the exported file (folded, {info['dtype']}, evaluated in f32). See
+docs/accuracy.md.
+
+## Training
+- data: `{info['data']}` (crops224 crops and raw frames of the train ids: {info['train_samples']} samples per epoch)
+- split: {splits}, seed {info['split_seed']}: trained on the {info['train_ids']} image ids that {"every listed split trains on" if len(info["accuracy"]) > 1 else "the split trains on"} (test ids: {info['test_ids']})
+- seed: {info['seed']}
+- epoch: {info['epoch']}{' (best so far)' if info['select'] == 'best' else ''}; schedule: {info['schedule']}
+- training time so far: {info['train_time_min']:.1f} min on {info['device']}
+- loss: CE(confidence, class weights [1, {info['pos_weight']}]) + {info['w_angle']} * BCE(angle) + {info['w_width']} * MSE(width)
+- init: {info['init']}
+- command (from the repository root): `{info['command']}`
+- finished: {info['time']}
+
+## Config (`trigrasp.config`)
+```json
+{cfg.to_json(indent=2)}
+```
+"""
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+# --------------------------------------------------------------------------- main loop
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--name", required=True, help="run name: artefacts go to train/runs/<name>/")
+    ap.add_argument("--data", default=None, help="Cornell folder (default ../shared/data/cornell from the repo root)")
+    ap.add_argument("--split", default="iw", help="iw, ow, a split .json, or a comma list (iw,ow: train on the "
+                    "ids all of them train on, validate on each test set)")
+    ap.add_argument("--select", choices=("best", "last"), default="best",
+                    help="export on a better validation score (mean triangle over the splits) or every "
+                         "validated epoch (the schedule's last epoch is the result)")
+    ap.add_argument("--val-every", type=int, default=1, help="validate every N epochs (and after the last)")
+    ap.add_argument("--splits-dir", type=Path, default=SPLITS_DIR)
+    ap.add_argument("--config", default=None, help="model config JSON file (default: docs/model.md's)")
+    ap.add_argument("--backbone", default=None, help='JSON, e.g. \'{"kind":"resnet","layers":[3,4,23,3]}\'')
+    ap.add_argument("--aspp-rates", default=None, help="comma list, e.g. 1,2,4,6 (empty string: no ASPP)")
+    ap.add_argument("--output-stride", type=int, default=None)
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--milestones", default="20,30,36", help="epochs at which the lr halves")
+    ap.add_argument("--budget-min", type=float, default=None,
+                    help="training-time budget (min, train + validation, resumed runs included): "
+                         "lr halves at --budget-milestones fractions of it, training stops when spent")
+    ap.add_argument("--budget-milestones", default="0.5,0.75,0.9")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--pos-weight", type=float, default=4.0, help="CE weight of the graspable class")
+    ap.add_argument("--w-angle", type=float, default=5.0)
+    ap.add_argument("--w-width", type=float, default=10.0)
+    ap.add_argument("--repeat-raw", type=int, default=2, help="visits of each raw frame per epoch")
+    ap.add_argument("--seed", type=int, default=42)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=0,
+                    help="data loader processes (0: measured fastest on 2 cores, 0.62 vs 1.3 s/step)")
+    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True,
+                    help="bf16 autocast (measured: 0.71 s vs 1.0 s per step on AMX CPUs)")
+    ap.add_argument("--no-pretrained", action="store_true", help="no ImageNet weights for MobileNetV2")
+    ap.add_argument("--init", type=Path, default=None, help="start from exported .safetensors weights")
+    ap.add_argument("--resume", default=None, help="a last.pt, or 'auto' for runs/<name>/last.pt")
+    ap.add_argument("--export", type=Path, default=None,
+                    help="exported weights path (default weights/gnac-<backbone>[-<split>].safetensors)")
+    ap.add_argument("--export-dtype", choices=("f16", "f32"), default="f16")
+    ap.add_argument("--model-id", default=None)
+    ap.add_argument("--replace-better", action="store_true",
+                    help="export even if the existing file's card reports a better accuracy on this split")
+    ap.add_argument("--max-steps", type=int, default=None, help="steps per epoch (smoke tests)")
+    ap.add_argument("--val-limit", type=int, default=None, help="validate on the first N test crops only")
+    return ap.parse_args(argv)
+
+
+def existing_bar(path: Path, kinds: list[str]) -> float:
+    """Mean triangle accuracy recorded in an existing export over the same splits (-1 if none)."""
+    if not path.exists():
+        return -1.0
+    try:
+        _, _, meta = read_folded(path)
+        acc = json.loads(meta.get("trigrasp.card", "{}")).get("accuracy", {})
+        if set(acc) != set(kinds):
+            return -1.0
+        return sum(float(acc[k]["triangle"]) for k in kinds) / len(kinds)
+    except Exception as e:  # a broken file is no bar
+        print(f"warning: cannot read {path}: {e}")
+        return -1.0
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    run_dir = RUNS_DIR / args.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    command = "cd train && python -m gnac.train " + shlex.join(sys.argv[1:] if argv is None else argv)
+    milestones = [int(m) for m in args.milestones.split(",") if m.strip()]
+    schedule = Schedule(args.lr, args.epochs, milestones,
+                        args.budget_min * 60 if args.budget_min else None,
+                        [float(f) for f in args.budget_milestones.split(",") if f.strip()])
+    print(f"schedule: {schedule.describe()}")
+
+    resume = None
+    if args.resume:
+        rpath = run_dir / "last.pt" if args.resume == "auto" else Path(args.resume)
+        resume = torch.load(rpath, map_location="cpu", weights_only=False)
+        cfg = GnacConfig.from_json(resume["config"])
+        print(f"resuming {rpath} after epoch {resume['epoch']}")
+    elif args.init:
+        cfg = read_folded(args.init)[0]
+    else:
+        cfg = build_config(args)
+
+    data_root = resolve_data_root(args.data)
+    split = combined_split([read_split(s, args.splits_dir) for s in args.split.split(",")])
+    kinds = list(split["tests"])
+    train_ids = set(split["train"])
+    train_samples = load_crops(data_root, train_ids) + load_raw(data_root, train_ids)
+    test_ids = set().union(*split["tests"].values())
+    val_samples = test_samples(data_root, {"test": sorted(test_ids)})[: args.val_limit]
+    dataset = GraspDataset(train_samples, cfg, AugmentParams(), repeat_raw=args.repeat_raw, seed=args.seed)
+    print(f"data {data_root}: {len(dataset)} training samples/epoch ({len(train_ids)} ids), "
+          f"{len(val_samples)} validation crops ({split['kind']} test ids)")
+
+    model = Gnac(cfg)
+    init_desc = "random"
+    if resume is not None:
+        model.load_state_dict(resume["model"])
+        init_desc = resume["card"].get("init", "?") if resume.get("card") else "?"
+    elif args.init:
+        _, tensors, _ = read_folded(args.init)
+        load_folded_into(model, tensors)
+        calib = DataLoader(dataset, batch_size=args.batch_size, shuffle=True,
+                           generator=torch.Generator().manual_seed(args.seed))
+        calibrate_batch_norm(model, (b[0] for _, b in zip(range(8), calib)))
+        init_desc = f"folded weights {args.init} (batch norm recalibrated)"
+    elif cfg.backbone.kind == "mobilenet_v2" and not args.no_pretrained:
+        n = load_imagenet_mobilenet_v2(model)
+        init_desc = f"ImageNet MobileNetV2 (torchvision mobilenet_v2-b0353104.pth, {n} tensors)"
+    model = model.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    loss_fn = GraspLoss(args.pos_weight, args.w_angle, args.w_width)
+
+    model_id = args.model_id or default_model_id(cfg, split["kind"])
+    export_path = args.export or default_export_path(cfg, split["kind"])
+    history: list[dict] = []
+    commands = [command]
+    start_epoch, elapsed, best = 0, 0.0, -1.0
+    if resume is not None:
+        opt.load_state_dict(resume["optimizer"])
+        start_epoch, elapsed, best = resume["epoch"], resume["elapsed_s"], resume["best"]
+        history = resume["history"]
+        commands = resume.get("commands", []) + [command]
+    if not args.replace_better and args.select == "best":
+        floor = existing_bar(export_path, kinds)
+        if floor > best:
+            print(f"{export_path} already reports {floor:.2f}% on {split['kind']}: exporting only above it")
+            best = floor
+
+    def validate() -> tuple[dict[str, Accuracy], float]:
+        """Accuracy per split of the weights as exported: folded, rounded to the export dtype,
+        run in f32 (what `trigrasp eval` runs)."""
+        t = time.time()
+        exported = Gnac(cfg)
+        load_folded_into(exported, folded_tensors(model.eval(), DTYPES[args.export_dtype]))
+        acc = evaluate_model(exported, val_samples, cfg, batch_size=16)
+        model.train()
+        return {k: acc.restricted(ids) for k, ids in split["tests"].items()}, time.time() - t
+
+    def score(accs: dict[str, Accuracy]) -> float:
+        return sum(Accuracy.pct(a.triangle, a.n) for a in accs.values()) / len(accs)
+
+    def describe(accs: dict[str, Accuracy]) -> str:
+        return " | ".join(f"{k} {' '.join(a.lines())}" for k, a in accs.items())
+
+    if args.init and resume is None:
+        accs, _ = validate()
+        best = max(best, score(accs))  # export only what beats the start
+        print(f"initial weights: {describe(accs)}")
+
+    for epoch in range(start_epoch, args.epochs):
+        if schedule.out_of_time(elapsed):
+            break
+        lr = schedule.lr(epoch, elapsed)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        dataset.set_epoch(epoch)
+        loader = DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True,
+                            num_workers=args.workers, generator=torch.Generator().manual_seed(args.seed + epoch))
+        model.train()
+        sums = {k: 0.0 for k in LOSS_KEYS}
+        steps = len(loader) if args.max_steps is None else min(args.max_steps, len(loader))
+        t0 = time.time()
+        bar = tqdm(zip(range(steps), loader), total=steps, desc=f"epoch {epoch + 1}/{args.epochs}",
+                   mininterval=1.0 if sys.stderr.isatty() else 60.0, ascii=True, file=sys.stderr)
+        done_steps = 0
+        for _, (x, conf_t, angle_t, width_t) in bar:
+            if schedule.out_of_time(elapsed + time.time() - t0):
+                print(f"time budget spent after {done_steps} steps of epoch {epoch + 1}", flush=True)
+                break
+            x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+                outputs = model(x)
+            losses = loss_fn(outputs, conf_t, angle_t, width_t)
+            opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            opt.step()
+            for k in sums:
+                sums[k] += losses[k].item()
+            bar.set_postfix(loss=f"{losses['loss'].item():.3f}", refresh=False)
+            done_steps += 1
+        bar.close()
+        steps = done_steps
+        train_s = time.time() - t0
+        final = epoch + 1 == args.epochs or schedule.out_of_time(elapsed + train_s)
+        accs, val_s = validate() if final or (epoch + 1) % args.val_every == 0 else (None, 0.0)
+        elapsed += train_s + val_s
+        row = {"epoch": epoch + 1, "steps": steps, "lr": lr, **{k: v / max(steps, 1) for k, v in sums.items()},
+               "train_s": round(train_s, 1), "val_s": round(val_s, 1), "elapsed_s": round(elapsed, 1)}
+        for k, a in (accs or {}).items():
+            row[f"triangle_{k}"] = Accuracy.pct(a.triangle, a.n)
+            row[f"rectangle_{k}"] = Accuracy.pct(a.rectangle, a.n)
+        history.append(row)
+        print(f"epoch {epoch + 1}: lr {lr:g} loss {row['loss']:.4f} (conf {row['loss_confidence']:.4f} "
+              f"angle {row['loss_angle']:.4f} width {row['loss_width']:.5f}) | "
+              f"val {describe(accs) if accs else '-'} | "
+              f"{train_s / max(steps, 1):.3f} s/step, train {train_s:.0f} s, val {val_s:.0f} s", flush=True)
+
+        card = {
+            "model_id": model_id, "weights": str(export_path.resolve().relative_to(REPO_ROOT))
+            if export_path.resolve().is_relative_to(REPO_ROOT) else str(export_path),
+            "dtype": args.export_dtype, "epoch": epoch + 1, "schedule": schedule.describe(),
+            "seed": args.seed, "split_seed": split["seed"], "train_ids": len(split["train"]),
+            "test_ids": ", ".join(f"{len(ids)} {k}" for k, ids in split["tests"].items()),
+            "train_samples": len(dataset), "select": args.select,
+            "data": str(args.data or "../shared/data/cornell"), "init": init_desc,
+            "pos_weight": args.pos_weight, "w_angle": args.w_angle, "w_width": args.w_width,
+            "train_time_min": elapsed / 60.0, "device": f"CPU, {args.threads} threads"
+            + (", bf16 autocast" if args.bf16 else ""), "command": " ; resumed: ".join(commands),
+            "time": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "accuracy": {k: {"n": a.n, "triangle": Accuracy.pct(a.triangle, a.n),
+                             "rectangle": Accuracy.pct(a.rectangle, a.n), "triangle_k": a.triangle,
+                             "rectangle_k": a.rectangle} for k, a in (accs or {}).items()},
+        }
+        improved = accs is not None and (score(accs) > best or args.select == "last")
+        if improved:
+            best = score(accs) if args.select == "best" else max(best, score(accs))
+            export(model.eval(), export_path, model_id, args.export_dtype, card)
+            model_card(export_path.with_suffix(".md"), card, cfg)
+            model.train()
+            print(f"  {'exported' if args.select == 'last' else f'new best {score(accs):.2f}%: exported'} "
+                  f"{export_path}", flush=True)
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1,
+                 "elapsed_s": elapsed, "best": best, "history": history, "config": cfg.to_json(),
+                 "model_id": model_id, "card": card, "commands": commands, "args": vars(args) | {"export": str(export_path)}}
+        save_checkpoint(run_dir / "last.pt", state)
+        if improved:
+            save_checkpoint(run_dir / "best.pt", state)
+        write_csv(run_dir / "metrics.csv", history, kinds)
+        plot_history(run_dir / "metrics.png", history, kinds)
+    print(f"done: {'last' if args.select == 'last' else 'best'} mean triangle accuracy {best:.2f}% ({split['kind']})")
+
+
+if __name__ == "__main__":
+    main()
