@@ -1,5 +1,5 @@
 //! The `trigrasp` command line: predict grasps on an image, serve them over HTTP, inspect
-//! devices, benchmark kernels.
+//! devices, benchmark kernels and the whole model.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use trigrasp::api::DetectionJson;
-use trigrasp::bench::{bench_kernels, BenchConfig};
+use trigrasp::bench::{bench_kernels, bench_model, BenchConfig, ModelBenchConfig};
 use trigrasp::eval::{self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Split, SplitKind};
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
@@ -124,6 +124,42 @@ enum BenchCommand {
         /// Timed repetitions per kernel for the CPU twins (0: skip them).
         #[arg(long, default_value_t = 3)]
         cpu_repeats: usize,
+    },
+    /// Time the whole forward pass (batch 1) on each backend; conv GFLOP/s and the GEMM peak.
+    Model {
+        /// Backends, comma-separated: cpu, software, gpu, cpu-reference, auto.
+        #[arg(long, value_delimiter = ',', default_value = "cpu")]
+        backend: Vec<BackendChoice>,
+        /// Weights file (safetensors); default: the shipped weights.
+        #[arg(long, env = "TRIGRASP_WEIGHTS")]
+        weights: Option<PathBuf>,
+        /// Side of the square input (a multiple of 16).
+        #[arg(long, default_value_t = 320)]
+        size: usize,
+        /// Timed forward passes per backend.
+        #[arg(long, default_value_t = 50)]
+        runs: usize,
+        /// Untimed forward passes before them (the first prepares the plan).
+        #[arg(long, default_value_t = 5)]
+        warmup: usize,
+        /// Timed runs of each convolution alone on the native backend (0: skip).
+        #[arg(long, default_value_t = 10)]
+        layer_runs: usize,
+        /// Side of the square sgemm timed as the GEMM peak (0: skip).
+        #[arg(long, default_value_t = 1024)]
+        gemm_size: usize,
+        /// PNG or JPEG to preprocess into the input (centred square); default: a fixed fill.
+        #[arg(long)]
+        image: Option<PathBuf>,
+        /// Write the input tensor as raw little-endian f32 (NCHW).
+        #[arg(long)]
+        save_input: Option<PathBuf>,
+        /// Write the first backend's outputs as raw little-endian f32 (confidence, angle, width).
+        #[arg(long)]
+        save_outputs: Option<PathBuf>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -240,6 +276,29 @@ fn run(cli: Cli) -> Result<()> {
                 let (c, cf) = fmt(row.cpu_ms);
                 let (n, nf) = fmt(row.native_ms);
                 println!("{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}", row.name, row.input.to_string(), g, gf, c, cf, n, nf);
+            }
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Model { backend, weights, size, runs, warmup, layer_runs, gemm_size, image, save_input, save_outputs, json },
+        } => {
+            let config = ModelBenchConfig {
+                weights: weights.unwrap_or_else(default_weights_path),
+                backends: backend,
+                size,
+                warmup,
+                runs,
+                layer_runs,
+                gemm_size: (gemm_size > 0).then_some(gemm_size),
+                image,
+                save_input,
+                save_outputs,
+            };
+            let report = bench_model(&config)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
             }
         }
     }

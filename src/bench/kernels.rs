@@ -2,8 +2,7 @@
 //! the GPU adapter, for its CPU twin and (convolutions) on the native CPU backend, and reports
 //! milliseconds and GFLOP/s.
 
-use std::time::Instant;
-
+use super::{filled, Spread};
 use crate::gpu::{GpuContext, GpuTensor};
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
 use crate::ops::conv2d::{conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
@@ -42,25 +41,12 @@ pub struct BenchRow {
 impl BenchRow {
     /// GFLOP/s at `ms`.
     pub fn gflops(&self, ms: f64) -> f64 {
-        self.flops as f64 / (ms * 1e6)
+        super::gflops(self.flops, ms)
     }
 }
 
-fn median_ms(repeats: usize, mut run: impl FnMut() -> Result<(), OpError>) -> Result<f64, OpError> {
-    let mut times = Vec::with_capacity(repeats);
-    for _ in 0..repeats.max(1) {
-        let start = Instant::now();
-        run()?;
-        times.push(start.elapsed().as_secs_f64() * 1e3);
-    }
-    times.sort_by(f64::total_cmp);
-    Ok(times[times.len() / 2])
-}
-
-/// A deterministic, non-trivial fill.
-fn filled(shape: Shape) -> Tensor {
-    let data = (0..shape.len()).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
-    Tensor::from_vec(shape, data).expect("length matches shape")
+fn median_ms(repeats: usize, run: impl FnMut() -> Result<(), OpError>) -> Result<f64, OpError> {
+    Ok(Spread::measure(repeats, run)?.median_ms)
 }
 
 /// One benchmark case: how to run it on the CPU and how to prepare it on the GPU.

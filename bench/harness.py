@@ -1,0 +1,560 @@
+"""The driver behind bench/run: every system on the same weights and input, one process each.
+
+Order: trigrasp's native CPU backend (`trigrasp bench model`, which also saves the input tensor
+and its outputs), trigrasp on the software adapter and on a hardware GPU where there is one, the
+ONNX export of the PyTorch twin, the Python peers (bench/peers.py), then `trigrasp serve` under
+wrk at concurrency 1 and 8. Each process's peak RSS comes from wait4; the server's from its
+/proc status (VmHWM). Writes OUT/benchmarks.md and OUT/benchmarks.json and prints the table.
+Run it through bench/run, which makes the venv, installs wrk and builds the release binary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+
+ROOT = Path(__file__).resolve().parent.parent
+WEIGHTS = ROOT / "weights" / "gnac-mbv2.safetensors"
+FRAME = ROOT.parent / "shared" / "data" / "cornell" / "unlabelled" / "pcd0251r.png"
+TRIGRASP_CPU = "trigrasp cpu"
+SPREAD_KEYS = ("median_ms", "min_ms", "max_ms", "p90_ms", "runs")
+
+
+@dataclass
+class Child:
+    """A finished child process."""
+
+    cmd: list[str]
+    rc: int
+    stdout: str
+    stderr: str
+    peak_rss_mib: float
+    wall_s: float
+
+    def json(self) -> dict:
+        """The last stdout line that parses as a JSON object (the whole stdout first)."""
+        try:
+            return json.loads(self.stdout)
+        except json.JSONDecodeError:
+            pass
+        for line in reversed(self.stdout.splitlines()):
+            if line.startswith("{"):
+                return json.loads(line)
+        raise ValueError(f"no JSON from {shlex.join(self.cmd)} (rc {self.rc}): {self.stderr[-800:]}")
+
+    def failure(self) -> str:
+        return f"exit {self.rc}: {(self.stderr.strip() or self.stdout.strip())[-600:]}"
+
+
+def run_child(cmd: list[str], timeout_s: float, env: dict | None = None) -> Child:
+    """Runs cmd to the end (killed after timeout_s) and returns its output and peak RSS."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        start = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, env={**os.environ, **(env or {})}, cwd=ROOT)
+        timer = threading.Timer(timeout_s, proc.kill)
+        timer.start()
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            timer.cancel()
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - start
+        out.seek(0)
+        err.seek(0)
+        return Child(cmd, proc.returncode, out.read().decode(errors="replace"), err.read().decode(errors="replace"),
+                     usage.ru_maxrss / 1024, wall)
+
+
+def log(message: str) -> None:
+    print(f"[bench {datetime.now(timezone.utc):%H:%M:%S}] {message}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------- the machine
+
+def busy_processes(seconds: float = 2.0, threshold: float = 10.0) -> list[str]:
+    """Processes other than this one using more than `threshold`% of a core over `seconds`."""
+    def ticks() -> dict[int, int]:
+        found = {}
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit():
+                try:
+                    fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+                    found[int(d.name)] = int(fields[11]) + int(fields[12])
+                except (OSError, IndexError, ValueError):
+                    pass
+        return found
+
+    before = ticks()
+    time.sleep(seconds)
+    after = ticks()
+    hz = os.sysconf("SC_CLK_TCK")
+    busy = []
+    for pid, t in after.items():
+        share = 100.0 * (t - before.get(pid, t)) / hz / seconds
+        if pid != os.getpid() and share > threshold:
+            try:
+                cmdline = (Path("/proc") / str(pid) / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            except OSError:
+                cmdline = "?"
+            busy.append(f"{share:.0f}% of a core: {cmdline[:120]}")
+    return busy
+
+
+def machine() -> dict:
+    """CPU model, cores, memory, instruction-set facts, OS and toolchain versions."""
+    cpuinfo = Path("/proc/cpuinfo").read_text()
+    model = next((line.split(":", 1)[1].strip() for line in cpuinfo.splitlines() if line.startswith("model name")), "?")
+    flags = next((line.split(":", 1)[1].split() for line in cpuinfo.splitlines() if line.startswith("flags")), [])
+    mem_kib = int(next(line.split()[1] for line in Path("/proc/meminfo").read_text().splitlines() if line.startswith("MemTotal")))
+    rustc = subprocess.run(["rustc", "--version"], capture_output=True, text=True).stdout.strip() or "?"
+    return {
+        "cpu": model,
+        "cores": os.cpu_count(),
+        "memory_gib": round(mem_kib / 2**20, 1),
+        "isa": [f for f in ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16") if f in flags],
+        "os": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "rustc": rustc,
+        "loadavg_start": Path("/proc/loadavg").read_text().split()[:3],
+        "busy_start": busy_processes(),
+    }
+
+
+# ---------------------------------------------------------------- the systems
+
+def spread_of(record: dict) -> dict:
+    return {k: record[k] for k in SPREAD_KEYS}
+
+
+def compare(outputs: Path, reference: Path) -> float | None:
+    """Largest absolute difference between two raw f32 output dumps."""
+    if not (outputs.exists() and reference.exists()):
+        return None
+    import numpy as np  # the venv's; bench/run --help runs without it
+
+    a, b = np.fromfile(outputs, "<f4"), np.fromfile(reference, "<f4")
+    return float(np.max(np.abs(a - b))) if a.shape == b.shape else None
+
+
+class Bench:
+    """One bench run: settings, the results gathered so far, scratch folder."""
+
+    def __init__(self, args) -> None:
+        self.args = args
+        self.trigrasp = str(args.trigrasp)
+        self.scratch = ROOT / "bench" / "out"
+        self.scratch.mkdir(parents=True, exist_ok=True)
+        self.input = self.scratch / "input.f32"
+        self.reference = self.scratch / "trigrasp-cpu.f32"
+        self.systems: dict[str, dict] = {}
+        self.trigrasp_report: dict | None = None
+        self.http: dict = {}
+        self.notes: list[str] = []
+        runtime = Path(tempfile.mkdtemp(prefix="bench-xdg-"))
+        runtime.chmod(0o700)
+        self.env = {"XDG_RUNTIME_DIR": os.environ.get("XDG_RUNTIME_DIR", str(runtime))}
+
+    def record(self, name: str, child: Child, fields: dict) -> None:
+        self.systems[name] = {**fields, "peak_rss_mib": round(child.peak_rss_mib, 1)}
+        shown = f"{fields['median_ms']:.2f} ms median" if "median_ms" in fields else f"FAILED: {fields.get('error', '')[:200]}"
+        log(f"{name}: {shown}, peak RSS {child.peak_rss_mib:.0f} MiB, {child.wall_s:.0f} s")
+
+    def adapter_available(self, which: str) -> str | None:
+        """The adapter's name when `trigrasp devices --adapter which` finds one."""
+        child = run_child([self.trigrasp, "devices", "--adapter", which], 120, self.env)
+        if child.rc != 0:
+            return None
+        return child.stdout.splitlines()[0].removeprefix("adapter: ").strip()
+
+    def trigrasp_model(self, name: str, backend: str, runs: int, warmup: int, extra: list[str]) -> dict | None:
+        a = self.args
+        cmd = [self.trigrasp, "bench", "model", "--backend", backend, "--size", str(a.size), "--runs", str(runs),
+               "--warmup", str(warmup), "--image", str(a.frame), "--json", *extra]
+        child = run_child(cmd, a.timeout, self.env)
+        if child.rc != 0:
+            self.record(name, child, {"error": child.failure()})
+            return None
+        report = child.json()
+        backend_report = report["backends"][0]
+        self.record(name, child, {**spread_of(backend_report), "description": backend_report["description"],
+                                  "gflops": round(backend_report["forward_gflops"], 1)})
+        return report
+
+    def run_trigrasp(self) -> None:
+        a = self.args
+        log("trigrasp bench model --backend cpu")
+        self.trigrasp_report = self.trigrasp_model(
+            TRIGRASP_CPU, "cpu", a.runs, a.warmup,
+            ["--layer-runs", str(a.layer_runs), "--gemm-size", "1024",
+             "--save-input", str(self.input), "--save-outputs", str(self.reference)])
+        if self.trigrasp_report is None:
+            raise SystemExit("trigrasp's CPU backend failed; nothing to compare against")
+        self.systems[TRIGRASP_CPU]["max_abs_diff"] = 0.0
+        for flag, backend, adapter_kind, runs, warmup in (
+            ("no_software", "software", "software", a.software_runs, 1),
+            ("no_gpu", "gpu", "hardware", a.runs, a.warmup),
+        ):
+            if getattr(a, flag):
+                self.notes.append(f"trigrasp on the {backend} backend was skipped (--{flag.replace('_', '-')}).")
+                continue
+            adapter = self.adapter_available(adapter_kind)
+            if adapter is None:
+                self.notes.append(f"trigrasp {backend}: no {adapter_kind} adapter on this machine, not measured.")
+                continue
+            name = f"trigrasp {backend} ({adapter.split(' (')[0]})"
+            log(f"trigrasp bench model --backend {backend} on {adapter}")
+            dump = self.scratch / f"trigrasp-{backend}.f32"
+            if self.trigrasp_model(name, backend, runs, warmup, ["--layer-runs", "0", "--gemm-size", "0", "--save-outputs", str(dump)]):
+                self.systems[name]["max_abs_diff"] = compare(dump, self.reference)
+                self.systems[name]["adapter"] = adapter
+
+    def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None) -> None:
+        a = self.args
+        cmd = [sys.executable, str(ROOT / "bench" / "peers.py"), "run", system, "--weights", str(a.weights),
+               "--input", str(self.input), "--size", str(a.size), "--reference", str(self.reference),
+               "--threads", str(a.threads), "--warmup", str(a.warmup), "--runs", str(a.runs), *extra]
+        log(f"{name} ({system})")
+        child = run_child(cmd, timeout or a.timeout)
+        try:
+            result = child.json()
+        except ValueError as e:
+            result = {"error": f"{child.failure()} ({e})"[:2000]}
+        fields = {k: v for k, v in result.items() if k not in ("system", "traceback")}
+        if "error" in result:
+            fields = {"error": result["error"], **{k: v for k, v in fields.items() if k != "error"}}
+        self.record(name, child, fields)
+
+    def run_peers(self) -> None:
+        a = self.args
+        self.peer("pytorch eager fp32", "torch-eager", [])
+        self.peer("pytorch eager fp32 channels-last", "torch-eager-cl", [])
+        if a.no_compile:
+            self.notes.append("PyTorch compiled bf16 was skipped (--no-compile).")
+        else:
+            self.peer("pytorch compiled bf16", "torch-compile-bf16", [], timeout=a.compile_timeout)
+        onnx = self.scratch / f"gnac-{a.size}.onnx"
+        log("exporting the PyTorch twin to ONNX")
+        child = run_child([sys.executable, str(ROOT / "bench" / "peers.py"), "export", "--weights", str(a.weights),
+                           "--size", str(a.size), "--out", str(onnx)], a.timeout)
+        if child.rc != 0:
+            self.systems["onnxruntime fp32"] = {"error": f"ONNX export failed: {child.failure()}"}
+            return
+        exporter = child.json()
+        self.notes.append(f"ONNX model exported from the PyTorch twin by torch.onnx's {exporter['exporter']} exporter "
+                          f"(torch {exporter['torch']}) in {child.wall_s:.0f} s.")
+        self.peer("onnxruntime fp32", "onnxruntime", ["--onnx", str(onnx)])
+
+    # ------------------------------------------------------------ HTTP
+
+    def run_http(self) -> None:
+        a = self.args
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        base = f"http://127.0.0.1:{port}"
+        cmd = [self.trigrasp, "serve", "--addr", f"127.0.0.1:{port}", "--backend", "cpu", "--weights", str(a.weights)]
+        log(f"trigrasp serve on {base}")
+        server = subprocess.Popen(cmd, env={**os.environ, **self.env, "TRIGRASP_LOG": "warn"}, cwd=ROOT,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            self.wait_ready(base, server)
+            with urllib.request.urlopen(f"{base}/v1/model", timeout=30) as r:
+                info = json.load(r)
+            request = urllib.request.Request(f"{base}/v1/grasps", data=a.frame.read_bytes(), method="POST",
+                                             headers={"Content-Type": "image/png"})
+            with urllib.request.urlopen(request, timeout=60) as r:
+                answer = json.load(r)
+            size = info.get("config", {}).get("input_size", "?")
+            self.http["server"] = {"backend": answer.get("backend"), "input_size": size,
+                                   "workers": info.get("workers"), "one_request_timings_ms": answer.get("timings_ms")}
+            self.wrk(base, 1, a.http_warmup, record=False)
+            for connections in (1, 8):
+                self.http[f"c{connections}"] = self.wrk(base, connections, a.http_seconds)
+            status = (Path("/proc") / str(server.pid) / "status").read_text()
+            hwm = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM"))
+            self.http["server"]["peak_rss_mib"] = round(hwm / 1024, 1)
+        finally:
+            server.send_signal(signal.SIGTERM)
+            try:
+                server.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                server.kill()
+                server.wait()
+        for c in (1, 8):
+            r = self.http.get(f"c{c}")
+            if r:
+                self.systems[f"trigrasp serve http c{c}"] = {
+                    "median_ms": r["p50_ms"], "min_ms": r["min_ms"], "max_ms": r["max_ms"], "p90_ms": r["p90_ms"],
+                    "runs": r["requests"], "p99_ms": r["p99_ms"], "requests_per_s": r["requests_per_s"],
+                    "errors": r["errors"], "peak_rss_mib": self.http["server"].get("peak_rss_mib")}
+
+    @staticmethod
+    def wait_ready(base: str, server: subprocess.Popen, timeout_s: float = 300) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if server.poll() is not None:
+                raise RuntimeError(f"trigrasp serve exited {server.returncode}: {server.stderr.read().decode()[-800:]}")
+            try:
+                with urllib.request.urlopen(f"{base}/health/ready", timeout=5) as r:
+                    if r.status == 200:
+                        return
+            except OSError:
+                pass
+            time.sleep(0.5)
+        raise RuntimeError(f"trigrasp serve not ready after {timeout_s} s")
+
+    def wrk(self, base: str, connections: int, seconds: int, record: bool = True) -> dict | None:
+        """wrk with one thread and `connections` connections for `seconds`; latencies in ms."""
+        cmd = ["wrk", "-t1", f"-c{connections}", f"-d{seconds}s", "--timeout", "30s", "-s",
+               str(ROOT / "bench" / "post.lua"), f"{base}/v1/grasps"]
+        log(f"wrk -c{connections} -d{seconds}s" + ("" if record else " (warm-up)"))
+        child = run_child(cmd, seconds + 60, {"BENCH_FRAME": str(self.args.frame)})
+        if child.rc != 0:
+            raise RuntimeError(f"wrk failed: {child.failure()}")
+        if not record:
+            return None
+        line = next(line for line in child.stdout.splitlines() if line.startswith("BENCH_JSON "))
+        r = json.loads(line.removeprefix("BENCH_JSON "))
+        out = {k.removesuffix("_us") + "_ms": r[k] / 1000 for k in ("min_us", "max_us", "mean_us", "p50_us", "p90_us", "p99_us")}
+        out.update(requests=r["requests"], duration_s=r["duration_us"] / 1e6, errors=r["errors"],
+                   requests_per_s=r["requests"] / (r["duration_us"] / 1e6), wrk_peak_rss_mib=round(child.peak_rss_mib, 1))
+        log(f"  c{connections}: {out['requests']} requests, p50 {out['p50_ms']:.1f} ms, p99 {out['p99_ms']:.1f} ms, "
+            f"{out['requests_per_s']:.2f} req/s, errors {sum(r['errors'].values())}")
+        return out
+
+
+# ---------------------------------------------------------------- the report
+
+def ratio_text(name: str, peer_ms: float, ours_ms: float) -> str:
+    """peer time / trigrasp cpu time, said in words."""
+    r = peer_ms / ours_ms
+    if name.startswith("trigrasp"):
+        return f"{r:.2f}x (trigrasp cpu {r:.2f}x faster)" if r >= 1 else f"{r:.2f}x ({1 / r:.2f}x faster than trigrasp cpu)"
+    return f"{r:.2f}x (trigrasp faster)" if r >= 1 else f"{r:.2f}x (trigrasp slower: the peer is {1 / r:.2f}x faster)"
+
+
+def verdict(systems: dict) -> list[str]:
+    """Issue 6's targets: trigrasp cpu ahead of ONNX Runtime fp32 and of PyTorch's best."""
+    ours = systems[TRIGRASP_CPU]["median_ms"]
+    lines = []
+    ort = systems.get("onnxruntime fp32", {})
+    if "median_ms" in ort:
+        lines.append(f"against ONNX Runtime fp32: {ratio_text('onnxruntime', ort['median_ms'], ours)}")
+    torch_rows = {k: v for k, v in systems.items() if k.startswith("pytorch") and "median_ms" in v}
+    if torch_rows:
+        best = min(torch_rows, key=lambda k: torch_rows[k]["median_ms"])
+        lines.append(f"against PyTorch's best here ({best}): {ratio_text(best, torch_rows[best]['median_ms'], ours)}")
+    return lines
+
+
+def shown_path(p: Path) -> str:
+    """`p` relative to the repository root where it lies inside it."""
+    p = Path(p).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+
+def fmt(v, digits: int = 2) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.1e}"
+    return str(v)
+
+
+def versions(systems: dict) -> list[str]:
+    """The peers' library versions, as they reported them."""
+    found = {}
+    for s in systems.values():
+        for lib in ("torch", "onnxruntime"):
+            if lib in s:
+                found[lib] = f"{lib} {s[lib]}"
+    return list(found.values())
+
+
+def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float) -> str:
+    a, systems, rep = bench.args, bench.systems, bench.trigrasp_report or {}
+    ours = systems[TRIGRASP_CPU]["median_ms"]
+    forward = {k: v for k, v in systems.items() if not k.startswith("trigrasp serve")}
+    L = [
+        "# Benchmarks",
+        "",
+        f"Written by `bench/run` on {started:%Y-%m-%d %H:%M} UTC ({wall_s / 60:.1f} min). Command, from the repository root:",
+        "",
+        f"```sh\n{command}\n```",
+        "",
+        "## Machine",
+        f"- CPU: {m['cpu']}, {m['cores']} cores; memory {m['memory_gib']} GiB; "
+        f"ISA: {', '.join(m['isa']) or '-'}; no hardware GPU unless a `trigrasp gpu` row is below.",
+        f"- {m['os']}, {m['rustc']}, Python {m['python']}, " + ", ".join(versions(systems)) +
+        " (`bench/requirements.txt`).",
+        f"- Load average at the start: {' '.join(m['loadavg_start'])}; at the end: {' '.join(m['loadavg_end'])}.",
+    ]
+    if m["busy_start"]:
+        L.append("- **Contention**: other processes were busy when the run started, so every figure below is "
+                 "slower and noisier than on an idle machine (all systems were measured under the same load, "
+                 "one after the other): " + "; ".join(f"`{b}`" for b in m["busy_start"]) + ".")
+    else:
+        L.append("- No other process used more than 10% of a core when the run started.")
+    L += [
+        "",
+        f"## Model forward: GNAC-MobileNetV2 ASPP [1,2,4,6], {a.size}x{a.size}, batch 1",
+        f"Weights `{shown_path(a.weights)}` (model "
+        f"`{rep.get('model_id', '?')}`, {rep.get('macs', 0) / 1e9:.2f} GMAC per pass). Every system gets the same "
+        f"input tensor: `{a.frame.name}` (Cornell, unlabelled) preprocessed by trigrasp (centred square, bilinear "
+        f"resize, ImageNet normalisation) and saved by `trigrasp bench model --save-input`. Times of the forward pass "
+        f"alone, {a.warmup} untimed warm-up passes first; {a.threads} threads for every CPU system. "
+        "`max |diff|` is the largest absolute difference of all three output maps from trigrasp cpu's.",
+        "",
+        "| system | median ms | min | max | p90 | runs | peak RSS MiB | max abs diff | system / trigrasp cpu |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for name, s in forward.items():
+        if "median_ms" not in s:
+            L.append(f"| {name} | failed | | | | | {fmt(s.get('peak_rss_mib'), 0)} | | see notes |")
+            continue
+        ratio = "1 (reference)" if name == TRIGRASP_CPU else ratio_text(name, s["median_ms"], ours)
+        L.append(f"| {name} | {s['median_ms']:.2f} | {s['min_ms']:.2f} | {s['max_ms']:.2f} | {s['p90_ms']:.2f} | {s['runs']} "
+                 f"| {fmt(s.get('peak_rss_mib'), 0)} | {fmt(s.get('max_abs_diff'))} | {ratio} |")
+    L += ["", "Issue 6's targets, trigrasp cpu " + "; ".join(verdict(systems)) + "."]
+    cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
+    g = rep.get("gemm")
+    if cpu and g:
+        L += ["", "## trigrasp's convolutions against the machine's GEMM peak",
+              f"- GEMM peak: one {g['size']}x{g['size']}x{g['size']} sgemm through the `gemm` crate on {g['threads']} "
+              f"threads, {g['median_ms']:.2f} ms median of {g['runs']}: **{g['gflops']:.1f} GFLOP/s**.",
+              f"- Whole forward pass: {cpu['forward_gflops']:.1f} GFLOP/s of convolution work "
+              f"({100 * cpu['forward_share_of_gemm_peak']:.0f}% of the peak; resizes, pooling and copies counted as conv time)."]
+        layers = cpu.get("conv_layers")
+        if layers:
+            L += [f"- Convolutions alone (each layer timed by itself, median of {a.layer_runs}): {layers['total_ms']:.2f} ms, "
+                  f"**{layers['gflops']:.1f} GFLOP/s, {100 * layers['share_of_gemm_peak']:.0f}% of the peak**.",
+                  "", "| part | layers | GMAC | ms | GFLOP/s | share of peak |", "|---|---:|---:|---:|---:|---:|"]
+            for grp in layers["groups"]:
+                L.append(f"| {grp['name']} | {grp['layers']} | {grp['macs'] / 1e9:.2f} | {grp['ms']:.2f} | {grp['gflops']:.1f} "
+                         f"| {100 * grp['gflops'] / g['gflops']:.0f}% |")
+    server = bench.http.get("server")
+    if server and "c1" in bench.http:
+        L += ["", "## HTTP end to end: `trigrasp serve`",
+              f"Binary `{shown_path(a.trigrasp)}`, backend cpu ({server['backend']}), {server['workers']} worker(s), the weights at their "
+              f"configured input size {server['input_size']}x{server['input_size']} (the service's network input; the "
+              f"table above is at {a.size}). wrk (one thread, loopback) POSTs `{a.frame.name}` (640x480 PNG) to "
+              f"`/v1/grasps` for {a.http_seconds} s per row after a {a.http_warmup} s warm-up; latency is the whole "
+              "request: upload, PNG decode, preprocess, inference, decode, JSON. wrk shares the cores with the server. "
+              "With one worker, concurrency 8 queues requests behind it: throughput stays the worker's, latency grows.",
+              "", "| concurrency | requests | p50 ms | p90 ms | p99 ms | max ms | requests/s | errors |",
+              "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for c in (1, 8):
+            r = bench.http.get(f"c{c}")
+            if r:
+                L.append(f"| {c} | {r['requests']} | {r['p50_ms']:.1f} | {r['p90_ms']:.1f} | {r['p99_ms']:.1f} | {r['max_ms']:.1f} "
+                         f"| {r['requests_per_s']:.2f} | {sum(r['errors'].values())} |")
+        t = server.get("one_request_timings_ms") or {}
+        L += ["", f"Server peak RSS (VmHWM) after both rows: **{fmt(server.get('peak_rss_mib'), 0)} MiB**. One request's "
+              "own stage timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in t.items() if isinstance(v, (int, float))) + "."]
+    L += ["", "## Notes"]
+    L += [f"- {n}" for n in bench.notes]
+    for name, s in systems.items():
+        if "error" in s:
+            L.append(f"- **{name} failed** (recorded, not measured): `{s['error'][:600]}`")
+        elif "compile_s" in s:
+            L.append(f"- {name}: torch.compile took {s['compile_s']:.0f} s (first call, not timed).")
+    L += ["- Systems: trigrasp cpu = the native backend (GEMM convolutions on the `gemm` crate, direct depthwise, "
+          "preallocated plan); trigrasp software = our WGSL kernels on Mesa's software Vulkan adapter; PyTorch and ONNX "
+          "Runtime run the PyTorch twin (`train/gnac/model.py`) with the same folded weights (`gnac.export.load_folded`). "
+          "Each system runs in its own process; peak RSS is that process's (wait4), trigrasp's including its per-layer "
+          "and GEMM-peak measurements.",
+          "- `docs/benchmarks.json`: system name -> median_ms, min_ms, max_ms, p90_ms, runs (plus peak_rss_mib, "
+          "max_abs_diff and versions); the HTTP rows map p50 to median_ms and add p99_ms and requests_per_s; a system "
+          "that failed has `error` instead of times."]
+    return "\n".join(L) + "\n"
+
+
+def summary(bench: Bench) -> str:
+    """The lines printed at the end: each system's median and its ratio to trigrasp cpu."""
+    ours = bench.systems[TRIGRASP_CPU]["median_ms"]
+    lines = []
+    for name, s in bench.systems.items():
+        if "median_ms" not in s:
+            lines.append(f"{name:<40} failed: {s['error'][:120]}")
+        elif name.startswith("trigrasp serve"):
+            lines.append(f"{name:<40} p50 {s['median_ms']:.1f} ms, p99 {s['p99_ms']:.1f} ms, {s['requests_per_s']:.2f} req/s")
+        else:
+            ratio = "" if name == TRIGRASP_CPU else "  " + ratio_text(name, s["median_ms"], ours)
+            lines.append(f"{name:<40} {s['median_ms']:9.2f} ms (p90 {s['p90_ms']:.2f}, {s['runs']} runs){ratio}")
+    return "\n".join(lines + [f"trigrasp cpu {v}" for v in verdict(bench.systems)])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description="bench/run's driver (see bench/run --help)")
+    ap.add_argument("--quick", action="store_true", help="smoke run: few repeats, short HTTP, writes to bench/out/quick")
+    ap.add_argument("--no-software", action="store_true", help="skip trigrasp on the software adapter")
+    ap.add_argument("--no-gpu", action="store_true", help="skip trigrasp on a hardware GPU")
+    ap.add_argument("--no-compile", action="store_true", help="skip PyTorch compiled bf16")
+    ap.add_argument("--no-http", action="store_true", help="skip the HTTP benchmark")
+    ap.add_argument("--runs", type=int, help="timed forward passes per system (default 100; quick 5)")
+    ap.add_argument("--warmup", type=int, help="untimed passes first (default 10; quick 2)")
+    ap.add_argument("--software-runs", type=int, help="timed passes on the software adapter (default 3; quick 1)")
+    ap.add_argument("--layer-runs", type=int, help="runs of each conv layer alone (default 10; quick 2)")
+    ap.add_argument("--http-seconds", type=int, help="wrk duration per concurrency (default 20; quick 3)")
+    ap.add_argument("--size", type=int, default=320)
+    ap.add_argument("--threads", type=int, default=2, help="threads for PyTorch and ONNX Runtime")
+    ap.add_argument("--weights", type=Path, default=WEIGHTS)
+    ap.add_argument("--frame", type=Path, default=FRAME)
+    ap.add_argument("--trigrasp", type=Path, default=ROOT / "target" / "release" / "trigrasp")
+    ap.add_argument("--out", type=Path, help="folder for benchmarks.md/.json (default docs/; quick bench/out/quick)")
+    ap.add_argument("--timeout", type=float, default=900, help="seconds per measured process")
+    ap.add_argument("--compile-timeout", type=float, default=1200, help="seconds for PyTorch compiled bf16")
+    args = ap.parse_args()
+    q = args.quick
+    for name, full, quick in (("runs", 100, 5), ("warmup", 10, 2), ("software_runs", 3, 1), ("layer_runs", 10, 2),
+                              ("http_seconds", 20, 3)):
+        if getattr(args, name) is None:
+            setattr(args, name, quick if q else full)
+    args.http_warmup = 1 if q else 3
+    args.out = args.out or (ROOT / "bench" / "out" / "quick" if q else ROOT / "docs")
+    args.weights, args.frame = args.weights.resolve(), args.frame.resolve()
+    if not args.frame.exists():
+        raise SystemExit(f"no frame at {args.frame}: pass --frame PNG")
+    command = os.environ.get("BENCH_COMMAND") or shlex.join(["bench/run", *sys.argv[1:]])
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    log("machine facts (2 s sample of busy processes)")
+    m = machine()
+    bench = Bench(args)
+    bench.run_trigrasp()
+    bench.run_peers()
+    if args.no_http:
+        bench.notes.append("The HTTP benchmark was skipped (--no-http).")
+    else:
+        try:
+            bench.run_http()
+        except (RuntimeError, OSError, StopIteration) as e:
+            bench.notes.append(f"The HTTP benchmark failed: {e}")
+            log(f"HTTP benchmark failed: {e}")
+    m["loadavg_end"] = Path("/proc/loadavg").read_text().split()[:3]
+    wall = time.perf_counter() - t0
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "benchmarks.md").write_text(render(bench, m, command, started, wall))
+    (args.out / "benchmarks.json").write_text(json.dumps(bench.systems, indent=2) + "\n")
+    print(summary(bench))
+    log(f"wrote {args.out / 'benchmarks.md'} and {args.out / 'benchmarks.json'} in {wall / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

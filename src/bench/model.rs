@@ -1,0 +1,347 @@
+//! `trigrasp bench model`: the whole GNAC forward pass of a weights file at one input size
+//! (batch 1) on each requested backend: median and spread over timed runs after warm-up, the
+//! convolution layers' achieved GFLOP/s, and on the native backend the share of the machine's
+//! GEMM peak (one large sgemm through the `gemm` crate, timed in the same command).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use thiserror::Error;
+
+use super::{filled, gflops, Spread};
+use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
+use crate::model::graph::Node;
+use crate::model::{Backend, BackendChoice, Engine, MapOutputs, Model, ModelError, Plan};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::ops::OpError;
+use crate::tensor::{Shape, Tensor};
+
+/// Errors of the model benchmark.
+#[derive(Debug, Error)]
+pub enum ModelBenchError {
+    /// Loading or running the model failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A single convolution (per-layer timing) failed.
+    #[error(transparent)]
+    Op(#[from] OpError),
+    /// The input size cannot run through the network.
+    #[error("input size {0} must be a positive multiple of 16")]
+    Size(usize),
+    /// The input image could not be read, decoded or preprocessed.
+    #[error("input image {path}: {message}")]
+    Image { path: PathBuf, message: String },
+    /// Writing a tensor dump failed.
+    #[error("writing {path}: {message}")]
+    Write { path: PathBuf, message: String },
+}
+
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct ModelBenchConfig {
+    /// The weights file.
+    pub weights: PathBuf,
+    /// Backends, measured one after the other in this order.
+    pub backends: Vec<BackendChoice>,
+    /// Side of the square input.
+    pub size: usize,
+    /// Untimed forward passes first (the first one prepares the plan).
+    pub warmup: usize,
+    /// Timed forward passes per backend.
+    pub runs: usize,
+    /// Timed runs of each convolution layer alone on the native backend (0: skip that table).
+    pub layer_runs: usize,
+    /// Side of the square sgemm that gives the GEMM peak (`None`: skip it).
+    pub gemm_size: Option<usize>,
+    /// A PNG or JPEG preprocessed as the detector does (centred square ROI); `None`: a fixed fill.
+    pub image: Option<PathBuf>,
+    /// Write the input tensor here (raw little-endian f32, NCHW).
+    pub save_input: Option<PathBuf>,
+    /// Write the first backend's outputs here (raw little-endian f32: confidence, angle, width).
+    pub save_outputs: Option<PathBuf>,
+}
+
+/// The machine's GEMM peak: one `n x n x n` sgemm on the native backend's threads.
+#[derive(Clone, Debug, Serialize)]
+pub struct GemmPeak {
+    /// Side of the matrices.
+    pub size: usize,
+    /// Threads given to the `gemm` crate.
+    pub threads: usize,
+    /// Time of one sgemm.
+    #[serde(flatten)]
+    pub spread: Spread,
+    /// `2 n^3` over the median time.
+    pub gflops: f64,
+}
+
+/// One convolution layer timed alone.
+#[derive(Clone, Debug, Serialize)]
+pub struct LayerTiming {
+    /// Tensor path of the layer.
+    pub name: String,
+    /// Multiply-accumulates at this input.
+    pub macs: u64,
+    /// Median time.
+    pub median_ms: f64,
+}
+
+/// Convolution layers of one network part (`backbone`, `aspp`, `decoder`, `heads`).
+#[derive(Clone, Debug, Serialize)]
+pub struct LayerGroup {
+    /// First component of the layers' tensor paths.
+    pub name: String,
+    /// Layers in the group.
+    pub layers: usize,
+    /// Their multiply-accumulates.
+    pub macs: u64,
+    /// Sum of their median times.
+    pub ms: f64,
+    /// Achieved GFLOP/s.
+    pub gflops: f64,
+}
+
+/// Every convolution of the plan timed alone on the native kernels (fixed-fill inputs).
+#[derive(Clone, Debug, Serialize)]
+pub struct ConvLayers {
+    /// Sum of the layers' median times.
+    pub total_ms: f64,
+    /// Conv FLOPs over `total_ms`.
+    pub gflops: f64,
+    /// `gflops` over the GEMM peak's.
+    pub share_of_gemm_peak: Option<f64>,
+    /// Per network part, in plan order.
+    pub groups: Vec<LayerGroup>,
+    /// Per layer, in plan order.
+    pub layers: Vec<LayerTiming>,
+}
+
+/// One backend's forward pass.
+#[derive(Clone, Debug, Serialize)]
+pub struct BackendReport {
+    /// As requested (`cpu`, `software`, ...).
+    pub backend: String,
+    /// As the engine describes it (threads, adapter).
+    pub description: String,
+    /// Forward-pass times.
+    #[serde(flatten)]
+    pub spread: Spread,
+    /// Conv FLOPs over the median forward time (everything else in the pass counted as conv time).
+    pub forward_gflops: f64,
+    /// `forward_gflops` over the GEMM peak's (native backend only).
+    pub forward_share_of_gemm_peak: Option<f64>,
+    /// The convolutions alone (native backend, when asked).
+    pub conv_layers: Option<ConvLayers>,
+}
+
+/// The whole measurement.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelBenchReport {
+    /// Model id of the weights file.
+    pub model_id: String,
+    /// The weights file.
+    pub weights: String,
+    /// `[1, 3, size, size]`.
+    pub input_shape: [usize; 4],
+    /// The image the input came from, or `fixed fill`.
+    pub input: String,
+    /// Multiply-accumulates of the convolutions of one forward pass.
+    pub macs: u64,
+    /// Untimed passes before the timed ones.
+    pub warmup: usize,
+    /// The GEMM peak, when measured.
+    pub gemm: Option<GemmPeak>,
+    /// One per requested backend.
+    pub backends: Vec<BackendReport>,
+}
+
+/// The name `--backend` accepts for `choice`.
+fn choice_name(choice: BackendChoice) -> &'static str {
+    match choice {
+        BackendChoice::Auto => "auto",
+        BackendChoice::Cpu => "cpu",
+        BackendChoice::CpuReference => "cpu-reference",
+        BackendChoice::Gpu => "gpu",
+        BackendChoice::Software => "software",
+    }
+}
+
+/// Times one `size x size x size` sgemm (`C = A B`, row-major, fixed fills) on `threads`
+/// threads: one untimed call, then `runs` timed ones.
+pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
+    let a = filled(Shape::new(1, 1, size, size)).into_vec();
+    let b = filled(Shape::new(1, 1, size, size)).into_vec();
+    let mut c = vec![0.0f32; size * size];
+    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    let n = size as isize;
+    let mut sgemm = || -> Result<(), std::convert::Infallible> {
+        // SAFETY: a, b and c each hold size * size f32 in row-major order (row stride n, column
+        // stride 1); c does not alias a or b; read_dst is false, so c's contents are not read.
+        unsafe {
+            gemm::gemm(size, size, size, c.as_mut_ptr(), 1, n, false, a.as_ptr(), 1, n, b.as_ptr(), 1, n, 0.0f32, 1.0f32, false, false, false, parallelism);
+        }
+        Ok(())
+    };
+    let _ = sgemm();
+    let Ok(spread) = Spread::measure(runs, sgemm);
+    let flops = 2 * (size as u64).pow(3);
+    GemmPeak { size, threads, spread, gflops: gflops(flops, spread.median_ms) }
+}
+
+/// The benchmark input: `image` preprocessed as the detector does, or a fixed fill.
+fn input_tensor(model: &Model, size: usize, image: Option<&Path>) -> Result<(Tensor, String), ModelBenchError> {
+    let Some(path) = image else {
+        return Ok((filled(Shape::new(1, 3, size, size)), "fixed fill".into()));
+    };
+    let fail = |message: String| ModelBenchError::Image { path: path.to_owned(), message };
+    let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+    let picture = decode_image(&bytes, &ImageLimits::default()).map_err(|e| fail(e.to_string()))?;
+    let c = &model.config;
+    let cfg = PreprocessConfig { input_size: size as u32, mean: c.mean, std: c.std };
+    let (tensor, _) = preprocess(&picture, None, &cfg).map_err(|e| fail(e.to_string()))?;
+    Ok((tensor, format!("{} (centred square)", path.display())))
+}
+
+/// Writes `parts` one after the other as raw little-endian f32.
+fn write_f32(path: &Path, parts: &[&[f32]]) -> Result<(), ModelBenchError> {
+    let bytes: Vec<u8> = parts.iter().flat_map(|p| p.iter()).flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(path, bytes).map_err(|e| ModelBenchError::Write { path: path.to_owned(), message: e.to_string() })
+}
+
+/// Times every convolution of `plan` alone on the native kernels.
+fn conv_layers(model: &Model, plan: &Plan, options: NativeOptions, runs: usize, peak: Option<&GemmPeak>) -> Result<ConvLayers, ModelBenchError> {
+    let network = model.network();
+    let mut scratch = ConvScratch::default();
+    let mut layers = Vec::new();
+    let mut groups: Vec<LayerGroup> = Vec::new();
+    for node in &plan.nodes {
+        let Node::Conv { layer, input, residual, output, offset } = node else { continue };
+        let l = &network.layers[layer.0];
+        let x = filled(plan.values[input.0]);
+        let r = residual.map(|r| filled(plan.values[r.0]));
+        let mut y = Tensor::zeros(plan.values[output.0]);
+        let mut call = || conv2d_native_into(&x, &l.weights, &l.spec, r.as_ref(), &mut y, *offset, &mut scratch, options);
+        call()?; // grows the scratch
+        let median_ms = Spread::measure(runs, &mut call)?.median_ms;
+        let macs = l.spec.macs(x.shape())?;
+        let part = l.name.split('.').next().unwrap_or(&l.name);
+        match groups.iter_mut().find(|g| g.name == part) {
+            Some(g) => {
+                g.layers += 1;
+                g.macs += macs;
+                g.ms += median_ms;
+            }
+            None => groups.push(LayerGroup { name: part.to_owned(), layers: 1, macs, ms: median_ms, gflops: 0.0 }),
+        }
+        layers.push(LayerTiming { name: l.name.clone(), macs, median_ms });
+    }
+    for g in &mut groups {
+        g.gflops = gflops(2 * g.macs, g.ms);
+    }
+    let total_ms = groups.iter().map(|g| g.ms).sum();
+    let total = gflops(2 * groups.iter().map(|g| g.macs).sum::<u64>(), total_ms);
+    Ok(ConvLayers { total_ms, gflops: total, share_of_gemm_peak: peak.map(|p| total / p.gflops), groups, layers })
+}
+
+/// Times one backend's forward pass; returns its report and the last pass's outputs.
+fn bench_backend(
+    model: &std::sync::Arc<Model>,
+    choice: BackendChoice,
+    input: &Tensor,
+    config: &ModelBenchConfig,
+    peak: Option<&GemmPeak>,
+) -> Result<(BackendReport, MapOutputs), ModelBenchError> {
+    let mut engine = Engine::new(model.clone(), choice.open()?)?;
+    let mut outputs = engine.run(input)?;
+    for _ in 1..config.warmup {
+        outputs = engine.run(input)?;
+    }
+    let spread = Spread::measure(config.runs, || -> Result<(), ModelBenchError> {
+        outputs = engine.run(input)?;
+        Ok(())
+    })?;
+    let plan = model.plan(input.shape())?;
+    let flops = 2 * plan.macs(model.network());
+    let forward_gflops = gflops(flops, spread.median_ms);
+    let native = match engine.backend() {
+        Backend::Native(options) => Some(*options),
+        Backend::CpuReference | Backend::Wgpu(_) => None,
+    };
+    let conv_layers = match native {
+        Some(options) if config.layer_runs > 0 => Some(conv_layers(model, &plan, options, config.layer_runs, peak)?),
+        _ => None,
+    };
+    let report = BackendReport {
+        backend: choice_name(choice).into(),
+        description: engine.backend().describe(),
+        spread,
+        forward_gflops,
+        forward_share_of_gemm_peak: native.and(peak).map(|p| forward_gflops / p.gflops),
+        conv_layers,
+    };
+    Ok((report, outputs))
+}
+
+/// Runs the benchmark: the GEMM peak first (when asked), then each backend in turn.
+pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelBenchError> {
+    if config.size == 0 || config.size % 16 != 0 {
+        return Err(ModelBenchError::Size(config.size));
+    }
+    let model = std::sync::Arc::new(Model::load(&config.weights)?);
+    let (input, input_name) = input_tensor(&model, config.size, config.image.as_deref())?;
+    if let Some(path) = &config.save_input {
+        write_f32(path, &[input.data()])?;
+    }
+    let gemm = config.gemm_size.map(|n| gemm_peak(n, NativeOptions::default().threads, 10));
+    let mut backends = Vec::new();
+    for (i, &choice) in config.backends.iter().enumerate() {
+        let (report, outputs) = bench_backend(&model, choice, &input, config, gemm.as_ref())?;
+        if let (0, Some(path)) = (i, &config.save_outputs) {
+            write_f32(path, &[outputs.confidence.data(), outputs.angle.data(), outputs.width.data()])?;
+        }
+        backends.push(report);
+    }
+    let plan = model.plan(input.shape())?;
+    Ok(ModelBenchReport {
+        model_id: model.model_id.clone(),
+        weights: config.weights.display().to_string(),
+        input_shape: [1, 3, config.size, config.size],
+        input: input_name,
+        macs: plan.macs(model.network()),
+        warmup: config.warmup,
+        gemm,
+        backends,
+    })
+}
+
+impl std::fmt::Display for ModelBenchReport {
+    /// The human-readable table of `trigrasp bench model`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [n, c, h, w] = self.input_shape;
+        writeln!(f, "model {} ({}), input [{n}, {c}, {h}, {w}] from {}, {:.2} GMAC", self.model_id, self.weights, self.input, self.macs as f64 / 1e9)?;
+        if let Some(g) = &self.gemm {
+            writeln!(f, "gemm peak: {0}x{0}x{0} sgemm on {1} threads: {2:.2} ms, {3:.1} GFLOP/s", g.size, g.threads, g.spread.median_ms, g.gflops)?;
+        }
+        let share = |s: Option<f64>| s.map_or("-".into(), |s| format!("{:.0}%", 100.0 * s));
+        writeln!(f, "{:<28} {:>9} {:>9} {:>9} {:>9} {:>5} {:>8} {:>8}", "backend", "median ms", "min", "max", "p90", "runs", "GFLOP/s", "of peak")?;
+        for b in &self.backends {
+            let s = &b.spread;
+            writeln!(
+                f,
+                "{:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5} {:>8.1} {:>8}",
+                b.description, s.median_ms, s.min_ms, s.max_ms, s.p90_ms, s.runs, b.forward_gflops, share(b.forward_share_of_gemm_peak)
+            )?;
+        }
+        for (b, layers) in self.backends.iter().filter_map(|b| b.conv_layers.as_ref().map(|l| (b, l))) {
+            writeln!(
+                f,
+                "conv layers alone on {}: {:.2} ms, {:.1} GFLOP/s, {} of the GEMM peak",
+                b.description, layers.total_ms, layers.gflops, share(layers.share_of_gemm_peak)
+            )?;
+            for g in &layers.groups {
+                writeln!(f, "  {:<10} {:>3} layers {:>7.2} GMAC {:>8.2} ms {:>7.1} GFLOP/s", g.name, g.layers, g.macs as f64 / 1e9, g.ms, g.gflops)?;
+            }
+        }
+        Ok(())
+    }
+}
