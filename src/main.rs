@@ -13,7 +13,7 @@ use trigrasp::bench::{bench_kernels, bench_model, BenchConfig, ModelBenchConfig}
 use trigrasp::eval::{self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Split, SplitKind};
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
-use trigrasp::model::{default_weights_path, BackendChoice, Engine, Model};
+use trigrasp::model::{default_weights_path, BackendChoice, Engine, HeadEvaluation, Model};
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
@@ -32,6 +32,10 @@ struct ModelArgs {
     /// Backend: auto (a hardware GPU, else the CPU), cpu, gpu, software (wgpu on lavapipe).
     #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto")]
     backend: String,
+    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend; the same
+    /// grasps for less work) or dense (whole maps).
+    #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks")]
+    heads: String,
 }
 
 impl ModelArgs {
@@ -42,7 +46,8 @@ impl ModelArgs {
         };
         let model = Model::load(&path).with_context(|| format!("loading weights {}", path.display()))?;
         let backend = self.backend.parse::<BackendChoice>()?.open()?;
-        Ok(Engine::new(Arc::new(model), backend)?)
+        let heads = self.heads.parse::<HeadEvaluation>()?;
+        Ok(Engine::new(Arc::new(model), backend)?.with_head_evaluation(heads))
     }
 }
 

@@ -11,7 +11,7 @@ use thiserror::Error;
 use super::{filled, gflops, Spread};
 use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
 use crate::model::graph::Node;
-use crate::model::{Backend, BackendChoice, Engine, MapOutputs, Model, ModelError, Plan};
+use crate::model::{Backend, BackendChoice, Engine, HeadEvaluation, MapOutputs, Model, ModelError, Plan};
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
@@ -132,7 +132,14 @@ pub struct BackendReport {
     pub forward_share_of_gemm_peak: Option<f64>,
     /// The convolutions alone (native backend, when asked).
     pub conv_layers: Option<ConvLayers>,
+    /// The detector's inference on the native backend: the network up to the confidence map,
+    /// then the angle and width heads at [`PEAKS_TIMED`] pixels only (`HeadEvaluation::AtPeaks`).
+    pub heads_at_peaks: Option<Spread>,
 }
+
+/// Pixels the `heads_at_peaks` timing evaluates the angle and width heads at (the detector's
+/// default top-k).
+pub const PEAKS_TIMED: usize = 5;
 
 /// The whole measurement.
 #[derive(Clone, Debug, Serialize)]
@@ -251,7 +258,7 @@ fn bench_backend(
     config: &ModelBenchConfig,
     peak: Option<&GemmPeak>,
 ) -> Result<(BackendReport, MapOutputs), ModelBenchError> {
-    let mut engine = Engine::new(model.clone(), choice.open()?)?;
+    let mut engine = Engine::new(model.clone(), choice.open()?)?.with_head_evaluation(HeadEvaluation::AtPeaks);
     let mut outputs = engine.run(input)?;
     for _ in 1..config.warmup {
         outputs = engine.run(input)?;
@@ -271,6 +278,10 @@ fn bench_backend(
         Some(options) if config.layer_runs > 0 => Some(conv_layers(model, &plan, options, config.layer_runs, peak)?),
         _ => None,
     };
+    let heads_at_peaks = match native {
+        Some(_) => Some(time_heads_at_peaks(&mut engine, input, config)?),
+        None => None,
+    };
     let report = BackendReport {
         backend: choice_name(choice).into(),
         description: engine.backend().describe(),
@@ -278,8 +289,24 @@ fn bench_backend(
         forward_gflops,
         forward_share_of_gemm_peak: native.and(peak).map(|p| forward_gflops / p.gflops),
         conv_layers,
+        heads_at_peaks,
     };
     Ok((report, outputs))
+}
+
+/// Times `run_confidence` + `heads_at` on [`PEAKS_TIMED`] pixels spread over the map.
+fn time_heads_at_peaks(engine: &mut Engine, input: &Tensor, config: &ModelBenchConfig) -> Result<Spread, ModelBenchError> {
+    let s = input.shape();
+    let points: Vec<(usize, usize)> = (0..PEAKS_TIMED).map(|i| ((2 * i + 1) * s.w / (2 * PEAKS_TIMED), (i * 7 + 3) % s.h)).collect();
+    let mut once = || -> Result<(), ModelBenchError> {
+        engine.run_confidence(input)?;
+        engine.heads_at(0, &points)?;
+        Ok(())
+    };
+    for _ in 0..config.warmup.max(1) {
+        once()?;
+    }
+    Spread::measure(config.runs, once)
 }
 
 /// Runs the benchmark: the GEMM peak first (when asked), then each backend in turn.
@@ -331,6 +358,10 @@ impl std::fmt::Display for ModelBenchReport {
                 "{:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5} {:>8.1} {:>8}",
                 b.description, s.median_ms, s.min_ms, s.max_ms, s.p90_ms, s.runs, b.forward_gflops, share(b.forward_share_of_gemm_peak)
             )?;
+            if let Some(p) = &b.heads_at_peaks {
+                let name = format!("  heads at {PEAKS_TIMED} peaks");
+                writeln!(f, "{name:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5}", p.median_ms, p.min_ms, p.max_ms, p.p90_ms, p.runs)?;
+            }
         }
         for (b, layers) in self.backends.iter().filter_map(|b| b.conv_layers.as_ref().map(|l| (b, l))) {
             writeln!(

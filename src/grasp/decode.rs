@@ -106,13 +106,6 @@ pub fn decode_item(
 ) -> Result<Vec<Grasp>, DecodeError> {
     let (cs, as_, ws) = (confidence_logits.shape(), angle_logits.shape(), width.shape());
     check_config(cfg)?;
-    let expect_channels = |map, expected, actual| {
-        if expected == actual {
-            Ok(())
-        } else {
-            Err(DecodeError::Channels { map, expected, actual })
-        }
-    };
     expect_channels("confidence", 2, cs.c)?;
     expect_channels("angle", cfg.angle_bins, as_.c)?;
     expect_channels("width", 1, ws.c)?;
@@ -120,6 +113,34 @@ pub fn decode_item(
     if !same(as_) || !same(ws) {
         return Err(DecodeError::ShapeMismatch { confidence: cs, angle: as_, width: ws });
     }
+    let peaks = find_grasp_peaks(confidence_logits, index, cfg)?;
+    peaks
+        .iter()
+        .map(|p| {
+            let logits: Vec<f32> = (0..cfg.angle_bins).map(|j| angle_logits.at(index, j, p.y, p.x)).collect();
+            grasp_at_peak(p, &logits, width.at(index, 0, p.y, p.x), cfg)
+        })
+        .collect()
+}
+
+/// A confidence peak: map pixel and smoothed graspable probability.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Peak {
+    /// Column.
+    pub x: usize,
+    /// Row.
+    pub y: usize,
+    /// Smoothed graspable probability there.
+    pub confidence: f32,
+}
+
+/// The first half of [`decode_item`]: the grasp points of batch item `index`, best first, from
+/// the confidence logits alone. The angle and width are then needed only at these pixels
+/// ([`grasp_at_peak`]).
+pub fn find_grasp_peaks(confidence_logits: &Tensor, index: usize, cfg: &DecodeConfig) -> Result<Vec<Peak>, DecodeError> {
+    let cs = confidence_logits.shape();
+    check_config(cfg)?;
+    expect_channels("confidence", 2, cs.c)?;
     if index >= cs.n {
         return Err(DecodeError::BatchIndex { index, batch: cs.n });
     }
@@ -127,20 +148,26 @@ pub fn decode_item(
     if h == 0 || w == 0 || cfg.top_k == 0 {
         return Ok(Vec::new());
     }
-
     let prob = graspable_probability(confidence_logits.plane(index, 0), confidence_logits.plane(index, 1));
     let smooth = gaussian_blur(&prob, h, w, cfg.sigma);
-    let peaks = find_peaks(&smooth, h, w, cfg);
-    let bins: Vec<&[f32]> = (0..cfg.angle_bins).map(|j| angle_logits.plane(index, j)).collect();
-    let widths = width.plane(index, 0);
-    Ok(peaks
-        .into_iter()
-        .map(|i| {
-            let scores: Vec<f32> = bins.iter().map(|b| sigmoid(b[i])).collect();
-            let opening = (widths[i] * cfg.width_scale).max(0.0);
-            Grasp::new((i % w) as f32, (i / w) as f32, refine_angle(&scores), opening, cfg.base, smooth[i])
-        })
-        .collect())
+    Ok(find_peaks(&smooth, h, w, cfg).into_iter().map(|i| Peak { x: i % w, y: i / w, confidence: smooth[i] }).collect())
+}
+
+/// The second half of [`decode_item`]: the grasp at `peak` from the k angle-bin logits and the
+/// width value there.
+pub fn grasp_at_peak(peak: &Peak, angle_logits: &[f32], width: f32, cfg: &DecodeConfig) -> Result<Grasp, DecodeError> {
+    expect_channels("angle", cfg.angle_bins, angle_logits.len())?;
+    let scores: Vec<f32> = angle_logits.iter().map(|&l| sigmoid(l)).collect();
+    let opening = (width * cfg.width_scale).max(0.0);
+    Ok(Grasp::new(peak.x as f32, peak.y as f32, refine_angle(&scores), opening, cfg.base, peak.confidence))
+}
+
+fn expect_channels(map: &'static str, expected: usize, actual: usize) -> Result<(), DecodeError> {
+    if expected == actual {
+        Ok(())
+    } else {
+        Err(DecodeError::Channels { map, expected, actual })
+    }
 }
 
 fn check_config(cfg: &DecodeConfig) -> Result<(), DecodeError> {

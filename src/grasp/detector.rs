@@ -6,7 +6,7 @@ use std::time::Instant;
 use image::RgbImage;
 use thiserror::Error;
 
-use super::decode::{decode, DecodeConfig, DecodeError};
+use super::decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError};
 use super::preprocess::{decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi};
 use super::triangle::Grasp;
 use crate::model::{Engine, ModelError};
@@ -155,23 +155,35 @@ impl Detector {
         let (input, transform) = preprocess(image, Some(roi), &self.preprocess)?;
         let preprocess_ms = ms_since(start);
 
+        // Inference is the network up to the confidence map, then the angle and width heads at
+        // the peaks (computed there alone on the native backend: see model::peak_heads).
         let start = Instant::now();
-        let maps = self.engine.run(&input)?;
-        let inference_ms = ms_since(start);
+        let confidence = self.engine.run_confidence(&input)?;
+        let mut inference_ms = ms_since(start);
 
         let start = Instant::now();
         let config = DecodeConfig { top_k: options.top_k, min_confidence: options.min_confidence, ..self.decode.clone() };
-        let grasps = decode(&maps.confidence, &maps.angle, &maps.width, &config)?
+        let peaks = find_grasp_peaks(&confidence, 0, &config)?;
+        let mut postprocess_ms = ms_since(start);
+
+        let start = Instant::now();
+        let points: Vec<(usize, usize)> = peaks.iter().map(|p| (p.x, p.y)).collect();
+        let samples = self.engine.heads_at(0, &points)?;
+        inference_ms += ms_since(start);
+
+        let start = Instant::now();
+        let grasps = peaks
             .iter()
-            .map(|g| {
-                let mut mapped = g.mapped(&transform);
+            .zip(&samples)
+            .map(|(peak, sample)| {
+                let mut mapped = grasp_at_peak(peak, &sample.angle, sample.width, &config)?.mapped(&transform);
                 if let Some(base) = options.base {
                     mapped.base = base;
                 }
-                mapped
+                Ok(mapped)
             })
-            .collect();
-        let postprocess_ms = ms_since(start);
+            .collect::<Result<Vec<_>, DecodeError>>()?;
+        postprocess_ms += ms_since(start);
         Ok(Detection {
             grasps,
             width: image.width(),

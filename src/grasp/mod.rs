@@ -20,7 +20,7 @@ pub mod overlay;
 pub mod preprocess;
 pub mod triangle;
 
-pub use decode::{decode, decode_batch, decode_item, DecodeConfig, DecodeError};
+pub use decode::{decode, decode_batch, decode_item, find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
 pub use detector::{DetectError, DetectOptions, Detection, Detector, StageTimings, MAX_TOP_K};
 pub use overlay::{draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle, RANK_PALETTE};
 pub use preprocess::{

@@ -1,7 +1,7 @@
 //! The GNAC architecture of docs/model.md, written once against [`PlanBuilder`]: backbone
 //! (MobileNetV2, ResNet, plain), ASPP, decoder and the three heads.
 
-use super::graph::{LayerSource, OutputIds, Plan, PlanBuilder, ValueId};
+use super::graph::{HeadChain, HeadChains, LayerSource, OutputIds, Plan, PlanBuilder, ValueId};
 use super::{Backbone, ModelConfig, ModelError};
 use crate::ops::conv2d::Conv2dSpec;
 use crate::ops::pool::MaxPoolSpec;
@@ -178,7 +178,8 @@ pub fn build<S: LayerSource>(config: &ModelConfig, input: Shape, source: &mut S)
     let low_spec = conv1x1(low.c, config.low_level_channels, Activation::Relu);
     b.conv_into("decoder.low_level", low_spec, features.low, None, decoder, ChannelOffset(a))?;
 
-    let mut head = |name: &str, outputs: usize| -> Result<ValueId, ModelError> {
+    let mut head = |name: &str, outputs: usize| -> Result<(ValueId, HeadChain), ModelError> {
+        let first = b.node_count();
         let mut h = decoder;
         for (j, &width) in config.head_channels.iter().enumerate() {
             let cin = b.shape(h).c;
@@ -186,12 +187,17 @@ pub fn build<S: LayerSource>(config: &ModelConfig, input: Shape, source: &mut S)
         }
         let cin = b.shape(h).c;
         let logits = b.conv(&format!("heads.{name}.out"), conv1x1(cin, outputs, Activation::None), h, None)?;
+        let layers = (first..b.node_count()).filter_map(|i| b.conv_layer_at(i)).collect();
         let full = b.value(Shape::new(input.n, outputs, input.h, input.w));
-        b.resize_into(logits, ResizeSpec { out_h: input.h, out_w: input.w, alignment: align }, full, ChannelOffset(0));
-        Ok(full)
+        let upsample = ResizeSpec { out_h: input.h, out_w: input.w, alignment: align };
+        b.resize_into(logits, upsample, full, ChannelOffset(0));
+        Ok((full, HeadChain { layers, logits, upsample, nodes: first..b.node_count() }))
     };
-    let outputs = OutputIds { confidence: head("confidence", 2)?, angle: head("angle", config.angle_bins)?, width: head("width", 1)? };
-    Ok(b.finish(x, outputs))
+    let (confidence, _) = head("confidence", 2)?;
+    let (angle, angle_chain) = head("angle", config.angle_bins)?;
+    let (width, width_chain) = head("width", 1)?;
+    let heads = HeadChains { features: decoder, angle: angle_chain, width: width_chain };
+    Ok(b.finish(x, OutputIds { confidence, angle, width }, heads))
 }
 
 #[cfg(test)]

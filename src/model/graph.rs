@@ -4,6 +4,7 @@
 //! Concatenations are free: producers write at a channel offset of a shared value.
 
 use std::collections::HashMap;
+use std::ops::Range;
 
 use super::ModelError;
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
@@ -57,6 +58,31 @@ pub struct OutputIds {
     pub width: ValueId,
 }
 
+/// One output head as the plan runs it: its convolutions (all stride 1, same-size), the
+/// logits value they end in, the upsampling to the input size, and the plan nodes doing it.
+#[derive(Clone, Debug)]
+pub struct HeadChain {
+    /// The head's convolutions, in order; the last one writes `logits`.
+    pub layers: Vec<LayerId>,
+    /// The head's output before upsampling, at the features' size.
+    pub logits: ValueId,
+    /// The upsampling of `logits` into the output map.
+    pub upsample: ResizeSpec,
+    /// The plan nodes of this head (contiguous: its convolutions, then the upsampling).
+    pub nodes: Range<usize>,
+}
+
+/// The heads that can run apart from the rest of the plan: they read `features` only.
+#[derive(Clone, Debug)]
+pub struct HeadChains {
+    /// The decoder features the heads read.
+    pub features: ValueId,
+    /// The angle head.
+    pub angle: HeadChain,
+    /// The width head.
+    pub width: HeadChain,
+}
+
 /// The executable form of the network for one input shape.
 #[derive(Clone, Debug)]
 pub struct Plan {
@@ -68,9 +94,18 @@ pub struct Plan {
     pub input: ValueId,
     /// The three maps.
     pub outputs: OutputIds,
+    /// The angle and width heads, which a backend may skip and evaluate at chosen pixels.
+    pub heads: HeadChains,
 }
 
 impl Plan {
+    /// The nodes without the angle and width heads: what produces the confidence map (and
+    /// the features the skipped heads read).
+    pub fn nodes_without_angle_width(&self) -> impl Iterator<Item = &Node> {
+        let (a, w) = (self.heads.angle.nodes.clone(), self.heads.width.nodes.clone());
+        self.nodes.iter().enumerate().filter(move |(i, _)| !a.contains(i) && !w.contains(i)).map(|(_, n)| n)
+    }
+
     /// Multiply-accumulates of one forward pass.
     pub fn macs(&self, network: &Network) -> u64 {
         self.nodes
@@ -150,6 +185,11 @@ impl<'s, S: LayerSource> PlanBuilder<'s, S> {
         ValueId(self.values.len() - 1)
     }
 
+    /// Number of nodes recorded so far (the index the next node gets).
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
     /// Shape of a value.
     pub fn shape(&self, v: ValueId) -> Shape {
         self.values[v.0]
@@ -206,8 +246,16 @@ impl<'s, S: LayerSource> PlanBuilder<'s, S> {
     }
 
     /// Finishes the plan.
-    pub fn finish(self, input: ValueId, outputs: OutputIds) -> Plan {
-        Plan { values: self.values, nodes: self.nodes, input, outputs }
+    pub fn finish(self, input: ValueId, outputs: OutputIds, heads: HeadChains) -> Plan {
+        Plan { values: self.values, nodes: self.nodes, input, outputs, heads }
+    }
+
+    /// The layer id of the convolution node at `index`.
+    pub fn conv_layer_at(&self, index: usize) -> Option<LayerId> {
+        match self.nodes.get(index) {
+            Some(Node::Conv { layer, .. }) => Some(*layer),
+            _ => None,
+        }
     }
 }
 

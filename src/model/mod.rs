@@ -8,6 +8,7 @@ pub mod gnac;
 pub mod gpu;
 pub mod graph;
 pub mod native;
+pub mod peak_heads;
 mod weights;
 
 use std::collections::HashMap;
@@ -18,6 +19,7 @@ use thiserror::Error;
 
 pub use config::{Backbone, ModelConfig};
 pub use graph::{Network, Plan};
+pub use peak_heads::HeadSample;
 pub use weights::{StoredTensor, WeightsFile, CARD_KEY, CONFIG_KEY, MODEL_ID_KEY};
 
 use crate::gpu::{GpuContext, GpuError};
@@ -142,6 +144,37 @@ struct PreparedPlan {
 /// Plans kept per engine; more input shapes than this evict the oldest.
 const MAX_PLANS: usize = 4;
 
+/// How [`Engine::run_confidence`] + [`Engine::heads_at`] get the angle and width values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum HeadEvaluation {
+    /// Only at the requested pixels, where the backend can (the native one): the same values
+    /// up to summation order, for a fraction of the heads' cost.
+    #[default]
+    AtPeaks,
+    /// Whole maps on every backend, then read at the pixels.
+    Dense,
+}
+
+impl std::str::FromStr for HeadEvaluation {
+    type Err = ModelError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "peaks" | "at-peaks" => Ok(Self::AtPeaks),
+            "dense" => Ok(Self::Dense),
+            other => Err(ModelError::Config(format!("unknown head evaluation {other:?}: use peaks or dense"))),
+        }
+    }
+}
+
+/// What the last [`Engine::run_confidence`] left for [`Engine::heads_at`].
+enum LastRun {
+    /// Dense maps (backends that compute them whole, or [`HeadEvaluation::Dense`]).
+    Maps(MapOutputs),
+    /// The native plan of this input shape holds the features.
+    NativeFeatures(Shape),
+}
+
 /// A model bound to a backend, with a prepared plan per input shape seen.
 pub struct Engine {
     model: Arc<Model>,
@@ -149,6 +182,8 @@ pub struct Engine {
     gpu_weights: Option<gpu::GpuWeights>,
     plans: HashMap<Shape, PreparedPlan>,
     plan_order: Vec<Shape>,
+    heads: HeadEvaluation,
+    last: Option<LastRun>,
 }
 
 impl Engine {
@@ -158,7 +193,18 @@ impl Engine {
             Backend::Wgpu(ctx) => Some(gpu::GpuWeights::upload(ctx, model.network())?),
             Backend::CpuReference | Backend::Native(_) => None,
         };
-        Ok(Self { model, backend, gpu_weights, plans: HashMap::new(), plan_order: Vec::new() })
+        Ok(Self { model, backend, gpu_weights, plans: HashMap::new(), plan_order: Vec::new(), heads: HeadEvaluation::default(), last: None })
+    }
+
+    /// The same engine with another [`HeadEvaluation`].
+    pub fn with_head_evaluation(mut self, heads: HeadEvaluation) -> Self {
+        self.heads = heads;
+        self
+    }
+
+    /// How this engine evaluates the angle and width heads for [`Self::heads_at`].
+    pub fn head_evaluation(&self) -> HeadEvaluation {
+        self.heads
     }
 
     /// The model.
@@ -173,7 +219,66 @@ impl Engine {
 
     /// Runs the network on a normalised `[N, 3, H, W]` input.
     pub fn run(&mut self, input: &Tensor) -> Result<MapOutputs, ModelError> {
+        self.last = None;
+        let model = Arc::clone(&self.model);
+        let network = model.network();
+        let prepared = self.prepared(input.shape())?;
+        match &mut prepared.runner {
+            Runner::Gpu(gpu_plan) => gpu_plan.run(input),
+            Runner::Native(native_plan) => native_plan.run(network, &prepared.plan, input),
+            Runner::Reference => cpu::run(network, &prepared.plan, input),
+        }
+    }
+
+    /// Runs the network for decoding: returns the confidence logits `[N, 2, H, W]` and keeps
+    /// what [`Self::heads_at`] needs. On the native backend with [`HeadEvaluation::AtPeaks`]
+    /// the angle and width heads are skipped here; elsewhere the whole maps are computed.
+    pub fn run_confidence(&mut self, input: &Tensor) -> Result<Tensor, ModelError> {
         let shape = input.shape();
+        if self.heads == HeadEvaluation::AtPeaks && matches!(self.backend, Backend::Native(_)) {
+            self.last = None;
+            let model = Arc::clone(&self.model);
+            let network = model.network();
+            let prepared = self.prepared(shape)?;
+            let Runner::Native(native_plan) = &mut prepared.runner else { unreachable!("native backend, native plan") };
+            let confidence = native_plan.run_confidence(network, &prepared.plan, input)?;
+            self.last = Some(LastRun::NativeFeatures(shape));
+            return Ok(confidence);
+        }
+        let maps = self.run(input)?;
+        let confidence = maps.confidence.clone();
+        self.last = Some(LastRun::Maps(maps));
+        Ok(confidence)
+    }
+
+    /// The angle logits and width at output pixels `(x, y)` of batch item `item` of the last
+    /// [`Self::run_confidence`] input.
+    pub fn heads_at(&mut self, item: usize, points: &[(usize, usize)]) -> Result<Vec<HeadSample>, ModelError> {
+        match &self.last {
+            None => Err(ModelError::Graph("heads_at needs a run_confidence first".into())),
+            Some(LastRun::Maps(maps)) => points
+                .iter()
+                .map(|&(x, y)| {
+                    let (a, w) = (maps.angle.shape(), maps.width.shape());
+                    if item >= a.n || x >= a.w || y >= a.h {
+                        return Err(ModelError::Graph(format!("head sample at item {item}, pixel ({x}, {y}) is outside the maps {a}")));
+                    }
+                    let angle = (0..a.c).map(|c| maps.angle.at(item, c, y, x)).collect();
+                    debug_assert_eq!((w.h, w.w), (a.h, a.w));
+                    Ok(HeadSample { angle, width: maps.width.at(item, 0, y, x) })
+                })
+                .collect(),
+            Some(LastRun::NativeFeatures(shape)) => {
+                let network = self.model.network();
+                let prepared = self.plans.get_mut(shape).expect("the plan of the last run is kept until the next run");
+                let Runner::Native(native_plan) = &mut prepared.runner else { unreachable!("native features, native plan") };
+                native_plan.heads_at(network, &prepared.plan, item, points)
+            }
+        }
+    }
+
+    /// The prepared plan of `shape`, made on first use (the oldest evicted past [`MAX_PLANS`]).
+    fn prepared(&mut self, shape: Shape) -> Result<&mut PreparedPlan, ModelError> {
         if !self.plans.contains_key(&shape) {
             let plan = self.model.plan(shape)?;
             let runner = match (&self.backend, &self.gpu_weights) {
@@ -188,13 +293,7 @@ impl Engine {
             self.plan_order.push(shape);
             self.plans.insert(shape, PreparedPlan { plan, runner });
         }
-        let network = self.model.network();
-        let prepared = self.plans.get_mut(&shape).expect("inserted above");
-        match &mut prepared.runner {
-            Runner::Gpu(gpu_plan) => gpu_plan.run(input),
-            Runner::Native(native_plan) => native_plan.run(network, &prepared.plan, input),
-            Runner::Reference => cpu::run(network, &prepared.plan, input),
-        }
+        Ok(self.plans.get_mut(&shape).expect("inserted above"))
     }
 }
 

@@ -1,7 +1,10 @@
 //! Runs a plan on the native CPU kernels: every value preallocated when the plan is prepared,
-//! so an inference allocates nothing but its three output copies.
+//! so an inference allocates nothing but its output copies. Besides the whole plan it can run
+//! all but the angle and width heads and then evaluate those at chosen pixels
+//! ([`super::peak_heads`]).
 
 use super::graph::{Network, Node, Plan, ValueId};
+use super::peak_heads::{chain_at, HeadSample};
 use super::{MapOutputs, ModelError};
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
 use crate::ops::concat::copy_channels_cpu_into;
@@ -35,12 +38,43 @@ impl NativePlan {
 
     /// Runs one inference.
     pub fn run(&mut self, network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, ModelError> {
+        self.execute(network, plan, input, plan.nodes.iter())?;
+        let o = plan.outputs;
+        Ok(MapOutputs {
+            confidence: self.values[o.confidence.0].clone(),
+            angle: self.values[o.angle.0].clone(),
+            width: self.values[o.width.0].clone(),
+        })
+    }
+
+    /// Runs the plan without the angle and width heads; returns the confidence logits. The
+    /// decoder features stay in the arena for [`Self::heads_at`].
+    pub fn run_confidence(&mut self, network: &Network, plan: &Plan, input: &Tensor) -> Result<Tensor, ModelError> {
+        self.execute(network, plan, input, plan.nodes_without_angle_width())?;
+        Ok(self.values[plan.outputs.confidence.0].clone())
+    }
+
+    /// The angle logits and width at output pixels `(x, y)` of batch item `item`, from the
+    /// features of the last [`Self::run_confidence`] (or [`Self::run`]).
+    pub fn heads_at(&mut self, network: &Network, plan: &Plan, item: usize, points: &[(usize, usize)]) -> Result<Vec<HeadSample>, ModelError> {
+        let features = &self.values[plan.heads.features.0];
+        points
+            .iter()
+            .map(|&p| {
+                let angle = chain_at(network, &plan.heads.angle, features, item, p, &mut self.scratch, self.options)?;
+                let width = chain_at(network, &plan.heads.width, features, item, p, &mut self.scratch, self.options)?;
+                Ok(HeadSample { angle, width: width[0] })
+            })
+            .collect()
+    }
+
+    fn execute<'p>(&mut self, network: &Network, plan: &Plan, input: &Tensor, nodes: impl Iterator<Item = &'p Node>) -> Result<(), ModelError> {
         let slot = &mut self.values[plan.input.0];
         if input.shape() != slot.shape() {
             return Err(ModelError::Graph(format!("input {} does not match the plan's {}", input.shape(), slot.shape())));
         }
         slot.data_mut().copy_from_slice(input.data());
-        for node in &plan.nodes {
+        for node in nodes {
             let out_id = output_of(node);
             // Nodes never read the value they write: move it out while writing.
             let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(crate::tensor::Shape::new(0, 0, 0, 0)));
@@ -62,11 +96,6 @@ impl NativePlan {
             self.values[out_id.0] = out;
             result?;
         }
-        let o = plan.outputs;
-        Ok(MapOutputs {
-            confidence: self.values[o.confidence.0].clone(),
-            angle: self.values[o.angle.0].clone(),
-            width: self.values[o.width.0].clone(),
-        })
+        Ok(())
     }
 }

@@ -2,8 +2,10 @@
 
 1. confidence = softmax(confidence_logits)[1], smoothed by a Gaussian (sigma `blur_sigma` px,
    replicate padding; 0 disables it); the grasp point is its argmax pixel (x = column, y = row).
-2. angle: argmax bin j of the angle logits at that pixel, refined by a parabola through the logits
-   of bins j-1, j, j+1 (circular), offset clamped to [-0.5, 0.5] bin: theta = (j + offset) * 2pi/k.
+2. angle: argmax bin j of the angle scores (sigmoid of the logits) at that pixel, refined by a
+   parabola through the scores of bins j-1, j, j+1 (circular), offset clamped to [-0.5, 0.5] bin:
+   theta = (j + offset) * 2pi/k. The same rule as the Rust decoder (src/grasp/decode.rs), so the
+   two evaluators agree.
 3. width: width map at that pixel times `width_scale` (network-input pixels).
 """
 
@@ -43,15 +45,15 @@ def gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
     return F.conv2d(F.pad(img, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
 
 
-def refine_bin(logits: torch.Tensor) -> torch.Tensor:
-    """[N, k] angle logits -> [N] continuous bin position (argmax + parabolic offset)."""
-    k = logits.shape[1]
-    j = logits.argmax(dim=1)
+def refine_bin(scores: torch.Tensor) -> torch.Tensor:
+    """[N, k] angle scores -> [N] continuous bin position (argmax + parabolic offset)."""
+    k = scores.shape[1]
+    j = scores.argmax(dim=1)
     rows = torch.arange(len(j))
-    lm, l0, lp = logits[rows, (j - 1) % k], logits[rows, j], logits[rows, (j + 1) % k]
-    denom = lm - 2 * l0 + lp
-    offset = torch.where(denom < 0, 0.5 * (lm - lp) / denom.clamp(max=-1e-12), torch.zeros_like(l0))
-    return j.to(logits.dtype) + offset.clamp(-0.5, 0.5)
+    sm, s0, sp = scores[rows, (j - 1) % k], scores[rows, j], scores[rows, (j + 1) % k]
+    denom = sm - 2 * s0 + sp
+    offset = torch.where(denom < 0, 0.5 * (sm - sp) / denom.clamp(max=-1e-12), torch.zeros_like(s0))
+    return j.to(scores.dtype) + offset.clamp(-0.5, 0.5)
 
 
 @torch.no_grad()
@@ -66,7 +68,7 @@ def decode_top1(conf_logits: torch.Tensor, angle_logits: torch.Tensor, width: to
     conf = flat.gather(1, idx[:, None])[:, 0]
     ys, xs = idx // w, idx % w
     rows = torch.arange(n)
-    pos = refine_bin(angle_logits[rows, :, ys, xs])
+    pos = refine_bin(angle_logits[rows, :, ys, xs].sigmoid())
     thetas = (pos * (TWO_PI / k)) % TWO_PI
     widths = width[rows, 0, ys, xs] * width_scale
     return [Grasp(float(xs[i]), float(ys[i]), float(thetas[i]), float(widths[i]), float(conf[i]))

@@ -1,0 +1,106 @@
+//! The angle and width heads evaluated at chosen pixels only (native backend,
+//! `HeadEvaluation::AtPeaks`) equal the dense maps at those pixels, borders and corners
+//! included, for every golden model; and the detector finds the same grasps either way.
+//!
+//! Tolerance: 1e-4 absolute + 1e-4 relative (the same sums in another order).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use trigrasp::model::{Backend, Engine, HeadEvaluation, Model};
+use trigrasp::native::NativeOptions;
+use trigrasp::tensor::{Shape, Tensor};
+
+fn golden_weights() -> Vec<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden");
+    let mut found: Vec<PathBuf> =
+        std::fs::read_dir(root).unwrap().filter_map(|e| Some(e.ok()?.path().join("weights.safetensors"))).filter(|p| p.exists()).collect();
+    found.sort();
+    found
+}
+
+/// A deterministic input in roughly normalised range.
+fn input(size: usize, seed: usize) -> Tensor {
+    let shape = Shape::new(1, 3, size, size);
+    Tensor::from_vec(shape, (0..shape.len()).map(|i| (((i + seed) * 2654435761) % 2001) as f32 / 1000.0 - 1.0).collect()).unwrap()
+}
+
+fn engine(model: &Arc<Model>, heads: HeadEvaluation) -> Engine {
+    Engine::new(Arc::clone(model), Backend::Native(NativeOptions::default())).unwrap().with_head_evaluation(heads)
+}
+
+#[test]
+fn heads_at_pixels_equal_the_dense_maps() {
+    for weights in golden_weights() {
+        let model = Arc::new(Model::load(&weights).unwrap());
+        let size = model.config.input_size;
+        let x = input(size, 7);
+        let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
+        let mut sparse = engine(&model, HeadEvaluation::AtPeaks);
+        let confidence = sparse.run_confidence(&x).unwrap();
+        let worst = confidence.data().iter().zip(maps.confidence.data()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-5, "{}: confidence differs by {worst}", weights.display());
+
+        let last = size - 1;
+        let points = [(0, 0), (last, 0), (0, last), (last, last), (1, 2), (size / 2, size / 3), (last - 2, 5), (37 % size, 61 % size)];
+        let samples = sparse.heads_at(0, &points).unwrap();
+        assert_eq!(samples.len(), points.len());
+        let k = maps.angle.shape().c;
+        for (&(px, py), s) in points.iter().zip(&samples) {
+            assert_eq!(s.angle.len(), k);
+            for (c, &v) in s.angle.iter().enumerate() {
+                let want = maps.angle.at(0, c, py, px);
+                assert!((v - want).abs() <= 1e-4 + 1e-4 * want.abs(), "{}: angle bin {c} at ({px}, {py}): {v} vs {want}", weights.display());
+            }
+            let want = maps.width.at(0, 0, py, px);
+            assert!((s.width - want).abs() <= 1e-4 + 1e-4 * want.abs(), "{}: width at ({px}, {py}): {} vs {want}", weights.display(), s.width);
+        }
+    }
+}
+
+#[test]
+fn dense_engines_answer_heads_at_from_their_maps() {
+    let model = Arc::new(Model::load(&golden_weights()[0]).unwrap());
+    let x = input(model.config.input_size, 3);
+    let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
+    let mut reference = Engine::new(Arc::clone(&model), Backend::CpuReference).unwrap();
+    reference.run_confidence(&x).unwrap();
+    let s = &reference.heads_at(0, &[(4, 9)]).unwrap()[0];
+    assert!((s.width - maps.width.at(0, 0, 9, 4)).abs() <= 1e-4);
+    assert!((s.angle[3] - maps.angle.at(0, 3, 9, 4)).abs() <= 1e-4);
+}
+
+#[test]
+fn heads_at_refuses_what_it_cannot_answer() {
+    let model = Arc::new(Model::load(&golden_weights()[0]).unwrap());
+    let size = model.config.input_size;
+    for heads in [HeadEvaluation::AtPeaks, HeadEvaluation::Dense] {
+        let mut e = engine(&model, heads);
+        assert!(e.heads_at(0, &[(0, 0)]).is_err(), "{heads:?}: no run yet");
+        e.run_confidence(&input(size, 1)).unwrap();
+        assert!(e.heads_at(0, &[(size, 0)]).is_err(), "{heads:?}: column past the map");
+        assert!(e.heads_at(1, &[(0, 0)]).is_err(), "{heads:?}: batch item past the input");
+        // A dense run in between invalidates the kept features.
+        e.run(&input(size, 2)).unwrap();
+        assert!(e.heads_at(0, &[(0, 0)]).is_err(), "{heads:?}: stale after run");
+    }
+}
+
+#[test]
+fn the_detector_finds_the_same_grasps_either_way() {
+    use trigrasp::grasp::{DetectOptions, Detector, ImageLimits};
+    let image = image::RgbImage::from_fn(160, 120, |x, y| image::Rgb([(x * 3 % 256) as u8, (y * 5 % 256) as u8, ((x * y) % 251) as u8]));
+    let options = DetectOptions { top_k: 20, min_confidence: 0.0, ..DetectOptions::default() };
+    for weights in golden_weights() {
+        let model = Arc::new(Model::load(&weights).unwrap());
+        let detect = |heads| Detector::new(engine(&model, heads), ImageLimits::default()).detect(&image, &options).unwrap().grasps;
+        let (dense, peaks) = (detect(HeadEvaluation::Dense), detect(HeadEvaluation::AtPeaks));
+        assert!(!dense.is_empty(), "{}: some grasp with no threshold", weights.display());
+        assert_eq!(dense.len(), peaks.len());
+        for (a, b) in dense.iter().zip(&peaks) {
+            assert_eq!((a.x, a.y, a.confidence), (b.x, b.y, b.confidence), "{}", weights.display());
+            let turn = (a.theta - b.theta).rem_euclid(std::f32::consts::TAU);
+            assert!(turn.min(std::f32::consts::TAU - turn) < 1e-3 && (a.width - b.width).abs() < 1e-2, "{}: {a:?} vs {b:?}", weights.display());
+        }
+    }
+}
