@@ -8,7 +8,7 @@ use std::time::Duration;
 use thiserror::Error;
 
 use crate::grasp::ImageLimits;
-use crate::model::{default_weights_path, BackendChoice};
+use crate::model::{default_weights_path, BackendChoice, HeadEvaluation};
 
 /// Default largest request body: 32 MiB.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
@@ -51,6 +51,9 @@ pub struct ServeArgs {
     /// lavapipe), cpu-reference (the kernel twins).
     #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto")]
     pub backend: BackendChoice,
+    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend) or dense.
+    #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks")]
+    pub heads: HeadEvaluation,
     /// Inference workers, each with its own engine.
     #[arg(long, env = "TRIGRASP_WORKERS", default_value_t = DEFAULT_WORKERS)]
     pub workers: usize,
@@ -107,6 +110,8 @@ pub struct ServerConfig {
     pub weights: PathBuf,
     /// Backend choice.
     pub backend: BackendChoice,
+    /// How the angle and width heads are evaluated.
+    pub heads: HeadEvaluation,
     /// Inference workers.
     pub workers: usize,
     /// Queue capacity (requests waiting for a worker).
@@ -136,6 +141,7 @@ impl ServerConfig {
             addr,
             weights,
             backend,
+            heads: HeadEvaluation::default(),
             workers: DEFAULT_WORKERS,
             queue: DEFAULT_QUEUE,
             max_in_flight: DEFAULT_MAX_IN_FLIGHT,
@@ -172,6 +178,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
             addr: a.addr,
             weights: a.weights.unwrap_or_else(default_weights_path),
             backend: a.backend,
+            heads: a.heads,
             workers: a.workers,
             queue: a.queue,
             max_in_flight: a.max_in_flight,

@@ -79,7 +79,7 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelInfo), ServerEr
     let backend = config.backend.open().map_err(|e| load(&e))?;
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
     let info = ModelInfo::new(&model, config.weights.display().to_string(), &backend, config.workers);
-    let pool_config = PoolConfig { workers: config.workers, queue: config.queue, limits: config.image_limits };
+    let pool_config = PoolConfig { workers: config.workers, queue: config.queue, limits: config.image_limits, heads: config.heads };
     let pool = WorkerPool::start(Arc::new(model), backend, pool_config).map_err(|e| load(&e))?;
     tracing::info!(workers = config.workers, ms = start.elapsed().as_millis() as u64, "ready");
     Ok((pool, info))

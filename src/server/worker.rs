@@ -18,7 +18,7 @@ use tokio::sync::oneshot;
 
 use super::error::panic_message;
 use crate::grasp::{decode_image, draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle};
-use crate::model::{Backend, Engine, Model, ModelError};
+use crate::model::{Backend, Engine, HeadEvaluation, Model, ModelError};
 
 /// What a job answers with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -111,6 +111,8 @@ pub struct PoolConfig {
     pub queue: usize,
     /// Limits on decoded images.
     pub limits: ImageLimits,
+    /// How each engine evaluates the angle and width heads.
+    pub heads: HeadEvaluation,
 }
 
 type Reply = oneshot::Sender<Result<JobResult, JobError>>;
@@ -159,12 +161,13 @@ fn work(
     model: Arc<Model>,
     backend: Backend,
     limits: ImageLimits,
+    heads: HeadEvaluation,
     queue: Arc<Mutex<Receiver<Envelope>>>,
     depth: Arc<AtomicUsize>,
     started: mpsc::Sender<Result<(), StartError>>,
 ) {
     let warm = || -> Result<Detector, StartError> {
-        let engine = Engine::new(model, backend).map_err(|source| StartError::Engine { worker: index, source })?;
+        let engine = Engine::new(model, backend).map_err(|source| StartError::Engine { worker: index, source })?.with_head_evaluation(heads);
         let mut detector = Detector::new(engine, limits);
         let side = detector.engine().model().config.input_size as u32;
         let start = Instant::now();
@@ -225,7 +228,7 @@ impl WorkerPool {
                 (model.clone(), backend.clone(), receiver.clone(), depth.clone(), started_tx.clone());
             let handle = std::thread::Builder::new()
                 .name(format!("trigrasp-worker-{index}"))
-                .spawn(move || work(index, model, backend, config.limits, queue, depth, started))
+                .spawn(move || work(index, model, backend, config.limits, config.heads, queue, depth, started))
                 .map_err(|e| StartError::Thread(e.to_string()))?;
             threads.push(handle);
         }

@@ -80,12 +80,44 @@ def report(variants: list[str]) -> dict:
     for suffix in (".safetensors", ".md"):
         src = weights_of(best).with_suffix(suffix)
         atomic_write(SHIPPED.with_suffix(suffix), lambda tmp, src=src: shutil.copyfile(src, tmp))
+    write_results_table(results, best, DOCS / "accuracy.md")
     for v, r in results.items():
         accs = ", ".join(f"{k} triangle {a['triangle']:.2f}% rectangle {a['rectangle']:.2f}%"
                          for k, a in r["accuracy"].items())
         print(f"{v:>11}: {accs} ({r['epochs']} epochs, {r['train_time_min']} min)")
     print(f"shipped: {best} -> {SHIPPED}")
     return results
+
+
+def results_table(results: dict, best: str) -> str:
+    """The markdown table of the ablation (exported files' figures, as the cards record them)."""
+    lines = ["| variant | ASPP rates | IW triangle | IW rectangle | OW triangle | OW rectangle | epochs | training min |",
+             "|---|---|---|---|---|---|---|---|"]
+    for v, r in results.items():
+        cells = []
+        for kind in ("iw", "ow"):
+            a = r["accuracy"].get(kind)
+            cells += ([f"{a['triangle']:.2f}% ({a['triangle_k']}/{a['n']})",
+                       f"{a['rectangle']:.2f}% ({a['rectangle_k']}/{a['n']})"] if a else ["-", "-"])
+        rates = str(r["aspp_rates"]) if r["aspp_rates"] else "none"
+        name = f"**{v}** (shipped)" if v == best else v
+        lines.append(f"| {name} | {rates} | " + " | ".join(cells) + f" | {r['epochs']} | {r['train_time_min']} |")
+    return "\n".join(lines)
+
+
+def write_results_table(results: dict, best: str, path: Path) -> None:
+    """Replaces the text between `<!-- ABLATION -->` and `<!-- /ABLATION -->` in `path`."""
+    if not path.exists():
+        return
+    text = path.read_text()
+    start, end = "<!-- ABLATION -->", "<!-- /ABLATION -->"
+    if start not in text or end not in text:
+        print(f"warning: {path} has no {start} ... {end} markers; table not written")
+        return
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{start}\n{results_table(results, best)}\n{end}{tail}"
+    atomic_write(path, lambda tmp: Path(tmp).write_text(new))
 
 
 def plot(results: dict, path: Path) -> None:
