@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 WEIGHTS = ROOT / "weights" / "gnac-mbv2.safetensors"
 FRAME = ROOT.parent / "shared" / "data" / "cornell" / "unlabelled" / "pcd0251r.png"
 TRIGRASP_CPU = "trigrasp cpu"
+TRIGRASP_PEAKS = "trigrasp cpu, heads at 5 peaks (the detector's inference)"
 SPREAD_KEYS = ("median_ms", "min_ms", "max_ms", "p90_ms", "runs")
 
 
@@ -205,6 +206,11 @@ class Bench:
         if self.trigrasp_report is None:
             raise SystemExit("trigrasp's CPU backend failed; nothing to compare against")
         self.systems[TRIGRASP_CPU]["max_abs_diff"] = 0.0
+        peaks = self.trigrasp_report["backends"][0].get("heads_at_peaks")
+        if peaks:
+            # The detector's inference: the same network, angle and width heads only at 5 peaks.
+            self.systems[TRIGRASP_PEAKS] = {**spread_of(peaks), "peak_rss_mib": self.systems[TRIGRASP_CPU]["peak_rss_mib"]}
+            log(f"{TRIGRASP_PEAKS}: {peaks['median_ms']:.2f} ms median")
         for flag, backend, adapter_kind, runs, warmup in (
             ("no_software", "software", "software", a.software_runs, 1),
             ("no_gpu", "gpu", "hardware", a.runs, a.warmup),
@@ -430,7 +436,11 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         ratio = "1 (reference)" if name == TRIGRASP_CPU else ratio_text(name, s["median_ms"], ours)
         L.append(f"| {name} | {s['median_ms']:.2f} | {s['min_ms']:.2f} | {s['max_ms']:.2f} | {s['p90_ms']:.2f} | {s['runs']} "
                  f"| {fmt(s.get('peak_rss_mib'), 0)} | {fmt(s.get('max_abs_diff'))} | {ratio} |")
-    L += ["", "Issue 6's targets, trigrasp cpu " + "; ".join(verdict(systems)) + "."]
+    L += ["", "Issue 6's targets, trigrasp cpu " + "; ".join(verdict(systems)) + ".",
+          "", f"`{TRIGRASP_PEAKS}` is what `trigrasp predict`, `eval` and `serve` run on the cpu backend: the network "
+          "up to the confidence map, then the angle and width heads evaluated only at the decoded peaks "
+          "(`src/model/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
+          "The peers compute the whole maps; the rows above them compare like with like."]
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
     g = rep.get("gemm")
     if cpu and g:

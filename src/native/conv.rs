@@ -1,6 +1,8 @@
 //! Convolution on the CPU: 1x1 stride-1 layers are one GEMM over the input planes; other dense
 //! or grouped layers go through im2col + GEMM per group; depthwise layers run directly.
 
+use std::ops::Range;
+
 use rayon::prelude::*;
 
 use super::NativeOptions;
@@ -14,9 +16,25 @@ pub struct ConvScratch {
     columns: Vec<f32>,
 }
 
+/// Output pixels per GEMM: the `gemm` crate runs a 64 x 6400 x 2736 product (a GNAC head at
+/// 320x320) at 52 GFLOP/s here but 120 GFLOP/s in pieces of 400-800 columns, and the im2col piece of a
+/// chunk stays in cache.
+const PIXEL_CHUNK: usize = 256;
+
 /// `dst (m x n) += lhs (m x k) * rhs (k x n)`, all row-major with the given row strides.
-fn gemm_accumulate(m: usize, n: usize, k: usize, dst: &mut [f32], lhs: &[f32], rhs: &[f32], rhs_row_stride: usize, threads: usize) {
-    debug_assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= (k - 1) * rhs_row_stride + n);
+#[allow(clippy::too_many_arguments)]
+fn gemm_accumulate(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    dst_row_stride: usize,
+    lhs: &[f32],
+    rhs: &[f32],
+    rhs_row_stride: usize,
+    threads: usize,
+) {
+    debug_assert!(dst.len() >= (m - 1) * dst_row_stride + n && lhs.len() >= m * k && rhs.len() >= (k - 1) * rhs_row_stride + n);
     let parallelism = if threads > 1 && m * n * k > 1 << 16 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: the slices cover the strided extents checked above; dst does not alias the inputs.
     unsafe {
@@ -26,7 +44,7 @@ fn gemm_accumulate(m: usize, n: usize, k: usize, dst: &mut [f32], lhs: &[f32], r
             k,
             dst.as_mut_ptr(),
             1,
-            n as isize,
+            dst_row_stride as isize,
             true,
             lhs.as_ptr(),
             1,
@@ -44,29 +62,35 @@ fn gemm_accumulate(m: usize, n: usize, k: usize, dst: &mut [f32], lhs: &[f32], r
     }
 }
 
-/// Writes the im2col matrix of one group: rows (ic, ky, kx), columns output pixels.
-fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel: usize, columns: &mut [f32]) {
+/// Writes the im2col matrix of one group for output pixels `pixels` (row-major over the output
+/// plane): rows (ic, ky, kx), one column per pixel.
+fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel: usize, pixels: Range<usize>, columns: &mut [f32]) {
     let (kh, kw) = spec.kernel;
     let (sy, sx) = spec.stride;
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
-    let out_plane = os.h * os.w;
-    columns.par_chunks_mut(out_plane).enumerate().for_each(|(row, col)| {
+    let width = pixels.len();
+    columns.par_chunks_mut(width).enumerate().for_each(|(row, col)| {
         let (icg, tap) = (row / (kh * kw), row % (kh * kw));
         let (ky, kx) = (tap / kw, tap % kw);
         let plane = &input[(first_channel + icg) * is.h * is.w..][..is.h * is.w];
-        for oy in 0..os.h {
+        let mut p = pixels.start;
+        while p < pixels.end {
+            // One output row's stretch of the range.
+            let (oy, ox0) = (p / os.w, p % os.w);
+            let ox1 = os.w.min(ox0 + (pixels.end - p));
+            let dst = &mut col[p - pixels.start..p - pixels.start + (ox1 - ox0)];
             let iy = (oy * sy + ky * dy) as isize - py as isize;
-            let dst = &mut col[oy * os.w..(oy + 1) * os.w];
             if iy < 0 || iy >= is.h as isize {
                 dst.fill(0.0);
-                continue;
+            } else {
+                let src = &plane[iy as usize * is.w..][..is.w];
+                for (ox, d) in (ox0..ox1).zip(dst.iter_mut()) {
+                    let ix = (ox * sx + kx * dx) as isize - px as isize;
+                    *d = if ix >= 0 && (ix as usize) < is.w { src[ix as usize] } else { 0.0 };
+                }
             }
-            let src = &plane[iy as usize * is.w..][..is.w];
-            for (ox, d) in dst.iter_mut().enumerate() {
-                let ix = (ox * sx + kx * dx) as isize - px as isize;
-                *d = if ix >= 0 && (ix as usize) < is.w { src[ix as usize] } else { 0.0 };
-            }
+            p += ox1 - ox0;
         }
     });
 }
@@ -149,14 +173,19 @@ pub fn conv2d_native_into(
             for g in 0..spec.groups {
                 let lhs = &weights.weight[g * opg * k..(g + 1) * opg * k];
                 let group_dst = &mut dst[g * opg * plane..(g + 1) * opg * plane];
-                if pointwise {
-                    let rhs = &image[g * ipg * plane..(g + 1) * ipg * plane];
-                    gemm_accumulate(opg, plane, k, group_dst, lhs, rhs, plane, options.threads);
-                } else {
-                    scratch.columns.resize(scratch.columns.len().max(k * plane), 0.0);
-                    let columns = &mut scratch.columns[..k * plane];
-                    im2col(image, is, os, spec, g * ipg, columns);
-                    gemm_accumulate(opg, plane, k, group_dst, lhs, columns, plane, options.threads);
+                for start in (0..plane).step_by(PIXEL_CHUNK) {
+                    let pixels = start..plane.min(start + PIXEL_CHUNK);
+                    let n = pixels.len();
+                    let chunk_dst = &mut group_dst[start..];
+                    if pointwise {
+                        let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
+                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, rhs, plane, options.threads);
+                    } else {
+                        scratch.columns.resize(scratch.columns.len().max(k * n), 0.0);
+                        let columns = &mut scratch.columns[..k * n];
+                        im2col(image, is, os, spec, g * ipg, pixels, columns);
+                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, columns, n, options.threads);
+                    }
                 }
             }
         }

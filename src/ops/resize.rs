@@ -1,6 +1,8 @@
 //! Bilinear resizing with PyTorch's `F.interpolate(mode="bilinear")` semantics, for both
 //! `align_corners` settings. Shader: `shaders/resize.wgsl`.
 
+use rayon::prelude::*;
+
 use super::{check_output, to_u32, ChannelOffset, OpError, PreparedDispatch};
 use crate::gpu::{GpuContext, GpuTensor, ShaderFamily};
 use crate::tensor::{Shape, Tensor};
@@ -60,21 +62,26 @@ pub fn resize_bilinear_cpu_into(input: &Tensor, spec: &ResizeSpec, out: &mut Ten
     let is = input.shape();
     let os = spec.output_shape(is)?;
     check_output(OP, os, out.shape(), offset)?;
+    let plane_len = os.h * os.w;
+    if plane_len == 0 || is.c == 0 {
+        return Ok(());
+    }
     let total = out.shape();
     let xs: Vec<_> = (0..os.w).map(|x| source_taps(x, is.w, os.w, spec.alignment)).collect();
+    let ys: Vec<_> = (0..os.h).map(|y| source_taps(y, is.h, os.h, spec.alignment)).collect();
     for n in 0..is.n {
-        for c in 0..is.c {
+        let start = total.index(n, offset.0, 0, 0);
+        // Channel planes are independent: one task each (the native backend runs this twin).
+        out.data_mut()[start..start + is.c * plane_len].par_chunks_mut(plane_len).enumerate().for_each(|(c, dst)| {
             let plane = input.plane(n, c);
-            for oy in 0..os.h {
-                let (y0, y1, fy) = source_taps(oy, is.h, os.h, spec.alignment);
-                let dst = total.index(n, offset.0 + c, oy, 0);
-                for (ox, &(x0, x1, fx)) in xs.iter().enumerate() {
+            for (row, &(y0, y1, fy)) in dst.chunks_mut(os.w).zip(&ys) {
+                for (d, &(x0, x1, fx)) in row.iter_mut().zip(&xs) {
                     let top = (1.0 - fx) * plane[y0 * is.w + x0] + fx * plane[y0 * is.w + x1];
                     let bottom = (1.0 - fx) * plane[y1 * is.w + x0] + fx * plane[y1 * is.w + x1];
-                    out.data_mut()[dst + ox] = (1.0 - fy) * top + fy * bottom;
+                    *d = (1.0 - fy) * top + fy * bottom;
                 }
             }
-        }
+        });
     }
     Ok(())
 }
