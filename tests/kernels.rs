@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{assert_close, atrous_cases, dense_cases, fused_cases, gpu, grouped_cases, strided_cases, ConvCase, Rng};
+use common::{assert_close, atrous_cases, dense_cases, fused_cases, gpu, grouped_cases, strided_cases, wide_cases, ConvCase, Rng};
 use trigrasp::gpu::GpuTensor;
 use trigrasp::ops::concat::{concat_cpu, copy_channels_gpu};
 use trigrasp::ops::conv2d::{conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
@@ -62,6 +62,11 @@ fn conv_depthwise_and_grouped() {
 #[test]
 fn conv_fused_residual_and_channel_offset() {
     run_all(fused_cases(), 300);
+}
+
+#[test]
+fn conv_wide_maps_with_small_padding() {
+    run_all(wide_cases(), 400);
 }
 
 #[test]

@@ -1,5 +1,7 @@
 //! Convolution on the CPU: 1x1 stride-1 layers are one GEMM over the input planes; other dense
-//! or grouped layers go through im2col + GEMM per group; depthwise layers run directly.
+//! stride-1 layers are one GEMM per kernel tap over a zero-padded copy of the input (no im2col);
+//! the rest (strided or grouped) go through im2col + GEMM per group; depthwise layers run directly.
+//! Every GEMM covers at most [`PIXEL_CHUNK`] output pixels.
 
 use std::ops::Range;
 
@@ -10,10 +12,13 @@ use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{ChannelOffset, OpError};
 use crate::tensor::{Shape, Tensor};
 
-/// Reusable im2col buffer: grows to the largest layer once, then allocates nothing.
+/// Reusable buffers (im2col columns, the padded input, a tap-sum tile): they grow to the
+/// largest layer once, then allocate nothing.
 #[derive(Default)]
 pub struct ConvScratch {
     columns: Vec<f32>,
+    padded: Vec<f32>,
+    tile: Vec<f32>,
 }
 
 /// Output pixels per GEMM: the `gemm` crate runs a 64 x 6400 x 2736 product (a GNAC head at
@@ -23,6 +28,7 @@ const PIXEL_CHUNK: usize = 256;
 
 /// `dst (m x n) += lhs (m x k) * rhs (k x n)`, all row-major with the given row strides.
 #[allow(clippy::too_many_arguments)]
+/// `lhs` element (i, j) is at `i * lhs_strides.0 + j * lhs_strides.1`.
 fn gemm_accumulate(
     m: usize,
     n: usize,
@@ -30,11 +36,16 @@ fn gemm_accumulate(
     dst: &mut [f32],
     dst_row_stride: usize,
     lhs: &[f32],
+    lhs_strides: (usize, usize),
     rhs: &[f32],
     rhs_row_stride: usize,
     threads: usize,
 ) {
-    debug_assert!(dst.len() >= (m - 1) * dst_row_stride + n && lhs.len() >= m * k && rhs.len() >= (k - 1) * rhs_row_stride + n);
+    debug_assert!(
+        dst.len() >= (m - 1) * dst_row_stride + n
+            && lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1
+            && rhs.len() >= (k - 1) * rhs_row_stride + n
+    );
     let parallelism = if threads > 1 && m * n * k > 1 << 16 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: the slices cover the strided extents checked above; dst does not alias the inputs.
     unsafe {
@@ -47,8 +58,8 @@ fn gemm_accumulate(
             dst_row_stride as isize,
             true,
             lhs.as_ptr(),
-            1,
-            k as isize,
+            lhs_strides.1 as isize,
+            lhs_strides.0 as isize,
             rhs.as_ptr(),
             1,
             rhs_row_stride as isize,
@@ -93,6 +104,65 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
             p += ox1 - ox0;
         }
     });
+}
+
+/// A stride-1 convolution of one group as one GEMM per kernel tap, accumulating into `dst`
+/// (`opg` planes). The input is copied once into a zero-padded buffer of width `wp`; output
+/// pixel (oy, ox) is then position `q = oy * wp + ox` of a grid as wide as the padded input, and
+/// tap (ky, kx) reads every input channel at `q + ky * dy * wp + kx * dx`: a plain strided matrix,
+/// so no im2col is written. Grid positions past the output width are computed and dropped.
+#[allow(clippy::too_many_arguments)]
+fn per_tap(
+    image: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    first_channel: usize,
+    lhs: &[f32],
+    dst: &mut [f32],
+    scratch: &mut ConvScratch,
+    threads: usize,
+) {
+    let (kh, kw) = spec.kernel;
+    let (py, px) = spec.padding;
+    let (dy, dx) = spec.dilation;
+    let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
+    let (hp, wp) = (is.h + 2 * py, is.w + 2 * px);
+    let padded_plane = hp * wp;
+    // Slack past the last plane: the rightmost taps of the last grid row read up to there.
+    let padded_len = ipg * padded_plane + (kw - 1) * dx;
+    scratch.padded.clear();
+    scratch.padded.resize(padded_len, 0.0);
+    for (ic, plane) in scratch.padded[..ipg * padded_plane].chunks_mut(padded_plane).enumerate() {
+        let src = &image[(first_channel + ic) * is.h * is.w..][..is.h * is.w];
+        for (y, row) in src.chunks(is.w).enumerate() {
+            plane[(y + py) * wp + px..][..is.w].copy_from_slice(row);
+        }
+    }
+    let taps = kh * kw;
+    let k_stride = ipg * taps;
+    let grid = os.h * wp;
+    let plane = os.h * os.w;
+    scratch.tile.resize(scratch.tile.len().max(opg * PIXEL_CHUNK), 0.0);
+    for start in (0..grid).step_by(PIXEL_CHUNK) {
+        let n = PIXEL_CHUNK.min(grid - start);
+        let tile = &mut scratch.tile[..opg * n];
+        tile.fill(0.0);
+        for tap in 0..taps {
+            let (ky, kx) = (tap / kw, tap % kw);
+            let rhs = &scratch.padded[start + ky * dy * wp + kx * dx..];
+            gemm_accumulate(opg, n, ipg, tile, n, &lhs[tap..], (k_stride, taps), rhs, padded_plane, threads);
+        }
+        for (o, sums) in tile.chunks(n).enumerate() {
+            let out = &mut dst[o * plane..(o + 1) * plane];
+            for (j, &v) in sums.iter().enumerate() {
+                let (oy, ox) = ((start + j) / wp, (start + j) % wp);
+                if ox < os.w {
+                    out[oy * os.w + ox] += v;
+                }
+            }
+        }
+    }
 }
 
 /// Depthwise convolution of one image, accumulating into `out` (channels x plane).
@@ -173,18 +243,24 @@ pub fn conv2d_native_into(
             for g in 0..spec.groups {
                 let lhs = &weights.weight[g * opg * k..(g + 1) * opg * k];
                 let group_dst = &mut dst[g * opg * plane..(g + 1) * opg * plane];
+                // Per tap when the padded grid wastes little (wide maps, small padding: the
+                // heads); small maps with large atrous padding (ASPP) do better with im2col.
+                if !pointwise && spec.stride == (1, 1) && 20 * (is.w + 2 * spec.padding.1) <= 23 * os.w {
+                    per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, options.threads);
+                    continue;
+                }
                 for start in (0..plane).step_by(PIXEL_CHUNK) {
                     let pixels = start..plane.min(start + PIXEL_CHUNK);
                     let n = pixels.len();
                     let chunk_dst = &mut group_dst[start..];
                     if pointwise {
                         let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
-                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, rhs, plane, options.threads);
+                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, (k, 1), rhs, plane, options.threads);
                     } else {
                         scratch.columns.resize(scratch.columns.len().max(k * n), 0.0);
                         let columns = &mut scratch.columns[..k * n];
                         im2col(image, is, os, spec, g * ipg, pixels, columns);
-                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, columns, n, options.threads);
+                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, (k, 1), columns, n, options.threads);
                     }
                 }
             }

@@ -156,6 +156,18 @@ pub fn fused_cases() -> Vec<ConvCase> {
     ]
 }
 
+/// Wide maps with small padding, several hundred pixels: the native backend's per-tap GEMM path
+/// (padded grid at most 15% wider than the output) over several pixel chunks.
+pub fn wide_cases() -> Vec<ConvCase> {
+    vec![
+        conv(Conv2dSpec::new(7, 9, 3).padding(1).activation(Activation::Relu), Shape::new(2, 7, 23, 41)),
+        conv(Conv2dSpec::new(5, 6, 3).dilation(2).padding(2), Shape::new(1, 5, 13, 45)),
+        conv(Conv2dSpec::new(4, 3, 3), Shape::new(1, 4, 9, 40)),
+        conv(Conv2dSpec::new(12, 18, 3).groups(3).padding(1), Shape::new(1, 12, 7, 50)),
+        ConvCase { spec: Conv2dSpec::new(6, 4, 3).padding(1), input: Shape::new(1, 6, 6, 30), residual: true, offset: 2 },
+    ]
+}
+
 /// Random data of a case: input, weights, residual, and a prefilled output (so that writes
 /// outside the slot would show) with the CPU twin's expected result.
 pub struct ConvData {
@@ -183,7 +195,7 @@ impl ConvCase {
 
 /// Every conv case with its seed.
 pub fn all_conv_cases() -> Vec<(u64, ConvCase)> {
-    [dense_cases(), atrous_cases(), strided_cases(), grouped_cases(), fused_cases()]
+    [dense_cases(), atrous_cases(), strided_cases(), grouped_cases(), fused_cases(), wide_cases()]
         .into_iter()
         .flatten()
         .enumerate()
