@@ -6,9 +6,9 @@ the image-wise and the object-wise split train on, validated on both test sets.
 
 Each variant is a run `runs/ablation-<variant>/` (metrics.csv, metrics.png, weights.safetensors +
 .md card). When all are done (or with `--report-only`), it writes `docs/ablation.json` and the
-loss/accuracy curves `docs/img/ablation.png`, and copies the variant with the best mean triangle
-accuracy to `weights/gnac-mbv2.safetensors` (+ card): the committed model. Re-running skips
-variants whose run already finished (`--retrain` forces them).
+loss/accuracy curves `docs/img/ablation.png`, and the results table into `docs/accuracy.md`;
+it names the variant with the best mean triangle accuracy, which the committed model continues
+(train/README.md). Re-running skips variants whose run already finished (`--retrain` forces them).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import shutil
+import os
 from pathlib import Path
 
 from . import train
@@ -25,7 +25,6 @@ from .export import atomic_write, read_folded
 
 VARIANTS = {"aspp1246": "1,2,4,6", "none": "", "aspp161218": "1,6,12,18", "aspp1369": "1,3,6,9"}
 DOCS = REPO_ROOT / "docs"
-SHIPPED = REPO_ROOT / "weights" / "gnac-mbv2.safetensors"
 
 
 def run_dir(variant: str) -> Path:
@@ -48,7 +47,7 @@ def train_variant(variant: str, args) -> None:
     argv = ["--name", f"ablation-{variant}", "--split", "iw,ow", "--select", "last",
             "--aspp-rates", VARIANTS[variant], "--epochs", str(args.epochs),
             "--milestones", args.milestones, "--val-every", str(args.val_every),
-            "--seed", str(args.seed), "--export", str(weights_of(variant)),
+            "--seed", str(args.seed), "--export", os.path.relpath(weights_of(variant)),
             "--model-id", f"gnac-mbv2-{variant}-v2"]
     if args.data:
         argv += ["--data", args.data]
@@ -59,7 +58,7 @@ def train_variant(variant: str, args) -> None:
 
 
 def report(variants: list[str]) -> dict:
-    """docs/ablation.json, docs/img/ablation.png, and the best variant copied to weights/."""
+    """docs/ablation.json, docs/img/ablation.png and the table in docs/accuracy.md."""
     results = {}
     for v in variants:
         if not weights_of(v).exists():
@@ -77,15 +76,12 @@ def report(variants: list[str]) -> dict:
     atomic_write(DOCS / "ablation.json", lambda tmp: Path(tmp).write_text(text))
     plot(results, DOCS / "img" / "ablation.png")
     best = max(results, key=lambda v: sum(a["triangle"] for a in results[v]["accuracy"].values()))
-    for suffix in (".safetensors", ".md"):
-        src = weights_of(best).with_suffix(suffix)
-        atomic_write(SHIPPED.with_suffix(suffix), lambda tmp, src=src: shutil.copyfile(src, tmp))
     write_results_table(results, best, DOCS / "accuracy.md")
     for v, r in results.items():
         accs = ", ".join(f"{k} triangle {a['triangle']:.2f}% rectangle {a['rectangle']:.2f}%"
                          for k, a in r["accuracy"].items())
         print(f"{v:>11}: {accs} ({r['epochs']} epochs, {r['train_time_min']} min)")
-    print(f"shipped: {best} -> {SHIPPED}")
+    print(f"best: {best} (continue it for the committed model: train/README.md)")
     return results
 
 
@@ -100,7 +96,7 @@ def results_table(results: dict, best: str) -> str:
             cells += ([f"{a['triangle']:.2f}% ({a['triangle_k']}/{a['n']})",
                        f"{a['rectangle']:.2f}% ({a['rectangle_k']}/{a['n']})"] if a else ["-", "-"])
         rates = str(r["aspp_rates"]) if r["aspp_rates"] else "none"
-        name = f"**{v}** (shipped)" if v == best else v
+        name = f"**{v}** (best)" if v == best else v
         lines.append(f"| {name} | {rates} | " + " | ".join(cells) + f" | {r['epochs']} | {r['train_time_min']} |")
     return "\n".join(lines)
 

@@ -282,6 +282,11 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
+def repo_relative(command: str) -> str:
+    """`command` (run from train/) with this checkout's absolute paths made relative to train/."""
+    return command.replace(str(REPO_ROOT / "train") + "/", "").replace(str(REPO_ROOT) + "/", "../")
+
+
 def existing_bar(path: Path, kinds: list[str]) -> float:
     """Mean triangle accuracy recorded in an existing export over the same splits (-1 if none)."""
     if not path.exists():
@@ -446,7 +451,7 @@ def main(argv=None) -> None:
             "data": str(args.data or "../shared/data/cornell"), "init": init_desc,
             "pos_weight": args.pos_weight, "w_angle": args.w_angle, "w_width": args.w_width,
             "train_time_min": elapsed / 60.0, "device": f"CPU, {args.threads} threads"
-            + (", bf16 autocast" if args.bf16 else ""), "command": " ; resumed: ".join(commands),
+            + (", bf16 autocast" if args.bf16 else ""), "command": repo_relative(" ; resumed: ".join(commands)),
             "time": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "accuracy": {k: {"n": a.n, "triangle": Accuracy.pct(a.triangle, a.n),
                              "rectangle": Accuracy.pct(a.rectangle, a.n), "triangle_k": a.triangle,
