@@ -51,9 +51,12 @@ fn predict_json_gives_grasps_inside_the_image_and_draws_them() {
         assert!((0.0..w).contains(&x) && (0.0..h).contains(&y), "grasp at ({x}, {y}) outside the image");
         assert!((0.0..std::f64::consts::TAU).contains(&theta), "theta {theta}");
         assert!((g["theta_deg"].as_f64().unwrap() - theta.to_degrees()).abs() < 1e-3);
-        assert!(g["w"].as_f64().unwrap() > 0.0 && g["d"].as_f64().unwrap() > 0.0);
+        // The opening is clamped at 0: background peaks (asked for by --min-confidence 0) may
+        // have a negative width regression.
+        assert!(g["w"].as_f64().unwrap() >= 0.0 && g["d"].as_f64().unwrap() > 0.0);
         assert_eq!(g["fingers"].as_array().unwrap().len(), 2);
     }
+    assert!(grasps[0]["w"].as_f64().unwrap() > 0.0, "the best grasp has an opening");
     let confidences: Vec<f64> = grasps.iter().map(|g| g["confidence"].as_f64().unwrap()).collect();
     assert!(confidences.windows(2).all(|p| p[0] >= p[1]), "best first: {confidences:?}");
     for key in ["decode", "preprocess", "inference", "postprocess", "total"] {
