@@ -26,36 +26,50 @@ pub struct ConvScratch {
 /// chunk stays in cache.
 const PIXEL_CHUNK: usize = 256;
 
-/// `dst (m x n) += lhs (m x k) * rhs (k x n)`, all row-major with the given row strides.
+/// Grid positions per chunk of the per-tap path (chunks run in parallel).
+const TAP_CHUNK: usize = 512;
+
+/// Where a GEMM writes: element (i, j) at `ptr + i * row_stride + j`. Raw, so that threads can
+/// write disjoint column blocks of one output matrix.
+#[derive(Clone, Copy)]
+struct DstBlock {
+    ptr: *mut f32,
+    row_stride: usize,
+}
+
+// SAFETY: a DstBlock is only used to write the block its creator reserved for one task.
+unsafe impl Send for DstBlock {}
+unsafe impl Sync for DstBlock {}
+
+impl DstBlock {
+    /// The block starting `columns` further right.
+    ///
+    /// # Safety
+    /// The result must stay inside the allocation `ptr` points into.
+    unsafe fn shifted(self, columns: usize) -> Self {
+        Self { ptr: unsafe { self.ptr.add(columns) }, row_stride: self.row_stride }
+    }
+}
+
+/// `dst (m x n) += lhs (m x k) * rhs (k x n)`; `lhs` element (i, j) at
+/// `i * lhs_strides.0 + j * lhs_strides.1`, `rhs` row-major with `rhs_row_stride`.
+///
+/// # Safety
+/// `dst` must be valid for writes of its `m x n` block, and no other thread may touch that
+/// block meanwhile.
 #[allow(clippy::too_many_arguments)]
-/// `lhs` element (i, j) is at `i * lhs_strides.0 + j * lhs_strides.1`.
-fn gemm_accumulate(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    dst_row_stride: usize,
-    lhs: &[f32],
-    lhs_strides: (usize, usize),
-    rhs: &[f32],
-    rhs_row_stride: usize,
-    threads: usize,
-) {
-    debug_assert!(
-        dst.len() >= (m - 1) * dst_row_stride + n
-            && lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1
-            && rhs.len() >= (k - 1) * rhs_row_stride + n
-    );
+unsafe fn gemm_into(m: usize, n: usize, k: usize, dst: DstBlock, lhs: &[f32], lhs_strides: (usize, usize), rhs: &[f32], rhs_row_stride: usize, threads: usize) {
+    assert!(lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1 && rhs.len() >= (k - 1) * rhs_row_stride + n);
     let parallelism = if threads > 1 && m * n * k > 1 << 16 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
-    // SAFETY: the slices cover the strided extents checked above; dst does not alias the inputs.
+    // SAFETY: lhs and rhs cover their strided extents (asserted); dst is the caller's promise.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst.ptr,
             1,
-            dst_row_stride as isize,
+            dst.row_stride as isize,
             true,
             lhs.as_ptr(),
             lhs_strides.1 as isize,
@@ -71,6 +85,25 @@ fn gemm_accumulate(
             parallelism,
         );
     }
+}
+
+/// [`gemm_into`] on a slice holding the whole `m x n` block (row stride `dst_row_stride`).
+#[allow(clippy::too_many_arguments)]
+fn gemm_accumulate(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    dst_row_stride: usize,
+    lhs: &[f32],
+    lhs_strides: (usize, usize),
+    rhs: &[f32],
+    rhs_row_stride: usize,
+    threads: usize,
+) {
+    assert!(dst.len() >= (m - 1) * dst_row_stride + n);
+    // SAFETY: the exclusive borrow covers the block.
+    unsafe { gemm_into(m, n, k, DstBlock { ptr: dst.as_mut_ptr(), row_stride: dst_row_stride }, lhs, lhs_strides, rhs, rhs_row_stride, threads) }
 }
 
 /// Writes the im2col matrix of one group for output pixels `pixels` (row-major over the output
@@ -143,16 +176,32 @@ fn per_tap(
     let k_stride = ipg * taps;
     let grid = os.h * wp;
     let plane = os.h * os.w;
-    scratch.tile.resize(scratch.tile.len().max(opg * PIXEL_CHUNK), 0.0);
-    for start in (0..grid).step_by(PIXEL_CHUNK) {
-        let n = PIXEL_CHUNK.min(grid - start);
-        let tile = &mut scratch.tile[..opg * n];
+    // Chunks run in parallel, each with its own tile and single-threaded GEMMs: a 64 x 512 x 304
+    // product is too small to share between threads (the crate's own threading costs more than
+    // it saves there).
+    if scratch.tile.len() < opg * grid {
+        scratch.tile.resize(opg * grid, 0.0);
+    }
+    let padded = &scratch.padded;
+    let tap_chunk = |(index, tile): (usize, &mut [f32])| {
+        let start = index * TAP_CHUNK;
+        let n = tile.len() / opg;
         tile.fill(0.0);
         for tap in 0..taps {
             let (ky, kx) = (tap / kw, tap % kw);
-            let rhs = &scratch.padded[start + ky * dy * wp + kx * dx..];
-            gemm_accumulate(opg, n, ipg, tile, n, &lhs[tap..], (k_stride, taps), rhs, padded_plane, threads);
+            let rhs = &padded[start + ky * dy * wp + kx * dx..];
+            gemm_accumulate(opg, n, ipg, tile, n, &lhs[tap..], (k_stride, taps), rhs, padded_plane, 1);
         }
+    };
+    let tiles = &mut scratch.tile[..opg * grid];
+    if threads > 1 {
+        tiles.par_chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
+    } else {
+        tiles.chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
+    }
+    for (index, tile) in tiles.chunks(opg * TAP_CHUNK).enumerate() {
+        let start = index * TAP_CHUNK;
+        let n = tile.len() / opg;
         for (o, sums) in tile.chunks(n).enumerate() {
             let out = &mut dst[o * plane..(o + 1) * plane];
             for (j, &v) in sums.iter().enumerate() {
@@ -249,18 +298,42 @@ pub fn conv2d_native_into(
                     per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, options.threads);
                     continue;
                 }
-                for start in (0..plane).step_by(PIXEL_CHUNK) {
-                    let pixels = start..plane.min(start + PIXEL_CHUNK);
-                    let n = pixels.len();
-                    let chunk_dst = &mut group_dst[start..];
-                    if pointwise {
-                        let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
-                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, (k, 1), rhs, plane, options.threads);
+                // Pixel chunks run in parallel, each with single-threaded GEMMs writing its own
+                // columns (a chunk's GEMM is too small to share); one chunk uses all threads.
+                let chunks = plane.div_ceil(PIXEL_CHUNK);
+                let inner_threads = if chunks > 1 { 1 } else { options.threads };
+                let block = DstBlock { ptr: group_dst.as_mut_ptr(), row_stride: plane };
+                let run = |index: usize, columns: Option<&mut [f32]>| {
+                    let pixels = index * PIXEL_CHUNK..plane.min((index + 1) * PIXEL_CHUNK);
+                    let (start, n) = (pixels.start, pixels.len());
+                    // SAFETY: chunk `index` writes only columns `pixels` of the group's
+                    // opg x plane output, which it borrows exclusively (`group_dst`).
+                    let dst = unsafe { block.shifted(start) };
+                    match columns {
+                        None => {
+                            let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
+                            unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), rhs, plane, inner_threads) }
+                        }
+                        Some(columns) => {
+                            im2col(image, is, os, spec, g * ipg, pixels, columns);
+                            unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), columns, n, inner_threads) }
+                        }
+                    }
+                };
+                let parallel = options.threads > 1 && chunks > 1;
+                if pointwise {
+                    if parallel {
+                        (0..chunks).into_par_iter().for_each(|i| run(i, None));
                     } else {
-                        scratch.columns.resize(scratch.columns.len().max(k * n), 0.0);
-                        let columns = &mut scratch.columns[..k * n];
-                        im2col(image, is, os, spec, g * ipg, pixels, columns);
-                        gemm_accumulate(opg, n, k, chunk_dst, plane, lhs, (k, 1), columns, n, options.threads);
+                        (0..chunks).for_each(|i| run(i, None));
+                    }
+                } else {
+                    scratch.columns.resize(scratch.columns.len().max(k * plane), 0.0);
+                    let columns = &mut scratch.columns[..k * plane];
+                    if parallel {
+                        columns.par_chunks_mut(k * PIXEL_CHUNK).enumerate().for_each(|(i, c)| run(i, Some(c)));
+                    } else {
+                        columns.chunks_mut(k * PIXEL_CHUNK).enumerate().for_each(|(i, c)| run(i, Some(c)));
                     }
                 }
             }
