@@ -418,7 +418,7 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         L.append("- No other process used more than 10% of a core when the run started.")
     L += [
         "",
-        f"## Model forward: GNAC-MobileNetV2 ASPP [1,2,4,6], {a.size}x{a.size}, batch 1",
+        f"## Model forward: the shipped model `{rep.get('model_id', '?')}`, {a.size}x{a.size}, batch 1",
         f"Weights `{shown_path(a.weights)}` (model "
         f"`{rep.get('model_id', '?')}`, {rep.get('macs', 0) / 1e9:.2f} GMAC per pass). Every system gets the same "
         f"input tensor: `{a.frame.name}` (Cornell, unlabelled) preprocessed by trigrasp (centred square, bilinear "

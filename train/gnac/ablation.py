@@ -7,8 +7,8 @@ the image-wise and the object-wise split train on, validated on both test sets.
 Each variant is a run `runs/ablation-<variant>/` (metrics.csv, metrics.png, weights.safetensors +
 .md card). When all are done (or with `--report-only`), it writes `docs/ablation.json` and the
 loss/accuracy curves `docs/img/ablation.png`, and the results table into `docs/accuracy.md`;
-it names the variant with the best mean triangle accuracy, which the committed model continues
-(train/README.md). Re-running skips variants whose run already finished (`--retrain` forces them).
+it names the variant with the best mean triangle accuracy, and with `--ship` copies it to
+`weights/gnac-mbv2.safetensors` (+ card): the committed model. Re-running skips variants whose run already finished (`--retrain` forces them).
 """
 
 from __future__ import annotations
@@ -17,14 +17,17 @@ import argparse
 import csv
 import json
 import os
+import shlex
+import sys
 from pathlib import Path
 
 from . import train
 from .data import REPO_ROOT
-from .export import atomic_write, read_folded
+from .export import atomic_write, read_folded, save_tensors
 
 VARIANTS = {"aspp1246": "1,2,4,6", "none": "", "aspp161218": "1,6,12,18", "aspp1369": "1,3,6,9"}
 DOCS = REPO_ROOT / "docs"
+SHIPPED = REPO_ROOT / "weights" / "gnac-mbv2.safetensors"
 
 
 def run_dir(variant: str) -> Path:
@@ -57,6 +60,18 @@ def train_variant(variant: str, args) -> None:
     train.main(argv)
 
 
+def ship(variant: str, command: str) -> None:
+    """The variant's exported weights (same tensors) as the committed model, its card naming
+    the shipped file."""
+    cfg, tensors, meta = read_folded(weights_of(variant))
+    card = json.loads(meta["trigrasp.card"])
+    card["weights"] = str(SHIPPED.relative_to(REPO_ROOT))
+    card["command"] = f"{command} (this variant's run: {card['command']})"
+    save_tensors(tensors, cfg, SHIPPED, meta["trigrasp.model_id"], card)
+    train.model_card(SHIPPED.with_suffix(".md"), card, cfg)
+    print(f"shipped {variant} -> {SHIPPED.relative_to(REPO_ROOT)}")
+
+
 def report(variants: list[str]) -> dict:
     """docs/ablation.json, docs/img/ablation.png and the table in docs/accuracy.md."""
     results = {}
@@ -81,7 +96,7 @@ def report(variants: list[str]) -> dict:
         accs = ", ".join(f"{k} triangle {a['triangle']:.2f}% rectangle {a['rectangle']:.2f}%"
                          for k, a in r["accuracy"].items())
         print(f"{v:>11}: {accs} ({r['epochs']} epochs, {r['train_time_min']} min)")
-    print(f"best: {best} (continue it for the committed model: train/README.md)")
+    print(f"best: {best} (mean triangle accuracy over IW and OW)")
     return results
 
 
@@ -152,6 +167,8 @@ def main(argv=None) -> None:
     ap.add_argument("--data", default=None)
     ap.add_argument("--retrain", action="store_true", help="train finished variants again")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--ship", action="store_true",
+                    help="copy the best variant to weights/gnac-mbv2.safetensors (+ card) after the report")
     args = ap.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     unknown = [v for v in variants if v not in VARIANTS]
@@ -164,7 +181,11 @@ def main(argv=None) -> None:
                 continue
             train_variant(v, args)
             report(variants)  # after every variant, so a stopped session still leaves results
-    report(variants)
+    results = report(variants)
+    if args.ship:
+        given = [a for a in (sys.argv[1:] if argv is None else argv) if a not in ("--report-only", "--retrain")]
+        best = max(results, key=lambda v: sum(a["triangle"] for a in results[v]["accuracy"].values()))
+        ship(best, "cd train && python -m gnac.ablation " + shlex.join(given))
 
 
 if __name__ == "__main__":
