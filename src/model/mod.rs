@@ -202,11 +202,6 @@ impl Engine {
         self
     }
 
-    /// How this engine evaluates the angle and width heads for [`Self::heads_at`].
-    pub fn head_evaluation(&self) -> HeadEvaluation {
-        self.heads
-    }
-
     /// The model.
     pub fn model(&self) -> &Arc<Model> {
         &self.model

@@ -12,7 +12,7 @@
 use super::graph::{HeadChain, Network};
 use super::ModelError;
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
-use crate::ops::resize::source_taps;
+use crate::ops::resize::{bilinear_sample, source_taps};
 use crate::ops::ChannelOffset;
 use crate::tensor::{Shape, Tensor};
 
@@ -78,13 +78,7 @@ pub fn chain_at(
     // The window now covers exactly rows y0..=y1, columns x0..=x1 of the logits.
     let v = &window.values;
     let (r1, c1) = (y1 - y0, x1 - x0);
-    Ok((0..v.shape().c)
-        .map(|c| {
-            let top = (1.0 - fx) * v.at(0, c, 0, 0) + fx * v.at(0, c, 0, c1);
-            let bottom = (1.0 - fx) * v.at(0, c, r1, 0) + fx * v.at(0, c, r1, c1);
-            (1.0 - fy) * top + fy * bottom
-        })
-        .collect())
+    Ok((0..v.shape().c).map(|c| bilinear_sample(v.plane(0, c), c1 + 1, (0, r1, fy), (0, c1, fx))).collect())
 }
 
 impl Window {

@@ -57,6 +57,14 @@ pub fn source_taps(dst: usize, in_size: usize, out_size: usize, alignment: Corne
     (i0, i1, src - i0 as f32)
 }
 
+/// The bilinear mix of a row-major `plane` of width `w` at the source taps `(y0, y1, fy)`,
+/// `(x0, x1, fx)` of [`source_taps`].
+pub fn bilinear_sample(plane: &[f32], w: usize, (y0, y1, fy): (usize, usize, f32), (x0, x1, fx): (usize, usize, f32)) -> f32 {
+    let top = (1.0 - fx) * plane[y0 * w + x0] + fx * plane[y0 * w + x1];
+    let bottom = (1.0 - fx) * plane[y1 * w + x0] + fx * plane[y1 * w + x1];
+    (1.0 - fy) * top + fy * bottom
+}
+
 /// CPU twin, written into channels `offset..` of `out`.
 pub fn resize_bilinear_cpu_into(input: &Tensor, spec: &ResizeSpec, out: &mut Tensor, offset: ChannelOffset) -> Result<(), OpError> {
     let is = input.shape();
@@ -74,11 +82,9 @@ pub fn resize_bilinear_cpu_into(input: &Tensor, spec: &ResizeSpec, out: &mut Ten
         // Channel planes are independent: one task each (the native backend runs this twin).
         out.data_mut()[start..start + is.c * plane_len].par_chunks_mut(plane_len).enumerate().for_each(|(c, dst)| {
             let plane = input.plane(n, c);
-            for (row, &(y0, y1, fy)) in dst.chunks_mut(os.w).zip(&ys) {
-                for (d, &(x0, x1, fx)) in row.iter_mut().zip(&xs) {
-                    let top = (1.0 - fx) * plane[y0 * is.w + x0] + fx * plane[y0 * is.w + x1];
-                    let bottom = (1.0 - fx) * plane[y1 * is.w + x0] + fx * plane[y1 * is.w + x1];
-                    *d = (1.0 - fy) * top + fy * bottom;
+            for (row, &yt) in dst.chunks_mut(os.w).zip(&ys) {
+                for (d, &xt) in row.iter_mut().zip(&xs) {
+                    *d = bilinear_sample(plane, is.w, yt, xt);
                 }
             }
         });
