@@ -33,6 +33,8 @@ WEIGHTS = ROOT / "weights" / "gnac-mbv2.safetensors"
 FRAME = ROOT.parent / "shared" / "data" / "cornell" / "unlabelled" / "pcd0251r.png"
 TRIGRASP_CPU = "trigrasp cpu"
 TRIGRASP_PEAKS = "trigrasp cpu, heads at 5 peaks (the detector's inference)"
+TRIGRASP_BF16 = "trigrasp cpu bf16 (AMX)"
+TRIGRASP_BF16_PEAKS = "trigrasp cpu bf16 (AMX), heads at 5 peaks"
 SPREAD_KEYS = ("median_ms", "min_ms", "max_ms", "p90_ms", "runs")
 
 
@@ -164,6 +166,7 @@ class Bench:
         self.reference = self.scratch / "trigrasp-cpu.f32"
         self.systems: dict[str, dict] = {}
         self.trigrasp_report: dict | None = None
+        self.bf16_report: dict | None = None
         self.http: dict = {}
         self.notes: list[str] = []
         runtime = Path(tempfile.mkdtemp(prefix="bench-xdg-"))
@@ -211,6 +214,7 @@ class Bench:
             # The detector's inference: the same network, angle and width heads only at 5 peaks.
             self.systems[TRIGRASP_PEAKS] = {**spread_of(peaks), "peak_rss_mib": self.systems[TRIGRASP_CPU]["peak_rss_mib"]}
             log(f"{TRIGRASP_PEAKS}: {peaks['median_ms']:.2f} ms median")
+        self.run_trigrasp_bf16()
         for flag, backend, adapter_kind, runs, warmup in (
             ("no_software", "software", "software", a.software_runs, 1),
             ("no_gpu", "gpu", "hardware", a.runs, a.warmup),
@@ -228,6 +232,28 @@ class Bench:
             if self.trigrasp_model(name, backend, runs, warmup, ["--layer-runs", "0", "--gemm-size", "0", "--save-outputs", str(dump)]):
                 self.systems[name]["max_abs_diff"] = compare(dump, self.reference)
                 self.systems[name]["adapter"] = adapter
+
+    def run_trigrasp_bf16(self) -> None:
+        """The cpu backend with bf16 convolutions, where the CPU has AMX."""
+        a = self.args
+        probe = run_child([self.trigrasp, "bench", "model", "--precision", "bf16", "--size", "16", "--runs", "1",
+                           "--warmup", "1", "--layer-runs", "0", "--gemm-size", "0", "--json"], a.timeout, self.env)
+        if probe.rc != 0:
+            self.notes.append(f"trigrasp cpu bf16: not measured ({probe.failure()[-200:].strip()}).")
+            return
+        log("trigrasp bench model --backend cpu --precision bf16")
+        dump = self.scratch / "trigrasp-cpu-bf16.f32"
+        report = self.trigrasp_model(TRIGRASP_BF16, "cpu", a.runs, a.warmup,
+                                     ["--precision", "bf16", "--layer-runs", str(a.layer_runs), "--gemm-size", "0",
+                                      "--save-outputs", str(dump)])
+        if report is None:
+            return
+        self.bf16_report = report
+        self.systems[TRIGRASP_BF16]["max_abs_diff"] = compare(dump, self.reference)
+        peaks = report["backends"][0].get("heads_at_peaks")
+        if peaks:
+            self.systems[TRIGRASP_BF16_PEAKS] = {**spread_of(peaks), "peak_rss_mib": self.systems[TRIGRASP_BF16]["peak_rss_mib"]}
+            log(f"{TRIGRASP_BF16_PEAKS}: {peaks['median_ms']:.2f} ms median")
 
     def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None) -> None:
         a = self.args
@@ -354,9 +380,9 @@ def ratio_text(name: str, peer_ms: float, ours_ms: float) -> str:
     return f"{r:.2f}x (trigrasp faster)" if r >= 1 else f"{r:.2f}x (trigrasp slower: the peer is {1 / r:.2f}x faster)"
 
 
-def verdict(systems: dict) -> list[str]:
-    """Issue 6's targets: trigrasp cpu ahead of ONNX Runtime fp32 and of PyTorch's best."""
-    ours = systems[TRIGRASP_CPU]["median_ms"]
+def verdict(systems: dict, ours_name: str = TRIGRASP_CPU) -> list[str]:
+    """Issue 6's targets: trigrasp `ours_name` ahead of ONNX Runtime fp32 and of PyTorch's best."""
+    ours = systems[ours_name]["median_ms"]
     lines = []
     ort = systems.get("onnxruntime fp32", {})
     if "median_ms" in ort:
@@ -436,7 +462,11 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         ratio = "1 (reference)" if name == TRIGRASP_CPU else ratio_text(name, s["median_ms"], ours)
         L.append(f"| {name} | {s['median_ms']:.2f} | {s['min_ms']:.2f} | {s['max_ms']:.2f} | {s['p90_ms']:.2f} | {s['runs']} "
                  f"| {fmt(s.get('peak_rss_mib'), 0)} | {fmt(s.get('max_abs_diff'))} | {ratio} |")
-    L += ["", "Issue 6's targets, trigrasp cpu " + "; ".join(verdict(systems)) + ".",
+    L += ["", "Issue 6's targets, trigrasp cpu " + "; ".join(verdict(systems)) + "."]
+    for name in (TRIGRASP_BF16, TRIGRASP_BF16_PEAKS, TRIGRASP_PEAKS):
+        if "median_ms" in systems.get(name, {}):
+            L += ["", f"The same targets for `{name}`: " + "; ".join(verdict(systems, name)) + "."]
+    L += [
           "", f"`{TRIGRASP_PEAKS}` is what `trigrasp predict`, `eval` and `serve` run on the cpu backend: the network "
           "up to the confidence map, then the angle and width heads evaluated only at the decoded peaks "
           "(`src/model/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
@@ -450,13 +480,35 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
               f"- Whole forward pass: {cpu['forward_gflops']:.1f} GFLOP/s of convolution work "
               f"({100 * cpu['forward_share_of_gemm_peak']:.0f}% of the peak; resizes, pooling and copies counted as conv time)."]
         layers = cpu.get("conv_layers")
+        bf16 = ((bench.bf16_report or {}).get("backends") or [{}])[0].get("conv_layers")
         if layers:
             L += [f"- Convolutions alone (each layer timed by itself, median of {a.layer_runs}): {layers['total_ms']:.2f} ms, "
-                  f"**{layers['gflops']:.1f} GFLOP/s, {100 * layers['share_of_gemm_peak']:.0f}% of the peak**.",
-                  "", "| part | layers | GMAC | ms | GFLOP/s | share of peak |", "|---|---:|---:|---:|---:|---:|"]
+                  f"**{layers['gflops']:.1f} GFLOP/s, {100 * layers['share_of_gemm_peak']:.0f}% of the peak**."]
+            if bf16:
+                L.append(f"- The same in bf16 on AMX: {bf16['total_ms']:.2f} ms, **{bf16['gflops']:.1f} GFLOP/s, "
+                         f"{100 * bf16['gflops'] / g['gflops']:.0f}% of the f32 peak** (AMX's own peak is several times higher).")
+            head = "| part | layers | GMAC | ms | GFLOP/s | share of peak |" + (" bf16 ms | bf16 GFLOP/s |" if bf16 else "")
+            L += ["", head, "|---|---:|---:|---:|---:|---:|" + ("---:|---:|" if bf16 else "")]
             for grp in layers["groups"]:
+                extra = ""
+                if bf16:
+                    other = next((o for o in bf16["groups"] if o["name"] == grp["name"]), None)
+                    extra = f" {other['ms']:.2f} | {other['gflops']:.1f} |" if other else " - | - |"
                 L.append(f"| {grp['name']} | {grp['layers']} | {grp['macs'] / 1e9:.2f} | {grp['ms']:.2f} | {grp['gflops']:.1f} "
-                         f"| {100 * grp['gflops'] / g['gflops']:.0f}% |")
+                         f"| {100 * grp['gflops'] / g['gflops']:.0f}% |" + extra)
+    staged = [(r["backends"][0]["description"], r["backends"][0].get("detector_stages"))
+              for r in (rep, bench.bf16_report or {}) if r.get("backends")]
+    staged = [(d, s) for d, s in staged if s]
+    if staged:
+        L += ["", "## Where the detector's inference spends its time",
+              "Mean milliseconds per inference by stage (`trigrasp bench model`, a profiling native plan run "
+              f"`--runs` times: the network up to the confidence map, then the angle and width heads at 5 pixels).", "",
+              "| stage | " + " | ".join(f"{d} ms" for d, _ in staged) + " |", "|---|" + "---:|" * len(staged)]
+        names = list(dict.fromkeys(s["stage"] for _, stages in staged for s in stages))
+        for n in names:
+            cells = [next((f"{s['ms']:.2f}" for s in stages if s["stage"] == n), "-") for _, stages in staged]
+            L.append(f"| {n} | " + " | ".join(cells) + " |")
+        L.append("| all | " + " | ".join(f"{sum(s['ms'] for s in stages):.2f}" for _, stages in staged) + " |")
     server = bench.http.get("server")
     if server and "c1" in bench.http:
         L += ["", "## HTTP end to end: `trigrasp serve`",

@@ -14,6 +14,7 @@ use trigrasp::eval::{self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Spl
 use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
 use trigrasp::model::{default_weights_path, BackendChoice, Engine, HeadEvaluation, Model};
+use trigrasp::native::PrecisionChoice;
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
@@ -36,6 +37,10 @@ struct ModelArgs {
     /// grasps for less work) or dense (whole maps).
     #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks")]
     heads: String,
+    /// Arithmetic of the cpu backend's convolutions: f32, bf16 (AMX CPUs only) or auto (bf16
+    /// where AMX is, else f32).
+    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
+    precision: String,
 }
 
 impl ModelArgs {
@@ -45,7 +50,8 @@ impl ModelArgs {
             None => default_weights_path(),
         };
         let model = Model::load(&path).with_context(|| format!("loading weights {}", path.display()))?;
-        let backend = self.backend.parse::<BackendChoice>()?.open()?;
+        let precision = self.precision.parse::<PrecisionChoice>()?;
+        let backend = self.backend.parse::<BackendChoice>()?.open_with(precision)?;
         let heads = self.heads.parse::<HeadEvaluation>()?;
         Ok(Engine::new(Arc::new(model), backend)?.with_head_evaluation(heads))
     }
@@ -135,6 +141,9 @@ enum BenchCommand {
         /// Backends, comma-separated: cpu, software, gpu, cpu-reference, auto.
         #[arg(long, value_delimiter = ',', default_value = "cpu")]
         backend: Vec<BackendChoice>,
+        /// The cpu backend's arithmetic: f32, bf16 (AMX CPUs only) or auto.
+        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
+        precision: String,
         /// Weights file (safetensors); default: the shipped weights.
         #[arg(long, env = "TRIGRASP_WEIGHTS")]
         weights: Option<PathBuf>,
@@ -285,11 +294,12 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench {
             what:
-                BenchCommand::Model { backend, weights, size, runs, warmup, layer_runs, gemm_size, image, save_input, save_outputs, json },
+                BenchCommand::Model { backend, precision, weights, size, runs, warmup, layer_runs, gemm_size, image, save_input, save_outputs, json },
         } => {
             let config = ModelBenchConfig {
                 weights: weights.unwrap_or_else(default_weights_path),
                 backends: backend,
+                precision: precision.parse()?,
                 size,
                 warmup,
                 runs,

@@ -56,15 +56,19 @@ fn golden_cases_cover_the_required_variants() {
 }
 
 fn check_case(dir: &Path, backend: Backend) {
+    check_case_within(dir, backend, TOLERANCE)
+}
+
+fn check_case_within(dir: &Path, backend: Backend, tolerance: f32) {
     let model = Arc::new(Model::load(&dir.join("weights.safetensors")).unwrap());
     let input = read_tensor(&dir.join("input.safetensors"), "input");
     let outputs = dir.join("outputs.safetensors");
     let mut engine = Engine::new(model, backend.clone()).unwrap();
     let maps = engine.run(&input).unwrap();
     let what = |map: &str| format!("{} {map} on {}", dir.display(), backend.describe());
-    assert_close(&what("confidence"), &maps.confidence, &read_tensor(&outputs, "confidence"), TOLERANCE);
-    assert_close(&what("angle"), &maps.angle, &read_tensor(&outputs, "angle"), TOLERANCE);
-    assert_close(&what("width"), &maps.width, &read_tensor(&outputs, "width"), TOLERANCE);
+    assert_close(&what("confidence"), &maps.confidence, &read_tensor(&outputs, "confidence"), tolerance);
+    assert_close(&what("angle"), &maps.angle, &read_tensor(&outputs, "angle"), tolerance);
+    assert_close(&what("width"), &maps.width, &read_tensor(&outputs, "width"), tolerance);
 }
 
 #[test]
@@ -78,6 +82,27 @@ fn cpu_twins_match_pytorch() {
 fn native_cpu_matches_pytorch() {
     for dir in cases() {
         check_case(&dir, Backend::Native(trigrasp::native::NativeOptions::default()));
+    }
+}
+
+/// bf16 rounds every input and weight of the big layers to 8 mantissa bits (relative error
+/// 2^-9 each) through some 60 layers: on these random-weight networks the worst pixel moves by
+/// up to 9% of the maps' scale (measured: 0.05-0.15 on scales 1-15). The per-layer test in
+/// tests/native.rs checks the bf16 arithmetic itself at 1e-4; this one catches wiring and
+/// layout errors, which move values by the whole scale. Accuracy: docs/accuracy.md.
+const BF16_TOLERANCE: f32 = 0.1;
+
+#[test]
+fn native_cpu_bf16_stays_near_pytorch() {
+    use trigrasp::native::{NativeOptions, Precision, PrecisionError};
+    match Precision::Bf16.check_supported() {
+        Ok(precision) => {
+            for dir in cases() {
+                check_case_within(&dir, Backend::Native(NativeOptions { precision, ..NativeOptions::default() }), BF16_TOLERANCE);
+            }
+        }
+        // Without AMX there is no bf16 path to check; the refusal is what such a host gets.
+        Err(e) => assert_eq!(e, PrecisionError::NoAmx),
     }
 }
 

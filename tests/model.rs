@@ -64,7 +64,7 @@ fn check_variant(config: ModelConfig, seed: u64) {
     let mut wgpu = Engine::new(model, Backend::Wgpu(gpu_shared().clone())).unwrap();
     let expected = cpu.run(&input).unwrap();
     let actual = wgpu.run(&input).unwrap();
-    let native = Engine::new(model_for_native, Backend::Native(NativeOptions { threads: 2 })).unwrap().run(&input).unwrap();
+    let native = Engine::new(model_for_native, Backend::Native(NativeOptions { threads: 2, ..NativeOptions::default() })).unwrap().run(&input).unwrap();
     assert_close("native confidence", &native.confidence, &expected.confidence, 1e-3);
     assert_close("native angle", &native.angle, &expected.angle, 1e-3);
     assert_close("native width", &native.width, &expected.width, 1e-3);

@@ -67,7 +67,7 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError
     let native = move |x: &Tensor| {
         let mut y = Tensor::zeros(out);
         let mut scratch = ConvScratch::default();
-        conv2d_native_into(x, &native_weights, &spec, None, &mut y, ChannelOffset(0), &mut scratch, NativeOptions::default())
+        conv2d_native_into(x, &native_weights, &spec, None, &mut y, ChannelOffset(0), &mut scratch, NativeOptions::default(), None)
     };
     Ok(Case {
         name: format!("conv2d {name}"),

@@ -11,8 +11,9 @@ use thiserror::Error;
 use super::{filled, gflops, Spread};
 use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
 use crate::model::graph::Node;
-use crate::model::{Backend, BackendChoice, Engine, HeadEvaluation, MapOutputs, Model, ModelError, Plan};
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::model::native::NativePlan;
+use crate::model::{Backend, BackendChoice, Engine, HeadEvaluation, MapOutputs, Model, ModelError, Network, Plan};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv, PrecisionChoice};
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
 
@@ -43,6 +44,8 @@ pub struct ModelBenchConfig {
     pub weights: PathBuf,
     /// Backends, measured one after the other in this order.
     pub backends: Vec<BackendChoice>,
+    /// The native backend's arithmetic.
+    pub precision: PrecisionChoice,
     /// Side of the square input.
     pub size: usize,
     /// Untimed forward passes first (the first one prepares the plan).
@@ -135,6 +138,17 @@ pub struct BackendReport {
     /// The detector's inference on the native backend: the network up to the confidence map,
     /// then the angle and width heads at [`PEAKS_TIMED`] pixels only (`HeadEvaluation::AtPeaks`).
     pub heads_at_peaks: Option<Spread>,
+    /// Where that inference spends its time (native backend).
+    pub detector_stages: Option<Vec<StageTime>>,
+}
+
+/// Mean time of one stage of the detector's inference.
+#[derive(Clone, Debug, Serialize)]
+pub struct StageTime {
+    /// Plan nodes of one kind and part, e.g. `backbone depthwise convs`, `resizes`.
+    pub stage: String,
+    /// Milliseconds per inference.
+    pub ms: f64,
 }
 
 /// Pixels the `heads_at_peaks` timing evaluates the angle and width heads at (the detector's
@@ -227,7 +241,8 @@ fn conv_layers(model: &Model, plan: &Plan, options: NativeOptions, runs: usize, 
         let x = filled(plan.values[input.0]);
         let r = residual.map(|r| filled(plan.values[r.0]));
         let mut y = Tensor::zeros(plan.values[output.0]);
-        let mut call = || conv2d_native_into(&x, &l.weights, &l.spec, r.as_ref(), &mut y, *offset, &mut scratch, options);
+        let packed = PackedConv::default();
+        let mut call = || conv2d_native_into(&x, &l.weights, &l.spec, r.as_ref(), &mut y, *offset, &mut scratch, options, Some(&packed));
         call()?; // grows the scratch
         let median_ms = Spread::measure(runs, &mut call)?.median_ms;
         let macs = l.spec.macs(x.shape())?;
@@ -258,7 +273,7 @@ fn bench_backend(
     config: &ModelBenchConfig,
     peak: Option<&GemmPeak>,
 ) -> Result<(BackendReport, MapOutputs), ModelBenchError> {
-    let mut engine = Engine::new(model.clone(), choice.open()?)?.with_head_evaluation(HeadEvaluation::AtPeaks);
+    let mut engine = Engine::new(model.clone(), choice.open_with(config.precision)?)?.with_head_evaluation(HeadEvaluation::AtPeaks);
     let mut outputs = engine.run(input)?;
     for _ in 1..config.warmup {
         outputs = engine.run(input)?;
@@ -282,6 +297,10 @@ fn bench_backend(
         Some(_) => Some(time_heads_at_peaks(&mut engine, input, config)?),
         None => None,
     };
+    let detector_stages = match native {
+        Some(options) => Some(detector_stages(model, &plan, options, input, config.runs.max(1))?),
+        None => None,
+    };
     let report = BackendReport {
         backend: choice_name(choice).into(),
         description: engine.backend().describe(),
@@ -290,14 +309,66 @@ fn bench_backend(
         forward_share_of_gemm_peak: native.and(peak).map(|p| forward_gflops / p.gflops),
         conv_layers,
         heads_at_peaks,
+        detector_stages,
     };
     Ok((report, outputs))
 }
 
+/// The [`PEAKS_TIMED`] pixels, spread over the map, at which the heads are timed.
+fn timed_points(input: Shape) -> Vec<(usize, usize)> {
+    (0..PEAKS_TIMED).map(|i| ((2 * i + 1) * input.w / (2 * PEAKS_TIMED), (i * 7 + 3) % input.h)).collect()
+}
+
+/// The stage a plan node belongs to in [`detector_stages`].
+fn stage_name(network: &Network, node: &Node) -> String {
+    match node {
+        Node::Conv { layer, .. } => {
+            let l = &network.layers[layer.0];
+            match l.name.split('.').next().unwrap_or(&l.name) {
+                "backbone" if l.spec.is_depthwise() => "backbone depthwise convs".into(),
+                "heads" => "confidence head convs".into(),
+                part => format!("{part} convs"),
+            }
+        }
+        Node::Resize { .. } => "resizes".into(),
+        Node::GlobalAvgPool { .. } | Node::Broadcast { .. } => "image pooling".into(),
+        Node::MaxPool { .. } => "max pool".into(),
+    }
+}
+
+/// Runs the detector's inference `runs` times on a profiling native plan: mean milliseconds per
+/// stage, the heads at the peaks last.
+fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &Tensor, runs: usize) -> Result<Vec<StageTime>, ModelBenchError> {
+    let network = model.network();
+    let mut native = NativePlan::new(plan, options);
+    let points = timed_points(input.shape());
+    native.run_confidence(network, plan, input)?;
+    native.heads_at(network, plan, 0, &points)?;
+    native.enable_profile(plan);
+    let mut heads_s = 0.0;
+    for _ in 0..runs {
+        native.run_confidence(network, plan, input)?;
+        let started = std::time::Instant::now();
+        native.heads_at(network, plan, 0, &points)?;
+        heads_s += started.elapsed().as_secs_f64();
+    }
+    let mut stages: Vec<StageTime> = Vec::new();
+    for (node, &s) in plan.nodes.iter().zip(native.profile().unwrap_or(&[])) {
+        let stage = stage_name(network, node);
+        let ms = 1e3 * s / runs as f64;
+        match stages.iter_mut().find(|t| t.stage == stage) {
+            Some(t) => t.ms += ms,
+            None if ms > 0.0 => stages.push(StageTime { stage, ms }),
+            None => {}
+        }
+    }
+    stages.push(StageTime { stage: format!("angle + width heads at {PEAKS_TIMED} peaks"), ms: 1e3 * heads_s / runs as f64 });
+    Ok(stages)
+}
+
 /// Times `run_confidence` + `heads_at` on [`PEAKS_TIMED`] pixels spread over the map.
 fn time_heads_at_peaks(engine: &mut Engine, input: &Tensor, config: &ModelBenchConfig) -> Result<Spread, ModelBenchError> {
-    let s = input.shape();
-    let points: Vec<(usize, usize)> = (0..PEAKS_TIMED).map(|i| ((2 * i + 1) * s.w / (2 * PEAKS_TIMED), (i * 7 + 3) % s.h)).collect();
+    let points = timed_points(input.shape());
     let mut once = || -> Result<(), ModelBenchError> {
         engine.run_confidence(input)?;
         engine.heads_at(0, &points)?;
@@ -361,6 +432,13 @@ impl std::fmt::Display for ModelBenchReport {
             if let Some(p) = &b.heads_at_peaks {
                 let name = format!("  heads at {PEAKS_TIMED} peaks");
                 writeln!(f, "{name:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5}", p.median_ms, p.min_ms, p.max_ms, p.p90_ms, p.runs)?;
+            }
+        }
+        for (b, stages) in self.backends.iter().filter_map(|b| b.detector_stages.as_ref().map(|s| (b, s))) {
+            let total: f64 = stages.iter().map(|s| s.ms).sum();
+            writeln!(f, "detector's inference by stage on {} (mean of profiled runs, {total:.2} ms in all):", b.description)?;
+            for s in stages {
+                writeln!(f, "  {:<34} {:>8.2} ms {:>5.1}%", s.stage, s.ms, 100.0 * s.ms / total)?;
             }
         }
         for (b, layers) in self.backends.iter().filter_map(|b| b.conv_layers.as_ref().map(|l| (b, l))) {

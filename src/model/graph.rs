@@ -101,9 +101,10 @@ pub struct Plan {
 impl Plan {
     /// The nodes without the angle and width heads: what produces the confidence map (and
     /// the features the skipped heads read).
-    pub fn nodes_without_angle_width(&self) -> impl Iterator<Item = &Node> {
+    /// Each with its index in `nodes`.
+    pub fn nodes_without_angle_width(&self) -> impl Iterator<Item = (usize, &Node)> {
         let (a, w) = (self.heads.angle.nodes.clone(), self.heads.width.nodes.clone());
-        self.nodes.iter().enumerate().filter(move |(i, _)| !a.contains(i) && !w.contains(i)).map(|(_, n)| n)
+        self.nodes.iter().enumerate().filter(move |(i, _)| !a.contains(i) && !w.contains(i))
     }
 
     /// Multiply-accumulates of one forward pass.

@@ -47,6 +47,8 @@ pub enum ModelError {
     Op(#[from] OpError),
     #[error(transparent)]
     Gpu(#[from] GpuError),
+    #[error(transparent)]
+    Precision(#[from] crate::native::PrecisionError),
 }
 
 /// The three maps the network outputs, at input resolution.
@@ -122,7 +124,7 @@ impl Backend {
     /// A short description for logs and responses.
     pub fn describe(&self) -> String {
         match self {
-            Self::Native(o) => format!("cpu ({} threads)", o.threads),
+            Self::Native(o) => format!("cpu ({} threads, {})", o.threads, o.precision.name()),
             Self::CpuReference => "cpu-reference".into(),
             Self::Wgpu(ctx) => format!("wgpu: {}", ctx.adapter),
         }
@@ -324,16 +326,23 @@ impl std::str::FromStr for BackendChoice {
 }
 
 impl BackendChoice {
-    /// Opens the backend: creates the GPU context where one is needed.
+    /// Opens the backend with f32 native kernels: creates the GPU context where one is needed.
     pub fn open(self) -> Result<Backend, ModelError> {
+        self.open_with(crate::native::PrecisionChoice::F32)
+    }
+
+    /// Opens the backend; `precision` applies to the native CPU kernels (it is checked even when
+    /// a GPU is picked, so a bad choice fails the same way on every host).
+    pub fn open_with(self, precision: crate::native::PrecisionChoice) -> Result<Backend, ModelError> {
         use crate::gpu::{AdapterPreference, GpuOptions};
+        let native = crate::native::NativeOptions { precision: precision.resolve()?, ..Default::default() };
         let wgpu = |adapter| GpuContext::new(GpuOptions { adapter, apis: None }).map(|ctx| Backend::Wgpu(Arc::new(ctx)));
         match self {
-            Self::Cpu => Ok(Backend::Native(crate::native::NativeOptions::default())),
+            Self::Cpu => Ok(Backend::Native(native)),
             Self::CpuReference => Ok(Backend::CpuReference),
             Self::Gpu => Ok(wgpu(AdapterPreference::Hardware)?),
             Self::Software => Ok(wgpu(AdapterPreference::Software)?),
-            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Backend::Native(crate::native::NativeOptions::default()))),
+            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Backend::Native(native))),
         }
     }
 }

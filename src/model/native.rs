@@ -6,7 +6,7 @@
 use super::graph::{Network, Node, Plan, ValueId};
 use super::peak_heads::{chain_at, HeadSample};
 use super::{MapOutputs, ModelError};
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
 use crate::ops::concat::copy_channels_cpu_into;
 use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
 use crate::ops::resize::resize_bilinear_cpu_into;
@@ -18,6 +18,10 @@ pub struct NativePlan {
     values: Vec<Tensor>,
     scratch: ConvScratch,
     options: NativeOptions,
+    /// Per network layer: its weights packed for the bf16 path (filled on first use).
+    packed: Vec<PackedConv>,
+    /// Seconds spent in each plan node, summed over runs, while profiling.
+    profile: Option<Vec<f64>>,
 }
 
 fn output_of(node: &Node) -> ValueId {
@@ -33,12 +37,23 @@ fn output_of(node: &Node) -> ValueId {
 impl NativePlan {
     /// Allocates the plan's values.
     pub fn new(plan: &Plan, options: NativeOptions) -> Self {
-        Self { values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(), scratch: ConvScratch::default(), options }
+        Self { values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(), scratch: ConvScratch::default(), options, packed: Vec::new(), profile: None }
+    }
+
+    /// Starts summing the time of every plan node from the next run on (for benchmarks; the
+    /// clock reads cost a little).
+    pub fn enable_profile(&mut self, plan: &Plan) {
+        self.profile = Some(vec![0.0; plan.nodes.len()]);
+    }
+
+    /// The seconds summed per plan node (in `plan.nodes` order) since profiling was enabled.
+    pub fn profile(&self) -> Option<&[f64]> {
+        self.profile.as_deref()
     }
 
     /// Runs one inference.
     pub fn run(&mut self, network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, ModelError> {
-        self.execute(network, plan, input, plan.nodes.iter())?;
+        self.execute(network, plan, input, plan.nodes.iter().enumerate())?;
         let o = plan.outputs;
         Ok(MapOutputs {
             confidence: self.values[o.confidence.0].clone(),
@@ -68,13 +83,17 @@ impl NativePlan {
             .collect()
     }
 
-    fn execute<'p>(&mut self, network: &Network, plan: &Plan, input: &Tensor, nodes: impl Iterator<Item = &'p Node>) -> Result<(), ModelError> {
+    fn execute<'p>(&mut self, network: &Network, plan: &Plan, input: &Tensor, nodes: impl Iterator<Item = (usize, &'p Node)>) -> Result<(), ModelError> {
         let slot = &mut self.values[plan.input.0];
         if input.shape() != slot.shape() {
             return Err(ModelError::Graph(format!("input {} does not match the plan's {}", input.shape(), slot.shape())));
         }
         slot.data_mut().copy_from_slice(input.data());
-        for node in nodes {
+        if self.packed.len() < network.layers.len() {
+            self.packed.resize_with(network.layers.len(), PackedConv::default);
+        }
+        for (index, node) in nodes {
+            let started = self.profile.is_some().then(std::time::Instant::now);
             let out_id = output_of(node);
             // Nodes never read the value they write: move it out while writing.
             let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(crate::tensor::Shape::new(0, 0, 0, 0)));
@@ -83,7 +102,8 @@ impl NativePlan {
                 Node::Conv { layer, input, residual, offset, .. } => {
                     let l = &network.layers[layer.0];
                     let residual = residual.map(|r| &v[r.0]);
-                    conv2d_native_into(&v[input.0], &l.weights, &l.spec, residual, &mut out, *offset, &mut self.scratch, self.options)
+                    let packed = Some(&self.packed[layer.0]);
+                    conv2d_native_into(&v[input.0], &l.weights, &l.spec, residual, &mut out, *offset, &mut self.scratch, self.options, packed)
                         .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
                 }
                 Node::Resize { spec, input, offset, .. } => resize_bilinear_cpu_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
@@ -94,6 +114,9 @@ impl NativePlan {
                 Node::MaxPool { spec, input, .. } => max_pool2d_cpu_into(&v[input.0], spec, &mut out, ChannelOffset(0)).map_err(Into::into),
             };
             self.values[out_id.0] = out;
+            if let (Some(started), Some(profile)) = (started, &mut self.profile) {
+                profile[index] += started.elapsed().as_secs_f64();
+            }
             result?;
         }
         Ok(())

@@ -11,7 +11,7 @@
 
 use super::graph::{HeadChain, Network};
 use super::ModelError;
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, Precision};
 use crate::ops::resize::{bilinear_sample, source_taps};
 use crate::ops::ChannelOffset;
 use crate::tensor::{Shape, Tensor};
@@ -70,7 +70,10 @@ pub fn chain_at(
         let spec = crate::ops::conv2d::Conv2dSpec { padding: (0, 0), ..l.spec };
         let shape = spec.output_shape(window.values.shape()).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
         let mut out = Tensor::zeros(shape);
-        conv2d_native_into(&window.values, &l.weights, &spec, None, &mut out, ChannelOffset(0), scratch, options)
+        // f32 whatever the plan's precision: the windows are small, and the heads at the peaks
+        // then equal the dense f32 maps.
+        let f32_options = NativeOptions { precision: Precision::F32, ..options };
+        conv2d_native_into(&window.values, &l.weights, &spec, None, &mut out, ChannelOffset(0), scratch, f32_options, None)
             .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
         window = Window { top: window.top + l.spec.padding.0 as isize, left: window.left + l.spec.padding.1 as isize, values: out };
         window.zero_outside(fs.h, fs.w);

@@ -1,15 +1,20 @@
 //! Convolution on the CPU: 1x1 stride-1 layers are one GEMM over the input planes; other dense
 //! stride-1 layers are one GEMM per kernel tap over a zero-padded copy of the input (no im2col);
 //! the rest (strided or grouped) go through im2col + GEMM per group; depthwise layers run directly.
-//! Every GEMM covers at most [`PIXEL_CHUNK`] output pixels.
+//! Every GEMM covers at most [`PIXEL_CHUNK`] output pixels. With [`Precision::Bf16`] (AMX
+//! hosts) the same three paths multiply bf16 tiles instead ([`super::amx`]), with the weights
+//! packed once per layer ([`PackedConv`]).
 
+use std::cell::RefCell;
 use std::ops::Range;
+use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use super::NativeOptions;
+use super::amx::{self, PackedA};
+use super::{with_wide_simd, NativeOptions, Precision};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
-use crate::ops::{ChannelOffset, OpError};
+use crate::ops::{Activation, ChannelOffset, OpError};
 use crate::tensor::{Shape, Tensor};
 
 /// Reusable buffers (im2col columns, the padded input, a tap-sum tile): they grow to the
@@ -19,6 +24,61 @@ pub struct ConvScratch {
     columns: Vec<f32>,
     padded: Vec<f32>,
     tile: Vec<f32>,
+    /// The padded input as bf16 pairs (the bf16 per-tap path).
+    pairs: Vec<u32>,
+    /// Per-tap offsets into `pairs`.
+    tap_offsets: Vec<usize>,
+}
+
+/// What each output value gets after its sum, where a kernel finishes values while they are in
+/// cache: the bias, the residual (laid out as the output planes), the activation.
+#[derive(Clone, Copy)]
+struct Finish<'a> {
+    bias: &'a [f32],
+    residual: Option<&'a [f32]>,
+    plane: usize,
+    activation: Activation,
+}
+
+impl Finish<'_> {
+    /// Finishes the sums `values` of output channel `oc`, pixels `first..first + values.len()`.
+    fn apply(&self, oc: usize, first: usize, values: &mut [f32]) {
+        with_wide_simd(|| self.apply_inline(oc, first, values))
+    }
+
+    #[inline(always)]
+    fn apply_inline(&self, oc: usize, first: usize, values: &mut [f32]) {
+        let bias = self.bias[oc];
+        match self.residual {
+            Some(r) => values.iter_mut().zip(&r[oc * self.plane + first..]).for_each(|(v, &r)| *v += bias + r),
+            None => values.iter_mut().for_each(|v| *v += bias),
+        }
+        self.activation.apply_slice(values);
+    }
+}
+
+/// A layer's weights in the tile layouts of the bf16 path, packed on first use: the whole
+/// `out x (in * taps)` matrix (1x1 and im2col convolutions) and one `out x in` matrix per tap
+/// (the per-tap path). Keep one per layer for as long as its weights live.
+#[derive(Default)]
+pub struct PackedConv {
+    whole: OnceLock<PackedA>,
+    taps: OnceLock<Vec<PackedA>>,
+}
+
+impl PackedConv {
+    fn whole(&self, weights: &Conv2dWeights, m: usize, k: usize) -> &PackedA {
+        self.whole.get_or_init(|| PackedA::new(m, k, |i, kk| weights.weight[i * k + kk]))
+    }
+
+    fn taps(&self, weights: &Conv2dWeights, m: usize, ipg: usize, taps: usize) -> &[PackedA] {
+        self.taps.get_or_init(|| (0..taps).map(|t| PackedA::new(m, ipg, |i, ic| weights.weight[(i * ipg + ic) * taps + t])).collect())
+    }
+}
+
+thread_local! {
+    /// Each worker's bf16 pairs of its pixel chunk.
+    static CHUNK_PAIRS: RefCell<Vec<u32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Output pixels per GEMM: the `gemm` crate runs a 64 x 6400 x 2736 product (a GNAC head at
@@ -175,7 +235,6 @@ fn per_tap(
     let taps = kh * kw;
     let k_stride = ipg * taps;
     let grid = os.h * wp;
-    let plane = os.h * os.w;
     // Chunks run in parallel, each with its own tile and single-threaded GEMMs: a 64 x 512 x 304
     // product is too small to share between threads (the crate's own threading costs more than
     // it saves there).
@@ -199,65 +258,226 @@ fn per_tap(
     } else {
         tiles.chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
     }
+    scatter_grid_tiles(tiles, opg, os, wp, dst, |_, _, sums, out| out.iter_mut().zip(sums).for_each(|(d, s)| *d += s));
+}
+
+/// Hands each run of the per-tap tiles (chunks of [`TAP_CHUNK`] grid positions, `opg` rows
+/// each, grid rows `wp` wide) that lands inside the output to `emit(plane, first pixel, sums,
+/// output run)`; grid positions past the output width are dropped.
+fn scatter_grid_tiles(tiles: &[f32], opg: usize, os: Shape, wp: usize, dst: &mut [f32], mut emit: impl FnMut(usize, usize, &[f32], &mut [f32])) {
+    let plane = os.h * os.w;
     for (index, tile) in tiles.chunks(opg * TAP_CHUNK).enumerate() {
         let start = index * TAP_CHUNK;
         let n = tile.len() / opg;
         for (o, sums) in tile.chunks(n).enumerate() {
             let out = &mut dst[o * plane..(o + 1) * plane];
-            for (j, &v) in sums.iter().enumerate() {
-                let (oy, ox) = ((start + j) / wp, (start + j) % wp);
-                if ox < os.w {
-                    out[oy * os.w + ox] += v;
+            let mut q = start;
+            while q < start + n {
+                let (oy, ox) = (q / wp, q % wp);
+                if ox >= os.w {
+                    q = (oy + 1) * wp;
+                    continue;
                 }
+                let run = (os.w - ox).min(start + n - q);
+                let first = oy * os.w + ox;
+                emit(o, first, &sums[q - start..][..run], &mut out[first..first + run]);
+                q += run;
             }
         }
     }
 }
 
-/// Depthwise convolution of one image, accumulating into `out` (channels x plane).
-fn depthwise(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, weights: &[f32], out: &mut [f32]) {
+/// [`per_tap`] on AMX tiles, writing finished values: the padded input is written once as bf16
+/// pairs and every tap's product is summed in the tiles before they are stored.
+#[allow(clippy::too_many_arguments)]
+fn per_tap_bf16(
+    image: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    first_channel: usize,
+    taps: &[PackedA],
+    dst: &mut [f32],
+    finish: &Finish,
+    scratch: &mut ConvScratch,
+    threads: usize,
+) {
     let (kh, kw) = spec.kernel;
-    let (sy, sx) = spec.stride;
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
-    out.par_chunks_mut(os.h * os.w).enumerate().for_each(|(c, dst)| {
-        let plane = &input[c * is.h * is.w..][..is.h * is.w];
-        let w = &weights[c * kh * kw..][..kh * kw];
-        for oy in 0..os.h {
-            let row = &mut dst[oy * os.w..(oy + 1) * os.w];
-            for ky in 0..kh {
-                let iy = (oy * sy + ky * dy) as isize - py as isize;
-                if iy < 0 || iy >= is.h as isize {
-                    continue;
-                }
-                let src = &plane[iy as usize * is.w..][..is.w];
-                for kx in 0..kw {
-                    let wv = w[ky * kw + kx];
-                    let shift = (kx * dx) as isize - px as isize;
-                    // Output columns whose input column lies inside the row.
-                    let lo = if shift < 0 { ((-shift) as usize).div_ceil(sx) } else { 0 };
-                    let hi = ((is.w as isize - shift + sx as isize - 1) / sx as isize).clamp(0, os.w as isize) as usize;
-                    if lo >= hi {
-                        continue;
-                    }
-                    if sx == 1 {
-                        let start = (lo as isize + shift) as usize;
-                        for (d, s) in row[lo..hi].iter_mut().zip(&src[start..]) {
-                            *d += wv * s;
-                        }
-                    } else {
-                        for ox in lo..hi {
-                            row[ox] += wv * src[(ox as isize * sx as isize + shift) as usize];
-                        }
-                    }
-                }
-            }
+    let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
+    let first_out = first_channel / ipg * opg;
+    let wp = is.w + 2 * px;
+    let padded_plane = (is.h + 2 * py) * wp;
+    // Slack: the rightmost taps of the last grid row and the last block's padding columns.
+    let row_stride = padded_plane + (kw - 1) * dx + amx::BLOCK_N;
+    let rows = amx::pair_rows(ipg);
+    let ConvScratch { pairs, tap_offsets, tile, .. } = scratch;
+    if pairs.len() < rows * row_stride {
+        pairs.resize(rows * row_stride, 0);
+    }
+    let input_plane = |c: usize| &image[(first_channel + c) * is.h * is.w..][..is.h * is.w];
+    pairs[..rows * row_stride].par_chunks_mut(row_stride).enumerate().for_each(|(p, out)| {
+        out.fill(0);
+        if 2 * p >= ipg {
+            return;
         }
+        let (low, high) = (input_plane(2 * p), (2 * p + 1 < ipg).then(|| input_plane(2 * p + 1)));
+        for y in 0..is.h {
+            let row = (y * is.w)..(y + 1) * is.w;
+            amx::pair_slices(&low[row.clone()], high.map(|h| &h[row]), &mut out[(y + py) * wp + px..][..is.w]);
+        }
+    });
+    tap_offsets.clear();
+    tap_offsets.extend((0..kh * kw).map(|t| (t / kw) * dy * wp + (t % kw) * dx));
+    let grid = os.h * wp;
+    if tile.len() < opg * grid {
+        tile.resize(opg * grid, 0.0);
+    }
+    let (pairs, tap_offsets) = (&pairs[..], &tap_offsets[..]);
+    let tap_chunk = |(index, tile): (usize, &mut [f32])| {
+        let n = tile.len() / opg;
+        // SAFETY: AMX is available (the caller's check); every tap's B lies inside `pairs`
+        // (row_stride covers the largest offset plus a padded block); the tile is this task's.
+        unsafe { amx::gemm_bf16(opg, n, taps, pairs[index * TAP_CHUNK..].as_ptr(), tap_offsets, row_stride, tile.as_mut_ptr(), n) }
+    };
+    let tiles = &mut tile[..opg * grid];
+    if threads > 1 {
+        tiles.par_chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
+    } else {
+        tiles.chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
+    }
+    scatter_grid_tiles(tiles, opg, os, wp, dst, |o, first, sums, out| {
+        out.copy_from_slice(sums);
+        finish.apply(first_out + o, first, out);
     });
 }
 
+/// `dst = a * B`, finished, on AMX tiles for one pixel chunk (pixels `first..first + n` of
+/// output channels `first_out..`), B's row `kk` being `row(kk)[..n]`: packs B into this thread's
+/// pairs buffer first.
+///
+/// # Safety
+/// As [`gemm_into`] for `dst`; AMX must be available.
+unsafe fn chunk_bf16<'a>(a: &PackedA, (first_out, first, n): (usize, usize, usize), row: impl Fn(usize) -> &'a [f32], dst: DstBlock, finish: &Finish) {
+    CHUNK_PAIRS.with(|cell| {
+        let mut pairs = cell.borrow_mut();
+        let stride = amx::pair_columns(n);
+        let len = a.pair_rows() * stride;
+        if pairs.len() < len {
+            pairs.resize(len, 0);
+        }
+        amx::pack_pairs(a.k(), n, stride, row, &mut pairs[..len]);
+        // SAFETY: the pairs cover A's k in whole tiles and `stride` columns; dst as promised.
+        unsafe { amx::gemm_bf16(a.m(), n, std::slice::from_ref(a), pairs.as_ptr(), &[0], stride, dst.ptr, dst.row_stride) }
+        // Finished row by row while the chunk is in cache (whole rows vectorise better than blocks).
+        for i in 0..a.m() {
+            // SAFETY: row i of the chunk's block, inside dst (the caller's promise).
+            let row = unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
+            finish.apply(first_out + i, first, row);
+        }
+    })
+}
+
+/// Output values per depthwise task: fewer channels per task leave rayon's overhead on top.
+const DEPTHWISE_TASK: usize = 16384;
+
+thread_local! {
+    /// Each worker's zero-padded copy of the plane it convolves depthwise.
+    static DEPTHWISE_PLANE: RefCell<(Vec<f32>, Option<PlaneLayout>)> = const { RefCell::new((Vec::new(), None)) };
+}
+
+/// Depthwise convolution of one image into `out` (channels x plane), finished. Each plane is first copied into a zero-padded buffer whose rows hold the columns
+/// in `sx` phases (column `c` at `(c % sx) * phase_width + c / sx`), so every tap of every
+/// stride is one contiguous run with no bounds checks.
+fn depthwise(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, weights: &[f32], out: &mut [f32], finish: &Finish) {
+    let (kh, kw) = spec.kernel;
+    let sx = spec.stride.1;
+    let (py, px) = spec.padding;
+    let (hp, wp) = (is.h + 2 * py, is.w + 2 * px);
+    let phase_width = wp.div_ceil(sx);
+    let row_len = sx * phase_width;
+    let plane = os.h * os.w;
+    let per_task = (DEPTHWISE_TASK / plane).clamp(1, spec.out_channels);
+    let layout = PlaneLayout { hp, row_len, phase_width, top: py, left: px, sx };
+    out.par_chunks_mut(plane * per_task).enumerate().for_each(|(task, block)| {
+        DEPTHWISE_PLANE.with(|cell| {
+            let (padded, last_layout) = &mut *cell.borrow_mut();
+            // Only the interior is rewritten per plane: the zero border stays while the layout does.
+            if *last_layout != Some(layout) {
+                padded.clear();
+                padded.resize(hp * row_len, 0.0);
+                *last_layout = Some(layout);
+            }
+            for (index, dst) in block.chunks_mut(plane).enumerate() {
+                let c = task * per_task + index;
+                let src = &input[c * is.h * is.w..][..is.h * is.w];
+                let w = &weights[c * kh * kw..][..kh * kw];
+                with_wide_simd(|| depthwise_plane(src, is, os, spec, &layout, padded, w, dst));
+                finish.apply(c, 0, dst);
+            }
+        })
+    });
+}
+
+/// How a depthwise plane sits in its padded buffer.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+struct PlaneLayout {
+    hp: usize,
+    row_len: usize,
+    phase_width: usize,
+    top: usize,
+    left: usize,
+    sx: usize,
+}
+
+/// One depthwise plane: `src` copied into `padded`'s interior, then every tap accumulated into `dst`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) {
+    let (kh, kw) = spec.kernel;
+    let (sy, sx) = spec.stride;
+    let (dy, dx) = spec.dilation;
+    let PlaneLayout { row_len, phase_width, top, left, .. } = *layout;
+    for (y, src) in src.chunks(is.w).enumerate() {
+        let row = &mut padded[(y + top) * row_len..][..row_len];
+        if sx == 1 {
+            row[left..left + is.w].copy_from_slice(src);
+        } else {
+            for (phase, run) in row.chunks_mut(phase_width).enumerate() {
+                // Run index j holds padded column j * sx + phase, input column j * sx + phase - left.
+                let first = (left.saturating_sub(phase)).div_ceil(sx);
+                let end = (left + is.w).saturating_sub(phase).div_ceil(sx).min(phase_width);
+                for (j, slot) in run.iter_mut().enumerate().take(end).skip(first) {
+                    *slot = src[j * sx + phase - left];
+                }
+            }
+        }
+    }
+    dst.fill(0.0);
+    for (oy, out_row) in dst.chunks_mut(os.w).enumerate() {
+        for ky in 0..kh {
+            let row = &padded[(oy * sy + ky * dy) * row_len..][..row_len];
+            for kx in 0..kw {
+                let (wv, column) = (w[ky * kw + kx], kx * dx);
+                let src = &row[(column % sx) * phase_width + column / sx..][..os.w];
+                out_row.iter_mut().zip(src).for_each(|(o, &v)| *o += wv * v);
+            }
+        }
+    }
+}
+
+/// Whether [`conv2d_native_into`] multiplies this layer in bf16 under `options`: bf16 asked
+/// for, AMX present, one group, at least 16 output channels (one tile of rows).
+pub fn runs_in_bf16(spec: &Conv2dSpec, options: NativeOptions) -> bool {
+    options.precision == Precision::Bf16 && spec.groups == 1 && spec.out_channels >= 16 && amx::available()
+}
+
 /// Native convolution into channels `offset..` of `out`: same contract as
-/// [`crate::ops::conv2d::conv2d_cpu_into`], computed through GEMM.
+/// [`crate::ops::conv2d::conv2d_cpu_into`], computed through GEMM. With
+/// [`Precision::Bf16`] on an AMX host, dense layers of at least 16 output channels multiply in
+/// bf16 (`packed` keeps their packed weights between calls; `None` packs them for this call).
+#[allow(clippy::too_many_arguments)]
 pub fn conv2d_native_into(
     input: &Tensor,
     weights: &Conv2dWeights,
@@ -267,6 +487,7 @@ pub fn conv2d_native_into(
     offset: ChannelOffset,
     scratch: &mut ConvScratch,
     options: NativeOptions,
+    packed: Option<&PackedConv>,
 ) -> Result<(), OpError> {
     let is = input.shape();
     let os = check_call(spec, is, Some(weights), residual.map(Tensor::shape), out.shape(), offset)?;
@@ -275,19 +496,26 @@ pub fn conv2d_native_into(
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
     let k = ipg * spec.kernel.0 * spec.kernel.1;
     let pointwise = spec.kernel == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0);
+    let bf16 = runs_in_bf16(spec, options);
+    let this_call = PackedConv::default();
+    let packed = packed.unwrap_or(&this_call);
     for n in 0..is.n {
         let image = &input.data()[n * is.c * is.h * is.w..][..is.c * is.h * is.w];
         let start = total.index(n, offset.0, 0, 0);
         let dst = &mut out.data_mut()[start..start + os.c * plane];
-        // Initialise with bias (+ residual); the kernels accumulate onto it.
-        for (oc, row) in dst.chunks_mut(plane).enumerate() {
-            match residual {
-                Some(r) => row.iter_mut().zip(r.plane(n, oc)).for_each(|(d, r)| *d = weights.bias[oc] + r),
+        let residual = residual.map(|r| &r.data()[n * os.c * plane..][..os.c * plane]);
+        let finish = Finish { bias: &weights.bias, residual, plane, activation: spec.activation };
+        // Depthwise and bf16 kernels write finished values; the f32 GEMMs accumulate onto the
+        // bias (+ residual) and the activation follows.
+        let finishes_itself = spec.is_depthwise() || bf16;
+        if !finishes_itself {
+            dst.par_chunks_mut(plane).enumerate().for_each(|(oc, row)| match residual {
+                Some(r) => row.iter_mut().zip(&r[oc * plane..]).for_each(|(d, r)| *d = weights.bias[oc] + r),
                 None => row.fill(weights.bias[oc]),
-            }
+            });
         }
         if spec.is_depthwise() {
-            depthwise(image, is, os, spec, &weights.weight, dst);
+            depthwise(image, is, os, spec, &weights.weight, dst, &finish);
         } else {
             for g in 0..spec.groups {
                 let lhs = &weights.weight[g * opg * k..(g + 1) * opg * k];
@@ -295,9 +523,15 @@ pub fn conv2d_native_into(
                 // Per tap when the padded grid wastes little (wide maps, small padding: the
                 // heads); small maps with large atrous padding (ASPP) do better with im2col.
                 if !pointwise && spec.stride == (1, 1) && 20 * (is.w + 2 * spec.padding.1) <= 23 * os.w {
-                    per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, options.threads);
+                    if bf16 {
+                        let taps = packed.taps(weights, opg, ipg, spec.kernel.0 * spec.kernel.1);
+                        per_tap_bf16(image, is, os, spec, g * ipg, taps, group_dst, &finish, scratch, options.threads);
+                    } else {
+                        per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, options.threads);
+                    }
                     continue;
                 }
+                let whole = bf16.then(|| packed.whole(weights, opg, k));
                 // Pixel chunks run in parallel, each with single-threaded GEMMs writing its own
                 // columns (a chunk's GEMM is too small to share); one chunk uses all threads.
                 let chunks = plane.div_ceil(PIXEL_CHUNK);
@@ -309,14 +543,19 @@ pub fn conv2d_native_into(
                     // SAFETY: chunk `index` writes only columns `pixels` of the group's
                     // opg x plane output, which it borrows exclusively (`group_dst`).
                     let dst = unsafe { block.shifted(start) };
-                    match columns {
-                        None => {
+                    // SAFETY (all arms): AMX checked in `bf16`; dst as above.
+                    match (columns, whole) {
+                        (None, Some(a)) => unsafe { chunk_bf16(a, (g * opg, start, n), |kk| &image[(g * ipg + kk) * plane + start..][..n], dst, &finish) },
+                        (None, None) => {
                             let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
                             unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), rhs, plane, inner_threads) }
                         }
-                        Some(columns) => {
+                        (Some(columns), whole) => {
                             im2col(image, is, os, spec, g * ipg, pixels, columns);
-                            unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), columns, n, inner_threads) }
+                            match whole {
+                                Some(a) => unsafe { chunk_bf16(a, (g * opg, start, n), |kk| &columns[kk * n..][..n], dst, &finish) },
+                                None => unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), columns, n, inner_threads) },
+                            }
                         }
                     }
                 };
@@ -338,8 +577,8 @@ pub fn conv2d_native_into(
                 }
             }
         }
-        if spec.activation != crate::ops::Activation::None {
-            dst.par_chunks_mut(4096).for_each(|c| c.iter_mut().for_each(|v| *v = spec.activation.apply(*v)));
+        if spec.activation != Activation::None && !finishes_itself {
+            dst.par_chunks_mut(4096).for_each(|c| spec.activation.apply_slice(c));
         }
     }
     Ok(())

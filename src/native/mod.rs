@@ -3,20 +3,127 @@
 //! epilogues. Results equal the CPU twins in `ops` up to summation order; the other layer
 //! kinds are cheap and run on the twins' `_into` forms.
 
+pub mod amx;
 mod conv;
 
-pub use conv::{conv2d_native_into, ConvScratch};
+pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};
 
-/// Threads for the native kernels.
+/// Runs `f` compiled for AVX-512 where the CPU has it: the loops `f` inlines then vectorise 16
+/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for.
+#[inline(always)]
+pub(crate) fn with_wide_simd<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+        unsafe fn wide<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        if *WIDE.get_or_init(|| is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("fma")) {
+            // SAFETY: the features were detected on this CPU.
+            return unsafe { wide(f) };
+        }
+    }
+    f()
+}
+
+/// The arithmetic of the native convolutions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f32 products and sums: equal to the CPU twins up to summation order.
+    #[default]
+    F32,
+    /// Inputs and weights rounded to bf16, products summed in f32, on AMX tiles (the dense
+    /// layers with 16 or more output channels; the rest stays f32). Needs an AMX CPU.
+    Bf16,
+}
+
+impl Precision {
+    /// The fastest precision this host runs: bf16 where AMX is available, else f32.
+    pub fn fastest() -> Self {
+        if amx::available() {
+            Self::Bf16
+        } else {
+            Self::F32
+        }
+    }
+
+    /// Checks that this host runs the precision.
+    pub fn check_supported(self) -> Result<Self, PrecisionError> {
+        match self {
+            Self::Bf16 if !amx::available() => Err(PrecisionError::NoAmx),
+            p => Ok(p),
+        }
+    }
+
+    /// Lower-case name (`f32`, `bf16`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        }
+    }
+}
+
+/// The precision as a user picks it (`--precision`, `TRIGRASP_PRECISION`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PrecisionChoice {
+    /// [`Precision::fastest`]: bf16 on AMX hosts, f32 elsewhere.
+    Auto,
+    /// Always f32.
+    #[default]
+    F32,
+    /// bf16 (an error without AMX).
+    Bf16,
+}
+
+impl PrecisionChoice {
+    /// The precision this choice means on this host.
+    pub fn resolve(self) -> Result<Precision, PrecisionError> {
+        match self {
+            Self::Auto => Ok(Precision::fastest()),
+            Self::F32 => Ok(Precision::F32),
+            Self::Bf16 => Precision::Bf16.check_supported(),
+        }
+    }
+}
+
+impl std::str::FromStr for PrecisionChoice {
+    type Err = PrecisionError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "auto" => Ok(Self::Auto),
+            "f32" | "fp32" => Ok(Self::F32),
+            "bf16" => Ok(Self::Bf16),
+            other => Err(PrecisionError::Unknown(other.to_string())),
+        }
+    }
+}
+
+/// Why a precision cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum PrecisionError {
+    /// bf16 asked for on a CPU (or kernel) without AMX.
+    #[error("bf16 precision needs a CPU with AMX (amx-tile, amx-bf16) and a kernel that grants it; use f32 here")]
+    NoAmx,
+    /// Not a precision name.
+    #[error("unknown precision {0:?}: use auto, f32 or bf16")]
+    Unknown(String),
+}
+
+/// Threads and arithmetic of the native kernels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct NativeOptions {
     /// Worker threads for GEMM and depthwise convolution.
     pub threads: usize,
+    /// The convolutions' arithmetic.
+    pub precision: Precision,
 }
 
 impl Default for NativeOptions {
-    /// One thread per available core.
+    /// One thread per available core, f32.
     fn default() -> Self {
-        Self { threads: std::thread::available_parallelism().map_or(1, |n| n.get()) }
+        Self { threads: std::thread::available_parallelism().map_or(1, |n| n.get()), precision: Precision::F32 }
     }
 }

@@ -60,6 +60,15 @@ impl Activation {
         }
     }
 
+    /// Applies the activation to every value of `values` (one loop per kind, so each vectorises).
+    pub fn apply_slice(self, values: &mut [f32]) {
+        match self {
+            Self::None => {}
+            Self::Relu => values.iter_mut().for_each(|v| *v = v.max(0.0)),
+            Self::Relu6 => values.iter_mut().for_each(|v| *v = v.clamp(0.0, 6.0)),
+        }
+    }
+
     /// The code the shaders use.
     pub(crate) fn code(self) -> u32 {
         match self {

@@ -9,6 +9,7 @@ use thiserror::Error;
 
 use crate::grasp::ImageLimits;
 use crate::model::{default_weights_path, BackendChoice, HeadEvaluation};
+use crate::native::PrecisionChoice;
 
 /// Default largest request body: 32 MiB.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
@@ -54,6 +55,9 @@ pub struct ServeArgs {
     /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend) or dense.
     #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks")]
     pub heads: HeadEvaluation,
+    /// Arithmetic of the cpu backend's convolutions: f32, bf16 (AMX CPUs only) or auto.
+    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
+    pub precision: PrecisionChoice,
     /// Inference workers, each with its own engine.
     #[arg(long, env = "TRIGRASP_WORKERS", default_value_t = DEFAULT_WORKERS)]
     pub workers: usize,
@@ -112,6 +116,8 @@ pub struct ServerConfig {
     pub backend: BackendChoice,
     /// How the angle and width heads are evaluated.
     pub heads: HeadEvaluation,
+    /// The cpu backend's arithmetic.
+    pub precision: PrecisionChoice,
     /// Inference workers.
     pub workers: usize,
     /// Queue capacity (requests waiting for a worker).
@@ -142,6 +148,7 @@ impl ServerConfig {
             weights,
             backend,
             heads: HeadEvaluation::default(),
+            precision: PrecisionChoice::default(),
             workers: DEFAULT_WORKERS,
             queue: DEFAULT_QUEUE,
             max_in_flight: DEFAULT_MAX_IN_FLIGHT,
@@ -179,6 +186,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
             weights: a.weights.unwrap_or_else(default_weights_path),
             backend: a.backend,
             heads: a.heads,
+            precision: a.precision,
             workers: a.workers,
             queue: a.queue,
             max_in_flight: a.max_in_flight,

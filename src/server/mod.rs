@@ -76,7 +76,7 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelInfo), ServerEr
     let start = Instant::now();
     let load = |e: &dyn std::fmt::Display| ServerError::Load(e.to_string());
     let model = Model::load(&config.weights).map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
-    let backend = config.backend.open().map_err(|e| load(&e))?;
+    let backend = config.backend.open_with(config.precision).map_err(|e| load(&e))?;
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
     let info = ModelInfo::new(&model, config.weights.display().to_string(), &backend, config.workers);
     let pool_config = PoolConfig { workers: config.workers, queue: config.queue, limits: config.image_limits, heads: config.heads };

@@ -168,6 +168,19 @@ pub fn wide_cases() -> Vec<ConvCase> {
     ]
 }
 
+/// Layers the bf16 path takes (16 or more output channels, one group) through each of its
+/// three routes, with edge sizes: rows not a multiple of 32, odd K, pixels not a multiple of 32.
+pub fn bf16_cases() -> Vec<ConvCase> {
+    vec![
+        ConvCase { spec: Conv2dSpec::new(17, 36, 1).activation(Activation::Relu6), input: Shape::new(1, 17, 13, 21), residual: true, offset: 1 },
+        conv(Conv2dSpec::new(40, 64, 1), Shape::new(1, 40, 30, 30)),
+        conv(Conv2dSpec::new(19, 32, 3).padding(1).activation(Activation::Relu), Shape::new(2, 19, 9, 45)),
+        ConvCase { spec: Conv2dSpec::new(8, 20, 3).dilation(2).padding(2), input: Shape::new(1, 8, 11, 50), residual: false, offset: 3 },
+        conv(Conv2dSpec::new(33, 48, 3).dilation(6).padding(6), Shape::new(1, 33, 10, 10)),
+        conv(Conv2dSpec::new(3, 16, 3).stride(2).padding(1).activation(Activation::Relu6), Shape::new(1, 3, 33, 31)),
+    ]
+}
+
 /// Random data of a case: input, weights, residual, and a prefilled output (so that writes
 /// outside the slot would show) with the CPU twin's expected result.
 pub struct ConvData {
