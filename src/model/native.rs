@@ -76,8 +76,8 @@ impl NativePlan {
         points
             .iter()
             .map(|&p| {
-                let angle = chain_at(network, &plan.heads.angle, features, item, p, &mut self.scratch, self.options)?;
-                let width = chain_at(network, &plan.heads.width, features, item, p, &mut self.scratch, self.options)?;
+                let angle = chain_at(network, &plan.heads.angle, features, item, p, &mut self.scratch, self.options, &self.packed)?;
+                let width = chain_at(network, &plan.heads.width, features, item, p, &mut self.scratch, self.options, &self.packed)?;
                 Ok(HeadSample { angle, width: width[0] })
             })
             .collect()

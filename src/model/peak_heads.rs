@@ -11,7 +11,7 @@
 
 use super::graph::{HeadChain, Network};
 use super::ModelError;
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, Precision};
+use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
 use crate::ops::resize::{bilinear_sample, source_taps};
 use crate::ops::ChannelOffset;
 use crate::tensor::{Shape, Tensor};
@@ -33,7 +33,9 @@ struct Window {
 }
 
 /// The values of `chain`'s output map at output pixel `(x, y)` of batch item `item`, computed
-/// from the decoder `features` (`[N, C, H, W]`, the map size of the head logits).
+/// from the decoder `features` (`[N, C, H, W]`, the map size of the head logits), with the
+/// plan's precision (`packed`: the plan's packed weights per network layer, may be empty).
+#[allow(clippy::too_many_arguments)]
 pub fn chain_at(
     network: &Network,
     chain: &HeadChain,
@@ -42,6 +44,7 @@ pub fn chain_at(
     (x, y): (usize, usize),
     scratch: &mut ConvScratch,
     options: NativeOptions,
+    packed: &[PackedConv],
 ) -> Result<Vec<f32>, ModelError> {
     let fs = features.shape();
     let up = chain.upsample;
@@ -66,14 +69,11 @@ pub fn chain_at(
     let (h, w) = (y1 - y0 + 1 + 2 * margin.0 as usize, x1 - x0 + 1 + 2 * margin.1 as usize);
     let mut window = Window { top, left, values: Tensor::zeros(Shape::new(1, fs.c, h, w)) };
     window.copy_from(features, item);
-    for l in layers {
+    for (l, layer) in layers.into_iter().zip(&chain.layers) {
         let spec = crate::ops::conv2d::Conv2dSpec { padding: (0, 0), ..l.spec };
         let shape = spec.output_shape(window.values.shape()).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
         let mut out = Tensor::zeros(shape);
-        // f32 whatever the plan's precision: the windows are small, and the heads at the peaks
-        // then equal the dense f32 maps.
-        let f32_options = NativeOptions { precision: Precision::F32, ..options };
-        conv2d_native_into(&window.values, &l.weights, &spec, None, &mut out, ChannelOffset(0), scratch, f32_options, None)
+        conv2d_native_into(&window.values, &l.weights, &spec, None, &mut out, ChannelOffset(0), scratch, options, packed.get(layer.0))
             .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
         window = Window { top: window.top + l.spec.padding.0 as isize, left: window.left + l.spec.padding.1 as isize, values: out };
         window.zero_outside(fs.h, fs.w);

@@ -12,7 +12,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use super::amx::{self, PackedA};
-use super::{with_wide_simd, NativeOptions, Precision};
+use super::{wide_simd, NativeOptions, Precision};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{Activation, ChannelOffset, OpError};
 use crate::tensor::{Shape, Tensor};
@@ -43,17 +43,26 @@ struct Finish<'a> {
 impl Finish<'_> {
     /// Finishes the sums `values` of output channel `oc`, pixels `first..first + values.len()`.
     fn apply(&self, oc: usize, first: usize, values: &mut [f32]) {
-        with_wide_simd(|| self.apply_inline(oc, first, values))
+        finish_values(self, oc, first, values)
     }
+}
 
-    #[inline(always)]
-    fn apply_inline(&self, oc: usize, first: usize, values: &mut [f32]) {
-        let bias = self.bias[oc];
-        match self.residual {
-            Some(r) => values.iter_mut().zip(&r[oc * self.plane + first..]).for_each(|(v, &r)| *v += bias + r),
-            None => values.iter_mut().for_each(|v| *v += bias),
-        }
-        self.activation.apply_slice(values);
+wide_simd! {
+    /// [`Finish::apply`].
+    fn finish_values(finish: &Finish, oc: usize, first: usize, values: &mut [f32]) => finish_values_inline
+}
+
+#[inline(always)]
+fn finish_values_inline(finish: &Finish, oc: usize, first: usize, values: &mut [f32]) {
+    let bias = finish.bias[oc];
+    match finish.residual {
+        Some(r) => values.iter_mut().zip(&r[oc * finish.plane + first..]).for_each(|(v, &r)| *v += bias + r),
+        None => values.iter_mut().for_each(|v| *v += bias),
+    }
+    match finish.activation {
+        Activation::None => {}
+        Activation::Relu => values.iter_mut().for_each(|v| *v = v.max(0.0)),
+        Activation::Relu6 => values.iter_mut().for_each(|v| *v = v.clamp(0.0, 6.0)),
     }
 }
 
@@ -413,7 +422,7 @@ fn depthwise(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, weights: &[
                 let c = task * per_task + index;
                 let src = &input[c * is.h * is.w..][..is.h * is.w];
                 let w = &weights[c * kh * kw..][..kh * kw];
-                with_wide_simd(|| depthwise_plane(src, is, os, spec, &layout, padded, w, dst));
+                depthwise_plane(src, is, os, spec, &layout, padded, w, dst);
                 finish.apply(c, 0, dst);
             }
         })
@@ -431,10 +440,14 @@ struct PlaneLayout {
     sx: usize,
 }
 
-/// One depthwise plane: `src` copied into `padded`'s interior, then every tap accumulated into `dst`.
+wide_simd! {
+    /// One depthwise plane: `src` copied into `padded`'s interior, then every tap summed into `dst`.
+    fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) => depthwise_plane_inline
+}
+
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) {
+fn depthwise_plane_inline(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) {
     let (kh, kw) = spec.kernel;
     let (sy, sx) = spec.stride;
     let (dy, dx) = spec.dilation;
@@ -454,16 +467,40 @@ fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout:
             }
         }
     }
+    // Tap (ky, kx) of output row oy reads the run starting at oy * sy * row_len + offset(ky, kx).
+    let offset = |ky: usize, kx: usize| ky * dy * row_len + (kx * dx % sx) * phase_width + kx * dx / sx;
+    if let (3, 3) = (kh, kw) {
+        let offsets: [usize; 9] = std::array::from_fn(|t| offset(t / 3, t % 3));
+        let w: &[f32; 9] = w.try_into().expect("3x3 weights");
+        for (oy, out_row) in dst.chunks_mut(os.w).enumerate() {
+            stencil9(out_row, &padded[oy * sy * row_len..], &offsets, w);
+        }
+        return;
+    }
     dst.fill(0.0);
     for (oy, out_row) in dst.chunks_mut(os.w).enumerate() {
         for ky in 0..kh {
-            let row = &padded[(oy * sy + ky * dy) * row_len..][..row_len];
             for kx in 0..kw {
-                let (wv, column) = (w[ky * kw + kx], kx * dx);
-                let src = &row[(column % sx) * phase_width + column / sx..][..os.w];
+                let src = &padded[oy * sy * row_len + offset(ky, kx)..][..os.w];
+                let wv = w[ky * kw + kx];
                 out_row.iter_mut().zip(src).for_each(|(o, &v)| *o += wv * v);
             }
         }
+    }
+}
+
+/// `out[i] = sum over taps t of w[t] * src[offsets[t] + i]`, the taps summed in order: one
+/// pass with all nine taps per output (vectorised over `i`) instead of nine passes over `out`.
+#[inline(always)]
+fn stencil9(out: &mut [f32], src: &[f32], offsets: &[usize; 9], w: &[f32; 9]) {
+    let n = out.len();
+    let taps: [&[f32]; 9] = offsets.map(|o| &src[o..o + n]);
+    for (i, o) in out.iter_mut().enumerate() {
+        let mut sum = 0.0;
+        for t in 0..9 {
+            sum += w[t] * taps[t][i];
+        }
+        *o = sum;
     }
 }
 

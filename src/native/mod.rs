@@ -8,24 +8,43 @@ mod conv;
 
 pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};
 
-/// Runs `f` compiled for AVX-512 where the CPU has it: the loops `f` inlines then vectorise 16
-/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for.
-#[inline(always)]
-pub(crate) fn with_wide_simd<R>(f: impl FnOnce() -> R) -> R {
+/// Whether the CPU has the AVX-512 subset the `wide_simd!` copies of hot loops are compiled for.
+pub(crate) fn has_wide_simd() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-        unsafe fn wide<R>(f: impl FnOnce() -> R) -> R {
-            f()
-        }
         static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        if *WIDE.get_or_init(|| is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("fma")) {
-            // SAFETY: the features were detected on this CPU.
-            return unsafe { wide(f) };
-        }
+        *WIDE.get_or_init(|| {
+            is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("fma")
+        })
     }
-    f()
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
+
+/// `wide_simd!(fn name(args) => body_fn)` defines `name`, which runs the `#[inline(always)]`
+/// function `body_fn` compiled for AVX-512 where the CPU has it (its loops then vectorise 16
+/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else as built.
+macro_rules! wide_simd {
+    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn wide($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::native::has_wide_simd() {
+                // SAFETY: the features were detected on this CPU.
+                return unsafe { wide($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use wide_simd;
 
 /// The arithmetic of the native convolutions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
