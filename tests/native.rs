@@ -67,3 +67,62 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
         }
     }
 }
+
+/// The fused inverted-residual block against its three layers run one after the other, on the
+/// shapes of MobileNetV2's blocks (stride 2, dilation 2, residual, an output channel offset),
+/// in f32 and bf16, on one and two threads.
+#[test]
+fn fused_inverted_residual_block_equals_its_layers_run_apart() {
+    use common::Rng;
+    use trigrasp::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
+    use trigrasp::ops::conv2d::Conv2dSpec;
+    use trigrasp::ops::Activation;
+    use trigrasp::tensor::Shape;
+    let relu6 = Activation::Relu6;
+    // (input, expanded channels, output channels, depthwise stride, dilation, residual, offset)
+    let cases = [
+        (Shape::new(1, 16, 40, 36), 96, 24, 2, 1, false, 0),
+        (Shape::new(2, 24, 30, 20), 144, 24, 1, 1, true, 0),
+        (Shape::new(1, 32, 24, 24), 192, 40, 1, 2, false, 3),
+        (Shape::new(1, 8, 17, 13), 48, 8, 1, 1, true, 1),
+    ];
+    for (case, &(is, hidden, cout, stride, dilation, residual, offset)) in cases.iter().enumerate() {
+        let mut rng = Rng::new(77 + case as u64);
+        let specs = [
+            Conv2dSpec::new(is.c, hidden, 1).activation(relu6),
+            Conv2dSpec::new(hidden, hidden, 3).groups(hidden).stride(stride).dilation(dilation).padding(dilation).activation(relu6),
+            Conv2dSpec::new(hidden, cout, 1),
+        ];
+        assert!(is_inverted_residual(&specs[0], &specs[1], &specs[2]));
+        let weights: Vec<Conv2dWeights> = specs
+            .iter()
+            .map(|s| Conv2dWeights { weight: rng.vec(s.out_channels * s.in_per_group() * s.kernel.0 * s.kernel.1), bias: rng.vec(s.out_channels) })
+            .collect();
+        let input = rng.tensor(is);
+        let expanded_shape = specs[0].output_shape(is).unwrap();
+        let depthwise_shape = specs[1].output_shape(expanded_shape).unwrap();
+        let os = specs[2].output_shape(depthwise_shape).unwrap();
+        let residual = residual.then(|| rng.tensor(os));
+        let prefill = rng.tensor(Shape::new(os.n, os.c + offset + 2, os.h, os.w));
+        for precision in [Precision::F32, Precision::fastest()] {
+            for threads in [1, 2] {
+                let options = NativeOptions { threads, precision };
+                let mut scratch = ConvScratch::default();
+                let mut expanded = Tensor::zeros(expanded_shape);
+                let mut depthwise = Tensor::zeros(depthwise_shape);
+                let mut apart = prefill.clone();
+                conv2d_native_into(&input, &weights[0], &specs[0], None, &mut expanded, ChannelOffset(0), &mut scratch, options, None).unwrap();
+                conv2d_native_into(&expanded, &weights[1], &specs[1], None, &mut depthwise, ChannelOffset(0), &mut scratch, options, None).unwrap();
+                conv2d_native_into(&depthwise, &weights[2], &specs[2], residual.as_ref(), &mut apart, ChannelOffset(offset), &mut scratch, options, None).unwrap();
+                let layer = |i: usize| BlockLayer { weights: &weights[i], spec: &specs[i], packed: None };
+                let block = InvertedResidual { expand: layer(0), depthwise: layer(1), project: layer(2) };
+                for band_rows in [1, 3, os.h] {
+                    let mut fused = prefill.clone();
+                    block.run_into(&input, residual.as_ref(), &mut fused, ChannelOffset(offset), options, band_rows).unwrap();
+                    let what = format!("block {case} ({precision:?}, {threads} threads, bands of {band_rows} rows)");
+                    assert_close(&what, &fused, &apart, 1e-5);
+                }
+            }
+        }
+    }
+}

@@ -3,9 +3,10 @@
 //! all but the angle and width heads and then evaluate those at chosen pixels
 //! ([`super::peak_heads`]).
 
-use super::graph::{Network, Node, Plan, ValueId};
+use super::graph::{LayerId, Network, Node, Plan, ValueId};
 use super::peak_heads::{chain_at, HeadSample};
 use super::{MapOutputs, ModelError};
+use crate::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
 use crate::ops::concat::copy_channels_cpu_into;
 use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
@@ -22,6 +23,39 @@ pub struct NativePlan {
     packed: Vec<PackedConv>,
     /// Seconds spent in each plan node, summed over runs, while profiling.
     profile: Option<Vec<f64>>,
+    /// Per plan node: whether it starts an inverted-residual block the native kernels run as
+    /// one step (with the next two nodes; `None` until the first run finds them).
+    block_starts: Option<Vec<bool>>,
+}
+
+/// The plan's expand -> depthwise -> project chains whose two inner values nothing else reads.
+fn find_blocks(network: &Network, plan: &Plan) -> Vec<bool> {
+    let mut readers = vec![0usize; plan.values.len()];
+    for node in &plan.nodes {
+        match node {
+            Node::Conv { input, residual, .. } => {
+                readers[input.0] += 1;
+                if let Some(r) = residual {
+                    readers[r.0] += 1;
+                }
+            }
+            Node::Resize { input, .. } | Node::GlobalAvgPool { input, .. } | Node::Broadcast { input, .. } | Node::MaxPool { input, .. } => readers[input.0] += 1,
+        }
+    }
+    let private = |v: ValueId| readers[v.0] == 1 && v != plan.heads.features && v != plan.input;
+    let mut starts = vec![false; plan.nodes.len()];
+    for (i, window) in plan.nodes.windows(3).enumerate() {
+        if let [Node::Conv { layer: a, residual: None, output: v1, offset: ChannelOffset(0), .. }, Node::Conv { layer: b, input: i1, residual: None, output: v2, offset: ChannelOffset(0) }, Node::Conv { layer: c, input: i2, .. }] =
+            window
+        {
+            let (a, b, c) = (&network.layers[a.0].spec, &network.layers[b.0].spec, &network.layers[c.0].spec);
+            let chained = i1 == v1 && i2 == v2 && private(*v1) && private(*v2);
+            // A block never overlaps the previous one.
+            let free = i < 2 || !starts[i - 1] && !starts[i - 2];
+            starts[i] = chained && free && is_inverted_residual(a, b, c);
+        }
+    }
+    starts
 }
 
 fn output_of(node: &Node) -> ValueId {
@@ -37,7 +71,7 @@ fn output_of(node: &Node) -> ValueId {
 impl NativePlan {
     /// Allocates the plan's values.
     pub fn new(plan: &Plan, options: NativeOptions) -> Self {
-        Self { values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(), scratch: ConvScratch::default(), options, packed: Vec::new(), profile: None }
+        Self { values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(), scratch: ConvScratch::default(), options, packed: Vec::new(), profile: None, block_starts: None }
     }
 
     /// Starts summing the time of every plan node from the next run on (for benchmarks; the
@@ -92,26 +126,47 @@ impl NativePlan {
         if self.packed.len() < network.layers.len() {
             self.packed.resize_with(network.layers.len(), PackedConv::default);
         }
+        let block_starts = self.block_starts.get_or_insert_with(|| find_blocks(network, plan)).clone();
+        let mut inside_block = 0;
         for (index, node) in nodes {
+            if inside_block > 0 {
+                inside_block -= 1;
+                continue;
+            }
             let started = self.profile.is_some().then(std::time::Instant::now);
-            let out_id = output_of(node);
+            let packed = &self.packed;
+            let block = match (&plan.nodes[index..], block_starts[index]) {
+                ([Node::Conv { layer: a, input, .. }, Node::Conv { layer: b, .. }, Node::Conv { layer: c, residual, output, offset, .. }, ..], true) => {
+                    let layer = |id: LayerId| BlockLayer { weights: &network.layers[id.0].weights, spec: &network.layers[id.0].spec, packed: Some(&packed[id.0]) };
+                    let block = InvertedResidual { expand: layer(*a), depthwise: layer(*b), project: layer(*c) };
+                    let rows = block.band_rows(self.values[input.0].shape(), self.options.threads);
+                    rows.map(|rows| (block, rows, *input, *residual, *output, *offset, &network.layers[a.0].name))
+                }
+                _ => None,
+            };
+            let out_id = block.as_ref().map_or(output_of(node), |b| b.4);
             // Nodes never read the value they write: move it out while writing.
             let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(crate::tensor::Shape::new(0, 0, 0, 0)));
             let v = &self.values;
-            let result = match node {
-                Node::Conv { layer, input, residual, offset, .. } => {
+            let result = match (node, block) {
+                (_, Some((block, rows, input, residual, _, offset, name))) => {
+                    inside_block = 2;
+                    let residual = residual.map(|r| &v[r.0]);
+                    block.run_into(&v[input.0], residual, &mut out, offset, self.options, rows).map_err(|e| ModelError::Graph(format!("{name} (fused block): {e}")))
+                }
+                (Node::Conv { layer, input, residual, offset, .. }, None) => {
                     let l = &network.layers[layer.0];
                     let residual = residual.map(|r| &v[r.0]);
                     let packed = Some(&self.packed[layer.0]);
                     conv2d_native_into(&v[input.0], &l.weights, &l.spec, residual, &mut out, *offset, &mut self.scratch, self.options, packed)
                         .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
                 }
-                Node::Resize { spec, input, offset, .. } => resize_bilinear_cpu_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
-                Node::GlobalAvgPool { input, .. } => {
+                (Node::Resize { spec, input, offset, .. }, None) => resize_bilinear_cpu_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
+                (Node::GlobalAvgPool { input, .. }, None) => {
                     copy_channels_cpu_into(&global_avg_pool_cpu(&v[input.0]), &mut out, ChannelOffset(0)).map_err(Into::into)
                 }
-                Node::Broadcast { input, offset, .. } => broadcast_plane_cpu_into(&v[input.0], &mut out, *offset).map_err(Into::into),
-                Node::MaxPool { spec, input, .. } => max_pool2d_cpu_into(&v[input.0], spec, &mut out, ChannelOffset(0)).map_err(Into::into),
+                (Node::Broadcast { input, offset, .. }, None) => broadcast_plane_cpu_into(&v[input.0], &mut out, *offset).map_err(Into::into),
+                (Node::MaxPool { spec, input, .. }, None) => max_pool2d_cpu_into(&v[input.0], spec, &mut out, ChannelOffset(0)).map_err(Into::into),
             };
             self.values[out_id.0] = out;
             if let (Some(started), Some(profile)) = (started, &mut self.profile) {

@@ -33,16 +33,16 @@ pub struct ConvScratch {
 /// What each output value gets after its sum, where a kernel finishes values while they are in
 /// cache: the bias, the residual (laid out as the output planes), the activation.
 #[derive(Clone, Copy)]
-struct Finish<'a> {
-    bias: &'a [f32],
-    residual: Option<&'a [f32]>,
-    plane: usize,
-    activation: Activation,
+pub(super) struct Finish<'a> {
+    pub(super) bias: &'a [f32],
+    pub(super) residual: Option<&'a [f32]>,
+    pub(super) plane: usize,
+    pub(super) activation: Activation,
 }
 
 impl Finish<'_> {
     /// Finishes the sums `values` of output channel `oc`, pixels `first..first + values.len()`.
-    fn apply(&self, oc: usize, first: usize, values: &mut [f32]) {
+    pub(super) fn apply(&self, oc: usize, first: usize, values: &mut [f32]) {
         finish_values(self, oc, first, values)
     }
 }
@@ -76,7 +76,7 @@ pub struct PackedConv {
 }
 
 impl PackedConv {
-    fn whole(&self, weights: &Conv2dWeights, m: usize, k: usize) -> &PackedA {
+    pub(super) fn whole(&self, weights: &Conv2dWeights, m: usize, k: usize) -> &PackedA {
         self.whole.get_or_init(|| PackedA::new(m, k, |i, kk| weights.weight[i * k + kk]))
     }
 
@@ -101,9 +101,9 @@ const TAP_CHUNK: usize = 512;
 /// Where a GEMM writes: element (i, j) at `ptr + i * row_stride + j`. Raw, so that threads can
 /// write disjoint column blocks of one output matrix.
 #[derive(Clone, Copy)]
-struct DstBlock {
-    ptr: *mut f32,
-    row_stride: usize,
+pub(super) struct DstBlock {
+    pub(super) ptr: *mut f32,
+    pub(super) row_stride: usize,
 }
 
 // SAFETY: a DstBlock is only used to write the block its creator reserved for one task.
@@ -115,7 +115,7 @@ impl DstBlock {
     ///
     /// # Safety
     /// The result must stay inside the allocation `ptr` points into.
-    unsafe fn shifted(self, columns: usize) -> Self {
+    pub(super) unsafe fn shifted(self, columns: usize) -> Self {
         Self { ptr: unsafe { self.ptr.add(columns) }, row_stride: self.row_stride }
     }
 }
@@ -388,6 +388,44 @@ unsafe fn chunk_bf16<'a>(a: &PackedA, (first_out, first, n): (usize, usize, usiz
     })
 }
 
+/// `dst (m x n) = finish(weights * B)` on the calling thread, B row `kk` at `rhs[kk * rhs_stride..][..n]`,
+/// in bf16 when `packed` is given (else f32 through the `gemm` crate): output channels
+/// `first_out..`, pixels `first..` for the finishing step.
+///
+/// # Safety
+/// As [`gemm_into`] for `dst`; with `packed`, AMX must be available.
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn finished_product(
+    weights: &Conv2dWeights,
+    packed: Option<&PackedA>,
+    (m, k, n): (usize, usize, usize),
+    rhs: &[f32],
+    rhs_stride: usize,
+    dst: DstBlock,
+    finish: &Finish,
+    (first_out, first): (usize, usize),
+) {
+    let row = |kk: usize| &rhs[kk * rhs_stride..][..n];
+    match packed {
+        // SAFETY: the caller's.
+        Some(a) => unsafe { chunk_bf16(a, (first_out, first, n), row, dst, finish) },
+        None => {
+            for i in 0..m {
+                // SAFETY: row i of dst's block.
+                let out = unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
+                out.fill(0.0);
+            }
+            let lhs = &weights.weight[first_out * k..(first_out + m) * k];
+            // SAFETY: the caller's.
+            unsafe { gemm_into(m, n, k, dst, lhs, (k, 1), rhs, rhs_stride, 1) };
+            for i in 0..m {
+                let out = unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
+                finish.apply(first_out + i, first, out);
+            }
+        }
+    }
+}
+
 /// Output values per depthwise task: fewer channels per task leave rayon's overhead on top.
 const DEPTHWISE_TASK: usize = 16384;
 
@@ -408,16 +446,9 @@ fn depthwise(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, weights: &[
     let row_len = sx * phase_width;
     let plane = os.h * os.w;
     let per_task = (DEPTHWISE_TASK / plane).clamp(1, spec.out_channels);
-    let layout = PlaneLayout { hp, row_len, phase_width, top: py, left: px, sx };
+    let layout = PlaneLayout { hp, row_len, phase_width, top: py, left: px, sx, rows: is.h };
     out.par_chunks_mut(plane * per_task).enumerate().for_each(|(task, block)| {
-        DEPTHWISE_PLANE.with(|cell| {
-            let (padded, last_layout) = &mut *cell.borrow_mut();
-            // Only the interior is rewritten per plane: the zero border stays while the layout does.
-            if *last_layout != Some(layout) {
-                padded.clear();
-                padded.resize(hp * row_len, 0.0);
-                *last_layout = Some(layout);
-            }
+        with_padded_plane(layout, |padded| {
             for (index, dst) in block.chunks_mut(plane).enumerate() {
                 let c = task * per_task + index;
                 let src = &input[c * is.h * is.w..][..is.h * is.w];
@@ -429,20 +460,37 @@ fn depthwise(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, weights: &[
     });
 }
 
-/// How a depthwise plane sits in its padded buffer.
+/// Runs `f` with this thread's padded plane buffer for `layout`: zero outside the rows and
+/// columns a plane of the layout is copied into (only those are rewritten per plane, so the
+/// border is zeroed only when the layout changes).
+pub(super) fn with_padded_plane<R>(layout: PlaneLayout, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    DEPTHWISE_PLANE.with(|cell| {
+        let (padded, last_layout) = &mut *cell.borrow_mut();
+        if *last_layout != Some(layout) {
+            padded.clear();
+            padded.resize(layout.hp * layout.row_len, 0.0);
+            *last_layout = Some(layout);
+        }
+        f(padded)
+    })
+}
+
+/// How a depthwise plane sits in its padded buffer: `rows` input rows of the plane start at
+/// padded row `top`, column `left`; `hp` padded rows of `row_len` (`sx` phases of `phase_width`).
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
-struct PlaneLayout {
-    hp: usize,
-    row_len: usize,
-    phase_width: usize,
-    top: usize,
-    left: usize,
-    sx: usize,
+pub(super) struct PlaneLayout {
+    pub(super) hp: usize,
+    pub(super) row_len: usize,
+    pub(super) phase_width: usize,
+    pub(super) top: usize,
+    pub(super) left: usize,
+    pub(super) sx: usize,
+    pub(super) rows: usize,
 }
 
 wide_simd! {
     /// One depthwise plane: `src` copied into `padded`'s interior, then every tap summed into `dst`.
-    fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) => depthwise_plane_inline
+    pub(super) fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) => depthwise_plane_inline
 }
 
 #[allow(clippy::too_many_arguments)]

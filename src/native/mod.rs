@@ -4,6 +4,7 @@
 //! kinds are cheap and run on the twins' `_into` forms.
 
 pub mod amx;
+pub mod block;
 mod conv;
 
 pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};
@@ -25,10 +26,10 @@ pub(crate) fn has_wide_simd() -> bool {
 /// function `body_fn` compiled for AVX-512 where the CPU has it (its loops then vectorise 16
 /// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else as built.
 macro_rules! wide_simd {
-    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
         $(#[$meta])*
         #[allow(clippy::too_many_arguments)]
-        fn $name($($arg: $ty),*) {
+        $vis fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
             #[allow(clippy::too_many_arguments)]
