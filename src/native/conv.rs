@@ -198,9 +198,20 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
                 dst.fill(0.0);
             } else {
                 let src = &plane[iy as usize * is.w..][..is.w];
-                for (ox, d) in (ox0..ox1).zip(dst.iter_mut()) {
-                    let ix = (ox * sx + kx * dx) as isize - px as isize;
-                    *d = if ix >= 0 && (ix as usize) < is.w { src[ix as usize] } else { 0.0 };
+                // Output columns whose input column ox * sx + shift lies inside the row: lo..hi.
+                let shift = (kx * dx) as isize - px as isize;
+                let lo = (if shift < 0 { ((-shift) as usize).div_ceil(sx) } else { 0 }).clamp(ox0, ox1);
+                let hi = ((is.w as isize - shift + sx as isize - 1) / sx as isize).clamp(lo as isize, ox1 as isize) as usize;
+                dst[..lo - ox0].fill(0.0);
+                dst[hi - ox0..].fill(0.0);
+                let inside = &mut dst[lo - ox0..hi - ox0];
+                if !inside.is_empty() {
+                    let first = (lo as isize * sx as isize + shift) as usize;
+                    if sx == 1 {
+                        inside.copy_from_slice(&src[first..first + inside.len()]);
+                    } else {
+                        inside.iter_mut().zip(src[first..].iter().step_by(sx)).for_each(|(d, &s)| *d = s);
+                    }
                 }
             }
             p += ox1 - ox0;
