@@ -545,3 +545,31 @@ fn sigterm_drains_and_exits_the_binary() {
     assert!(log.contains("shutdown signal"), "{log}");
     assert!(log.contains("request{id="), "request spans with ids in the log: {log}");
 }
+
+#[test]
+fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
+    use trigrasp::native::{amx, PrecisionChoice};
+    let mut config = test_config();
+    config.precision = PrecisionChoice::Auto;
+    let server = TestServer::start(config);
+    let answer = post_png(server.addr, "/v1/grasps?top_k=3&min_confidence=0", &frame_png());
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let json = answer.json();
+    check_detection(&json, 640, 480, 3);
+    let expected = if amx::available() { "bf16" } else { "f32" };
+    assert!(json["backend"].as_str().unwrap().contains(expected), "{} should run {expected}", json["backend"]);
+    drop(server);
+    // bf16 asked for: served where AMX is, else the server stops with the reason.
+    let mut config = test_config();
+    config.precision = PrecisionChoice::Bf16;
+    if amx::available() {
+        let server = TestServer::start(config);
+        let answer = post_png(server.addr, "/v1/grasps?top_k=1&min_confidence=0", &frame_png());
+        assert_eq!(answer.status, 200, "{}", answer.text());
+    } else {
+        match TestServer::spawn(config, Router::new()).join() {
+            Err(ServerError::Load(message)) => assert!(message.contains("AMX"), "{message}"),
+            other => panic!("expected a load error, got {other:?}"),
+        }
+    }
+}
