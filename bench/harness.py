@@ -299,7 +299,9 @@ class Bench:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         base = f"http://127.0.0.1:{port}"
-        cmd = [self.trigrasp, "serve", "--addr", f"127.0.0.1:{port}", "--backend", "cpu", "--weights", str(a.weights)]
+        # As deployed (deploy/: TRIGRASP_PRECISION=auto): bf16 where the CPU has AMX.
+        cmd = [self.trigrasp, "serve", "--addr", f"127.0.0.1:{port}", "--backend", "cpu", "--precision", "auto",
+               "--weights", str(a.weights)]
         log(f"trigrasp serve on {base}")
         server = subprocess.Popen(cmd, env={**os.environ, **self.env, "TRIGRASP_LOG": "warn"}, cwd=ROOT,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -512,7 +514,8 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
     server = bench.http.get("server")
     if server and "c1" in bench.http:
         L += ["", "## HTTP end to end: `trigrasp serve`",
-              f"Binary `{shown_path(a.trigrasp)}`, backend cpu ({server['backend']}), {server['workers']} worker(s), the weights at their "
+              f"Binary `{shown_path(a.trigrasp)}`, backend cpu with `--precision auto` as deployed ({server['backend']}), "
+              f"{server['workers']} worker(s), the weights at their "
               f"configured input size {server['input_size']}x{server['input_size']} (the service's network input; the "
               f"table above is at {a.size}). wrk (one thread, loopback) POSTs `{a.frame.name}` (640x480 PNG) to "
               f"`/v1/grasps` for {a.http_seconds} s per row after a {a.http_warmup} s warm-up; latency is the whole "

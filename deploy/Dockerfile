@@ -28,6 +28,7 @@ WORKDIR /opt/trigrasp
 ENV TRIGRASP_ADDR=0.0.0.0:8080 \
     TRIGRASP_WEIGHTS=/opt/trigrasp/weights/gnac-mbv2.safetensors \
     TRIGRASP_BACKEND=auto \
+    TRIGRASP_PRECISION=auto \
     TRIGRASP_LOG_FORMAT=json \
     XDG_RUNTIME_DIR=/tmp \
     NVIDIA_VISIBLE_DEVICES=all \

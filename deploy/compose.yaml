@@ -22,6 +22,8 @@ services:
     ports: ["8080:8080"]
     environment:
       TRIGRASP_BACKEND: cpu
+      # bf16 on AMX CPUs (same accuracy on both splits, about 2x faster), f32 elsewhere.
+      TRIGRASP_PRECISION: auto
       TRIGRASP_DRAIN_DELAY_MS: "2000"
   trigrasp-gpu:
     <<: *trigrasp

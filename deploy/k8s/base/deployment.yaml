@@ -34,6 +34,8 @@ spec:
             - {name: http, containerPort: 8080}
           env:
             - {name: TRIGRASP_BACKEND, value: cpu}
+            # bf16 on AMX CPUs (same accuracy on both splits, about 2x faster), f32 elsewhere.
+            - {name: TRIGRASP_PRECISION, value: auto}
             - {name: TRIGRASP_WORKERS, value: "1"}
             - {name: TRIGRASP_QUEUE, value: "16"}
             # At most this many bodies (each up to TRIGRASP_MAX_BODY_BYTES) in memory at once.
