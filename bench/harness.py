@@ -469,7 +469,8 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         if "median_ms" in systems.get(name, {}):
             L += ["", f"The same targets for `{name}`: " + "; ".join(verdict(systems, name)) + "."]
     L += [
-          "", f"`{TRIGRASP_PEAKS}` is what `trigrasp predict`, `eval` and `serve` run on the cpu backend: the network "
+          "", f"`{TRIGRASP_PEAKS}` is what `trigrasp predict`, `eval` and `serve` run on the cpu backend (in bf16 with "
+          "`--precision bf16|auto`, as the deployed service does on AMX CPUs: the bf16 row with heads at 5 peaks): the network "
           "up to the confidence map, then the angle and width heads evaluated only at the decoded peaks "
           "(`src/model/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
           "The peers compute the whole maps; the rows above them compare like with like."]
