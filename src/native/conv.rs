@@ -59,11 +59,7 @@ fn finish_values_inline(finish: &Finish, oc: usize, first: usize, values: &mut [
         Some(r) => values.iter_mut().zip(&r[oc * finish.plane + first..]).for_each(|(v, &r)| *v += bias + r),
         None => values.iter_mut().for_each(|v| *v += bias),
     }
-    match finish.activation {
-        Activation::None => {}
-        Activation::Relu => values.iter_mut().for_each(|v| *v = v.max(0.0)),
-        Activation::Relu6 => values.iter_mut().for_each(|v| *v = v.clamp(0.0, 6.0)),
-    }
+    finish.activation.apply_slice(values);
 }
 
 /// A layer's weights in the tile layouts of the bf16 path, packed on first use: the whole

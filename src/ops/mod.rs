@@ -60,7 +60,9 @@ impl Activation {
         }
     }
 
-    /// Applies the activation to every value of `values` (one loop per kind, so each vectorises).
+    /// Applies the activation to every value of `values` (one loop per kind, so each vectorises;
+    /// always inlined, so it vectorises as wide as its caller is compiled for).
+    #[inline(always)]
     pub fn apply_slice(self, values: &mut [f32]) {
         match self {
             Self::None => {}
