@@ -340,7 +340,7 @@ fn stage_name(network: &Network, node: &Node) -> String {
 /// stage, the heads at the peaks last.
 fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &Tensor, runs: usize) -> Result<Vec<StageTime>, ModelBenchError> {
     let network = model.network();
-    let mut native = NativePlan::new(plan, options);
+    let mut native = NativePlan::new(network, plan, options);
     let points = timed_points(input.shape());
     native.run_confidence(network, plan, input)?;
     native.heads_at(network, plan, 0, &points)?;

@@ -280,7 +280,7 @@ impl Engine {
             let plan = self.model.plan(shape)?;
             let runner = match (&self.backend, &self.gpu_weights) {
                 (Backend::Wgpu(ctx), Some(weights)) => Runner::Gpu(gpu::GpuPlan::new(ctx.clone(), weights, self.model.network(), &plan)?),
-                (Backend::Native(options), _) => Runner::Native(native::NativePlan::new(&plan, *options)),
+                (Backend::Native(options), _) => Runner::Native(native::NativePlan::new(self.model.network(), &plan, *options)),
                 _ => Runner::Reference,
             };
             if self.plan_order.len() == MAX_PLANS {

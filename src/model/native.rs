@@ -19,17 +19,18 @@ pub struct NativePlan {
     values: Vec<Tensor>,
     scratch: ConvScratch,
     options: NativeOptions,
-    /// Per network layer: its weights packed for the bf16 path (filled on first use).
+    /// Per network layer: its weights packed for the bf16 path (packed on first use).
     packed: Vec<PackedConv>,
     /// Seconds spent in each plan node, summed over runs, while profiling.
     profile: Option<Vec<f64>>,
-    /// Per plan node: whether it starts an inverted-residual block the native kernels run as
-    /// one step (with the next two nodes; `None` until the first run finds them).
-    block_starts: Option<Vec<bool>>,
+    /// Per plan node: the band rows of the inverted-residual block it starts, which the native
+    /// kernels run as one step with the next two nodes (`None`: not a block start).
+    block_bands: Vec<Option<usize>>,
 }
 
-/// The plan's expand -> depthwise -> project chains whose two inner values nothing else reads.
-fn find_blocks(network: &Network, plan: &Plan) -> Vec<bool> {
+/// Per plan node: the band rows ([`InvertedResidual::band_rows`]) of each expand -> depthwise
+/// -> project chain whose two inner values nothing else reads and whose maps give enough bands.
+fn find_blocks(network: &Network, plan: &Plan, threads: usize) -> Vec<Option<usize>> {
     let mut readers = vec![0usize; plan.values.len()];
     for node in &plan.nodes {
         match node {
@@ -43,19 +44,38 @@ fn find_blocks(network: &Network, plan: &Plan) -> Vec<bool> {
         }
     }
     let private = |v: ValueId| readers[v.0] == 1 && v != plan.heads.features && v != plan.input;
-    let mut starts = vec![false; plan.nodes.len()];
+    let mut bands = vec![None; plan.nodes.len()];
     for (i, window) in plan.nodes.windows(3).enumerate() {
-        if let [Node::Conv { layer: a, residual: None, output: v1, offset: ChannelOffset(0), .. }, Node::Conv { layer: b, input: i1, residual: None, output: v2, offset: ChannelOffset(0) }, Node::Conv { layer: c, input: i2, .. }] =
+        if let [Node::Conv { layer: a, input, residual: None, output: v1, offset: ChannelOffset(0) }, Node::Conv { layer: b, input: i1, residual: None, output: v2, offset: ChannelOffset(0) }, Node::Conv { layer: c, input: i2, .. }] =
             window
         {
-            let (a, b, c) = (&network.layers[a.0].spec, &network.layers[b.0].spec, &network.layers[c.0].spec);
+            let block = InvertedResidual { expand: layer(network, *a, None), depthwise: layer(network, *b, None), project: layer(network, *c, None) };
             let chained = i1 == v1 && i2 == v2 && private(*v1) && private(*v2);
             // A block never overlaps the previous one.
-            let free = i < 2 || !starts[i - 1] && !starts[i - 2];
-            starts[i] = chained && free && is_inverted_residual(a, b, c);
+            let free = i < 2 || bands[i - 1].is_none() && bands[i - 2].is_none();
+            if chained && free && is_inverted_residual(block.expand.spec, block.depthwise.spec, block.project.spec) {
+                bands[i] = block.band_rows(plan.values[input.0], threads);
+            }
         }
     }
-    starts
+    bands
+}
+
+/// Network layer `id` as a block layer.
+fn layer<'a>(network: &'a Network, id: LayerId, packed: Option<&'a PackedConv>) -> BlockLayer<'a> {
+    let l = &network.layers[id.0];
+    BlockLayer { weights: &l.weights, spec: &l.spec, packed }
+}
+
+/// A fused block as one step of a run: its layers, band rows and plan values.
+struct FusedStep<'a> {
+    block: InvertedResidual<'a>,
+    rows: usize,
+    input: ValueId,
+    residual: Option<ValueId>,
+    output: ValueId,
+    offset: ChannelOffset,
+    name: &'a str,
 }
 
 fn output_of(node: &Node) -> ValueId {
@@ -69,9 +89,16 @@ fn output_of(node: &Node) -> ValueId {
 }
 
 impl NativePlan {
-    /// Allocates the plan's values.
-    pub fn new(plan: &Plan, options: NativeOptions) -> Self {
-        Self { values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(), scratch: ConvScratch::default(), options, packed: Vec::new(), profile: None, block_starts: None }
+    /// Allocates the plan's values and finds the blocks it runs fused.
+    pub fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
+        Self {
+            values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(),
+            scratch: ConvScratch::default(),
+            options,
+            packed: std::iter::repeat_with(PackedConv::default).take(network.layers.len()).collect(),
+            profile: None,
+            block_bands: find_blocks(network, plan, options.threads),
+        }
     }
 
     /// Starts summing the time of every plan node from the next run on (for benchmarks; the
@@ -123,10 +150,6 @@ impl NativePlan {
             return Err(ModelError::Graph(format!("input {} does not match the plan's {}", input.shape(), slot.shape())));
         }
         slot.data_mut().copy_from_slice(input.data());
-        if self.packed.len() < network.layers.len() {
-            self.packed.resize_with(network.layers.len(), PackedConv::default);
-        }
-        let block_starts = self.block_starts.get_or_insert_with(|| find_blocks(network, plan)).clone();
         let mut inside_block = 0;
         for (index, node) in nodes {
             if inside_block > 0 {
@@ -134,25 +157,24 @@ impl NativePlan {
                 continue;
             }
             let started = self.profile.is_some().then(std::time::Instant::now);
-            let packed = &self.packed;
-            let block = match (&plan.nodes[index..], block_starts[index]) {
-                ([Node::Conv { layer: a, input, .. }, Node::Conv { layer: b, .. }, Node::Conv { layer: c, residual, output, offset, .. }, ..], true) => {
-                    let layer = |id: LayerId| BlockLayer { weights: &network.layers[id.0].weights, spec: &network.layers[id.0].spec, packed: Some(&packed[id.0]) };
+            let block = match (&plan.nodes[index..], self.block_bands.get(index).copied().flatten()) {
+                ([Node::Conv { layer: a, input, .. }, Node::Conv { layer: b, .. }, Node::Conv { layer: c, residual, output, offset, .. }, ..], Some(rows)) => {
+                    let layer = |id: LayerId| layer(network, id, Some(&self.packed[id.0]));
                     let block = InvertedResidual { expand: layer(*a), depthwise: layer(*b), project: layer(*c) };
-                    let rows = block.band_rows(self.values[input.0].shape(), self.options.threads);
-                    rows.map(|rows| (block, rows, *input, *residual, *output, *offset, &network.layers[a.0].name))
+                    Some(FusedStep { block, rows, input: *input, residual: *residual, output: *output, offset: *offset, name: &network.layers[a.0].name })
                 }
                 _ => None,
             };
-            let out_id = block.as_ref().map_or(output_of(node), |b| b.4);
+            let out_id = block.as_ref().map_or(output_of(node), |b| b.output);
             // Nodes never read the value they write: move it out while writing.
             let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(crate::tensor::Shape::new(0, 0, 0, 0)));
             let v = &self.values;
             let result = match (node, block) {
-                (_, Some((block, rows, input, residual, _, offset, name))) => {
+                (_, Some(step)) => {
                     inside_block = 2;
-                    let residual = residual.map(|r| &v[r.0]);
-                    block.run_into(&v[input.0], residual, &mut out, offset, self.options, rows).map_err(|e| ModelError::Graph(format!("{name} (fused block): {e}")))
+                    let residual = step.residual.map(|r| &v[r.0]);
+                    let result = step.block.run_into(&v[step.input.0], residual, &mut out, step.offset, self.options, step.rows);
+                    result.map_err(|e| ModelError::Graph(format!("{} (fused block): {e}", step.name)))
                 }
                 (Node::Conv { layer, input, residual, offset, .. }, None) => {
                     let l = &network.layers[layer.0];
