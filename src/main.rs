@@ -171,6 +171,9 @@ enum BenchCommand {
         /// Write the first backend's outputs as raw little-endian f32 (confidence, angle, width).
         #[arg(long)]
         save_outputs: Option<PathBuf>,
+        /// Also print the detector's time node by node (native backend).
+        #[arg(long)]
+        nodes: bool,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -294,7 +297,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench {
             what:
-                BenchCommand::Model { backend, precision, weights, size, runs, warmup, layer_runs, gemm_size, image, save_input, save_outputs, json },
+                BenchCommand::Model { backend, precision, weights, size, runs, warmup, layer_runs, gemm_size, image, save_input, save_outputs, nodes, json },
         } => {
             let config = ModelBenchConfig {
                 weights: weights.unwrap_or_else(default_weights_path),
@@ -308,6 +311,7 @@ fn run(cli: Cli) -> Result<()> {
                 image,
                 save_input,
                 save_outputs,
+                nodes,
             };
             let report = bench_model(&config)?;
             if json {

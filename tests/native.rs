@@ -126,3 +126,76 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
         }
     }
 }
+
+/// The channels-last bf16 kernels (the backbone's layout on AMX hosts) against the twin run
+/// on the values they see: input (and, for products, weights) rounded to bf16, the residual
+/// as the bf16 image holds it. Their outputs are rounded to bf16, hence the looser tolerance
+/// (2^-8 relative, plus the sums' order). Shapes: channel counts off the 32-channel tiles,
+/// pixel counts off the 32-row blocks, stride 2, dilation 2, residuals, the stem's im2col.
+#[test]
+fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
+    use common::Rng;
+    use trigrasp::native::channels_last::{conv, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights};
+    use trigrasp::ops::conv2d::Conv2dSpec;
+    use trigrasp::ops::Activation;
+    use trigrasp::tensor::Shape;
+    let relu6 = Activation::Relu6;
+    // (spec, input shape, residual)
+    let cases = [
+        (Conv2dSpec::new(16, 96, 1).activation(relu6), Shape::new(1, 16, 23, 17), false),
+        (Conv2dSpec::new(96, 24, 1), Shape::new(1, 96, 9, 11), true),
+        (Conv2dSpec::new(160, 40, 1).activation(Activation::Relu), Shape::new(1, 160, 5, 7), false),
+        (Conv2dSpec::new(48, 48, 3).groups(48).padding(1).activation(relu6), Shape::new(1, 48, 13, 10), false),
+        (Conv2dSpec::new(96, 96, 3).groups(96).stride(2).padding(1).activation(relu6), Shape::new(1, 96, 15, 16), false),
+        (Conv2dSpec::new(200, 200, 3).groups(200).dilation(2).padding(2), Shape::new(1, 200, 9, 9), true),
+        (Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(relu6), Shape::new(1, 3, 33, 30), false),
+        (Conv2dSpec::new(2, 20, 3).padding(1), Shape::new(1, 2, 7, 9), false),
+    ];
+    for (case, &(spec, is, with_residual)) in cases.iter().enumerate() {
+        let kind = ChannelsLastKind::of(&spec).expect("every case has a channels-last kind");
+        let mut rng = Rng::new(500 + case as u64);
+        let weights = Conv2dWeights { weight: rng.vec(spec.out_channels * spec.in_per_group() * spec.kernel.0 * spec.kernel.1), bias: rng.vec(spec.out_channels) };
+        let packed = LayerWeights::new(&spec, &weights).expect("packs");
+        let input = rounded(&rng.tensor(is));
+        let os = spec.output_shape(is).unwrap();
+        let residual = with_residual.then(|| rounded(&rng.tensor(os)));
+        let residual_image = residual.as_ref().map(|r| ChannelsLast::from_planar(r).unwrap());
+        let image = ChannelsLast::from_planar(&input).unwrap();
+        let source = if kind.reads_channels_last() { ConvInput::ChannelsLast(&image) } else { ConvInput::Planar(&input) };
+        let product_weights = match kind {
+            ChannelsLastKind::Depthwise => weights.clone(),
+            _ => Conv2dWeights { weight: weights.weight.iter().map(|&v| round_to_bf16(v)).collect(), bias: weights.bias.clone() },
+        };
+        let mut expected = Tensor::zeros(os);
+        conv2d_cpu_into(&input, &product_weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(0)).unwrap();
+        for threads in [1, 2] {
+            let mut out = ChannelsLast::zeros(os);
+            let result = conv(source, &spec, &packed, residual_image.as_ref(), &mut out, threads);
+            if !amx::available() {
+                assert!(result.is_err(), "case {case}: without AMX the channels-last kernels refuse to run");
+                continue;
+            }
+            result.unwrap();
+            let mut planar = Tensor::zeros(os);
+            out.to_planar_into(&mut planar).unwrap();
+            assert_close(&format!("channels-last {kind:?} case {case} ({threads} threads)"), &planar, &expected, 8e-3);
+        }
+    }
+}
+
+/// A planar tensor of bf16 values goes into a channels-last image and back unchanged; a
+/// wrong-shaped destination is refused.
+#[test]
+fn channels_last_images_round_trip_bf16_values() {
+    use common::Rng;
+    use trigrasp::native::channels_last::ChannelsLast;
+    use trigrasp::tensor::Shape;
+    let tensor = rounded(&Rng::new(9).tensor(Shape::new(1, 37, 5, 6)));
+    let image = ChannelsLast::from_planar(&tensor).unwrap();
+    assert_eq!(image.shape(), tensor.shape());
+    let mut back = Tensor::zeros(tensor.shape());
+    image.to_planar_into(&mut back).unwrap();
+    assert_eq!(back.data(), tensor.data());
+    assert!(image.to_planar_into(&mut Tensor::zeros(Shape::new(1, 36, 5, 6))).is_err());
+    assert!(ChannelsLast::from_planar(&Tensor::zeros(Shape::new(2, 3, 4, 4))).is_err());
+}

@@ -62,6 +62,8 @@ pub struct ModelBenchConfig {
     pub save_input: Option<PathBuf>,
     /// Write the first backend's outputs here (raw little-endian f32: confidence, angle, width).
     pub save_outputs: Option<PathBuf>,
+    /// Also report the detector's time node by node.
+    pub nodes: bool,
 }
 
 /// The machine's GEMM peak: one `n x n x n` sgemm on the native backend's threads.
@@ -140,6 +142,9 @@ pub struct BackendReport {
     pub heads_at_peaks: Option<Spread>,
     /// Where that inference spends its time (native backend).
     pub detector_stages: Option<Vec<StageTime>>,
+    /// The same, node by node in plan order (native backend, when asked): a fused block is
+    /// named by its first layer.
+    pub detector_nodes: Option<Vec<StageTime>>,
 }
 
 /// Mean time of one stage of the detector's inference.
@@ -297,9 +302,12 @@ fn bench_backend(
         Some(_) => Some(time_heads_at_peaks(&mut engine, input, config)?),
         None => None,
     };
-    let detector_stages = match native {
-        Some(options) => Some(detector_stages(model, &plan, options, input, config.runs.max(1))?),
-        None => None,
+    let (detector_stages, detector_nodes) = match native {
+        Some(options) => {
+            let (stages, nodes) = detector_stages(model, &plan, options, input, config.runs.max(1))?;
+            (Some(stages), config.nodes.then_some(nodes))
+        }
+        None => (None, None),
     };
     let report = BackendReport {
         backend: choice_name(choice).into(),
@@ -310,6 +318,7 @@ fn bench_backend(
         conv_layers,
         heads_at_peaks,
         detector_stages,
+        detector_nodes,
     };
     Ok((report, outputs))
 }
@@ -337,8 +346,8 @@ fn stage_name(network: &Network, node: &Node) -> String {
 }
 
 /// Runs the detector's inference `runs` times on a profiling native plan: mean milliseconds per
-/// stage, the heads at the peaks last.
-fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &Tensor, runs: usize) -> Result<Vec<StageTime>, ModelBenchError> {
+/// stage, the heads at the peaks last; and per plan node that took any time.
+fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &Tensor, runs: usize) -> Result<(Vec<StageTime>, Vec<StageTime>), ModelBenchError> {
     let network = model.network();
     let mut native = NativePlan::new(network, plan, options);
     let points = timed_points(input.shape());
@@ -353,17 +362,34 @@ fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &T
         heads_s += started.elapsed().as_secs_f64();
     }
     let mut stages: Vec<StageTime> = Vec::new();
+    let mut nodes = Vec::new();
     for (node, &s) in plan.nodes.iter().zip(native.profile().unwrap_or(&[])) {
         let stage = stage_name(network, node);
         let ms = 1e3 * s / runs as f64;
+        if ms > 0.0 {
+            nodes.push(StageTime { stage: node_name(network, plan, node), ms });
+        }
         match stages.iter_mut().find(|t| t.stage == stage) {
             Some(t) => t.ms += ms,
             None if ms > 0.0 => stages.push(StageTime { stage, ms }),
             None => {}
         }
     }
-    stages.push(StageTime { stage: format!("angle + width heads at {PEAKS_TIMED} peaks"), ms: 1e3 * heads_s / runs as f64 });
-    Ok(stages)
+    let heads = StageTime { stage: format!("angle + width heads at {PEAKS_TIMED} peaks"), ms: 1e3 * heads_s / runs as f64 };
+    nodes.push(heads.clone());
+    stages.push(heads);
+    Ok((stages, nodes))
+}
+
+/// A plan node as the per-node table names it: the layer and its input, or the op.
+fn node_name(network: &Network, plan: &Plan, node: &Node) -> String {
+    match node {
+        Node::Conv { layer, input, .. } => format!("{} on {}", network.layers[layer.0].name, plan.values[input.0]),
+        Node::Resize { input, output, .. } => format!("resize {} -> {}", plan.values[input.0], plan.values[output.0]),
+        Node::GlobalAvgPool { input, .. } => format!("global average pool of {}", plan.values[input.0]),
+        Node::Broadcast { output, .. } => format!("broadcast into {}", plan.values[output.0]),
+        Node::MaxPool { input, .. } => format!("max pool of {}", plan.values[input.0]),
+    }
 }
 
 /// Times `run_confidence` + `heads_at` on [`PEAKS_TIMED`] pixels spread over the map.
@@ -439,6 +465,12 @@ impl std::fmt::Display for ModelBenchReport {
             writeln!(f, "detector's inference by stage on {} (mean of profiled runs, {total:.2} ms in all):", b.description)?;
             for s in stages {
                 writeln!(f, "  {:<34} {:>8.2} ms {:>5.1}%", s.stage, s.ms, 100.0 * s.ms / total)?;
+            }
+        }
+        for (b, nodes) in self.backends.iter().filter_map(|b| b.detector_nodes.as_ref().map(|n| (b, n))) {
+            writeln!(f, "the same on {}, node by node:", b.description)?;
+            for s in nodes {
+                writeln!(f, "  {:<60} {:>8.3} ms", s.stage, s.ms)?;
             }
         }
         for (b, layers) in self.backends.iter().filter_map(|b| b.conv_layers.as_ref().map(|l| (b, l))) {

@@ -7,12 +7,13 @@ use super::graph::{LayerId, Network, Node, Plan, ValueId};
 use super::peak_heads::{chain_at, HeadSample};
 use super::{MapOutputs, ModelError};
 use crate::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
+use crate::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
+use crate::native::{amx, conv2d_native_into, ConvScratch, NativeOptions, PackedConv, Precision};
 use crate::ops::concat::copy_channels_cpu_into;
 use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
 use crate::ops::resize::resize_bilinear_cpu_into;
 use crate::ops::ChannelOffset;
-use crate::tensor::Tensor;
+use crate::tensor::{Shape, Tensor};
 
 /// A plan with its value arena and scratch space.
 pub struct NativePlan {
@@ -26,23 +27,70 @@ pub struct NativePlan {
     /// Per plan node: the band rows of the inverted-residual block it starts, which the native
     /// kernels run as one step with the next two nodes (`None`: not a block start).
     block_bands: Vec<Option<usize>>,
+    /// The nodes that run channels-last, and their values.
+    channels_last: ChannelsLastLayout,
+}
+
+/// Which plan nodes run on channels-last bf16 images ([`channels_last`]): in bf16 on AMX
+/// hosts, every convolution of a kind it runs whose input is channels-last (or, for the stem's
+/// im2col, planar) and whose output value it writes whole and alone. That is the backbone's
+/// chain of 1x1, depthwise and stem layers; the values leaving it are converted to planar f32
+/// once, right after they are written.
+#[derive(Default)]
+struct ChannelsLastLayout {
+    /// Per plan node: whether it runs channels-last.
+    nodes: Vec<bool>,
+    /// Per value: its channels-last image, where a channels-last node writes it.
+    images: Vec<Option<ChannelsLast>>,
+    /// Per value: whether other nodes (or the outputs) read it planar.
+    planar: Vec<bool>,
+}
+
+/// The values a node reads.
+fn reads(node: &Node) -> impl Iterator<Item = ValueId> {
+    let (input, residual) = match node {
+        Node::Conv { input, residual, .. } => (*input, *residual),
+        Node::Resize { input, .. } | Node::GlobalAvgPool { input, .. } | Node::Broadcast { input, .. } | Node::MaxPool { input, .. } => (*input, None),
+    };
+    std::iter::once(input).chain(residual)
+}
+
+impl ChannelsLastLayout {
+    fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
+        if options.precision != Precision::Bf16 || !amx::available() || plan.values[plan.input.0].n != 1 {
+            return Self::default();
+        }
+        let mut writers = vec![0usize; plan.values.len()];
+        plan.nodes.iter().for_each(|n| writers[output_of(n).0] += 1);
+        let mut nodes = vec![false; plan.nodes.len()];
+        let mut is_image = vec![false; plan.values.len()];
+        for (i, node) in plan.nodes.iter().enumerate() {
+            let Node::Conv { layer, input, residual, output, offset } = node else { continue };
+            let spec = &network.layers[layer.0].spec;
+            let reads_fit = ChannelsLastKind::of(spec).is_some_and(|kind| kind.reads_channels_last() == is_image[input.0]);
+            let whole = *offset == ChannelOffset(0) && writers[output.0] == 1 && plan.values[output.0].c == spec.out_channels;
+            if reads_fit && whole && residual.is_none_or(|r| is_image[r.0]) {
+                nodes[i] = true;
+                is_image[output.0] = true;
+            }
+        }
+        let mut planar = vec![false; plan.values.len()];
+        for (node, _) in plan.nodes.iter().zip(&nodes).filter(|(_, &cl)| !cl) {
+            reads(node).for_each(|v| planar[v.0] = true);
+        }
+        let o = plan.outputs;
+        [o.confidence, o.angle, o.width, plan.heads.features].iter().for_each(|v| planar[v.0] = true);
+        planar.iter_mut().zip(&is_image).for_each(|(p, &image)| *p &= image);
+        let images = plan.values.iter().zip(&is_image).map(|(&shape, &image)| image.then(|| ChannelsLast::zeros(shape))).collect();
+        Self { nodes, images, planar }
+    }
 }
 
 /// Per plan node: the band rows ([`InvertedResidual::band_rows`]) of each expand -> depthwise
 /// -> project chain whose two inner values nothing else reads and whose maps give enough bands.
 fn find_blocks(network: &Network, plan: &Plan, threads: usize) -> Vec<Option<usize>> {
     let mut readers = vec![0usize; plan.values.len()];
-    for node in &plan.nodes {
-        match node {
-            Node::Conv { input, residual, .. } => {
-                readers[input.0] += 1;
-                if let Some(r) = residual {
-                    readers[r.0] += 1;
-                }
-            }
-            Node::Resize { input, .. } | Node::GlobalAvgPool { input, .. } | Node::Broadcast { input, .. } | Node::MaxPool { input, .. } => readers[input.0] += 1,
-        }
-    }
+    plan.nodes.iter().flat_map(reads).for_each(|v| readers[v.0] += 1);
     let private = |v: ValueId| readers[v.0] == 1 && v != plan.heads.features && v != plan.input;
     let mut bands = vec![None; plan.nodes.len()];
     for (i, window) in plan.nodes.windows(3).enumerate() {
@@ -91,13 +139,24 @@ fn output_of(node: &Node) -> ValueId {
 impl NativePlan {
     /// Allocates the plan's values and finds the blocks it runs fused.
     pub fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
+        let channels_last = ChannelsLastLayout::new(network, plan, options);
+        let mut block_bands = find_blocks(network, plan, options.threads);
+        // A block runs fused only where none of its layers runs channels-last.
+        for (i, bands) in block_bands.iter_mut().enumerate() {
+            if channels_last.nodes.iter().skip(i).take(3).any(|&cl| cl) {
+                *bands = None;
+            }
+        }
+        // Values only channels-last nodes read keep no planar copy.
+        let planar_shape = |(i, s): (usize, &Shape)| if channels_last.images.get(i).is_some_and(Option::is_some) && !channels_last.planar[i] { Shape::new(0, 0, 0, 0) } else { *s };
         Self {
-            values: plan.values.iter().map(|s| Tensor::zeros(*s)).collect(),
+            values: plan.values.iter().enumerate().map(|v| Tensor::zeros(planar_shape(v))).collect(),
             scratch: ConvScratch::default(),
             options,
             packed: std::iter::repeat_with(PackedConv::default).take(network.layers.len()).collect(),
             profile: None,
-            block_bands: find_blocks(network, plan, options.threads),
+            block_bands,
+            channels_last,
         }
     }
 
@@ -167,9 +226,30 @@ impl NativePlan {
             };
             let out_id = block.as_ref().map_or(output_of(node), |b| b.output);
             // Nodes never read the value they write: move it out while writing.
-            let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(crate::tensor::Shape::new(0, 0, 0, 0)));
+            let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(Shape::new(0, 0, 0, 0)));
             let v = &self.values;
             let result = match (node, block) {
+                (Node::Conv { layer, input, residual, .. }, None) if self.channels_last.nodes.get(index) == Some(&true) => {
+                    let l = &network.layers[layer.0];
+                    let layout = &mut self.channels_last;
+                    let result = match layout.images[out_id.0].take() {
+                        Some(mut image) => {
+                            let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&v[input.0]), ConvInput::ChannelsLast);
+                            let residual = residual.map(|r| layout.images[r.0].as_ref());
+                            let weights = self.packed[layer.0].channels_last(&l.spec, &l.weights);
+                            let result = match (weights, residual) {
+                                (Some(weights), None | Some(Some(_))) => channels_last::conv(source, &l.spec, weights, residual.flatten(), &mut image, self.options.threads)
+                                    .and_then(|()| if layout.planar[out_id.0] { image.to_planar_into(&mut out) } else { Ok(()) })
+                                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name))),
+                                _ => Err(ModelError::Graph(format!("{}: its weights or residual have no channels-last form", l.name))),
+                            };
+                            layout.images[out_id.0] = Some(image);
+                            result
+                        }
+                        None => Err(ModelError::Graph(format!("{}: its output has no channels-last image", l.name))),
+                    };
+                    result
+                }
                 (_, Some(step)) => {
                     inside_block = 2;
                     let residual = step.residual.map(|r| &v[r.0]);

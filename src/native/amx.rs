@@ -71,6 +71,18 @@ fn pair(low: f32, high: f32) -> u32 {
     bf16_bits(low) | (bf16_bits(high) << 16)
 }
 
+/// `x` rounded to the nearest bf16, as its bits.
+#[inline(always)]
+pub fn to_bf16(x: f32) -> u16 {
+    bf16_bits(x) as u16
+}
+
+/// The f32 a bf16 stands for (exact).
+#[inline(always)]
+pub fn from_bf16(bits: u16) -> f32 {
+    f32::from_bits((bits as u32) << 16)
+}
+
 /// `x` rounded to bf16 and back (the value AMX multiplies).
 pub fn round_to_bf16(x: f32) -> f32 {
     f32::from_bits(bf16_bits(x) << 16)
@@ -212,21 +224,50 @@ pub unsafe fn gemm_bf16(
             // SAFETY: the block lies inside dst (rows, cols clipped); staging holds 32 x 32.
             let (c, c_stride) = if full { (unsafe { dst.add(m0 * dst_stride + n0) }, dst_stride) } else { (staging.as_mut_ptr(), BLOCK_N) };
             let block = m0 / BLOCK_M;
+            let steps = terms.iter().zip(offsets).flat_map(|(a, &offset)| {
+                // SAFETY: inside B_s (this function's contract).
+                (0..a.k_blocks).map(move |kb| (a.tile(block, kb, 0), a.tile(block, kb, 1), unsafe { b.add(offset + kb * 16 * b_stride + n0) }))
+            });
             // SAFETY: as this function's contract, for this block.
-            unsafe {
-                match (two_m, two_n) {
-                    (true, true) => block_kernel::<true, true>(terms, b, offsets, block, n0, b_stride, c, c_stride),
-                    (true, false) => block_kernel::<true, false>(terms, b, offsets, block, n0, b_stride, c, c_stride),
-                    (false, true) => block_kernel::<false, true>(terms, b, offsets, block, n0, b_stride, c, c_stride),
-                    (false, false) => block_kernel::<false, false>(terms, b, offsets, block, n0, b_stride, c, c_stride),
-                }
-            }
+            unsafe { block_kernel_for(two_m, two_n, steps, TILE_K * 2, b_stride * 4, c, c_stride) };
             if !full {
                 for r in 0..rows {
                     // SAFETY: row r of the block, inside dst.
                     let out = unsafe { std::slice::from_raw_parts_mut(dst.add((m0 + r) * dst_stride + n0), cols) };
                     out.copy_from_slice(&staging[r * BLOCK_N..][..cols]);
                 }
+            }
+        }
+    }
+    // SAFETY: ends the tile use begun by ldtilecfg.
+    unsafe { release_tiles() };
+}
+
+/// `dst = A (m x k) * W (k x n)` on the calling thread: A row-major bf16 (row `i` at
+/// `a + i * a_stride`, as channels-last activations are), W as pairs (pair row `p` at
+/// `w + p * w_stride`), dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples
+/// of 32. The sums are stored straight from the tiles in whole 32-row blocks, and read only
+/// later: reading a tile's store back at once stalls.
+///
+/// # Safety
+/// [`available`] must be true; A must be readable and dst writable for `m` rounded up to 32
+/// rows (A's rows past `m` may hold anything; dst's get garbage), A for `k` values a row, W for
+/// `k / 2` pair rows of `n` pairs, dst for `n` values a row.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stride: usize, w: *const u32, w_stride: usize, dst: *mut f32, dst_stride: usize) {
+    assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
+    let mut config = TileConfig { palette: 1, start_row: 0, reserved: [0; 14], column_bytes: [0; 16], rows: [0; 16] };
+    config.column_bytes[..8].fill(64);
+    config.rows[..8].fill(16);
+    // SAFETY: the configuration is valid for palette 1; AMX is available (caller).
+    unsafe { load_tile_config(&config) };
+    for m0 in (0..m).step_by(BLOCK_M) {
+        let two_m = m - m0 > 16;
+        for n0 in (0..n).step_by(BLOCK_N) {
+            // SAFETY: inside A, W and dst (this function's contract).
+            unsafe {
+                let steps = (0..k / TILE_K).map(|kb| (a.add(m0 * a_stride + kb * TILE_K), a.add((m0 + 16) * a_stride + kb * TILE_K), w.add(kb * 16 * w_stride + n0)));
+                block_kernel_for(two_m, true, steps, a_stride * 2, w_stride * 4, dst.add(m0 * dst_stride + n0), dst_stride);
             }
         }
     }
@@ -254,52 +295,60 @@ unsafe fn load_tile_config(_: &TileConfig) {
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn release_tiles() {}
 
+/// [`block_kernel`] for a block of `two_m` (rows past 16) and `two_n` (columns past 16).
+///
+/// # Safety
+/// As [`block_kernel`].
+unsafe fn block_kernel_for(two_m: bool, two_n: bool, steps: impl Iterator<Item = KStep>, a_bytes: usize, b_bytes: usize, c: *mut f32, c_stride: usize) {
+    // SAFETY: the caller's.
+    unsafe {
+        match (two_m, two_n) {
+            (true, true) => block_kernel::<true, true>(steps, a_bytes, b_bytes, c, c_stride),
+            (true, false) => block_kernel::<true, false>(steps, a_bytes, b_bytes, c, c_stride),
+            (false, true) => block_kernel::<false, true>(steps, a_bytes, b_bytes, c, c_stride),
+            (false, false) => block_kernel::<false, false>(steps, a_bytes, b_bytes, c, c_stride),
+        }
+    }
+}
+
+/// One 32-deep step of a block's sum: the A tile of rows 0-15, the A tile of rows 16-31 (read
+/// only for two row tiles), the B tile of the block's first 16 columns (the next 16 follow).
+type KStep = (*const u16, *const u16, *const u32);
+
 #[cfg(not(target_arch = "x86_64"))]
-#[allow(clippy::too_many_arguments)]
-unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(_: &[PackedA], _: *const u32, _: &[usize], _: usize, _: usize, _: usize, _: *mut f32, _: usize) {
+unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(_: impl Iterator<Item = KStep>, _: usize, _: usize, _: *mut f32, _: usize) {
     unreachable!("AMX exists on x86-64 only: available() is false here")
 }
 
 /// C tiles tmm0 (rows 0-15, cols 0-15), tmm1 (0-15, 16-31), tmm2 (16-31, 0-15), tmm3; A tiles
-/// tmm4, tmm5; B tiles tmm6, tmm7. Zeroes C, adds every term's product, stores C at `c`.
+/// tmm4, tmm5; B tiles tmm6, tmm7. Zeroes C, adds every step's product, stores C at `c`.
+///
+/// # Safety
+/// AMX configured (all tiles 16 x 64 bytes); every step's tiles readable with row strides
+/// `a_bytes` and `b_bytes` (16 rows each; B 32 columns where `TWO_N`); `c` writable as the block.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(
-    terms: &[PackedA],
-    b: *const u32,
-    offsets: &[usize],
-    block: usize,
-    n0: usize,
-    b_stride: usize,
-    c: *mut f32,
-    c_stride: usize,
-) {
+unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(steps: impl Iterator<Item = KStep>, a_bytes: usize, b_bytes: usize, c: *mut f32, c_stride: usize) {
     let c_bytes = c_stride * 4;
-    let b_bytes = b_stride * 4;
-    let a_bytes = TILE_K * 2;
     // SAFETY (whole function): every pointer is inside the operands the caller vouched for.
     unsafe {
         let c01 = c.add(TILE_N);
         let c10 = c.add(16 * c_stride);
         let c11 = c10.add(TILE_N);
         asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack, nomem));
-        for (a, &offset) in terms.iter().zip(offsets) {
-            for kb in 0..a.k_blocks {
-                let b = b.add(offset + kb * 16 * b_stride + n0);
-                asm!("tileloadd tmm4, [{}+{}*1]", in(reg) a.tile(block, kb, 0), in(reg) a_bytes, options(nostack, readonly));
-                asm!("tileloadd tmm6, [{}+{}*1]", in(reg) b, in(reg) b_bytes, options(nostack, readonly));
-                asm!("tdpbf16ps tmm0, tmm4, tmm6", options(nostack, nomem));
+        for (a0, a1, b) in steps {
+            asm!("tileloadd tmm4, [{}+{}*1]", in(reg) a0, in(reg) a_bytes, options(nostack, readonly));
+            asm!("tileloadd tmm6, [{}+{}*1]", in(reg) b, in(reg) b_bytes, options(nostack, readonly));
+            asm!("tdpbf16ps tmm0, tmm4, tmm6", options(nostack, nomem));
+            if TWO_N {
+                asm!("tileloadd tmm7, [{}+{}*1]", in(reg) b.add(TILE_N), in(reg) b_bytes, options(nostack, readonly));
+                asm!("tdpbf16ps tmm1, tmm4, tmm7", options(nostack, nomem));
+            }
+            if TWO_M {
+                asm!("tileloadd tmm5, [{}+{}*1]", in(reg) a1, in(reg) a_bytes, options(nostack, readonly));
+                asm!("tdpbf16ps tmm2, tmm5, tmm6", options(nostack, nomem));
                 if TWO_N {
-                    asm!("tileloadd tmm7, [{}+{}*1]", in(reg) b.add(TILE_N), in(reg) b_bytes, options(nostack, readonly));
-                    asm!("tdpbf16ps tmm1, tmm4, tmm7", options(nostack, nomem));
-                }
-                if TWO_M {
-                    asm!("tileloadd tmm5, [{}+{}*1]", in(reg) a.tile(block, kb, 1), in(reg) a_bytes, options(nostack, readonly));
-                    asm!("tdpbf16ps tmm2, tmm5, tmm6", options(nostack, nomem));
-                    if TWO_N {
-                        asm!("tdpbf16ps tmm3, tmm5, tmm7", options(nostack, nomem));
-                    }
+                    asm!("tdpbf16ps tmm3, tmm5, tmm7", options(nostack, nomem));
                 }
             }
         }

@@ -12,6 +12,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use super::amx::{self, PackedA};
+use super::channels_last::LayerWeights;
 use super::{wide_simd, NativeOptions, Precision};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{Activation, ChannelOffset, OpError};
@@ -63,17 +64,23 @@ fn finish_values_inline(finish: &Finish, oc: usize, first: usize, values: &mut [
 }
 
 /// A layer's weights in the tile layouts of the bf16 path, packed on first use: the whole
-/// `out x (in * taps)` matrix (1x1 and im2col convolutions) and one `out x in` matrix per tap
-/// (the per-tap path). Keep one per layer for as long as its weights live.
+/// `out x (in * taps)` matrix (1x1 and im2col convolutions), one `out x in` matrix per tap
+/// (the per-tap path), and the channels-last kernels' layout. Keep one per layer for as long as its weights live.
 #[derive(Default)]
 pub struct PackedConv {
     whole: OnceLock<PackedA>,
     taps: OnceLock<Vec<PackedA>>,
+    channels_last: OnceLock<Option<LayerWeights>>,
 }
 
 impl PackedConv {
     pub(super) fn whole(&self, weights: &Conv2dWeights, m: usize, k: usize) -> &PackedA {
         self.whole.get_or_init(|| PackedA::new(m, k, |i, kk| weights.weight[i * k + kk]))
+    }
+
+    /// The layer's weights for its channels-last kernel ([`LayerWeights::new`]).
+    pub fn channels_last(&self, spec: &Conv2dSpec, weights: &Conv2dWeights) -> Option<&LayerWeights> {
+        self.channels_last.get_or_init(|| LayerWeights::new(spec, weights)).as_ref()
     }
 
     fn taps(&self, weights: &Conv2dWeights, m: usize, ipg: usize, taps: usize) -> &[PackedA] {

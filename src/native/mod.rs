@@ -5,6 +5,7 @@
 
 pub mod amx;
 pub mod block;
+pub mod channels_last;
 mod conv;
 
 pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};

@@ -1,0 +1,474 @@
+//! Channels-last bf16 activations and the convolutions that read and write them: the backbone's
+//! layout on AMX hosts ([`super::Precision::Bf16`]). In the planar f32 layout every bf16
+//! product first repacks its input into tile pairs, and the depthwise rows of small maps
+//! vectorise badly; here a pixel's channels are one contiguous run, so
+//! - a 1x1 convolution is one AMX product whose A operand is the activations themselves
+//!   (pixels x channels, read in place) and whose W is the weights, packed once as pairs;
+//! - a depthwise convolution vectorises over channels and needs no padded copy of its planes;
+//! - a dense convolution with few values per output (the stem: 3 channels x 3 x 3) reads a
+//!   planar f32 input through a small pixel-major im2col.
+//!
+//! Every layer sums in f32 and rounds its finished outputs (bias, residual and activation
+//! applied) to bf16, as PyTorch's bf16 autocast stores them. Channels are padded with zeros to
+//! whole tiles; zero weights and biases keep the padding zero from layer to layer.
+
+use std::cell::RefCell;
+
+use rayon::prelude::*;
+
+use super::amx::{self, from_bf16, to_bf16};
+use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
+use crate::ops::{Activation, OpError};
+use crate::tensor::{Shape, Tensor};
+
+/// Channels are stored in whole multiples of this (one AMX tile row of bf16).
+pub const CHANNEL_ALIGN: usize = 32;
+/// Pixels after the last one that are allocated (and zero): AMX reads rows in 32-row blocks.
+const SLACK_PIXELS: usize = 32;
+/// The most output pixels per parallel task (a task's f32 sums stay in L2).
+const TASK_PIXELS: usize = 256;
+/// The most values one output of an im2col layer may sum (the stem's 27, rounded up to tiles).
+const IM2COL_MAX_K: usize = 64;
+/// The most taps of a channels-last depthwise kernel (3x3).
+const MAX_TAPS: usize = 9;
+
+const OP: &str = "conv2d (channels-last)";
+
+/// One image's activations as bf16, channels last: pixel `i` (row-major), channel `c` at
+/// `data[i * stride + c]`. Channels `channels..stride` and the slack pixels after the last
+/// one hold zeros.
+#[derive(Clone, Debug)]
+pub struct ChannelsLast {
+    height: usize,
+    width: usize,
+    channels: usize,
+    stride: usize,
+    data: Vec<u16>,
+}
+
+impl ChannelsLast {
+    /// All zeros, for an image of `shape` (batch 1).
+    pub fn zeros(shape: Shape) -> Self {
+        let stride = shape.c.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+        Self { height: shape.h, width: shape.w, channels: shape.c, stride, data: vec![0; (shape.h * shape.w + SLACK_PIXELS) * stride] }
+    }
+
+    /// The image's shape, as a planar tensor's (`[1, c, h, w]`).
+    pub fn shape(&self) -> Shape {
+        Shape::new(1, self.channels, self.height, self.width)
+    }
+
+    fn pixels(&self) -> usize {
+        self.height * self.width
+    }
+
+    /// The image of a planar tensor of batch 1, rounded to bf16.
+    pub fn from_planar(tensor: &Tensor) -> Result<Self, OpError> {
+        let shape = tensor.shape();
+        if shape.n != 1 {
+            return Err(OpError::Shape { op: OP, detail: format!("channels-last images hold one batch item, got {shape}") });
+        }
+        let mut image = Self::zeros(shape);
+        let plane = image.pixels();
+        for (c, values) in tensor.data().chunks(plane).enumerate() {
+            for (i, &v) in values.iter().enumerate() {
+                image.data[i * image.stride + c] = to_bf16(v);
+            }
+        }
+        Ok(image)
+    }
+
+    /// Writes the image into `out` (planar f32, the same shape).
+    pub fn to_planar_into(&self, out: &mut Tensor) -> Result<(), OpError> {
+        if out.shape() != self.shape() {
+            return Err(OpError::Shape { op: OP, detail: format!("a {} image cannot fill a {} tensor", self.shape(), out.shape()) });
+        }
+        let plane = self.pixels();
+        out.data_mut().par_chunks_mut(plane).enumerate().for_each(|(c, values)| {
+            for (i, v) in values.iter_mut().enumerate() {
+                *v = from_bf16(self.data[i * self.stride + c]);
+            }
+        });
+        Ok(())
+    }
+}
+
+/// How a layer runs channels-last.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChannelsLastKind {
+    /// 1x1, stride 1, no padding, one group: one product over a channels-last input.
+    Pointwise,
+    /// Depthwise, any kernel, stride and dilation, over a channels-last input.
+    Depthwise,
+    /// Dense (one group) with at most 64 values per output, over a planar f32 input.
+    Im2col,
+}
+
+impl ChannelsLastKind {
+    /// How `spec` runs channels-last, if it does.
+    pub fn of(spec: &Conv2dSpec) -> Option<Self> {
+        let (kh, kw) = spec.kernel;
+        if spec.is_depthwise() {
+            (kh * kw <= MAX_TAPS).then_some(Self::Depthwise)
+        } else if spec.groups != 1 {
+            None
+        } else if (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0) {
+            Some(Self::Pointwise)
+        } else if spec.in_channels * kh * kw <= IM2COL_MAX_K {
+            Some(Self::Im2col)
+        } else {
+            None
+        }
+    }
+
+    /// Whether this kind reads a channels-last input (else a planar one).
+    pub fn reads_channels_last(self) -> bool {
+        self != Self::Im2col
+    }
+}
+
+/// A layer's weights in the channels-last kernels' layouts, with its bias, padded to whole
+/// tiles of output channels.
+pub struct LayerWeights {
+    kind: ChannelsLastKind,
+    /// Products: the `k x stride` weight matrix as pairs. Depthwise: empty.
+    pairs: Vec<u32>,
+    /// Rows of the product (values summed per output, padded to whole tiles).
+    k: usize,
+    /// Depthwise: weight of tap `t`, channel `c` at `taps[t * stride + c]`.
+    taps: Vec<f32>,
+    bias: Vec<f32>,
+    stride: usize,
+}
+
+impl LayerWeights {
+    /// Packs `weights` of a layer `spec` for its channels-last kind; `None` if it has none.
+    pub fn new(spec: &Conv2dSpec, weights: &Conv2dWeights) -> Option<Self> {
+        let kind = ChannelsLastKind::of(spec)?;
+        let stride = spec.out_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+        let mut bias = weights.bias.clone();
+        bias.resize(stride, 0.0);
+        let taps_per_channel = spec.kernel.0 * spec.kernel.1;
+        let (mut pairs, mut k, mut taps) = (Vec::new(), 0, Vec::new());
+        if kind == ChannelsLastKind::Depthwise {
+            taps = vec![0.0; taps_per_channel * stride];
+            for (c, w) in weights.weight.chunks(taps_per_channel).enumerate() {
+                w.iter().enumerate().for_each(|(t, &v)| taps[t * stride + c] = v);
+            }
+        } else {
+            let sums = spec.in_channels * taps_per_channel;
+            k = sums.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+            // W row kk (one summed value) across the output channels, zero past both ends.
+            let mut rows = vec![0.0f32; k * stride];
+            for (oc, w) in weights.weight.chunks(sums).enumerate() {
+                w.iter().enumerate().for_each(|(kk, &v)| rows[kk * stride + oc] = v);
+            }
+            pairs = vec![0; amx::pair_rows(k) * stride];
+            amx::pack_pairs(k, stride, stride, |kk| &rows[kk * stride..][..stride], &mut pairs);
+        }
+        Some(Self { kind, pairs, k, taps, bias, stride })
+    }
+}
+
+/// A channels-last layer's input: a channels-last image (1x1 and depthwise) or a planar f32
+/// tensor of batch 1 (im2col).
+#[derive(Clone, Copy)]
+pub enum ConvInput<'a> {
+    /// Channels-last bf16.
+    ChannelsLast(&'a ChannelsLast),
+    /// Planar f32.
+    Planar(&'a Tensor),
+}
+
+/// Runs layer `spec` (weights packed by [`LayerWeights::new`]) on `input` into `out`, plus
+/// `residual` before the activation, on `threads` threads.
+pub fn conv(input: ConvInput, spec: &Conv2dSpec, weights: &LayerWeights, residual: Option<&ChannelsLast>, out: &mut ChannelsLast, threads: usize) -> Result<(), OpError> {
+    if !amx::available() {
+        return Err(OpError::Spec { op: OP, detail: "channels-last layers run on AMX tiles, which this CPU lacks".into() });
+    }
+    let input_shape = match input {
+        ConvInput::ChannelsLast(image) => image.shape(),
+        ConvInput::Planar(tensor) => tensor.shape(),
+    };
+    let expected = spec.output_shape(input_shape)?;
+    let kind_fits = ChannelsLastKind::of(spec) == Some(weights.kind) && matches!(input, ConvInput::ChannelsLast(_)) == weights.kind.reads_channels_last();
+    if !kind_fits || expected != out.shape() || residual.is_some_and(|r| r.shape() != expected) || weights.stride != out.stride {
+        return Err(OpError::Shape {
+            op: OP,
+            detail: format!("a {:?} layer cannot take {input_shape} to {} (expects {expected})", weights.kind, out.shape()),
+        });
+    }
+    let layer = Layer { spec, weights, residual, out_width: out.width };
+    let pixels = out.pixels();
+    let stride = out.stride;
+    // Two tasks per thread at least, in whole tile blocks.
+    let task_pixels = pixels.div_ceil(2 * threads.max(1)).div_ceil(32).clamp(1, TASK_PIXELS / 32) * 32;
+    let task = |(index, chunk): (usize, &mut [u16])| {
+        // SAFETY: AMX (and so AVX-512) checked above; the operands were checked against the spec.
+        unsafe { run_task(&layer, input, index * task_pixels, chunk) }
+    };
+    if threads > 1 {
+        out.data[..pixels * stride].par_chunks_mut(task_pixels * stride).enumerate().for_each(task);
+    } else {
+        out.data[..pixels * stride].chunks_mut(task_pixels * stride).enumerate().for_each(task);
+    }
+    Ok(())
+}
+
+/// What every task of one layer shares.
+struct Layer<'a> {
+    spec: &'a Conv2dSpec,
+    weights: &'a LayerWeights,
+    residual: Option<&'a ChannelsLast>,
+    out_width: usize,
+}
+
+thread_local! {
+    /// Each worker's im2col rows and product sums.
+    static TASK_BUFFERS: RefCell<(Vec<u16>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// Output pixels `first..` (as many as `out` holds) of one layer.
+///
+/// # Safety
+/// AMX must be available; the operands must fit the layer (as [`conv`] checks).
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16]) {
+    let w = layer.weights;
+    let n = out.len() / w.stride;
+    let ConvInput::Planar(tensor) = input else {
+        let ConvInput::ChannelsLast(image) = input else { unreachable!() };
+        if w.kind == ChannelsLastKind::Depthwise {
+            return depthwise_task(layer, image, first, out);
+        }
+        return TASK_BUFFERS.with(|cell| {
+            let sums = &mut cell.borrow_mut().1;
+            // SAFETY: A covers n rows past `first` plus the slack, its stride is k or more.
+            unsafe { product_task(layer, image.data[first * image.stride..].as_ptr(), image.stride, first, sums, out) }
+        });
+    };
+    TASK_BUFFERS.with(|cell| {
+        let (rows, sums) = &mut *cell.borrow_mut();
+        let len = (n + SLACK_PIXELS) * w.k;
+        if rows.len() < len {
+            rows.resize(len, 0);
+        }
+        im2col_rows(layer, tensor, first, n, w.k, rows);
+        // SAFETY: the rows cover n + the slack rows of k values.
+        unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
+    })
+}
+
+/// The task's product (A rows from `a`, `a_stride` apart) into `sums`, then finished into `out`.
+///
+/// # Safety
+/// AMX available; A readable for the task's pixels rounded up to 32 rows of `k` values.
+#[inline(always)]
+unsafe fn product_task(layer: &Layer, a: *const u16, a_stride: usize, first: usize, sums: &mut Vec<f32>, out: &mut [u16]) {
+    let w = layer.weights;
+    let n = out.len() / w.stride;
+    let len = n.div_ceil(32) * 32 * w.stride;
+    if sums.len() < len {
+        sums.resize(len, 0.0);
+    }
+    // SAFETY: the caller's for A; W is k / 2 pair rows of `stride`; sums hold whole blocks.
+    unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, w.pairs.as_ptr(), w.stride, sums.as_mut_ptr(), w.stride) };
+    for (i, (sums, out)) in sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(w.stride)).enumerate() {
+        let residual = layer.residual.map(|r| r.data[(first + i) * w.stride..][..w.stride].as_ptr());
+        for c0 in (0..w.stride).step_by(LANES) {
+            // SAFETY: c0 + LANES <= stride, the length of every row here.
+            unsafe {
+                let mut v = lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
+                if let Some(r) = residual {
+                    v = lanes::add(v, lanes::load_bf16(r.add(c0)));
+                }
+                lanes::store_bf16(out[c0..].as_mut_ptr(), lanes::activate(v, layer.spec.activation));
+            }
+        }
+    }
+}
+
+/// f32 lanes of one AVX-512 register.
+const LANES: usize = 16;
+
+/// A depthwise layer's output pixels `first..` into `out`: for each pixel the input pixels its
+/// taps read are found once, then each run of channels sums all of them in registers.
+#[inline(always)]
+fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [u16]) {
+    let spec = layer.spec;
+    let w = layer.weights;
+    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
+    let stride = w.stride;
+    let mut reads = [(0usize, 0usize); MAX_TAPS];
+    for (index, pixel_out) in out.chunks_exact_mut(stride).enumerate() {
+        let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
+        // (input pixel offset, weight offset) of each tap inside the image.
+        let mut taps = 0;
+        for ky in 0..kh {
+            let iy = (oy * sy + ky * dy) as isize - py as isize;
+            for kx in 0..kw {
+                let ix = (ox * sx + kx * dx) as isize - px as isize;
+                if iy >= 0 && iy < image.height as isize && ix >= 0 && ix < image.width as isize {
+                    reads[taps] = ((iy as usize * image.width + ix as usize) * stride, (ky * kw + kx) * stride);
+                    taps += 1;
+                }
+            }
+        }
+        let reads = &reads[..taps];
+        let residual = layer.residual.map(|r| r.data[(first + index) * stride..][..stride].as_ptr());
+        let mut c0 = 0;
+        // SAFETY (both): the reads lie inside the image, c0 + the run's channels <= stride.
+        // Four registers of sums at once where the channels allow: one alone waits on each add.
+        while c0 + 4 * LANES <= stride {
+            unsafe { depthwise_lanes::<4>(image, w, reads, residual, c0, spec.activation, pixel_out[c0..].as_mut_ptr()) };
+            c0 += 4 * LANES;
+        }
+        while c0 < stride {
+            unsafe { depthwise_lanes::<2>(image, w, reads, residual, c0, spec.activation, pixel_out[c0..].as_mut_ptr()) };
+            c0 += 2 * LANES;
+        }
+    }
+}
+
+/// Channels `c0..c0 + V * LANES` of one depthwise output pixel, its taps' (input pixel, weight)
+/// offsets in `reads`.
+///
+/// # Safety
+/// Every read and `c0 + V * LANES` channels past it inside the image (and the weights); `out`
+/// and `residual` valid for `V * LANES` values.
+#[inline(always)]
+unsafe fn depthwise_lanes<const V: usize>(image: &ChannelsLast, w: &LayerWeights, reads: &[(usize, usize)], residual: Option<*const u16>, c0: usize, activation: Activation, out: *mut u16) {
+    // SAFETY: the caller's.
+    unsafe {
+        let mut sums: [lanes::F32x16; V] = std::array::from_fn(|v| lanes::load(w.bias.as_ptr().add(c0 + v * LANES)));
+        for &(pixel, tap) in reads {
+            let (x, wt) = (image.data.as_ptr().add(pixel + c0), w.taps.as_ptr().add(tap + c0));
+            for (v, sum) in sums.iter_mut().enumerate() {
+                *sum = lanes::mul_add(lanes::load(wt.add(v * LANES)), lanes::load_bf16(x.add(v * LANES)), *sum);
+            }
+        }
+        for (v, &sum) in sums.iter().enumerate() {
+            let sum = match residual {
+                Some(r) => lanes::add(sum, lanes::load_bf16(r.add(c0 + v * LANES))),
+                None => sum,
+            };
+            lanes::store_bf16(out.add(v * LANES), lanes::activate(sum, activation));
+        }
+    }
+}
+
+/// One AVX-512 register of f32 and the operations the finishing loops need. Only reached
+/// where AMX (and so AVX-512) is present.
+#[cfg(target_arch = "x86_64")]
+mod lanes {
+    use std::arch::x86_64::*;
+
+    use crate::ops::Activation;
+
+    pub type F32x16 = __m512;
+
+    /// 16 f32 at `p`.
+    #[inline(always)]
+    pub unsafe fn load(p: *const f32) -> F32x16 {
+        unsafe { _mm512_loadu_ps(p) }
+    }
+
+    /// 16 bf16 at `p`, as f32.
+    #[inline(always)]
+    pub unsafe fn load_bf16(p: *const u16) -> F32x16 {
+        unsafe { _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(_mm256_loadu_si256(p.cast())))) }
+    }
+
+    #[inline(always)]
+    pub unsafe fn add(a: F32x16, b: F32x16) -> F32x16 {
+        unsafe { _mm512_add_ps(a, b) }
+    }
+
+    /// `a * b + c`.
+    #[inline(always)]
+    pub unsafe fn mul_add(a: F32x16, b: F32x16, c: F32x16) -> F32x16 {
+        unsafe { _mm512_fmadd_ps(a, b, c) }
+    }
+
+    #[inline(always)]
+    pub unsafe fn activate(v: F32x16, activation: Activation) -> F32x16 {
+        unsafe {
+            match activation {
+                Activation::None => v,
+                Activation::Relu => _mm512_max_ps(v, _mm512_setzero_ps()),
+                Activation::Relu6 => _mm512_min_ps(_mm512_max_ps(v, _mm512_setzero_ps()), _mm512_set1_ps(6.0)),
+            }
+        }
+    }
+
+    /// Stores `v` at `p` rounded to the nearest bf16 (ties to even), NaN kept NaN, as
+    /// [`super::to_bf16`] does one value.
+    #[inline(always)]
+    pub unsafe fn store_bf16(p: *mut u16, v: F32x16) {
+        unsafe {
+            let bits = _mm512_castps_si512(v);
+            let high = _mm512_srli_epi32::<16>(bits);
+            let bias = _mm512_add_epi32(_mm512_and_si512(high, _mm512_set1_epi32(1)), _mm512_set1_epi32(0x7FFF));
+            let rounded = _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, bias));
+            let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
+            let out = _mm512_mask_blend_epi32(nan, rounded, _mm512_or_si512(high, _mm512_set1_epi32(0x40)));
+            _mm256_storeu_si256(p.cast(), _mm512_cvtepi32_epi16(out));
+        }
+    }
+}
+
+/// Never called: AMX, and so every channels-last kernel, exists on x86-64 only.
+#[cfg(not(target_arch = "x86_64"))]
+mod lanes {
+    use crate::ops::Activation;
+
+    pub type F32x16 = [f32; 16];
+
+    pub unsafe fn load(_: *const f32) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn load_bf16(_: *const u16) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn add(_: F32x16, _: F32x16) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn mul_add(_: F32x16, _: F32x16, _: F32x16) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn activate(_: F32x16, _: Activation) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn store_bf16(_: *mut u16, _: F32x16) {
+        unreachable!()
+    }
+}
+
+/// The im2col rows (one per output pixel, `k` bf16 values: input channel, then kernel row,
+/// then kernel column, as the weights are laid out) of output pixels `first..first + n`.
+#[inline(always)]
+fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize, rows: &mut [u16]) {
+    let spec = layer.spec;
+    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
+    let is = tensor.shape();
+    let plane = is.h * is.w;
+    for (index, row) in rows[..n * k].chunks_exact_mut(k).enumerate() {
+        row.fill(0);
+        let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
+        for ic in 0..is.c {
+            let channel = &tensor.data()[ic * plane..][..plane];
+            for ky in 0..kh {
+                let iy = (oy * sy + ky * dy) as isize - py as isize;
+                if iy < 0 || iy >= is.h as isize {
+                    continue;
+                }
+                for kx in 0..kw {
+                    let ix = (ox * sx + kx * dx) as isize - px as isize;
+                    if ix >= 0 && ix < is.w as isize {
+                        row[(ic * kh + ky) * kw + kx] = to_bf16(channel[iy as usize * is.w + ix as usize]);
+                    }
+                }
+            }
+        }
+    }
+}
