@@ -127,60 +127,90 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
     }
 }
 
-/// The channels-last bf16 kernels (the backbone's layout on AMX hosts) against the twin run
-/// on the values they see: input (and, for products, weights) rounded to bf16, the residual
-/// as the bf16 image holds it. Their outputs are rounded to bf16, hence the looser tolerance
-/// (2^-8 relative, plus the sums' order). Shapes: channel counts off the 32-channel tiles,
-/// pixel counts off the 32-row blocks, stride 2, dilation 2, residuals, the stem's im2col.
+/// The channels-last bf16 kernels (the backbone's and the ASPP's layout on AMX hosts) against
+/// the twin run on the values they see: input (and, for products, weights) rounded to bf16,
+/// the residual as the bf16 image holds it. Their outputs are rounded to bf16, hence the looser
+/// tolerance (2^-8 relative, plus the sums' order). Shapes: channel counts off the 32-channel
+/// tiles, pixel counts off the 32-row blocks, stride 2, dilation 2 and 6, residuals, the stem's
+/// im2col, outputs written at a channel offset of a wider image (a concatenation) next to a
+/// broadcast.
 #[test]
 fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
     use common::Rng;
-    use trigrasp::native::channels_last::{conv, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights};
+    use trigrasp::native::channels_last::{broadcast, conv, fits_at_offset, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights};
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::ops::Activation;
     use trigrasp::tensor::Shape;
     let relu6 = Activation::Relu6;
-    // (spec, input shape, residual)
+    // (spec, input shape, input channels-last, residual, output channel offset)
     let cases = [
-        (Conv2dSpec::new(16, 96, 1).activation(relu6), Shape::new(1, 16, 23, 17), false),
-        (Conv2dSpec::new(96, 24, 1), Shape::new(1, 96, 9, 11), true),
-        (Conv2dSpec::new(160, 40, 1).activation(Activation::Relu), Shape::new(1, 160, 5, 7), false),
-        (Conv2dSpec::new(48, 48, 3).groups(48).padding(1).activation(relu6), Shape::new(1, 48, 13, 10), false),
-        (Conv2dSpec::new(96, 96, 3).groups(96).stride(2).padding(1).activation(relu6), Shape::new(1, 96, 15, 16), false),
-        (Conv2dSpec::new(200, 200, 3).groups(200).dilation(2).padding(2), Shape::new(1, 200, 9, 9), true),
-        (Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(relu6), Shape::new(1, 3, 33, 30), false),
-        (Conv2dSpec::new(2, 20, 3).padding(1), Shape::new(1, 2, 7, 9), false),
+        (Conv2dSpec::new(16, 96, 1).activation(relu6), Shape::new(1, 16, 23, 17), true, false, 0),
+        (Conv2dSpec::new(96, 24, 1), Shape::new(1, 96, 9, 11), true, true, 0),
+        (Conv2dSpec::new(160, 40, 1).activation(Activation::Relu), Shape::new(1, 160, 5, 7), true, false, 0),
+        (Conv2dSpec::new(48, 48, 3).groups(48).padding(1).activation(relu6), Shape::new(1, 48, 13, 10), true, false, 0),
+        (Conv2dSpec::new(96, 96, 3).groups(96).stride(2).padding(1).activation(relu6), Shape::new(1, 96, 15, 16), true, false, 0),
+        (Conv2dSpec::new(200, 200, 3).groups(200).dilation(2).padding(2), Shape::new(1, 200, 9, 9), true, true, 0),
+        (Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(relu6), Shape::new(1, 3, 33, 30), false, false, 0),
+        (Conv2dSpec::new(2, 20, 3).padding(1), Shape::new(1, 2, 7, 9), false, false, 0),
+        (Conv2dSpec::new(40, 64, 3).dilation(6).padding(6).activation(Activation::Relu), Shape::new(1, 40, 11, 9), true, false, 32),
+        (Conv2dSpec::new(24, 48, 1), Shape::new(1, 24, 6, 6), true, false, 64),
     ];
-    for (case, &(spec, is, with_residual)) in cases.iter().enumerate() {
-        let kind = ChannelsLastKind::of(&spec).expect("every case has a channels-last kind");
+    for (case, &(spec, is, input_channels_last, with_residual, offset)) in cases.iter().enumerate() {
+        let kind = ChannelsLastKind::of(&spec, input_channels_last).expect("every case has a channels-last kind");
+        assert_eq!(ChannelsLastKind::of(&spec, !input_channels_last).is_some(), spec.in_channels * spec.kernel.0 * spec.kernel.1 <= 64 && spec.groups == 1);
         let mut rng = Rng::new(500 + case as u64);
         let weights = Conv2dWeights { weight: rng.vec(spec.out_channels * spec.in_per_group() * spec.kernel.0 * spec.kernel.1), bias: rng.vec(spec.out_channels) };
-        let packed = LayerWeights::new(&spec, &weights).expect("packs");
+        let packed = LayerWeights::new(&spec, &weights, kind);
         let input = rounded(&rng.tensor(is));
         let os = spec.output_shape(is).unwrap();
         let residual = with_residual.then(|| rounded(&rng.tensor(os)));
         let residual_image = residual.as_ref().map(|r| ChannelsLast::from_planar(r).unwrap());
         let image = ChannelsLast::from_planar(&input).unwrap();
-        let source = if kind.reads_channels_last() { ConvInput::ChannelsLast(&image) } else { ConvInput::Planar(&input) };
+        let source = if input_channels_last { ConvInput::ChannelsLast(&image) } else { ConvInput::Planar(&input) };
         let product_weights = match kind {
             ChannelsLastKind::Depthwise => weights.clone(),
             _ => Conv2dWeights { weight: weights.weight.iter().map(|&v| round_to_bf16(v)).collect(), bias: weights.bias.clone() },
         };
-        let mut expected = Tensor::zeros(os);
-        conv2d_cpu_into(&input, &product_weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(0)).unwrap();
+        // The layer's channels at `offset` of a wider image whose first `offset` channels a
+        // broadcast fills (and which the layer must leave as they are).
+        let total = Shape::new(1, offset + os.c, os.h, os.w);
+        assert!(fits_at_offset(offset, os.c, total.c));
+        let filler = Tensor::from_vec(Shape::new(1, offset, 1, 1), (0..offset).map(|c| round_to_bf16(c as f32 * 0.25 - 3.0)).collect()).unwrap();
+        let mut expected = Tensor::zeros(total);
+        conv2d_cpu_into(&input, &product_weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(offset)).unwrap();
+        let plane = os.h * os.w;
+        for (c, &v) in filler.data().iter().enumerate() {
+            expected.data_mut()[c * plane..(c + 1) * plane].fill(v);
+        }
         for threads in [1, 2] {
-            let mut out = ChannelsLast::zeros(os);
-            let result = conv(source, &spec, &packed, residual_image.as_ref(), &mut out, threads);
+            let mut out = ChannelsLast::zeros(total);
+            let result = conv(source, &spec, &packed, residual_image.as_ref(), &mut out, offset, threads);
             if !amx::available() {
                 assert!(result.is_err(), "case {case}: without AMX the channels-last kernels refuse to run");
                 continue;
             }
             result.unwrap();
-            let mut planar = Tensor::zeros(os);
+            if offset > 0 {
+                broadcast(&filler, &mut out, 0).unwrap();
+            }
+            let mut planar = Tensor::zeros(total);
             out.to_planar_into(&mut planar).unwrap();
             assert_close(&format!("channels-last {kind:?} case {case} ({threads} threads)"), &planar, &expected, 8e-3);
         }
     }
+}
+
+/// Writes that would overlap another writer's channels, or do not fit, are refused.
+#[test]
+fn channels_last_writes_stay_inside_their_channels() {
+    use trigrasp::native::channels_last::{broadcast, fits_at_offset, ChannelsLast};
+    use trigrasp::tensor::Shape;
+    assert!(fits_at_offset(0, 256, 1280) && fits_at_offset(1024, 256, 1280) && fits_at_offset(256, 48, 304));
+    assert!(!fits_at_offset(256, 48, 320), "48 channels pad to 64: only the last writer may end off a tile");
+    assert!(!fits_at_offset(16, 32, 64) && !fits_at_offset(64, 32, 64));
+    let mut image = ChannelsLast::zeros(Shape::new(1, 64, 2, 2));
+    assert!(broadcast(&Tensor::zeros(Shape::new(1, 48, 1, 1)), &mut image, 32).is_err());
+    assert!(broadcast(&Tensor::zeros(Shape::new(1, 32, 2, 1)), &mut image, 0).is_err());
 }
 
 /// A planar tensor of bf16 values goes into a channels-last image and back unchanged; a
@@ -198,4 +228,33 @@ fn channels_last_images_round_trip_bf16_values() {
     assert_eq!(back.data(), tensor.data());
     assert!(image.to_planar_into(&mut Tensor::zeros(Shape::new(1, 36, 5, 6))).is_err());
     assert!(ChannelsLast::from_planar(&Tensor::zeros(Shape::new(2, 3, 4, 4))).is_err());
+}
+
+/// The separable native resize against the twin, bitwise: upsampling by 4 (the decoder), by 4
+/// to the input size (the heads), odd sizes, downsampling, both corner alignments, a batch of
+/// two written at a channel offset.
+#[test]
+fn native_resize_equals_the_twin_bitwise() {
+    use common::Rng;
+    use trigrasp::native::resize_bilinear_native_into;
+    use trigrasp::ops::resize::{resize_bilinear_cpu_into, CornerAlignment, ResizeSpec};
+    use trigrasp::tensor::Shape;
+    let cases = [
+        (Shape::new(1, 256, 20, 20), (80, 80), CornerAlignment::HalfPixel, 0),
+        (Shape::new(1, 2, 80, 80), (320, 320), CornerAlignment::HalfPixel, 0),
+        (Shape::new(2, 5, 7, 13), (19, 6), CornerAlignment::Corners, 3),
+        (Shape::new(1, 3, 17, 17), (5, 9), CornerAlignment::HalfPixel, 1),
+        (Shape::new(1, 1, 1, 4), (3, 1), CornerAlignment::Corners, 0),
+    ];
+    for (case, &(is, (out_h, out_w), alignment, offset)) in cases.iter().enumerate() {
+        let spec = ResizeSpec { out_h, out_w, alignment };
+        let input = Rng::new(40 + case as u64).tensor(is);
+        let prefill = Rng::new(90 + case as u64).tensor(Shape::new(is.n, is.c + offset + 1, out_h, out_w));
+        let (mut native, mut twin) = (prefill.clone(), prefill);
+        resize_bilinear_native_into(&input, &spec, &mut native, ChannelOffset(offset)).unwrap();
+        resize_bilinear_cpu_into(&input, &spec, &mut twin, ChannelOffset(offset)).unwrap();
+        assert!(native.data().iter().zip(twin.data()).all(|(a, b)| a.to_bits() == b.to_bits()), "resize case {case} differs from the twin");
+    }
+    let spec = ResizeSpec { out_h: 4, out_w: 4, alignment: CornerAlignment::HalfPixel };
+    assert!(resize_bilinear_native_into(&Tensor::zeros(Shape::new(1, 2, 2, 2)), &spec, &mut Tensor::zeros(Shape::new(1, 2, 4, 5)), ChannelOffset(0)).is_err());
 }

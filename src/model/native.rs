@@ -8,11 +8,10 @@ use super::peak_heads::{chain_at, HeadSample};
 use super::{MapOutputs, ModelError};
 use crate::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
 use crate::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
-use crate::native::{amx, conv2d_native_into, ConvScratch, NativeOptions, PackedConv, Precision};
+use crate::native::{amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv, Precision};
 use crate::ops::concat::copy_channels_cpu_into;
 use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
-use crate::ops::resize::resize_bilinear_cpu_into;
-use crate::ops::ChannelOffset;
+use crate::ops::{ChannelOffset, OpError};
 use crate::tensor::{Shape, Tensor};
 
 /// A plan with its value arena and scratch space.
@@ -31,16 +30,17 @@ pub struct NativePlan {
     channels_last: ChannelsLastLayout,
 }
 
-/// Which plan nodes run on channels-last bf16 images ([`channels_last`]): in bf16 on AMX
-/// hosts, every convolution of a kind it runs whose input is channels-last (or, for the stem's
-/// im2col, planar) and whose output value it writes whole and alone. That is the backbone's
-/// chain of 1x1, depthwise and stem layers; the values leaving it are converted to planar f32
-/// once, right after they are written.
+/// Which plan nodes run on channels-last bf16 images ([`channels_last`]), in bf16 on AMX hosts
+/// (batch 1). A value is an image when every node writing it can write one: a convolution of
+/// a channels-last kind for its input's layout (residual an image too), or a broadcast, each
+/// writing channels [`channels_last::fits_at_offset`] allows. That is the backbone and the ASPP
+/// with its concatenation; the values leaving them are converted to planar f32 once, right after
+/// they are written.
 #[derive(Default)]
 struct ChannelsLastLayout {
     /// Per plan node: whether it runs channels-last.
     nodes: Vec<bool>,
-    /// Per value: its channels-last image, where a channels-last node writes it.
+    /// Per value: its channels-last image, where channels-last nodes write it.
     images: Vec<Option<ChannelsLast>>,
     /// Per value: whether other nodes (or the outputs) read it planar.
     planar: Vec<bool>,
@@ -60,23 +60,39 @@ impl ChannelsLastLayout {
         if options.precision != Precision::Bf16 || !amx::available() || plan.values[plan.input.0].n != 1 {
             return Self::default();
         }
-        let mut writers = vec![0usize; plan.values.len()];
-        plan.nodes.iter().for_each(|n| writers[output_of(n).0] += 1);
-        let mut nodes = vec![false; plan.nodes.len()];
-        let mut is_image = vec![false; plan.values.len()];
+        let mut writers = vec![Vec::new(); plan.values.len()];
+        plan.nodes.iter().enumerate().for_each(|(i, n)| writers[output_of(n).0].push(i));
+        let mut capable = vec![false; plan.nodes.len()];
+        // Per value, once decided (when first read, after the nodes writing it): an image or not.
+        let mut is_image: Vec<Option<bool>> = vec![None; plan.values.len()];
+        let decide = |v: ValueId, capable: &[bool], is_image: &mut [Option<bool>]| {
+            // A writer not yet seen counts as planar, so a value read early stays planar.
+            *is_image[v.0].get_or_insert_with(|| !writers[v.0].is_empty() && writers[v.0].iter().all(|&w| capable[w]))
+        };
         for (i, node) in plan.nodes.iter().enumerate() {
-            let Node::Conv { layer, input, residual, output, offset } = node else { continue };
-            let spec = &network.layers[layer.0].spec;
-            let reads_fit = ChannelsLastKind::of(spec).is_some_and(|kind| kind.reads_channels_last() == is_image[input.0]);
-            let whole = *offset == ChannelOffset(0) && writers[output.0] == 1 && plan.values[output.0].c == spec.out_channels;
-            if reads_fit && whole && residual.is_none_or(|r| is_image[r.0]) {
-                nodes[i] = true;
-                is_image[output.0] = true;
-            }
+            reads(node).for_each(|v| _ = decide(v, &capable, &mut is_image));
+            let image = |v: &ValueId| is_image[v.0] == Some(true);
+            capable[i] = match node {
+                Node::Conv { layer, input, residual, output, offset } => {
+                    let spec = &network.layers[layer.0].spec;
+                    ChannelsLastKind::of(spec, image(input)).is_some()
+                        && residual.as_ref().is_none_or(image)
+                        && channels_last::fits_at_offset(offset.0, spec.out_channels, plan.values[output.0].c)
+                }
+                Node::Broadcast { input, output, offset } => channels_last::fits_at_offset(offset.0, plan.values[input.0].c, plan.values[output.0].c),
+                _ => false,
+            };
         }
+        let is_image: Vec<bool> = (0..plan.values.len()).map(|v| decide(ValueId(v), &capable, &mut is_image)).collect();
+        let nodes: Vec<bool> = plan.nodes.iter().zip(&capable).map(|(n, &c)| c && is_image[output_of(n).0]).collect();
         let mut planar = vec![false; plan.values.len()];
-        for (node, _) in plan.nodes.iter().zip(&nodes).filter(|(_, &cl)| !cl) {
-            reads(node).for_each(|v| planar[v.0] = true);
+        for (node, &cl) in plan.nodes.iter().zip(&nodes) {
+            match node {
+                // A channels-last broadcast reads its (1x1) input planar.
+                Node::Broadcast { input, .. } if cl => planar[input.0] = true,
+                _ if cl => {}
+                _ => reads(node).for_each(|v| planar[v.0] = true),
+            }
         }
         let o = plan.outputs;
         [o.confidence, o.angle, o.width, plan.heads.features].iter().for_each(|v| planar[v.0] = true);
@@ -229,26 +245,34 @@ impl NativePlan {
             let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(Shape::new(0, 0, 0, 0)));
             let v = &self.values;
             let result = match (node, block) {
-                (Node::Conv { layer, input, residual, .. }, None) if self.channels_last.nodes.get(index) == Some(&true) => {
-                    let l = &network.layers[layer.0];
+                (node, None) if self.channels_last.nodes.get(index) == Some(&true) => {
                     let layout = &mut self.channels_last;
-                    let result = match layout.images[out_id.0].take() {
+                    match layout.images[out_id.0].take() {
                         Some(mut image) => {
-                            let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&v[input.0]), ConvInput::ChannelsLast);
-                            let residual = residual.map(|r| layout.images[r.0].as_ref());
-                            let weights = self.packed[layer.0].channels_last(&l.spec, &l.weights);
-                            let result = match (weights, residual) {
-                                (Some(weights), None | Some(Some(_))) => channels_last::conv(source, &l.spec, weights, residual.flatten(), &mut image, self.options.threads)
-                                    .and_then(|()| if layout.planar[out_id.0] { image.to_planar_into(&mut out) } else { Ok(()) })
-                                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name))),
-                                _ => Err(ModelError::Graph(format!("{}: its weights or residual have no channels-last form", l.name))),
+                            let written = match node {
+                                Node::Conv { layer, input, residual, offset, .. } => {
+                                    let l = &network.layers[layer.0];
+                                    let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&v[input.0]), ConvInput::ChannelsLast);
+                                    let kind = ChannelsLastKind::of(&l.spec, layout.images[input.0].is_some());
+                                    let residual = residual.map(|r| layout.images[r.0].as_ref());
+                                    match (kind, residual) {
+                                        (Some(kind), None | Some(Some(_))) => {
+                                            let weights = self.packed[layer.0].channels_last(&l.spec, &l.weights, kind);
+                                            channels_last::conv(source, &l.spec, weights, residual.flatten(), &mut image, offset.0, self.options.threads)
+                                        }
+                                        _ => Err(OpError::Spec { op: "channels-last plan", detail: format!("{} has no channels-last form here", l.name) }),
+                                    }
+                                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                                }
+                                Node::Broadcast { input, offset, .. } => channels_last::broadcast(&v[input.0], &mut image, offset.0).map_err(Into::into),
+                                _ => Err(ModelError::Graph("only convolutions and broadcasts run channels-last".into())),
                             };
+                            let result = written.and_then(|()| if layout.planar[out_id.0] { image.to_planar_into(&mut out).map_err(Into::into) } else { Ok(()) });
                             layout.images[out_id.0] = Some(image);
                             result
                         }
-                        None => Err(ModelError::Graph(format!("{}: its output has no channels-last image", l.name))),
-                    };
-                    result
+                        None => Err(ModelError::Graph("a channels-last node's output has no image".into())),
+                    }
                 }
                 (_, Some(step)) => {
                     inside_block = 2;
@@ -263,7 +287,7 @@ impl NativePlan {
                     conv2d_native_into(&v[input.0], &l.weights, &l.spec, residual, &mut out, *offset, &mut self.scratch, self.options, packed)
                         .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
                 }
-                (Node::Resize { spec, input, offset, .. }, None) => resize_bilinear_cpu_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
+                (Node::Resize { spec, input, offset, .. }, None) => resize_bilinear_native_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
                 (Node::GlobalAvgPool { input, .. }, None) => {
                     copy_channels_cpu_into(&global_avg_pool_cpu(&v[input.0]), &mut out, ChannelOffset(0)).map_err(Into::into)
                 }

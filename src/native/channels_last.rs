@@ -5,8 +5,11 @@
 //! - a 1x1 convolution is one AMX product whose A operand is the activations themselves
 //!   (pixels x channels, read in place) and whose W is the weights, packed once as pairs;
 //! - a depthwise convolution vectorises over channels and needs no padded copy of its planes;
+//! - a dense convolution (the ASPP's atrous 3x3) gathers each output pixel's taps as whole
+//!   channel runs (a pixel-major im2col of plain copies) and multiplies them in one product;
 //! - a dense convolution with few values per output (the stem: 3 channels x 3 x 3) reads a
-//!   planar f32 input through a small pixel-major im2col.
+//!   planar f32 input through a small pixel-major im2col;
+//! - a concatenation is free: producers write their channels at an offset of a wider image.
 //!
 //! Every layer sums in f32 and rounds its finished outputs (bias, residual and activation
 //! applied) to bf16, as PyTorch's bf16 autocast stores them. Channels are padded with zeros to
@@ -98,32 +101,28 @@ impl ChannelsLast {
 pub enum ChannelsLastKind {
     /// 1x1, stride 1, no padding, one group: one product over a channels-last input.
     Pointwise,
-    /// Depthwise, any kernel, stride and dilation, over a channels-last input.
+    /// Depthwise, up to 3x3, any stride and dilation, over a channels-last input.
     Depthwise,
+    /// Dense (one group), any kernel, over a channels-last input: the taps' channel runs
+    /// gathered per output pixel.
+    Dense,
     /// Dense (one group) with at most 64 values per output, over a planar f32 input.
     Im2col,
 }
 
 impl ChannelsLastKind {
-    /// How `spec` runs channels-last, if it does.
-    pub fn of(spec: &Conv2dSpec) -> Option<Self> {
+    /// How `spec` runs channels-last on a channels-last input (`input_channels_last`) or a
+    /// planar one, if it does.
+    pub fn of(spec: &Conv2dSpec, input_channels_last: bool) -> Option<Self> {
         let (kh, kw) = spec.kernel;
-        if spec.is_depthwise() {
-            (kh * kw <= MAX_TAPS).then_some(Self::Depthwise)
-        } else if spec.groups != 1 {
-            None
-        } else if (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0) {
-            Some(Self::Pointwise)
-        } else if spec.in_channels * kh * kw <= IM2COL_MAX_K {
-            Some(Self::Im2col)
-        } else {
-            None
+        let pointwise = (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0);
+        match (input_channels_last, spec.is_depthwise(), spec.groups == 1) {
+            (true, true, _) => (kh * kw <= MAX_TAPS).then_some(Self::Depthwise),
+            (true, false, true) if pointwise => Some(Self::Pointwise),
+            (true, false, true) => Some(Self::Dense),
+            (false, false, true) => (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col),
+            _ => None,
         }
-    }
-
-    /// Whether this kind reads a channels-last input (else a planar one).
-    pub fn reads_channels_last(self) -> bool {
-        self != Self::Im2col
     }
 }
 
@@ -142,9 +141,8 @@ pub struct LayerWeights {
 }
 
 impl LayerWeights {
-    /// Packs `weights` of a layer `spec` for its channels-last kind; `None` if it has none.
-    pub fn new(spec: &Conv2dSpec, weights: &Conv2dWeights) -> Option<Self> {
-        let kind = ChannelsLastKind::of(spec)?;
+    /// Packs `weights` of a layer `spec` to run as `kind` (what [`ChannelsLastKind::of`] gives).
+    pub fn new(spec: &Conv2dSpec, weights: &Conv2dWeights, kind: ChannelsLastKind) -> Self {
         let stride = spec.out_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
         let mut bias = weights.bias.clone();
         bias.resize(stride, 0.0);
@@ -157,16 +155,23 @@ impl LayerWeights {
             }
         } else {
             let sums = spec.in_channels * taps_per_channel;
-            k = sums.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+            // The product row of input channel ic, tap t: the gathered runs are tap-major with
+            // each run as wide as the input's stride; the planar im2col is channel-major.
+            let in_stride = spec.in_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+            let (rows_used, row_of): (usize, &dyn Fn(usize, usize) -> usize) = match kind {
+                ChannelsLastKind::Dense => (taps_per_channel * in_stride, &|ic, t| t * in_stride + ic),
+                _ => (sums, &|ic, t| ic * taps_per_channel + t),
+            };
+            k = rows_used.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
             // W row kk (one summed value) across the output channels, zero past both ends.
             let mut rows = vec![0.0f32; k * stride];
             for (oc, w) in weights.weight.chunks(sums).enumerate() {
-                w.iter().enumerate().for_each(|(kk, &v)| rows[kk * stride + oc] = v);
+                w.iter().enumerate().for_each(|(i, &v)| rows[row_of(i / taps_per_channel, i % taps_per_channel) * stride + oc] = v);
             }
             pairs = vec![0; amx::pair_rows(k) * stride];
             amx::pack_pairs(k, stride, stride, |kk| &rows[kk * stride..][..stride], &mut pairs);
         }
-        Some(Self { kind, pairs, k, taps, bias, stride })
+        Self { kind, pairs, k, taps, bias, stride }
     }
 }
 
@@ -180,25 +185,41 @@ pub enum ConvInput<'a> {
     Planar(&'a Tensor),
 }
 
-/// Runs layer `spec` (weights packed by [`LayerWeights::new`]) on `input` into `out`, plus
-/// `residual` before the activation, on `threads` threads.
-pub fn conv(input: ConvInput, spec: &Conv2dSpec, weights: &LayerWeights, residual: Option<&ChannelsLast>, out: &mut ChannelsLast, threads: usize) -> Result<(), OpError> {
-    if !amx::available() {
-        return Err(OpError::Spec { op: OP, detail: "channels-last layers run on AMX tiles, which this CPU lacks".into() });
-    }
-    let input_shape = match input {
-        ConvInput::ChannelsLast(image) => image.shape(),
-        ConvInput::Planar(tensor) => tensor.shape(),
+/// Whether `channels` channels written from channel `offset` on fit an image of `total`
+/// channels without touching another writer's: whole tiles, or the last ones.
+pub fn fits_at_offset(offset: usize, channels: usize, total: usize) -> bool {
+    offset.is_multiple_of(CHANNEL_ALIGN) && offset + channels <= total && (channels.is_multiple_of(CHANNEL_ALIGN) || offset + channels == total)
+}
+
+/// Runs layer `spec` (weights packed by [`LayerWeights::new`]) on `input` into channels
+/// `offset..` of `out` (see [`fits_at_offset`]), plus `residual` before the activation, on
+/// `threads` threads.
+#[allow(clippy::too_many_arguments)]
+pub fn conv(
+    input: ConvInput,
+    spec: &Conv2dSpec,
+    weights: &LayerWeights,
+    residual: Option<&ChannelsLast>,
+    out: &mut ChannelsLast,
+    offset: usize,
+    threads: usize,
+) -> Result<(), OpError> {
+    check_amx()?;
+    let (input_shape, input_channels_last) = match input {
+        ConvInput::ChannelsLast(image) => (image.shape(), true),
+        ConvInput::Planar(tensor) => (tensor.shape(), false),
     };
     let expected = spec.output_shape(input_shape)?;
-    let kind_fits = ChannelsLastKind::of(spec) == Some(weights.kind) && matches!(input, ConvInput::ChannelsLast(_)) == weights.kind.reads_channels_last();
-    if !kind_fits || expected != out.shape() || residual.is_some_and(|r| r.shape() != expected) || weights.stride != out.stride {
+    let kind_fits = ChannelsLastKind::of(spec, input_channels_last) == Some(weights.kind);
+    let os = out.shape();
+    let place_fits = (os.h, os.w) == (expected.h, expected.w) && fits_at_offset(offset, expected.c, os.c);
+    if !kind_fits || !place_fits || residual.is_some_and(|r| r.shape() != expected) {
         return Err(OpError::Shape {
             op: OP,
-            detail: format!("a {:?} layer cannot take {input_shape} to {} (expects {expected})", weights.kind, out.shape()),
+            detail: format!("a {:?} layer cannot take {input_shape} to channels {offset}.. of {os} (it makes {expected})", weights.kind),
         });
     }
-    let layer = Layer { spec, weights, residual, out_width: out.width };
+    let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset };
     let pixels = out.pixels();
     let stride = out.stride;
     // Two tasks per thread at least, in whole tile blocks.
@@ -215,12 +236,36 @@ pub fn conv(input: ConvInput, spec: &Conv2dSpec, weights: &LayerWeights, residua
     Ok(())
 }
 
+fn check_amx() -> Result<(), OpError> {
+    match amx::available() {
+        true => Ok(()),
+        false => Err(OpError::Spec { op: OP, detail: "channels-last layers run on AMX tiles, which this CPU lacks".into() }),
+    }
+}
+
+/// Copies the per-channel `values` (`[1, c, 1, 1]`, planar) to every pixel of channels
+/// `offset..` of `out` (see [`fits_at_offset`]), rounded to bf16.
+pub fn broadcast(values: &Tensor, out: &mut ChannelsLast, offset: usize) -> Result<(), OpError> {
+    check_amx()?;
+    let vs = values.shape();
+    if (vs.n, vs.h, vs.w) != (1, 1, 1) || !fits_at_offset(offset, vs.c, out.channels) {
+        return Err(OpError::Shape { op: OP, detail: format!("cannot broadcast {vs} into channels {offset}.. of {}", out.shape()) });
+    }
+    let pixel: Vec<u16> = values.data().iter().map(|&v| to_bf16(v)).collect();
+    let (pixels, stride) = (out.pixels(), out.stride);
+    out.data[..pixels * stride].par_chunks_mut(stride).for_each(|p| p[offset..offset + pixel.len()].copy_from_slice(&pixel));
+    Ok(())
+}
+
 /// What every task of one layer shares.
 struct Layer<'a> {
     spec: &'a Conv2dSpec,
     weights: &'a LayerWeights,
     residual: Option<&'a ChannelsLast>,
     out_width: usize,
+    /// The output image's channel stride, and the channel this layer's outputs start at.
+    out_stride: usize,
+    offset: usize,
 }
 
 thread_local! {
@@ -235,28 +280,28 @@ thread_local! {
 #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
 unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16]) {
     let w = layer.weights;
-    let n = out.len() / w.stride;
-    let ConvInput::Planar(tensor) = input else {
-        let ConvInput::ChannelsLast(image) = input else { unreachable!() };
-        if w.kind == ChannelsLastKind::Depthwise {
-            return depthwise_task(layer, image, first, out);
-        }
-        return TASK_BUFFERS.with(|cell| {
+    let n = out.len() / layer.out_stride;
+    match (input, w.kind) {
+        (ConvInput::ChannelsLast(image), ChannelsLastKind::Depthwise) => depthwise_task(layer, image, first, out),
+        (ConvInput::ChannelsLast(image), ChannelsLastKind::Pointwise) => TASK_BUFFERS.with(|cell| {
             let sums = &mut cell.borrow_mut().1;
             // SAFETY: A covers n rows past `first` plus the slack, its stride is k or more.
             unsafe { product_task(layer, image.data[first * image.stride..].as_ptr(), image.stride, first, sums, out) }
-        });
-    };
-    TASK_BUFFERS.with(|cell| {
-        let (rows, sums) = &mut *cell.borrow_mut();
-        let len = (n + SLACK_PIXELS) * w.k;
-        if rows.len() < len {
-            rows.resize(len, 0);
-        }
-        im2col_rows(layer, tensor, first, n, w.k, rows);
-        // SAFETY: the rows cover n + the slack rows of k values.
-        unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
-    })
+        }),
+        (input, _) => TASK_BUFFERS.with(|cell| {
+            let (rows, sums) = &mut *cell.borrow_mut();
+            let len = (n + SLACK_PIXELS) * w.k;
+            if rows.len() < len {
+                rows.resize(len, 0);
+            }
+            match input {
+                ConvInput::ChannelsLast(image) => gathered_rows(layer, image, first, n, w.k, rows),
+                ConvInput::Planar(tensor) => im2col_rows(layer, tensor, first, n, w.k, rows),
+            }
+            // SAFETY: the rows cover n + the slack rows of k values.
+            unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
+        }),
+    }
 }
 
 /// The task's product (A rows from `a`, `a_stride` apart) into `sums`, then finished into `out`.
@@ -266,14 +311,15 @@ unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16
 #[inline(always)]
 unsafe fn product_task(layer: &Layer, a: *const u16, a_stride: usize, first: usize, sums: &mut Vec<f32>, out: &mut [u16]) {
     let w = layer.weights;
-    let n = out.len() / w.stride;
+    let n = out.len() / layer.out_stride;
     let len = n.div_ceil(32) * 32 * w.stride;
     if sums.len() < len {
         sums.resize(len, 0.0);
     }
     // SAFETY: the caller's for A; W is k / 2 pair rows of `stride`; sums hold whole blocks.
     unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, w.pairs.as_ptr(), w.stride, sums.as_mut_ptr(), w.stride) };
-    for (i, (sums, out)) in sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(w.stride)).enumerate() {
+    for (i, (sums, out)) in sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(layer.out_stride)).take(n).enumerate() {
+        let out = &mut out[layer.offset..][..w.stride];
         let residual = layer.residual.map(|r| r.data[(first + i) * w.stride..][..w.stride].as_ptr());
         for c0 in (0..w.stride).step_by(LANES) {
             // SAFETY: c0 + LANES <= stride, the length of every row here.
@@ -300,7 +346,8 @@ fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [
     let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
     let stride = w.stride;
     let mut reads = [(0usize, 0usize); MAX_TAPS];
-    for (index, pixel_out) in out.chunks_exact_mut(stride).enumerate() {
+    for (index, pixel_out) in out.chunks_exact_mut(layer.out_stride).enumerate() {
+        let pixel_out = &mut pixel_out[layer.offset..][..stride];
         let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
         // (input pixel offset, weight offset) of each tap inside the image.
         let mut taps = 0;
@@ -441,6 +488,28 @@ mod lanes {
     }
     pub unsafe fn store_bf16(_: *mut u16, _: F32x16) {
         unreachable!()
+    }
+}
+
+/// The gathered rows (one per output pixel, `k` bf16 values: each tap's whole channel run of
+/// the input, zeros where the tap falls outside it) of output pixels `first..first + n`.
+#[inline(always)]
+fn gathered_rows(layer: &Layer, image: &ChannelsLast, first: usize, n: usize, k: usize, rows: &mut [u16]) {
+    let spec = layer.spec;
+    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
+    let run = image.stride;
+    for (index, row) in rows[..n * k].chunks_exact_mut(k).enumerate() {
+        let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
+        for (t, dst) in row.chunks_exact_mut(run).take(kh * kw).enumerate() {
+            let iy = (oy * sy + (t / kw) * dy) as isize - py as isize;
+            let ix = (ox * sx + (t % kw) * dx) as isize - px as isize;
+            if iy >= 0 && iy < image.height as isize && ix >= 0 && ix < image.width as isize {
+                dst.copy_from_slice(&image.data[(iy as usize * image.width + ix as usize) * run..][..run]);
+            } else {
+                dst.fill(0);
+            }
+        }
+        row[kh * kw * run..].fill(0);
     }
 }
 

@@ -12,7 +12,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use super::amx::{self, PackedA};
-use super::channels_last::LayerWeights;
+use super::channels_last::{ChannelsLastKind, LayerWeights};
 use super::{wide_simd, NativeOptions, Precision};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{Activation, ChannelOffset, OpError};
@@ -70,7 +70,7 @@ fn finish_values_inline(finish: &Finish, oc: usize, first: usize, values: &mut [
 pub struct PackedConv {
     whole: OnceLock<PackedA>,
     taps: OnceLock<Vec<PackedA>>,
-    channels_last: OnceLock<Option<LayerWeights>>,
+    channels_last: OnceLock<LayerWeights>,
 }
 
 impl PackedConv {
@@ -78,9 +78,10 @@ impl PackedConv {
         self.whole.get_or_init(|| PackedA::new(m, k, |i, kk| weights.weight[i * k + kk]))
     }
 
-    /// The layer's weights for its channels-last kernel ([`LayerWeights::new`]).
-    pub fn channels_last(&self, spec: &Conv2dSpec, weights: &Conv2dWeights) -> Option<&LayerWeights> {
-        self.channels_last.get_or_init(|| LayerWeights::new(spec, weights)).as_ref()
+    /// The layer's weights for its channels-last kernel of `kind` ([`LayerWeights::new`]; a
+    /// layer runs as one kind only).
+    pub fn channels_last(&self, spec: &Conv2dSpec, weights: &Conv2dWeights, kind: ChannelsLastKind) -> &LayerWeights {
+        self.channels_last.get_or_init(|| LayerWeights::new(spec, weights, kind))
     }
 
     fn taps(&self, weights: &Conv2dWeights, m: usize, ipg: usize, taps: usize) -> &[PackedA] {
@@ -186,7 +187,7 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
     let width = pixels.len();
-    columns.par_chunks_mut(width).enumerate().for_each(|(row, col)| {
+    let fill_row = |(row, col): (usize, &mut [f32])| {
         let (icg, tap) = (row / (kh * kw), row % (kh * kw));
         let (ky, kx) = (tap / kw, tap % kw);
         let plane = &input[(first_channel + icg) * is.h * is.w..][..is.h * is.w];
@@ -219,8 +220,17 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
             }
             p += ox1 - ox0;
         }
-    });
+    };
+    // Small matrices (the heads' windows at the peaks) cost more to share out than to write.
+    if columns.len() < IM2COL_PARALLEL_VALUES {
+        columns.chunks_mut(width).enumerate().for_each(fill_row);
+    } else {
+        columns.par_chunks_mut(width).enumerate().for_each(fill_row);
+    }
 }
+
+/// The im2col matrices from this many values up are written in parallel.
+const IM2COL_PARALLEL_VALUES: usize = 1 << 16;
 
 /// A stride-1 convolution of one group as one GEMM per kernel tap, accumulating into `dst`
 /// (`opg` planes). The input is copied once into a zero-padded buffer of width `wp`; output

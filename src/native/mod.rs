@@ -1,14 +1,17 @@
 //! The native CPU backend's kernels: convolution as GEMM (im2col where needed) on the `gemm`
 //! crate (AVX-512 / AVX2 micro-kernels, multithreaded), direct depthwise convolution, fused
-//! epilogues. Results equal the CPU twins in `ops` up to summation order; the other layer
-//! kinds are cheap and run on the twins' `_into` forms.
+//! epilogues, a separable bilinear resize (bitwise equal to its twin), and the channels-last
+//! bf16 layout of the backbone and ASPP on AMX hosts. Results equal the CPU twins in `ops` up to
+//! summation order; pooling and broadcasts are cheap and run on the twins' `_into` forms.
 
 pub mod amx;
 pub mod block;
 pub mod channels_last;
 mod conv;
+mod resize;
 
 pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};
+pub use resize::resize_bilinear_native_into;
 
 /// Whether the CPU has the AVX-512 subset the `wide_simd!` copies of hot loops are compiled for.
 pub(crate) fn has_wide_simd() -> bool {
