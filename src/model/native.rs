@@ -3,6 +3,8 @@
 //! all but the angle and width heads and then evaluate those at chosen pixels
 //! ([`super::peak_heads`]).
 
+use rayon::prelude::*;
+
 use super::graph::{LayerId, Network, Node, Plan, ValueId};
 use super::peak_heads::{chain_at, HeadSample};
 use super::{MapOutputs, ModelError};
@@ -18,6 +20,8 @@ use crate::tensor::{Shape, Tensor};
 pub struct NativePlan {
     values: Vec<Tensor>,
     scratch: ConvScratch,
+    /// One scratch per point [`Self::heads_at`] evaluates at once.
+    head_scratch: Vec<ConvScratch>,
     options: NativeOptions,
     /// Per network layer: its weights packed for the bf16 path (packed on first use).
     packed: Vec<PackedConv>,
@@ -168,6 +172,7 @@ impl NativePlan {
         Self {
             values: plan.values.iter().enumerate().map(|v| Tensor::zeros(planar_shape(v))).collect(),
             scratch: ConvScratch::default(),
+            head_scratch: Vec::new(),
             options,
             packed: std::iter::repeat_with(PackedConv::default).take(network.layers.len()).collect(),
             profile: None,
@@ -209,14 +214,23 @@ impl NativePlan {
     /// features of the last [`Self::run_confidence`] (or [`Self::run`]).
     pub fn heads_at(&mut self, network: &Network, plan: &Plan, item: usize, points: &[(usize, usize)]) -> Result<Vec<HeadSample>, ModelError> {
         let features = &self.values[plan.heads.features.0];
-        points
-            .iter()
-            .map(|&p| {
-                let angle = chain_at(network, &plan.heads.angle, features, item, p, &mut self.scratch, self.options, &self.packed)?;
-                let width = chain_at(network, &plan.heads.width, features, item, p, &mut self.scratch, self.options, &self.packed)?;
-                Ok(HeadSample { angle, width: width[0] })
-            })
-            .collect()
+        // The windows are tiny: one point per thread, each run on one thread.
+        let options = NativeOptions { threads: 1, ..self.options };
+        if self.head_scratch.len() < points.len() {
+            self.head_scratch.resize_with(points.len(), ConvScratch::default);
+        }
+        let packed = &self.packed;
+        let sample = |(&p, scratch): (&(usize, usize), &mut ConvScratch)| {
+            let angle = chain_at(network, &plan.heads.angle, features, item, p, scratch, options, packed)?;
+            let width = chain_at(network, &plan.heads.width, features, item, p, scratch, options, packed)?;
+            Ok(HeadSample { angle, width: width[0] })
+        };
+        let scratch = &mut self.head_scratch[..points.len()];
+        if self.options.threads > 1 {
+            points.par_iter().zip(scratch.par_iter_mut()).map(sample).collect()
+        } else {
+            points.iter().zip(scratch.iter_mut()).map(sample).collect()
+        }
     }
 
     fn execute<'p>(&mut self, network: &Network, plan: &Plan, input: &Tensor, nodes: impl Iterator<Item = (usize, &'p Node)>) -> Result<(), ModelError> {

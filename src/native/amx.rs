@@ -243,18 +243,32 @@ pub unsafe fn gemm_bf16(
     unsafe { release_tiles() };
 }
 
+/// W (`k x n`, both multiples of 32) in the layout [`gemm_bf16_rows`] reads: column blocks of
+/// 32, each its `k / 2` pair rows of 32 pairs one after the other, so that every tile load
+/// reads one contiguous run.
+pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -> Vec<u32> {
+    assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
+    let mut blocks = vec![0u32; k / 2 * n];
+    for (index, pair) in blocks.iter_mut().enumerate() {
+        let (block, p, j) = (index / (k / 2 * BLOCK_N), index / BLOCK_N % (k / 2), index % BLOCK_N);
+        let column = block * BLOCK_N + j;
+        *pair = self::pair(w(2 * p, column), w(2 * p + 1, column));
+    }
+    blocks
+}
+
 /// `dst = A (m x k) * W (k x n)` on the calling thread: A row-major bf16 (row `i` at
-/// `a + i * a_stride`, as channels-last activations are), W as pairs (pair row `p` at
-/// `w + p * w_stride`), dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples
-/// of 32. The sums are stored straight from the tiles in whole 32-row blocks, and read only
-/// later: reading a tile's store back at once stalls.
+/// `a + i * a_stride`, as channels-last activations are), W as [`pack_weight_blocks`] lays it
+/// out, dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of 32. The sums
+/// are stored straight from the tiles in whole 32-row blocks, and read only later: reading a
+/// tile's store back at once stalls.
 ///
 /// # Safety
 /// [`available`] must be true; A must be readable and dst writable for `m` rounded up to 32
 /// rows (A's rows past `m` may hold anything; dst's get garbage), A for `k` values a row, W for
-/// `k / 2` pair rows of `n` pairs, dst for `n` values a row.
+/// `k x n` values, dst for `n` values a row.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stride: usize, w: *const u32, w_stride: usize, dst: *mut f32, dst_stride: usize) {
+pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stride: usize, w: *const u32, dst: *mut f32, dst_stride: usize) {
     assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
     let mut config = TileConfig { palette: 1, start_row: 0, reserved: [0; 14], column_bytes: [0; 16], rows: [0; 16] };
     config.column_bytes[..8].fill(64);
@@ -266,8 +280,9 @@ pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stri
         for n0 in (0..n).step_by(BLOCK_N) {
             // SAFETY: inside A, W and dst (this function's contract).
             unsafe {
-                let steps = (0..k / TILE_K).map(|kb| (a.add(m0 * a_stride + kb * TILE_K), a.add((m0 + 16) * a_stride + kb * TILE_K), w.add(kb * 16 * w_stride + n0)));
-                block_kernel_for(two_m, true, steps, a_stride * 2, w_stride * 4, dst.add(m0 * dst_stride + n0), dst_stride);
+                let block = w.add(n0 * k / 2);
+                let steps = (0..k / TILE_K).map(|kb| (a.add(m0 * a_stride + kb * TILE_K), a.add((m0 + 16) * a_stride + kb * TILE_K), block.add(kb * 16 * BLOCK_N)));
+                block_kernel_for(two_m, true, steps, a_stride * 2, BLOCK_N * 4, dst.add(m0 * dst_stride + n0), dst_stride);
             }
         }
     }

@@ -130,7 +130,8 @@ impl ChannelsLastKind {
 /// tiles of output channels.
 pub struct LayerWeights {
     kind: ChannelsLastKind,
-    /// Products: the `k x stride` weight matrix as pairs. Depthwise: empty.
+    /// Products: the `k x stride` weight matrix as [`amx::pack_weight_blocks`] lays it out.
+    /// Depthwise: empty.
     pairs: Vec<u32>,
     /// Rows of the product (values summed per output, padded to whole tiles).
     k: usize,
@@ -168,8 +169,7 @@ impl LayerWeights {
             for (oc, w) in weights.weight.chunks(sums).enumerate() {
                 w.iter().enumerate().for_each(|(i, &v)| rows[row_of(i / taps_per_channel, i % taps_per_channel) * stride + oc] = v);
             }
-            pairs = vec![0; amx::pair_rows(k) * stride];
-            amx::pack_pairs(k, stride, stride, |kk| &rows[kk * stride..][..stride], &mut pairs);
+            pairs = amx::pack_weight_blocks(k, stride, |kk, oc| rows[kk * stride + oc]);
         }
         Self { kind, pairs, k, taps, bias, stride }
     }
@@ -316,8 +316,8 @@ unsafe fn product_task(layer: &Layer, a: *const u16, a_stride: usize, first: usi
     if sums.len() < len {
         sums.resize(len, 0.0);
     }
-    // SAFETY: the caller's for A; W is k / 2 pair rows of `stride`; sums hold whole blocks.
-    unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, w.pairs.as_ptr(), w.stride, sums.as_mut_ptr(), w.stride) };
+    // SAFETY: the caller's for A; W holds k x stride; sums hold whole blocks.
+    unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
     for (i, (sums, out)) in sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(layer.out_stride)).take(n).enumerate() {
         let out = &mut out[layer.offset..][..w.stride];
         let residual = layer.residual.map(|r| r.data[(first + i) * w.stride..][..w.stride].as_ptr());

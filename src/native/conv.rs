@@ -99,6 +99,9 @@ thread_local! {
 /// chunk stays in cache.
 const PIXEL_CHUNK: usize = 256;
 
+/// Output pixels up to which a stride-1 layer always runs per tap.
+const TINY_MAP: usize = 64;
+
 /// Grid positions per chunk of the per-tap path (chunks run in parallel).
 const TAP_CHUNK: usize = 512;
 
@@ -350,7 +353,7 @@ fn per_tap_bf16(
         pairs.resize(rows * row_stride, 0);
     }
     let input_plane = |c: usize| &image[(first_channel + c) * is.h * is.w..][..is.h * is.w];
-    pairs[..rows * row_stride].par_chunks_mut(row_stride).enumerate().for_each(|(p, out)| {
+    let pair_row = |(p, out): (usize, &mut [u32])| {
         out.fill(0);
         if 2 * p >= ipg {
             return;
@@ -360,7 +363,12 @@ fn per_tap_bf16(
             let row = (y * is.w)..(y + 1) * is.w;
             amx::pair_slices(&low[row.clone()], high.map(|h| &h[row]), &mut out[(y + py) * wp + px..][..is.w]);
         }
-    });
+    };
+    if threads > 1 {
+        pairs[..rows * row_stride].par_chunks_mut(row_stride).enumerate().for_each(pair_row);
+    } else {
+        pairs[..rows * row_stride].chunks_mut(row_stride).enumerate().for_each(pair_row);
+    }
     tap_offsets.clear();
     tap_offsets.extend((0..kh * kw).map(|t| (t / kw) * dy * wp + (t % kw) * dx));
     let grid = os.h * wp;
@@ -576,6 +584,44 @@ fn stencil9(out: &mut [f32], src: &[f32], offsets: &[usize; 9], w: &[f32; 9]) {
     }
 }
 
+/// 1x1 layers with at most this many outputs (the heads' last layers) sum directly: a GEMM of
+/// so few rows spends its time packing.
+const FEW_OUTPUTS: usize = 8;
+
+/// `dst[o] += sum over i of lhs[o][i] * input[i]` for every pixel of the `plane`-long planes,
+/// one input plane at a time, in pixel chunks run in parallel.
+fn few_outputs(input: &[f32], lhs: &[f32], dst: &mut [f32], plane: usize, threads: usize) {
+    let inputs = input.len() / plane;
+    let chunk = 4096.min(plane);
+    let chunks = plane.div_ceil(chunk);
+    let dst_block = DstBlock { ptr: dst.as_mut_ptr(), row_stride: plane };
+    let run = |index: usize| {
+        let pixels = index * chunk..plane.min((index + 1) * chunk);
+        for (o, weights) in lhs.chunks_exact(inputs).enumerate() {
+            // SAFETY: chunk `index` writes only pixels `pixels` of each output plane, inside dst.
+            let out = unsafe { std::slice::from_raw_parts_mut(dst_block.shifted(o * plane + pixels.start).ptr, pixels.len()) };
+            for (i, &w) in weights.iter().enumerate() {
+                axpy(w, &input[i * plane + pixels.start..i * plane + pixels.end], out);
+            }
+        }
+    };
+    if threads > 1 && chunks > 1 {
+        (0..chunks).into_par_iter().for_each(run);
+    } else {
+        (0..chunks).for_each(run);
+    }
+}
+
+wide_simd! {
+    /// `out += a * x`.
+    fn axpy(a: f32, x: &[f32], out: &mut [f32]) => axpy_inline
+}
+
+#[inline(always)]
+fn axpy_inline(a: f32, x: &[f32], out: &mut [f32]) {
+    out.iter_mut().zip(x).for_each(|(o, &x)| *o += a * x);
+}
+
 /// Whether [`conv2d_native_into`] multiplies this layer in bf16 under `options`: bf16 asked
 /// for, AMX present, one group, at least 16 output channels (one tile of rows).
 pub fn runs_in_bf16(spec: &Conv2dSpec, options: NativeOptions) -> bool {
@@ -629,9 +675,16 @@ pub fn conv2d_native_into(
             for g in 0..spec.groups {
                 let lhs = &weights.weight[g * opg * k..(g + 1) * opg * k];
                 let group_dst = &mut dst[g * opg * plane..(g + 1) * opg * plane];
+                if pointwise && opg <= FEW_OUTPUTS && !bf16 {
+                    few_outputs(&image[g * ipg * plane..(g + 1) * ipg * plane], lhs, group_dst, plane, options.threads);
+                    continue;
+                }
                 // Per tap when the padded grid wastes little (wide maps, small padding: the
-                // heads); small maps with large atrous padding (ASPP) do better with im2col.
-                if !pointwise && spec.stride == (1, 1) && 20 * (is.w + 2 * spec.padding.1) <= 23 * os.w {
+                // heads) or the map is tiny (the heads' windows at the peaks, where im2col's
+                // short runs cost more than the wasted grid columns); small maps with large
+                // atrous padding (ASPP) do better with im2col.
+                let little_waste = 20 * (is.w + 2 * spec.padding.1) <= 23 * os.w;
+                if !pointwise && spec.stride == (1, 1) && (little_waste || plane <= TINY_MAP) {
                     if bf16 {
                         let taps = packed.taps(weights, opg, ipg, spec.kernel.0 * spec.kernel.1);
                         per_tap_bf16(image, is, os, spec, g * ipg, taps, group_dst, &finish, scratch, options.threads);
