@@ -157,7 +157,8 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
     ];
     for (case, &(spec, is, input_channels_last, with_residual, offset)) in cases.iter().enumerate() {
         let kind = ChannelsLastKind::of(&spec, input_channels_last).expect("every case has a channels-last kind");
-        assert_eq!(ChannelsLastKind::of(&spec, !input_channels_last).is_some(), spec.in_channels * spec.kernel.0 * spec.kernel.1 <= 64 && spec.groups == 1);
+        let small_dense = spec.in_channels * spec.kernel.0 * spec.kernel.1 <= 64 && spec.groups == 1 && spec.kernel != (1, 1);
+        assert_eq!(ChannelsLastKind::of(&spec, !input_channels_last).is_some(), small_dense, "case {case}: only small dense kernels read planar inputs");
         let mut rng = Rng::new(500 + case as u64);
         let weights = Conv2dWeights { weight: rng.vec(spec.out_channels * spec.in_per_group() * spec.kernel.0 * spec.kernel.1), bias: rng.vec(spec.out_channels) };
         let packed = LayerWeights::new(&spec, &weights, kind);

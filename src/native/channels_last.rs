@@ -106,7 +106,7 @@ pub enum ChannelsLastKind {
     /// Dense (one group), any kernel, over a channels-last input: the taps' channel runs
     /// gathered per output pixel.
     Dense,
-    /// Dense (one group) with at most 64 values per output, over a planar f32 input.
+    /// Dense (one group, not 1x1) with at most 64 values per output, over a planar f32 input.
     Im2col,
 }
 
@@ -120,7 +120,8 @@ impl ChannelsLastKind {
             (true, true, _) => (kh * kw <= MAX_TAPS).then_some(Self::Depthwise),
             (true, false, true) if pointwise => Some(Self::Pointwise),
             (true, false, true) => Some(Self::Dense),
-            (false, false, true) => (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col),
+            // A planar 1x1 input is better multiplied where it is (im2col would only copy it).
+            (false, false, true) if !pointwise => (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col),
             _ => None,
         }
     }
