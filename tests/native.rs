@@ -154,11 +154,13 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
         (Conv2dSpec::new(2, 20, 3).padding(1), Shape::new(1, 2, 7, 9), false, false, 0),
         (Conv2dSpec::new(40, 64, 3).dilation(6).padding(6).activation(Activation::Relu), Shape::new(1, 40, 11, 9), true, false, 32),
         (Conv2dSpec::new(24, 48, 1), Shape::new(1, 24, 6, 6), true, false, 64),
+        (Conv2dSpec::new(40, 64, 3).padding(1).activation(Activation::Relu), Shape::new(1, 40, 13, 41), true, false, 0),
+        (Conv2dSpec::new(70, 20, 3).dilation(2).padding(2), Shape::new(1, 70, 7, 50), true, true, 0),
     ];
     for (case, &(spec, is, input_channels_last, with_residual, offset)) in cases.iter().enumerate() {
-        let kind = ChannelsLastKind::of(&spec, input_channels_last).expect("every case has a channels-last kind");
+        let kind = ChannelsLastKind::of(&spec, is, input_channels_last).expect("every case has a channels-last kind");
         let small_dense = spec.in_channels * spec.kernel.0 * spec.kernel.1 <= 64 && spec.groups == 1 && spec.kernel != (1, 1);
-        assert_eq!(ChannelsLastKind::of(&spec, !input_channels_last).is_some(), small_dense, "case {case}: only small dense kernels read planar inputs");
+        assert_eq!(ChannelsLastKind::of(&spec, is, !input_channels_last).is_some(), small_dense, "case {case}: only small dense kernels read planar inputs");
         let mut rng = Rng::new(500 + case as u64);
         let weights = Conv2dWeights { weight: rng.vec(spec.out_channels * spec.in_per_group() * spec.kernel.0 * spec.kernel.1), bias: rng.vec(spec.out_channels) };
         let packed = LayerWeights::new(&spec, &weights, kind);
@@ -198,6 +200,49 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
             out.to_planar_into(&mut planar).unwrap();
             assert_close(&format!("channels-last {kind:?} case {case} ({threads} threads)"), &planar, &expected, 8e-3);
         }
+    }
+}
+
+/// Every channels-last kind is among the cases above: 1x1, depthwise, per tap (wide maps),
+/// gathered (small atrous maps), im2col (planar input).
+#[test]
+fn channels_last_cases_cover_every_kind() {
+    use trigrasp::native::channels_last::ChannelsLastKind;
+    use trigrasp::ops::conv2d::Conv2dSpec;
+    use trigrasp::tensor::Shape;
+    let of = |spec: Conv2dSpec, is: Shape, cl: bool| ChannelsLastKind::of(&spec, is, cl);
+    assert_eq!(of(Conv2dSpec::new(16, 96, 1), Shape::new(1, 16, 23, 17), true), Some(ChannelsLastKind::Pointwise));
+    assert_eq!(of(Conv2dSpec::new(48, 48, 3).groups(48).padding(1), Shape::new(1, 48, 13, 10), true), Some(ChannelsLastKind::Depthwise));
+    assert_eq!(of(Conv2dSpec::new(40, 64, 3).padding(1), Shape::new(1, 40, 13, 41), true), Some(ChannelsLastKind::PerTap));
+    assert_eq!(of(Conv2dSpec::new(40, 64, 3).dilation(6).padding(6), Shape::new(1, 40, 11, 9), true), Some(ChannelsLastKind::Dense));
+    assert_eq!(of(Conv2dSpec::new(3, 32, 3).stride(2).padding(1), Shape::new(1, 3, 33, 30), false), Some(ChannelsLastKind::Im2col));
+    assert_eq!(of(Conv2dSpec::new(304, 64, 3).padding(1), Shape::new(1, 304, 80, 80), false), None, "a big planar dense layer stays planar");
+}
+
+/// The channels-last resize against the twin on bf16 inputs, written at a channel offset.
+#[test]
+fn channels_last_resize_matches_the_twin() {
+    use common::Rng;
+    use trigrasp::native::channels_last::{resize_bilinear, ChannelsLast};
+    use trigrasp::ops::resize::{resize_bilinear_cpu_into, CornerAlignment, ResizeSpec};
+    use trigrasp::tensor::Shape;
+    for (case, &(is, (h, w), alignment, offset, total)) in
+        [(Shape::new(1, 64, 5, 5), (20, 20), CornerAlignment::HalfPixel, 0, 80), (Shape::new(1, 20, 7, 3), (9, 11), CornerAlignment::Corners, 32, 52)].iter().enumerate()
+    {
+        let spec = ResizeSpec { out_h: h, out_w: w, alignment };
+        let input = rounded(&Rng::new(70 + case as u64).tensor(is));
+        let mut expected = Tensor::zeros(Shape::new(1, total, h, w));
+        resize_bilinear_cpu_into(&input, &spec, &mut expected, ChannelOffset(offset)).unwrap();
+        let mut out = ChannelsLast::zeros(expected.shape());
+        let result = resize_bilinear(&ChannelsLast::from_planar(&input).unwrap(), &spec, &mut out, offset);
+        if !amx::available() {
+            assert!(result.is_err());
+            continue;
+        }
+        result.unwrap();
+        let mut planar = Tensor::zeros(expected.shape());
+        out.to_planar_into(&mut planar).unwrap();
+        assert_close(&format!("channels-last resize case {case}"), &planar, &expected, 8e-3);
     }
 }
 

@@ -58,6 +58,46 @@ fn heads_at_pixels_equal_the_dense_maps() {
     }
 }
 
+/// In bf16 on AMX hosts the plan keeps the decoder features as a channels-last image and the
+/// heads at the peaks read their windows from it; the dense heads run channels-last too and
+/// round every layer's outputs to bf16, the windows only their products' inputs. On these
+/// random-weight models that moves values by up to 3% of the map's scale either way (measured
+/// against f32 as well), hence a tolerance of 5% of the scale; a window read from the wrong
+/// place moves them by the whole scale.
+#[test]
+fn heads_at_pixels_stay_near_the_dense_maps_in_bf16() {
+    use trigrasp::native::{Precision, PrecisionError};
+    let precision = match Precision::Bf16.check_supported() {
+        Ok(p) => p,
+        Err(e) => return assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16"),
+    };
+    let engine = |model: &Arc<Model>, heads| {
+        let options = NativeOptions { precision, ..NativeOptions::default() };
+        Engine::new(Arc::clone(model), Backend::Native(options)).unwrap().with_head_evaluation(heads)
+    };
+    for weights in golden_weights() {
+        let model = Arc::new(Model::load(&weights).unwrap());
+        let size = model.config.input_size;
+        let x = input(size, 11);
+        let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
+        let mut sparse = engine(&model, HeadEvaluation::AtPeaks);
+        let confidence = sparse.run_confidence(&x).unwrap();
+        assert_eq!(confidence.data(), maps.confidence.data(), "{}: the confidence runs the same nodes", weights.display());
+        let last = size - 1;
+        let points = [(0, 0), (last, last), (size / 2, size / 3), (3, last - 1)];
+        let scale = |t: &Tensor| t.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        let (angle_scale, width_scale) = (scale(&maps.angle), scale(&maps.width));
+        for (&(px, py), s) in points.iter().zip(&sparse.heads_at(0, &points).unwrap()) {
+            for (c, &v) in s.angle.iter().enumerate() {
+                let want = maps.angle.at(0, c, py, px);
+                assert!((v - want).abs() <= 0.05 * angle_scale, "{}: angle bin {c} at ({px}, {py}): {v} vs {want}", weights.display());
+            }
+            let want = maps.width.at(0, 0, py, px);
+            assert!((s.width - want).abs() <= 0.05 * width_scale, "{}: width at ({px}, {py}): {} vs {want}", weights.display(), s.width);
+        }
+    }
+}
+
 #[test]
 fn dense_engines_answer_heads_at_from_their_maps() {
     let model = Arc::new(Model::load(&golden_weights()[0]).unwrap());

@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use super::graph::{LayerId, Network, Node, Plan, ValueId};
-use super::peak_heads::{chain_at, HeadSample};
+use super::peak_heads::{chain_at, FeatureMap, HeadSample};
 use super::{MapOutputs, ModelError};
 use crate::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
 use crate::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
@@ -46,8 +46,10 @@ struct ChannelsLastLayout {
     nodes: Vec<bool>,
     /// Per value: its channels-last image, where channels-last nodes write it.
     images: Vec<Option<ChannelsLast>>,
-    /// Per value: whether other nodes (or the outputs) read it planar.
+    /// Per value: whether other nodes read it planar (converted after its last writer).
     planar: Vec<bool>,
+    /// Per value: the plan node that writes it last.
+    last_writer: Vec<Option<usize>>,
 }
 
 /// The values a node reads.
@@ -73,17 +75,23 @@ impl ChannelsLastLayout {
             // A writer not yet seen counts as planar, so a value read early stays planar.
             *is_image[v.0].get_or_insert_with(|| !writers[v.0].is_empty() && writers[v.0].iter().all(|&w| capable[w]))
         };
+        // The maps the plan returns stay planar.
+        let o = plan.outputs;
+        for v in [o.confidence, o.angle, o.width] {
+            is_image[v.0] = Some(false);
+        }
         for (i, node) in plan.nodes.iter().enumerate() {
             reads(node).for_each(|v| _ = decide(v, &capable, &mut is_image));
             let image = |v: &ValueId| is_image[v.0] == Some(true);
             capable[i] = match node {
                 Node::Conv { layer, input, residual, output, offset } => {
                     let spec = &network.layers[layer.0].spec;
-                    ChannelsLastKind::of(spec, image(input)).is_some()
+                    ChannelsLastKind::of(spec, plan.values[input.0], image(input)).is_some()
                         && residual.as_ref().is_none_or(image)
                         && channels_last::fits_at_offset(offset.0, spec.out_channels, plan.values[output.0].c)
                 }
                 Node::Broadcast { input, output, offset } => channels_last::fits_at_offset(offset.0, plan.values[input.0].c, plan.values[output.0].c),
+                Node::Resize { input, output, offset, .. } => image(input) && channels_last::fits_at_offset(offset.0, plan.values[input.0].c, plan.values[output.0].c),
                 _ => false,
             };
         }
@@ -98,11 +106,11 @@ impl ChannelsLastLayout {
                 _ => reads(node).for_each(|v| planar[v.0] = true),
             }
         }
-        let o = plan.outputs;
-        [o.confidence, o.angle, o.width, plan.heads.features].iter().for_each(|v| planar[v.0] = true);
+        // The heads at the peaks read the decoder features from their image.
         planar.iter_mut().zip(&is_image).for_each(|(p, &image)| *p &= image);
+        let last_writer = writers.iter().map(|w| w.last().copied()).collect();
         let images = plan.values.iter().zip(&is_image).map(|(&shape, &image)| image.then(|| ChannelsLast::zeros(shape))).collect();
-        Self { nodes, images, planar }
+        Self { nodes, images, planar, last_writer }
     }
 }
 
@@ -213,7 +221,10 @@ impl NativePlan {
     /// The angle logits and width at output pixels `(x, y)` of batch item `item`, from the
     /// features of the last [`Self::run_confidence`] (or [`Self::run`]).
     pub fn heads_at(&mut self, network: &Network, plan: &Plan, item: usize, points: &[(usize, usize)]) -> Result<Vec<HeadSample>, ModelError> {
-        let features = &self.values[plan.heads.features.0];
+        let features = match &self.channels_last.images.get(plan.heads.features.0) {
+            Some(Some(image)) => FeatureMap::ChannelsLast(image),
+            _ => FeatureMap::Planar(&self.values[plan.heads.features.0]),
+        };
         // The windows are tiny: one point per thread, each run on one thread.
         let options = NativeOptions { threads: 1, ..self.options };
         if self.head_scratch.len() < points.len() {
@@ -267,7 +278,7 @@ impl NativePlan {
                                 Node::Conv { layer, input, residual, offset, .. } => {
                                     let l = &network.layers[layer.0];
                                     let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&v[input.0]), ConvInput::ChannelsLast);
-                                    let kind = ChannelsLastKind::of(&l.spec, layout.images[input.0].is_some());
+                                    let kind = ChannelsLastKind::of(&l.spec, plan.values[input.0], layout.images[input.0].is_some());
                                     let residual = residual.map(|r| layout.images[r.0].as_ref());
                                     match (kind, residual) {
                                         (Some(kind), None | Some(Some(_))) => {
@@ -279,9 +290,14 @@ impl NativePlan {
                                     .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
                                 }
                                 Node::Broadcast { input, offset, .. } => channels_last::broadcast(&v[input.0], &mut image, offset.0).map_err(Into::into),
+                                Node::Resize { spec, input, offset, .. } => match &layout.images[input.0] {
+                                    Some(source) => channels_last::resize_bilinear(source, spec, &mut image, offset.0).map_err(Into::into),
+                                    None => Err(ModelError::Graph("a channels-last resize's input has no image".into())),
+                                },
                                 _ => Err(ModelError::Graph("only convolutions and broadcasts run channels-last".into())),
                             };
-                            let result = written.and_then(|()| if layout.planar[out_id.0] { image.to_planar_into(&mut out).map_err(Into::into) } else { Ok(()) });
+                            let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(index);
+                            let result = written.and_then(|()| if convert { image.to_planar_into(&mut out).map_err(Into::into) } else { Ok(()) });
                             layout.images[out_id.0] = Some(image);
                             result
                         }

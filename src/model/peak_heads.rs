@@ -11,6 +11,7 @@
 
 use super::graph::{HeadChain, Network};
 use super::ModelError;
+use crate::native::channels_last::ChannelsLast;
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
 use crate::ops::resize::{bilinear_sample, source_taps};
 use crate::ops::ChannelOffset;
@@ -23,6 +24,24 @@ pub struct HeadSample {
     pub angle: Vec<f32>,
     /// Opening / width_scale.
     pub width: f32,
+}
+
+/// The decoder features the heads read: planar, or the channels-last image the bf16 plan keeps.
+#[derive(Clone, Copy)]
+pub enum FeatureMap<'a> {
+    /// `[N, C, H, W]` f32.
+    Planar(&'a Tensor),
+    /// One image (batch item 0).
+    ChannelsLast(&'a ChannelsLast),
+}
+
+impl FeatureMap<'_> {
+    fn shape(&self) -> Shape {
+        match self {
+            Self::Planar(t) => t.shape(),
+            Self::ChannelsLast(image) => image.shape(),
+        }
+    }
 }
 
 /// A window of a map: rows `top..top + h`, columns `left..left + w` (may reach outside it).
@@ -39,7 +58,7 @@ struct Window {
 pub fn chain_at(
     network: &Network,
     chain: &HeadChain,
-    features: &Tensor,
+    features: FeatureMap,
     item: usize,
     (x, y): (usize, usize),
     scratch: &mut ConvScratch,
@@ -86,7 +105,11 @@ pub fn chain_at(
 
 impl Window {
     /// Fills the window from batch item `item` of `map`; positions outside the map stay 0.
-    fn copy_from(&mut self, map: &Tensor, item: usize) {
+    fn copy_from(&mut self, map: FeatureMap, item: usize) {
+        let map = match map {
+            FeatureMap::Planar(t) => t,
+            FeatureMap::ChannelsLast(image) => return self.copy_from_image(image),
+        };
         let ms = map.shape();
         let ws = self.values.shape();
         for c in 0..ws.c {
@@ -103,6 +126,27 @@ impl Window {
                 let src = &plane[my as usize * ms.w + lo as usize..my as usize * ms.w + hi as usize];
                 let dst = ws.index(0, c, r, (lo - self.left) as usize);
                 self.values.data_mut()[dst..dst + src.len()].copy_from_slice(src);
+            }
+        }
+    }
+
+    /// Fills the window from a channels-last image; positions outside it stay 0.
+    fn copy_from_image(&mut self, image: &ChannelsLast) {
+        let ms = image.shape();
+        let ws = self.values.shape();
+        let plane = ws.h * ws.w;
+        for r in 0..ws.h {
+            let my = self.top + r as isize;
+            for col in 0..ws.w {
+                let mx = self.left + col as isize;
+                if my < 0 || my >= ms.h as isize || mx < 0 || mx >= ms.w as isize {
+                    continue;
+                }
+                let pixel = image.pixel(my as usize, mx as usize);
+                let values = self.values.data_mut();
+                for (c, v) in pixel.enumerate() {
+                    values[c * plane + r * ws.w + col] = v;
+                }
             }
         }
     }

@@ -257,18 +257,19 @@ pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -
     blocks
 }
 
-/// `dst = A (m x k) * W (k x n)` on the calling thread: A row-major bf16 (row `i` at
-/// `a + i * a_stride`, as channels-last activations are), W as [`pack_weight_blocks`] lays it
-/// out, dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of 32. The sums
-/// are stored straight from the tiles in whole 32-row blocks, and read only later: reading a
-/// tile's store back at once stalls.
+/// `dst = sum over taps t of A_t (m x k) * W_t (k x n)` on the calling thread: A_t row-major
+/// bf16, its row `i` at `a + (i + row_offsets[t]) * a_stride` (channels-last activations, each
+/// tap a shift of the same rows), W_t as [`pack_weight_blocks`] lays it out, the taps' one
+/// after the other; dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of
+/// 32. The sums are stored straight from the tiles in whole 32-row blocks, and read only later:
+/// reading a tile's store back at once stalls.
 ///
 /// # Safety
-/// [`available`] must be true; A must be readable and dst writable for `m` rounded up to 32
-/// rows (A's rows past `m` may hold anything; dst's get garbage), A for `k` values a row, W for
-/// `k x n` values, dst for `n` values a row.
+/// [`available`] must be true; every A_t must be readable and dst writable for `m` rounded up
+/// to 32 rows (A's rows past `m` may hold anything; dst's get garbage), A_t for `k` values a
+/// row, W for `taps x k x n` values, dst for `n` values a row.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stride: usize, w: *const u32, dst: *mut f32, dst_stride: usize) {
+pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stride: usize, row_offsets: &[usize], w: *const u32, dst: *mut f32, dst_stride: usize) {
     assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
     let mut config = TileConfig { palette: 1, start_row: 0, reserved: [0; 14], column_bytes: [0; 16], rows: [0; 16] };
     config.column_bytes[..8].fill(64);
@@ -280,8 +281,10 @@ pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stri
         for n0 in (0..n).step_by(BLOCK_N) {
             // SAFETY: inside A, W and dst (this function's contract).
             unsafe {
-                let block = w.add(n0 * k / 2);
-                let steps = (0..k / TILE_K).map(|kb| (a.add(m0 * a_stride + kb * TILE_K), a.add((m0 + 16) * a_stride + kb * TILE_K), block.add(kb * 16 * BLOCK_N)));
+                let steps = row_offsets.iter().enumerate().flat_map(|(t, &shift)| {
+                    let (rows, block) = (a.add((m0 + shift) * a_stride), w.add(t * k / 2 * n + n0 * k / 2));
+                    (0..k / TILE_K).map(move |kb| (rows.add(kb * TILE_K), rows.add(16 * a_stride + kb * TILE_K), block.add(kb * 16 * BLOCK_N)))
+                });
                 block_kernel_for(two_m, true, steps, a_stride * 2, BLOCK_N * 4, dst.add(m0 * dst_stride + n0), dst_stride);
             }
         }

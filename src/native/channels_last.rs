@@ -5,8 +5,12 @@
 //! - a 1x1 convolution is one AMX product whose A operand is the activations themselves
 //!   (pixels x channels, read in place) and whose W is the weights, packed once as pairs;
 //! - a depthwise convolution vectorises over channels and needs no padded copy of its planes;
-//! - a dense convolution (the ASPP's atrous 3x3) gathers each output pixel's taps as whole
-//!   channel runs (a pixel-major im2col of plain copies) and multiplies them in one product;
+//! - a dense stride-1 convolution on a wide map (the heads' 3x3) is one product per kernel
+//!   tap over a zero-bordered copy of the input, whose rows for a tap are the output rows
+//!   shifted: no im2col at all, the taps summed in the tiles;
+//! - another dense convolution (the ASPP's atrous 3x3) gathers each output pixel's taps as
+//!   whole channel runs (a pixel-major im2col of plain copies) and multiplies them in one product;
+//! - a bilinear resize mixes whole channel runs of four pixels;
 //! - a dense convolution with few values per output (the stem: 3 channels x 3 x 3) reads a
 //!   planar f32 input through a small pixel-major im2col;
 //! - a concatenation is free: producers write their channels at an offset of a wider image.
@@ -21,6 +25,7 @@ use rayon::prelude::*;
 
 use super::amx::{self, from_bf16, to_bf16};
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
+use crate::ops::resize::{source_taps, ResizeSpec};
 use crate::ops::{Activation, OpError};
 use crate::tensor::{Shape, Tensor};
 
@@ -65,6 +70,11 @@ impl ChannelsLast {
         self.height * self.width
     }
 
+    /// The channels of pixel `(y, x)`, as f32.
+    pub fn pixel(&self, y: usize, x: usize) -> impl Iterator<Item = f32> + '_ {
+        self.data[(y * self.width + x) * self.stride..][..self.channels].iter().map(|&v| from_bf16(v))
+    }
+
     /// The image of a planar tensor of batch 1, rounded to bf16.
     pub fn from_planar(tensor: &Tensor) -> Result<Self, OpError> {
         let shape = tensor.shape();
@@ -103,6 +113,9 @@ pub enum ChannelsLastKind {
     Pointwise,
     /// Depthwise, up to 3x3, any stride and dilation, over a channels-last input.
     Depthwise,
+    /// Dense (one group), stride 1, on a map the zero border widens little: one product per
+    /// tap over a bordered copy of the channels-last input.
+    PerTap,
     /// Dense (one group), any kernel, over a channels-last input: the taps' channel runs
     /// gathered per output pixel.
     Dense,
@@ -111,14 +124,17 @@ pub enum ChannelsLastKind {
 }
 
 impl ChannelsLastKind {
-    /// How `spec` runs channels-last on a channels-last input (`input_channels_last`) or a
-    /// planar one, if it does.
-    pub fn of(spec: &Conv2dSpec, input_channels_last: bool) -> Option<Self> {
+    /// How `spec` runs channels-last on an input of shape `input`, channels-last
+    /// (`input_channels_last`) or planar, if it does.
+    pub fn of(spec: &Conv2dSpec, input: Shape, input_channels_last: bool) -> Option<Self> {
         let (kh, kw) = spec.kernel;
         let pointwise = (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0);
+        // The per-tap grid computes the border columns too: worth it where they are few.
+        let little_waste = spec.stride == (1, 1) && 20 * (input.w + 2 * spec.padding.1) <= 23 * input.w;
         match (input_channels_last, spec.is_depthwise(), spec.groups == 1) {
             (true, true, _) => (kh * kw <= MAX_TAPS).then_some(Self::Depthwise),
             (true, false, true) if pointwise => Some(Self::Pointwise),
+            (true, false, true) if little_waste => Some(Self::PerTap),
             (true, false, true) => Some(Self::Dense),
             // A planar 1x1 input is better multiplied where it is (im2col would only copy it).
             (false, false, true) if !pointwise => (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col),
@@ -155,6 +171,11 @@ impl LayerWeights {
             for (c, w) in weights.weight.chunks(taps_per_channel).enumerate() {
                 w.iter().enumerate().for_each(|(t, &v)| taps[t * stride + c] = v);
             }
+        } else if kind == ChannelsLastKind::PerTap {
+            // One k x stride matrix per tap, k the input's stride.
+            k = spec.in_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+            let value = |oc: usize, ic: usize, t: usize| if oc < spec.out_channels && ic < spec.in_channels { weights.weight[(oc * spec.in_channels + ic) * taps_per_channel + t] } else { 0.0 };
+            pairs = (0..taps_per_channel).flat_map(|t| amx::pack_weight_blocks(k, stride, |ic, oc| value(oc, ic, t))).collect();
         } else {
             let sums = spec.in_channels * taps_per_channel;
             // The product row of input channel ic, tap t: the gathered runs are tap-major with
@@ -211,7 +232,7 @@ pub fn conv(
         ConvInput::Planar(tensor) => (tensor.shape(), false),
     };
     let expected = spec.output_shape(input_shape)?;
-    let kind_fits = ChannelsLastKind::of(spec, input_channels_last) == Some(weights.kind);
+    let kind_fits = ChannelsLastKind::of(spec, input_shape, input_channels_last) == Some(weights.kind);
     let os = out.shape();
     let place_fits = (os.h, os.w) == (expected.h, expected.w) && fits_at_offset(offset, expected.c, os.c);
     if !kind_fits || !place_fits || residual.is_some_and(|r| r.shape() != expected) {
@@ -221,6 +242,14 @@ pub fn conv(
         });
     }
     let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset };
+    if let (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) = (weights.kind, input) {
+        return BORDERED.with(|cell| {
+            let mut bordered = cell.borrow_mut();
+            let grid = Grid::new(spec, image, &mut bordered);
+            per_tap(&layer, &grid, out, threads);
+            Ok(())
+        });
+    }
     let pixels = out.pixels();
     let stride = out.stride;
     // Two tasks per thread at least, in whole tile blocks.
@@ -318,19 +347,148 @@ unsafe fn product_task(layer: &Layer, a: *const u16, a_stride: usize, first: usi
         sums.resize(len, 0.0);
     }
     // SAFETY: the caller's for A; W holds k x stride; sums hold whole blocks.
-    unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
+    unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, &[0], w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
     for (i, (sums, out)) in sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(layer.out_stride)).take(n).enumerate() {
-        let out = &mut out[layer.offset..][..w.stride];
-        let residual = layer.residual.map(|r| r.data[(first + i) * w.stride..][..w.stride].as_ptr());
-        for c0 in (0..w.stride).step_by(LANES) {
-            // SAFETY: c0 + LANES <= stride, the length of every row here.
-            unsafe {
-                let mut v = lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
-                if let Some(r) = residual {
-                    v = lanes::add(v, lanes::load_bf16(r.add(c0)));
-                }
-                lanes::store_bf16(out[c0..].as_mut_ptr(), lanes::activate(v, layer.spec.activation));
+        finish_pixel(layer, sums, first + i, out);
+    }
+}
+
+/// Finishes one output pixel's sums (bias, the residual of pixel `pixel`, activation) into its
+/// row `out` of the output image (all its channels; this layer's from `layer.offset`).
+#[inline(always)]
+fn finish_pixel(layer: &Layer, sums: &[f32], pixel: usize, out: &mut [u16]) {
+    let w = layer.weights;
+    let out = &mut out[layer.offset..][..w.stride];
+    let residual = layer.residual.map(|r| r.data[pixel * w.stride..][..w.stride].as_ptr());
+    for c0 in (0..w.stride).step_by(LANES) {
+        // SAFETY: c0 + LANES <= stride, the length of every row here.
+        unsafe {
+            let mut v = lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
+            if let Some(r) = residual {
+                v = lanes::add(v, lanes::load_bf16(r.add(c0)));
             }
+            lanes::store_bf16(out[c0..].as_mut_ptr(), lanes::activate(v, layer.spec.activation));
+        }
+    }
+}
+
+thread_local! {
+    /// The calling thread's zero-bordered copy of a per-tap layer's input.
+    static BORDERED: RefCell<Vec<u16>> = const { RefCell::new(Vec::new()) };
+}
+
+/// A per-tap layer's input with its zero border, as a grid: output pixel `(y, x)` is grid
+/// position `y * width + x`, and tap `t` reads grid row `q + offsets[t]` of `pixels` (grid
+/// positions past the output width are computed and dropped).
+struct Grid<'a> {
+    pixels: &'a [u16],
+    stride: usize,
+    width: usize,
+    offsets: Vec<usize>,
+}
+
+impl<'a> Grid<'a> {
+    /// Copies `image` into `buffer` inside a border of `spec.padding` zero pixels (plus zero
+    /// slack for the last tile rows).
+    fn new(spec: &Conv2dSpec, image: &ChannelsLast, buffer: &'a mut Vec<u16>) -> Self {
+        let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
+        let (stride, width) = (image.stride, image.width + 2 * px);
+        let rows = image.height + 2 * py;
+        let len = (rows * width + width + 2 * SLACK_PIXELS) * stride;
+        buffer.resize(buffer.len().max(len), 0);
+        let grid = &mut buffer[..len];
+        let row_len = width * stride;
+        grid[..py * row_len].fill(0);
+        grid[(py + image.height) * row_len..].fill(0);
+        let interior = image.width * stride;
+        grid[py * row_len..(py + image.height) * row_len].par_chunks_mut(row_len).enumerate().for_each(|(y, row)| {
+            row[..px * stride].fill(0);
+            row[px * stride..px * stride + interior].copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
+            row[px * stride + interior..].fill(0);
+        });
+        let offsets = (0..kh * kw).map(|t| (t / kw) * dy * width + (t % kw) * dx).collect();
+        Self { pixels: grid, stride, width, offsets }
+    }
+}
+
+/// A per-tap layer over `grid` into `out`, in tasks of whole output rows.
+fn per_tap(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize) {
+    let (height, width) = (out.height, out.width);
+    let rows_per_task = (TASK_PIXELS / grid.width).clamp(1, height.div_ceil(2 * threads.max(1)).max(1));
+    let task = |(index, chunk): (usize, &mut [u16])| {
+        TASK_BUFFERS.with(|cell| {
+            let sums = &mut cell.borrow_mut().1;
+            // SAFETY: AMX checked by the caller; the grid covers every row a tap reads.
+            unsafe { per_tap_task(layer, grid, index * rows_per_task, sums, chunk) }
+        })
+    };
+    let data = &mut out.data[..height * width * out.stride];
+    if threads > 1 {
+        data.par_chunks_mut(rows_per_task * width * layer.out_stride).enumerate().for_each(task);
+    } else {
+        data.chunks_mut(rows_per_task * width * layer.out_stride).enumerate().for_each(task);
+    }
+}
+
+/// Output rows `first_row..` (as many as `out` holds) of a per-tap layer.
+///
+/// # Safety
+/// AMX available; `grid` made for this layer.
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+unsafe fn per_tap_task(layer: &Layer, grid: &Grid, first_row: usize, sums: &mut Vec<f32>, out: &mut [u16]) {
+    let w = layer.weights;
+    let rows = out.len() / (layer.out_stride * layer.out_width);
+    let m = rows * grid.width;
+    let len = m.div_ceil(32) * 32 * w.stride;
+    if sums.len() < len {
+        sums.resize(len, 0.0);
+    }
+    let a = grid.pixels[first_row * grid.width * grid.stride..].as_ptr();
+    // SAFETY: every tap's rows, rounded up to whole blocks, lie inside the grid (its slack).
+    unsafe { amx::gemm_bf16_rows(m, w.k, w.stride, a, grid.stride, &grid.offsets, w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
+    for (r, out_row) in out.chunks_exact_mut(layer.out_width * layer.out_stride).enumerate() {
+        for (x, out) in out_row.chunks_exact_mut(layer.out_stride).enumerate() {
+            let q = r * grid.width + x;
+            finish_pixel(layer, &sums[q * w.stride..][..w.stride], (first_row + r) * layer.out_width + x, out);
+        }
+    }
+}
+
+/// Bilinear resize of `input` into channels `offset..` of `out` (see [`fits_at_offset`]), with
+/// the twin's arithmetic ([`crate::ops::resize::bilinear_sample`]) on whole channel runs.
+pub fn resize_bilinear(input: &ChannelsLast, spec: &ResizeSpec, out: &mut ChannelsLast, offset: usize) -> Result<(), OpError> {
+    check_amx()?;
+    let os = spec.output_shape(input.shape())?;
+    if (os.h, os.w) != (out.height, out.width) || !fits_at_offset(offset, input.channels, out.channels) {
+        return Err(OpError::Shape { op: OP, detail: format!("cannot resize {} into channels {offset}.. of {}", input.shape(), out.shape()) });
+    }
+    let xs: Vec<_> = (0..os.w).map(|x| source_taps(x, input.width, os.w, spec.alignment)).collect();
+    let ys: Vec<_> = (0..os.h).map(|y| source_taps(y, input.height, os.h, spec.alignment)).collect();
+    let out_stride = out.stride;
+    out.data[..os.h * os.w * out_stride].par_chunks_mut(os.w * out_stride).zip(&ys).for_each(|(row, &(y0, y1, fy))| {
+        for (pixel, &(x0, x1, fx)) in row.chunks_exact_mut(out_stride).zip(&xs) {
+            let at = |y: usize, x: usize| input.data[(y * input.width + x) * input.stride..].as_ptr();
+            // SAFETY: AMX (so AVX-512) checked; four whole runs of the input's stride, and the
+            // run at `offset` of the output pixel (fits_at_offset).
+            unsafe { mix_runs([at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1)], fx, fy, input.stride, pixel[offset..].as_mut_ptr()) };
+        }
+    });
+    Ok(())
+}
+
+/// `out = (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)` over `len` channels.
+///
+/// # Safety
+/// AVX-512 present; the four runs readable and `out` writable for `len` values.
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+unsafe fn mix_runs([a, b, c, d]: [*const u16; 4], fx: f32, fy: f32, len: usize, out: *mut u16) {
+    // SAFETY: the caller's.
+    unsafe {
+        let (fx, gx, fy, gy) = (lanes::splat(fx), lanes::splat(1.0 - fx), lanes::splat(fy), lanes::splat(1.0 - fy));
+        for c0 in (0..len).step_by(LANES) {
+            let top = lanes::add(lanes::mul(gx, lanes::load_bf16(a.add(c0))), lanes::mul(fx, lanes::load_bf16(b.add(c0))));
+            let bottom = lanes::add(lanes::mul(gx, lanes::load_bf16(c.add(c0))), lanes::mul(fx, lanes::load_bf16(d.add(c0))));
+            lanes::store_bf16(out.add(c0), lanes::add(lanes::mul(gy, top), lanes::mul(fy, bottom)));
         }
     }
 }
@@ -432,6 +590,17 @@ mod lanes {
         unsafe { _mm512_add_ps(a, b) }
     }
 
+    #[inline(always)]
+    pub unsafe fn mul(a: F32x16, b: F32x16) -> F32x16 {
+        unsafe { _mm512_mul_ps(a, b) }
+    }
+
+    /// `v` in every lane.
+    #[inline(always)]
+    pub unsafe fn splat(v: f32) -> F32x16 {
+        unsafe { _mm512_set1_ps(v) }
+    }
+
     /// `a * b + c`.
     #[inline(always)]
     pub unsafe fn mul_add(a: F32x16, b: F32x16, c: F32x16) -> F32x16 {
@@ -479,6 +648,12 @@ mod lanes {
         unreachable!()
     }
     pub unsafe fn add(_: F32x16, _: F32x16) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn mul(_: F32x16, _: F32x16) -> F32x16 {
+        unreachable!()
+    }
+    pub unsafe fn splat(_: f32) -> F32x16 {
         unreachable!()
     }
     pub unsafe fn mul_add(_: F32x16, _: F32x16, _: F32x16) -> F32x16 {
