@@ -768,23 +768,47 @@ fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize,
     let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
     let is = tensor.shape();
     let plane = is.h * is.w;
-    for (index, row) in rows[..n * k].chunks_exact_mut(k).enumerate() {
-        row.fill(0);
-        let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
-        for ic in 0..is.c {
-            let channel = &tensor.data()[ic * plane..][..plane];
-            for ky in 0..kh {
-                let iy = (oy * sy + ky * dy) as isize - py as isize;
-                if iy < 0 || iy >= is.h as isize {
-                    continue;
-                }
-                for kx in 0..kw {
-                    let ix = (ox * sx + kx * dx) as isize - px as isize;
-                    if ix >= 0 && ix < is.w as isize {
-                        row[(ic * kh + ky) * kw + kx] = to_bf16(channel[iy as usize * is.w + ix as usize]);
+    let data = tensor.data();
+    let used = is.c * kh * kw;
+    let (mut oy, mut ox) = (first / layer.out_width, first % layer.out_width);
+    for row in rows[..n * k].chunks_exact_mut(k) {
+        let (iy, ix) = ((oy * sy) as isize - py as isize, (ox * sx) as isize - px as isize);
+        let inside = iy >= 0 && iy as usize + (kh - 1) * dy < is.h && ix >= 0 && ix as usize + (kw - 1) * dx < is.w;
+        if inside {
+            // The whole window inside the input: no checks per tap.
+            let base = iy as usize * is.w + ix as usize;
+            let mut values = row[..used].iter_mut();
+            for ic in 0..is.c {
+                let window = &data[ic * plane + base..];
+                for ky in 0..kh {
+                    let line = &window[ky * dy * is.w..];
+                    for (kx, value) in values.by_ref().take(kw).enumerate() {
+                        *value = to_bf16(line[kx * dx]);
                     }
                 }
             }
+        } else {
+            row[..used].fill(0);
+            for ic in 0..is.c {
+                let channel = &data[ic * plane..][..plane];
+                for ky in 0..kh {
+                    let y = iy + (ky * dy) as isize;
+                    if y < 0 || y >= is.h as isize {
+                        continue;
+                    }
+                    for kx in 0..kw {
+                        let x = ix + (kx * dx) as isize;
+                        if x >= 0 && x < is.w as isize {
+                            row[(ic * kh + ky) * kw + kx] = to_bf16(channel[y as usize * is.w + x as usize]);
+                        }
+                    }
+                }
+            }
+        }
+        row[used..].fill(0);
+        ox += 1;
+        if ox == layer.out_width {
+            (oy, ox) = (oy + 1, 0);
         }
     }
 }
