@@ -541,8 +541,9 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
             L.append(f"- {name}: torch.compile took {s['compile_s']:.0f} s (first call, not timed).")
     L += ["- Systems: trigrasp cpu = the native backend in f32, the default (GEMM convolutions on the `gemm` crate, "
           "direct depthwise, MobileNetV2 blocks fused in row bands, preallocated plan); trigrasp cpu bf16 = the same with "
-          "`--precision bf16`: the dense convolutions on AMX tiles, inputs and weights rounded to bf16, sums in f32 "
-          "(what PyTorch's compiled bf16 does through oneDNN); trigrasp software = our WGSL kernels on Mesa's software Vulkan adapter; PyTorch and ONNX "
+          "`--precision bf16`: activations stored in bf16, channels last, from the stem to the heads, every "
+          "convolution multiplying bf16 values on AMX tiles and summing in f32 (what PyTorch's compiled bf16 does "
+          "through oneDNN); trigrasp software = our WGSL kernels on Mesa's software Vulkan adapter; PyTorch and ONNX "
           "Runtime run the PyTorch twin (`train/gnac/model.py`) with the same folded weights (`gnac.export.load_folded`). "
           "Each system runs in its own process; peak RSS is that process's (wait4), trigrasp's including its per-layer "
           "and GEMM-peak measurements.",

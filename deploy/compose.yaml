@@ -22,7 +22,7 @@ services:
     ports: ["8080:8080"]
     environment:
       TRIGRASP_BACKEND: cpu
-      # bf16 on AMX CPUs (same accuracy on both splits, about 2x faster), f32 elsewhere.
+      # bf16 on AMX CPUs (about 3x faster; accuracy within one crop per split, docs/accuracy.md), f32 elsewhere.
       TRIGRASP_PRECISION: auto
       TRIGRASP_DRAIN_DELAY_MS: "2000"
   trigrasp-gpu:

@@ -1,6 +1,6 @@
 //! `trigrasp bench model` end to end on a small golden model: the JSON report has a spread per
 //! backend, the GEMM peak, per-layer conv timings on the native backend only, and the input and
-//! output dumps that bench/run hands to the Python peers.
+//! output dumps that bench/run hands to the Python peers; the text report's node table on ask.
 
 use std::path::Path;
 use std::process::Command;
@@ -47,6 +47,7 @@ fn json_report_covers_each_backend_and_dumps_input_and_outputs() {
     let layer_macs: u64 = layers["layers"].as_array().unwrap().iter().map(|l| l["macs"].as_u64().unwrap()).sum();
     assert_eq!(layer_macs, report["macs"].as_u64().unwrap(), "every conv of the plan is timed once");
     assert!(backends[1]["conv_layers"].is_null() && backends[1]["forward_share_of_gemm_peak"].is_null());
+    assert!(backends[0]["detector_nodes"].is_null(), "the node table only when asked (--nodes)");
     let plane_bytes = 32 * 32 * 4;
     assert_eq!(std::fs::metadata(&input).unwrap().len(), 3 * plane_bytes);
     let output_bytes = std::fs::metadata(&outputs).unwrap().len();
@@ -61,7 +62,11 @@ fn text_report_from_a_real_frame_and_a_bad_size() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("pcd0251r.png (centred square)") && stdout.contains("cpu ("), "{stdout}");
-    assert!(!stdout.contains("gemm peak") && !stdout.contains("conv layers alone"), "{stdout}");
+    assert!(!stdout.contains("gemm peak") && !stdout.contains("conv layers alone") && !stdout.contains("node by node"), "{stdout}");
+    let nodes = bench_model(&["--size", "48", "--runs", "1", "--warmup", "1", "--layer-runs", "0", "--gemm-size", "0", "--nodes"]);
+    let stdout = String::from_utf8_lossy(&nodes.stdout);
+    assert!(nodes.status.success() && stdout.contains("node by node:"), "{stdout}");
+    assert!(stdout.contains("backbone.") && stdout.contains("heads.confidence.out on [1, ") && stdout.contains("resize [1, "), "{stdout}");
     let bad = bench_model(&["--size", "30", "--runs", "1"]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("multiple of 16"));

@@ -241,7 +241,17 @@ pub fn conv(
             detail: format!("a {:?} layer cannot take {input_shape} to channels {offset}.. of {os} (it makes {expected})", weights.kind),
         });
     }
-    let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset };
+    if let ConvInput::Planar(tensor) = input {
+        return PLANAR_BF16.with(|cell| {
+            let mut planar = cell.borrow_mut();
+            planar.clear();
+            planar.extend(tensor.data().iter().map(|&v| to_bf16(v)));
+            let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset, planar_bf16: &planar };
+            run_tasks(&layer, input, out, threads);
+            Ok(())
+        });
+    }
+    let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset, planar_bf16: &[] };
     if let (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) = (weights.kind, input) {
         return BORDERED.with(|cell| {
             let mut bordered = cell.borrow_mut();
@@ -250,20 +260,30 @@ pub fn conv(
             Ok(())
         });
     }
+    run_tasks(&layer, input, out, threads);
+    Ok(())
+}
+
+thread_local! {
+    /// The calling thread's bf16 copy of an im2col layer's planar input.
+    static PLANAR_BF16: RefCell<Vec<u16>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs a checked layer (not per tap) in tasks of output pixels, two per thread at least, in
+/// whole tile blocks.
+fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
     let pixels = out.pixels();
     let stride = out.stride;
-    // Two tasks per thread at least, in whole tile blocks.
     let task_pixels = pixels.div_ceil(2 * threads.max(1)).div_ceil(32).clamp(1, TASK_PIXELS / 32) * 32;
     let task = |(index, chunk): (usize, &mut [u16])| {
-        // SAFETY: AMX (and so AVX-512) checked above; the operands were checked against the spec.
-        unsafe { run_task(&layer, input, index * task_pixels, chunk) }
+        // SAFETY: AMX (and so AVX-512) checked by the caller; the operands were checked against the spec.
+        unsafe { run_task(layer, input, index * task_pixels, chunk) }
     };
     if threads > 1 {
         out.data[..pixels * stride].par_chunks_mut(task_pixels * stride).enumerate().for_each(task);
     } else {
         out.data[..pixels * stride].chunks_mut(task_pixels * stride).enumerate().for_each(task);
     }
-    Ok(())
 }
 
 fn check_amx() -> Result<(), OpError> {
@@ -296,6 +316,8 @@ struct Layer<'a> {
     /// The output image's channel stride, and the channel this layer's outputs start at.
     out_stride: usize,
     offset: usize,
+    /// An im2col layer's planar input rounded to bf16 once, for all its tasks.
+    planar_bf16: &'a [u16],
 }
 
 thread_local! {
@@ -524,7 +546,7 @@ fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [
     let mut index = 0;
     while index < n {
         let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
-        // Four neighbours of one row with whole 3x3 windows: the weights stay in registers.
+        // Neighbours of one row with whole 3x3 windows: the weights stay in registers.
         if kh * kw == MAX_TAPS && index + GROUP <= n && ox + GROUP <= layer.out_width {
             if let (Some(c0), Some(_)) = (corner(oy, ox), corner(oy, ox + GROUP - 1)) {
                 let bases: [usize; GROUP] = std::array::from_fn(|p| c0 + p * sx * stride);
@@ -761,14 +783,15 @@ fn gathered_rows(layer: &Layer, image: &ChannelsLast, first: usize, n: usize, k:
 }
 
 /// The im2col rows (one per output pixel, `k` bf16 values: input channel, then kernel row,
-/// then kernel column, as the weights are laid out) of output pixels `first..first + n`.
+/// then kernel column, as the weights are laid out) of output pixels `first..first + n`, from
+/// the input of shape `tensor`'s as `layer.planar_bf16` holds it.
 #[inline(always)]
 fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize, rows: &mut [u16]) {
     let spec = layer.spec;
     let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
     let is = tensor.shape();
     let plane = is.h * is.w;
-    let data = tensor.data();
+    let data = layer.planar_bf16;
     let used = is.c * kh * kw;
     let (mut oy, mut ox) = (first / layer.out_width, first % layer.out_width);
     for row in rows[..n * k].chunks_exact_mut(k) {
@@ -777,14 +800,16 @@ fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize,
         if inside {
             // The whole window inside the input: no checks per tap.
             let base = iy as usize * is.w + ix as usize;
-            let mut values = row[..used].iter_mut();
-            for ic in 0..is.c {
-                let window = &data[ic * plane + base..];
-                for ky in 0..kh {
-                    let line = &window[ky * dy * is.w..];
-                    for (kx, value) in values.by_ref().take(kw).enumerate() {
-                        *value = to_bf16(line[kx * dx]);
-                    }
+            let lines = (0..is.c).flat_map(|ic| (0..kh).map(move |ky| ic * plane + base + ky * dy * is.w));
+            if (kw, dx) == (3, 1) {
+                // The stem's case: each kernel row is three neighbours, one fixed-size copy.
+                for (dst, start) in row[..used].chunks_exact_mut(3).zip(lines) {
+                    let src: &[u16; 3] = data[start..start + 3].try_into().expect("three taps");
+                    dst.copy_from_slice(src);
+                }
+            } else {
+                for (dst, start) in row[..used].chunks_exact_mut(kw).zip(lines) {
+                    dst.iter_mut().enumerate().for_each(|(kx, d)| *d = data[start + kx * dx]);
                 }
             }
         } else {
@@ -799,7 +824,7 @@ fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize,
                     for kx in 0..kw {
                         let x = ix + (kx * dx) as isize;
                         if x >= 0 && x < is.w as isize {
-                            row[(ic * kh + ky) * kw + kx] = to_bf16(channel[y as usize * is.w + x as usize]);
+                            row[(ic * kh + ky) * kw + kx] = channel[y as usize * is.w + x as usize];
                         }
                     }
                 }

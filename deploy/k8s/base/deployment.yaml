@@ -34,7 +34,7 @@ spec:
             - {name: http, containerPort: 8080}
           env:
             - {name: TRIGRASP_BACKEND, value: cpu}
-            # bf16 on AMX CPUs (same accuracy on both splits, about 2x faster), f32 elsewhere.
+            # bf16 on AMX CPUs (about 3x faster; accuracy within one crop per split, docs/accuracy.md), f32 elsewhere.
             - {name: TRIGRASP_PRECISION, value: auto}
             - {name: TRIGRASP_WORKERS, value: "1"}
             - {name: TRIGRASP_QUEUE, value: "16"}
