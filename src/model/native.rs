@@ -13,7 +13,7 @@ use crate::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInp
 use crate::native::{amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv, Precision};
 use crate::ops::concat::copy_channels_cpu_into;
 use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
-use crate::ops::{ChannelOffset, OpError};
+use crate::ops::ChannelOffset;
 use crate::tensor::{Shape, Tensor};
 
 /// A plan with its value arena and scratch space.
@@ -36,10 +36,11 @@ pub struct NativePlan {
 
 /// Which plan nodes run on channels-last bf16 images ([`channels_last`]), in bf16 on AMX hosts
 /// (batch 1). A value is an image when every node writing it can write one: a convolution of
-/// a channels-last kind for its input's layout (residual an image too), or a broadcast, each
-/// writing channels [`channels_last::fits_at_offset`] allows. That is the backbone and the ASPP
-/// with its concatenation; the values leaving them are converted to planar f32 once, right after
-/// they are written.
+/// a channels-last kind for its input's layout (residual an image too), a broadcast, or a resize
+/// of an image, each writing channels [`channels_last::fits_at_offset`] allows; the maps the plan
+/// returns never are. That is everything from the stem to the heads' logits, concatenations
+/// included. A value some planar node reads is converted to planar f32 once, after its last
+/// writer; the heads at the peaks read the decoder features from their image.
 #[derive(Default)]
 struct ChannelsLastLayout {
     /// Per plan node: whether it runs channels-last.
@@ -164,6 +165,55 @@ fn output_of(node: &Node) -> ValueId {
     }
 }
 
+/// One plan node the layout runs channels-last.
+struct ChannelsLastStep<'a> {
+    network: &'a Network,
+    plan: &'a Plan,
+    index: usize,
+    node: &'a Node,
+    threads: usize,
+}
+
+impl ChannelsLastStep<'_> {
+    /// Writes the node's output image (its input an image, or planar in `values`), then, after
+    /// the value's last writer, its planar copy `out` where planar nodes read it.
+    fn run(&self, layout: &mut ChannelsLastLayout, packed: &[PackedConv], values: &[Tensor], out: &mut Tensor) -> Result<(), ModelError> {
+        let out_id = output_of(self.node);
+        let Some(mut image) = layout.images[out_id.0].take() else {
+            return Err(ModelError::Graph("a channels-last node's output has no image".into()));
+        };
+        let written = self.write(layout, packed, values, &mut image);
+        let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(self.index);
+        let result = written.and_then(|()| if convert { image.to_planar_into(out).map_err(Into::into) } else { Ok(()) });
+        layout.images[out_id.0] = Some(image);
+        result
+    }
+
+    fn write(&self, layout: &ChannelsLastLayout, packed: &[PackedConv], values: &[Tensor], image: &mut ChannelsLast) -> Result<(), ModelError> {
+        let missing = |what: &str| ModelError::Graph(format!("a channels-last node's {what} has no image"));
+        match self.node {
+            Node::Conv { layer, input, residual, offset, .. } => {
+                let l = &self.network.layers[layer.0];
+                let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&values[input.0]), ConvInput::ChannelsLast);
+                let kind = ChannelsLastKind::of(&l.spec, self.plan.values[input.0], layout.images[input.0].is_some())
+                    .ok_or_else(|| ModelError::Graph(format!("{} has no channels-last form here", l.name)))?;
+                let residual = match residual {
+                    Some(r) => Some(layout.images[r.0].as_ref().ok_or_else(|| missing("residual"))?),
+                    None => None,
+                };
+                let weights = packed[layer.0].channels_last(&l.spec, &l.weights, kind);
+                channels_last::conv(source, &l.spec, weights, residual, image, offset.0, self.threads).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+            }
+            Node::Broadcast { input, offset, .. } => Ok(channels_last::broadcast(&values[input.0], image, offset.0)?),
+            Node::Resize { spec, input, offset, .. } => {
+                let source = layout.images[input.0].as_ref().ok_or_else(|| missing("input"))?;
+                Ok(channels_last::resize_bilinear(source, spec, image, offset.0)?)
+            }
+            _ => Err(ModelError::Graph("only convolutions, broadcasts and resizes run channels-last".into())),
+        }
+    }
+}
+
 impl NativePlan {
     /// Allocates the plan's values and finds the blocks it runs fused.
     pub fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
@@ -271,38 +321,8 @@ impl NativePlan {
             let v = &self.values;
             let result = match (node, block) {
                 (node, None) if self.channels_last.nodes.get(index) == Some(&true) => {
-                    let layout = &mut self.channels_last;
-                    match layout.images[out_id.0].take() {
-                        Some(mut image) => {
-                            let written = match node {
-                                Node::Conv { layer, input, residual, offset, .. } => {
-                                    let l = &network.layers[layer.0];
-                                    let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&v[input.0]), ConvInput::ChannelsLast);
-                                    let kind = ChannelsLastKind::of(&l.spec, plan.values[input.0], layout.images[input.0].is_some());
-                                    let residual = residual.map(|r| layout.images[r.0].as_ref());
-                                    match (kind, residual) {
-                                        (Some(kind), None | Some(Some(_))) => {
-                                            let weights = self.packed[layer.0].channels_last(&l.spec, &l.weights, kind);
-                                            channels_last::conv(source, &l.spec, weights, residual.flatten(), &mut image, offset.0, self.options.threads)
-                                        }
-                                        _ => Err(OpError::Spec { op: "channels-last plan", detail: format!("{} has no channels-last form here", l.name) }),
-                                    }
-                                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
-                                }
-                                Node::Broadcast { input, offset, .. } => channels_last::broadcast(&v[input.0], &mut image, offset.0).map_err(Into::into),
-                                Node::Resize { spec, input, offset, .. } => match &layout.images[input.0] {
-                                    Some(source) => channels_last::resize_bilinear(source, spec, &mut image, offset.0).map_err(Into::into),
-                                    None => Err(ModelError::Graph("a channels-last resize's input has no image".into())),
-                                },
-                                _ => Err(ModelError::Graph("only convolutions and broadcasts run channels-last".into())),
-                            };
-                            let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(index);
-                            let result = written.and_then(|()| if convert { image.to_planar_into(&mut out).map_err(Into::into) } else { Ok(()) });
-                            layout.images[out_id.0] = Some(image);
-                            result
-                        }
-                        None => Err(ModelError::Graph("a channels-last node's output has no image".into())),
-                    }
+                    let step = ChannelsLastStep { network, plan, index, node, threads: self.options.threads };
+                    step.run(&mut self.channels_last, &self.packed, v, &mut out)
                 }
                 (_, Some(step)) => {
                     inside_block = 2;

@@ -65,7 +65,8 @@ fn finish_values_inline(finish: &Finish, oc: usize, first: usize, values: &mut [
 
 /// A layer's weights in the tile layouts of the bf16 path, packed on first use: the whole
 /// `out x (in * taps)` matrix (1x1 and im2col convolutions), one `out x in` matrix per tap
-/// (the per-tap path), and the channels-last kernels' layout. Keep one per layer for as long as its weights live.
+/// (the per-tap path), and the channels-last kernels' layout. Keep one per layer for as long
+/// as its weights live.
 #[derive(Default)]
 pub struct PackedConv {
     whole: OnceLock<PackedA>,
