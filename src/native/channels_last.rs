@@ -1,9 +1,11 @@
-//! Channels-last bf16 activations and the convolutions that read and write them: the backbone's
-//! layout on AMX hosts ([`super::Precision::Bf16`]). In the planar f32 layout every bf16
-//! product first repacks its input into tile pairs, and the depthwise rows of small maps
-//! vectorise badly; here a pixel's channels are one contiguous run, so
+//! Channels-last bf16 activations and the kernels that read and write them: the network's
+//! layout from the stem to the heads' logits on AMX hosts ([`super::Precision::Bf16`]). In the
+//! planar f32 layout every bf16 product first repacks its input into tile pairs, and the
+//! depthwise rows of small maps vectorise badly; here a pixel's channels are one contiguous
+//! run, so
 //! - a 1x1 convolution is one AMX product whose A operand is the activations themselves
-//!   (pixels x channels, read in place) and whose W is the weights, packed once as pairs;
+//!   (pixels x channels, read in place) and whose W is the weights, packed once in contiguous
+//!   column blocks ([`amx::pack_weight_blocks`]);
 //! - a depthwise convolution vectorises over channels and needs no padded copy of its planes;
 //! - a dense stride-1 convolution on a wide map (the heads' 3x3) is one product per kernel
 //!   tap over a zero-bordered copy of the input, whose rows for a tap are the output rows
