@@ -489,7 +489,9 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
                   f"**{layers['gflops']:.1f} GFLOP/s, {100 * layers['share_of_gemm_peak']:.0f}% of the peak**."]
             if bf16:
                 L.append(f"- The same in bf16 on AMX: {bf16['total_ms']:.2f} ms, **{bf16['gflops']:.1f} GFLOP/s, "
-                         f"{100 * bf16['gflops'] / g['gflops']:.0f}% of the f32 peak** (AMX's own peak is several times higher).")
+                         f"{100 * bf16['gflops'] / g['gflops']:.0f}% of the f32 peak** (AMX's own peak is several times higher). "
+                         "Each layer is timed alone on the planar kernels (`conv2d_native_into`, planar f32 in and out); "
+                         "the bf16 plan runs them channels-last instead, which the stage table below times.")
             head = "| part | layers | GMAC | ms | GFLOP/s | share of peak |" + (" bf16 ms | bf16 GFLOP/s |" if bf16 else "")
             L += ["", head, "|---|---:|---:|---:|---:|---:|" + ("---:|---:|" if bf16 else "")]
             for grp in layers["groups"]:
