@@ -13,6 +13,10 @@
 //! - B (the activations, `k x n`): "pairs": element `(2p + r, j)` is half `r` of the `u32` at
 //!   row `p`, column `j` (the VNNI order `tdpbf16ps` reads); rows past `k` must be zero and the
 //!   rows padded to whole tiles (see [`pair_rows`]).
+//!
+//! [`gemm_bf16_rows`] swaps the roles for channels-last activations: A is the activations,
+//! row-major bf16 as they lie in memory (a pixel's channels are one tile row), and W the
+//! weights in pairs, packed in contiguous column blocks ([`pack_weight_blocks`]).
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::asm;
@@ -401,6 +405,29 @@ mod tests {
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
         (0..len as u32).map(|i| ((i.wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 2001) as f32 / 1000.0 - 1.0).collect()
+    }
+
+    #[test]
+    fn row_products_sum_every_tap_and_skip_the_rows_past_m() {
+        if !available() {
+            assert!(!available());
+            return;
+        }
+        // Two taps reading the same rows shifted by 0 and 3 (a per-tap convolution's grid).
+        let (m, k, n, shifts): (usize, usize, usize, [usize; 2]) = (45, 64, 64, [0, 3]);
+        let rows = m.div_ceil(32) * 32 + 3;
+        let a = values(rows * k, 5);
+        let a_bits: Vec<u16> = a.iter().map(|&v| bf16_bits(v) as u16).collect();
+        let w: Vec<Vec<f32>> = (0..2).map(|t| values(k * n, 9 + t)).collect();
+        let packed: Vec<u32> = w.iter().flat_map(|w| pack_weight_blocks(k, n, |kk, j| w[kk * n + j])).collect();
+        let mut out = vec![f32::NAN; m.div_ceil(32) * 32 * n];
+        unsafe { gemm_bf16_rows(m, k, n, a_bits.as_ptr(), k, &shifts, packed.as_ptr(), out.as_mut_ptr(), n) };
+        for i in 0..m {
+            for j in 0..n {
+                let want: f64 = shifts.iter().zip(&w).map(|(&s, w)| (0..k).map(|kk| round_to_bf16(a[(i + s) * k + kk]) as f64 * round_to_bf16(w[kk * n + j]) as f64).sum::<f64>()).sum();
+                assert!((out[i * n + j] as f64 - want).abs() < 1e-3, "({i}, {j}): {} vs {want}", out[i * n + j]);
+            }
+        }
     }
 
     #[test]
