@@ -26,6 +26,7 @@ use std::cell::RefCell;
 use rayon::prelude::*;
 
 use super::amx::{self, from_bf16, to_bf16};
+use super::for_each_chunk;
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use crate::ops::resize::{source_taps, ResizeSpec};
 use crate::ops::{Activation, OpError};
@@ -281,11 +282,7 @@ fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: u
         // SAFETY: AMX (and so AVX-512) checked by the caller; the operands were checked against the spec.
         unsafe { run_task(layer, input, index * task_pixels, chunk) }
     };
-    if threads > 1 {
-        out.data[..pixels * stride].par_chunks_mut(task_pixels * stride).enumerate().for_each(task);
-    } else {
-        out.data[..pixels * stride].chunks_mut(task_pixels * stride).enumerate().for_each(task);
-    }
+    for_each_chunk(&mut out.data[..pixels * stride], task_pixels * stride, threads > 1, task);
 }
 
 fn check_amx() -> Result<(), OpError> {
@@ -446,12 +443,7 @@ fn per_tap(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize) {
             unsafe { per_tap_task(layer, grid, index * rows_per_task, sums, chunk) }
         })
     };
-    let data = &mut out.data[..height * width * out.stride];
-    if threads > 1 {
-        data.par_chunks_mut(rows_per_task * width * layer.out_stride).enumerate().for_each(task);
-    } else {
-        data.chunks_mut(rows_per_task * width * layer.out_stride).enumerate().for_each(task);
-    }
+    for_each_chunk(&mut out.data[..height * width * out.stride], rows_per_task * width * layer.out_stride, threads > 1, task);
 }
 
 /// Output rows `first_row..` (as many as `out` holds) of a per-tap layer.

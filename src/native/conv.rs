@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use super::amx::{self, PackedA};
 use super::channels_last::{ChannelsLastKind, LayerWeights};
-use super::{wide_simd, NativeOptions, Precision};
+use super::{for_each_chunk, wide_simd, NativeOptions, Precision};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{Activation, ChannelOffset, OpError};
 use crate::tensor::{Shape, Tensor};
@@ -226,11 +226,8 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
         }
     };
     // Small matrices (the heads' windows at the peaks) cost more to share out than to write.
-    if columns.len() < IM2COL_PARALLEL_VALUES {
-        columns.chunks_mut(width).enumerate().for_each(fill_row);
-    } else {
-        columns.par_chunks_mut(width).enumerate().for_each(fill_row);
-    }
+    let parallel = columns.len() >= IM2COL_PARALLEL_VALUES;
+    for_each_chunk(columns, width, parallel, fill_row);
 }
 
 /// The im2col matrices from this many values up are written in parallel.
@@ -290,11 +287,7 @@ fn per_tap(
         }
     };
     let tiles = &mut scratch.tile[..opg * grid];
-    if threads > 1 {
-        tiles.par_chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
-    } else {
-        tiles.chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
-    }
+    for_each_chunk(tiles, opg * TAP_CHUNK, threads > 1, tap_chunk);
     scatter_grid_tiles(tiles, opg, os, wp, dst, |_, _, sums, out| out.iter_mut().zip(sums).for_each(|(d, s)| *d += s));
 }
 
@@ -365,11 +358,7 @@ fn per_tap_bf16(
             amx::pair_slices(&low[row.clone()], high.map(|h| &h[row]), &mut out[(y + py) * wp + px..][..is.w]);
         }
     };
-    if threads > 1 {
-        pairs[..rows * row_stride].par_chunks_mut(row_stride).enumerate().for_each(pair_row);
-    } else {
-        pairs[..rows * row_stride].chunks_mut(row_stride).enumerate().for_each(pair_row);
-    }
+    for_each_chunk(&mut pairs[..rows * row_stride], row_stride, threads > 1, pair_row);
     tap_offsets.clear();
     tap_offsets.extend((0..kh * kw).map(|t| (t / kw) * dy * wp + (t % kw) * dx));
     let grid = os.h * wp;
@@ -384,11 +373,7 @@ fn per_tap_bf16(
         unsafe { amx::gemm_bf16(opg, n, taps, pairs[index * TAP_CHUNK..].as_ptr(), tap_offsets, row_stride, tile.as_mut_ptr(), n) }
     };
     let tiles = &mut tile[..opg * grid];
-    if threads > 1 {
-        tiles.par_chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
-    } else {
-        tiles.chunks_mut(opg * TAP_CHUNK).enumerate().for_each(tap_chunk);
-    }
+    for_each_chunk(tiles, opg * TAP_CHUNK, threads > 1, tap_chunk);
     scatter_grid_tiles(tiles, opg, os, wp, dst, |o, first, sums, out| {
         out.copy_from_slice(sums);
         finish.apply(first_out + o, first, out);
@@ -732,11 +717,7 @@ pub fn conv2d_native_into(
                 } else {
                     scratch.columns.resize(scratch.columns.len().max(k * plane), 0.0);
                     let columns = &mut scratch.columns[..k * plane];
-                    if parallel {
-                        columns.par_chunks_mut(k * PIXEL_CHUNK).enumerate().for_each(|(i, c)| run(i, Some(c)));
-                    } else {
-                        columns.chunks_mut(k * PIXEL_CHUNK).enumerate().for_each(|(i, c)| run(i, Some(c)));
-                    }
+                    for_each_chunk(columns, k * PIXEL_CHUNK, parallel, |(i, c)| run(i, Some(c)));
                 }
             }
         }

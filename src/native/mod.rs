@@ -51,6 +51,17 @@ macro_rules! wide_simd {
 }
 pub(crate) use wide_simd;
 
+/// `f((index, chunk))` for each `chunk_len`-long piece of `data`, in order: spread over rayon's
+/// pool where `parallel`, else on the calling thread.
+pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, parallel: bool, f: impl Fn((usize, &mut [T])) + Sync + Send) {
+    use rayon::prelude::*;
+    if parallel {
+        data.par_chunks_mut(chunk_len).enumerate().for_each(f);
+    } else {
+        data.chunks_mut(chunk_len).enumerate().for_each(f);
+    }
+}
+
 /// The arithmetic of the native convolutions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Precision {
