@@ -263,8 +263,8 @@ pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -
 
 /// `dst = sum over taps t of A_t (m x k) * W_t (k x n)` on the calling thread: A_t row-major
 /// bf16, its row `i` at `a + (i + row_offsets[t]) * a_stride` (channels-last activations, each
-/// tap a shift of the same rows), W_t as [`pack_weight_blocks`] lays it out, the taps' one
-/// after the other; dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of
+/// tap a shift of the same rows), W_t rows `t * k..(t + 1) * k` of one `(taps * k) x n` matrix
+/// as [`pack_weight_blocks`] lays it out; dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of
 /// 32. The sums are stored straight from the tiles in whole 32-row blocks, and read only later:
 /// reading a tile's store back at once stalls.
 ///
@@ -285,8 +285,9 @@ pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stri
         for n0 in (0..n).step_by(BLOCK_N) {
             // SAFETY: inside A, W and dst (this function's contract).
             unsafe {
-                let steps = row_offsets.iter().enumerate().flat_map(|(t, &shift)| {
-                    let (rows, block) = (a.add((m0 + shift) * a_stride), w.add(t * k / 2 * n + n0 * k / 2));
+                let block = w.add(n0 * row_offsets.len() * k / 2);
+                let steps = row_offsets.iter().enumerate().flat_map(move |(t, &shift)| {
+                    let (rows, block) = (a.add((m0 + shift) * a_stride), block.add(t * k / 2 * BLOCK_N));
                     (0..k / TILE_K).map(move |kb| (rows.add(kb * TILE_K), rows.add(16 * a_stride + kb * TILE_K), block.add(kb * 16 * BLOCK_N)))
                 });
                 block_kernel_for(two_m, true, steps, a_stride * 2, BLOCK_N * 4, dst.add(m0 * dst_stride + n0), dst_stride);
@@ -419,7 +420,7 @@ mod tests {
         let a = values(rows * k, 5);
         let a_bits: Vec<u16> = a.iter().map(|&v| bf16_bits(v) as u16).collect();
         let w: Vec<Vec<f32>> = (0..2).map(|t| values(k * n, 9 + t)).collect();
-        let packed: Vec<u32> = w.iter().flat_map(|w| pack_weight_blocks(k, n, |kk, j| w[kk * n + j])).collect();
+        let packed = pack_weight_blocks(2 * k, n, |kk, j| w[kk / k][(kk % k) * n + j]);
         let mut out = vec![f32::NAN; m.div_ceil(32) * 32 * n];
         unsafe { gemm_bf16_rows(m, k, n, a_bits.as_ptr(), k, &shifts, packed.as_ptr(), out.as_mut_ptr(), n) };
         for i in 0..m {

@@ -153,7 +153,8 @@ pub struct LayerWeights {
     /// Products: the `k x stride` weight matrix as [`amx::pack_weight_blocks`] lays it out.
     /// Depthwise: empty.
     pairs: Vec<u32>,
-    /// Rows of the product (values summed per output, padded to whole tiles).
+    /// Rows of the product (values summed per output, padded to whole tiles; for the per-tap
+    /// products all taps' rows, the input's stride each).
     k: usize,
     /// Depthwise: weight of tap `t`, channel `c` at `taps[t * stride + c]`.
     taps: Vec<f32>,
@@ -174,18 +175,14 @@ impl LayerWeights {
             for (c, w) in weights.weight.chunks(taps_per_channel).enumerate() {
                 w.iter().enumerate().for_each(|(t, &v)| taps[t * stride + c] = v);
             }
-        } else if kind == ChannelsLastKind::PerTap {
-            // One k x stride matrix per tap, k the input's stride.
-            k = spec.in_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
-            let value = |oc: usize, ic: usize, t: usize| if oc < spec.out_channels && ic < spec.in_channels { weights.weight[(oc * spec.in_channels + ic) * taps_per_channel + t] } else { 0.0 };
-            pairs = (0..taps_per_channel).flat_map(|t| amx::pack_weight_blocks(k, stride, |ic, oc| value(oc, ic, t))).collect();
         } else {
             let sums = spec.in_channels * taps_per_channel;
-            // The product row of input channel ic, tap t: the gathered runs are tap-major with
-            // each run as wide as the input's stride; the planar im2col is channel-major.
+            // The product row of input channel ic, tap t: tap-major, each tap as wide as the
+            // input's stride, for the gathered runs and the per-tap products; the planar im2col
+            // is channel-major.
             let in_stride = spec.in_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
             let (rows_used, row_of): (usize, &dyn Fn(usize, usize) -> usize) = match kind {
-                ChannelsLastKind::Dense => (taps_per_channel * in_stride, &|ic, t| t * in_stride + ic),
+                ChannelsLastKind::Dense | ChannelsLastKind::PerTap => (taps_per_channel * in_stride, &|ic, t| t * in_stride + ic),
                 _ => (sums, &|ic, t| ic * taps_per_channel + t),
             };
             k = rows_used.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
@@ -461,7 +458,8 @@ unsafe fn per_tap_task(layer: &Layer, grid: &Grid, first_row: usize, sums: &mut 
     }
     let a = grid.pixels[first_row * grid.width * grid.stride..].as_ptr();
     // SAFETY: every tap's rows, rounded up to whole blocks, lie inside the grid (its slack).
-    unsafe { amx::gemm_bf16_rows(m, w.k, w.stride, a, grid.stride, &grid.offsets, w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
+    // The weights hold every tap's rows (k in all); each tap sums the input's stride.
+    unsafe { amx::gemm_bf16_rows(m, w.k / grid.offsets.len(), w.stride, a, grid.stride, &grid.offsets, w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
     for (r, out_row) in out.chunks_exact_mut(layer.out_width * layer.out_stride).enumerate() {
         for (x, out) in out_row.chunks_exact_mut(layer.out_stride).enumerate() {
             let q = r * grid.width + x;
