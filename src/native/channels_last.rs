@@ -26,6 +26,7 @@ use std::cell::RefCell;
 use rayon::prelude::*;
 
 use super::amx::{self, from_bf16, to_bf16};
+use super::conv::per_tap_wastes_little;
 use super::for_each_chunk;
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use crate::ops::resize::{source_taps, ResizeSpec};
@@ -132,8 +133,7 @@ impl ChannelsLastKind {
     pub fn of(spec: &Conv2dSpec, input: Shape, input_channels_last: bool) -> Option<Self> {
         let (kh, kw) = spec.kernel;
         let pointwise = (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0);
-        // The per-tap grid computes the border columns too: worth it where they are few.
-        let little_waste = spec.stride == (1, 1) && 20 * (input.w + 2 * spec.padding.1) <= 23 * input.w;
+        let little_waste = spec.output_shape(input).is_ok_and(|out| per_tap_wastes_little(spec, input.w, out.w));
         match (input_channels_last, spec.is_depthwise(), spec.groups == 1) {
             (true, true, _) => (kh * kw <= MAX_TAPS).then_some(Self::Depthwise),
             (true, false, true) if pointwise => Some(Self::Pointwise),

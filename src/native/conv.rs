@@ -100,6 +100,12 @@ thread_local! {
 /// chunk stays in cache.
 const PIXEL_CHUNK: usize = 256;
 
+/// Whether a layer's per-tap grid (as wide as the padded input) computes few columns past its
+/// output width (`in_w`, `out_w`): stride 1 and at most 15% more.
+pub(super) fn per_tap_wastes_little(spec: &Conv2dSpec, in_w: usize, out_w: usize) -> bool {
+    spec.stride == (1, 1) && 20 * (in_w + 2 * spec.padding.1) <= 23 * out_w
+}
+
 /// Output pixels up to which a stride-1 layer always runs per tap.
 const TINY_MAP: usize = 64;
 
@@ -669,8 +675,8 @@ pub fn conv2d_native_into(
                 // heads) or the map is tiny (the heads' windows at the peaks, where im2col's
                 // short runs cost more than the wasted grid columns); small maps with large
                 // atrous padding (ASPP) do better with im2col.
-                let little_waste = 20 * (is.w + 2 * spec.padding.1) <= 23 * os.w;
-                if !pointwise && spec.stride == (1, 1) && (little_waste || plane <= TINY_MAP) {
+                let tiny = spec.stride == (1, 1) && plane <= TINY_MAP;
+                if !pointwise && (per_tap_wastes_little(spec, is.w, os.w) || tiny) {
                     if bf16 {
                         let taps = packed.taps(weights, opg, ipg, spec.kernel.0 * spec.kernel.1);
                         per_tap_bf16(image, is, os, spec, g * ipg, taps, group_dst, &finish, scratch, options.threads);
