@@ -116,8 +116,9 @@ impl ChannelsLastLayout {
 }
 
 /// Per plan node: the band rows ([`InvertedResidual::band_rows`]) of each expand -> depthwise
-/// -> project chain whose two inner values nothing else reads and whose maps give enough bands.
-fn find_blocks(network: &Network, plan: &Plan, threads: usize) -> Vec<Option<usize>> {
+/// -> project chain whose two inner values nothing else reads, whose maps give enough bands and
+/// none of whose layers `layout` runs channels-last.
+fn find_blocks(network: &Network, plan: &Plan, threads: usize, layout: &ChannelsLastLayout) -> Vec<Option<usize>> {
     let mut readers = vec![0usize; plan.values.len()];
     plan.nodes.iter().flat_map(reads).for_each(|v| readers[v.0] += 1);
     let private = |v: ValueId| readers[v.0] == 1 && v != plan.heads.features && v != plan.input;
@@ -128,8 +129,8 @@ fn find_blocks(network: &Network, plan: &Plan, threads: usize) -> Vec<Option<usi
         {
             let block = InvertedResidual { expand: layer(network, *a, None), depthwise: layer(network, *b, None), project: layer(network, *c, None) };
             let chained = i1 == v1 && i2 == v2 && private(*v1) && private(*v2);
-            // A block never overlaps the previous one.
-            let free = i < 2 || bands[i - 1].is_none() && bands[i - 2].is_none();
+            // A block never overlaps the previous one, nor runs a layer the layout runs channels-last.
+            let free = (i < 2 || bands[i - 1].is_none() && bands[i - 2].is_none()) && !layout.nodes.iter().skip(i).take(3).any(|&cl| cl);
             if chained && free && is_inverted_residual(block.expand.spec, block.depthwise.spec, block.project.spec) {
                 bands[i] = block.band_rows(plan.values[input.0], threads);
             }
@@ -218,13 +219,7 @@ impl NativePlan {
     /// Allocates the plan's values and finds the blocks it runs fused.
     pub fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
         let channels_last = ChannelsLastLayout::new(network, plan, options);
-        let mut block_bands = find_blocks(network, plan, options.threads);
-        // A block runs fused only where none of its layers runs channels-last.
-        for (i, bands) in block_bands.iter_mut().enumerate() {
-            if channels_last.nodes.iter().skip(i).take(3).any(|&cl| cl) {
-                *bands = None;
-            }
-        }
+        let block_bands = find_blocks(network, plan, options.threads, &channels_last);
         // Values only channels-last nodes read keep no planar copy.
         let planar_shape = |(i, s): (usize, &Shape)| if channels_last.images.get(i).is_some_and(Option::is_some) && !channels_last.planar[i] { Shape::new(0, 0, 0, 0) } else { *s };
         Self {
