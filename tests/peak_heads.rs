@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use trigrasp::model::{Backend, Engine, HeadEvaluation, Model};
+use trigrasp::model::{Backend, Engine, HeadEvaluation, HeadSample, MapOutputs, Model};
 use trigrasp::native::NativeOptions;
 use trigrasp::tensor::{Shape, Tensor};
 
@@ -29,32 +29,66 @@ fn engine(model: &Arc<Model>, heads: HeadEvaluation) -> Engine {
     Engine::new(Arc::clone(model), Backend::Native(NativeOptions::default())).unwrap().with_head_evaluation(heads)
 }
 
-#[test]
-fn heads_at_pixels_equal_the_dense_maps() {
-    for weights in golden_weights() {
-        let model = Arc::new(Model::load(&weights).unwrap());
-        let size = model.config.input_size;
-        let x = input(size, 7);
-        let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
-        let mut sparse = engine(&model, HeadEvaluation::AtPeaks);
-        let confidence = sparse.run_confidence(&x).unwrap();
-        let worst = confidence.data().iter().zip(maps.confidence.data()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-        assert!(worst <= 1e-5, "{}: confidence differs by {worst}", weights.display());
+/// One golden model's dense maps beside what the heads-at-peaks engine answers at some points.
+struct AtPoints {
+    weights: PathBuf,
+    maps: MapOutputs,
+    confidence: Tensor,
+    points: Vec<(usize, usize)>,
+    samples: Vec<HeadSample>,
+}
 
-        let last = size - 1;
-        let points = [(0, 0), (last, 0), (0, last), (last, last), (1, 2), (size / 2, size / 3), (last - 2, 5), (37 % size, 61 % size)];
-        let samples = sparse.heads_at(0, &points).unwrap();
-        assert_eq!(samples.len(), points.len());
-        let k = maps.angle.shape().c;
-        for (&(px, py), s) in points.iter().zip(&samples) {
+/// For every golden model under `options`: the dense maps of input `seed`, and the heads-at-peaks
+/// engine's confidence and heads at `points(size)`.
+fn at_points(options: NativeOptions, seed: usize, points: impl Fn(usize) -> Vec<(usize, usize)>) -> Vec<AtPoints> {
+    let engine = |model: &Arc<Model>, heads| Engine::new(Arc::clone(model), Backend::Native(options)).unwrap().with_head_evaluation(heads);
+    golden_weights()
+        .into_iter()
+        .map(|weights| {
+            let model = Arc::new(Model::load(&weights).unwrap());
+            let size = model.config.input_size;
+            let x = input(size, seed);
+            let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
+            let mut sparse = engine(&model, HeadEvaluation::AtPeaks);
+            let confidence = sparse.run_confidence(&x).unwrap();
+            let points = points(size);
+            let samples = sparse.heads_at(0, &points).unwrap();
+            AtPoints { weights, maps, confidence, points, samples }
+        })
+        .collect()
+}
+
+impl AtPoints {
+    /// Asserts every angle logit and width at the points is `near` the dense map's value
+    /// (`near(value, wanted, the map's largest magnitude or 1)`).
+    fn assert_heads_near(&self, near: impl Fn(f32, f32, f32) -> bool) {
+        let scale = |t: &Tensor| t.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        let (angle_scale, width_scale) = (scale(&self.maps.angle), scale(&self.maps.width));
+        let name = self.weights.display();
+        assert_eq!(self.samples.len(), self.points.len());
+        let k = self.maps.angle.shape().c;
+        for (&(px, py), s) in self.points.iter().zip(&self.samples) {
             assert_eq!(s.angle.len(), k);
             for (c, &v) in s.angle.iter().enumerate() {
-                let want = maps.angle.at(0, c, py, px);
-                assert!((v - want).abs() <= 1e-4 + 1e-4 * want.abs(), "{}: angle bin {c} at ({px}, {py}): {v} vs {want}", weights.display());
+                let want = self.maps.angle.at(0, c, py, px);
+                assert!(near(v, want, angle_scale), "{name}: angle bin {c} at ({px}, {py}): {v} vs {want}");
             }
-            let want = maps.width.at(0, 0, py, px);
-            assert!((s.width - want).abs() <= 1e-4 + 1e-4 * want.abs(), "{}: width at ({px}, {py}): {} vs {want}", weights.display(), s.width);
+            let want = self.maps.width.at(0, 0, py, px);
+            assert!(near(s.width, want, width_scale), "{name}: width at ({px}, {py}): {} vs {want}", s.width);
         }
+    }
+}
+
+#[test]
+fn heads_at_pixels_equal_the_dense_maps() {
+    let points = |size: usize| {
+        let last = size - 1;
+        vec![(0, 0), (last, 0), (0, last), (last, last), (1, 2), (size / 2, size / 3), (last - 2, 5), (37 % size, 61 % size)]
+    };
+    for c in at_points(NativeOptions::default(), 7, points) {
+        let worst = c.confidence.data().iter().zip(c.maps.confidence.data()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-5, "{}: confidence differs by {worst}", c.weights.display());
+        c.assert_heads_near(|v, want, _| (v - want).abs() <= 1e-4 + 1e-4 * want.abs());
     }
 }
 
@@ -71,30 +105,10 @@ fn heads_at_pixels_stay_near_the_dense_maps_in_bf16() {
         Ok(p) => p,
         Err(e) => return assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16"),
     };
-    let engine = |model: &Arc<Model>, heads| {
-        let options = NativeOptions { precision, ..NativeOptions::default() };
-        Engine::new(Arc::clone(model), Backend::Native(options)).unwrap().with_head_evaluation(heads)
-    };
-    for weights in golden_weights() {
-        let model = Arc::new(Model::load(&weights).unwrap());
-        let size = model.config.input_size;
-        let x = input(size, 11);
-        let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
-        let mut sparse = engine(&model, HeadEvaluation::AtPeaks);
-        let confidence = sparse.run_confidence(&x).unwrap();
-        assert_eq!(confidence.data(), maps.confidence.data(), "{}: the confidence runs the same nodes", weights.display());
-        let last = size - 1;
-        let points = [(0, 0), (last, last), (size / 2, size / 3), (3, last - 1)];
-        let scale = |t: &Tensor| t.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
-        let (angle_scale, width_scale) = (scale(&maps.angle), scale(&maps.width));
-        for (&(px, py), s) in points.iter().zip(&sparse.heads_at(0, &points).unwrap()) {
-            for (c, &v) in s.angle.iter().enumerate() {
-                let want = maps.angle.at(0, c, py, px);
-                assert!((v - want).abs() <= 0.05 * angle_scale, "{}: angle bin {c} at ({px}, {py}): {v} vs {want}", weights.display());
-            }
-            let want = maps.width.at(0, 0, py, px);
-            assert!((s.width - want).abs() <= 0.05 * width_scale, "{}: width at ({px}, {py}): {} vs {want}", weights.display(), s.width);
-        }
+    let points = |size: usize| vec![(0, 0), (size - 1, size - 1), (size / 2, size / 3), (3, size - 2)];
+    for c in at_points(NativeOptions { precision, ..NativeOptions::default() }, 11, points) {
+        assert_eq!(c.confidence.data(), c.maps.confidence.data(), "{}: the confidence runs the same nodes", c.weights.display());
+        c.assert_heads_near(|v, want, scale| (v - want).abs() <= 0.05 * scale);
     }
 }
 
