@@ -4,11 +4,11 @@
 
 pub mod api;
 pub mod bench;
+pub mod eval;
 pub mod gpu;
 pub mod grasp;
-pub mod eval;
 pub mod model;
 pub mod native;
-pub mod server;
 pub mod ops;
+pub mod server;
 pub mod tensor;

@@ -18,7 +18,11 @@ use trigrasp::native::PrecisionChoice;
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
-#[command(name = "trigrasp", version, about = "Three-finger grasp detection (GNAC) on WGSL kernels and a native CPU path")]
+#[command(
+    name = "trigrasp",
+    version,
+    about = "Three-finger grasp detection (GNAC) on WGSL kernels and a native CPU path"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -49,7 +53,8 @@ impl ModelArgs {
             Some(p) => p.clone(),
             None => default_weights_path(),
         };
-        let model = Model::load(&path).with_context(|| format!("loading weights {}", path.display()))?;
+        let model =
+            Model::load(&path).with_context(|| format!("loading weights {}", path.display()))?;
         let precision = self.precision.parse::<PrecisionChoice>()?;
         let backend = self.backend.parse::<BackendChoice>()?.open_with(precision)?;
         let heads = self.heads.parse::<HeadEvaluation>()?;
@@ -182,7 +187,8 @@ enum BenchCommand {
 
 fn open_gpu(adapter: &str) -> Result<GpuContext> {
     let preference: AdapterPreference = adapter.parse()?;
-    GpuContext::new(GpuOptions { adapter: preference, apis: None }).context("creating the GPU context")
+    GpuContext::new(GpuOptions { adapter: preference, apis: None })
+        .context("creating the GPU context")
 }
 
 /// `trigrasp eval`: the test images of a split through the detector; progress and failures on
@@ -209,25 +215,48 @@ fn eval_command(
     );
     eprintln!("eval: {what}, data {}", root.display());
     let start = std::time::Instant::now();
-    let report = eval::evaluate(&mut detector, &samples, &EvalConfig::default(), &mut |event| match event {
-        EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => eprintln!("{}: failed: {why}", sample.name),
-        EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
-            let mark = |ok: bool| if ok { "ok" } else { "miss" };
-            let grasp = grasp.map_or("no grasp".into(), |g| {
-                format!("x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}", g.x, g.y, g.theta.to_degrees(), g.width, g.confidence)
-            });
-            println!("{}: {grasp} triangle={} rectangle={}", sample.name, mark(verdict.triangle), mark(verdict.rectangle));
-        }
-        EvalEvent::Image { .. } => {}
-        EvalEvent::Progress { done, total, report } => eprintln!(
-            "[{done}/{total}] triangle {}, rectangle {} ({:.1} s)",
-            report.triangle(), report.rectangle(), start.elapsed().as_secs_f64()
-        ),
-    });
+    let report =
+        eval::evaluate(&mut detector, &samples, &EvalConfig::default(), &mut |event| match event {
+            EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
+                eprintln!("{}: failed: {why}", sample.name)
+            }
+            EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
+                let mark = |ok: bool| if ok { "ok" } else { "miss" };
+                let grasp = grasp.map_or("no grasp".into(), |g| {
+                    format!(
+                        "x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}",
+                        g.x,
+                        g.y,
+                        g.theta.to_degrees(),
+                        g.width,
+                        g.confidence
+                    )
+                });
+                println!(
+                    "{}: {grasp} triangle={} rectangle={}",
+                    sample.name,
+                    mark(verdict.triangle),
+                    mark(verdict.rectangle)
+                );
+            }
+            EvalEvent::Image { .. } => {}
+            EvalEvent::Progress { done, total, report } => eprintln!(
+                "[{done}/{total}] triangle {}, rectangle {} ({:.1} s)",
+                report.triangle(),
+                report.rectangle(),
+                start.elapsed().as_secs_f64()
+            ),
+        });
     let seconds = start.elapsed().as_secs_f64();
-    println!("{what}, {seconds:.1} s ({:.1} ms per image)", 1e3 * seconds / report.images.max(1) as f64);
+    println!(
+        "{what}, {seconds:.1} s ({:.1} ms per image)",
+        1e3 * seconds / report.images.max(1) as f64
+    );
     println!("skipped: {} images without labels (not counted)", report.skipped);
-    println!("failed: {} images (counted wrong); no grasp: {} images (counted wrong)", report.failed, report.no_grasp);
+    println!(
+        "failed: {} images (counted wrong); no grasp: {} images (counted wrong)",
+        report.failed, report.no_grasp
+    );
     for line in report.metric_lines() {
         println!("{line}");
     }
@@ -238,20 +267,41 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Predict { image, json, top_k, min_confidence, roi, base, overlay, model } => {
             let engine = model.load()?;
-            let (model_id, backend) = (engine.model().model_id.clone(), engine.backend().describe());
+            let (model_id, backend) =
+                (engine.model().model_id.clone(), engine.backend().describe());
             let mut detector = Detector::new(engine, ImageLimits::default());
-            let bytes = std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
+            let bytes =
+                std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
             let options = DetectOptions { roi, top_k, min_confidence, base };
             let detection = detector.detect_bytes(&bytes, &options)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&DetectionJson::new(&detection, &model_id, &backend))?);
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&DetectionJson::new(
+                        &detection, &model_id, &backend
+                    ))?
+                );
             } else {
-                println!("{} ({}x{}), model {model_id} on {backend}", image.display(), detection.width, detection.height);
-                println!("{:>4} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}", "rank", "x", "y", "theta°", "w", "d", "conf");
+                println!(
+                    "{} ({}x{}), model {model_id} on {backend}",
+                    image.display(),
+                    detection.width,
+                    detection.height
+                );
+                println!(
+                    "{:>4} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}",
+                    "rank", "x", "y", "theta°", "w", "d", "conf"
+                );
                 for (i, g) in detection.grasps.iter().enumerate() {
                     println!(
                         "{:>4} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>6.3}",
-                        i + 1, g.x, g.y, g.theta.to_degrees(), g.width, g.base, g.confidence
+                        i + 1,
+                        g.x,
+                        g.y,
+                        g.theta.to_degrees(),
+                        g.width,
+                        g.base,
+                        g.confidence
                     );
                 }
                 let t = detection.timings;
@@ -278,11 +328,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench { what: BenchCommand::Kernels { adapter, repeats, cpu_repeats } } => {
             let ctx = open_gpu(&adapter)?;
             println!("adapter: {}", ctx.adapter);
-            let config = BenchConfig { repeats, cpu_twins: (cpu_repeats > 0).then_some(cpu_repeats) };
+            let config =
+                BenchConfig { repeats, cpu_twins: (cpu_repeats > 0).then_some(cpu_repeats) };
             let rows = bench_kernels(Some(&ctx), config)?;
             println!(
                 "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
-                "kernel", "input", "gpu ms", "GFLOP/s", "twin ms", "GFLOP/s", "native ms", "GFLOP/s"
+                "kernel",
+                "input",
+                "gpu ms",
+                "GFLOP/s",
+                "twin ms",
+                "GFLOP/s",
+                "native ms",
+                "GFLOP/s"
             );
             for row in rows {
                 let fmt = |ms: Option<f64>| match ms {
@@ -292,12 +350,36 @@ fn run(cli: Cli) -> Result<()> {
                 let (g, gf) = fmt(row.gpu_ms);
                 let (c, cf) = fmt(row.cpu_ms);
                 let (n, nf) = fmt(row.native_ms);
-                println!("{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}", row.name, row.input.to_string(), g, gf, c, cf, n, nf);
+                println!(
+                    "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
+                    row.name,
+                    row.input.to_string(),
+                    g,
+                    gf,
+                    c,
+                    cf,
+                    n,
+                    nf
+                );
             }
         }
         Command::Bench {
             what:
-                BenchCommand::Model { backend, precision, weights, size, runs, warmup, layer_runs, gemm_size, image, save_input, save_outputs, nodes, json },
+                BenchCommand::Model {
+                    backend,
+                    precision,
+                    weights,
+                    size,
+                    runs,
+                    warmup,
+                    layer_runs,
+                    gemm_size,
+                    image,
+                    save_input,
+                    save_outputs,
+                    nodes,
+                    json,
+                },
         } => {
             let config = ModelBenchConfig {
                 weights: weights.unwrap_or_else(default_weights_path),

@@ -69,7 +69,11 @@ impl Tensor {
     /// Wraps `data` (NCHW order) as a tensor of `shape`.
     pub fn from_vec(shape: Shape, data: Vec<f32>) -> Result<Self, TensorError> {
         if data.len() != shape.len() {
-            return Err(TensorError::LengthMismatch { shape, expected: shape.len(), actual: data.len() });
+            return Err(TensorError::LengthMismatch {
+                shape,
+                expected: shape.len(),
+                actual: data.len(),
+            });
         }
         Ok(Self { shape, data })
     }
@@ -124,6 +128,9 @@ mod tests {
     #[test]
     fn from_vec_checks_length() {
         let err = Tensor::from_vec(Shape::new(1, 1, 2, 2), vec![0.0; 3]).unwrap_err();
-        assert_eq!(err, TensorError::LengthMismatch { shape: Shape::new(1, 1, 2, 2), expected: 4, actual: 3 });
+        assert_eq!(
+            err,
+            TensorError::LengthMismatch { shape: Shape::new(1, 1, 2, 2), expected: 4, actual: 3 }
+        );
     }
 }

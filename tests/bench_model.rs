@@ -22,8 +22,23 @@ fn json_report_covers_each_backend_and_dumps_input_and_outputs() {
     std::fs::create_dir_all(&dir).unwrap();
     let (input, outputs) = (dir.join("input.f32"), dir.join("outputs.f32"));
     let out = bench_model(&[
-        "--backend", "cpu,cpu-reference", "--size", "32", "--runs", "3", "--warmup", "1", "--layer-runs", "1",
-        "--gemm-size", "64", "--json", "--save-input", input.to_str().unwrap(), "--save-outputs", outputs.to_str().unwrap(),
+        "--backend",
+        "cpu,cpu-reference",
+        "--size",
+        "32",
+        "--runs",
+        "3",
+        "--warmup",
+        "1",
+        "--layer-runs",
+        "1",
+        "--gemm-size",
+        "64",
+        "--json",
+        "--save-input",
+        input.to_str().unwrap(),
+        "--save-outputs",
+        outputs.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
@@ -33,40 +48,99 @@ fn json_report_covers_each_backend_and_dumps_input_and_outputs() {
     assert_eq!(gemm["size"], 64);
     assert!(gemm["gflops"].as_f64().unwrap() > 0.0);
     let backends = report["backends"].as_array().unwrap();
-    assert_eq!(backends.iter().map(|b| b["backend"].as_str().unwrap()).collect::<Vec<_>>(), ["cpu", "cpu-reference"]);
+    assert_eq!(
+        backends.iter().map(|b| b["backend"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["cpu", "cpu-reference"]
+    );
     for b in backends {
         let ms = |k: &str| b[k].as_f64().unwrap();
         assert_eq!(b["runs"], 3);
-        assert!(ms("min_ms") > 0.0 && ms("min_ms") <= ms("median_ms") && ms("median_ms") <= ms("p90_ms") && ms("p90_ms") <= ms("max_ms"), "{b}");
+        assert!(
+            ms("min_ms") > 0.0
+                && ms("min_ms") <= ms("median_ms")
+                && ms("median_ms") <= ms("p90_ms")
+                && ms("p90_ms") <= ms("max_ms"),
+            "{b}"
+        );
         assert!(ms("forward_gflops") > 0.0);
     }
     let layers = &backends[0]["conv_layers"];
     assert!(layers["share_of_gemm_peak"].as_f64().unwrap() > 0.0);
-    let groups: Vec<&str> = layers["groups"].as_array().unwrap().iter().map(|g| g["name"].as_str().unwrap()).collect();
+    let groups: Vec<&str> =
+        layers["groups"].as_array().unwrap().iter().map(|g| g["name"].as_str().unwrap()).collect();
     assert_eq!(groups, ["backbone", "aspp", "decoder", "heads"]);
-    let layer_macs: u64 = layers["layers"].as_array().unwrap().iter().map(|l| l["macs"].as_u64().unwrap()).sum();
-    assert_eq!(layer_macs, report["macs"].as_u64().unwrap(), "every conv of the plan is timed once");
-    assert!(backends[1]["conv_layers"].is_null() && backends[1]["forward_share_of_gemm_peak"].is_null());
+    let layer_macs: u64 =
+        layers["layers"].as_array().unwrap().iter().map(|l| l["macs"].as_u64().unwrap()).sum();
+    assert_eq!(
+        layer_macs,
+        report["macs"].as_u64().unwrap(),
+        "every conv of the plan is timed once"
+    );
+    assert!(
+        backends[1]["conv_layers"].is_null() && backends[1]["forward_share_of_gemm_peak"].is_null()
+    );
     assert!(backends[0]["detector_nodes"].is_null(), "the node table only when asked (--nodes)");
     let plane_bytes = 32 * 32 * 4;
     assert_eq!(std::fs::metadata(&input).unwrap().len(), 3 * plane_bytes);
     let output_bytes = std::fs::metadata(&outputs).unwrap().len();
-    assert!(output_bytes > 3 * plane_bytes && output_bytes % plane_bytes == 0, "confidence, angle and width planes: {output_bytes}");
+    assert!(
+        output_bytes > 3 * plane_bytes && output_bytes % plane_bytes == 0,
+        "confidence, angle and width planes: {output_bytes}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn text_report_from_a_real_frame_and_a_bad_size() {
-    let frame = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cornell/unlabelled/pcd0251r.png");
-    let out = bench_model(&["--size", "48", "--runs", "1", "--warmup", "1", "--layer-runs", "0", "--gemm-size", "0", "--image", frame.to_str().unwrap()]);
+    let frame = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/cornell/unlabelled/pcd0251r.png");
+    let out = bench_model(&[
+        "--size",
+        "48",
+        "--runs",
+        "1",
+        "--warmup",
+        "1",
+        "--layer-runs",
+        "0",
+        "--gemm-size",
+        "0",
+        "--image",
+        frame.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.contains("pcd0251r.png (centred square)") && stdout.contains("cpu ("), "{stdout}");
-    assert!(!stdout.contains("gemm peak") && !stdout.contains("conv layers alone") && !stdout.contains("node by node"), "{stdout}");
-    let nodes = bench_model(&["--size", "48", "--runs", "1", "--warmup", "1", "--layer-runs", "0", "--gemm-size", "0", "--nodes"]);
+    assert!(
+        stdout.contains("pcd0251r.png (centred square)") && stdout.contains("cpu ("),
+        "{stdout}"
+    );
+    assert!(
+        !stdout.contains("gemm peak")
+            && !stdout.contains("conv layers alone")
+            && !stdout.contains("node by node"),
+        "{stdout}"
+    );
+    let nodes = bench_model(&[
+        "--size",
+        "48",
+        "--runs",
+        "1",
+        "--warmup",
+        "1",
+        "--layer-runs",
+        "0",
+        "--gemm-size",
+        "0",
+        "--nodes",
+    ]);
     let stdout = String::from_utf8_lossy(&nodes.stdout);
     assert!(nodes.status.success() && stdout.contains("node by node:"), "{stdout}");
-    assert!(stdout.contains("backbone.") && stdout.contains("heads.confidence.out on [1, ") && stdout.contains("resize [1, "), "{stdout}");
+    assert!(
+        stdout.contains("backbone.")
+            && stdout.contains("heads.confidence.out on [1, ")
+            && stdout.contains("resize [1, "),
+        "{stdout}"
+    );
     let bad = bench_model(&["--size", "30", "--runs", "1"]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("multiple of 16"));

@@ -20,13 +20,18 @@ fn unlabelled_frame() -> PathBuf {
 }
 
 fn trigrasp(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_trigrasp")).current_dir(repo()).args(args).output().expect("the binary runs")
+    Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .current_dir(repo())
+        .args(args)
+        .output()
+        .expect("the binary runs")
 }
 
 #[test]
 fn predict_json_gives_grasps_inside_the_image_and_draws_them() {
     let frame = unlabelled_frame();
-    let overlay = std::env::temp_dir().join(format!("trigrasp-cli-test-{}.png", std::process::id()));
+    let overlay =
+        std::env::temp_dir().join(format!("trigrasp-cli-test-{}.png", std::process::id()));
     let out = trigrasp(&[
         "predict",
         frame.to_str().unwrap(),
@@ -42,13 +47,18 @@ fn predict_json_gives_grasps_inside_the_image_and_draws_them() {
     ]);
     assert!(out.status.success(), "predict failed: {}", String::from_utf8_lossy(&out.stderr));
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
-    let (w, h) = (json["image"]["width"].as_f64().unwrap(), json["image"]["height"].as_f64().unwrap());
+    let (w, h) =
+        (json["image"]["width"].as_f64().unwrap(), json["image"]["height"].as_f64().unwrap());
     assert_eq!((w, h), (640.0, 480.0));
     let grasps = json["grasps"].as_array().unwrap();
     assert!(!grasps.is_empty() && grasps.len() <= 3);
     for g in grasps {
-        let (x, y, theta) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap(), g["theta"].as_f64().unwrap());
-        assert!((0.0..w).contains(&x) && (0.0..h).contains(&y), "grasp at ({x}, {y}) outside the image");
+        let (x, y, theta) =
+            (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap(), g["theta"].as_f64().unwrap());
+        assert!(
+            (0.0..w).contains(&x) && (0.0..h).contains(&y),
+            "grasp at ({x}, {y}) outside the image"
+        );
         assert!((0.0..std::f64::consts::TAU).contains(&theta), "theta {theta}");
         assert!((g["theta_deg"].as_f64().unwrap() - theta.to_degrees()).abs() < 1e-3);
         // The opening is clamped at 0: background peaks (asked for by --min-confidence 0) may
@@ -79,7 +89,18 @@ fn predict_refuses_bad_input_with_a_message() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("unsupported image format") || err.contains("PNG or JPEG"), "{err}");
     let frame = unlabelled_frame();
-    let out = trigrasp(&["predict", frame.to_str().unwrap(), "--roi", "600,400,100,100", "--backend", "cpu"]);
+    let out = trigrasp(&[
+        "predict",
+        frame.to_str().unwrap(),
+        "--roi",
+        "600,400,100,100",
+        "--backend",
+        "cpu",
+    ]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("does not fit inside"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("does not fit inside"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -9,7 +9,8 @@ use std::sync::Arc;
 
 use trigrasp::eval::dataset::{read_crop_labels, read_raw_labels};
 use trigrasp::eval::{
-    self, list_samples, score, EvalConfig, EvalSet, Event, Outcome, Sample, ScoringConfig, Split, SplitKind, Verdict,
+    self, list_samples, score, EvalConfig, EvalSet, Event, Outcome, Sample, ScoringConfig, Split,
+    SplitKind, Verdict,
 };
 use trigrasp::grasp::{Detector, Grasp, ImageLimits};
 use trigrasp::model::graph::{ConvLayer, LayerId, LayerSource};
@@ -21,7 +22,8 @@ const MANIFEST: &str = env!("CARGO_MANIFEST_DIR");
 const GOLDEN_WEIGHTS: &str = "tests/golden/mbv2_aspp1246/weights.safetensors";
 
 fn data() -> PathBuf {
-    eval::data_root(Some(&Path::new(MANIFEST).join(eval::dataset::DEFAULT_DATA_DIR))).expect("the Cornell copy")
+    eval::data_root(Some(&Path::new(MANIFEST).join(eval::dataset::DEFAULT_DATA_DIR)))
+        .expect("the Cornell copy")
 }
 
 fn splits() -> PathBuf {
@@ -38,7 +40,9 @@ fn crop_labels_of_a_real_file() {
     assert_eq!(rects.len(), 4);
     // `3 144.099695 85.204659 183.415088 103.458426`: cls 3 is -70 degrees.
     let r = rects[0];
-    assert!(close(r.x, (144.099695 + 183.415088) / 2.0) && close(r.y, (85.204659 + 103.458426) / 2.0));
+    assert!(
+        close(r.x, (144.099695 + 183.415088) / 2.0) && close(r.y, (85.204659 + 103.458426) / 2.0)
+    );
     assert!(close(r.opening, 183.415088 - 144.099695) && close(r.jaw, 103.458426 - 85.204659));
     assert!(close(r.theta, (-70f32).to_radians()));
 }
@@ -66,7 +70,10 @@ fn every_label_file_of_the_copy_parses() {
 fn raw_labels_skip_nan_rectangles_and_read_crlf() {
     let path = data().join("raw/pcd0165cpos.txt");
     let text = std::fs::read_to_string(&path).unwrap();
-    assert!(text.contains("\r\n") && text.contains("NaN"), "the sample file should show both quirks");
+    assert!(
+        text.contains("\r\n") && text.contains("NaN"),
+        "the sample file should show both quirks"
+    );
     let labels = read_raw_labels(&path).unwrap();
     // 12 lines: three rectangles, the third with NaN corners.
     assert_eq!((labels.rectangles.len(), labels.skipped_nan), (2, 1));
@@ -80,7 +87,11 @@ fn raw_labels_skip_nan_rectangles_and_read_crlf() {
 /// `objects.txt`: image id -> object id.
 fn objects() -> HashMap<String, String> {
     let text = std::fs::read_to_string(data().join("objects.txt")).unwrap();
-    text.lines().filter_map(|l| l.split_whitespace().collect::<Vec<_>>().get(..2).map(|f| (f[0].into(), f[1].into()))).collect()
+    text.lines()
+        .filter_map(|l| {
+            l.split_whitespace().collect::<Vec<_>>().get(..2).map(|f| (f[0].into(), f[1].into()))
+        })
+        .collect()
 }
 
 #[test]
@@ -95,13 +106,20 @@ fn split_files_are_disjoint_and_object_wise_means_objects() {
         assert!((0.2..0.3).contains(&share), "{kind}: test share {share}");
         if kind == SplitKind::Ow {
             let test_objects: HashSet<&String> = split.test.iter().map(|id| &objects[id]).collect();
-            assert!(split.train.iter().all(|id| !test_objects.contains(&objects[id])), "an object on both sides");
+            assert!(
+                split.train.iter().all(|id| !test_objects.contains(&objects[id])),
+                "an object on both sides"
+            );
         }
     }
     // Asking for one kind and finding the other is an error naming the file.
     let dir = std::env::temp_dir().join(format!("trigrasp-eval-split-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("ow.json"), r#"{"seed": 1, "kind": "iw", "train": [], "test": ["0100"]}"#).unwrap();
+    std::fs::write(
+        dir.join("ow.json"),
+        r#"{"seed": 1, "kind": "iw", "train": [], "test": ["0100"]}"#,
+    )
+    .unwrap();
     let err = Split::load(&dir, SplitKind::Ow).unwrap_err().to_string();
     assert!(err.contains("ow.json") && err.contains("iw split"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -113,10 +131,14 @@ fn test_images_belong_to_test_ids_only() {
     let test: HashSet<&str> = split.test.iter().map(String::as_str).collect();
     let crops = list_samples(&data(), EvalSet::Crops, &split.test).unwrap();
     assert!(crops.len() > 200, "{}", crops.len());
-    assert!(crops.iter().all(|s| test.contains(s.image_id.as_str()) && s.name.starts_with(&format!("pcd{}_", s.image_id))));
+    assert!(crops.iter().all(|s| test.contains(s.image_id.as_str())
+        && s.name.starts_with(&format!("pcd{}_", s.image_id))));
     assert!(crops.windows(2).all(|w| w[0].name < w[1].name));
     let raw = list_samples(&data(), EvalSet::Raw, &split.test).unwrap();
-    assert!(!raw.is_empty() && raw.iter().all(|s| test.contains(s.image_id.as_str()) && s.labels.is_some()));
+    assert!(
+        !raw.is_empty()
+            && raw.iter().all(|s| test.contains(s.image_id.as_str()) && s.labels.is_some())
+    );
 }
 
 #[test]
@@ -126,7 +148,11 @@ fn metric_on_a_real_label() {
     let [t0, t1] = truths[1].to_triangles(40.0);
     let both = Verdict { triangle: true, rectangle: true };
     assert_eq!(score(Some(&t0), &truths, &config), both);
-    assert_eq!(score(Some(&t1), &truths, &config), both, "theta + pi is a valid three-finger grasp");
+    assert_eq!(
+        score(Some(&t1), &truths, &config),
+        both,
+        "theta + pi is a valid three-finger grasp"
+    );
     // Every rectangle of this file has the same angle: 40 degrees off misses them all.
     let turned = Grasp::new(t0.x, t0.y, t0.theta + 40f32.to_radians(), t0.width, 40.0, 1.0);
     assert_eq!(score(Some(&turned), &truths, &config), Verdict::default());
@@ -145,7 +171,8 @@ impl LayerSource for HashedLayers {
             return Ok(id);
         }
         let gain = (2.0 / (spec.in_per_group() * spec.kernel.0 * spec.kernel.1) as f32).sqrt();
-        let wave = |i: usize, phase: f32| ((i as f32 * 0.754_877 + phase).sin() * 43_758.547).fract();
+        let wave =
+            |i: usize, phase: f32| ((i as f32 * 0.754_877 + phase).sin() * 43_758.547).fract();
         let phase = self.0.layers.len() as f32;
         let weight = (0..spec.weight_len()).map(|i| gain * wave(i, phase)).collect();
         let bias = (0..spec.out_channels).map(|i| 0.05 * wave(i, phase + 0.5)).collect();
@@ -192,7 +219,8 @@ fn evaluation_runs_the_detector_and_counts_add_up() {
     let backend = BackendChoice::Cpu.open().unwrap();
     let engine = Engine::new(Arc::new(small_model()), backend).unwrap();
     let mut detector = Detector::new(engine, ImageLimits::default());
-    let missing = Sample { image: data().join("crops224/images/pcd9999_1.png"), ..crop("pcd0100_1") };
+    let missing =
+        Sample { image: data().join("crops224/images/pcd9999_1.png"), ..crop("pcd0100_1") };
     // Two labelled crops, one with an empty label file, one whose image is missing.
     let samples = [crop("pcd0100_1"), crop("pcd0101_2"), crop("pcd1003_2"), missing];
     let config = EvalConfig { progress_every: 2, ..EvalConfig::default() };
@@ -206,9 +234,15 @@ fn evaluation_runs_the_detector_and_counts_add_up() {
     assert_eq!((report.evaluated, report.skipped, report.failed), (3, 1, 1));
     assert!(report.triangle_correct <= 2 && report.rectangle_correct <= 2, "{report:?}");
     assert_eq!(outcomes[2], Outcome::Unlabelled);
-    assert!(matches!(&outcomes[3], Outcome::Failed(why) if why.contains("pcd9999_1.png")), "{:?}", outcomes[3]);
+    assert!(
+        matches!(&outcomes[3], Outcome::Failed(why) if why.contains("pcd9999_1.png")),
+        "{:?}",
+        outcomes[3]
+    );
     for outcome in &outcomes[..2] {
-        let Outcome::Scored { grasp: Some(g), .. } = outcome else { panic!("no grasp: {outcome:?}") };
+        let Outcome::Scored { grasp: Some(g), .. } = outcome else {
+            panic!("no grasp: {outcome:?}")
+        };
         // In crop pixels, with the model's base scaled from its 96-pixel input to the crop.
         assert!((0.0..224.0).contains(&g.x) && (0.0..224.0).contains(&g.y), "{g:?}");
         assert!(close(g.base, 40.0 * 224.0 / 96.0), "{g:?}");
@@ -224,7 +258,17 @@ fn the_command_prints_the_two_metric_lines_last() {
         return;
     }
     let out = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
-        .args(["eval", "--split", "ow", "--limit", "3", "--backend", "cpu", "--verbose", "--weights"])
+        .args([
+            "eval",
+            "--split",
+            "ow",
+            "--limit",
+            "3",
+            "--backend",
+            "cpu",
+            "--verbose",
+            "--weights",
+        ])
         .arg(&golden)
         .current_dir(MANIFEST)
         .output()

@@ -24,11 +24,13 @@ fn golden_root() -> PathBuf {
 fn read_tensor(path: &Path, name: &str) -> Tensor {
     let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let view = file.tensor(name).unwrap_or_else(|e| panic!("{} has no {name}: {e}", path.display()));
+    let view =
+        file.tensor(name).unwrap_or_else(|e| panic!("{} has no {name}: {e}", path.display()));
     assert_eq!(view.dtype(), safetensors::Dtype::F32, "{name} must be f32");
     let s = view.shape();
     assert_eq!(s.len(), 4, "{name} must be NCHW");
-    let values = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let values =
+        view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
     Tensor::from_vec(Shape::new(s[0], s[1], s[2], s[3]), values).unwrap()
 }
 
@@ -44,13 +46,18 @@ fn cases() -> Vec<PathBuf> {
 
 #[test]
 fn golden_cases_cover_the_required_variants() {
-    let names: Vec<String> = cases().iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> =
+        cases().iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert!(names.len() >= 3, "expected at least 3 golden cases, found {names:?}");
-    let configs: Vec<_> = cases().iter().map(|p| WeightsFile::open(&p.join("weights.safetensors")).unwrap().config).collect();
+    let configs: Vec<_> = cases()
+        .iter()
+        .map(|p| WeightsFile::open(&p.join("weights.safetensors")).unwrap().config)
+        .collect();
     assert!(configs.iter().any(|c| c.aspp_rates == [1, 2, 4, 6]), "a [1,2,4,6] case");
     assert!(configs.iter().any(|c| c.aspp_rates.is_empty()), "a no-ASPP case");
     assert!(
-        configs.iter().any(|c| c.aspp_rates == [1, 6, 12, 18] && c.backbone != trigrasp::model::Backbone::MobilenetV2),
+        configs.iter().any(|c| c.aspp_rates == [1, 6, 12, 18]
+            && c.backbone != trigrasp::model::Backbone::MobilenetV2),
         "a [1,6,12,18] case with another backbone"
     );
 }
@@ -66,7 +73,12 @@ fn check_case_within(dir: &Path, backend: Backend, tolerance: f32) {
     let mut engine = Engine::new(model, backend.clone()).unwrap();
     let maps = engine.run(&input).unwrap();
     let what = |map: &str| format!("{} {map} on {}", dir.display(), backend.describe());
-    assert_close(&what("confidence"), &maps.confidence, &read_tensor(&outputs, "confidence"), tolerance);
+    assert_close(
+        &what("confidence"),
+        &maps.confidence,
+        &read_tensor(&outputs, "confidence"),
+        tolerance,
+    );
     assert_close(&what("angle"), &maps.angle, &read_tensor(&outputs, "angle"), tolerance);
     assert_close(&what("width"), &maps.width, &read_tensor(&outputs, "width"), tolerance);
 }
@@ -98,7 +110,11 @@ fn native_cpu_bf16_stays_near_pytorch() {
     match Precision::Bf16.check_supported() {
         Ok(precision) => {
             for dir in cases() {
-                check_case_within(&dir, Backend::Native(NativeOptions { precision, ..NativeOptions::default() }), BF16_TOLERANCE);
+                check_case_within(
+                    &dir,
+                    Backend::Native(NativeOptions { precision, ..NativeOptions::default() }),
+                    BF16_TOLERANCE,
+                );
             }
         }
         // Without AMX there is no bf16 path to check; the refusal is what such a host gets.

@@ -5,16 +5,23 @@
 
 mod common;
 
-use common::{assert_close, atrous_cases, dense_cases, fused_cases, gpu, grouped_cases, strided_cases, wide_cases, ConvCase, Rng};
+use common::{
+    assert_close, atrous_cases, dense_cases, fused_cases, gpu, grouped_cases, strided_cases,
+    wide_cases, ConvCase, Rng,
+};
 use trigrasp::gpu::GpuTensor;
 use trigrasp::ops::concat::{concat_cpu, copy_channels_gpu};
 use trigrasp::ops::conv2d::{conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
-use trigrasp::ops::pointwise::{add_cpu, add_gpu, sigmoid_cpu, sigmoid_gpu, softmax_channels_cpu, softmax_channels_gpu};
-use trigrasp::ops::pool::{
-    broadcast_plane_cpu_into, broadcast_plane_gpu, global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu_into, max_pool2d_gpu,
-    MaxPoolSpec,
+use trigrasp::ops::pointwise::{
+    add_cpu, add_gpu, sigmoid_cpu, sigmoid_gpu, softmax_channels_cpu, softmax_channels_gpu,
 };
-use trigrasp::ops::resize::{resize_bilinear_cpu_into, resize_bilinear_gpu, CornerAlignment, ResizeSpec};
+use trigrasp::ops::pool::{
+    broadcast_plane_cpu_into, broadcast_plane_gpu, global_avg_pool_cpu, global_avg_pool_gpu,
+    max_pool2d_cpu_into, max_pool2d_gpu, MaxPoolSpec,
+};
+use trigrasp::ops::resize::{
+    resize_bilinear_cpu_into, resize_bilinear_gpu, CornerAlignment, ResizeSpec,
+};
 use trigrasp::ops::{submit, ChannelOffset};
 use trigrasp::tensor::{Shape, Tensor};
 
@@ -27,10 +34,23 @@ fn run_conv_case(case: &ConvCase, seed: u64) {
     let g_weights = GpuConv2dWeights::new(ctx, case.spec, &d.weights).unwrap();
     let g_residual = d.residual.as_ref().map(|r| GpuTensor::upload(ctx, r).unwrap());
     let g_out = GpuTensor::upload(ctx, &d.prefill).unwrap();
-    let dispatch = conv2d_gpu(ctx, &g_input, &g_weights, g_residual.as_ref(), &g_out, ChannelOffset(case.offset)).unwrap();
+    let dispatch = conv2d_gpu(
+        ctx,
+        &g_input,
+        &g_weights,
+        g_residual.as_ref(),
+        &g_out,
+        ChannelOffset(case.offset),
+    )
+    .unwrap();
     submit(ctx, &[&dispatch]).unwrap();
     let actual = g_out.download(ctx).unwrap();
-    assert_close(&format!("conv {:?} on {}", case.spec, case.input), &actual, &d.expected, TOLERANCE);
+    assert_close(
+        &format!("conv {:?} on {}", case.spec, case.input),
+        &actual,
+        &d.expected,
+        TOLERANCE,
+    );
 }
 
 fn run_all(cases: Vec<ConvCase>, seed: u64) {
@@ -73,7 +93,10 @@ fn conv_wide_maps_with_small_padding() {
 fn conv_large_enough_for_a_two_dimensional_dispatch() {
     // 17 channels x 1000 rows x 250 pixel blocks = 4.25 M invocations > 65,535 x 64.
     let spec = Conv2dSpec::new(17, 17, 3).groups(17).padding(1);
-    run_conv_case(&ConvCase { spec, input: Shape::new(1, 17, 1000, 1000), residual: false, offset: 0 }, 400);
+    run_conv_case(
+        &ConvCase { spec, input: Shape::new(1, 17, 1000, 1000), residual: false, offset: 0 },
+        400,
+    );
 }
 
 fn run_resize_case(input: Shape, spec: ResizeSpec, offset: usize, seed: u64) {
@@ -86,8 +109,14 @@ fn run_resize_case(input: Shape, spec: ResizeSpec, offset: usize, seed: u64) {
     resize_bilinear_cpu_into(&x, &spec, &mut expected, ChannelOffset(offset)).unwrap();
     let g_in = GpuTensor::upload(ctx, &x).unwrap();
     let g_out = GpuTensor::upload(ctx, &prefill).unwrap();
-    submit(ctx, &[&resize_bilinear_gpu(ctx, &g_in, &spec, &g_out, ChannelOffset(offset)).unwrap()]).unwrap();
-    assert_close(&format!("resize {input} -> {spec:?}"), &g_out.download(ctx).unwrap(), &expected, TOLERANCE);
+    submit(ctx, &[&resize_bilinear_gpu(ctx, &g_in, &spec, &g_out, ChannelOffset(offset)).unwrap()])
+        .unwrap();
+    assert_close(
+        &format!("resize {input} -> {spec:?}"),
+        &g_out.download(ctx).unwrap(),
+        &expected,
+        TOLERANCE,
+    );
 }
 
 #[test]
@@ -117,7 +146,12 @@ fn pooling_kernels() {
         let g_in = GpuTensor::upload(ctx, &x).unwrap();
         let g_out = GpuTensor::new(ctx, expected.shape()).unwrap();
         submit(ctx, &[&global_avg_pool_gpu(ctx, &g_in, &g_out).unwrap()]).unwrap();
-        assert_close(&format!("global_avg_pool {shape}"), &g_out.download(ctx).unwrap(), &expected, TOLERANCE);
+        assert_close(
+            &format!("global_avg_pool {shape}"),
+            &g_out.download(ctx).unwrap(),
+            &expected,
+            TOLERANCE,
+        );
 
         // Broadcast the pooled values into the middle channels of a wider tensor.
         let prefill = rng.tensor(Shape::new(shape.n, shape.c + 3, 6, 5));
@@ -125,7 +159,12 @@ fn pooling_kernels() {
         broadcast_plane_cpu_into(&expected, &mut expected_b, ChannelOffset(2)).unwrap();
         let g_b = GpuTensor::upload(ctx, &prefill).unwrap();
         submit(ctx, &[&broadcast_plane_gpu(ctx, &g_out, &g_b, ChannelOffset(2)).unwrap()]).unwrap();
-        assert_close(&format!("broadcast_plane {shape}"), &g_b.download(ctx).unwrap(), &expected_b, TOLERANCE);
+        assert_close(
+            &format!("broadcast_plane {shape}"),
+            &g_b.download(ctx).unwrap(),
+            &expected_b,
+            TOLERANCE,
+        );
     }
     for (shape, spec) in [
         (Shape::new(1, 5, 15, 17), MaxPoolSpec { kernel: 3, stride: 2, padding: 1 }),
@@ -138,8 +177,14 @@ fn pooling_kernels() {
         max_pool2d_cpu_into(&x, &spec, &mut expected, ChannelOffset(0)).unwrap();
         let g_in = GpuTensor::upload(ctx, &x).unwrap();
         let g_out = GpuTensor::new(ctx, result).unwrap();
-        submit(ctx, &[&max_pool2d_gpu(ctx, &g_in, &spec, &g_out, ChannelOffset(0)).unwrap()]).unwrap();
-        assert_close(&format!("max_pool2d {shape} {spec:?}"), &g_out.download(ctx).unwrap(), &expected, TOLERANCE);
+        submit(ctx, &[&max_pool2d_gpu(ctx, &g_in, &spec, &g_out, ChannelOffset(0)).unwrap()])
+            .unwrap();
+        assert_close(
+            &format!("max_pool2d {shape} {spec:?}"),
+            &g_out.download(ctx).unwrap(),
+            &expected,
+            TOLERANCE,
+        );
     }
 }
 
@@ -153,23 +198,46 @@ fn pointwise_kernels() {
         let g_in = GpuTensor::upload(ctx, &x).unwrap();
         let g_out = GpuTensor::new(ctx, shape).unwrap();
         submit(ctx, &[&softmax_channels_gpu(ctx, &g_in, &g_out).unwrap()]).unwrap();
-        assert_close(&format!("softmax {shape}"), &g_out.download(ctx).unwrap(), &softmax_channels_cpu(&x), TOLERANCE);
+        assert_close(
+            &format!("softmax {shape}"),
+            &g_out.download(ctx).unwrap(),
+            &softmax_channels_cpu(&x),
+            TOLERANCE,
+        );
         submit(ctx, &[&sigmoid_gpu(ctx, &g_in, &g_out).unwrap()]).unwrap();
-        assert_close(&format!("sigmoid {shape}"), &g_out.download(ctx).unwrap(), &sigmoid_cpu(&x), TOLERANCE);
+        assert_close(
+            &format!("sigmoid {shape}"),
+            &g_out.download(ctx).unwrap(),
+            &sigmoid_cpu(&x),
+            TOLERANCE,
+        );
     }
     // 4.3 M elements: past 65,535 workgroups of 64 in one dimension.
     let shape = Shape::new(1, 1, 2100, 2048);
     let (a, b) = (rng.tensor(shape), rng.tensor(shape));
-    let (ga, gb, gout) = (GpuTensor::upload(ctx, &a).unwrap(), GpuTensor::upload(ctx, &b).unwrap(), GpuTensor::new(ctx, shape).unwrap());
+    let (ga, gb, gout) = (
+        GpuTensor::upload(ctx, &a).unwrap(),
+        GpuTensor::upload(ctx, &b).unwrap(),
+        GpuTensor::new(ctx, shape).unwrap(),
+    );
     submit(ctx, &[&add_gpu(ctx, &ga, &gb, &gout).unwrap()]).unwrap();
-    assert_close("add 2100x2048", &gout.download(ctx).unwrap(), &add_cpu(&a, &b).unwrap(), TOLERANCE);
+    assert_close(
+        "add 2100x2048",
+        &gout.download(ctx).unwrap(),
+        &add_cpu(&a, &b).unwrap(),
+        TOLERANCE,
+    );
 }
 
 #[test]
 fn concat_by_channel_copies() {
     let ctx = gpu();
     let mut rng = Rng::new(800);
-    let parts = [rng.tensor(Shape::new(2, 3, 5, 7)), rng.tensor(Shape::new(2, 1, 5, 7)), rng.tensor(Shape::new(2, 6, 5, 7))];
+    let parts = [
+        rng.tensor(Shape::new(2, 3, 5, 7)),
+        rng.tensor(Shape::new(2, 1, 5, 7)),
+        rng.tensor(Shape::new(2, 6, 5, 7)),
+    ];
     let expected = concat_cpu(&parts.iter().collect::<Vec<_>>()).unwrap();
     let g_out = GpuTensor::new(ctx, expected.shape()).unwrap();
     let g_parts: Vec<_> = parts.iter().map(|p| GpuTensor::upload(ctx, p).unwrap()).collect();
@@ -190,11 +258,21 @@ fn concat_by_channel_copies() {
 fn mismatched_shapes_are_errors_not_panics() {
     let ctx = gpu();
     let spec = Conv2dSpec::new(4, 4, 3).padding(1);
-    let weights = GpuConv2dWeights::new(ctx, spec, &Conv2dWeights { weight: vec![0.0; spec.weight_len()], bias: vec![0.0; 4] }).unwrap();
+    let weights = GpuConv2dWeights::new(
+        ctx,
+        spec,
+        &Conv2dWeights { weight: vec![0.0; spec.weight_len()], bias: vec![0.0; 4] },
+    )
+    .unwrap();
     let wrong_input = GpuTensor::new(ctx, Shape::new(1, 3, 8, 8)).unwrap();
     let out = GpuTensor::new(ctx, Shape::new(1, 4, 8, 8)).unwrap();
     assert!(conv2d_gpu(ctx, &wrong_input, &weights, None, &out, ChannelOffset(0)).is_err());
     let input = GpuTensor::new(ctx, Shape::new(1, 4, 8, 8)).unwrap();
     assert!(conv2d_gpu(ctx, &input, &weights, None, &out, ChannelOffset(1)).is_err());
-    assert!(GpuConv2dWeights::new(ctx, spec, &Conv2dWeights { weight: vec![0.0; 3], bias: vec![0.0; 4] }).is_err());
+    assert!(GpuConv2dWeights::new(
+        ctx,
+        spec,
+        &Conv2dWeights { weight: vec![0.0; 3], bias: vec![0.0; 4] }
+    )
+    .is_err());
 }

@@ -29,7 +29,11 @@ impl LayerSource for RandomLayers {
         let scale = (3.0 / fan_in).sqrt();
         let weight = self.rng.vec(spec.weight_len()).into_iter().map(|v| v * scale).collect();
         let bias = self.rng.vec(spec.out_channels).into_iter().map(|v| v * 0.1).collect();
-        self.network.push(ConvLayer { name: name.into(), spec, weights: Conv2dWeights { weight, bias } })
+        self.network.push(ConvLayer {
+            name: name.into(),
+            spec,
+            weights: Conv2dWeights { weight, bias },
+        })
     }
 }
 
@@ -40,7 +44,12 @@ fn random_model(config: ModelConfig, seed: u64) -> Model {
     Model::from_network(config, "random".into(), source.network).unwrap()
 }
 
-fn small(backbone: Backbone, output_stride: usize, rates: Vec<usize>, input_size: usize) -> ModelConfig {
+fn small(
+    backbone: Backbone,
+    output_stride: usize,
+    rates: Vec<usize>,
+    input_size: usize,
+) -> ModelConfig {
     ModelConfig {
         backbone,
         output_stride,
@@ -64,7 +73,13 @@ fn check_variant(config: ModelConfig, seed: u64) {
     let mut wgpu = Engine::new(model, Backend::Wgpu(gpu_shared().clone())).unwrap();
     let expected = cpu.run(&input).unwrap();
     let actual = wgpu.run(&input).unwrap();
-    let native = Engine::new(model_for_native, Backend::Native(NativeOptions { threads: 2, ..NativeOptions::default() })).unwrap().run(&input).unwrap();
+    let native = Engine::new(
+        model_for_native,
+        Backend::Native(NativeOptions { threads: 2, ..NativeOptions::default() }),
+    )
+    .unwrap()
+    .run(&input)
+    .unwrap();
     assert_close("native confidence", &native.confidence, &expected.confidence, 1e-3);
     assert_close("native angle", &native.angle, &expected.angle, 1e-3);
     assert_close("native width", &native.width, &expected.width, 1e-3);
@@ -91,7 +106,10 @@ fn mobilenet_v2_without_aspp_at_output_stride_8() {
 
 #[test]
 fn plain_backbone_with_aspp_1_6_12_18_and_odd_input() {
-    check_variant(small(Backbone::Plain { channels: [8, 16, 24, 32] }, 8, vec![1, 6, 12, 18], 40), 3);
+    check_variant(
+        small(Backbone::Plain { channels: [8, 16, 24, 32] }, 8, vec![1, 6, 12, 18], 40),
+        3,
+    );
 }
 
 #[test]
@@ -100,7 +118,8 @@ fn resnet_101_builds_and_runs() {
     let model = random_model(config.clone(), 4);
     // ResNet-101's convolutions: stem + 33 bottlenecks x 3 + 4 downsamples = 104, plus ASPP
     // (4 branches, pool, project), decoder and 3 heads x 3.
-    let backbone = model.network().layers.iter().filter(|l| l.name.starts_with("backbone.")).count();
+    let backbone =
+        model.network().layers.iter().filter(|l| l.name.starts_with("backbone.")).count();
     assert_eq!(backbone, 104);
     check_variant(config, 4);
 }
@@ -108,7 +127,8 @@ fn resnet_101_builds_and_runs() {
 #[test]
 fn paper_variants_all_build_at_full_size() {
     for rates in [vec![], vec![1, 2, 4, 6], vec![1, 3, 6, 9], vec![1, 6, 12, 18]] {
-        let config = ModelConfig { aspp_rates: rates.clone(), input_size: 320, ..ModelConfig::default() };
+        let config =
+            ModelConfig { aspp_rates: rates.clone(), input_size: 320, ..ModelConfig::default() };
         let model = random_model(config, 5);
         let plan = model.plan(Shape::new(1, 3, 320, 320)).unwrap();
         // The decoder map is 80x80 with 256 + 48 = 304 channels at 320x320.
@@ -116,4 +136,3 @@ fn paper_variants_all_build_at_full_size() {
         assert!(plan.macs(model.network()) > 1_000_000_000);
     }
 }
-

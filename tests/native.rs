@@ -9,7 +9,10 @@ mod common;
 
 use common::{all_conv_cases, assert_close, bf16_cases};
 use trigrasp::native::amx::{self, round_to_bf16};
-use trigrasp::native::{conv2d_native_into, runs_in_bf16, ConvScratch, NativeOptions, Precision, PrecisionChoice, PrecisionError};
+use trigrasp::native::{
+    conv2d_native_into, runs_in_bf16, ConvScratch, NativeOptions, Precision, PrecisionChoice,
+    PrecisionError,
+};
 use trigrasp::ops::conv2d::{conv2d_cpu_into, Conv2dWeights};
 use trigrasp::ops::ChannelOffset;
 use trigrasp::tensor::Tensor;
@@ -22,9 +25,24 @@ fn native_convolution_matches_the_twin_on_every_case() {
             let d = case.data(seed);
             let mut out = d.prefill.clone();
             let options = NativeOptions { threads, ..NativeOptions::default() };
-            conv2d_native_into(&d.input, &d.weights, &case.spec, d.residual.as_ref(), &mut out, ChannelOffset(case.offset), &mut scratch, options, None)
-                .unwrap();
-            assert_close(&format!("native conv {:?} on {} ({threads} threads)", case.spec, case.input), &out, &d.expected, 1e-4);
+            conv2d_native_into(
+                &d.input,
+                &d.weights,
+                &case.spec,
+                d.residual.as_ref(),
+                &mut out,
+                ChannelOffset(case.offset),
+                &mut scratch,
+                options,
+                None,
+            )
+            .unwrap();
+            assert_close(
+                &format!("native conv {:?} on {} ({threads} threads)", case.spec, case.input),
+                &out,
+                &d.expected,
+                1e-4,
+            );
         }
     }
 }
@@ -38,7 +56,10 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
     let options = NativeOptions { precision: Precision::Bf16, ..NativeOptions::default() };
     if amx::available() {
         assert_eq!(PrecisionChoice::Auto.resolve(), Ok(Precision::Bf16));
-        assert!(bf16_cases().iter().all(|c| runs_in_bf16(&c.spec, options)), "every bf16 case takes the bf16 path");
+        assert!(
+            bf16_cases().iter().all(|c| runs_in_bf16(&c.spec, options)),
+            "every bf16 case takes the bf16 path"
+        );
     } else {
         // A host without AMX refuses bf16 when asked and keeps f32 where auto; a conv called
         // with bf16 options anyway runs f32 (checked below against the unrounded twin).
@@ -47,13 +68,28 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
         assert!(bf16_cases().iter().all(|c| !runs_in_bf16(&c.spec, options)));
     }
     let mut scratch = ConvScratch::default();
-    let cases = bf16_cases().into_iter().enumerate().map(|(i, c)| (1000 + i as u64, c)).chain(all_conv_cases());
+    let cases = bf16_cases()
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| (1000 + i as u64, c))
+        .chain(all_conv_cases());
     for (seed, case) in cases {
         let d = case.data(seed);
         let expected = if runs_in_bf16(&case.spec, options) {
-            let weights = Conv2dWeights { weight: d.weights.weight.iter().map(|&v| round_to_bf16(v)).collect(), bias: d.weights.bias.clone() };
+            let weights = Conv2dWeights {
+                weight: d.weights.weight.iter().map(|&v| round_to_bf16(v)).collect(),
+                bias: d.weights.bias.clone(),
+            };
             let mut expected = d.prefill.clone();
-            conv2d_cpu_into(&rounded(&d.input), &weights, &case.spec, d.residual.as_ref(), &mut expected, ChannelOffset(case.offset)).unwrap();
+            conv2d_cpu_into(
+                &rounded(&d.input),
+                &weights,
+                &case.spec,
+                d.residual.as_ref(),
+                &mut expected,
+                ChannelOffset(case.offset),
+            )
+            .unwrap();
             expected
         } else {
             d.expected.clone()
@@ -61,9 +97,24 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
         for threads in [1, 2] {
             let mut out = d.prefill.clone();
             let options = NativeOptions { threads, ..options };
-            conv2d_native_into(&d.input, &d.weights, &case.spec, d.residual.as_ref(), &mut out, ChannelOffset(case.offset), &mut scratch, options, None)
-                .unwrap();
-            assert_close(&format!("bf16 conv {:?} on {} ({threads} threads)", case.spec, case.input), &out, &expected, 1e-4);
+            conv2d_native_into(
+                &d.input,
+                &d.weights,
+                &case.spec,
+                d.residual.as_ref(),
+                &mut out,
+                ChannelOffset(case.offset),
+                &mut scratch,
+                options,
+                None,
+            )
+            .unwrap();
+            assert_close(
+                &format!("bf16 conv {:?} on {} ({threads} threads)", case.spec, case.input),
+                &out,
+                &expected,
+                1e-4,
+            );
         }
     }
 }
@@ -86,17 +137,26 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
         (Shape::new(1, 32, 24, 24), 192, 40, 1, 2, false, 3),
         (Shape::new(1, 8, 17, 13), 48, 8, 1, 1, true, 1),
     ];
-    for (case, &(is, hidden, cout, stride, dilation, residual, offset)) in cases.iter().enumerate() {
+    for (case, &(is, hidden, cout, stride, dilation, residual, offset)) in cases.iter().enumerate()
+    {
         let mut rng = Rng::new(77 + case as u64);
         let specs = [
             Conv2dSpec::new(is.c, hidden, 1).activation(relu6),
-            Conv2dSpec::new(hidden, hidden, 3).groups(hidden).stride(stride).dilation(dilation).padding(dilation).activation(relu6),
+            Conv2dSpec::new(hidden, hidden, 3)
+                .groups(hidden)
+                .stride(stride)
+                .dilation(dilation)
+                .padding(dilation)
+                .activation(relu6),
             Conv2dSpec::new(hidden, cout, 1),
         ];
         assert!(is_inverted_residual(&specs[0], &specs[1], &specs[2]));
         let weights: Vec<Conv2dWeights> = specs
             .iter()
-            .map(|s| Conv2dWeights { weight: rng.vec(s.out_channels * s.in_per_group() * s.kernel.0 * s.kernel.1), bias: rng.vec(s.out_channels) })
+            .map(|s| Conv2dWeights {
+                weight: rng.vec(s.out_channels * s.in_per_group() * s.kernel.0 * s.kernel.1),
+                bias: rng.vec(s.out_channels),
+            })
             .collect();
         let input = rng.tensor(is);
         let expanded_shape = specs[0].output_shape(is).unwrap();
@@ -111,14 +171,58 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
                 let mut expanded = Tensor::zeros(expanded_shape);
                 let mut depthwise = Tensor::zeros(depthwise_shape);
                 let mut apart = prefill.clone();
-                conv2d_native_into(&input, &weights[0], &specs[0], None, &mut expanded, ChannelOffset(0), &mut scratch, options, None).unwrap();
-                conv2d_native_into(&expanded, &weights[1], &specs[1], None, &mut depthwise, ChannelOffset(0), &mut scratch, options, None).unwrap();
-                conv2d_native_into(&depthwise, &weights[2], &specs[2], residual.as_ref(), &mut apart, ChannelOffset(offset), &mut scratch, options, None).unwrap();
-                let layer = |i: usize| BlockLayer { weights: &weights[i], spec: &specs[i], packed: None };
-                let block = InvertedResidual { expand: layer(0), depthwise: layer(1), project: layer(2) };
+                conv2d_native_into(
+                    &input,
+                    &weights[0],
+                    &specs[0],
+                    None,
+                    &mut expanded,
+                    ChannelOffset(0),
+                    &mut scratch,
+                    options,
+                    None,
+                )
+                .unwrap();
+                conv2d_native_into(
+                    &expanded,
+                    &weights[1],
+                    &specs[1],
+                    None,
+                    &mut depthwise,
+                    ChannelOffset(0),
+                    &mut scratch,
+                    options,
+                    None,
+                )
+                .unwrap();
+                conv2d_native_into(
+                    &depthwise,
+                    &weights[2],
+                    &specs[2],
+                    residual.as_ref(),
+                    &mut apart,
+                    ChannelOffset(offset),
+                    &mut scratch,
+                    options,
+                    None,
+                )
+                .unwrap();
+                let layer =
+                    |i: usize| BlockLayer { weights: &weights[i], spec: &specs[i], packed: None };
+                let block =
+                    InvertedResidual { expand: layer(0), depthwise: layer(1), project: layer(2) };
                 for band_rows in [1, 3, os.h] {
                     let mut fused = prefill.clone();
-                    block.run_into(&input, residual.as_ref(), &mut fused, ChannelOffset(offset), options, band_rows).unwrap();
+                    block
+                        .run_into(
+                            &input,
+                            residual.as_ref(),
+                            &mut fused,
+                            ChannelOffset(offset),
+                            options,
+                            band_rows,
+                        )
+                        .unwrap();
                     let what = format!("block {case} ({precision:?}, {threads} threads, bands of {band_rows} rows)");
                     assert_close(&what, &fused, &apart, 1e-5);
                 }
@@ -137,7 +241,9 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
 #[test]
 fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
     use common::Rng;
-    use trigrasp::native::channels_last::{broadcast, conv, fits_at_offset, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights};
+    use trigrasp::native::channels_last::{
+        broadcast, conv, fits_at_offset, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights,
+    };
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::ops::Activation;
     use trigrasp::tensor::Shape;
@@ -146,50 +252,133 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
     let cases = [
         (Conv2dSpec::new(16, 96, 1).activation(relu6), Shape::new(1, 16, 23, 17), true, false, 0),
         (Conv2dSpec::new(96, 24, 1), Shape::new(1, 96, 9, 11), true, true, 0),
-        (Conv2dSpec::new(160, 40, 1).activation(Activation::Relu), Shape::new(1, 160, 5, 7), true, false, 0),
-        (Conv2dSpec::new(48, 48, 3).groups(48).padding(1).activation(relu6), Shape::new(1, 48, 13, 10), true, false, 0),
-        (Conv2dSpec::new(96, 96, 3).groups(96).stride(2).padding(1).activation(relu6), Shape::new(1, 96, 15, 16), true, false, 0),
-        (Conv2dSpec::new(200, 200, 3).groups(200).dilation(2).padding(2), Shape::new(1, 200, 9, 9), true, true, 0),
-        (Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(relu6), Shape::new(1, 3, 33, 30), false, false, 0),
+        (
+            Conv2dSpec::new(160, 40, 1).activation(Activation::Relu),
+            Shape::new(1, 160, 5, 7),
+            true,
+            false,
+            0,
+        ),
+        (
+            Conv2dSpec::new(48, 48, 3).groups(48).padding(1).activation(relu6),
+            Shape::new(1, 48, 13, 10),
+            true,
+            false,
+            0,
+        ),
+        (
+            Conv2dSpec::new(96, 96, 3).groups(96).stride(2).padding(1).activation(relu6),
+            Shape::new(1, 96, 15, 16),
+            true,
+            false,
+            0,
+        ),
+        (
+            Conv2dSpec::new(200, 200, 3).groups(200).dilation(2).padding(2),
+            Shape::new(1, 200, 9, 9),
+            true,
+            true,
+            0,
+        ),
+        (
+            Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(relu6),
+            Shape::new(1, 3, 33, 30),
+            false,
+            false,
+            0,
+        ),
         (Conv2dSpec::new(2, 20, 3).padding(1), Shape::new(1, 2, 7, 9), false, false, 0),
-        (Conv2dSpec::new(40, 64, 3).dilation(6).padding(6).activation(Activation::Relu), Shape::new(1, 40, 11, 9), true, false, 32),
+        (
+            Conv2dSpec::new(40, 64, 3).dilation(6).padding(6).activation(Activation::Relu),
+            Shape::new(1, 40, 11, 9),
+            true,
+            false,
+            32,
+        ),
         (Conv2dSpec::new(24, 48, 1), Shape::new(1, 24, 6, 6), true, false, 64),
-        (Conv2dSpec::new(40, 64, 3).padding(1).activation(Activation::Relu), Shape::new(1, 40, 13, 41), true, false, 0),
-        (Conv2dSpec::new(70, 20, 3).dilation(2).padding(2), Shape::new(1, 70, 7, 50), true, true, 0),
+        (
+            Conv2dSpec::new(40, 64, 3).padding(1).activation(Activation::Relu),
+            Shape::new(1, 40, 13, 41),
+            true,
+            false,
+            0,
+        ),
+        (
+            Conv2dSpec::new(70, 20, 3).dilation(2).padding(2),
+            Shape::new(1, 70, 7, 50),
+            true,
+            true,
+            0,
+        ),
     ];
-    for (case, &(spec, is, input_channels_last, with_residual, offset)) in cases.iter().enumerate() {
-        let kind = ChannelsLastKind::of(&spec, is, input_channels_last).expect("every case has a channels-last kind");
-        let small_dense = spec.in_channels * spec.kernel.0 * spec.kernel.1 <= 64 && spec.groups == 1 && spec.kernel != (1, 1);
-        assert_eq!(ChannelsLastKind::of(&spec, is, !input_channels_last).is_some(), small_dense, "case {case}: only small dense kernels read planar inputs");
+    for (case, &(spec, is, input_channels_last, with_residual, offset)) in cases.iter().enumerate()
+    {
+        let kind = ChannelsLastKind::of(&spec, is, input_channels_last)
+            .expect("every case has a channels-last kind");
+        let small_dense = spec.in_channels * spec.kernel.0 * spec.kernel.1 <= 64
+            && spec.groups == 1
+            && spec.kernel != (1, 1);
+        assert_eq!(
+            ChannelsLastKind::of(&spec, is, !input_channels_last).is_some(),
+            small_dense,
+            "case {case}: only small dense kernels read planar inputs"
+        );
         let mut rng = Rng::new(500 + case as u64);
-        let weights = Conv2dWeights { weight: rng.vec(spec.out_channels * spec.in_per_group() * spec.kernel.0 * spec.kernel.1), bias: rng.vec(spec.out_channels) };
+        let weights = Conv2dWeights {
+            weight: rng
+                .vec(spec.out_channels * spec.in_per_group() * spec.kernel.0 * spec.kernel.1),
+            bias: rng.vec(spec.out_channels),
+        };
         let packed = LayerWeights::new(&spec, &weights, kind);
         let input = rounded(&rng.tensor(is));
         let os = spec.output_shape(is).unwrap();
         let residual = with_residual.then(|| rounded(&rng.tensor(os)));
         let residual_image = residual.as_ref().map(|r| ChannelsLast::from_planar(r).unwrap());
         let image = ChannelsLast::from_planar(&input).unwrap();
-        let source = if input_channels_last { ConvInput::ChannelsLast(&image) } else { ConvInput::Planar(&input) };
+        let source = if input_channels_last {
+            ConvInput::ChannelsLast(&image)
+        } else {
+            ConvInput::Planar(&input)
+        };
         let product_weights = match kind {
             ChannelsLastKind::Depthwise => weights.clone(),
-            _ => Conv2dWeights { weight: weights.weight.iter().map(|&v| round_to_bf16(v)).collect(), bias: weights.bias.clone() },
+            _ => Conv2dWeights {
+                weight: weights.weight.iter().map(|&v| round_to_bf16(v)).collect(),
+                bias: weights.bias.clone(),
+            },
         };
         // The layer's channels at `offset` of a wider image whose first `offset` channels a
         // broadcast fills (and which the layer must leave as they are).
         let total = Shape::new(1, offset + os.c, os.h, os.w);
         assert!(fits_at_offset(offset, os.c, total.c));
-        let filler = Tensor::from_vec(Shape::new(1, offset, 1, 1), (0..offset).map(|c| round_to_bf16(c as f32 * 0.25 - 3.0)).collect()).unwrap();
+        let filler = Tensor::from_vec(
+            Shape::new(1, offset, 1, 1),
+            (0..offset).map(|c| round_to_bf16(c as f32 * 0.25 - 3.0)).collect(),
+        )
+        .unwrap();
         let mut expected = Tensor::zeros(total);
-        conv2d_cpu_into(&input, &product_weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(offset)).unwrap();
+        conv2d_cpu_into(
+            &input,
+            &product_weights,
+            &spec,
+            residual.as_ref(),
+            &mut expected,
+            ChannelOffset(offset),
+        )
+        .unwrap();
         let plane = os.h * os.w;
         for (c, &v) in filler.data().iter().enumerate() {
             expected.data_mut()[c * plane..(c + 1) * plane].fill(v);
         }
         for threads in [1, 2] {
             let mut out = ChannelsLast::zeros(total);
-            let result = conv(source, &spec, &packed, residual_image.as_ref(), &mut out, offset, threads);
+            let result =
+                conv(source, &spec, &packed, residual_image.as_ref(), &mut out, offset, threads);
             if !amx::available() {
-                assert!(result.is_err(), "case {case}: without AMX the channels-last kernels refuse to run");
+                assert!(
+                    result.is_err(),
+                    "case {case}: without AMX the channels-last kernels refuse to run"
+                );
                 continue;
             }
             result.unwrap();
@@ -198,7 +387,12 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
             }
             let mut planar = Tensor::zeros(total);
             out.to_planar_into(&mut planar).unwrap();
-            assert_close(&format!("channels-last {kind:?} case {case} ({threads} threads)"), &planar, &expected, 8e-3);
+            assert_close(
+                &format!("channels-last {kind:?} case {case} ({threads} threads)"),
+                &planar,
+                &expected,
+                8e-3,
+            );
         }
     }
 }
@@ -211,12 +405,31 @@ fn channels_last_cases_cover_every_kind() {
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::tensor::Shape;
     let of = |spec: Conv2dSpec, is: Shape, cl: bool| ChannelsLastKind::of(&spec, is, cl);
-    assert_eq!(of(Conv2dSpec::new(16, 96, 1), Shape::new(1, 16, 23, 17), true), Some(ChannelsLastKind::Pointwise));
-    assert_eq!(of(Conv2dSpec::new(48, 48, 3).groups(48).padding(1), Shape::new(1, 48, 13, 10), true), Some(ChannelsLastKind::Depthwise));
-    assert_eq!(of(Conv2dSpec::new(40, 64, 3).padding(1), Shape::new(1, 40, 13, 41), true), Some(ChannelsLastKind::PerTap));
-    assert_eq!(of(Conv2dSpec::new(40, 64, 3).dilation(6).padding(6), Shape::new(1, 40, 11, 9), true), Some(ChannelsLastKind::Dense));
-    assert_eq!(of(Conv2dSpec::new(3, 32, 3).stride(2).padding(1), Shape::new(1, 3, 33, 30), false), Some(ChannelsLastKind::Im2col));
-    assert_eq!(of(Conv2dSpec::new(304, 64, 3).padding(1), Shape::new(1, 304, 80, 80), false), None, "a big planar dense layer stays planar");
+    assert_eq!(
+        of(Conv2dSpec::new(16, 96, 1), Shape::new(1, 16, 23, 17), true),
+        Some(ChannelsLastKind::Pointwise)
+    );
+    assert_eq!(
+        of(Conv2dSpec::new(48, 48, 3).groups(48).padding(1), Shape::new(1, 48, 13, 10), true),
+        Some(ChannelsLastKind::Depthwise)
+    );
+    assert_eq!(
+        of(Conv2dSpec::new(40, 64, 3).padding(1), Shape::new(1, 40, 13, 41), true),
+        Some(ChannelsLastKind::PerTap)
+    );
+    assert_eq!(
+        of(Conv2dSpec::new(40, 64, 3).dilation(6).padding(6), Shape::new(1, 40, 11, 9), true),
+        Some(ChannelsLastKind::Dense)
+    );
+    assert_eq!(
+        of(Conv2dSpec::new(3, 32, 3).stride(2).padding(1), Shape::new(1, 3, 33, 30), false),
+        Some(ChannelsLastKind::Im2col)
+    );
+    assert_eq!(
+        of(Conv2dSpec::new(304, 64, 3).padding(1), Shape::new(1, 304, 80, 80), false),
+        None,
+        "a big planar dense layer stays planar"
+    );
 }
 
 /// The channels-last resize against the twin on bf16 inputs, written at a channel offset.
@@ -226,15 +439,20 @@ fn channels_last_resize_matches_the_twin() {
     use trigrasp::native::channels_last::{resize_bilinear, ChannelsLast};
     use trigrasp::ops::resize::{resize_bilinear_cpu_into, CornerAlignment, ResizeSpec};
     use trigrasp::tensor::Shape;
-    for (case, &(is, (h, w), alignment, offset, total)) in
-        [(Shape::new(1, 64, 5, 5), (20, 20), CornerAlignment::HalfPixel, 0, 80), (Shape::new(1, 20, 7, 3), (9, 11), CornerAlignment::Corners, 32, 52)].iter().enumerate()
+    for (case, &(is, (h, w), alignment, offset, total)) in [
+        (Shape::new(1, 64, 5, 5), (20, 20), CornerAlignment::HalfPixel, 0, 80),
+        (Shape::new(1, 20, 7, 3), (9, 11), CornerAlignment::Corners, 32, 52),
+    ]
+    .iter()
+    .enumerate()
     {
         let spec = ResizeSpec { out_h: h, out_w: w, alignment };
         let input = rounded(&Rng::new(70 + case as u64).tensor(is));
         let mut expected = Tensor::zeros(Shape::new(1, total, h, w));
         resize_bilinear_cpu_into(&input, &spec, &mut expected, ChannelOffset(offset)).unwrap();
         let mut out = ChannelsLast::zeros(expected.shape());
-        let result = resize_bilinear(&ChannelsLast::from_planar(&input).unwrap(), &spec, &mut out, offset);
+        let result =
+            resize_bilinear(&ChannelsLast::from_planar(&input).unwrap(), &spec, &mut out, offset);
         if !amx::available() {
             assert!(result.is_err());
             continue;
@@ -251,8 +469,15 @@ fn channels_last_resize_matches_the_twin() {
 fn channels_last_writes_stay_inside_their_channels() {
     use trigrasp::native::channels_last::{broadcast, fits_at_offset, ChannelsLast};
     use trigrasp::tensor::Shape;
-    assert!(fits_at_offset(0, 256, 1280) && fits_at_offset(1024, 256, 1280) && fits_at_offset(256, 48, 304));
-    assert!(!fits_at_offset(256, 48, 320), "48 channels pad to 64: only the last writer may end off a tile");
+    assert!(
+        fits_at_offset(0, 256, 1280)
+            && fits_at_offset(1024, 256, 1280)
+            && fits_at_offset(256, 48, 304)
+    );
+    assert!(
+        !fits_at_offset(256, 48, 320),
+        "48 channels pad to 64: only the last writer may end off a tile"
+    );
     assert!(!fits_at_offset(16, 32, 64) && !fits_at_offset(64, 32, 64));
     let mut image = ChannelsLast::zeros(Shape::new(1, 64, 2, 2));
     assert!(broadcast(&Tensor::zeros(Shape::new(1, 48, 1, 1)), &mut image, 32).is_err());
@@ -295,12 +520,22 @@ fn native_resize_equals_the_twin_bitwise() {
     for (case, &(is, (out_h, out_w), alignment, offset)) in cases.iter().enumerate() {
         let spec = ResizeSpec { out_h, out_w, alignment };
         let input = Rng::new(40 + case as u64).tensor(is);
-        let prefill = Rng::new(90 + case as u64).tensor(Shape::new(is.n, is.c + offset + 1, out_h, out_w));
+        let prefill =
+            Rng::new(90 + case as u64).tensor(Shape::new(is.n, is.c + offset + 1, out_h, out_w));
         let (mut native, mut twin) = (prefill.clone(), prefill);
         resize_bilinear_native_into(&input, &spec, &mut native, ChannelOffset(offset)).unwrap();
         resize_bilinear_cpu_into(&input, &spec, &mut twin, ChannelOffset(offset)).unwrap();
-        assert!(native.data().iter().zip(twin.data()).all(|(a, b)| a.to_bits() == b.to_bits()), "resize case {case} differs from the twin");
+        assert!(
+            native.data().iter().zip(twin.data()).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "resize case {case} differs from the twin"
+        );
     }
     let spec = ResizeSpec { out_h: 4, out_w: 4, alignment: CornerAlignment::HalfPixel };
-    assert!(resize_bilinear_native_into(&Tensor::zeros(Shape::new(1, 2, 2, 2)), &spec, &mut Tensor::zeros(Shape::new(1, 2, 4, 5)), ChannelOffset(0)).is_err());
+    assert!(resize_bilinear_native_into(
+        &Tensor::zeros(Shape::new(1, 2, 2, 2)),
+        &spec,
+        &mut Tensor::zeros(Shape::new(1, 2, 4, 5)),
+        ChannelOffset(0)
+    )
+    .is_err());
 }

@@ -13,8 +13,11 @@ use trigrasp::tensor::{Shape, Tensor};
 
 fn golden_weights() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden");
-    let mut found: Vec<PathBuf> =
-        std::fs::read_dir(root).unwrap().filter_map(|e| Some(e.ok()?.path().join("weights.safetensors"))).filter(|p| p.exists()).collect();
+    let mut found: Vec<PathBuf> = std::fs::read_dir(root)
+        .unwrap()
+        .filter_map(|e| Some(e.ok()?.path().join("weights.safetensors")))
+        .filter(|p| p.exists())
+        .collect();
     found.sort();
     found
 }
@@ -22,11 +25,19 @@ fn golden_weights() -> Vec<PathBuf> {
 /// A deterministic input in roughly normalised range.
 fn input(size: usize, seed: usize) -> Tensor {
     let shape = Shape::new(1, 3, size, size);
-    Tensor::from_vec(shape, (0..shape.len()).map(|i| (((i + seed) * 2654435761) % 2001) as f32 / 1000.0 - 1.0).collect()).unwrap()
+    Tensor::from_vec(
+        shape,
+        (0..shape.len())
+            .map(|i| (((i + seed) * 2654435761) % 2001) as f32 / 1000.0 - 1.0)
+            .collect(),
+    )
+    .unwrap()
 }
 
 fn engine(model: &Arc<Model>, heads: HeadEvaluation) -> Engine {
-    Engine::new(Arc::clone(model), Backend::Native(NativeOptions::default())).unwrap().with_head_evaluation(heads)
+    Engine::new(Arc::clone(model), Backend::Native(NativeOptions::default()))
+        .unwrap()
+        .with_head_evaluation(heads)
 }
 
 /// One golden model's dense maps beside what the heads-at-peaks engine answers at some points.
@@ -40,8 +51,16 @@ struct AtPoints {
 
 /// For every golden model under `options`: the dense maps of input `seed`, and the heads-at-peaks
 /// engine's confidence and heads at `points(size)`.
-fn at_points(options: NativeOptions, seed: usize, points: impl Fn(usize) -> Vec<(usize, usize)>) -> Vec<AtPoints> {
-    let engine = |model: &Arc<Model>, heads| Engine::new(Arc::clone(model), Backend::Native(options)).unwrap().with_head_evaluation(heads);
+fn at_points(
+    options: NativeOptions,
+    seed: usize,
+    points: impl Fn(usize) -> Vec<(usize, usize)>,
+) -> Vec<AtPoints> {
+    let engine = |model: &Arc<Model>, heads| {
+        Engine::new(Arc::clone(model), Backend::Native(options))
+            .unwrap()
+            .with_head_evaluation(heads)
+    };
     golden_weights()
         .into_iter()
         .map(|weights| {
@@ -71,10 +90,17 @@ impl AtPoints {
             assert_eq!(s.angle.len(), k);
             for (c, &v) in s.angle.iter().enumerate() {
                 let want = self.maps.angle.at(0, c, py, px);
-                assert!(near(v, want, angle_scale), "{name}: angle bin {c} at ({px}, {py}): {v} vs {want}");
+                assert!(
+                    near(v, want, angle_scale),
+                    "{name}: angle bin {c} at ({px}, {py}): {v} vs {want}"
+                );
             }
             let want = self.maps.width.at(0, 0, py, px);
-            assert!(near(s.width, want, width_scale), "{name}: width at ({px}, {py}): {} vs {want}", s.width);
+            assert!(
+                near(s.width, want, width_scale),
+                "{name}: width at ({px}, {py}): {} vs {want}",
+                s.width
+            );
         }
     }
 }
@@ -83,10 +109,25 @@ impl AtPoints {
 fn heads_at_pixels_equal_the_dense_maps() {
     let points = |size: usize| {
         let last = size - 1;
-        vec![(0, 0), (last, 0), (0, last), (last, last), (1, 2), (size / 2, size / 3), (last - 2, 5), (37 % size, 61 % size)]
+        vec![
+            (0, 0),
+            (last, 0),
+            (0, last),
+            (last, last),
+            (1, 2),
+            (size / 2, size / 3),
+            (last - 2, 5),
+            (37 % size, 61 % size),
+        ]
     };
     for c in at_points(NativeOptions::default(), 7, points) {
-        let worst = c.confidence.data().iter().zip(c.maps.confidence.data()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let worst = c
+            .confidence
+            .data()
+            .iter()
+            .zip(c.maps.confidence.data())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
         assert!(worst <= 1e-5, "{}: confidence differs by {worst}", c.weights.display());
         c.assert_heads_near(|v, want, _| (v - want).abs() <= 1e-4 + 1e-4 * want.abs());
     }
@@ -105,9 +146,15 @@ fn heads_at_pixels_stay_near_the_dense_maps_in_bf16() {
         Ok(p) => p,
         Err(e) => return assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16"),
     };
-    let points = |size: usize| vec![(0, 0), (size - 1, size - 1), (size / 2, size / 3), (3, size - 2)];
+    let points =
+        |size: usize| vec![(0, 0), (size - 1, size - 1), (size / 2, size / 3), (3, size - 2)];
     for c in at_points(NativeOptions { precision, ..NativeOptions::default() }, 11, points) {
-        assert_eq!(c.confidence.data(), c.maps.confidence.data(), "{}: the confidence runs the same nodes", c.weights.display());
+        assert_eq!(
+            c.confidence.data(),
+            c.maps.confidence.data(),
+            "{}: the confidence runs the same nodes",
+            c.weights.display()
+        );
         c.assert_heads_near(|v, want, scale| (v - want).abs() <= 0.05 * scale);
     }
 }
@@ -143,18 +190,29 @@ fn heads_at_refuses_what_it_cannot_answer() {
 #[test]
 fn the_detector_finds_the_same_grasps_either_way() {
     use trigrasp::grasp::{DetectOptions, Detector, ImageLimits};
-    let image = image::RgbImage::from_fn(160, 120, |x, y| image::Rgb([(x * 3 % 256) as u8, (y * 5 % 256) as u8, ((x * y) % 251) as u8]));
+    let image = image::RgbImage::from_fn(160, 120, |x, y| {
+        image::Rgb([(x * 3 % 256) as u8, (y * 5 % 256) as u8, ((x * y) % 251) as u8])
+    });
     let options = DetectOptions { top_k: 20, min_confidence: 0.0, ..DetectOptions::default() };
     for weights in golden_weights() {
         let model = Arc::new(Model::load(&weights).unwrap());
-        let detect = |heads| Detector::new(engine(&model, heads), ImageLimits::default()).detect(&image, &options).unwrap().grasps;
+        let detect = |heads| {
+            Detector::new(engine(&model, heads), ImageLimits::default())
+                .detect(&image, &options)
+                .unwrap()
+                .grasps
+        };
         let (dense, peaks) = (detect(HeadEvaluation::Dense), detect(HeadEvaluation::AtPeaks));
         assert!(!dense.is_empty(), "{}: some grasp with no threshold", weights.display());
         assert_eq!(dense.len(), peaks.len());
         for (a, b) in dense.iter().zip(&peaks) {
             assert_eq!((a.x, a.y, a.confidence), (b.x, b.y, b.confidence), "{}", weights.display());
             let turn = (a.theta - b.theta).rem_euclid(std::f32::consts::TAU);
-            assert!(turn.min(std::f32::consts::TAU - turn) < 1e-3 && (a.width - b.width).abs() < 1e-2, "{}: {a:?} vs {b:?}", weights.display());
+            assert!(
+                turn.min(std::f32::consts::TAU - turn) < 1e-3 && (a.width - b.width).abs() < 1e-2,
+                "{}: {a:?} vs {b:?}",
+                weights.display()
+            );
         }
     }
 }

@@ -21,13 +21,17 @@ use trigrasp::server::{AppState, Phase, ServerError};
 
 fn encode_png(img: &RgbImage) -> Vec<u8> {
     let mut out = Vec::new();
-    PngEncoder::new(&mut out).write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8).unwrap();
+    PngEncoder::new(&mut out)
+        .write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8)
+        .unwrap();
     out
 }
 
 fn encode_jpeg(img: &RgbImage) -> Vec<u8> {
     let mut out = Vec::new();
-    JpegEncoder::new_with_quality(&mut out, 90).write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8).unwrap();
+    JpegEncoder::new_with_quality(&mut out, 90)
+        .write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8)
+        .unwrap();
     out
 }
 
@@ -77,11 +81,18 @@ fn check_detection(json: &Value, width: u32, height: u32, top_k: usize) -> Vec<V
         assert!(json["timings_ms"][stage].as_f64().unwrap() >= 0.0, "timing {stage}");
     }
     let grasps = json["grasps"].as_array().unwrap().clone();
-    assert!(!grasps.is_empty() && grasps.len() <= top_k, "{} grasps for top_k {top_k}", grasps.len());
+    assert!(
+        !grasps.is_empty() && grasps.len() <= top_k,
+        "{} grasps for top_k {top_k}",
+        grasps.len()
+    );
     let mut last = f64::INFINITY;
     for g in &grasps {
         let (x, y) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap());
-        assert!((0.0..width as f64).contains(&x) && (0.0..height as f64).contains(&y), "grasp centre ({x}, {y}) outside the image");
+        assert!(
+            (0.0..width as f64).contains(&x) && (0.0..height as f64).contains(&y),
+            "grasp centre ({x}, {y}) outside the image"
+        );
         let c = g["confidence"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&c) && c <= last, "confidences not in [0, 1] best first");
         last = c;
@@ -110,17 +121,27 @@ fn cornell_frames_give_grasps_inside_the_image() {
     let answer = post(server.addr, "/v1/grasps?min_confidence=0", "image/jpeg", &jpeg);
     assert_eq!(answer.status, 200, "{}", answer.text());
     check_detection(&answer.json(), 640, 480, 5);
-    let (content_type, body) = multipart(&[("note", "n.txt", "text/plain", b"ignored"), ("image", "frame.png", "image/png", &frame_png())]);
+    let (content_type, body) = multipart(&[
+        ("note", "n.txt", "text/plain", b"ignored"),
+        ("image", "frame.png", "image/png", &frame_png()),
+    ]);
     let answer = post(server.addr, "/v1/grasps?top_k=2&min_confidence=0", &content_type, &body);
     assert_eq!(answer.status, 200, "{}", answer.text());
     check_detection(&answer.json(), 640, 480, 2);
-    let answer = post_png(server.addr, "/v1/grasps?top_k=4&min_confidence=0&roi=200,100,240,240&base=33", &frame_png());
+    let answer = post_png(
+        server.addr,
+        "/v1/grasps?top_k=4&min_confidence=0&roi=200,100,240,240&base=33",
+        &frame_png(),
+    );
     assert_eq!(answer.status, 200, "{}", answer.text());
     let json = answer.json();
     assert_eq!(json["roi"], serde_json::json!([200, 100, 240, 240]));
     for g in check_detection(&json, 640, 480, 4) {
         let (x, y) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap());
-        assert!((199.0..=440.0).contains(&x) && (99.0..=340.0).contains(&y), "grasp ({x}, {y}) outside the ROI");
+        assert!(
+            (199.0..=440.0).contains(&x) && (99.0..=340.0).contains(&y),
+            "grasp ({x}, {y}) outside the ROI"
+        );
         assert_eq!(g["d"].as_f64().unwrap(), 33.0);
     }
 }
@@ -141,7 +162,8 @@ fn the_overlay_is_the_image_with_the_triangles_drawn() {
 }
 
 /// (what, method, path, headers, body, expected status, expected code).
-type Case = (&'static str, &'static str, String, Vec<(&'static str, String)>, Vec<u8>, u16, &'static str);
+type Case =
+    (&'static str, &'static str, String, Vec<(&'static str, String)>, Vec<u8>, u16, &'static str);
 
 #[test]
 fn every_bad_input_gets_its_status_and_a_json_error() {
@@ -158,8 +180,12 @@ fn every_bad_input_gets_its_status_and_a_json_error() {
         seed ^= seed << 17;
         seed as u8
     };
-    let big = encode_png(&RgbImage::from_fn(800, 600, |_, _| image::Rgb([noise(), noise(), noise()])));
-    assert!(png.len() < 1 << 20 && big.len() > 1 << 20, "the frame must fit the body limit, the noise image not");
+    let big =
+        encode_png(&RgbImage::from_fn(800, 600, |_, _| image::Rgb([noise(), noise(), noise()])));
+    assert!(
+        png.len() < 1 << 20 && big.len() > 1 << 20,
+        "the frame must fit the body limit, the noise image not"
+    );
     let gif = b"GIF89a\x01\x00\x01\x00\x80\x00\x00\xff\xff\xff\x00\x00\x00!\xf9\x04\x00\x00\x00\x00\x00,\x00\x00\x00\x00\x01\x00\x01\x00\x00\x02\x02D\x01\x00;".to_vec();
     let (missing_ct, missing_body) = multipart(&[("file", "x.png", "image/png", &png)]);
     let (text_part_ct, text_part_body) = multipart(&[("image", "x.txt", "text/plain", b"hello")]);
@@ -167,33 +193,241 @@ fn every_bad_input_gets_its_status_and_a_json_error() {
     let grasps = |q: &str| format!("/v1/grasps{q}");
     let cases: Vec<Case> = vec![
         ("empty body", "POST", grasps(""), ct("image/png"), vec![], 400, "empty_body"),
-        ("text, not an image", "POST", grasps(""), ct("image/png"), b"hello, I am not an image".to_vec(), 422, "not_an_image"),
-        ("GIF bytes sent as PNG", "POST", grasps(""), ct("image/png"), gif.clone(), 422, "not_an_image"),
-        ("truncated PNG", "POST", grasps(""), ct("image/png"), png[..png.len() / 2].to_vec(), 422, "corrupt_image"),
-        ("PNG with its data zeroed", "POST", grasps(""), ct("image/png"), [&png[..100], &vec![0u8; 4000][..]].concat(), 422, "corrupt_image"),
-        ("JPEG cut before its scan", "POST", grasps(""), ct("image/jpeg"), jpeg[..300].to_vec(), 422, "corrupt_image"),
-        ("GIF content type", "POST", grasps(""), ct("image/gif"), gif, 415, "unsupported_media_type"),
-        ("text content type", "POST", grasps(""), ct("text/plain"), png.clone(), 415, "unsupported_media_type"),
+        (
+            "text, not an image",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            b"hello, I am not an image".to_vec(),
+            422,
+            "not_an_image",
+        ),
+        (
+            "GIF bytes sent as PNG",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            gif.clone(),
+            422,
+            "not_an_image",
+        ),
+        (
+            "truncated PNG",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            png[..png.len() / 2].to_vec(),
+            422,
+            "corrupt_image",
+        ),
+        (
+            "PNG with its data zeroed",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            [&png[..100], &vec![0u8; 4000][..]].concat(),
+            422,
+            "corrupt_image",
+        ),
+        (
+            "JPEG cut before its scan",
+            "POST",
+            grasps(""),
+            ct("image/jpeg"),
+            jpeg[..300].to_vec(),
+            422,
+            "corrupt_image",
+        ),
+        (
+            "GIF content type",
+            "POST",
+            grasps(""),
+            ct("image/gif"),
+            gif,
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            "text content type",
+            "POST",
+            grasps(""),
+            ct("text/plain"),
+            png.clone(),
+            415,
+            "unsupported_media_type",
+        ),
         ("no content type", "POST", grasps(""), vec![], png.clone(), 415, "unsupported_media_type"),
-        ("form-urlencoded (curl -d)", "POST", grasps(""), ct("application/x-www-form-urlencoded"), png.clone(), 415, "unsupported_media_type"),
-        ("body over the limit", "POST", grasps(""), ct("image/png"), big.clone(), 413, "body_too_large"),
-        ("multipart over the limit", "POST", grasps(""), ct("multipart/form-data; boundary=b"), big, 413, "body_too_large"),
-        ("pixel bomb header", "POST", grasps(""), ct("image/png"), png_header_only(100_000, 100_000), 413, "image_too_large"),
-        ("over the pixel limit", "POST", grasps(""), ct("image/png"), png_header_only(2500, 2000), 413, "image_too_large"),
-        ("ROI outside the image", "POST", grasps("?roi=600,400,100,100"), ct("image/png"), png.clone(), 422, "invalid_roi"),
-        ("ROI syntax", "POST", grasps("?roi=1,2,three,4"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("ROI of zero size", "POST", grasps("?roi=0,0,0,10"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("top_k zero", "POST", grasps("?top_k=0"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("top_k too large", "POST", grasps("?top_k=1000"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("top_k not a number", "POST", grasps("?top_k=five"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("min_confidence over 1", "POST", grasps("?min_confidence=1.5"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("negative base", "POST", grasps("?base=-3"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("unknown parameter", "POST", grasps("?topk=3"), ct("image/png"), png.clone(), 400, "invalid_query"),
-        ("multipart without image", "POST", grasps(""), vec![("Content-Type", missing_ct)], missing_body, 400, "missing_image"),
-        ("multipart image part of text", "POST", grasps(""), vec![("Content-Type", text_part_ct)], text_part_body, 415, "unsupported_media_type"),
-        ("multipart without boundary", "POST", grasps(""), ct("multipart/form-data"), png.clone(), 400, "invalid_multipart"),
-        ("multipart garbage", "POST", grasps(""), ct("multipart/form-data; boundary=zz"), b"not multipart at all".to_vec(), 400, "invalid_multipart"),
-        ("overlay: corrupt PNG", "POST", "/v1/grasps/overlay".into(), ct("image/png"), png[..1000].to_vec(), 422, "corrupt_image"),
+        (
+            "form-urlencoded (curl -d)",
+            "POST",
+            grasps(""),
+            ct("application/x-www-form-urlencoded"),
+            png.clone(),
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            "body over the limit",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            big.clone(),
+            413,
+            "body_too_large",
+        ),
+        (
+            "multipart over the limit",
+            "POST",
+            grasps(""),
+            ct("multipart/form-data; boundary=b"),
+            big,
+            413,
+            "body_too_large",
+        ),
+        (
+            "pixel bomb header",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            png_header_only(100_000, 100_000),
+            413,
+            "image_too_large",
+        ),
+        (
+            "over the pixel limit",
+            "POST",
+            grasps(""),
+            ct("image/png"),
+            png_header_only(2500, 2000),
+            413,
+            "image_too_large",
+        ),
+        (
+            "ROI outside the image",
+            "POST",
+            grasps("?roi=600,400,100,100"),
+            ct("image/png"),
+            png.clone(),
+            422,
+            "invalid_roi",
+        ),
+        (
+            "ROI syntax",
+            "POST",
+            grasps("?roi=1,2,three,4"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "ROI of zero size",
+            "POST",
+            grasps("?roi=0,0,0,10"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "top_k zero",
+            "POST",
+            grasps("?top_k=0"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "top_k too large",
+            "POST",
+            grasps("?top_k=1000"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "top_k not a number",
+            "POST",
+            grasps("?top_k=five"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "min_confidence over 1",
+            "POST",
+            grasps("?min_confidence=1.5"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "negative base",
+            "POST",
+            grasps("?base=-3"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "unknown parameter",
+            "POST",
+            grasps("?topk=3"),
+            ct("image/png"),
+            png.clone(),
+            400,
+            "invalid_query",
+        ),
+        (
+            "multipart without image",
+            "POST",
+            grasps(""),
+            vec![("Content-Type", missing_ct)],
+            missing_body,
+            400,
+            "missing_image",
+        ),
+        (
+            "multipart image part of text",
+            "POST",
+            grasps(""),
+            vec![("Content-Type", text_part_ct)],
+            text_part_body,
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            "multipart without boundary",
+            "POST",
+            grasps(""),
+            ct("multipart/form-data"),
+            png.clone(),
+            400,
+            "invalid_multipart",
+        ),
+        (
+            "multipart garbage",
+            "POST",
+            grasps(""),
+            ct("multipart/form-data; boundary=zz"),
+            b"not multipart at all".to_vec(),
+            400,
+            "invalid_multipart",
+        ),
+        (
+            "overlay: corrupt PNG",
+            "POST",
+            "/v1/grasps/overlay".into(),
+            ct("image/png"),
+            png[..1000].to_vec(),
+            422,
+            "corrupt_image",
+        ),
         ("unknown path", "GET", "/v2/grasps".into(), vec![], vec![], 404, "not_found"),
         ("wrong method", "GET", grasps(""), vec![], vec![], 405, "method_not_allowed"),
     ];
@@ -210,7 +444,9 @@ fn every_bad_input_gets_its_status_and_a_json_error() {
     let head = "POST /v1/grasps HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: image/png\r\nTransfer-Encoding: chunked\r\n\r\n";
     stream.write_all(head.as_bytes()).unwrap();
     for _ in 0..80 {
-        if stream.write_all(format!("{:x}\r\n", 16 << 10).as_bytes()).is_err() || stream.write_all(&[7u8; 16 << 10]).is_err() {
+        if stream.write_all(format!("{:x}\r\n", 16 << 10).as_bytes()).is_err()
+            || stream.write_all(&[7u8; 16 << 10]).is_err()
+        {
             break;
         }
         let _ = stream.write_all(b"\r\n");
@@ -239,16 +475,42 @@ fn metrics_and_latency_count_what_happened() {
     assert!(answer.header("content-type").unwrap().starts_with("text/plain; version=0.0.4"));
     let text = answer.text();
     let count = |s: &str| metric(&text, s).unwrap_or_else(|| panic!("no series {s} in\n{text}"));
-    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#), 3.0);
-    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps/overlay",method="POST",status="200"}"#), 1.0);
-    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="415"}"#), 1.0);
-    assert_eq!(count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="422"}"#), 1.0);
-    assert_eq!(count(r#"trigrasp_http_requests_total{route="unmatched",method="GET",status="404"}"#), 1.0);
+    assert_eq!(
+        count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#),
+        3.0
+    );
+    assert_eq!(
+        count(
+            r#"trigrasp_http_requests_total{route="/v1/grasps/overlay",method="POST",status="200"}"#
+        ),
+        1.0
+    );
+    assert_eq!(
+        count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="415"}"#),
+        1.0
+    );
+    assert_eq!(
+        count(r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="422"}"#),
+        1.0
+    );
+    assert_eq!(
+        count(r#"trigrasp_http_requests_total{route="unmatched",method="GET",status="404"}"#),
+        1.0
+    );
     assert_eq!(count(r#"trigrasp_http_request_duration_seconds_count{route="/v1/grasps"}"#), 5.0);
-    assert_eq!(count(r#"trigrasp_http_request_duration_seconds_bucket{route="/v1/grasps",le="+Inf"}"#), 5.0);
+    assert_eq!(
+        count(r#"trigrasp_http_request_duration_seconds_bucket{route="/v1/grasps",le="+Inf"}"#),
+        5.0
+    );
     for stage in ["queue", "decode", "preprocess", "inference", "postprocess", "request"] {
-        assert_eq!(count(&format!(r#"trigrasp_stage_duration_seconds_count{{stage="{stage}"}}"#)), 4.0, "{stage}");
-        assert!(count(&format!(r#"trigrasp_stage_duration_seconds_sum{{stage="{stage}"}}"#)) >= 0.0);
+        assert_eq!(
+            count(&format!(r#"trigrasp_stage_duration_seconds_count{{stage="{stage}"}}"#)),
+            4.0,
+            "{stage}"
+        );
+        assert!(
+            count(&format!(r#"trigrasp_stage_duration_seconds_sum{{stage="{stage}"}}"#)) >= 0.0
+        );
     }
     assert!(count(r#"trigrasp_stage_duration_seconds_sum{stage="inference"}"#) > 0.0);
     assert_eq!(count("trigrasp_http_requests_in_flight"), 1.0, "only the metrics request itself");
@@ -263,7 +525,8 @@ fn metrics_and_latency_count_what_happened() {
     for stage in ["queue", "decode", "preprocess", "inference", "postprocess", "request"] {
         let s = &latency["stages"][stage];
         assert_eq!(s["count"], 4, "{stage}");
-        let [p50, p90, p99, max] = ["p50_ms", "p90_ms", "p99_ms", "max_ms"].map(|k| s[k].as_f64().unwrap());
+        let [p50, p90, p99, max] =
+            ["p50_ms", "p90_ms", "p99_ms", "max_ms"].map(|k| s[k].as_f64().unwrap());
         assert!(0.0 <= p50 && p50 <= p90 && p90 <= p99 && p99 <= max, "{stage}: {s}");
     }
     println!("latency after 4 requests (ms): {}", latency["stages"]);
@@ -292,19 +555,38 @@ fn concurrent_requests_all_succeed_with_the_same_answers() {
         c.workers = 2;
         c.queue = 32;
     });
-    let frames: Vec<Vec<u8>> = cornell_frames().iter().take(4).map(|p| std::fs::read(p).unwrap()).collect();
-    let expected: Vec<Value> = frames.iter().map(|f| post_png(server.addr, "/v1/grasps?min_confidence=0", f).json()["grasps"].clone()).collect();
+    let frames: Vec<Vec<u8>> =
+        cornell_frames().iter().take(4).map(|p| std::fs::read(p).unwrap()).collect();
+    let expected: Vec<Value> = frames
+        .iter()
+        .map(|f| post_png(server.addr, "/v1/grasps?min_confidence=0", f).json()["grasps"].clone())
+        .collect();
     let clients = 16;
     let start = Instant::now();
-    let answers = post_all_at_once(server.addr, "/v1/grasps?min_confidence=0", (0..clients).map(|i| frames[i % frames.len()].clone()).collect());
+    let answers = post_all_at_once(
+        server.addr,
+        "/v1/grasps?min_confidence=0",
+        (0..clients).map(|i| frames[i % frames.len()].clone()).collect(),
+    );
     let elapsed = start.elapsed();
     let mut ids = std::collections::HashSet::new();
     for (i, answer) in answers.iter().enumerate() {
         assert_eq!(answer.status, 200, "client {i}: {}", answer.text());
-        assert_eq!(answer.json()["grasps"], expected[i % frames.len()], "client {i} got another frame's grasps");
-        assert!(ids.insert(answer.header("x-request-id").unwrap().to_string()), "request ids must differ");
+        assert_eq!(
+            answer.json()["grasps"],
+            expected[i % frames.len()],
+            "client {i} got another frame's grasps"
+        );
+        assert!(
+            ids.insert(answer.header("x-request-id").unwrap().to_string()),
+            "request ids must differ"
+        );
     }
-    println!("{clients} concurrent requests, 2 workers: {:.0} ms in all, {:.1} requests/s", elapsed.as_secs_f64() * 1e3, clients as f64 / elapsed.as_secs_f64());
+    println!(
+        "{clients} concurrent requests, 2 workers: {:.0} ms in all, {:.1} requests/s",
+        elapsed.as_secs_f64() * 1e3,
+        clients as f64 / elapsed.as_secs_f64()
+    );
 }
 
 #[test]
@@ -314,12 +596,19 @@ fn a_full_queue_answers_503_with_retry_after() {
         c.retry_after_s = 3;
     });
     // A large image keeps the one worker busy decoding it.
-    let png = encode_png(&RgbImage::from_fn(1600, 1200, |x, y| image::Rgb([(x ^ y) as u8, (x * 3) as u8, (y * 5) as u8])));
+    let png = encode_png(&RgbImage::from_fn(1600, 1200, |x, y| {
+        image::Rgb([(x ^ y) as u8, (x * 3) as u8, (y * 5) as u8])
+    }));
     let clients = 12;
     let answers = post_all_at_once(server.addr, "/v1/grasps", vec![png; clients]);
     let ok = answers.iter().filter(|a| a.status == 200).count();
     let busy: Vec<_> = answers.iter().filter(|a| a.status == 503).collect();
-    assert_eq!(ok + busy.len(), clients, "only 200 or 503: {:?}", answers.iter().map(|a| a.status).collect::<Vec<_>>());
+    assert_eq!(
+        ok + busy.len(),
+        clients,
+        "only 200 or 503: {:?}",
+        answers.iter().map(|a| a.status).collect::<Vec<_>>()
+    );
     assert!(ok >= 1 && !busy.is_empty(), "{ok} served, {} refused", busy.len());
     for a in &busy {
         assert_eq!(a.error_code(), "queue_full");
@@ -327,7 +616,10 @@ fn a_full_queue_answers_503_with_retry_after() {
     }
     let text = get(server.addr, "/metrics").text();
     assert_eq!(metric(&text, "trigrasp_queue_full_total"), Some(busy.len() as f64));
-    println!("{clients} simultaneous requests, queue 1: {ok} served, {} refused with 503", busy.len());
+    println!(
+        "{clients} simultaneous requests, queue 1: {ok} served, {} refused with 503",
+        busy.len()
+    );
 }
 
 #[test]
@@ -346,7 +638,8 @@ fn too_many_requests_in_progress_get_503_overloaded() {
 
 #[test]
 fn a_panicking_handler_gives_500_and_the_server_goes_on() {
-    let extra: Router<AppState> = Router::new().route("/test/panic", get_route(|| async { panic!("boom") as &'static str }));
+    let extra: Router<AppState> =
+        Router::new().route("/test/panic", get_route(|| async { panic!("boom") as &'static str }));
     let server = TestServer::spawn(test_config(), extra);
     server.wait_ready();
     for _ in 0..2 {
@@ -356,7 +649,13 @@ fn a_panicking_handler_gives_500_and_the_server_goes_on() {
     assert_eq!(get(server.addr, "/health/live").status, 200);
     assert_eq!(post_png(server.addr, "/v1/grasps", &frame_png()).status, 200);
     let text = get(server.addr, "/metrics").text();
-    assert_eq!(metric(&text, r#"trigrasp_http_requests_total{route="/test/panic",method="GET",status="500"}"#), Some(2.0));
+    assert_eq!(
+        metric(
+            &text,
+            r#"trigrasp_http_requests_total{route="/test/panic",method="GET",status="500"}"#
+        ),
+        Some(2.0)
+    );
 }
 
 #[test]
@@ -368,7 +667,11 @@ fn slow_requests_time_out_with_json_errors() {
     assert!(answer.header("retry-after").is_some());
     // A client that stops sending its body gets 408 from the outer timeout.
     let mut stream = connect(server.addr);
-    stream.write_all(head("POST", "/v1/grasps", &[("Content-Type", "image/png")], Some(1000)).as_bytes()).unwrap();
+    stream
+        .write_all(
+            head("POST", "/v1/grasps", &[("Content-Type", "image/png")], Some(1000)).as_bytes(),
+        )
+        .unwrap();
     stream.write_all(&[0x89, b'P']).unwrap();
     let start = Instant::now();
     let answer = read_answer(&mut stream);
@@ -399,17 +702,24 @@ fn model_health_page_and_openapi_endpoints() {
     assert!(page.header("content-type").unwrap().starts_with("text/html"));
     assert!(page.header("content-security-policy").unwrap().contains("default-src 'none'"));
     let html = page.text();
-    assert!(html.contains("<canvas") && html.contains("/v1/grasps") && html.contains("grasp-count"));
-    assert!(!html.contains("http://") && !html.contains("https://"), "the page must load nothing from elsewhere");
+    assert!(
+        html.contains("<canvas") && html.contains("/v1/grasps") && html.contains("grasp-count")
+    );
+    assert!(
+        !html.contains("http://") && !html.contains("https://"),
+        "the page must load nothing from elsewhere"
+    );
 
     let doc = get(server.addr, "/openapi.json");
     assert_eq!(doc.header("content-type"), Some("application/json"));
     let doc = doc.json();
     assert_eq!(doc["openapi"], "3.1.0");
-    assert!(doc["paths"]["/v1/grasps"]["post"]["requestBody"]["content"]["multipart/form-data"].is_object());
+    assert!(doc["paths"]["/v1/grasps"]["post"]["requestBody"]["content"]["multipart/form-data"]
+        .is_object());
 
     // A client's request id is kept; otherwise one is made.
-    let answer = request(server.addr, "GET", "/health/live", &[("x-request-id", "cell-7-frame-42")], &[]);
+    let answer =
+        request(server.addr, "GET", "/health/live", &[("x-request-id", "cell-7-frame-42")], &[]);
     assert_eq!(answer.header("x-request-id"), Some("cell-7-frame-42"));
     assert!(!get(server.addr, "/health/live").header("x-request-id").unwrap().is_empty());
 }
@@ -418,10 +728,16 @@ fn model_health_page_and_openapi_endpoints() {
 fn grasps_before_the_model_is_up_get_503_not_ready() {
     use tower::ServiceExt;
     let state = AppState::new(test_config());
-    let app = trigrasp::server::routes::with_layers(trigrasp::server::routes::routes(), state.clone());
+    let app =
+        trigrasp::server::routes::with_layers(trigrasp::server::routes::routes(), state.clone());
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     let call = |method: &str, path: &str| {
-        let request = axum::http::Request::builder().method(method).uri(path).header("content-type", "image/png").body(axum::body::Body::from(frame_png())).unwrap();
+        let request = axum::http::Request::builder()
+            .method(method)
+            .uri(path)
+            .header("content-type", "image/png")
+            .body(axum::body::Body::from(frame_png()))
+            .unwrap();
         runtime.block_on(app.clone().oneshot(request)).unwrap()
     };
     let answer = call("POST", "/v1/grasps");
@@ -445,7 +761,9 @@ fn a_missing_weights_file_stops_the_server_with_the_reason() {
     let server = TestServer::spawn(config, Router::new());
     let state = server.state.clone();
     match server.join() {
-        Err(ServerError::Load(message)) => assert!(message.contains("/nonexistent/weights.safetensors"), "{message}"),
+        Err(ServerError::Load(message)) => {
+            assert!(message.contains("/nonexistent/weights.safetensors"), "{message}")
+        }
         other => panic!("expected a load error, got {other:?}"),
     }
     assert!(matches!(state.phase(), Phase::Failed(_)));
@@ -454,7 +772,17 @@ fn a_missing_weights_file_stops_the_server_with_the_reason() {
 /// Sends the head and the first half of a grasp request; the caller sends the rest.
 fn start_slow_upload(addr: SocketAddr, png: &[u8]) -> TcpStream {
     let mut stream = connect(addr);
-    stream.write_all(head("POST", "/v1/grasps?min_confidence=0", &[("Content-Type", "image/png")], Some(png.len())).as_bytes()).unwrap();
+    stream
+        .write_all(
+            head(
+                "POST",
+                "/v1/grasps?min_confidence=0",
+                &[("Content-Type", "image/png")],
+                Some(png.len()),
+            )
+            .as_bytes(),
+        )
+        .unwrap();
     stream.write_all(&png[..png.len() / 2]).unwrap();
     stream
 }
@@ -516,7 +844,10 @@ fn sigterm_drains_and_exits_the_binary() {
         assert!(Instant::now() < deadline, "not ready: {log:?}");
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert_eq!(get(addr, "/metrics").text().lines().find(|l| l.starts_with("trigrasp_queue_capacity ")), Some("trigrasp_queue_capacity 4"));
+    assert_eq!(
+        get(addr, "/metrics").text().lines().find(|l| l.starts_with("trigrasp_queue_capacity ")),
+        Some("trigrasp_queue_capacity 4")
+    );
     let png = frame_png();
     let mut in_flight = start_slow_upload(addr, &png);
     std::thread::sleep(Duration::from_millis(100));
@@ -557,7 +888,11 @@ fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
     let json = answer.json();
     check_detection(&json, 640, 480, 3);
     let expected = if amx::available() { "bf16" } else { "f32" };
-    assert!(json["backend"].as_str().unwrap().contains(expected), "{} should run {expected}", json["backend"]);
+    assert!(
+        json["backend"].as_str().unwrap().contains(expected),
+        "{} should run {expected}",
+        json["backend"]
+    );
     drop(server);
     // bf16 asked for: served where AMX is, else the server stops with the reason.
     let mut config = test_config();

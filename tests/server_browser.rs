@@ -34,7 +34,10 @@ struct Browser {
 impl Browser {
     fn start() -> Self {
         for tool in [CHROMEDRIVER, CHROMIUM] {
-            assert!(Path::new(tool).exists(), "{tool} is missing: apt-get install -y chromium chromium-driver");
+            assert!(
+                Path::new(tool).exists(),
+                "{tool} is missing: apt-get install -y chromium chromium-driver"
+            );
         }
         let port = free_port();
         let driver = Command::new(CHROMEDRIVER)
@@ -45,11 +48,14 @@ impl Browser {
             .expect("starting chromedriver");
         let addr: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
         let deadline = Instant::now() + Duration::from_secs(30);
-        while std::net::TcpStream::connect(addr).is_err() || get(addr, "/status").json()["value"]["ready"] != true {
+        while std::net::TcpStream::connect(addr).is_err()
+            || get(addr, "/status").json()["value"]["ready"] != true
+        {
             assert!(Instant::now() < deadline, "chromedriver did not start");
             std::thread::sleep(Duration::from_millis(50));
         }
-        let profile = std::env::temp_dir().join(format!("trigrasp-chromium-{}-{port}", std::process::id()));
+        let profile =
+            std::env::temp_dir().join(format!("trigrasp-chromium-{}-{port}", std::process::id()));
         std::fs::create_dir_all(&profile).unwrap();
         let args = [
             "--headless",
@@ -72,14 +78,23 @@ impl Browser {
         }}});
         let mut browser = Self { driver, addr, session: String::new(), profile };
         let created = browser.call("POST", "/session", Some(capabilities));
-        browser.session = created["sessionId"].as_str().unwrap_or_else(|| panic!("no session: {created}")).to_string();
+        browser.session = created["sessionId"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no session: {created}"))
+            .to_string();
         browser
     }
 
     /// One WebDriver command; its `value`.
     fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
         let body = body.map(|b| b.to_string()).unwrap_or_default();
-        let answer = request(self.addr, method, path, &[("Content-Type", "application/json")], body.as_bytes());
+        let answer = request(
+            self.addr,
+            method,
+            path,
+            &[("Content-Type", "application/json")],
+            body.as_bytes(),
+        );
         let json = answer.json();
         assert_eq!(answer.status, 200, "WebDriver {method} {path}: {json}");
         json["value"].clone()
@@ -113,11 +128,16 @@ fn base64_decode(text: &str) -> Vec<u8> {
         b'+' => 62,
         _ => 63,
     };
-    let digits: Vec<u8> = text.bytes().filter(|c| c.is_ascii_alphanumeric() || *c == b'+' || *c == b'/').map(value).collect();
+    let digits: Vec<u8> = text
+        .bytes()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == b'+' || *c == b'/')
+        .map(value)
+        .collect();
     digits
         .chunks(4)
         .flat_map(|q| {
-            let n = q.iter().enumerate().fold(0u32, |n, (i, d)| n | (u32::from(*d) << (18 - 6 * i)));
+            let n =
+                q.iter().enumerate().fold(0u32, |n, (i, d)| n | (u32::from(*d) << (18 - 6 * i)));
             let bytes = [(n >> 16) as u8, (n >> 8) as u8, n as u8];
             bytes.into_iter().take(q.len() - 1)
         })
@@ -160,10 +180,18 @@ fn the_demo_page_draws_the_triangles_of_a_picked_image() {
     assert_eq!(browser.session_call("GET", "/title", None), "trigrasp: three-finger grasps");
     assert_eq!(browser.script("return document.body.dataset.state"), "idle");
 
-    let input = browser.session_call("POST", "/element", Some(json!({"using": "css selector", "value": "#file"})));
+    let input = browser.session_call(
+        "POST",
+        "/element",
+        Some(json!({"using": "css selector", "value": "#file"})),
+    );
     let input = input[ELEMENT].as_str().expect("the file input").to_string();
     let frame = cornell_frames()[0].canonicalize().unwrap();
-    browser.session_call("POST", &format!("/element/{input}/value"), Some(json!({"text": frame.display().to_string()})));
+    browser.session_call(
+        "POST",
+        &format!("/element/{input}/value"),
+        Some(json!({"text": frame.display().to_string()})),
+    );
 
     let deadline = Instant::now() + Duration::from_secs(60);
     let state = loop {
@@ -182,11 +210,20 @@ fn the_demo_page_draws_the_triangles_of_a_picked_image() {
     assert_eq!(shown["grasps"], drawn);
     assert_eq!(shown["rows"], drawn);
     assert_eq!((shown["width"].as_u64(), shown["height"].as_u64()), (Some(640), Some(480)));
-    assert!(shown["changed"].as_u64().unwrap() > 200, "the canvas shows too little drawing: {shown}");
+    assert!(
+        shown["changed"].as_u64().unwrap() > 200,
+        "the canvas shows too little drawing: {shown}"
+    );
     assert!(shown["model"].as_str().unwrap().contains("golden-mbv2_aspp1246"), "{shown}");
     // The request went through the service.
     let metrics = get(server.addr, "/metrics").text();
-    assert_eq!(metric(&metrics, r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#), Some(1.0));
+    assert_eq!(
+        metric(
+            &metrics,
+            r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#
+        ),
+        Some(1.0)
+    );
 
     let png = base64_decode(browser.session_call("GET", "/screenshot", None).as_str().unwrap());
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/server-browser.png");

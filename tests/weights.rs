@@ -9,7 +9,8 @@ use safetensors::{Dtype, SafeTensors};
 use trigrasp::model::{Model, ModelError, WeightsFile, CONFIG_KEY};
 
 fn golden_bytes() -> Vec<u8> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mbv2_noaspp/weights.safetensors");
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mbv2_noaspp/weights.safetensors");
     std::fs::read(path).expect("golden weights exist")
 }
 
@@ -22,10 +23,14 @@ fn rewrite(edit: impl FnOnce(&mut Vec<Owned>, &mut HashMap<String, String>)) -> 
     let file = SafeTensors::deserialize(&bytes).unwrap();
     let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
     let mut metadata = meta.metadata().clone().unwrap();
-    let mut tensors: Vec<Owned> =
-        file.tensors().into_iter().map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
+    let mut tensors: Vec<Owned> = file
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+        .collect();
     edit(&mut tensors, &mut metadata);
-    let views = tensors.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()));
+    let views =
+        tensors.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()));
     safetensors::serialize(views, &Some(metadata)).unwrap()
 }
 
@@ -49,9 +54,13 @@ fn a_missing_tensor_is_named() {
 
 #[test]
 fn an_extra_tensor_is_named() {
-    let bytes = rewrite(|t, _| t.push(("decoder.spare.weight".into(), Dtype::F32, vec![2], vec![0; 8])));
+    let bytes =
+        rewrite(|t, _| t.push(("decoder.spare.weight".into(), Dtype::F32, vec![2], vec![0; 8])));
     let err = load(&bytes).err().unwrap();
-    assert!(matches!(&err, ModelError::ExtraTensors(names) if names == &["decoder.spare.weight".to_string()]), "{err}");
+    assert!(
+        matches!(&err, ModelError::ExtraTensors(names) if names == &["decoder.spare.weight".to_string()]),
+        "{err}"
+    );
 }
 
 #[test]
@@ -82,11 +91,17 @@ fn a_missing_or_invalid_configuration_is_refused() {
     let no_config = rewrite(|_, m| {
         m.remove(CONFIG_KEY);
     });
-    assert!(matches!(load(&no_config).err().unwrap(), ModelError::Format(m) if m.contains(CONFIG_KEY)));
+    assert!(
+        matches!(load(&no_config).err().unwrap(), ModelError::Format(m) if m.contains(CONFIG_KEY))
+    );
     let bad_rates = rewrite(|_, m| {
-        let json = m[CONFIG_KEY].replace("\"aspp_rates\": []", "\"aspp_rates\": [6, 12]").replace("\"aspp_rates\":[]", "\"aspp_rates\":[6,12]");
+        let json = m[CONFIG_KEY]
+            .replace("\"aspp_rates\": []", "\"aspp_rates\": [6, 12]")
+            .replace("\"aspp_rates\":[]", "\"aspp_rates\":[6,12]");
         m.insert(CONFIG_KEY.into(), json);
     });
-    assert!(matches!(load(&bad_rates).err().unwrap(), ModelError::Config(m) if m.contains("start with 1")));
+    assert!(
+        matches!(load(&bad_rates).err().unwrap(), ModelError::Config(m) if m.contains("start with 1"))
+    );
     assert!(matches!(load(b"not a safetensors file").err().unwrap(), ModelError::Format(_)));
 }

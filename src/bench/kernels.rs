@@ -5,9 +5,13 @@
 use super::{filled, Spread};
 use crate::gpu::{GpuContext, GpuTensor};
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
-use crate::ops::conv2d::{conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
+use crate::ops::conv2d::{
+    conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights,
+};
 use crate::ops::pointwise::{softmax_channels_cpu, softmax_channels_gpu};
-use crate::ops::pool::{global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu, max_pool2d_gpu, MaxPoolSpec};
+use crate::ops::pool::{
+    global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu, max_pool2d_gpu, MaxPoolSpec,
+};
 use crate::ops::resize::{resize_bilinear_cpu, resize_bilinear_gpu, CornerAlignment, ResizeSpec};
 use crate::ops::{submit, Activation, ChannelOffset, OpError, PreparedDispatch};
 use crate::tensor::{Shape, Tensor};
@@ -56,18 +60,32 @@ struct Case {
     flops: u64,
     cpu: Box<dyn Fn(&Tensor) -> Result<(), OpError>>,
     native: Option<Box<dyn Fn(&Tensor) -> Result<(), OpError>>>,
-    gpu: Box<dyn Fn(&GpuContext, &GpuTensor) -> Result<(PreparedDispatch, Vec<GpuTensor>), OpError>>,
+    gpu:
+        Box<dyn Fn(&GpuContext, &GpuTensor) -> Result<(PreparedDispatch, Vec<GpuTensor>), OpError>>,
 }
 
 fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError> {
     let out = spec.output_shape(input)?;
-    let weights = Conv2dWeights { weight: filled(Shape::new(1, 1, 1, spec.weight_len())).into_vec(), bias: vec![0.1; spec.out_channels] };
+    let weights = Conv2dWeights {
+        weight: filled(Shape::new(1, 1, 1, spec.weight_len())).into_vec(),
+        bias: vec![0.1; spec.out_channels],
+    };
     let cpu_weights = weights.clone();
     let native_weights = weights.clone();
     let native = move |x: &Tensor| {
         let mut y = Tensor::zeros(out);
         let mut scratch = ConvScratch::default();
-        conv2d_native_into(x, &native_weights, &spec, None, &mut y, ChannelOffset(0), &mut scratch, NativeOptions::default(), None)
+        conv2d_native_into(
+            x,
+            &native_weights,
+            &spec,
+            None,
+            &mut y,
+            ChannelOffset(0),
+            &mut scratch,
+            NativeOptions::default(),
+            None,
+        )
     };
     Ok(Case {
         name: format!("conv2d {name}"),
@@ -90,12 +108,36 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError
 fn cases() -> Result<Vec<Case>, OpError> {
     let relu = Activation::Relu;
     let mut cases = vec![
-        conv_case("stem 3x3/2 3->32", Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(Activation::Relu6), Shape::new(1, 3, 320, 320))?,
-        conv_case("1x1 24->144", Conv2dSpec::new(24, 144, 1).activation(Activation::Relu6), Shape::new(1, 24, 80, 80))?,
-        conv_case("depthwise 3x3 144", Conv2dSpec::new(144, 144, 3).groups(144).padding(1).activation(Activation::Relu6), Shape::new(1, 144, 80, 80))?,
-        conv_case("aspp 1x1 320->256", Conv2dSpec::new(320, 256, 1).activation(relu), Shape::new(1, 320, 20, 20))?,
-        conv_case("aspp 3x3 rate 6 320->256", Conv2dSpec::new(320, 256, 3).dilation(6).padding(6).activation(relu), Shape::new(1, 320, 20, 20))?,
-        conv_case("head 3x3 304->64", Conv2dSpec::new(304, 64, 3).padding(1).activation(relu), Shape::new(1, 304, 80, 80))?,
+        conv_case(
+            "stem 3x3/2 3->32",
+            Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(Activation::Relu6),
+            Shape::new(1, 3, 320, 320),
+        )?,
+        conv_case(
+            "1x1 24->144",
+            Conv2dSpec::new(24, 144, 1).activation(Activation::Relu6),
+            Shape::new(1, 24, 80, 80),
+        )?,
+        conv_case(
+            "depthwise 3x3 144",
+            Conv2dSpec::new(144, 144, 3).groups(144).padding(1).activation(Activation::Relu6),
+            Shape::new(1, 144, 80, 80),
+        )?,
+        conv_case(
+            "aspp 1x1 320->256",
+            Conv2dSpec::new(320, 256, 1).activation(relu),
+            Shape::new(1, 320, 20, 20),
+        )?,
+        conv_case(
+            "aspp 3x3 rate 6 320->256",
+            Conv2dSpec::new(320, 256, 3).dilation(6).padding(6).activation(relu),
+            Shape::new(1, 320, 20, 20),
+        )?,
+        conv_case(
+            "head 3x3 304->64",
+            Conv2dSpec::new(304, 64, 3).padding(1).activation(relu),
+            Shape::new(1, 304, 80, 80),
+        )?,
     ];
     let up = ResizeSpec { out_h: 320, out_w: 320, alignment: CornerAlignment::HalfPixel };
     cases.push(Case {
@@ -153,7 +195,10 @@ fn cases() -> Result<Vec<Case>, OpError> {
 }
 
 /// Runs every case on `gpu` (when given) and, when asked, on the CPU twins.
-pub fn bench_kernels(gpu: Option<&GpuContext>, config: BenchConfig) -> Result<Vec<BenchRow>, OpError> {
+pub fn bench_kernels(
+    gpu: Option<&GpuContext>,
+    config: BenchConfig,
+) -> Result<Vec<BenchRow>, OpError> {
     let mut rows = Vec::new();
     for case in cases()? {
         let input = filled(case.input);
@@ -162,7 +207,9 @@ pub fn bench_kernels(gpu: Option<&GpuContext>, config: BenchConfig) -> Result<Ve
                 let x = GpuTensor::upload(ctx, &input)?;
                 let (dispatch, _outputs) = (case.gpu)(ctx, &x)?;
                 submit(ctx, &[&dispatch])?; // compiles the pipeline
-                Some(median_ms(config.repeats, || submit(ctx, &[&dispatch]).map_err(OpError::from))?)
+                Some(median_ms(config.repeats, || {
+                    submit(ctx, &[&dispatch]).map_err(OpError::from)
+                })?)
             }
             None => None,
         };
@@ -177,7 +224,14 @@ pub fn bench_kernels(gpu: Option<&GpuContext>, config: BenchConfig) -> Result<Ve
             }
             None => None,
         };
-        rows.push(BenchRow { name: case.name, input: case.input, flops: case.flops, gpu_ms, cpu_ms, native_ms });
+        rows.push(BenchRow {
+            name: case.name,
+            input: case.input,
+            flops: case.flops,
+            gpu_ms,
+            cpu_ms,
+            native_ms,
+        });
     }
     Ok(rows)
 }

@@ -13,7 +13,10 @@ use serde::Serialize;
 use crate::tensor::{Shape, Tensor};
 
 pub use kernels::{bench_kernels, BenchConfig, BenchRow};
-pub use model::{bench_model, gemm_peak, BackendReport, GemmPeak, ModelBenchConfig, ModelBenchError, ModelBenchReport};
+pub use model::{
+    bench_model, gemm_peak, BackendReport, GemmPeak, ModelBenchConfig, ModelBenchError,
+    ModelBenchReport,
+};
 
 /// The distribution of one measurement over its timed runs, in milliseconds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -39,7 +42,13 @@ impl Spread {
         times.sort_by(f64::total_cmp);
         let n = times.len();
         let p90 = times[(n * 9).div_ceil(10).max(1) - 1];
-        Some(Self { median_ms: times[n / 2], min_ms: times[0], max_ms: times[n - 1], p90_ms: p90, runs: n })
+        Some(Self {
+            median_ms: times[n / 2],
+            min_ms: times[0],
+            max_ms: times[n - 1],
+            p90_ms: p90,
+            runs: n,
+        })
     }
 
     /// Times `runs` calls of `run` (at least one).

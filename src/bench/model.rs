@@ -12,7 +12,9 @@ use super::{filled, gflops, Spread};
 use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
 use crate::model::graph::Node;
 use crate::model::native::NativePlan;
-use crate::model::{Backend, BackendChoice, Engine, HeadEvaluation, MapOutputs, Model, ModelError, Network, Plan};
+use crate::model::{
+    Backend, BackendChoice, Engine, HeadEvaluation, MapOutputs, Model, ModelError, Network, Plan,
+};
 use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv, PrecisionChoice};
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
@@ -198,13 +200,34 @@ pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
     let a = filled(Shape::new(1, 1, size, size)).into_vec();
     let b = filled(Shape::new(1, 1, size, size)).into_vec();
     let mut c = vec![0.0f32; size * size];
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    let parallelism =
+        if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     let n = size as isize;
     let mut sgemm = || -> Result<(), std::convert::Infallible> {
         // SAFETY: a, b and c each hold size * size f32 in row-major order (row stride n, column
         // stride 1); c does not alias a or b; read_dst is false, so c's contents are not read.
         unsafe {
-            gemm::gemm(size, size, size, c.as_mut_ptr(), 1, n, false, a.as_ptr(), 1, n, b.as_ptr(), 1, n, 0.0f32, 1.0f32, false, false, false, parallelism);
+            gemm::gemm(
+                size,
+                size,
+                size,
+                c.as_mut_ptr(),
+                1,
+                n,
+                false,
+                a.as_ptr(),
+                1,
+                n,
+                b.as_ptr(),
+                1,
+                n,
+                0.0f32,
+                1.0f32,
+                false,
+                false,
+                false,
+                parallelism,
+            );
         }
         Ok(())
     };
@@ -215,7 +238,11 @@ pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
 }
 
 /// The benchmark input: `image` preprocessed as the detector does, or a fixed fill.
-fn input_tensor(model: &Model, size: usize, image: Option<&Path>) -> Result<(Tensor, String), ModelBenchError> {
+fn input_tensor(
+    model: &Model,
+    size: usize,
+    image: Option<&Path>,
+) -> Result<(Tensor, String), ModelBenchError> {
     let Some(path) = image else {
         return Ok((filled(Shape::new(1, 3, size, size)), "fixed fill".into()));
     };
@@ -230,12 +257,20 @@ fn input_tensor(model: &Model, size: usize, image: Option<&Path>) -> Result<(Ten
 
 /// Writes `parts` one after the other as raw little-endian f32.
 fn write_f32(path: &Path, parts: &[&[f32]]) -> Result<(), ModelBenchError> {
-    let bytes: Vec<u8> = parts.iter().flat_map(|p| p.iter()).flat_map(|v| v.to_le_bytes()).collect();
-    std::fs::write(path, bytes).map_err(|e| ModelBenchError::Write { path: path.to_owned(), message: e.to_string() })
+    let bytes: Vec<u8> =
+        parts.iter().flat_map(|p| p.iter()).flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(path, bytes)
+        .map_err(|e| ModelBenchError::Write { path: path.to_owned(), message: e.to_string() })
 }
 
 /// Times every convolution of `plan` alone on the native kernels.
-fn conv_layers(model: &Model, plan: &Plan, options: NativeOptions, runs: usize, peak: Option<&GemmPeak>) -> Result<ConvLayers, ModelBenchError> {
+fn conv_layers(
+    model: &Model,
+    plan: &Plan,
+    options: NativeOptions,
+    runs: usize,
+    peak: Option<&GemmPeak>,
+) -> Result<ConvLayers, ModelBenchError> {
     let network = model.network();
     let mut scratch = ConvScratch::default();
     let mut layers = Vec::new();
@@ -247,7 +282,19 @@ fn conv_layers(model: &Model, plan: &Plan, options: NativeOptions, runs: usize, 
         let r = residual.map(|r| filled(plan.values[r.0]));
         let mut y = Tensor::zeros(plan.values[output.0]);
         let packed = PackedConv::default();
-        let mut call = || conv2d_native_into(&x, &l.weights, &l.spec, r.as_ref(), &mut y, *offset, &mut scratch, options, Some(&packed));
+        let mut call = || {
+            conv2d_native_into(
+                &x,
+                &l.weights,
+                &l.spec,
+                r.as_ref(),
+                &mut y,
+                *offset,
+                &mut scratch,
+                options,
+                Some(&packed),
+            )
+        };
         call()?; // grows the scratch
         let median_ms = Spread::measure(runs, &mut call)?.median_ms;
         let macs = l.spec.macs(x.shape())?;
@@ -258,7 +305,13 @@ fn conv_layers(model: &Model, plan: &Plan, options: NativeOptions, runs: usize, 
                 g.macs += macs;
                 g.ms += median_ms;
             }
-            None => groups.push(LayerGroup { name: part.to_owned(), layers: 1, macs, ms: median_ms, gflops: 0.0 }),
+            None => groups.push(LayerGroup {
+                name: part.to_owned(),
+                layers: 1,
+                macs,
+                ms: median_ms,
+                gflops: 0.0,
+            }),
         }
         layers.push(LayerTiming { name: l.name.clone(), macs, median_ms });
     }
@@ -267,7 +320,13 @@ fn conv_layers(model: &Model, plan: &Plan, options: NativeOptions, runs: usize, 
     }
     let total_ms = groups.iter().map(|g| g.ms).sum();
     let total = gflops(2 * groups.iter().map(|g| g.macs).sum::<u64>(), total_ms);
-    Ok(ConvLayers { total_ms, gflops: total, share_of_gemm_peak: peak.map(|p| total / p.gflops), groups, layers })
+    Ok(ConvLayers {
+        total_ms,
+        gflops: total,
+        share_of_gemm_peak: peak.map(|p| total / p.gflops),
+        groups,
+        layers,
+    })
 }
 
 /// Times one backend's forward pass; returns its report and the last pass's outputs.
@@ -278,7 +337,8 @@ fn bench_backend(
     config: &ModelBenchConfig,
     peak: Option<&GemmPeak>,
 ) -> Result<(BackendReport, MapOutputs), ModelBenchError> {
-    let mut engine = Engine::new(model.clone(), choice.open_with(config.precision)?)?.with_head_evaluation(HeadEvaluation::AtPeaks);
+    let mut engine = Engine::new(model.clone(), choice.open_with(config.precision)?)?
+        .with_head_evaluation(HeadEvaluation::AtPeaks);
     let mut outputs = engine.run(input)?;
     for _ in 1..config.warmup {
         outputs = engine.run(input)?;
@@ -295,7 +355,9 @@ fn bench_backend(
         Backend::CpuReference | Backend::Wgpu(_) => None,
     };
     let conv_layers = match native {
-        Some(options) if config.layer_runs > 0 => Some(conv_layers(model, &plan, options, config.layer_runs, peak)?),
+        Some(options) if config.layer_runs > 0 => {
+            Some(conv_layers(model, &plan, options, config.layer_runs, peak)?)
+        }
         _ => None,
     };
     let heads_at_peaks = match native {
@@ -304,7 +366,8 @@ fn bench_backend(
     };
     let (detector_stages, detector_nodes) = match native {
         Some(options) => {
-            let (stages, nodes) = detector_stages(model, &plan, options, input, config.runs.max(1))?;
+            let (stages, nodes) =
+                detector_stages(model, &plan, options, input, config.runs.max(1))?;
             (Some(stages), config.nodes.then_some(nodes))
         }
         None => (None, None),
@@ -325,7 +388,9 @@ fn bench_backend(
 
 /// The [`PEAKS_TIMED`] pixels, spread over the map, at which the heads are timed.
 fn timed_points(input: Shape) -> Vec<(usize, usize)> {
-    (0..PEAKS_TIMED).map(|i| ((2 * i + 1) * input.w / (2 * PEAKS_TIMED), (i * 7 + 3) % input.h)).collect()
+    (0..PEAKS_TIMED)
+        .map(|i| ((2 * i + 1) * input.w / (2 * PEAKS_TIMED), (i * 7 + 3) % input.h))
+        .collect()
 }
 
 /// The stage a plan node belongs to in [`detector_stages`].
@@ -347,7 +412,13 @@ fn stage_name(network: &Network, node: &Node) -> String {
 
 /// Runs the detector's inference `runs` times on a profiling native plan: mean milliseconds per
 /// stage, the heads at the peaks last; and per plan node that took any time.
-fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &Tensor, runs: usize) -> Result<(Vec<StageTime>, Vec<StageTime>), ModelBenchError> {
+fn detector_stages(
+    model: &Model,
+    plan: &Plan,
+    options: NativeOptions,
+    input: &Tensor,
+    runs: usize,
+) -> Result<(Vec<StageTime>, Vec<StageTime>), ModelBenchError> {
     let network = model.network();
     let mut native = NativePlan::new(network, plan, options);
     let points = timed_points(input.shape());
@@ -375,7 +446,10 @@ fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &T
             None => {}
         }
     }
-    let heads = StageTime { stage: format!("angle + width heads at {PEAKS_TIMED} peaks"), ms: 1e3 * heads_s / runs as f64 };
+    let heads = StageTime {
+        stage: format!("angle + width heads at {PEAKS_TIMED} peaks"),
+        ms: 1e3 * heads_s / runs as f64,
+    };
     nodes.push(heads.clone());
     stages.push(heads);
     Ok((stages, nodes))
@@ -384,16 +458,26 @@ fn detector_stages(model: &Model, plan: &Plan, options: NativeOptions, input: &T
 /// A plan node as the per-node table names it: the layer and its input, or the op.
 fn node_name(network: &Network, plan: &Plan, node: &Node) -> String {
     match node {
-        Node::Conv { layer, input, .. } => format!("{} on {}", network.layers[layer.0].name, plan.values[input.0]),
-        Node::Resize { input, output, .. } => format!("resize {} -> {}", plan.values[input.0], plan.values[output.0]),
-        Node::GlobalAvgPool { input, .. } => format!("global average pool of {}", plan.values[input.0]),
+        Node::Conv { layer, input, .. } => {
+            format!("{} on {}", network.layers[layer.0].name, plan.values[input.0])
+        }
+        Node::Resize { input, output, .. } => {
+            format!("resize {} -> {}", plan.values[input.0], plan.values[output.0])
+        }
+        Node::GlobalAvgPool { input, .. } => {
+            format!("global average pool of {}", plan.values[input.0])
+        }
         Node::Broadcast { output, .. } => format!("broadcast into {}", plan.values[output.0]),
         Node::MaxPool { input, .. } => format!("max pool of {}", plan.values[input.0]),
     }
 }
 
 /// Times `run_confidence` + `heads_at` on [`PEAKS_TIMED`] pixels spread over the map.
-fn time_heads_at_peaks(engine: &mut Engine, input: &Tensor, config: &ModelBenchConfig) -> Result<Spread, ModelBenchError> {
+fn time_heads_at_peaks(
+    engine: &mut Engine,
+    input: &Tensor,
+    config: &ModelBenchConfig,
+) -> Result<Spread, ModelBenchError> {
     let points = timed_points(input.shape());
     let mut once = || -> Result<(), ModelBenchError> {
         engine.run_confidence(input)?;
@@ -421,7 +505,10 @@ pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelB
     for (i, &choice) in config.backends.iter().enumerate() {
         let (report, outputs) = bench_backend(&model, choice, &input, config, gemm.as_ref())?;
         if let (0, Some(path)) = (i, &config.save_outputs) {
-            write_f32(path, &[outputs.confidence.data(), outputs.angle.data(), outputs.width.data()])?;
+            write_f32(
+                path,
+                &[outputs.confidence.data(), outputs.angle.data(), outputs.width.data()],
+            )?;
         }
         backends.push(report);
     }
@@ -442,45 +529,88 @@ impl std::fmt::Display for ModelBenchReport {
     /// The human-readable table of `trigrasp bench model`.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let [n, c, h, w] = self.input_shape;
-        writeln!(f, "model {} ({}), input [{n}, {c}, {h}, {w}] from {}, {:.2} GMAC", self.model_id, self.weights, self.input, self.macs as f64 / 1e9)?;
+        writeln!(
+            f,
+            "model {} ({}), input [{n}, {c}, {h}, {w}] from {}, {:.2} GMAC",
+            self.model_id,
+            self.weights,
+            self.input,
+            self.macs as f64 / 1e9
+        )?;
         if let Some(g) = &self.gemm {
-            writeln!(f, "gemm peak: {0}x{0}x{0} sgemm on {1} threads: {2:.2} ms, {3:.1} GFLOP/s", g.size, g.threads, g.spread.median_ms, g.gflops)?;
+            writeln!(
+                f,
+                "gemm peak: {0}x{0}x{0} sgemm on {1} threads: {2:.2} ms, {3:.1} GFLOP/s",
+                g.size, g.threads, g.spread.median_ms, g.gflops
+            )?;
         }
         let share = |s: Option<f64>| s.map_or("-".into(), |s| format!("{:.0}%", 100.0 * s));
-        writeln!(f, "{:<28} {:>9} {:>9} {:>9} {:>9} {:>5} {:>8} {:>8}", "backend", "median ms", "min", "max", "p90", "runs", "GFLOP/s", "of peak")?;
+        writeln!(
+            f,
+            "{:<28} {:>9} {:>9} {:>9} {:>9} {:>5} {:>8} {:>8}",
+            "backend", "median ms", "min", "max", "p90", "runs", "GFLOP/s", "of peak"
+        )?;
         for b in &self.backends {
             let s = &b.spread;
             writeln!(
                 f,
                 "{:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5} {:>8.1} {:>8}",
-                b.description, s.median_ms, s.min_ms, s.max_ms, s.p90_ms, s.runs, b.forward_gflops, share(b.forward_share_of_gemm_peak)
+                b.description,
+                s.median_ms,
+                s.min_ms,
+                s.max_ms,
+                s.p90_ms,
+                s.runs,
+                b.forward_gflops,
+                share(b.forward_share_of_gemm_peak)
             )?;
             if let Some(p) = &b.heads_at_peaks {
                 let name = format!("  heads at {PEAKS_TIMED} peaks");
-                writeln!(f, "{name:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5}", p.median_ms, p.min_ms, p.max_ms, p.p90_ms, p.runs)?;
+                writeln!(
+                    f,
+                    "{name:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5}",
+                    p.median_ms, p.min_ms, p.max_ms, p.p90_ms, p.runs
+                )?;
             }
         }
-        for (b, stages) in self.backends.iter().filter_map(|b| b.detector_stages.as_ref().map(|s| (b, s))) {
+        for (b, stages) in
+            self.backends.iter().filter_map(|b| b.detector_stages.as_ref().map(|s| (b, s)))
+        {
             let total: f64 = stages.iter().map(|s| s.ms).sum();
             writeln!(f, "detector's inference by stage on {} (mean of profiled runs, {total:.2} ms in all):", b.description)?;
             for s in stages {
                 writeln!(f, "  {:<34} {:>8.2} ms {:>5.1}%", s.stage, s.ms, 100.0 * s.ms / total)?;
             }
         }
-        for (b, nodes) in self.backends.iter().filter_map(|b| b.detector_nodes.as_ref().map(|n| (b, n))) {
+        for (b, nodes) in
+            self.backends.iter().filter_map(|b| b.detector_nodes.as_ref().map(|n| (b, n)))
+        {
             writeln!(f, "the same on {}, node by node:", b.description)?;
             for s in nodes {
                 writeln!(f, "  {:<60} {:>8.3} ms", s.stage, s.ms)?;
             }
         }
-        for (b, layers) in self.backends.iter().filter_map(|b| b.conv_layers.as_ref().map(|l| (b, l))) {
+        for (b, layers) in
+            self.backends.iter().filter_map(|b| b.conv_layers.as_ref().map(|l| (b, l)))
+        {
             writeln!(
                 f,
                 "conv layers alone on {}: {:.2} ms, {:.1} GFLOP/s, {} of the GEMM peak",
-                b.description, layers.total_ms, layers.gflops, share(layers.share_of_gemm_peak)
+                b.description,
+                layers.total_ms,
+                layers.gflops,
+                share(layers.share_of_gemm_peak)
             )?;
             for g in &layers.groups {
-                writeln!(f, "  {:<10} {:>3} layers {:>7.2} GMAC {:>8.2} ms {:>7.1} GFLOP/s", g.name, g.layers, g.macs as f64 / 1e9, g.ms, g.gflops)?;
+                writeln!(
+                    f,
+                    "  {:<10} {:>3} layers {:>7.2} GMAC {:>8.2} ms {:>7.1} GFLOP/s",
+                    g.name,
+                    g.layers,
+                    g.macs as f64 / 1e9,
+                    g.ms,
+                    g.gflops
+                )?;
             }
         }
         Ok(())

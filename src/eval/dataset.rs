@@ -90,7 +90,10 @@ impl LineError {
 
 /// The non-blank lines of `text` with their 1-based numbers, whitespace-split (CRLF is fine).
 fn fields(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
-    text.lines().enumerate().map(|(i, l)| (i + 1, l.split_whitespace().collect::<Vec<_>>())).filter(|(_, f)| !f.is_empty())
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.split_whitespace().collect::<Vec<_>>()))
+        .filter(|(_, f)| !f.is_empty())
 }
 
 fn number(field: &str, line: usize) -> Result<f32, LineError> {
@@ -113,12 +116,18 @@ pub fn parse_crop_labels(text: &str) -> Result<Vec<GraspRectangle>, LineError> {
     fields(text)
         .map(|(line, f)| {
             let [cls, x0, y0, x1, y1] = f[..] else {
-                return Err(LineError::new(line, format!("expected `cls x_min y_min x_max y_max`, got {} fields", f.len())));
+                return Err(LineError::new(
+                    line,
+                    format!("expected `cls x_min y_min x_max y_max`, got {} fields", f.len()),
+                ));
             };
             // The Python side reads the class as int(float(..)): accept "3" and "3.0".
             let cls_value = number(cls, line)?;
             if cls_value.fract() != 0.0 || !(1.0..=19.0).contains(&cls_value) {
-                return Err(LineError::new(line, format!("class {cls:?} is not an integer in 1..19")));
+                return Err(LineError::new(
+                    line,
+                    format!("class {cls:?} is not an integer in 1..19"),
+                ));
             }
             let [x0, y0, x1, y1] = [x0, y0, x1, y1].map(|v| number(v, line));
             let (x0, y0, x1, y1) = (x0?, y0?, x1?, y1?);
@@ -152,13 +161,19 @@ pub fn parse_raw_labels(text: &str) -> Result<RawLabels, LineError> {
     let mut corners: Vec<(usize, Point)> = Vec::new();
     for (line, f) in fields(text) {
         let [x, y] = f[..] else {
-            return Err(LineError::new(line, format!("expected a corner `x y`, got {} fields", f.len())));
+            return Err(LineError::new(
+                line,
+                format!("expected a corner `x y`, got {} fields", f.len()),
+            ));
         };
         corners.push((line, Point::new(number(x, line)?, number(y, line)?)));
     }
     if corners.len() % 4 != 0 {
         let last = corners.last().map_or(0, |(line, _)| *line);
-        return Err(LineError::new(last, format!("{} corner lines is not a multiple of 4", corners.len())));
+        return Err(LineError::new(
+            last,
+            format!("{} corner lines is not a multiple of 4", corners.len()),
+        ));
     }
     let mut labels = RawLabels::default();
     for quad in corners.chunks_exact(4) {
@@ -222,7 +237,8 @@ macro_rules! named_choice {
             type Err = UnknownChoice;
 
             fn from_str(s: &str) -> Result<Self, Self::Err> {
-                let found = Self::NAMES.iter().find(|(n, _)| n.eq_ignore_ascii_case(s)).map(|(_, v)| *v);
+                let found =
+                    Self::NAMES.iter().find(|(n, _)| n.eq_ignore_ascii_case(s)).map(|(_, v)| *v);
                 found.ok_or_else(|| UnknownChoice {
                     what: $what,
                     given: s.chars().take(64).collect(),
@@ -274,7 +290,11 @@ impl Split {
                 return Err(format!("image id {id:?} is not 4 digits"));
             }
             if !seen.insert(id.as_str()) {
-                let side = if split.train.contains(id) && split.test.contains(id) { "on both sides" } else { "twice" };
+                let side = if split.train.contains(id) && split.test.contains(id) {
+                    "on both sides"
+                } else {
+                    "twice"
+                };
                 return Err(format!("image id {id} appears {side}"));
             }
         }
@@ -283,7 +303,8 @@ impl Split {
 
     /// Reads a split file (see [`Split::from_json`]).
     pub fn read(path: &Path) -> Result<Self, DatasetError> {
-        Self::from_json(&read_text(path)?).map_err(|message| DatasetError::Split { path: path.to_path_buf(), message })
+        Self::from_json(&read_text(path)?)
+            .map_err(|message| DatasetError::Split { path: path.to_path_buf(), message })
     }
 
     /// Reads `{dir}/{kind}.json` and checks that it is the split of that kind.
@@ -393,13 +414,19 @@ fn image_id<'a>(file_name: &'a str, suffix: impl Fn(&str) -> bool) -> Option<&'a
 }
 
 fn is_crop_suffix(tail: &str) -> bool {
-    tail.strip_prefix('_').and_then(|t| t.strip_suffix(".png")).is_some_and(|k| k.len() == 1 && k.bytes().all(|b| b.is_ascii_digit()))
+    tail.strip_prefix('_')
+        .and_then(|t| t.strip_suffix(".png"))
+        .is_some_and(|k| k.len() == 1 && k.bytes().all(|b| b.is_ascii_digit()))
 }
 
 /// The images of `set` under `root` whose image id is in `ids`, sorted by name. Crops list every
 /// `pcdXXXX_K.png` (a missing label file means no ground truth); raw frames need their
 /// `pcdXXXXcpos.txt`.
-pub fn list_samples(root: &Path, set: EvalSet, ids: &[String]) -> Result<Vec<Sample>, DatasetError> {
+pub fn list_samples(
+    root: &Path,
+    set: EvalSet,
+    ids: &[String],
+) -> Result<Vec<Sample>, DatasetError> {
     let wanted: HashSet<&str> = ids.iter().map(String::as_str).collect();
     let folder = match set {
         EvalSet::Crops => root.join("crops224").join("images"),
@@ -416,13 +443,24 @@ pub fn list_samples(root: &Path, set: EvalSet, ids: &[String]) -> Result<Vec<Sam
         let Some(id) = id.filter(|id| wanted.contains(id)) else { continue };
         let name = file_name.trim_end_matches(".png").to_string();
         let labels = match set {
-            EvalSet::Crops => Some(root.join("crops224").join("labels").join(format!("{name}.txt"))).filter(|p| p.exists()),
-            EvalSet::Raw => Some(root.join("raw").join(format!("pcd{id}cpos.txt"))).filter(|p| p.exists()),
+            EvalSet::Crops => {
+                Some(root.join("crops224").join("labels").join(format!("{name}.txt")))
+                    .filter(|p| p.exists())
+            }
+            EvalSet::Raw => {
+                Some(root.join("raw").join(format!("pcd{id}cpos.txt"))).filter(|p| p.exists())
+            }
         };
         if set == EvalSet::Raw && labels.is_none() {
             continue;
         }
-        samples.push(Sample { name, image_id: id.to_string(), image: folder.join(file_name), labels, set });
+        samples.push(Sample {
+            name,
+            image_id: id.to_string(),
+            image: folder.join(file_name),
+            labels,
+            set,
+        });
     }
     samples.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(samples)
@@ -474,16 +512,28 @@ mod tests {
 
     #[test]
     fn split_json_is_checked() {
-        let ok = Split::from_json(r#"{"seed": 7, "kind": "ow", "train": ["0100"], "test": ["0101", "0102"]}"#).unwrap();
+        let ok = Split::from_json(
+            r#"{"seed": 7, "kind": "ow", "train": ["0100"], "test": ["0101", "0102"]}"#,
+        )
+        .unwrap();
         assert_eq!((ok.seed, ok.kind, ok.test.len()), (7, SplitKind::Ow, 2));
-        let both = Split::from_json(r#"{"seed": 7, "kind": "iw", "train": ["0100"], "test": ["0100"]}"#).unwrap_err();
+        let both =
+            Split::from_json(r#"{"seed": 7, "kind": "iw", "train": ["0100"], "test": ["0100"]}"#)
+                .unwrap_err();
         assert!(both.contains("both sides"), "{both}");
-        let twice = Split::from_json(r#"{"seed": 7, "kind": "iw", "train": ["0100", "0100"], "test": []}"#).unwrap_err();
+        let twice =
+            Split::from_json(r#"{"seed": 7, "kind": "iw", "train": ["0100", "0100"], "test": []}"#)
+                .unwrap_err();
         assert!(twice.contains("twice"), "{twice}");
-        assert!(Split::from_json(r#"{"seed": 7, "kind": "iw", "train": ["100"], "test": []}"#).is_err());
+        assert!(
+            Split::from_json(r#"{"seed": 7, "kind": "iw", "train": ["100"], "test": []}"#).is_err()
+        );
         assert!(Split::from_json(r#"{"seed": 7, "kind": "xw", "train": [], "test": []}"#).is_err());
         assert_eq!("IW".parse::<SplitKind>().unwrap(), SplitKind::Iw);
-        assert_eq!("both".parse::<SplitKind>().unwrap_err().to_string(), "unknown split \"both\": use iw or ow");
+        assert_eq!(
+            "both".parse::<SplitKind>().unwrap_err().to_string(),
+            "unknown split \"both\": use iw or ow"
+        );
         assert_eq!("Raw".parse::<EvalSet>().unwrap(), EvalSet::Raw);
         assert_eq!((SplitKind::Ow.to_string(), EvalSet::Crops.name()), ("ow".to_string(), "crops"));
     }

@@ -61,11 +61,16 @@ pub fn grasp_rectangle(grasp: &Grasp, jaw: f32) -> GraspRectangle {
 }
 
 /// Scores the top-1 `prediction` (None: the detector found no grasp) against `truths`.
-pub fn score(prediction: Option<&Grasp>, truths: &[GraspRectangle], config: &ScoringConfig) -> Verdict {
+pub fn score(
+    prediction: Option<&Grasp>,
+    truths: &[GraspRectangle],
+    config: &ScoringConfig,
+) -> Verdict {
     let Some(pred) = prediction else { return Verdict::default() };
     let crit = &config.criteria;
     let triangle_pred = Grasp { base: config.base, ..*pred };
-    let triangle = truths.iter().any(|t| triangle_pred.matches_any(&t.to_triangles(config.base), crit));
+    let triangle =
+        truths.iter().any(|t| triangle_pred.matches_any(&t.to_triangles(config.base), crit));
     let rectangle = truths.iter().any(|t| {
         let jaw = match config.jaw {
             JawSize::HalfOpening => pred.width / 2.0,
@@ -195,7 +200,10 @@ mod tests {
     fn the_truths_own_triangle_is_correct_under_both() {
         let [a, b] = truth().to_triangles(40.0);
         for g in [a, b] {
-            assert_eq!(score(Some(&g), &[truth()], &config()), Verdict { triangle: true, rectangle: true });
+            assert_eq!(
+                score(Some(&g), &[truth()], &config()),
+                Verdict { triangle: true, rectangle: true }
+            );
         }
     }
 
@@ -210,7 +218,10 @@ mod tests {
     #[test]
     fn twenty_degrees_off_and_flipped_is_correct() {
         let g = pred(0.3 + PI + 20f32.to_radians());
-        assert_eq!(score(Some(&g), &[truth()], &config()), Verdict { triangle: true, rectangle: true });
+        assert_eq!(
+            score(Some(&g), &[truth()], &config()),
+            Verdict { triangle: true, rectangle: true }
+        );
     }
 
     #[test]
@@ -236,7 +247,11 @@ mod tests {
         // jaw w/2 = 25 the IoU is 4/25 < 0.25; with the truth's jaw the two rectangles overlap
         // by (50 - 8)/(50 + 8) > 0.25 along the opening.
         let thin = GraspRectangle { jaw: 4.0, ..truth() };
-        let g = Grasp { x: truth().x + 8.0 * 0.3f32.cos(), y: truth().y - 8.0 * 0.3f32.sin(), ..pred(0.3) };
+        let g = Grasp {
+            x: truth().x + 8.0 * 0.3f32.cos(),
+            y: truth().y - 8.0 * 0.3f32.sin(),
+            ..pred(0.3)
+        };
         assert!(!score(Some(&g), &[thin], &config()).rectangle);
         let kind = ScoringConfig { jaw: JawSize::Truth, ..config() };
         assert!(score(Some(&g), &[thin], &kind).rectangle);
@@ -251,7 +266,10 @@ mod tests {
         r.record(&Outcome::Unlabelled);
         r.record(&Outcome::Failed("broken".into()));
         assert_eq!((r.images, r.evaluated, r.skipped, r.failed, r.no_grasp), (4, 3, 1, 1, 1));
-        assert_eq!(r.metric_lines(), ["triangle: 33.33% (1/3)".to_string(), "rectangle: 0.00% (0/3)".to_string()]);
+        assert_eq!(
+            r.metric_lines(),
+            ["triangle: 33.33% (1/3)".to_string(), "rectangle: 0.00% (0/3)".to_string()]
+        );
         assert_eq!(Report::default().triangle().to_string(), "0.00% (0/0)");
         assert_eq!(Ratio { k: 2, n: 3 }.to_string(), "66.67% (2/3)");
     }

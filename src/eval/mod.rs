@@ -13,8 +13,8 @@ pub mod dataset;
 pub mod metric;
 
 pub use dataset::{
-    data_root, list_samples, parse_crop_labels, parse_raw_labels, splits_dir, DatasetError, EvalSet, RawLabels, Sample,
-    Split, SplitKind, RAW_ROI,
+    data_root, list_samples, parse_crop_labels, parse_raw_labels, splits_dir, DatasetError,
+    EvalSet, RawLabels, Sample, Split, SplitKind, RAW_ROI,
 };
 pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict};
 
@@ -110,7 +110,8 @@ pub fn evaluate(
         report.record(&outcome);
         observer(Event::Image { sample, outcome: &outcome });
         let done = i + 1;
-        if config.progress_every > 0 && (done % config.progress_every == 0 || done == samples.len()) {
+        if config.progress_every > 0 && (done % config.progress_every == 0 || done == samples.len())
+        {
             observer(Event::Progress { done, total: samples.len(), report: &report });
         }
     }

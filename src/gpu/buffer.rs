@@ -53,7 +53,11 @@ impl GpuTensor {
     /// Overwrites the tensor's values (shapes must match).
     pub fn write(&self, ctx: &GpuContext, tensor: &Tensor) -> Result<(), GpuError> {
         if tensor.shape() != self.shape {
-            return Err(GpuError::Device(format!("writing a {} tensor into a {} buffer", tensor.shape(), self.shape)));
+            return Err(GpuError::Device(format!(
+                "writing a {} tensor into a {} buffer",
+                tensor.shape(),
+                self.shape
+            )));
         }
         if !tensor.data().is_empty() {
             ctx.queue.write_buffer(&self.buffer, 0, bytemuck::cast_slice(tensor.data()));
@@ -64,7 +68,9 @@ impl GpuTensor {
     /// Copies the tensor back to the host (submits and waits).
     pub fn download(&self, ctx: &GpuContext) -> Result<Tensor, GpuError> {
         let staging = Readback::new(ctx, self.shape);
-        let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("download") });
+        let mut encoder = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("download") });
         staging.record_copy(&mut encoder, self);
         ctx.queue.submit([encoder.finish()]);
         staging.read(ctx)
@@ -115,7 +121,8 @@ impl Readback {
             .map_err(|e| GpuError::Readback(e.to_string()))?
             .map_err(|e| GpuError::Readback(e.to_string()))?;
         let data = {
-            let view = slice.get_mapped_range().map_err(|e| GpuError::Readback(format!("{e:?}")))?;
+            let view =
+                slice.get_mapped_range().map_err(|e| GpuError::Readback(format!("{e:?}")))?;
             bytemuck::cast_slice::<u8, f32>(&view).to_vec()
         };
         self.buffer.unmap();
@@ -132,7 +139,11 @@ fn check_size(ctx: &GpuContext, bytes: u64) -> Result<(), GpuError> {
 }
 
 /// Creates a read-only storage buffer holding `values` (weights, biases, lookup tables).
-pub fn buffer_init(ctx: &GpuContext, label: &str, values: &[f32]) -> Result<wgpu::Buffer, GpuError> {
+pub fn buffer_init(
+    ctx: &GpuContext,
+    label: &str,
+    values: &[f32],
+) -> Result<wgpu::Buffer, GpuError> {
     let bytes = buffer_bytes(values.len());
     check_size(ctx, bytes)?;
     let mut padded = values.to_vec();

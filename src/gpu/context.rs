@@ -50,7 +50,9 @@ pub enum GpuError {
     UnknownPreference(String),
     #[error("could not open the device on adapter {adapter}: {source}")]
     RequestDevice { adapter: String, source: wgpu::RequestDeviceError },
-    #[error("a tensor of {bytes} bytes exceeds the adapter's storage binding limit of {limit} bytes")]
+    #[error(
+        "a tensor of {bytes} bytes exceeds the adapter's storage binding limit of {limit} bytes"
+    )]
     TooLarge { bytes: u64, limit: u64 },
     #[error("reading back from the device failed: {0}")]
     Readback(String),
@@ -117,7 +119,11 @@ pub struct GpuContext {
 }
 
 /// Ranks adapters for a preference: higher is better, `None` means unusable.
-fn rank(device_type: wgpu::DeviceType, api: wgpu::Backend, preference: AdapterPreference) -> Option<u32> {
+fn rank(
+    device_type: wgpu::DeviceType,
+    api: wgpu::Backend,
+    preference: AdapterPreference,
+) -> Option<u32> {
     use wgpu::DeviceType as T;
     let hardware = match device_type {
         T::DiscreteGpu => Some(40),
@@ -152,7 +158,8 @@ impl GpuContext {
         // Validation layers are for debugging wgpu, not for running models.
         descriptor.flags = wgpu::InstanceFlags::empty().with_env();
         let instance = wgpu::Instance::new(descriptor);
-        let adapters = instance.enumerate_adapters(options.apis.unwrap_or(wgpu::Backends::all())).await;
+        let adapters =
+            instance.enumerate_adapters(options.apis.unwrap_or(wgpu::Backends::all())).await;
         let seen = adapters
             .iter()
             .map(|a| AdapterSummary::from_info(&a.get_info()).to_string())
@@ -187,7 +194,14 @@ impl GpuContext {
             })
             .await
             .map_err(|source| GpuError::RequestDevice { adapter: summary.to_string(), source })?;
-        Ok(Self { device, queue, limits, adapter: summary, pipelines: PipelineCache::default(), _instance: instance })
+        Ok(Self {
+            device,
+            queue,
+            limits,
+            adapter: summary,
+            pipelines: PipelineCache::default(),
+            _instance: instance,
+        })
     }
 
     /// Largest buffer that can be bound as one storage binding.

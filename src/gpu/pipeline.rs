@@ -31,7 +31,8 @@ impl ShaderFamily {
     }
 
     /// Every family, for warming up and for tests.
-    pub const ALL: [ShaderFamily; 5] = [Self::Conv2d, Self::Resize, Self::Pool, Self::Pointwise, Self::Concat];
+    pub const ALL: [ShaderFamily; 5] =
+        [Self::Conv2d, Self::Resize, Self::Pool, Self::Pointwise, Self::Concat];
 }
 
 /// Caches shader modules and compute pipelines (each shader variant compiles once).
@@ -44,7 +45,12 @@ pub struct PipelineCache {
 impl PipelineCache {
     /// The pipeline for `entry_point` in `family`, compiling it on first use. Bind group
     /// layouts are derived from the shader (`layout: None`).
-    pub fn get(&self, device: &wgpu::Device, family: ShaderFamily, entry_point: &'static str) -> Arc<wgpu::ComputePipeline> {
+    pub fn get(
+        &self,
+        device: &wgpu::Device,
+        family: ShaderFamily,
+        entry_point: &'static str,
+    ) -> Arc<wgpu::ComputePipeline> {
         let key = (family, entry_point);
         if let Some(p) = self.pipelines.lock().expect("pipeline cache poisoned").get(&key) {
             return p.clone();

@@ -89,7 +89,9 @@ pub fn decode_batch(
     width: &Tensor,
     cfg: &DecodeConfig,
 ) -> Result<Vec<Vec<Grasp>>, DecodeError> {
-    (0..confidence_logits.shape().n).map(|n| decode_item(confidence_logits, angle_logits, width, n, cfg)).collect()
+    (0..confidence_logits.shape().n)
+        .map(|n| decode_item(confidence_logits, angle_logits, width, n, cfg))
+        .collect()
 }
 
 /// Decodes the grasps of batch item `index` from the three output maps: `confidence_logits`
@@ -117,7 +119,8 @@ pub fn decode_item(
     peaks
         .iter()
         .map(|p| {
-            let logits: Vec<f32> = (0..cfg.angle_bins).map(|j| angle_logits.at(index, j, p.y, p.x)).collect();
+            let logits: Vec<f32> =
+                (0..cfg.angle_bins).map(|j| angle_logits.at(index, j, p.y, p.x)).collect();
             grasp_at_peak(p, &logits, width.at(index, 0, p.y, p.x), cfg)
         })
         .collect()
@@ -137,7 +140,11 @@ pub struct Peak {
 /// The first half of [`decode_item`]: the grasp points of batch item `index`, best first, from
 /// the confidence logits alone. The angle and width are then needed only at these pixels
 /// ([`grasp_at_peak`]).
-pub fn find_grasp_peaks(confidence_logits: &Tensor, index: usize, cfg: &DecodeConfig) -> Result<Vec<Peak>, DecodeError> {
+pub fn find_grasp_peaks(
+    confidence_logits: &Tensor,
+    index: usize,
+    cfg: &DecodeConfig,
+) -> Result<Vec<Peak>, DecodeError> {
     let cs = confidence_logits.shape();
     check_config(cfg)?;
     expect_channels("confidence", 2, cs.c)?;
@@ -148,18 +155,34 @@ pub fn find_grasp_peaks(confidence_logits: &Tensor, index: usize, cfg: &DecodeCo
     if h == 0 || w == 0 || cfg.top_k == 0 {
         return Ok(Vec::new());
     }
-    let prob = graspable_probability(confidence_logits.plane(index, 0), confidence_logits.plane(index, 1));
+    let prob =
+        graspable_probability(confidence_logits.plane(index, 0), confidence_logits.plane(index, 1));
     let smooth = gaussian_blur(&prob, h, w, cfg.sigma);
-    Ok(find_peaks(&smooth, h, w, cfg).into_iter().map(|i| Peak { x: i % w, y: i / w, confidence: smooth[i] }).collect())
+    Ok(find_peaks(&smooth, h, w, cfg)
+        .into_iter()
+        .map(|i| Peak { x: i % w, y: i / w, confidence: smooth[i] })
+        .collect())
 }
 
 /// The second half of [`decode_item`]: the grasp at `peak` from the k angle-bin logits and the
 /// width value there.
-pub fn grasp_at_peak(peak: &Peak, angle_logits: &[f32], width: f32, cfg: &DecodeConfig) -> Result<Grasp, DecodeError> {
+pub fn grasp_at_peak(
+    peak: &Peak,
+    angle_logits: &[f32],
+    width: f32,
+    cfg: &DecodeConfig,
+) -> Result<Grasp, DecodeError> {
     expect_channels("angle", cfg.angle_bins, angle_logits.len())?;
     let scores: Vec<f32> = angle_logits.iter().map(|&l| sigmoid(l)).collect();
     let opening = (width * cfg.width_scale).max(0.0);
-    Ok(Grasp::new(peak.x as f32, peak.y as f32, refine_angle(&scores), opening, cfg.base, peak.confidence))
+    Ok(Grasp::new(
+        peak.x as f32,
+        peak.y as f32,
+        refine_angle(&scores),
+        opening,
+        cfg.base,
+        peak.confidence,
+    ))
 }
 
 fn expect_channels(map: &'static str, expected: usize, actual: usize) -> Result<(), DecodeError> {
@@ -249,8 +272,10 @@ fn find_peaks(p: &[f32], h: usize, w: usize, cfg: &DecodeConfig) -> Vec<usize> {
     let cell = cfg.min_distance.max(1.0);
     let cells_of = |len: usize| ((len as f32 / cell).ceil() as usize).max(1);
     let (gw, gh) = (cells_of(w), cells_of(h));
-    let cell_at =
-        |i: usize| (((i % w) as f32 / cell) as usize).min(gw - 1) + (((i / w) as f32 / cell) as usize).min(gh - 1) * gw;
+    let cell_at = |i: usize| {
+        (((i % w) as f32 / cell) as usize).min(gw - 1)
+            + (((i / w) as f32 / cell) as usize).min(gh - 1) * gw
+    };
     let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
     let mut kept: Vec<usize> = Vec::with_capacity(cfg.top_k.min(candidates.len()));
     for i in candidates {
@@ -262,8 +287,9 @@ fn find_peaks(p: &[f32], h: usize, w: usize, cfg: &DecodeConfig) -> Vec<usize> {
             let (dy, dx) = ((i / w) as f32 - (j / w) as f32, (i % w) as f32 - (j % w) as f32);
             dx * dx + dy * dy >= min_d2
         };
-        let free = (cy.saturating_sub(1)..(cy + 2).min(gh))
-            .all(|y| (cx.saturating_sub(1)..(cx + 2).min(gw)).all(|x| grid[y * gw + x].iter().all(far)));
+        let free = (cy.saturating_sub(1)..(cy + 2).min(gh)).all(|y| {
+            (cx.saturating_sub(1)..(cx + 2).min(gw)).all(|x| grid[y * gw + x].iter().all(far))
+        });
         if free {
             grid[cy * gw + cx].push(i);
             kept.push(i);
@@ -284,7 +310,8 @@ fn refine_angle(scores: &[f32]) -> f32 {
     }
     let (prev, cur, next) = (scores[(best + k - 1) % k], scores[best], scores[(best + 1) % k]);
     let curvature = prev - 2.0 * cur + next;
-    let offset = if curvature < 0.0 { (0.5 * (prev - next) / curvature).clamp(-0.5, 0.5) } else { 0.0 };
+    let offset =
+        if curvature < 0.0 { (0.5 * (prev - next) / curvature).clamp(-0.5, 0.5) } else { 0.0 };
     normalize_angle((best as f32 + offset) * step)
 }
 
@@ -349,7 +376,8 @@ mod tests {
 
     #[test]
     fn single_peak_where_put() {
-        let m = maps(32, 40, 8, bump(11.0, 27.0, 0.95, 2.0), |j| if j == 2 { 3.0 } else { -3.0 }, 0.3);
+        let m =
+            maps(32, 40, 8, bump(11.0, 27.0, 0.95, 2.0), |j| if j == 2 { 3.0 } else { -3.0 }, 0.3);
         let g = decode(&m.conf, &m.angle, &m.width, &cfg(8)).unwrap();
         assert_eq!(g.len(), 1, "{g:?}");
         assert_eq!((g[0].x, g[0].y), (27.0, 11.0));
@@ -369,7 +397,8 @@ mod tests {
                 m.conf.data_mut()[s.index(0, 0, y, x)] = if (y, x) == (8, 8) { -5.0 } else { 4.0 };
             }
         }
-        let g = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 0.0, ..cfg(4) }).unwrap();
+        let g =
+            decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 0.0, ..cfg(4) }).unwrap();
         assert_eq!(g.len(), 1);
         assert_eq!((g[0].x, g[0].y), (8.0, 8.0));
         assert!((g[0].confidence - sigmoid(7.0)).abs() < 1e-6);
@@ -397,10 +426,22 @@ mod tests {
         };
         let m = maps(20, 40, 4, conf, |_| 0.0, 0.2);
         let base = DecodeConfig { sigma: 0.0, min_confidence: 0.5, ..cfg(4) };
-        let near = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { min_distance: 5.0, ..base.clone() }).unwrap();
+        let near = decode(
+            &m.conf,
+            &m.angle,
+            &m.width,
+            &DecodeConfig { min_distance: 5.0, ..base.clone() },
+        )
+        .unwrap();
         let pts: Vec<(f32, f32)> = near.iter().map(|g| (g.x, g.y)).collect();
         assert_eq!(pts, vec![(10.0, 10.0), (30.0, 3.0)]);
-        let loose = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { min_distance: 4.0, ..base.clone() }).unwrap();
+        let loose = decode(
+            &m.conf,
+            &m.angle,
+            &m.width,
+            &DecodeConfig { min_distance: 4.0, ..base.clone() },
+        )
+        .unwrap();
         let pts: Vec<(f32, f32)> = loose.iter().map(|g| (g.x, g.y)).collect();
         assert_eq!(pts, vec![(10.0, 10.0), (14.0, 10.0), (30.0, 3.0)]);
         // Sorted by confidence, top-k truncates.
@@ -425,15 +466,22 @@ mod tests {
             for top_k in [1usize, 5, 1000] {
                 let c = DecodeConfig { min_distance, top_k, min_confidence: 0.2, ..cfg(4) };
                 let got = find_peaks(&p, h, w, &c);
-                let mut cand: Vec<usize> =
-                    find_peaks(&p, h, w, &DecodeConfig { min_distance: 0.0, top_k: usize::MAX, ..c.clone() });
+                let mut cand: Vec<usize> = find_peaks(
+                    &p,
+                    h,
+                    w,
+                    &DecodeConfig { min_distance: 0.0, top_k: usize::MAX, ..c.clone() },
+                );
                 cand.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(a.cmp(&b)));
                 let mut want: Vec<usize> = Vec::new();
                 for i in cand {
                     let d2 = |j: usize| {
-                        ((i % w) as f32 - (j % w) as f32).powi(2) + ((i / w) as f32 - (j / w) as f32).powi(2)
+                        ((i % w) as f32 - (j % w) as f32).powi(2)
+                            + ((i / w) as f32 - (j / w) as f32).powi(2)
                     };
-                    if want.len() < top_k && want.iter().all(|&j| d2(j) >= min_distance * min_distance) {
+                    if want.len() < top_k
+                        && want.iter().all(|&j| d2(j) >= min_distance * min_distance)
+                    {
                         want.push(i);
                     }
                 }
@@ -455,10 +503,12 @@ mod tests {
         };
         let m = maps(31, 31, 4, conf, |_| 0.0, 0.2);
         let c = DecodeConfig { min_distance: 0.0, min_confidence: 0.1, ..cfg(4) };
-        let raw = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 0.0, ..c.clone() }).unwrap();
+        let raw =
+            decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 0.0, ..c.clone() }).unwrap();
         let pts: Vec<(f32, f32)> = raw.iter().map(|g| (g.x, g.y)).collect();
         assert_eq!(pts, vec![(14.0, 15.0), (16.0, 15.0)], "equal peaks in raster order");
-        let smooth = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 1.5, ..c }).unwrap();
+        let smooth =
+            decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 1.5, ..c }).unwrap();
         let pts: Vec<(f32, f32)> = smooth.iter().map(|g| (g.x, g.y)).collect();
         assert_eq!(pts, vec![(15.0, 15.0)]);
     }
@@ -530,11 +580,22 @@ mod tests {
         for k in [1usize, 2, 3, 4, 7, 18, 36, 72] {
             // Put the strongest bin on the one nearest 100 degrees.
             let target = (100f32.to_radians() / (TAU / k as f32)).round() as usize % k;
-            let m = maps(12, 12, k, bump(6.0, 5.0, 0.9, 1.5), |j| if j == target { 4.0 } else { -4.0 }, 0.2);
+            let m = maps(
+                12,
+                12,
+                k,
+                bump(6.0, 5.0, 0.9, 1.5),
+                |j| if j == target { 4.0 } else { -4.0 },
+                0.2,
+            );
             let g = decode(&m.conf, &m.angle, &m.width, &cfg(k)).unwrap();
             assert_eq!(g.len(), 1, "k = {k}");
             let expect = target as f32 * TAU / k as f32;
-            assert!(angle_distance(g[0].theta, expect) < 1e-5, "k = {k}: {} vs {expect}", g[0].theta);
+            assert!(
+                angle_distance(g[0].theta, expect) < 1e-5,
+                "k = {k}: {} vs {expect}",
+                g[0].theta
+            );
             assert!((0.0..TAU).contains(&g[0].theta));
         }
     }
@@ -545,7 +606,8 @@ mod tests {
         let g = decode(&m.conf, &m.angle, &m.width, &cfg(4)).unwrap();
         assert_eq!(g[0].width, 0.0);
         let m = maps(9, 9, 4, bump(4.0, 4.0, 0.9, 1.5), |_| 0.0, 0.37);
-        let g = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { width_scale: 150.0, ..cfg(4) }).unwrap();
+        let g = decode(&m.conf, &m.angle, &m.width, &DecodeConfig { width_scale: 150.0, ..cfg(4) })
+            .unwrap();
         assert!((g[0].width - 55.5).abs() < 1e-3);
     }
 
@@ -564,7 +626,10 @@ mod tests {
         assert_eq!((all[0][0].x, all[0][0].y), (3.0, 2.0));
         assert_eq!((all[1][0].x, all[1][0].y), (6.0, 7.0));
         assert_eq!(decode_item(&c, &an, &wd, 1, &cfg(k)).unwrap(), all[1]);
-        assert_eq!(decode_item(&c, &an, &wd, 2, &cfg(k)), Err(DecodeError::BatchIndex { index: 2, batch: 2 }));
+        assert_eq!(
+            decode_item(&c, &an, &wd, 2, &cfg(k)),
+            Err(DecodeError::BatchIndex { index: 2, batch: 2 })
+        );
     }
 
     #[test]
@@ -578,9 +643,15 @@ mod tests {
             decode(&m.angle, &m.angle, &m.width, &cfg(4)),
             Err(DecodeError::Channels { map: "confidence", .. })
         ));
-        assert!(matches!(decode(&m.conf, &m.angle, &m.conf, &cfg(4)), Err(DecodeError::Channels { map: "width", .. })));
+        assert!(matches!(
+            decode(&m.conf, &m.angle, &m.conf, &cfg(4)),
+            Err(DecodeError::Channels { map: "width", .. })
+        ));
         let small = Tensor::zeros(Shape::new(1, 1, 4, 8));
-        assert!(matches!(decode(&m.conf, &m.angle, &small, &cfg(4)), Err(DecodeError::ShapeMismatch { .. })));
+        assert!(matches!(
+            decode(&m.conf, &m.angle, &small, &cfg(4)),
+            Err(DecodeError::ShapeMismatch { .. })
+        ));
         assert!(matches!(
             decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: f32::NAN, ..cfg(4) }),
             Err(DecodeError::Config(_))

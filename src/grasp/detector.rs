@@ -7,7 +7,9 @@ use image::RgbImage;
 use thiserror::Error;
 
 use super::decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError};
-use super::preprocess::{decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi};
+use super::preprocess::{
+    decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
+};
 use super::triangle::Grasp;
 use crate::model::{Engine, ModelError};
 
@@ -94,14 +96,22 @@ impl DetectOptions {
     /// Checks the values a client controls.
     pub fn validate(&self) -> Result<(), DetectError> {
         if self.top_k == 0 || self.top_k > MAX_TOP_K {
-            return Err(DetectError::Options(format!("top_k must be between 1 and {MAX_TOP_K}, not {}", self.top_k)));
+            return Err(DetectError::Options(format!(
+                "top_k must be between 1 and {MAX_TOP_K}, not {}",
+                self.top_k
+            )));
         }
         if !(0.0..=1.0).contains(&self.min_confidence) {
-            return Err(DetectError::Options(format!("min_confidence must be in [0, 1], not {}", self.min_confidence)));
+            return Err(DetectError::Options(format!(
+                "min_confidence must be in [0, 1], not {}",
+                self.min_confidence
+            )));
         }
         if let Some(base) = self.base {
             if !(base.is_finite() && base > 0.0 && base <= 100_000.0) {
-                return Err(DetectError::Options(format!("base must be a positive number of pixels, not {base}")));
+                return Err(DetectError::Options(format!(
+                    "base must be a positive number of pixels, not {base}"
+                )));
             }
         }
         Ok(())
@@ -126,8 +136,14 @@ impl Detector {
     /// its model's configuration.
     pub fn new(engine: Engine, limits: ImageLimits) -> Self {
         let c = &engine.model().config;
-        let preprocess = PreprocessConfig { input_size: c.input_size as u32, mean: c.mean, std: c.std };
-        let decode = DecodeConfig { angle_bins: c.angle_bins, width_scale: c.width_scale, base: c.base, ..DecodeConfig::default() };
+        let preprocess =
+            PreprocessConfig { input_size: c.input_size as u32, mean: c.mean, std: c.std };
+        let decode = DecodeConfig {
+            angle_bins: c.angle_bins,
+            width_scale: c.width_scale,
+            base: c.base,
+            ..DecodeConfig::default()
+        };
         Self { engine, preprocess, decode, limits }
     }
 
@@ -137,7 +153,11 @@ impl Detector {
     }
 
     /// Decodes PNG or JPEG bytes and detects grasps in them.
-    pub fn detect_bytes(&mut self, bytes: &[u8], options: &DetectOptions) -> Result<Detection, DetectError> {
+    pub fn detect_bytes(
+        &mut self,
+        bytes: &[u8],
+        options: &DetectOptions,
+    ) -> Result<Detection, DetectError> {
         options.validate()?;
         let start = Instant::now();
         let image = decode_image(bytes, &self.limits)?;
@@ -148,9 +168,14 @@ impl Detector {
     }
 
     /// Detects grasps in a decoded image.
-    pub fn detect(&mut self, image: &RgbImage, options: &DetectOptions) -> Result<Detection, DetectError> {
+    pub fn detect(
+        &mut self,
+        image: &RgbImage,
+        options: &DetectOptions,
+    ) -> Result<Detection, DetectError> {
         options.validate()?;
-        let roi = options.roi.unwrap_or_else(|| Roi::centered_square(image.width(), image.height()));
+        let roi =
+            options.roi.unwrap_or_else(|| Roi::centered_square(image.width(), image.height()));
         let start = Instant::now();
         let (input, transform) = preprocess(image, Some(roi), &self.preprocess)?;
         let preprocess_ms = ms_since(start);
@@ -162,7 +187,11 @@ impl Detector {
         let mut inference_ms = ms_since(start);
 
         let start = Instant::now();
-        let config = DecodeConfig { top_k: options.top_k, min_confidence: options.min_confidence, ..self.decode.clone() };
+        let config = DecodeConfig {
+            top_k: options.top_k,
+            min_confidence: options.min_confidence,
+            ..self.decode.clone()
+        };
         let peaks = find_grasp_peaks(&confidence, 0, &config)?;
         let mut postprocess_ms = ms_since(start);
 
@@ -176,7 +205,8 @@ impl Detector {
             .iter()
             .zip(&samples)
             .map(|(peak, sample)| {
-                let mut mapped = grasp_at_peak(peak, &sample.angle, sample.width, &config)?.mapped(&transform);
+                let mut mapped =
+                    grasp_at_peak(peak, &sample.angle, sample.width, &config)?.mapped(&transform);
                 if let Some(base) = options.base {
                     mapped.base = base;
                 }

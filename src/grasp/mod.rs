@@ -20,13 +20,17 @@ pub mod overlay;
 pub mod preprocess;
 pub mod triangle;
 
-pub use decode::{decode, decode_batch, decode_item, find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
+pub use decode::{
+    decode, decode_batch, decode_item, find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError,
+    Peak,
+};
 pub use detector::{DetectError, DetectOptions, Detection, Detector, StageTimings, MAX_TOP_K};
 pub use overlay::{draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle, RANK_PALETTE};
 pub use preprocess::{
-    decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi, RoiError, Transform,
+    decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
+    RoiError, Transform,
 };
 pub use triangle::{
-    angle_distance, axis_distance, convex_intersection, convex_iou, normalize_angle, polygon_area, Grasp,
-    GraspRectangle, MatchCriteria, Point,
+    angle_distance, axis_distance, convex_intersection, convex_iou, normalize_angle, polygon_area,
+    Grasp, GraspRectangle, MatchCriteria, Point,
 };

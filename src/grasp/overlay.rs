@@ -75,11 +75,15 @@ pub fn draw_grasp(img: &mut RgbImage, g: &Grasp, colour: Rgb<u8>, style: &Overla
     let half = style.line_width.max(0.0) / 2.0;
     for i in 0..3 {
         let (a, b) = (v[i], v[(i + 1) % 3]);
-        stamp(img, colour, style.opacity, bounds(&[a, b], half), |p| distance_to_segment(p, a, b) - half);
+        stamp(img, colour, style.opacity, bounds(&[a, b], half), |p| {
+            distance_to_segment(p, a, b) - half
+        });
     }
     let r = style.dot_radius.max(0.0);
     for (centre, radius) in [(v[0], r), (v[1], 0.7 * r), (v[2], 0.7 * r)] {
-        stamp(img, colour, style.opacity, bounds(&[centre], radius), |p| p.distance(centre) - radius);
+        stamp(img, colour, style.opacity, bounds(&[centre], radius), |p| {
+            p.distance(centre) - radius
+        });
     }
 }
 
@@ -87,7 +91,9 @@ pub fn draw_grasp(img: &mut RgbImage, g: &Grasp, colour: Rgb<u8>, style: &Overla
 /// anti-aliased fringe), clipped to no image yet (see [`stamp`]).
 fn bounds(points: &[Point], margin: f32) -> [f32; 4] {
     let m = margin + 1.0;
-    let fold = |f: fn(f32, f32) -> f32, init: f32, pick: fn(&Point) -> f32| points.iter().map(pick).fold(init, f);
+    let fold = |f: fn(f32, f32) -> f32, init: f32, pick: fn(&Point) -> f32| {
+        points.iter().map(pick).fold(init, f)
+    };
     [
         fold(f32::min, f32::INFINITY, |p| p.x) - m,
         fold(f32::max, f32::NEG_INFINITY, |p| p.x) + m,
@@ -99,7 +105,13 @@ fn bounds(points: &[Point], margin: f32) -> [f32; 4] {
 /// Blends `colour` into every pixel of the box whose centre has signed distance `sd(p) <= 0.5`
 /// from the shape (negative inside), with coverage `clamp(0.5 - sd, 0, 1)` (a one-pixel
 /// anti-aliased edge) times `opacity`.
-fn stamp(img: &mut RgbImage, colour: Rgb<u8>, opacity: f32, bbox: [f32; 4], sd: impl Fn(Point) -> f32) {
+fn stamp(
+    img: &mut RgbImage,
+    colour: Rgb<u8>,
+    opacity: f32,
+    bbox: [f32; 4],
+    sd: impl Fn(Point) -> f32,
+) {
     let (w, h) = (img.width() as f32, img.height() as f32);
     let x0 = bbox[0].floor().clamp(0.0, w) as u32;
     let x1 = bbox[1].ceil().clamp(0.0, w) as u32;
@@ -124,7 +136,11 @@ fn stamp(img: &mut RgbImage, colour: Rgb<u8>, opacity: f32, bbox: [f32; 4], sd: 
 fn distance_to_segment(p: Point, a: Point, b: Point) -> f32 {
     let (dx, dy) = (b.x - a.x, b.y - a.y);
     let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 { (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     p.distance(Point::new(a.x + t * dx, a.y + t * dy))
 }
 

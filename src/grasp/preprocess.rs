@@ -59,7 +59,9 @@ impl ImageError {
 
     fn from_image(err: image::ImageError) -> Self {
         match err {
-            image::ImageError::Unsupported(e) => ImageError::UnsupportedFormat { detected: Some(e.to_string()) },
+            image::ImageError::Unsupported(e) => {
+                ImageError::UnsupportedFormat { detected: Some(e.to_string()) }
+            }
             image::ImageError::Limits(e) => ImageError::TooLarge { reason: e.to_string() },
             other => ImageError::corrupt(other),
         }
@@ -90,11 +92,14 @@ fn alloc_limits(max_alloc: u64) -> image::Limits {
 }
 
 fn decode_checked(bytes: &[u8], limits: &ImageLimits) -> Result<RgbImage, ImageError> {
-    let guessed = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(ImageError::corrupt)?;
+    let guessed =
+        ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(ImageError::corrupt)?;
     let format = match guessed.format() {
         Some(f @ (ImageFormat::Png | ImageFormat::Jpeg)) => f,
         other => {
-            return Err(ImageError::UnsupportedFormat { detected: other.map(|f| format!("{f:?}").to_uppercase()) })
+            return Err(ImageError::UnsupportedFormat {
+                detected: other.map(|f| format!("{f:?}").to_uppercase()),
+            })
         }
     };
     // Header only: the decoders read up to the first pixel data and allocate no pixel buffer,
@@ -111,7 +116,8 @@ fn decode_checked(bytes: &[u8], limits: &ImageLimits) -> Result<RgbImage, ImageE
     }
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     // Worst case RGBA 16-bit, plus the metadata budget.
-    let mut decode_limits = alloc_limits(limits.max_pixels.saturating_mul(8).saturating_add(HEADER_ALLOC));
+    let mut decode_limits =
+        alloc_limits(limits.max_pixels.saturating_mul(8).saturating_add(HEADER_ALLOC));
     decode_limits.max_image_width = Some(width);
     decode_limits.max_image_height = Some(height);
     reader.limits(decode_limits);
@@ -187,8 +193,11 @@ impl FromStr for Roi {
     /// use [`Roi::check`] against the image.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let syntax = || RoiError::Syntax { input: s.chars().take(64).collect() };
-        let parts: Vec<u32> =
-            s.split(',').map(|p| p.trim().parse::<u32>()).collect::<Result<_, _>>().map_err(|_| syntax())?;
+        let parts: Vec<u32> = s
+            .split(',')
+            .map(|p| p.trim().parse::<u32>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| syntax())?;
         let [x, y, w, h] = parts[..] else { return Err(syntax()) };
         let roi = Roi { x, y, w, h };
         if w == 0 || h == 0 {
@@ -217,7 +226,8 @@ pub struct Transform {
 
 impl Transform {
     /// The identity map.
-    pub const IDENTITY: Transform = Transform { scale_x: 1.0, scale_y: 1.0, offset_x: 0.0, offset_y: 0.0 };
+    pub const IDENTITY: Transform =
+        Transform { scale_x: 1.0, scale_y: 1.0, offset_x: 0.0, offset_y: 0.0 };
 
     /// The map from the pixels of a `width x height` resample of `roi` (bilinear,
     /// `align_corners = False` semantics: pixel centres map as `src = (dst + 0.5) * in/out - 0.5`)
@@ -262,7 +272,14 @@ impl Transform {
         let u = self.apply_vector(direction(g.theta));
         let n = self.apply_vector(normal(g.theta));
         let u_len = u.x.hypot(u.y);
-        Grasp::new(c.x, c.y, (-u.y).atan2(u.x), g.width * u_len, g.base * n.x.hypot(n.y), g.confidence)
+        Grasp::new(
+            c.x,
+            c.y,
+            (-u.y).atan2(u.x),
+            g.width * u_len,
+            g.base * n.x.hypot(n.y),
+            g.confidence,
+        )
     }
 }
 
@@ -448,19 +465,32 @@ mod tests {
         let back = decode_image(&jpeg_bytes(&flat), &ImageLimits::default()).unwrap();
         assert_eq!(back.dimensions(), (16, 8));
         let p = back.get_pixel(5, 5).0;
-        assert!(p.iter().zip([200u8, 100, 50]).all(|(a, b)| (*a as i32 - b as i32).abs() <= 3), "{p:?}");
+        assert!(
+            p.iter().zip([200u8, 100, 50]).all(|(a, b)| (*a as i32 - b as i32).abs() <= 3),
+            "{p:?}"
+        );
     }
 
     #[test]
     fn converts_grey_and_rgba_to_rgb() {
         let grey = GrayImage::from_pixel(3, 2, image::Luma([77]));
         let mut bytes = Vec::new();
-        PngEncoder::new(&mut bytes).write_image(grey.as_raw(), 3, 2, ExtendedColorType::L8).unwrap();
-        assert_eq!(decode_image(&bytes, &ImageLimits::default()).unwrap().get_pixel(2, 1).0, [77, 77, 77]);
+        PngEncoder::new(&mut bytes)
+            .write_image(grey.as_raw(), 3, 2, ExtendedColorType::L8)
+            .unwrap();
+        assert_eq!(
+            decode_image(&bytes, &ImageLimits::default()).unwrap().get_pixel(2, 1).0,
+            [77, 77, 77]
+        );
         let rgba = RgbaImage::from_pixel(2, 2, image::Rgba([1, 2, 3, 0]));
         let mut bytes = Vec::new();
-        PngEncoder::new(&mut bytes).write_image(rgba.as_raw(), 2, 2, ExtendedColorType::Rgba8).unwrap();
-        assert_eq!(decode_image(&bytes, &ImageLimits::default()).unwrap().get_pixel(0, 0).0, [1, 2, 3]);
+        PngEncoder::new(&mut bytes)
+            .write_image(rgba.as_raw(), 2, 2, ExtendedColorType::Rgba8)
+            .unwrap();
+        assert_eq!(
+            decode_image(&bytes, &ImageLimits::default()).unwrap().get_pixel(0, 0).0,
+            [1, 2, 3]
+        );
     }
 
     #[test]
@@ -470,7 +500,8 @@ mod tests {
             decode_image(b"hello, this is not an image", &ImageLimits::default()),
             Err(ImageError::UnsupportedFormat { detected: None })
         );
-        let gif = decode_image(b"GIF89a\x01\x00\x01\x00\x00\x00\x00;", &ImageLimits::default()).unwrap_err();
+        let gif = decode_image(b"GIF89a\x01\x00\x01\x00\x00\x00\x00;", &ImageLimits::default())
+            .unwrap_err();
         assert_eq!(gif, ImageError::UnsupportedFormat { detected: Some("GIF".into()) });
         assert_eq!(gif.to_string(), "unsupported image format (GIF); send PNG or JPEG");
     }
@@ -479,8 +510,14 @@ mod tests {
     fn png_bomb_refused_from_header() {
         let bomb = png_claiming(100_000, 100_000);
         let err = decode_image(&bomb, &ImageLimits::default()).unwrap_err();
-        assert_eq!(err, ImageError::TooManyPixels { width: 100_000, height: 100_000, max_pixels: 25_000_000 });
-        assert_eq!(err.to_string(), "the image is 100000x100000 = 10000000000 pixels, more than the limit of 25000000");
+        assert_eq!(
+            err,
+            ImageError::TooManyPixels { width: 100_000, height: 100_000, max_pixels: 25_000_000 }
+        );
+        assert_eq!(
+            err.to_string(),
+            "the image is 100000x100000 = 10000000000 pixels, more than the limit of 25000000"
+        );
         // Only signature + IHDR, nothing after: refused too (cannot be read past the header).
         assert!(decode_image(&bomb[..33], &ImageLimits::default()).is_err());
         // The limit is the caller's.
@@ -494,10 +531,18 @@ mod tests {
         // header's memory budget (png sizes a row buffer) before its dimensions are reported.
         assert_eq!(
             decode_image(&png_claiming(1, i32::MAX as u32), &ImageLimits::default()),
-            Err(ImageError::TooManyPixels { width: 1, height: i32::MAX as u32, max_pixels: 25_000_000 })
+            Err(ImageError::TooManyPixels {
+                width: 1,
+                height: i32::MAX as u32,
+                max_pixels: 25_000_000
+            })
         );
-        let wide = decode_image(&png_claiming(i32::MAX as u32, 1), &ImageLimits::default()).unwrap_err();
-        assert!(matches!(wide, ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }), "{wide:?}");
+        let wide =
+            decode_image(&png_claiming(i32::MAX as u32, 1), &ImageLimits::default()).unwrap_err();
+        assert!(
+            matches!(wide, ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }),
+            "{wide:?}"
+        );
     }
 
     #[test]
@@ -523,7 +568,11 @@ mod tests {
         b[sof + 7..sof + 9].copy_from_slice(&60_000u16.to_be_bytes());
         assert_eq!(
             decode_image(&b, &ImageLimits::default()),
-            Err(ImageError::TooManyPixels { width: 60_000, height: 60_000, max_pixels: 25_000_000 })
+            Err(ImageError::TooManyPixels {
+                width: 60_000,
+                height: 60_000,
+                max_pixels: 25_000_000
+            })
         );
     }
 
@@ -581,10 +630,22 @@ mod tests {
     fn roi_parse() {
         assert_eq!("10,20,30,40".parse::<Roi>(), Ok(Roi { x: 10, y: 20, w: 30, h: 40 }));
         assert_eq!(" 1 , 2,3 ,4 ".parse::<Roi>(), Ok(Roi { x: 1, y: 2, w: 3, h: 4 }));
-        for bad in ["", "1,2,3", "1,2,3,4,5", "a,b,c,d", "-1,0,5,5", "1.5,0,5,5", "1;2;3;4", "99999999999,0,1,1"] {
+        for bad in [
+            "",
+            "1,2,3",
+            "1,2,3,4,5",
+            "a,b,c,d",
+            "-1,0,5,5",
+            "1.5,0,5,5",
+            "1;2;3;4",
+            "99999999999,0,1,1",
+        ] {
             assert!(matches!(bad.parse::<Roi>(), Err(RoiError::Syntax { .. })), "{bad:?}");
         }
-        assert_eq!("0,0,0,5".parse::<Roi>(), Err(RoiError::ZeroSize { roi: Roi { x: 0, y: 0, w: 0, h: 5 } }));
+        assert_eq!(
+            "0,0,0,5".parse::<Roi>(),
+            Err(RoiError::ZeroSize { roi: Roi { x: 0, y: 0, w: 0, h: 5 } })
+        );
         assert_eq!(
             "1,2,3".parse::<Roi>().unwrap_err().to_string(),
             "region of interest \"1,2,3\" is not four non-negative integers \"x,y,w,h\""
@@ -604,10 +665,16 @@ mod tests {
         let r = Roi { x: 600, y: 0, w: 41, h: 10 };
         let err = r.check(640, 480).unwrap_err();
         assert_eq!(err, RoiError::OutsideImage { roi: r, width: 640, height: 480 });
-        assert_eq!(err.to_string(), "region of interest 600,0,41,10 (x,y,w,h) does not fit inside the 640x480 image");
+        assert_eq!(
+            err.to_string(),
+            "region of interest 600,0,41,10 (x,y,w,h) does not fit inside the 640x480 image"
+        );
         assert!(Roi { x: 600, y: 0, w: 40, h: 480 }.check(640, 480).is_ok());
         assert!(Roi { x: u32::MAX, y: 0, w: 10, h: 10 }.check(640, 480).is_err(), "no overflow");
-        assert!(matches!(Roi { x: 0, y: 0, w: 5, h: 0 }.check(640, 480), Err(RoiError::ZeroSize { .. })));
+        assert!(matches!(
+            Roi { x: 0, y: 0, w: 5, h: 0 }.check(640, 480),
+            Err(RoiError::ZeroSize { .. })
+        ));
     }
 
     // --- resize and normalisation ---
@@ -643,7 +710,9 @@ mod tests {
     #[test]
     fn resize_is_separable_in_2d() {
         // 2x2 -> 4x4 bilinear: the value at (1, 2) is the product-weight mix of the corners.
-        let img = RgbImage::from_fn(2, 2, |x, y| Rgb([[[0u8, 100], [40, 200]][y as usize][x as usize], 0, 0]));
+        let img = RgbImage::from_fn(2, 2, |x, y| {
+            Rgb([[[0u8, 100], [40, 200]][y as usize][x as usize], 0, 0])
+        });
         let cfg = PreprocessConfig { input_size: 4, mean: [0.0; 3], std: [1.0; 3] };
         let (t, tf) = preprocess(&img, Some(Roi::full(2, 2)), &cfg).unwrap();
         // Row 1 weights (0.75, 0.25) on rows 0, 1; column 2 weights (0.25, 0.75) on columns 0, 1.
@@ -701,7 +770,11 @@ mod tests {
         assert_eq!(tf.apply(Point::new(49.0, 49.0)), Point::new(118.5, 108.5));
         // Consistent with the taps: input pixel o samples src = (o + 0.5) * 2 - 0.5 of the ROI.
         let taps = linear_taps(100, 50);
-        assert!(close(taps[7].i0 as f32 + taps[7].frac + 20.0, tf.apply(Point::new(7.0, 0.0)).x, 1e-5));
+        assert!(close(
+            taps[7].i0 as f32 + taps[7].frac + 20.0,
+            tf.apply(Point::new(7.0, 0.0)).x,
+            1e-5
+        ));
         let back = tf.inverse().apply(tf.apply(Point::new(12.25, -3.5)));
         assert!(close(back.x, 12.25, 1e-4) && close(back.y, -3.5, 1e-4));
     }
@@ -734,6 +807,10 @@ mod tests {
         assert!(close(m.width, 8.0 * (4.5f32 + 0.5).sqrt(), 1e-3));
         // A downward direction stays downward (theta in (pi, 2 pi)).
         let down = Grasp::new(0.0, 0.0, 1.5 * PI, 8.0, 4.0, 1.0).mapped(&tf);
-        assert!(close(down.theta, 1.5 * PI, 1e-5) && close(down.width, 8.0, 1e-4) && close(down.base, 12.0, 1e-4));
+        assert!(
+            close(down.theta, 1.5 * PI, 1e-5)
+                && close(down.width, 8.0, 1e-4)
+                && close(down.base, 12.0, 1e-4)
+        );
     }
 }

@@ -219,7 +219,8 @@ impl Grasp {
     /// Whether this grasp matches the label `truth` by the paper's triangle metric: angle
     /// distance on the circle under `criteria.max_angle` and triangle IoU over `criteria.min_iou`.
     pub fn matches(&self, truth: &Grasp, criteria: &MatchCriteria) -> bool {
-        angle_distance(self.theta, truth.theta) < criteria.max_angle && self.iou(truth) > criteria.min_iou
+        angle_distance(self.theta, truth.theta) < criteria.max_angle
+            && self.iou(truth) > criteria.min_iou
     }
 
     /// Whether this grasp matches at least one of `truths` (see [`Grasp::matches`]). A Cornell
@@ -296,7 +297,8 @@ impl GraspRectangle {
     /// The standard rectangle metric: axis distance (mod pi) under `criteria.max_angle` and
     /// rectangle IoU over `criteria.min_iou`.
     pub fn matches(&self, truth: &GraspRectangle, criteria: &MatchCriteria) -> bool {
-        axis_distance(self.theta, truth.theta) < criteria.max_angle && self.iou(truth) > criteria.min_iou
+        axis_distance(self.theta, truth.theta) < criteria.max_angle
+            && self.iou(truth) > criteria.min_iou
     }
 
     /// The two three-finger grasps this rectangle stands for (SPEC section 1): centre (x, y),
@@ -321,7 +323,12 @@ mod tests {
     }
 
     fn square(x0: f32, y0: f32, side: f32) -> Vec<Point> {
-        vec![Point::new(x0, y0), Point::new(x0 + side, y0), Point::new(x0 + side, y0 + side), Point::new(x0, y0 + side)]
+        vec![
+            Point::new(x0, y0),
+            Point::new(x0 + side, y0),
+            Point::new(x0 + side, y0 + side),
+            Point::new(x0, y0 + side),
+        ]
     }
 
     #[test]
@@ -516,7 +523,12 @@ mod tests {
     #[test]
     fn rectangle_from_cornell_corners_screen_angle() {
         // p1->p2 goes up-right on screen at 45 degrees: dy negative.
-        let c = [Point::new(0.0, 0.0), Point::new(10.0, -10.0), Point::new(12.0, -8.0), Point::new(2.0, 2.0)];
+        let c = [
+            Point::new(0.0, 0.0),
+            Point::new(10.0, -10.0),
+            Point::new(12.0, -8.0),
+            Point::new(2.0, 2.0),
+        ];
         let r = GraspRectangle::from_corners(c);
         assert!(close(r.theta, PI / 4.0, 1e-6));
         assert!(close(r.opening, 200f32.sqrt(), 1e-4));

@@ -80,7 +80,8 @@ impl Default for ModelConfig {
 impl ModelConfig {
     /// Parses and validates the JSON of docs/model.md.
     pub fn from_json(json: &str) -> Result<Self, ModelError> {
-        let config: Self = serde_json::from_str(json).map_err(|e| ModelError::Config(e.to_string()))?;
+        let config: Self =
+            serde_json::from_str(json).map_err(|e| ModelError::Config(e.to_string()))?;
         config.validate()?;
         Ok(config)
     }
@@ -97,7 +98,10 @@ impl ModelConfig {
             return bad(format!("output_stride must be 8 or 16, not {}", self.output_stride));
         }
         if !self.aspp_rates.is_empty() && self.aspp_rates[0] != 1 {
-            return bad(format!("aspp_rates must start with 1 (the 1x1 branch): {:?}", self.aspp_rates));
+            return bad(format!(
+                "aspp_rates must start with 1 (the 1x1 branch): {:?}",
+                self.aspp_rates
+            ));
         }
         if self.aspp_rates.contains(&0) {
             return bad(format!("aspp_rates must be positive: {:?}", self.aspp_rates));
@@ -106,7 +110,10 @@ impl ModelConfig {
             return bad("aspp_channels, low_level_channels and angle_bins must be positive".into());
         }
         if self.head_channels.is_empty() || self.head_channels.contains(&0) {
-            return bad(format!("head_channels must be non-empty and positive: {:?}", self.head_channels));
+            return bad(format!(
+                "head_channels must be non-empty and positive: {:?}",
+                self.head_channels
+            ));
         }
         if self.input_size < 16 {
             return bad(format!("input_size {} is below 16", self.input_size));
@@ -115,8 +122,12 @@ impl ModelConfig {
             return bad("std, width_scale and base must be positive".into());
         }
         match self.backbone {
-            Backbone::Resnet { layers } if layers.contains(&0) => bad(format!("resnet layers must be positive: {layers:?}")),
-            Backbone::Plain { channels } if channels.contains(&0) => bad(format!("plain channels must be positive: {channels:?}")),
+            Backbone::Resnet { layers } if layers.contains(&0) => {
+                bad(format!("resnet layers must be positive: {layers:?}"))
+            }
+            Backbone::Plain { channels } if channels.contains(&0) => {
+                bad(format!("plain channels must be positive: {channels:?}"))
+            }
             _ => Ok(()),
         }
     }
@@ -136,7 +147,10 @@ mod tests {
         assert_eq!(config, ModelConfig::default());
         assert_eq!(ModelConfig::from_json(&config.to_json()).unwrap(), config);
         let resnet = r#"{"kind": "resnet", "layers": [3, 4, 23, 3]}"#;
-        assert_eq!(serde_json::from_str::<Backbone>(resnet).unwrap(), Backbone::Resnet { layers: [3, 4, 23, 3] });
+        assert_eq!(
+            serde_json::from_str::<Backbone>(resnet).unwrap(),
+            Backbone::Resnet { layers: [3, 4, 23, 3] }
+        );
     }
 
     #[test]

@@ -13,7 +13,11 @@ use crate::tensor::Tensor;
 /// Executes `plan` of `network` on `input`.
 pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, ModelError> {
     if input.shape() != plan.values[plan.input.0] {
-        return Err(ModelError::Graph(format!("input {} does not match the plan's {}", input.shape(), plan.values[plan.input.0])));
+        return Err(ModelError::Graph(format!(
+            "input {} does not match the plan's {}",
+            input.shape(),
+            plan.values[plan.input.0]
+        )));
     }
     let mut values: Vec<Option<Tensor>> = vec![None; plan.values.len()];
     values[plan.input.0] = Some(input.clone());
@@ -26,22 +30,50 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
             | Node::Broadcast { output, .. }
             | Node::MaxPool { output, .. } => *output,
         };
-        let mut out = values[output_id.0].take().unwrap_or_else(|| Tensor::zeros(plan.values[output_id.0]));
-        let get = |id: super::graph::ValueId| values[id.0].as_ref().ok_or_else(|| ModelError::Graph(format!("value {} read before written", id.0)));
+        let mut out =
+            values[output_id.0].take().unwrap_or_else(|| Tensor::zeros(plan.values[output_id.0]));
+        let get = |id: super::graph::ValueId| {
+            values[id.0]
+                .as_ref()
+                .ok_or_else(|| ModelError::Graph(format!("value {} read before written", id.0)))
+        };
         match node {
             Node::Conv { layer, input, residual, offset, .. } => {
                 let layer = &network.layers[layer.0];
                 let residual = residual.map(get).transpose()?;
-                conv2d_cpu_into(get(*input)?, &layer.weights, &layer.spec, residual, &mut out, *offset)
-                    .map_err(|e| ModelError::Graph(format!("{}: {e}", layer.name)))?;
+                conv2d_cpu_into(
+                    get(*input)?,
+                    &layer.weights,
+                    &layer.spec,
+                    residual,
+                    &mut out,
+                    *offset,
+                )
+                .map_err(|e| ModelError::Graph(format!("{}: {e}", layer.name)))?;
             }
-            Node::Resize { spec, input, offset, .. } => resize_bilinear_cpu_into(get(*input)?, spec, &mut out, *offset)?,
-            Node::GlobalAvgPool { input, .. } => copy_channels_cpu_into(&global_avg_pool_cpu(get(*input)?), &mut out, ChannelOffset(0))?,
-            Node::Broadcast { input, offset, .. } => broadcast_plane_cpu_into(get(*input)?, &mut out, *offset)?,
-            Node::MaxPool { spec, input, .. } => max_pool2d_cpu_into(get(*input)?, spec, &mut out, ChannelOffset(0))?,
+            Node::Resize { spec, input, offset, .. } => {
+                resize_bilinear_cpu_into(get(*input)?, spec, &mut out, *offset)?
+            }
+            Node::GlobalAvgPool { input, .. } => copy_channels_cpu_into(
+                &global_avg_pool_cpu(get(*input)?),
+                &mut out,
+                ChannelOffset(0),
+            )?,
+            Node::Broadcast { input, offset, .. } => {
+                broadcast_plane_cpu_into(get(*input)?, &mut out, *offset)?
+            }
+            Node::MaxPool { spec, input, .. } => {
+                max_pool2d_cpu_into(get(*input)?, spec, &mut out, ChannelOffset(0))?
+            }
         }
         values[output_id.0] = Some(out);
     }
-    let mut take = |id: super::graph::ValueId| values[id.0].take().ok_or_else(|| ModelError::Graph("an output was never written".into()));
-    Ok(MapOutputs { confidence: take(plan.outputs.confidence)?, angle: take(plan.outputs.angle)?, width: take(plan.outputs.width)? })
+    let mut take = |id: super::graph::ValueId| {
+        values[id.0].take().ok_or_else(|| ModelError::Graph("an output was never written".into()))
+    };
+    Ok(MapOutputs {
+        confidence: take(plan.outputs.confidence)?,
+        angle: take(plan.outputs.angle)?,
+        width: take(plan.outputs.width)?,
+    })
 }

@@ -47,7 +47,11 @@ struct Features {
 }
 
 fn conv3x3(cin: usize, cout: usize, stride: usize, dilation: usize, act: Activation) -> Conv2dSpec {
-    Conv2dSpec::new(cin, cout, 3).stride(stride).dilation(dilation).padding(dilation).activation(act)
+    Conv2dSpec::new(cin, cout, 3)
+        .stride(stride)
+        .dilation(dilation)
+        .padding(dilation)
+        .activation(act)
 }
 
 fn conv1x1(cin: usize, cout: usize, act: Activation) -> Conv2dSpec {
@@ -55,10 +59,21 @@ fn conv1x1(cin: usize, cout: usize, act: Activation) -> Conv2dSpec {
 }
 
 /// MobileNetV2 inverted-residual settings (t, c, n, s).
-const MOBILENET_V2: [(usize, usize, usize, usize); 7] =
-    [(1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1)];
+const MOBILENET_V2: [(usize, usize, usize, usize); 7] = [
+    (1, 16, 1, 1),
+    (6, 24, 2, 2),
+    (6, 32, 3, 2),
+    (6, 64, 4, 2),
+    (6, 96, 3, 1),
+    (6, 160, 3, 2),
+    (6, 320, 1, 1),
+];
 
-fn mobilenet_v2<S: LayerSource>(b: &mut PlanBuilder<S>, x: ValueId, strides: &mut StrideTracker) -> Result<Features, ModelError> {
+fn mobilenet_v2<S: LayerSource>(
+    b: &mut PlanBuilder<S>,
+    x: ValueId,
+    strides: &mut StrideTracker,
+) -> Result<Features, ModelError> {
     let relu6 = Activation::Relu6;
     let mut x = b.conv("backbone.stem", conv3x3(3, 32, 2, 1, relu6), x, None)?;
     strides.stride = 2;
@@ -68,10 +83,24 @@ fn mobilenet_v2<S: LayerSource>(b: &mut PlanBuilder<S>, x: ValueId, strides: &mu
             let (stride, dilation) = strides.next(if i == 0 { s } else { 1 });
             let hidden = cin * t;
             let prefix = format!("backbone.blocks.{block}");
-            let h = if t == 1 { x } else { b.conv(&format!("{prefix}.expand"), conv1x1(cin, hidden, relu6), x, None)? };
-            let h = b.conv(&format!("{prefix}.depthwise"), conv3x3(hidden, hidden, stride, dilation, relu6).groups(hidden), h, None)?;
+            let h = if t == 1 {
+                x
+            } else {
+                b.conv(&format!("{prefix}.expand"), conv1x1(cin, hidden, relu6), x, None)?
+            };
+            let h = b.conv(
+                &format!("{prefix}.depthwise"),
+                conv3x3(hidden, hidden, stride, dilation, relu6).groups(hidden),
+                h,
+                None,
+            )?;
             let residual = (stride == 1 && cin == c).then_some(x);
-            x = b.conv(&format!("{prefix}.project"), conv1x1(hidden, c, Activation::None), h, residual)?;
+            x = b.conv(
+                &format!("{prefix}.project"),
+                conv1x1(hidden, c, Activation::None),
+                h,
+                residual,
+            )?;
             if block == 2 {
                 low = Some(x);
             }
@@ -82,9 +111,19 @@ fn mobilenet_v2<S: LayerSource>(b: &mut PlanBuilder<S>, x: ValueId, strides: &mu
     Ok(Features { low: low.expect("MobileNetV2 has a block 2"), high: x })
 }
 
-fn resnet<S: LayerSource>(b: &mut PlanBuilder<S>, x: ValueId, layers: [usize; 4], strides: &mut StrideTracker) -> Result<Features, ModelError> {
+fn resnet<S: LayerSource>(
+    b: &mut PlanBuilder<S>,
+    x: ValueId,
+    layers: [usize; 4],
+    strides: &mut StrideTracker,
+) -> Result<Features, ModelError> {
     let relu = Activation::Relu;
-    let x = b.conv("backbone.stem", Conv2dSpec::new(3, 64, 7).stride(2).padding(3).activation(relu), x, None)?;
+    let x = b.conv(
+        "backbone.stem",
+        Conv2dSpec::new(3, 64, 7).stride(2).padding(3).activation(relu),
+        x,
+        None,
+    )?;
     let mut x = b.max_pool(x, MaxPoolSpec { kernel: 3, stride: 2, padding: 1 })?;
     strides.stride = 4;
     let (mut cin, mut low) = (64, x);
@@ -93,15 +132,30 @@ fn resnet<S: LayerSource>(b: &mut PlanBuilder<S>, x: ValueId, layers: [usize; 4]
         let cout = width * 4;
         for block in 0..blocks {
             let prefix = format!("backbone.layer{}.{block}", l + 1);
-            let (stride, dilation) = if block == 0 { strides.next(if l == 0 { 1 } else { 2 }) } else { (1, strides.dilation()) };
+            let (stride, dilation) = if block == 0 {
+                strides.next(if l == 0 { 1 } else { 2 })
+            } else {
+                (1, strides.dilation())
+            };
             let h = b.conv(&format!("{prefix}.conv1"), conv1x1(cin, width, relu), x, None)?;
-            let h = b.conv(&format!("{prefix}.conv2"), conv3x3(width, width, stride, dilation, relu), h, None)?;
+            let h = b.conv(
+                &format!("{prefix}.conv2"),
+                conv3x3(width, width, stride, dilation, relu),
+                h,
+                None,
+            )?;
             let shortcut = if block == 0 {
-                b.conv(&format!("{prefix}.downsample"), Conv2dSpec::new(cin, cout, 1).stride(stride), x, None)?
+                b.conv(
+                    &format!("{prefix}.downsample"),
+                    Conv2dSpec::new(cin, cout, 1).stride(stride),
+                    x,
+                    None,
+                )?
             } else {
                 x
             };
-            x = b.conv(&format!("{prefix}.conv3"), conv1x1(width, cout, relu), h, Some(shortcut))?;
+            x =
+                b.conv(&format!("{prefix}.conv3"), conv1x1(width, cout, relu), h, Some(shortcut))?;
             cin = cout;
         }
         if l == 0 {
@@ -111,14 +165,29 @@ fn resnet<S: LayerSource>(b: &mut PlanBuilder<S>, x: ValueId, layers: [usize; 4]
     Ok(Features { low, high: x })
 }
 
-fn plain<S: LayerSource>(b: &mut PlanBuilder<S>, mut x: ValueId, channels: [usize; 4], strides: &mut StrideTracker) -> Result<Features, ModelError> {
+fn plain<S: LayerSource>(
+    b: &mut PlanBuilder<S>,
+    mut x: ValueId,
+    channels: [usize; 4],
+    strides: &mut StrideTracker,
+) -> Result<Features, ModelError> {
     let relu = Activation::Relu;
     let (mut cin, mut low) = (3, x);
     strides.stride = 1;
     for (g, &c) in channels.iter().enumerate() {
         let (stride, dilation) = strides.next(2);
-        x = b.conv(&format!("backbone.group{}.0", g + 1), conv3x3(cin, c, stride, dilation, relu), x, None)?;
-        x = b.conv(&format!("backbone.group{}.1", g + 1), conv3x3(c, c, 1, strides.dilation(), relu), x, None)?;
+        x = b.conv(
+            &format!("backbone.group{}.0", g + 1),
+            conv3x3(cin, c, stride, dilation, relu),
+            x,
+            None,
+        )?;
+        x = b.conv(
+            &format!("backbone.group{}.1", g + 1),
+            conv3x3(c, c, 1, strides.dilation(), relu),
+            x,
+            None,
+        )?;
         cin = c;
         if g == 1 {
             low = x;
@@ -127,7 +196,11 @@ fn plain<S: LayerSource>(b: &mut PlanBuilder<S>, mut x: ValueId, channels: [usiz
     Ok(Features { low, high: x })
 }
 
-fn aspp<S: LayerSource>(b: &mut PlanBuilder<S>, config: &ModelConfig, x: ValueId) -> Result<ValueId, ModelError> {
+fn aspp<S: LayerSource>(
+    b: &mut PlanBuilder<S>,
+    config: &ModelConfig,
+    x: ValueId,
+) -> Result<ValueId, ModelError> {
     let relu = Activation::Relu;
     let s = b.shape(x);
     let a = config.aspp_channels;
@@ -155,7 +228,11 @@ fn alignment(config: &ModelConfig) -> CornerAlignment {
 }
 
 /// Builds the plan of `config` for an input of `input` shape, drawing layers from `source`.
-pub fn build<S: LayerSource>(config: &ModelConfig, input: Shape, source: &mut S) -> Result<Plan, ModelError> {
+pub fn build<S: LayerSource>(
+    config: &ModelConfig,
+    input: Shape,
+    source: &mut S,
+) -> Result<Plan, ModelError> {
     config.validate()?;
     if input.c != 3 {
         return Err(ModelError::Graph(format!("the network takes RGB input, not {input}")));
@@ -174,7 +251,12 @@ pub fn build<S: LayerSource>(config: &ModelConfig, input: Shape, source: &mut S)
     let a = config.aspp_channels;
     let decoder = b.value(Shape::new(low.n, a + config.low_level_channels, low.h, low.w));
     let align = alignment(config);
-    b.resize_into(context, ResizeSpec { out_h: low.h, out_w: low.w, alignment: align }, decoder, ChannelOffset(0));
+    b.resize_into(
+        context,
+        ResizeSpec { out_h: low.h, out_w: low.w, alignment: align },
+        decoder,
+        ChannelOffset(0),
+    );
     let low_spec = conv1x1(low.c, config.low_level_channels, Activation::Relu);
     b.conv_into("decoder.low_level", low_spec, features.low, None, decoder, ChannelOffset(a))?;
 
@@ -183,10 +265,16 @@ pub fn build<S: LayerSource>(config: &ModelConfig, input: Shape, source: &mut S)
         let mut h = decoder;
         for (j, &width) in config.head_channels.iter().enumerate() {
             let cin = b.shape(h).c;
-            h = b.conv(&format!("heads.{name}.{j}"), conv3x3(cin, width, 1, 1, Activation::Relu), h, None)?;
+            h = b.conv(
+                &format!("heads.{name}.{j}"),
+                conv3x3(cin, width, 1, 1, Activation::Relu),
+                h,
+                None,
+            )?;
         }
         let cin = b.shape(h).c;
-        let logits = b.conv(&format!("heads.{name}.out"), conv1x1(cin, outputs, Activation::None), h, None)?;
+        let logits =
+            b.conv(&format!("heads.{name}.out"), conv1x1(cin, outputs, Activation::None), h, None)?;
         let layers = (first..b.node_count()).filter_map(|i| b.conv_layer_at(i)).collect();
         let full = b.value(Shape::new(input.n, outputs, input.h, input.w));
         let upsample = ResizeSpec { out_h: input.h, out_w: input.w, alignment: align };

@@ -24,7 +24,10 @@ impl GpuWeights {
         let layers = network
             .layers
             .iter()
-            .map(|l| GpuConv2dWeights::new(ctx, l.spec, &l.weights).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name))))
+            .map(|l| {
+                GpuConv2dWeights::new(ctx, l.spec, &l.weights)
+                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+            })
             .collect::<Result<_, _>>()?;
         Ok(Self { layers })
     }
@@ -41,22 +44,43 @@ pub struct GpuPlan {
 
 impl GpuPlan {
     /// Allocates the plan's values and prepares its dispatches.
-    pub fn new(ctx: Arc<GpuContext>, weights: &GpuWeights, network: &Network, plan: &Plan) -> Result<Self, ModelError> {
-        let values = plan.values.iter().map(|s| GpuTensor::new(&ctx, *s)).collect::<Result<Vec<_>, _>>()?;
+    pub fn new(
+        ctx: Arc<GpuContext>,
+        weights: &GpuWeights,
+        network: &Network,
+        plan: &Plan,
+    ) -> Result<Self, ModelError> {
+        let values =
+            plan.values.iter().map(|s| GpuTensor::new(&ctx, *s)).collect::<Result<Vec<_>, _>>()?;
         let dispatches = {
             let v = |id: ValueId| &values[id.0];
             plan.nodes
                 .iter()
                 .map(|node| -> Result<PreparedDispatch, ModelError> {
                     Ok(match node {
-                        Node::Conv { layer, input, residual, output, offset } => {
-                            conv2d_gpu(&ctx, v(*input), &weights.layers[layer.0], residual.map(v), v(*output), *offset)
-                                .map_err(|e| ModelError::Graph(format!("{}: {e}", network.layers[layer.0].name)))?
+                        Node::Conv { layer, input, residual, output, offset } => conv2d_gpu(
+                            &ctx,
+                            v(*input),
+                            &weights.layers[layer.0],
+                            residual.map(v),
+                            v(*output),
+                            *offset,
+                        )
+                        .map_err(|e| {
+                            ModelError::Graph(format!("{}: {e}", network.layers[layer.0].name))
+                        })?,
+                        Node::Resize { spec, input, output, offset } => {
+                            resize_bilinear_gpu(&ctx, v(*input), spec, v(*output), *offset)?
                         }
-                        Node::Resize { spec, input, output, offset } => resize_bilinear_gpu(&ctx, v(*input), spec, v(*output), *offset)?,
-                        Node::GlobalAvgPool { input, output } => global_avg_pool_gpu(&ctx, v(*input), v(*output))?,
-                        Node::Broadcast { input, output, offset } => broadcast_plane_gpu(&ctx, v(*input), v(*output), *offset)?,
-                        Node::MaxPool { spec, input, output } => max_pool2d_gpu(&ctx, v(*input), spec, v(*output), ChannelOffset(0))?,
+                        Node::GlobalAvgPool { input, output } => {
+                            global_avg_pool_gpu(&ctx, v(*input), v(*output))?
+                        }
+                        Node::Broadcast { input, output, offset } => {
+                            broadcast_plane_gpu(&ctx, v(*input), v(*output), *offset)?
+                        }
+                        Node::MaxPool { spec, input, output } => {
+                            max_pool2d_gpu(&ctx, v(*input), spec, v(*output), ChannelOffset(0))?
+                        }
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?
@@ -70,9 +94,15 @@ impl GpuPlan {
     /// Runs one inference.
     pub fn run(&self, input: &Tensor) -> Result<MapOutputs, ModelError> {
         self.values[self.input.0].write(&self.ctx, input)?;
-        let mut encoder = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gnac") });
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gnac") });
         {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("gnac"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("gnac"),
+                timestamp_writes: None,
+            });
             for d in &self.dispatches {
                 d.record(&mut pass);
             }
@@ -82,6 +112,10 @@ impl GpuPlan {
         }
         self.ctx.queue.submit([encoder.finish()]);
         let [c, a, w] = &self.outputs;
-        Ok(MapOutputs { confidence: c.1.read(&self.ctx)?, angle: a.1.read(&self.ctx)?, width: w.1.read(&self.ctx)? })
+        Ok(MapOutputs {
+            confidence: c.1.read(&self.ctx)?,
+            angle: a.1.read(&self.ctx)?,
+            width: w.1.read(&self.ctx)?,
+        })
     }
 }

@@ -36,7 +36,13 @@ pub struct ConvLayer {
 #[derive(Clone, Debug)]
 pub enum Node {
     /// `output[offset..] = act(conv(input) + bias + residual)`.
-    Conv { layer: LayerId, input: ValueId, residual: Option<ValueId>, output: ValueId, offset: ChannelOffset },
+    Conv {
+        layer: LayerId,
+        input: ValueId,
+        residual: Option<ValueId>,
+        output: ValueId,
+        offset: ChannelOffset,
+    },
     /// Bilinear resize into `output[offset..]`.
     Resize { spec: ResizeSpec, input: ValueId, output: ValueId, offset: ChannelOffset },
     /// `[N, C, H, W] -> [N, C, 1, 1]`.
@@ -112,7 +118,9 @@ impl Plan {
         self.nodes
             .iter()
             .filter_map(|n| match n {
-                Node::Conv { layer, input, .. } => network.layers[layer.0].spec.macs(self.values[input.0]).ok(),
+                Node::Conv { layer, input, .. } => {
+                    network.layers[layer.0].spec.macs(self.values[input.0]).ok()
+                }
                 _ => None,
             })
             .sum()
@@ -159,9 +167,12 @@ impl Network {
 /// Lookup of already-loaded layers, for planning further input sizes.
 impl LayerSource for &Network {
     fn layer(&mut self, name: &str, spec: Conv2dSpec) -> Result<LayerId, ModelError> {
-        let id = self.find(name).ok_or_else(|| ModelError::MissingTensor(format!("{name}.weight")))?;
+        let id =
+            self.find(name).ok_or_else(|| ModelError::MissingTensor(format!("{name}.weight")))?;
         if self.layers[id.0].spec != spec {
-            return Err(ModelError::Graph(format!("layer {name} is used with two different shapes")));
+            return Err(ModelError::Graph(format!(
+                "layer {name} is used with two different shapes"
+            )));
         }
         Ok(id)
     }
@@ -197,8 +208,16 @@ impl<'s, S: LayerSource> PlanBuilder<'s, S> {
     }
 
     /// A convolution into a new value.
-    pub fn conv(&mut self, name: &str, spec: Conv2dSpec, input: ValueId, residual: Option<ValueId>) -> Result<ValueId, ModelError> {
-        let out_shape = spec.output_shape(self.shape(input)).map_err(|e| ModelError::Graph(format!("{name}: {e}")))?;
+    pub fn conv(
+        &mut self,
+        name: &str,
+        spec: Conv2dSpec,
+        input: ValueId,
+        residual: Option<ValueId>,
+    ) -> Result<ValueId, ModelError> {
+        let out_shape = spec
+            .output_shape(self.shape(input))
+            .map_err(|e| ModelError::Graph(format!("{name}: {e}")))?;
         let output = self.value(out_shape);
         self.conv_into(name, spec, input, residual, output, ChannelOffset(0))?;
         Ok(output)
@@ -214,14 +233,21 @@ impl<'s, S: LayerSource> PlanBuilder<'s, S> {
         output: ValueId,
         offset: ChannelOffset,
     ) -> Result<(), ModelError> {
-        spec.output_shape(self.shape(input)).map_err(|e| ModelError::Graph(format!("{name}: {e}")))?;
+        spec.output_shape(self.shape(input))
+            .map_err(|e| ModelError::Graph(format!("{name}: {e}")))?;
         let layer = self.source.layer(name, spec)?;
         self.nodes.push(Node::Conv { layer, input, residual, output, offset });
         Ok(())
     }
 
     /// Bilinear resize of `input` to `h x w`, into `output[offset..]`.
-    pub fn resize_into(&mut self, input: ValueId, spec: ResizeSpec, output: ValueId, offset: ChannelOffset) {
+    pub fn resize_into(
+        &mut self,
+        input: ValueId,
+        spec: ResizeSpec,
+        output: ValueId,
+        offset: ChannelOffset,
+    ) {
         self.nodes.push(Node::Resize { spec, input, output, offset });
     }
 
@@ -240,7 +266,8 @@ impl<'s, S: LayerSource> PlanBuilder<'s, S> {
 
     /// Max pooling into a new value.
     pub fn max_pool(&mut self, input: ValueId, spec: MaxPoolSpec) -> Result<ValueId, ModelError> {
-        let out_shape = spec.output_shape(self.shape(input)).map_err(|e| ModelError::Graph(e.to_string()))?;
+        let out_shape =
+            spec.output_shape(self.shape(input)).map_err(|e| ModelError::Graph(e.to_string()))?;
         let output = self.value(out_shape);
         self.nodes.push(Node::MaxPool { spec, input, output });
         Ok(output)

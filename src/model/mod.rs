@@ -92,7 +92,11 @@ impl Model {
 
     /// A model from layers built elsewhere (tests, random initialisation); the layers must
     /// cover the configuration.
-    pub fn from_network(config: ModelConfig, model_id: String, network: Network) -> Result<Self, ModelError> {
+    pub fn from_network(
+        config: ModelConfig,
+        model_id: String,
+        network: Network,
+    ) -> Result<Self, ModelError> {
         let size = config.input_size;
         gnac::build(&config, Shape::new(1, 3, size, size), &mut &network)?;
         Ok(Self { config, model_id, card: None, network })
@@ -164,7 +168,9 @@ impl std::str::FromStr for HeadEvaluation {
         match s.to_ascii_lowercase().as_str() {
             "peaks" | "at-peaks" => Ok(Self::AtPeaks),
             "dense" => Ok(Self::Dense),
-            other => Err(ModelError::Config(format!("unknown head evaluation {other:?}: use peaks or dense"))),
+            other => Err(ModelError::Config(format!(
+                "unknown head evaluation {other:?}: use peaks or dense"
+            ))),
         }
     }
 }
@@ -195,7 +201,15 @@ impl Engine {
             Backend::Wgpu(ctx) => Some(gpu::GpuWeights::upload(ctx, model.network())?),
             Backend::CpuReference | Backend::Native(_) => None,
         };
-        Ok(Self { model, backend, gpu_weights, plans: HashMap::new(), plan_order: Vec::new(), heads: HeadEvaluation::default(), last: None })
+        Ok(Self {
+            model,
+            backend,
+            gpu_weights,
+            plans: HashMap::new(),
+            plan_order: Vec::new(),
+            heads: HeadEvaluation::default(),
+            last: None,
+        })
     }
 
     /// The same engine with another [`HeadEvaluation`].
@@ -237,7 +251,9 @@ impl Engine {
             let model = Arc::clone(&self.model);
             let network = model.network();
             let prepared = self.prepared(shape)?;
-            let Runner::Native(native_plan) = &mut prepared.runner else { unreachable!("native backend, native plan") };
+            let Runner::Native(native_plan) = &mut prepared.runner else {
+                unreachable!("native backend, native plan")
+            };
             let confidence = native_plan.run_confidence(network, &prepared.plan, input)?;
             self.last = Some(LastRun::NativeFeatures(shape));
             return Ok(confidence);
@@ -250,7 +266,11 @@ impl Engine {
 
     /// The angle logits and width at output pixels `(x, y)` of batch item `item` of the last
     /// [`Self::run_confidence`] input.
-    pub fn heads_at(&mut self, item: usize, points: &[(usize, usize)]) -> Result<Vec<HeadSample>, ModelError> {
+    pub fn heads_at(
+        &mut self,
+        item: usize,
+        points: &[(usize, usize)],
+    ) -> Result<Vec<HeadSample>, ModelError> {
         match &self.last {
             None => Err(ModelError::Graph("heads_at needs a run_confidence first".into())),
             Some(LastRun::Maps(maps)) => points
@@ -258,7 +278,9 @@ impl Engine {
                 .map(|&(x, y)| {
                     let (a, w) = (maps.angle.shape(), maps.width.shape());
                     if item >= a.n || x >= a.w || y >= a.h {
-                        return Err(ModelError::Graph(format!("head sample at item {item}, pixel ({x}, {y}) is outside the maps {a}")));
+                        return Err(ModelError::Graph(format!(
+                            "head sample at item {item}, pixel ({x}, {y}) is outside the maps {a}"
+                        )));
                     }
                     let angle = (0..a.c).map(|c| maps.angle.at(item, c, y, x)).collect();
                     debug_assert_eq!((w.h, w.w), (a.h, a.w));
@@ -267,8 +289,13 @@ impl Engine {
                 .collect(),
             Some(LastRun::NativeFeatures(shape)) => {
                 let network = self.model.network();
-                let prepared = self.plans.get_mut(shape).expect("the plan of the last run is kept until the next run");
-                let Runner::Native(native_plan) = &mut prepared.runner else { unreachable!("native features, native plan") };
+                let prepared = self
+                    .plans
+                    .get_mut(shape)
+                    .expect("the plan of the last run is kept until the next run");
+                let Runner::Native(native_plan) = &mut prepared.runner else {
+                    unreachable!("native features, native plan")
+                };
                 native_plan.heads_at(network, &prepared.plan, item, points)
             }
         }
@@ -279,8 +306,15 @@ impl Engine {
         if !self.plans.contains_key(&shape) {
             let plan = self.model.plan(shape)?;
             let runner = match (&self.backend, &self.gpu_weights) {
-                (Backend::Wgpu(ctx), Some(weights)) => Runner::Gpu(gpu::GpuPlan::new(ctx.clone(), weights, self.model.network(), &plan)?),
-                (Backend::Native(options), _) => Runner::Native(native::NativePlan::new(self.model.network(), &plan, *options)),
+                (Backend::Wgpu(ctx), Some(weights)) => Runner::Gpu(gpu::GpuPlan::new(
+                    ctx.clone(),
+                    weights,
+                    self.model.network(),
+                    &plan,
+                )?),
+                (Backend::Native(options), _) => {
+                    Runner::Native(native::NativePlan::new(self.model.network(), &plan, *options))
+                }
                 _ => Runner::Reference,
             };
             if self.plan_order.len() == MAX_PLANS {
@@ -320,7 +354,9 @@ impl std::str::FromStr for BackendChoice {
             "cpu-reference" | "reference" => Ok(Self::CpuReference),
             "gpu" | "wgpu" => Ok(Self::Gpu),
             "software" | "wgpu-software" | "lavapipe" => Ok(Self::Software),
-            other => Err(ModelError::Config(format!("unknown backend {other:?}: use auto, cpu, gpu, software or cpu-reference"))),
+            other => Err(ModelError::Config(format!(
+                "unknown backend {other:?}: use auto, cpu, gpu, software or cpu-reference"
+            ))),
         }
     }
 }
@@ -333,10 +369,17 @@ impl BackendChoice {
 
     /// Opens the backend; `precision` applies to the native CPU kernels (it is checked even when
     /// a GPU is picked, so a bad choice fails the same way on every host).
-    pub fn open_with(self, precision: crate::native::PrecisionChoice) -> Result<Backend, ModelError> {
+    pub fn open_with(
+        self,
+        precision: crate::native::PrecisionChoice,
+    ) -> Result<Backend, ModelError> {
         use crate::gpu::{AdapterPreference, GpuOptions};
-        let native = crate::native::NativeOptions { precision: precision.resolve()?, ..Default::default() };
-        let wgpu = |adapter| GpuContext::new(GpuOptions { adapter, apis: None }).map(|ctx| Backend::Wgpu(Arc::new(ctx)));
+        let native =
+            crate::native::NativeOptions { precision: precision.resolve()?, ..Default::default() };
+        let wgpu = |adapter| {
+            GpuContext::new(GpuOptions { adapter, apis: None })
+                .map(|ctx| Backend::Wgpu(Arc::new(ctx)))
+        };
         match self {
             Self::Cpu => Ok(Backend::Native(native)),
             Self::CpuReference => Ok(Backend::CpuReference),

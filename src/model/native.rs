@@ -10,7 +10,10 @@ use super::peak_heads::{chain_at, FeatureMap, HeadSample};
 use super::{MapOutputs, ModelError};
 use crate::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
 use crate::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
-use crate::native::{amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv, Precision};
+use crate::native::{
+    amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv,
+    Precision,
+};
 use crate::ops::concat::copy_channels_cpu_into;
 use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
 use crate::ops::ChannelOffset;
@@ -57,14 +60,20 @@ struct ChannelsLastLayout {
 fn reads(node: &Node) -> impl Iterator<Item = ValueId> {
     let (input, residual) = match node {
         Node::Conv { input, residual, .. } => (*input, *residual),
-        Node::Resize { input, .. } | Node::GlobalAvgPool { input, .. } | Node::Broadcast { input, .. } | Node::MaxPool { input, .. } => (*input, None),
+        Node::Resize { input, .. }
+        | Node::GlobalAvgPool { input, .. }
+        | Node::Broadcast { input, .. }
+        | Node::MaxPool { input, .. } => (*input, None),
     };
     std::iter::once(input).chain(residual)
 }
 
 impl ChannelsLastLayout {
     fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
-        if options.precision != Precision::Bf16 || !amx::available() || plan.values[plan.input.0].n != 1 {
+        if options.precision != Precision::Bf16
+            || !amx::available()
+            || plan.values[plan.input.0].n != 1
+        {
             return Self::default();
         }
         let mut writers = vec![Vec::new(); plan.values.len()];
@@ -74,7 +83,9 @@ impl ChannelsLastLayout {
         let mut is_image: Vec<Option<bool>> = vec![None; plan.values.len()];
         let decide = |v: ValueId, capable: &[bool], is_image: &mut [Option<bool>]| {
             // A writer not yet seen counts as planar, so a value read early stays planar.
-            *is_image[v.0].get_or_insert_with(|| !writers[v.0].is_empty() && writers[v.0].iter().all(|&w| capable[w]))
+            *is_image[v.0].get_or_insert_with(|| {
+                !writers[v.0].is_empty() && writers[v.0].iter().all(|&w| capable[w])
+            })
         };
         // The maps the plan returns stay planar.
         let o = plan.outputs;
@@ -89,15 +100,32 @@ impl ChannelsLastLayout {
                     let spec = &network.layers[layer.0].spec;
                     ChannelsLastKind::of(spec, plan.values[input.0], image(input)).is_some()
                         && residual.as_ref().is_none_or(image)
-                        && channels_last::fits_at_offset(offset.0, spec.out_channels, plan.values[output.0].c)
+                        && channels_last::fits_at_offset(
+                            offset.0,
+                            spec.out_channels,
+                            plan.values[output.0].c,
+                        )
                 }
-                Node::Broadcast { input, output, offset } => channels_last::fits_at_offset(offset.0, plan.values[input.0].c, plan.values[output.0].c),
-                Node::Resize { input, output, offset, .. } => image(input) && channels_last::fits_at_offset(offset.0, plan.values[input.0].c, plan.values[output.0].c),
+                Node::Broadcast { input, output, offset } => channels_last::fits_at_offset(
+                    offset.0,
+                    plan.values[input.0].c,
+                    plan.values[output.0].c,
+                ),
+                Node::Resize { input, output, offset, .. } => {
+                    image(input)
+                        && channels_last::fits_at_offset(
+                            offset.0,
+                            plan.values[input.0].c,
+                            plan.values[output.0].c,
+                        )
+                }
                 _ => false,
             };
         }
-        let is_image: Vec<bool> = (0..plan.values.len()).map(|v| decide(ValueId(v), &capable, &mut is_image)).collect();
-        let nodes: Vec<bool> = plan.nodes.iter().zip(&capable).map(|(n, &c)| c && is_image[output_of(n).0]).collect();
+        let is_image: Vec<bool> =
+            (0..plan.values.len()).map(|v| decide(ValueId(v), &capable, &mut is_image)).collect();
+        let nodes: Vec<bool> =
+            plan.nodes.iter().zip(&capable).map(|(n, &c)| c && is_image[output_of(n).0]).collect();
         let mut planar = vec![false; plan.values.len()];
         for (node, &cl) in plan.nodes.iter().zip(&nodes) {
             match node {
@@ -110,7 +138,12 @@ impl ChannelsLastLayout {
         // The heads at the peaks read the decoder features from their image.
         planar.iter_mut().zip(&is_image).for_each(|(p, &image)| *p &= image);
         let last_writer = writers.iter().map(|w| w.last().copied()).collect();
-        let images = plan.values.iter().zip(&is_image).map(|(&shape, &image)| image.then(|| ChannelsLast::zeros(shape))).collect();
+        let images = plan
+            .values
+            .iter()
+            .zip(&is_image)
+            .map(|(&shape, &image)| image.then(|| ChannelsLast::zeros(shape)))
+            .collect();
         Self { nodes, images, planar, last_writer }
     }
 }
@@ -118,20 +151,44 @@ impl ChannelsLastLayout {
 /// Per plan node: the band rows ([`InvertedResidual::band_rows`]) of each expand -> depthwise
 /// -> project chain whose two inner values nothing else reads, whose maps give enough bands and
 /// none of whose layers `layout` runs channels-last.
-fn find_blocks(network: &Network, plan: &Plan, threads: usize, layout: &ChannelsLastLayout) -> Vec<Option<usize>> {
+fn find_blocks(
+    network: &Network,
+    plan: &Plan,
+    threads: usize,
+    layout: &ChannelsLastLayout,
+) -> Vec<Option<usize>> {
     let mut readers = vec![0usize; plan.values.len()];
     plan.nodes.iter().flat_map(reads).for_each(|v| readers[v.0] += 1);
     let private = |v: ValueId| readers[v.0] == 1 && v != plan.heads.features && v != plan.input;
     let mut bands = vec![None; plan.nodes.len()];
     for (i, window) in plan.nodes.windows(3).enumerate() {
-        if let [Node::Conv { layer: a, input, residual: None, output: v1, offset: ChannelOffset(0) }, Node::Conv { layer: b, input: i1, residual: None, output: v2, offset: ChannelOffset(0) }, Node::Conv { layer: c, input: i2, .. }] =
-            window
+        if let [Node::Conv {
+            layer: a,
+            input,
+            residual: None,
+            output: v1,
+            offset: ChannelOffset(0),
+        }, Node::Conv {
+            layer: b,
+            input: i1,
+            residual: None,
+            output: v2,
+            offset: ChannelOffset(0),
+        }, Node::Conv { layer: c, input: i2, .. }] = window
         {
-            let block = InvertedResidual { expand: layer(network, *a, None), depthwise: layer(network, *b, None), project: layer(network, *c, None) };
+            let block = InvertedResidual {
+                expand: layer(network, *a, None),
+                depthwise: layer(network, *b, None),
+                project: layer(network, *c, None),
+            };
             let chained = i1 == v1 && i2 == v2 && private(*v1) && private(*v2);
             // A block never overlaps the previous one, nor runs a layer the layout runs channels-last.
-            let free = (i < 2 || bands[i - 1].is_none() && bands[i - 2].is_none()) && !layout.nodes.iter().skip(i).take(3).any(|&cl| cl);
-            if chained && free && is_inverted_residual(block.expand.spec, block.depthwise.spec, block.project.spec) {
+            let free = (i < 2 || bands[i - 1].is_none() && bands[i - 2].is_none())
+                && !layout.nodes.iter().skip(i).take(3).any(|&cl| cl);
+            if chained
+                && free
+                && is_inverted_residual(block.expand.spec, block.depthwise.spec, block.project.spec)
+            {
                 bands[i] = block.band_rows(plan.values[input.0], threads);
             }
         }
@@ -178,39 +235,81 @@ struct ChannelsLastStep<'a> {
 impl ChannelsLastStep<'_> {
     /// Writes the node's output image (its input an image, or planar in `values`), then, after
     /// the value's last writer, its planar copy `out` where planar nodes read it.
-    fn run(&self, layout: &mut ChannelsLastLayout, packed: &[PackedConv], values: &[Tensor], out: &mut Tensor) -> Result<(), ModelError> {
+    fn run(
+        &self,
+        layout: &mut ChannelsLastLayout,
+        packed: &[PackedConv],
+        values: &[Tensor],
+        out: &mut Tensor,
+    ) -> Result<(), ModelError> {
         let out_id = output_of(self.node);
         let Some(mut image) = layout.images[out_id.0].take() else {
             return Err(ModelError::Graph("a channels-last node's output has no image".into()));
         };
         let written = self.write(layout, packed, values, &mut image);
         let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(self.index);
-        let result = written.and_then(|()| if convert { image.to_planar_into(out).map_err(Into::into) } else { Ok(()) });
+        let result = written.and_then(|()| {
+            if convert {
+                image.to_planar_into(out).map_err(Into::into)
+            } else {
+                Ok(())
+            }
+        });
         layout.images[out_id.0] = Some(image);
         result
     }
 
-    fn write(&self, layout: &ChannelsLastLayout, packed: &[PackedConv], values: &[Tensor], image: &mut ChannelsLast) -> Result<(), ModelError> {
-        let missing = |what: &str| ModelError::Graph(format!("a channels-last node's {what} has no image"));
+    fn write(
+        &self,
+        layout: &ChannelsLastLayout,
+        packed: &[PackedConv],
+        values: &[Tensor],
+        image: &mut ChannelsLast,
+    ) -> Result<(), ModelError> {
+        let missing =
+            |what: &str| ModelError::Graph(format!("a channels-last node's {what} has no image"));
         match self.node {
             Node::Conv { layer, input, residual, offset, .. } => {
                 let l = &self.network.layers[layer.0];
-                let source = layout.images[input.0].as_ref().map_or(ConvInput::Planar(&values[input.0]), ConvInput::ChannelsLast);
-                let kind = ChannelsLastKind::of(&l.spec, self.plan.values[input.0], layout.images[input.0].is_some())
-                    .ok_or_else(|| ModelError::Graph(format!("{} has no channels-last form here", l.name)))?;
+                let source = layout.images[input.0]
+                    .as_ref()
+                    .map_or(ConvInput::Planar(&values[input.0]), ConvInput::ChannelsLast);
+                let kind = ChannelsLastKind::of(
+                    &l.spec,
+                    self.plan.values[input.0],
+                    layout.images[input.0].is_some(),
+                )
+                .ok_or_else(|| {
+                    ModelError::Graph(format!("{} has no channels-last form here", l.name))
+                })?;
                 let residual = match residual {
-                    Some(r) => Some(layout.images[r.0].as_ref().ok_or_else(|| missing("residual"))?),
+                    Some(r) => {
+                        Some(layout.images[r.0].as_ref().ok_or_else(|| missing("residual"))?)
+                    }
                     None => None,
                 };
                 let weights = packed[layer.0].channels_last(&l.spec, &l.weights, kind);
-                channels_last::conv(source, &l.spec, weights, residual, image, offset.0, self.threads).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                channels_last::conv(
+                    source,
+                    &l.spec,
+                    weights,
+                    residual,
+                    image,
+                    offset.0,
+                    self.threads,
+                )
+                .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
             }
-            Node::Broadcast { input, offset, .. } => Ok(channels_last::broadcast(&values[input.0], image, offset.0)?),
+            Node::Broadcast { input, offset, .. } => {
+                Ok(channels_last::broadcast(&values[input.0], image, offset.0)?)
+            }
             Node::Resize { spec, input, offset, .. } => {
                 let source = layout.images[input.0].as_ref().ok_or_else(|| missing("input"))?;
                 Ok(channels_last::resize_bilinear(source, spec, image, offset.0)?)
             }
-            _ => Err(ModelError::Graph("only convolutions, broadcasts and resizes run channels-last".into())),
+            _ => Err(ModelError::Graph(
+                "only convolutions, broadcasts and resizes run channels-last".into(),
+            )),
         }
     }
 }
@@ -221,13 +320,27 @@ impl NativePlan {
         let channels_last = ChannelsLastLayout::new(network, plan, options);
         let block_bands = find_blocks(network, plan, options.threads, &channels_last);
         // Values only channels-last nodes read keep no planar copy.
-        let planar_shape = |(i, s): (usize, &Shape)| if channels_last.images.get(i).is_some_and(Option::is_some) && !channels_last.planar[i] { Shape::new(0, 0, 0, 0) } else { *s };
+        let planar_shape = |(i, s): (usize, &Shape)| {
+            if channels_last.images.get(i).is_some_and(Option::is_some) && !channels_last.planar[i]
+            {
+                Shape::new(0, 0, 0, 0)
+            } else {
+                *s
+            }
+        };
         Self {
-            values: plan.values.iter().enumerate().map(|v| Tensor::zeros(planar_shape(v))).collect(),
+            values: plan
+                .values
+                .iter()
+                .enumerate()
+                .map(|v| Tensor::zeros(planar_shape(v)))
+                .collect(),
             scratch: ConvScratch::default(),
             head_scratch: Vec::new(),
             options,
-            packed: std::iter::repeat_with(PackedConv::default).take(network.layers.len()).collect(),
+            packed: std::iter::repeat_with(PackedConv::default)
+                .take(network.layers.len())
+                .collect(),
             profile: None,
             block_bands,
             channels_last,
@@ -246,7 +359,12 @@ impl NativePlan {
     }
 
     /// Runs one inference.
-    pub fn run(&mut self, network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, ModelError> {
+    pub fn run(
+        &mut self,
+        network: &Network,
+        plan: &Plan,
+        input: &Tensor,
+    ) -> Result<MapOutputs, ModelError> {
         self.execute(network, plan, input, plan.nodes.iter().enumerate())?;
         let o = plan.outputs;
         Ok(MapOutputs {
@@ -258,14 +376,25 @@ impl NativePlan {
 
     /// Runs the plan without the angle and width heads; returns the confidence logits. The
     /// decoder features stay in the arena for [`Self::heads_at`].
-    pub fn run_confidence(&mut self, network: &Network, plan: &Plan, input: &Tensor) -> Result<Tensor, ModelError> {
+    pub fn run_confidence(
+        &mut self,
+        network: &Network,
+        plan: &Plan,
+        input: &Tensor,
+    ) -> Result<Tensor, ModelError> {
         self.execute(network, plan, input, plan.nodes_without_angle_width())?;
         Ok(self.values[plan.outputs.confidence.0].clone())
     }
 
     /// The angle logits and width at output pixels `(x, y)` of batch item `item`, from the
     /// features of the last [`Self::run_confidence`] (or [`Self::run`]).
-    pub fn heads_at(&mut self, network: &Network, plan: &Plan, item: usize, points: &[(usize, usize)]) -> Result<Vec<HeadSample>, ModelError> {
+    pub fn heads_at(
+        &mut self,
+        network: &Network,
+        plan: &Plan,
+        item: usize,
+        points: &[(usize, usize)],
+    ) -> Result<Vec<HeadSample>, ModelError> {
         let features = match &self.channels_last.images.get(plan.heads.features.0) {
             Some(Some(image)) => FeatureMap::ChannelsLast(image),
             _ => FeatureMap::Planar(&self.values[plan.heads.features.0]),
@@ -277,8 +406,10 @@ impl NativePlan {
         }
         let packed = &self.packed;
         let sample = |(&p, scratch): (&(usize, usize), &mut ConvScratch)| {
-            let angle = chain_at(network, &plan.heads.angle, features, item, p, scratch, options, packed)?;
-            let width = chain_at(network, &plan.heads.width, features, item, p, scratch, options, packed)?;
+            let angle =
+                chain_at(network, &plan.heads.angle, features, item, p, scratch, options, packed)?;
+            let width =
+                chain_at(network, &plan.heads.width, features, item, p, scratch, options, packed)?;
             Ok(HeadSample { angle, width: width[0] })
         };
         let scratch = &mut self.head_scratch[..points.len()];
@@ -289,10 +420,20 @@ impl NativePlan {
         }
     }
 
-    fn execute<'p>(&mut self, network: &Network, plan: &Plan, input: &Tensor, nodes: impl Iterator<Item = (usize, &'p Node)>) -> Result<(), ModelError> {
+    fn execute<'p>(
+        &mut self,
+        network: &Network,
+        plan: &Plan,
+        input: &Tensor,
+        nodes: impl Iterator<Item = (usize, &'p Node)>,
+    ) -> Result<(), ModelError> {
         let slot = &mut self.values[plan.input.0];
         if input.shape() != slot.shape() {
-            return Err(ModelError::Graph(format!("input {} does not match the plan's {}", input.shape(), slot.shape())));
+            return Err(ModelError::Graph(format!(
+                "input {} does not match the plan's {}",
+                input.shape(),
+                slot.shape()
+            )));
         }
         slot.data_mut().copy_from_slice(input.data());
         let mut inside_block = 0;
@@ -302,42 +443,96 @@ impl NativePlan {
                 continue;
             }
             let started = self.profile.is_some().then(std::time::Instant::now);
-            let block = match (&plan.nodes[index..], self.block_bands.get(index).copied().flatten()) {
-                ([Node::Conv { layer: a, input, .. }, Node::Conv { layer: b, .. }, Node::Conv { layer: c, residual, output, offset, .. }, ..], Some(rows)) => {
+            let block = match (&plan.nodes[index..], self.block_bands.get(index).copied().flatten())
+            {
+                (
+                    [Node::Conv { layer: a, input, .. }, Node::Conv { layer: b, .. }, Node::Conv { layer: c, residual, output, offset, .. }, ..],
+                    Some(rows),
+                ) => {
                     let layer = |id: LayerId| layer(network, id, Some(&self.packed[id.0]));
-                    let block = InvertedResidual { expand: layer(*a), depthwise: layer(*b), project: layer(*c) };
-                    Some(FusedStep { block, rows, input: *input, residual: *residual, output: *output, offset: *offset, name: &network.layers[a.0].name })
+                    let block = InvertedResidual {
+                        expand: layer(*a),
+                        depthwise: layer(*b),
+                        project: layer(*c),
+                    };
+                    Some(FusedStep {
+                        block,
+                        rows,
+                        input: *input,
+                        residual: *residual,
+                        output: *output,
+                        offset: *offset,
+                        name: &network.layers[a.0].name,
+                    })
                 }
                 _ => None,
             };
             let out_id = block.as_ref().map_or(output_of(node), |b| b.output);
             // Nodes never read the value they write: move it out while writing.
-            let mut out = std::mem::replace(&mut self.values[out_id.0], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+            let mut out = std::mem::replace(
+                &mut self.values[out_id.0],
+                Tensor::zeros(Shape::new(0, 0, 0, 0)),
+            );
             let v = &self.values;
             let result = match (node, block) {
                 (node, None) if self.channels_last.nodes.get(index) == Some(&true) => {
-                    let step = ChannelsLastStep { network, plan, index, node, threads: self.options.threads };
+                    let step = ChannelsLastStep {
+                        network,
+                        plan,
+                        index,
+                        node,
+                        threads: self.options.threads,
+                    };
                     step.run(&mut self.channels_last, &self.packed, v, &mut out)
                 }
                 (_, Some(step)) => {
                     inside_block = 2;
                     let residual = step.residual.map(|r| &v[r.0]);
-                    let result = step.block.run_into(&v[step.input.0], residual, &mut out, step.offset, self.options, step.rows);
-                    result.map_err(|e| ModelError::Graph(format!("{} (fused block): {e}", step.name)))
+                    let result = step.block.run_into(
+                        &v[step.input.0],
+                        residual,
+                        &mut out,
+                        step.offset,
+                        self.options,
+                        step.rows,
+                    );
+                    result
+                        .map_err(|e| ModelError::Graph(format!("{} (fused block): {e}", step.name)))
                 }
                 (Node::Conv { layer, input, residual, offset, .. }, None) => {
                     let l = &network.layers[layer.0];
                     let residual = residual.map(|r| &v[r.0]);
                     let packed = Some(&self.packed[layer.0]);
-                    conv2d_native_into(&v[input.0], &l.weights, &l.spec, residual, &mut out, *offset, &mut self.scratch, self.options, packed)
-                        .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                    conv2d_native_into(
+                        &v[input.0],
+                        &l.weights,
+                        &l.spec,
+                        residual,
+                        &mut out,
+                        *offset,
+                        &mut self.scratch,
+                        self.options,
+                        packed,
+                    )
+                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
                 }
-                (Node::Resize { spec, input, offset, .. }, None) => resize_bilinear_native_into(&v[input.0], spec, &mut out, *offset).map_err(Into::into),
-                (Node::GlobalAvgPool { input, .. }, None) => {
-                    copy_channels_cpu_into(&global_avg_pool_cpu(&v[input.0]), &mut out, ChannelOffset(0)).map_err(Into::into)
+                (Node::Resize { spec, input, offset, .. }, None) => {
+                    resize_bilinear_native_into(&v[input.0], spec, &mut out, *offset)
+                        .map_err(Into::into)
                 }
-                (Node::Broadcast { input, offset, .. }, None) => broadcast_plane_cpu_into(&v[input.0], &mut out, *offset).map_err(Into::into),
-                (Node::MaxPool { spec, input, .. }, None) => max_pool2d_cpu_into(&v[input.0], spec, &mut out, ChannelOffset(0)).map_err(Into::into),
+                (Node::GlobalAvgPool { input, .. }, None) => copy_channels_cpu_into(
+                    &global_avg_pool_cpu(&v[input.0]),
+                    &mut out,
+                    ChannelOffset(0),
+                )
+                .map_err(Into::into),
+                (Node::Broadcast { input, offset, .. }, None) => {
+                    broadcast_plane_cpu_into(&v[input.0], &mut out, *offset).map_err(Into::into)
+                }
+                (Node::MaxPool { spec, input, .. }, None) => {
+                    max_pool2d_cpu_into(&v[input.0], spec, &mut out, ChannelOffset(0))
+                        .map_err(Into::into)
+                }
             };
             self.values[out_id.0] = out;
             if let (Some(started), Some(profile)) = (started, &mut self.profile) {

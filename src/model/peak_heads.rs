@@ -68,7 +68,10 @@ pub fn chain_at(
     let fs = features.shape();
     let up = chain.upsample;
     if item >= fs.n || x >= up.out_w || y >= up.out_h {
-        return Err(ModelError::Graph(format!("head sample at item {item}, pixel ({x}, {y}) is outside the {}x{} output", up.out_w, up.out_h)));
+        return Err(ModelError::Graph(format!(
+            "head sample at item {item}, pixel ({x}, {y}) is outside the {}x{} output",
+            up.out_w, up.out_h
+        )));
     }
     let (y0, y1, fy) = source_taps(y, fs.h, up.out_h, up.alignment);
     let (x0, x1, fx) = source_taps(x, fs.w, up.out_w, up.alignment);
@@ -80,7 +83,10 @@ pub fn chain_at(
             && s.padding.0 * 2 == s.dilation.0 * (s.kernel.0 - 1)
             && s.padding.1 * 2 == s.dilation.1 * (s.kernel.1 - 1);
         if !same_size {
-            return Err(ModelError::Graph(format!("{}: heads evaluated at pixels need stride-1, same-size convolutions", l.name)));
+            return Err(ModelError::Graph(format!(
+                "{}: heads evaluated at pixels need stride-1, same-size convolutions",
+                l.name
+            )));
         }
         margin = (margin.0 + s.padding.0 as isize, margin.1 + s.padding.1 as isize);
     }
@@ -90,17 +96,35 @@ pub fn chain_at(
     window.copy_from(features, item);
     for (l, layer) in layers.into_iter().zip(&chain.layers) {
         let spec = crate::ops::conv2d::Conv2dSpec { padding: (0, 0), ..l.spec };
-        let shape = spec.output_shape(window.values.shape()).map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
-        let mut out = Tensor::zeros(shape);
-        conv2d_native_into(&window.values, &l.weights, &spec, None, &mut out, ChannelOffset(0), scratch, options, packed.get(layer.0))
+        let shape = spec
+            .output_shape(window.values.shape())
             .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
-        window = Window { top: window.top + l.spec.padding.0 as isize, left: window.left + l.spec.padding.1 as isize, values: out };
+        let mut out = Tensor::zeros(shape);
+        conv2d_native_into(
+            &window.values,
+            &l.weights,
+            &spec,
+            None,
+            &mut out,
+            ChannelOffset(0),
+            scratch,
+            options,
+            packed.get(layer.0),
+        )
+        .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
+        window = Window {
+            top: window.top + l.spec.padding.0 as isize,
+            left: window.left + l.spec.padding.1 as isize,
+            values: out,
+        };
         window.zero_outside(fs.h, fs.w);
     }
     // The window now covers exactly rows y0..=y1, columns x0..=x1 of the logits.
     let v = &window.values;
     let (r1, c1) = (y1 - y0, x1 - x0);
-    Ok((0..v.shape().c).map(|c| bilinear_sample(v.plane(0, c), c1 + 1, (0, r1, fy), (0, c1, fx))).collect())
+    Ok((0..v.shape().c)
+        .map(|c| bilinear_sample(v.plane(0, c), c1 + 1, (0, r1, fy), (0, c1, fx)))
+        .collect())
 }
 
 impl Window {
@@ -123,7 +147,8 @@ impl Window {
                 if lo >= hi {
                     continue;
                 }
-                let src = &plane[my as usize * ms.w + lo as usize..my as usize * ms.w + hi as usize];
+                let src =
+                    &plane[my as usize * ms.w + lo as usize..my as usize * ms.w + hi as usize];
                 let dst = ws.index(0, c, r, (lo - self.left) as usize);
                 self.values.data_mut()[dst..dst + src.len()].copy_from_slice(src);
             }

@@ -41,29 +41,55 @@ pub struct WeightsFile {
 impl WeightsFile {
     /// Reads a weights file.
     pub fn open(path: &Path) -> Result<Self, ModelError> {
-        let bytes = std::fs::read(path).map_err(|e| ModelError::Io { path: path.display().to_string(), message: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         Self::from_bytes(&bytes)
     }
 
     /// Decodes a weights file held in memory.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
-        let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
+        let (_, metadata) =
+            SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
         let meta = metadata.metadata().clone().unwrap_or_default();
-        let config_json = meta.get(CONFIG_KEY).ok_or_else(|| ModelError::Format(format!("metadata has no {CONFIG_KEY} entry")))?;
+        let config_json = meta
+            .get(CONFIG_KEY)
+            .ok_or_else(|| ModelError::Format(format!("metadata has no {CONFIG_KEY} entry")))?;
         let config = ModelConfig::from_json(config_json)?;
         let model_id = meta.get(MODEL_ID_KEY).cloned().unwrap_or_else(|| "unnamed".into());
         let card = match meta.get(CARD_KEY) {
-            Some(json) => Some(serde_json::from_str(json).map_err(|e| ModelError::Format(format!("{CARD_KEY} is not JSON: {e}")))?),
+            Some(json) => Some(
+                serde_json::from_str(json)
+                    .map_err(|e| ModelError::Format(format!("{CARD_KEY} is not JSON: {e}")))?,
+            ),
             None => None,
         };
-        let file = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
+        let file =
+            SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
         let mut tensors = BTreeMap::new();
         for (name, view) in file.tensors() {
             let values = match view.dtype() {
-                Dtype::F32 => view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-                Dtype::F16 => view.data().chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-                Dtype::BF16 => view.data().chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-                other => return Err(ModelError::Format(format!("tensor {name} has dtype {other:?}; only F32, F16 and BF16 are read"))),
+                Dtype::F32 => view
+                    .data()
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect(),
+                Dtype::F16 => view
+                    .data()
+                    .chunks_exact(2)
+                    .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+                    .collect(),
+                Dtype::BF16 => view
+                    .data()
+                    .chunks_exact(2)
+                    .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
+                    .collect(),
+                other => {
+                    return Err(ModelError::Format(format!(
+                        "tensor {name} has dtype {other:?}; only F32, F16 and BF16 are read"
+                    )))
+                }
             };
             tensors.insert(name, StoredTensor { shape: view.shape().to_vec(), values });
         }
@@ -89,9 +115,14 @@ impl WeightsFile {
     }
 
     fn expect(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, ModelError> {
-        let t = self.tensors.get(name).ok_or_else(|| ModelError::MissingTensor(name.to_string()))?;
+        let t =
+            self.tensors.get(name).ok_or_else(|| ModelError::MissingTensor(name.to_string()))?;
         if t.shape != shape {
-            return Err(ModelError::TensorShape { name: name.to_string(), expected: shape.to_vec(), actual: t.shape.clone() });
+            return Err(ModelError::TensorShape {
+                name: name.to_string(),
+                expected: shape.to_vec(),
+                actual: t.shape.clone(),
+            });
         }
         Ok(t.values.clone())
     }

@@ -54,7 +54,10 @@ fn detect() -> bool {
     const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
     const XFEATURE_XTILEDATA: libc::c_long = 18;
     // SAFETY: arch_prctl with this request only changes the process's xsave permissions.
-    has_avx512 && amx && unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) } == 0
+    has_avx512
+        && amx
+        && unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) }
+            == 0
 }
 
 /// `x` rounded to the nearest bf16 (ties to even), as the low 16 bits; NaN stays NaN.
@@ -108,7 +111,9 @@ impl PackedA {
         for i in 0..m {
             let (block, tile, row) = (i / BLOCK_M, (i % BLOCK_M) / 16, i % 16);
             for kk in 0..k {
-                let index = ((block * k_blocks + kk / TILE_K) * 2 + tile) * A_TILE + row * TILE_K + kk % TILE_K;
+                let index = ((block * k_blocks + kk / TILE_K) * 2 + tile) * A_TILE
+                    + row * TILE_K
+                    + kk % TILE_K;
                 tiles[index] = bf16_bits(a(i, kk)) as u16;
             }
         }
@@ -147,7 +152,13 @@ pub fn pair_columns(n: usize) -> usize {
 
 /// Writes the pairs of the `k x n` matrix whose row `kk` is `row(kk)[..n]` into `dst`
 /// (`pair_rows(k)` rows of `stride >= n` columns); rows past `k` and columns `n..stride` are zeroed.
-pub fn pack_pairs<'a>(k: usize, n: usize, stride: usize, row: impl Fn(usize) -> &'a [f32], dst: &mut [u32]) {
+pub fn pack_pairs<'a>(
+    k: usize,
+    n: usize,
+    stride: usize,
+    row: impl Fn(usize) -> &'a [f32],
+    dst: &mut [u32],
+) {
     assert!(stride >= n && dst.len() >= pair_rows(k) * stride);
     for (p, out) in dst[..pair_rows(k) * stride].chunks_mut(stride).enumerate() {
         let (low, high) = (2 * p, 2 * p + 1);
@@ -171,7 +182,9 @@ pub fn pair_slices(low: &[f32], high: Option<&[f32]>, out: &mut [u32]) {
     #[inline(always)]
     fn narrow(low: &[f32], high: Option<&[f32]>, out: &mut [u32]) {
         match high {
-            Some(high) => out.iter_mut().zip(low).zip(high).for_each(|((o, &l), &h)| *o = pair(l, h)),
+            Some(high) => {
+                out.iter_mut().zip(low).zip(high).for_each(|((o, &l), &h)| *o = pair(l, h))
+            }
             None => out.iter_mut().zip(low).for_each(|(o, &l)| *o = pair(l, 0.0)),
         }
     }
@@ -213,7 +226,13 @@ pub unsafe fn gemm_bf16(
     dst_stride: usize,
 ) {
     assert!(terms.len() == offsets.len() && terms.iter().all(|a| a.m == m));
-    let mut config = TileConfig { palette: 1, start_row: 0, reserved: [0; 14], column_bytes: [0; 16], rows: [0; 16] };
+    let mut config = TileConfig {
+        palette: 1,
+        start_row: 0,
+        reserved: [0; 14],
+        column_bytes: [0; 16],
+        rows: [0; 16],
+    };
     config.column_bytes[..8].fill(64);
     config.rows[..8].fill(16);
     let mut staging = [0f32; BLOCK_M * BLOCK_N];
@@ -226,18 +245,28 @@ pub unsafe fn gemm_bf16(
             let (two_m, two_n) = (rows > 16, cols > 16);
             let full = rows == 16 * (1 + two_m as usize) && cols == 16 * (1 + two_n as usize);
             // SAFETY: the block lies inside dst (rows, cols clipped); staging holds 32 x 32.
-            let (c, c_stride) = if full { (unsafe { dst.add(m0 * dst_stride + n0) }, dst_stride) } else { (staging.as_mut_ptr(), BLOCK_N) };
+            let (c, c_stride) = if full {
+                (unsafe { dst.add(m0 * dst_stride + n0) }, dst_stride)
+            } else {
+                (staging.as_mut_ptr(), BLOCK_N)
+            };
             let block = m0 / BLOCK_M;
             let steps = terms.iter().zip(offsets).flat_map(|(a, &offset)| {
                 // SAFETY: inside B_s (this function's contract).
-                (0..a.k_blocks).map(move |kb| (a.tile(block, kb, 0), a.tile(block, kb, 1), unsafe { b.add(offset + kb * 16 * b_stride + n0) }))
+                (0..a.k_blocks).map(move |kb| {
+                    (a.tile(block, kb, 0), a.tile(block, kb, 1), unsafe {
+                        b.add(offset + kb * 16 * b_stride + n0)
+                    })
+                })
             });
             // SAFETY: as this function's contract, for this block.
             unsafe { block_kernel_for(two_m, two_n, steps, TILE_K * 2, b_stride * 4, c, c_stride) };
             if !full {
                 for r in 0..rows {
                     // SAFETY: row r of the block, inside dst.
-                    let out = unsafe { std::slice::from_raw_parts_mut(dst.add((m0 + r) * dst_stride + n0), cols) };
+                    let out = unsafe {
+                        std::slice::from_raw_parts_mut(dst.add((m0 + r) * dst_stride + n0), cols)
+                    };
                     out.copy_from_slice(&staging[r * BLOCK_N..][..cols]);
                 }
             }
@@ -273,9 +302,25 @@ pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -
 /// to 32 rows (A's rows past `m` may hold anything; dst's get garbage), A_t for `k` values a
 /// row, W for `taps x k x n` values, dst for `n` values a row.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stride: usize, row_offsets: &[usize], w: *const u32, dst: *mut f32, dst_stride: usize) {
+pub unsafe fn gemm_bf16_rows(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: *const u16,
+    a_stride: usize,
+    row_offsets: &[usize],
+    w: *const u32,
+    dst: *mut f32,
+    dst_stride: usize,
+) {
     assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
-    let mut config = TileConfig { palette: 1, start_row: 0, reserved: [0; 14], column_bytes: [0; 16], rows: [0; 16] };
+    let mut config = TileConfig {
+        palette: 1,
+        start_row: 0,
+        reserved: [0; 14],
+        column_bytes: [0; 16],
+        rows: [0; 16],
+    };
     config.column_bytes[..8].fill(64);
     config.rows[..8].fill(16);
     // SAFETY: the configuration is valid for palette 1; AMX is available (caller).
@@ -287,10 +332,25 @@ pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stri
             unsafe {
                 let block = w.add(n0 * row_offsets.len() * k / 2);
                 let steps = row_offsets.iter().enumerate().flat_map(move |(t, &shift)| {
-                    let (rows, block) = (a.add((m0 + shift) * a_stride), block.add(t * k / 2 * BLOCK_N));
-                    (0..k / TILE_K).map(move |kb| (rows.add(kb * TILE_K), rows.add(16 * a_stride + kb * TILE_K), block.add(kb * 16 * BLOCK_N)))
+                    let (rows, block) =
+                        (a.add((m0 + shift) * a_stride), block.add(t * k / 2 * BLOCK_N));
+                    (0..k / TILE_K).map(move |kb| {
+                        (
+                            rows.add(kb * TILE_K),
+                            rows.add(16 * a_stride + kb * TILE_K),
+                            block.add(kb * 16 * BLOCK_N),
+                        )
+                    })
                 });
-                block_kernel_for(two_m, true, steps, a_stride * 2, BLOCK_N * 4, dst.add(m0 * dst_stride + n0), dst_stride);
+                block_kernel_for(
+                    two_m,
+                    true,
+                    steps,
+                    a_stride * 2,
+                    BLOCK_N * 4,
+                    dst.add(m0 * dst_stride + n0),
+                    dst_stride,
+                );
             }
         }
     }
@@ -301,7 +361,9 @@ pub unsafe fn gemm_bf16_rows(m: usize, k: usize, n: usize, a: *const u16, a_stri
 #[cfg(target_arch = "x86_64")]
 unsafe fn load_tile_config(config: &TileConfig) {
     // SAFETY: the caller's (AMX available, valid configuration).
-    unsafe { asm!("ldtilecfg [{}]", in(reg) config as *const TileConfig, options(nostack, readonly)) }
+    unsafe {
+        asm!("ldtilecfg [{}]", in(reg) config as *const TileConfig, options(nostack, readonly))
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -322,7 +384,15 @@ unsafe fn release_tiles() {}
 ///
 /// # Safety
 /// As [`block_kernel`].
-unsafe fn block_kernel_for(two_m: bool, two_n: bool, steps: impl Iterator<Item = KStep>, a_bytes: usize, b_bytes: usize, c: *mut f32, c_stride: usize) {
+unsafe fn block_kernel_for(
+    two_m: bool,
+    two_n: bool,
+    steps: impl Iterator<Item = KStep>,
+    a_bytes: usize,
+    b_bytes: usize,
+    c: *mut f32,
+    c_stride: usize,
+) {
     // SAFETY: the caller's.
     unsafe {
         match (two_m, two_n) {
@@ -339,7 +409,13 @@ unsafe fn block_kernel_for(two_m: bool, two_n: bool, steps: impl Iterator<Item =
 type KStep = (*const u16, *const u16, *const u32);
 
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(_: impl Iterator<Item = KStep>, _: usize, _: usize, _: *mut f32, _: usize) {
+unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(
+    _: impl Iterator<Item = KStep>,
+    _: usize,
+    _: usize,
+    _: *mut f32,
+    _: usize,
+) {
     unreachable!("AMX exists on x86-64 only: available() is false here")
 }
 
@@ -351,14 +427,26 @@ unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(_: impl Iterator<It
 /// `a_bytes` and `b_bytes` (16 rows each; B 32 columns where `TWO_N`); `c` writable as the block.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(steps: impl Iterator<Item = KStep>, a_bytes: usize, b_bytes: usize, c: *mut f32, c_stride: usize) {
+unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(
+    steps: impl Iterator<Item = KStep>,
+    a_bytes: usize,
+    b_bytes: usize,
+    c: *mut f32,
+    c_stride: usize,
+) {
     let c_bytes = c_stride * 4;
     // SAFETY (whole function): every pointer is inside the operands the caller vouched for.
     unsafe {
         let c01 = c.add(TILE_N);
         let c10 = c.add(16 * c_stride);
         let c11 = c10.add(TILE_N);
-        asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack, nomem));
+        asm!(
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            options(nostack, nomem)
+        );
         for (a0, a1, b) in steps {
             asm!("tileloadd tmm4, [{}+{}*1]", in(reg) a0, in(reg) a_bytes, options(nostack, readonly));
             asm!("tileloadd tmm6, [{}+{}*1]", in(reg) b, in(reg) b_bytes, options(nostack, readonly));
@@ -397,7 +485,11 @@ mod tests {
         let mut out = c.to_vec();
         for i in 0..m {
             for j in 0..n {
-                let s: f64 = (0..k).map(|kk| round_to_bf16(a[i * k + kk]) as f64 * round_to_bf16(b[kk * n + j]) as f64).sum();
+                let s: f64 = (0..k)
+                    .map(|kk| {
+                        round_to_bf16(a[i * k + kk]) as f64 * round_to_bf16(b[kk * n + j]) as f64
+                    })
+                    .sum();
                 out[i * n + j] += s as f32;
             }
         }
@@ -405,7 +497,11 @@ mod tests {
     }
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
-        (0..len as u32).map(|i| ((i.wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 2001) as f32 / 1000.0 - 1.0).collect()
+        (0..len as u32)
+            .map(|i| {
+                ((i.wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 2001) as f32 / 1000.0 - 1.0
+            })
+            .collect()
     }
 
     #[test]
@@ -422,11 +518,38 @@ mod tests {
         let w: Vec<Vec<f32>> = (0..2).map(|t| values(k * n, 9 + t)).collect();
         let packed = pack_weight_blocks(2 * k, n, |kk, j| w[kk / k][(kk % k) * n + j]);
         let mut out = vec![f32::NAN; m.div_ceil(32) * 32 * n];
-        unsafe { gemm_bf16_rows(m, k, n, a_bits.as_ptr(), k, &shifts, packed.as_ptr(), out.as_mut_ptr(), n) };
+        unsafe {
+            gemm_bf16_rows(
+                m,
+                k,
+                n,
+                a_bits.as_ptr(),
+                k,
+                &shifts,
+                packed.as_ptr(),
+                out.as_mut_ptr(),
+                n,
+            )
+        };
         for i in 0..m {
             for j in 0..n {
-                let want: f64 = shifts.iter().zip(&w).map(|(&s, w)| (0..k).map(|kk| round_to_bf16(a[(i + s) * k + kk]) as f64 * round_to_bf16(w[kk * n + j]) as f64).sum::<f64>()).sum();
-                assert!((out[i * n + j] as f64 - want).abs() < 1e-3, "({i}, {j}): {} vs {want}", out[i * n + j]);
+                let want: f64 = shifts
+                    .iter()
+                    .zip(&w)
+                    .map(|(&s, w)| {
+                        (0..k)
+                            .map(|kk| {
+                                round_to_bf16(a[(i + s) * k + kk]) as f64
+                                    * round_to_bf16(w[kk * n + j]) as f64
+                            })
+                            .sum::<f64>()
+                    })
+                    .sum();
+                assert!(
+                    (out[i * n + j] as f64 - want).abs() < 1e-3,
+                    "({i}, {j}): {} vs {want}",
+                    out[i * n + j]
+                );
             }
         }
     }
@@ -448,14 +571,27 @@ mod tests {
             assert!(!available());
             return;
         }
-        for &(m, n, k) in &[(16, 16, 32), (32, 32, 64), (64, 70, 304), (48, 33, 17), (1, 5, 3), (40, 100, 2736)] {
+        for &(m, n, k) in
+            &[(16, 16, 32), (32, 32, 64), (64, 70, 304), (48, 33, 17), (1, 5, 3), (40, 100, 2736)]
+        {
             let (a, b, c) = (values(m * k, 1), values(k * n, 7), values(m * n, 3));
             let packed = PackedA::new(m, k, |i, kk| a[i * k + kk]);
             let stride = pair_columns(n);
             let mut pairs = vec![u32::MAX; packed.pair_rows() * stride];
             pack_pairs(k, n, stride, |kk| &b[kk * n..(kk + 1) * n], &mut pairs);
             let mut out = vec![f32::NAN; m * n];
-            unsafe { gemm_bf16(m, n, std::slice::from_ref(&packed), pairs.as_ptr(), &[0], stride, out.as_mut_ptr(), n) };
+            unsafe {
+                gemm_bf16(
+                    m,
+                    n,
+                    std::slice::from_ref(&packed),
+                    pairs.as_ptr(),
+                    &[0],
+                    stride,
+                    out.as_mut_ptr(),
+                    n,
+                )
+            };
             out.iter_mut().zip(&c).for_each(|(o, c)| *o += c);
             let want = reference(m, n, k, &a, &b, &c);
             let worst = out.iter().zip(&want).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);

@@ -62,7 +62,13 @@ impl ChannelsLast {
     /// All zeros, for an image of `shape` (batch 1).
     pub fn zeros(shape: Shape) -> Self {
         let stride = shape.c.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
-        Self { height: shape.h, width: shape.w, channels: shape.c, stride, data: vec![0; (shape.h * shape.w + SLACK_PIXELS) * stride] }
+        Self {
+            height: shape.h,
+            width: shape.w,
+            channels: shape.c,
+            stride,
+            data: vec![0; (shape.h * shape.w + SLACK_PIXELS) * stride],
+        }
     }
 
     /// The image's shape, as a planar tensor's (`[1, c, h, w]`).
@@ -76,14 +82,19 @@ impl ChannelsLast {
 
     /// The channels of pixel `(y, x)`, as f32.
     pub fn pixel(&self, y: usize, x: usize) -> impl Iterator<Item = f32> + '_ {
-        self.data[(y * self.width + x) * self.stride..][..self.channels].iter().map(|&v| from_bf16(v))
+        self.data[(y * self.width + x) * self.stride..][..self.channels]
+            .iter()
+            .map(|&v| from_bf16(v))
     }
 
     /// The image of a planar tensor of batch 1, rounded to bf16.
     pub fn from_planar(tensor: &Tensor) -> Result<Self, OpError> {
         let shape = tensor.shape();
         if shape.n != 1 {
-            return Err(OpError::Shape { op: OP, detail: format!("channels-last images hold one batch item, got {shape}") });
+            return Err(OpError::Shape {
+                op: OP,
+                detail: format!("channels-last images hold one batch item, got {shape}"),
+            });
         }
         let mut image = Self::zeros(shape);
         let plane = image.pixels();
@@ -98,7 +109,10 @@ impl ChannelsLast {
     /// Writes the image into `out` (planar f32, the same shape).
     pub fn to_planar_into(&self, out: &mut Tensor) -> Result<(), OpError> {
         if out.shape() != self.shape() {
-            return Err(OpError::Shape { op: OP, detail: format!("a {} image cannot fill a {} tensor", self.shape(), out.shape()) });
+            return Err(OpError::Shape {
+                op: OP,
+                detail: format!("a {} image cannot fill a {} tensor", self.shape(), out.shape()),
+            });
         }
         let plane = self.pixels();
         out.data_mut().par_chunks_mut(plane).enumerate().for_each(|(c, values)| {
@@ -133,14 +147,17 @@ impl ChannelsLastKind {
     pub fn of(spec: &Conv2dSpec, input: Shape, input_channels_last: bool) -> Option<Self> {
         let (kh, kw) = spec.kernel;
         let pointwise = (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0);
-        let little_waste = spec.output_shape(input).is_ok_and(|out| per_tap_wastes_little(spec, input.w, out.w));
+        let little_waste =
+            spec.output_shape(input).is_ok_and(|out| per_tap_wastes_little(spec, input.w, out.w));
         match (input_channels_last, spec.is_depthwise(), spec.groups == 1) {
             (true, true, _) => (kh * kw <= MAX_TAPS).then_some(Self::Depthwise),
             (true, false, true) if pointwise => Some(Self::Pointwise),
             (true, false, true) if little_waste => Some(Self::PerTap),
             (true, false, true) => Some(Self::Dense),
             // A planar 1x1 input is better multiplied where it is (im2col would only copy it).
-            (false, false, true) if !pointwise => (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col),
+            (false, false, true) if !pointwise => {
+                (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col)
+            }
             _ => None,
         }
     }
@@ -182,14 +199,18 @@ impl LayerWeights {
             // is channel-major.
             let in_stride = spec.in_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
             let (rows_used, row_of): (usize, &dyn Fn(usize, usize) -> usize) = match kind {
-                ChannelsLastKind::Dense | ChannelsLastKind::PerTap => (taps_per_channel * in_stride, &|ic, t| t * in_stride + ic),
+                ChannelsLastKind::Dense | ChannelsLastKind::PerTap => {
+                    (taps_per_channel * in_stride, &|ic, t| t * in_stride + ic)
+                }
                 _ => (sums, &|ic, t| ic * taps_per_channel + t),
             };
             k = rows_used.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
             // W row kk (one summed value) across the output channels, zero past both ends.
             let mut rows = vec![0.0f32; k * stride];
             for (oc, w) in weights.weight.chunks(sums).enumerate() {
-                w.iter().enumerate().for_each(|(i, &v)| rows[row_of(i / taps_per_channel, i % taps_per_channel) * stride + oc] = v);
+                w.iter().enumerate().for_each(|(i, &v)| {
+                    rows[row_of(i / taps_per_channel, i % taps_per_channel) * stride + oc] = v
+                });
             }
             pairs = amx::pack_weight_blocks(k, stride, |kk, oc| rows[kk * stride + oc]);
         }
@@ -210,7 +231,9 @@ pub enum ConvInput<'a> {
 /// Whether `channels` channels written from channel `offset` on fit an image of `total`
 /// channels without touching another writer's: whole tiles, or the last ones.
 pub fn fits_at_offset(offset: usize, channels: usize, total: usize) -> bool {
-    offset.is_multiple_of(CHANNEL_ALIGN) && offset + channels <= total && (channels.is_multiple_of(CHANNEL_ALIGN) || offset + channels == total)
+    offset.is_multiple_of(CHANNEL_ALIGN)
+        && offset + channels <= total
+        && (channels.is_multiple_of(CHANNEL_ALIGN) || offset + channels == total)
 }
 
 /// Runs layer `spec` (weights packed by [`LayerWeights::new`]) on `input` into channels
@@ -232,9 +255,11 @@ pub fn conv(
         ConvInput::Planar(tensor) => (tensor.shape(), false),
     };
     let expected = spec.output_shape(input_shape)?;
-    let kind_fits = ChannelsLastKind::of(spec, input_shape, input_channels_last) == Some(weights.kind);
+    let kind_fits =
+        ChannelsLastKind::of(spec, input_shape, input_channels_last) == Some(weights.kind);
     let os = out.shape();
-    let place_fits = (os.h, os.w) == (expected.h, expected.w) && fits_at_offset(offset, expected.c, os.c);
+    let place_fits =
+        (os.h, os.w) == (expected.h, expected.w) && fits_at_offset(offset, expected.c, os.c);
     if !kind_fits || !place_fits || residual.is_some_and(|r| r.shape() != expected) {
         return Err(OpError::Shape {
             op: OP,
@@ -246,12 +271,28 @@ pub fn conv(
             let mut planar = cell.borrow_mut();
             planar.clear();
             planar.extend(tensor.data().iter().map(|&v| to_bf16(v)));
-            let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset, planar_bf16: &planar };
+            let layer = Layer {
+                spec,
+                weights,
+                residual,
+                out_width: out.width,
+                out_stride: out.stride,
+                offset,
+                planar_bf16: &planar,
+            };
             run_tasks(&layer, input, out, threads);
             Ok(())
         });
     }
-    let layer = Layer { spec, weights, residual, out_width: out.width, out_stride: out.stride, offset, planar_bf16: &[] };
+    let layer = Layer {
+        spec,
+        weights,
+        residual,
+        out_width: out.width,
+        out_stride: out.stride,
+        offset,
+        planar_bf16: &[],
+    };
     if let (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) = (weights.kind, input) {
         return BORDERED.with(|cell| {
             let mut bordered = cell.borrow_mut();
@@ -274,7 +315,8 @@ thread_local! {
 fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
     let pixels = out.pixels();
     let stride = out.stride;
-    let task_pixels = pixels.div_ceil(2 * threads.max(1)).div_ceil(32).clamp(1, TASK_PIXELS / 32) * 32;
+    let task_pixels =
+        pixels.div_ceil(2 * threads.max(1)).div_ceil(32).clamp(1, TASK_PIXELS / 32) * 32;
     let task = |(index, chunk): (usize, &mut [u16])| {
         // SAFETY: AMX (and so AVX-512) checked by the caller; the operands were checked against the spec.
         unsafe { run_task(layer, input, index * task_pixels, chunk) }
@@ -285,7 +327,10 @@ fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: u
 fn check_amx() -> Result<(), OpError> {
     match amx::available() {
         true => Ok(()),
-        false => Err(OpError::Spec { op: OP, detail: "channels-last layers run on AMX tiles, which this CPU lacks".into() }),
+        false => Err(OpError::Spec {
+            op: OP,
+            detail: "channels-last layers run on AMX tiles, which this CPU lacks".into(),
+        }),
     }
 }
 
@@ -295,11 +340,16 @@ pub fn broadcast(values: &Tensor, out: &mut ChannelsLast, offset: usize) -> Resu
     check_amx()?;
     let vs = values.shape();
     if (vs.n, vs.h, vs.w) != (1, 1, 1) || !fits_at_offset(offset, vs.c, out.channels) {
-        return Err(OpError::Shape { op: OP, detail: format!("cannot broadcast {vs} into channels {offset}.. of {}", out.shape()) });
+        return Err(OpError::Shape {
+            op: OP,
+            detail: format!("cannot broadcast {vs} into channels {offset}.. of {}", out.shape()),
+        });
     }
     let pixel: Vec<u16> = values.data().iter().map(|&v| to_bf16(v)).collect();
     let (pixels, stride) = (out.pixels(), out.stride);
-    out.data[..pixels * stride].par_chunks_mut(stride).for_each(|p| p[offset..offset + pixel.len()].copy_from_slice(&pixel));
+    out.data[..pixels * stride]
+        .par_chunks_mut(stride)
+        .for_each(|p| p[offset..offset + pixel.len()].copy_from_slice(&pixel));
     Ok(())
 }
 
@@ -330,12 +380,25 @@ unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16
     let w = layer.weights;
     let n = out.len() / layer.out_stride;
     match (input, w.kind) {
-        (ConvInput::ChannelsLast(image), ChannelsLastKind::Depthwise) => depthwise_task(layer, image, first, out),
-        (ConvInput::ChannelsLast(image), ChannelsLastKind::Pointwise) => TASK_BUFFERS.with(|cell| {
-            let sums = &mut cell.borrow_mut().1;
-            // SAFETY: A covers n rows past `first` plus the slack, its stride is k or more.
-            unsafe { product_task(layer, image.data[first * image.stride..].as_ptr(), image.stride, first, sums, out) }
-        }),
+        (ConvInput::ChannelsLast(image), ChannelsLastKind::Depthwise) => {
+            depthwise_task(layer, image, first, out)
+        }
+        (ConvInput::ChannelsLast(image), ChannelsLastKind::Pointwise) => {
+            TASK_BUFFERS.with(|cell| {
+                let sums = &mut cell.borrow_mut().1;
+                // SAFETY: A covers n rows past `first` plus the slack, its stride is k or more.
+                unsafe {
+                    product_task(
+                        layer,
+                        image.data[first * image.stride..].as_ptr(),
+                        image.stride,
+                        first,
+                        sums,
+                        out,
+                    )
+                }
+            })
+        }
         (input, _) => TASK_BUFFERS.with(|cell| {
             let (rows, sums) = &mut *cell.borrow_mut();
             let len = (n + SLACK_PIXELS) * w.k;
@@ -357,7 +420,14 @@ unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16
 /// # Safety
 /// AMX available; A readable for the task's pixels rounded up to 32 rows of `k` values.
 #[inline(always)]
-unsafe fn product_task(layer: &Layer, a: *const u16, a_stride: usize, first: usize, sums: &mut Vec<f32>, out: &mut [u16]) {
+unsafe fn product_task(
+    layer: &Layer,
+    a: *const u16,
+    a_stride: usize,
+    first: usize,
+    sums: &mut Vec<f32>,
+    out: &mut [u16],
+) {
     let w = layer.weights;
     let n = out.len() / layer.out_stride;
     let len = n.div_ceil(32) * 32 * w.stride;
@@ -365,8 +435,22 @@ unsafe fn product_task(layer: &Layer, a: *const u16, a_stride: usize, first: usi
         sums.resize(len, 0.0);
     }
     // SAFETY: the caller's for A; W holds k x stride; sums hold whole blocks.
-    unsafe { amx::gemm_bf16_rows(n, w.k, w.stride, a, a_stride, &[0], w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
-    for (i, (sums, out)) in sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(layer.out_stride)).take(n).enumerate() {
+    unsafe {
+        amx::gemm_bf16_rows(
+            n,
+            w.k,
+            w.stride,
+            a,
+            a_stride,
+            &[0],
+            w.pairs.as_ptr(),
+            sums.as_mut_ptr(),
+            w.stride,
+        )
+    };
+    for (i, (sums, out)) in
+        sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(layer.out_stride)).take(n).enumerate()
+    {
         finish_pixel(layer, sums, first + i, out);
     }
 }
@@ -381,7 +465,8 @@ fn finish_pixel(layer: &Layer, sums: &[f32], pixel: usize, out: &mut [u16]) {
     for c0 in (0..w.stride).step_by(LANES) {
         // SAFETY: c0 + LANES <= stride, the length of every row here.
         unsafe {
-            let mut v = lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
+            let mut v =
+                lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
             if let Some(r) = residual {
                 v = lanes::add(v, lanes::load_bf16(r.add(c0)));
             }
@@ -419,11 +504,15 @@ impl<'a> Grid<'a> {
         grid[..py * row_len].fill(0);
         grid[(py + image.height) * row_len..].fill(0);
         let interior = image.width * stride;
-        grid[py * row_len..(py + image.height) * row_len].par_chunks_mut(row_len).enumerate().for_each(|(y, row)| {
-            row[..px * stride].fill(0);
-            row[px * stride..px * stride + interior].copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
-            row[px * stride + interior..].fill(0);
-        });
+        grid[py * row_len..(py + image.height) * row_len]
+            .par_chunks_mut(row_len)
+            .enumerate()
+            .for_each(|(y, row)| {
+                row[..px * stride].fill(0);
+                row[px * stride..px * stride + interior]
+                    .copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
+                row[px * stride + interior..].fill(0);
+            });
         let offsets = (0..kh * kw).map(|t| (t / kw) * dy * width + (t % kw) * dx).collect();
         Self { pixels: grid, stride, width, offsets }
     }
@@ -432,7 +521,8 @@ impl<'a> Grid<'a> {
 /// A per-tap layer over `grid` into `out`, in tasks of whole output rows.
 fn per_tap(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize) {
     let (height, width) = (out.height, out.width);
-    let rows_per_task = (TASK_PIXELS / grid.width).clamp(1, height.div_ceil(2 * threads.max(1)).max(1));
+    let rows_per_task =
+        (TASK_PIXELS / grid.width).clamp(1, height.div_ceil(2 * threads.max(1)).max(1));
     let task = |(index, chunk): (usize, &mut [u16])| {
         TASK_BUFFERS.with(|cell| {
             let sums = &mut cell.borrow_mut().1;
@@ -440,7 +530,12 @@ fn per_tap(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize) {
             unsafe { per_tap_task(layer, grid, index * rows_per_task, sums, chunk) }
         })
     };
-    for_each_chunk(&mut out.data[..height * width * out.stride], rows_per_task * width * layer.out_stride, threads > 1, task);
+    for_each_chunk(
+        &mut out.data[..height * width * out.stride],
+        rows_per_task * width * layer.out_stride,
+        threads > 1,
+        task,
+    );
 }
 
 /// Output rows `first_row..` (as many as `out` holds) of a per-tap layer.
@@ -448,7 +543,13 @@ fn per_tap(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize) {
 /// # Safety
 /// AMX available; `grid` made for this layer.
 #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
-unsafe fn per_tap_task(layer: &Layer, grid: &Grid, first_row: usize, sums: &mut Vec<f32>, out: &mut [u16]) {
+unsafe fn per_tap_task(
+    layer: &Layer,
+    grid: &Grid,
+    first_row: usize,
+    sums: &mut Vec<f32>,
+    out: &mut [u16],
+) {
     let w = layer.weights;
     let rows = out.len() / (layer.out_stride * layer.out_width);
     let m = rows * grid.width;
@@ -459,34 +560,78 @@ unsafe fn per_tap_task(layer: &Layer, grid: &Grid, first_row: usize, sums: &mut 
     let a = grid.pixels[first_row * grid.width * grid.stride..].as_ptr();
     // SAFETY: every tap's rows, rounded up to whole blocks, lie inside the grid (its slack).
     // The weights hold every tap's rows (k in all); each tap sums the input's stride.
-    unsafe { amx::gemm_bf16_rows(m, w.k / grid.offsets.len(), w.stride, a, grid.stride, &grid.offsets, w.pairs.as_ptr(), sums.as_mut_ptr(), w.stride) };
+    unsafe {
+        amx::gemm_bf16_rows(
+            m,
+            w.k / grid.offsets.len(),
+            w.stride,
+            a,
+            grid.stride,
+            &grid.offsets,
+            w.pairs.as_ptr(),
+            sums.as_mut_ptr(),
+            w.stride,
+        )
+    };
     for (r, out_row) in out.chunks_exact_mut(layer.out_width * layer.out_stride).enumerate() {
         for (x, out) in out_row.chunks_exact_mut(layer.out_stride).enumerate() {
             let q = r * grid.width + x;
-            finish_pixel(layer, &sums[q * w.stride..][..w.stride], (first_row + r) * layer.out_width + x, out);
+            finish_pixel(
+                layer,
+                &sums[q * w.stride..][..w.stride],
+                (first_row + r) * layer.out_width + x,
+                out,
+            );
         }
     }
 }
 
 /// Bilinear resize of `input` into channels `offset..` of `out` (see [`fits_at_offset`]), with
 /// the twin's arithmetic ([`crate::ops::resize::bilinear_sample`]) on whole channel runs.
-pub fn resize_bilinear(input: &ChannelsLast, spec: &ResizeSpec, out: &mut ChannelsLast, offset: usize) -> Result<(), OpError> {
+pub fn resize_bilinear(
+    input: &ChannelsLast,
+    spec: &ResizeSpec,
+    out: &mut ChannelsLast,
+    offset: usize,
+) -> Result<(), OpError> {
     check_amx()?;
     let os = spec.output_shape(input.shape())?;
-    if (os.h, os.w) != (out.height, out.width) || !fits_at_offset(offset, input.channels, out.channels) {
-        return Err(OpError::Shape { op: OP, detail: format!("cannot resize {} into channels {offset}.. of {}", input.shape(), out.shape()) });
+    if (os.h, os.w) != (out.height, out.width)
+        || !fits_at_offset(offset, input.channels, out.channels)
+    {
+        return Err(OpError::Shape {
+            op: OP,
+            detail: format!(
+                "cannot resize {} into channels {offset}.. of {}",
+                input.shape(),
+                out.shape()
+            ),
+        });
     }
     let xs: Vec<_> = (0..os.w).map(|x| source_taps(x, input.width, os.w, spec.alignment)).collect();
-    let ys: Vec<_> = (0..os.h).map(|y| source_taps(y, input.height, os.h, spec.alignment)).collect();
+    let ys: Vec<_> =
+        (0..os.h).map(|y| source_taps(y, input.height, os.h, spec.alignment)).collect();
     let out_stride = out.stride;
-    out.data[..os.h * os.w * out_stride].par_chunks_mut(os.w * out_stride).zip(&ys).for_each(|(row, &(y0, y1, fy))| {
-        for (pixel, &(x0, x1, fx)) in row.chunks_exact_mut(out_stride).zip(&xs) {
-            let at = |y: usize, x: usize| input.data[(y * input.width + x) * input.stride..].as_ptr();
-            // SAFETY: AMX (so AVX-512) checked; four whole runs of the input's stride, and the
-            // run at `offset` of the output pixel (fits_at_offset).
-            unsafe { mix_runs([at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1)], fx, fy, input.stride, pixel[offset..].as_mut_ptr()) };
-        }
-    });
+    out.data[..os.h * os.w * out_stride].par_chunks_mut(os.w * out_stride).zip(&ys).for_each(
+        |(row, &(y0, y1, fy))| {
+            for (pixel, &(x0, x1, fx)) in row.chunks_exact_mut(out_stride).zip(&xs) {
+                let at = |y: usize, x: usize| {
+                    input.data[(y * input.width + x) * input.stride..].as_ptr()
+                };
+                // SAFETY: AMX (so AVX-512) checked; four whole runs of the input's stride, and the
+                // run at `offset` of the output pixel (fits_at_offset).
+                unsafe {
+                    mix_runs(
+                        [at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1)],
+                        fx,
+                        fy,
+                        input.stride,
+                        pixel[offset..].as_mut_ptr(),
+                    )
+                };
+            }
+        },
+    );
     Ok(())
 }
 
@@ -498,10 +643,17 @@ pub fn resize_bilinear(input: &ChannelsLast, spec: &ResizeSpec, out: &mut Channe
 unsafe fn mix_runs([a, b, c, d]: [*const u16; 4], fx: f32, fy: f32, len: usize, out: *mut u16) {
     // SAFETY: the caller's.
     unsafe {
-        let (fx, gx, fy, gy) = (lanes::splat(fx), lanes::splat(1.0 - fx), lanes::splat(fy), lanes::splat(1.0 - fy));
+        let (fx, gx, fy, gy) =
+            (lanes::splat(fx), lanes::splat(1.0 - fx), lanes::splat(fy), lanes::splat(1.0 - fy));
         for c0 in (0..len).step_by(LANES) {
-            let top = lanes::add(lanes::mul(gx, lanes::load_bf16(a.add(c0))), lanes::mul(fx, lanes::load_bf16(b.add(c0))));
-            let bottom = lanes::add(lanes::mul(gx, lanes::load_bf16(c.add(c0))), lanes::mul(fx, lanes::load_bf16(d.add(c0))));
+            let top = lanes::add(
+                lanes::mul(gx, lanes::load_bf16(a.add(c0))),
+                lanes::mul(fx, lanes::load_bf16(b.add(c0))),
+            );
+            let bottom = lanes::add(
+                lanes::mul(gx, lanes::load_bf16(c.add(c0))),
+                lanes::mul(fx, lanes::load_bf16(d.add(c0))),
+            );
             lanes::store_bf16(out.add(c0), lanes::add(lanes::mul(gy, top), lanes::mul(fy, bottom)));
         }
     }
@@ -516,7 +668,8 @@ const LANES: usize = 16;
 fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [u16]) {
     let spec = layer.spec;
     let w = layer.weights;
-    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
+    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) =
+        (spec.kernel, spec.stride, spec.padding, spec.dilation);
     let stride = w.stride;
     let (height, width) = (image.height as isize, image.width as isize);
     // Where the taps of an output pixel whose window lies inside the image read, from the
@@ -533,7 +686,9 @@ fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [
         inside.then(|| (iy as usize * image.width + ix as usize) * stride)
     };
     let n = out.len() / layer.out_stride;
-    let residual_at = |index: usize| layer.residual.map(|r| r.data[(first + index) * stride..][..stride].as_ptr());
+    let residual_at = |index: usize| {
+        layer.residual.map(|r| r.data[(first + index) * stride..][..stride].as_ptr())
+    };
     let mut reads = [(0usize, 0usize); MAX_TAPS];
     let mut index = 0;
     while index < n {
@@ -542,10 +697,15 @@ fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [
         if kh * kw == MAX_TAPS && index + GROUP <= n && ox + GROUP <= layer.out_width {
             if let (Some(c0), Some(_)) = (corner(oy, ox), corner(oy, ox + GROUP - 1)) {
                 let bases: [usize; GROUP] = std::array::from_fn(|p| c0 + p * sx * stride);
-                let outs: [*mut u16; GROUP] = std::array::from_fn(|p| out[(index + p) * layer.out_stride + layer.offset..].as_mut_ptr());
-                let residuals: [Option<*const u16>; GROUP] = std::array::from_fn(|p| residual_at(index + p));
+                let outs: [*mut u16; GROUP] = std::array::from_fn(|p| {
+                    out[(index + p) * layer.out_stride + layer.offset..].as_mut_ptr()
+                });
+                let residuals: [Option<*const u16>; GROUP] =
+                    std::array::from_fn(|p| residual_at(index + p));
                 // SAFETY: every window lies inside the image; the outputs are this task's.
-                unsafe { depthwise_group(image, w, bases, &inside, residuals, spec.activation, outs) };
+                unsafe {
+                    depthwise_group(image, w, bases, &inside, residuals, spec.activation, outs)
+                };
                 index += GROUP;
                 continue;
             }
@@ -557,7 +717,10 @@ fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [
             for kx in 0..kw {
                 let ix = (ox * sx + kx * dx) as isize - px as isize;
                 if iy >= 0 && iy < height && ix >= 0 && ix < width {
-                    reads[taps] = ((iy as usize * image.width + ix as usize) * stride, (ky * kw + kx) * stride);
+                    reads[taps] = (
+                        (iy as usize * image.width + ix as usize) * stride,
+                        (ky * kw + kx) * stride,
+                    );
                     taps += 1;
                 }
             }
@@ -569,11 +732,31 @@ fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, out: &mut [
         // SAFETY (both): the reads lie inside the image, c0 + the run's channels <= stride.
         // Four registers of sums at once where the channels allow: one alone waits on each add.
         while c0 + 4 * LANES <= stride {
-            unsafe { depthwise_lanes::<4>(image, w, reads, residual, c0, spec.activation, pixel_out[c0..].as_mut_ptr()) };
+            unsafe {
+                depthwise_lanes::<4>(
+                    image,
+                    w,
+                    reads,
+                    residual,
+                    c0,
+                    spec.activation,
+                    pixel_out[c0..].as_mut_ptr(),
+                )
+            };
             c0 += 4 * LANES;
         }
         while c0 < stride {
-            unsafe { depthwise_lanes::<2>(image, w, reads, residual, c0, spec.activation, pixel_out[c0..].as_mut_ptr()) };
+            unsafe {
+                depthwise_lanes::<2>(
+                    image,
+                    w,
+                    reads,
+                    residual,
+                    c0,
+                    spec.activation,
+                    pixel_out[c0..].as_mut_ptr(),
+                )
+            };
             c0 += 2 * LANES;
         }
         index += 1;
@@ -603,11 +786,16 @@ unsafe fn depthwise_group(
     // SAFETY: the caller's.
     unsafe {
         for c0 in (0..w.stride).step_by(LANES) {
-            let weights: [lanes::F32x16; MAX_TAPS] = std::array::from_fn(|t| lanes::load(taps.add(t * w.stride + c0)));
+            let weights: [lanes::F32x16; MAX_TAPS] =
+                std::array::from_fn(|t| lanes::load(taps.add(t * w.stride + c0)));
             let mut sums = [lanes::load(bias.add(c0)); GROUP];
             for (t, &offset) in inside.iter().enumerate() {
                 for (sum, &base) in sums.iter_mut().zip(&bases) {
-                    *sum = lanes::mul_add(weights[t], lanes::load_bf16(x.add(base + offset + c0)), *sum);
+                    *sum = lanes::mul_add(
+                        weights[t],
+                        lanes::load_bf16(x.add(base + offset + c0)),
+                        *sum,
+                    );
                 }
             }
             for ((&sum, residual), out) in sums.iter().zip(residuals).zip(outs) {
@@ -628,14 +816,27 @@ unsafe fn depthwise_group(
 /// Every read and `c0 + V * LANES` channels past it inside the image (and the weights); `out`
 /// and `residual` valid for `V * LANES` values.
 #[inline(always)]
-unsafe fn depthwise_lanes<const V: usize>(image: &ChannelsLast, w: &LayerWeights, reads: &[(usize, usize)], residual: Option<*const u16>, c0: usize, activation: Activation, out: *mut u16) {
+unsafe fn depthwise_lanes<const V: usize>(
+    image: &ChannelsLast,
+    w: &LayerWeights,
+    reads: &[(usize, usize)],
+    residual: Option<*const u16>,
+    c0: usize,
+    activation: Activation,
+    out: *mut u16,
+) {
     // SAFETY: the caller's.
     unsafe {
-        let mut sums: [lanes::F32x16; V] = std::array::from_fn(|v| lanes::load(w.bias.as_ptr().add(c0 + v * LANES)));
+        let mut sums: [lanes::F32x16; V] =
+            std::array::from_fn(|v| lanes::load(w.bias.as_ptr().add(c0 + v * LANES)));
         for &(pixel, tap) in reads {
             let (x, wt) = (image.data.as_ptr().add(pixel + c0), w.taps.as_ptr().add(tap + c0));
             for (v, sum) in sums.iter_mut().enumerate() {
-                *sum = lanes::mul_add(lanes::load(wt.add(v * LANES)), lanes::load_bf16(x.add(v * LANES)), *sum);
+                *sum = lanes::mul_add(
+                    lanes::load(wt.add(v * LANES)),
+                    lanes::load_bf16(x.add(v * LANES)),
+                    *sum,
+                );
             }
         }
         for (v, &sum) in sums.iter().enumerate() {
@@ -667,7 +868,11 @@ mod lanes {
     /// 16 bf16 at `p`, as f32.
     #[inline(always)]
     pub unsafe fn load_bf16(p: *const u16) -> F32x16 {
-        unsafe { _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(_mm256_loadu_si256(p.cast())))) }
+        unsafe {
+            _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(_mm256_loadu_si256(
+                p.cast(),
+            ))))
+        }
     }
 
     #[inline(always)]
@@ -698,7 +903,9 @@ mod lanes {
             match activation {
                 Activation::None => v,
                 Activation::Relu => _mm512_max_ps(v, _mm512_setzero_ps()),
-                Activation::Relu6 => _mm512_min_ps(_mm512_max_ps(v, _mm512_setzero_ps()), _mm512_set1_ps(6.0)),
+                Activation::Relu6 => {
+                    _mm512_min_ps(_mm512_max_ps(v, _mm512_setzero_ps()), _mm512_set1_ps(6.0))
+                }
             }
         }
     }
@@ -710,10 +917,17 @@ mod lanes {
         unsafe {
             let bits = _mm512_castps_si512(v);
             let high = _mm512_srli_epi32::<16>(bits);
-            let bias = _mm512_add_epi32(_mm512_and_si512(high, _mm512_set1_epi32(1)), _mm512_set1_epi32(0x7FFF));
+            let bias = _mm512_add_epi32(
+                _mm512_and_si512(high, _mm512_set1_epi32(1)),
+                _mm512_set1_epi32(0x7FFF),
+            );
             let rounded = _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, bias));
             let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
-            let out = _mm512_mask_blend_epi32(nan, rounded, _mm512_or_si512(high, _mm512_set1_epi32(0x40)));
+            let out = _mm512_mask_blend_epi32(
+                nan,
+                rounded,
+                _mm512_or_si512(high, _mm512_set1_epi32(0x40)),
+            );
             _mm256_storeu_si256(p.cast(), _mm512_cvtepi32_epi16(out));
         }
     }
@@ -755,9 +969,17 @@ mod lanes {
 /// The gathered rows (one per output pixel, `k` bf16 values: each tap's whole channel run of
 /// the input, zeros where the tap falls outside it) of output pixels `first..first + n`.
 #[inline(always)]
-fn gathered_rows(layer: &Layer, image: &ChannelsLast, first: usize, n: usize, k: usize, rows: &mut [u16]) {
+fn gathered_rows(
+    layer: &Layer,
+    image: &ChannelsLast,
+    first: usize,
+    n: usize,
+    k: usize,
+    rows: &mut [u16],
+) {
     let spec = layer.spec;
-    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
+    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) =
+        (spec.kernel, spec.stride, spec.padding, spec.dilation);
     let run = image.stride;
     for (index, row) in rows[..n * k].chunks_exact_mut(k).enumerate() {
         let (oy, ox) = ((first + index) / layer.out_width, (first + index) % layer.out_width);
@@ -765,7 +987,9 @@ fn gathered_rows(layer: &Layer, image: &ChannelsLast, first: usize, n: usize, k:
             let iy = (oy * sy + (t / kw) * dy) as isize - py as isize;
             let ix = (ox * sx + (t % kw) * dx) as isize - px as isize;
             if iy >= 0 && iy < image.height as isize && ix >= 0 && ix < image.width as isize {
-                dst.copy_from_slice(&image.data[(iy as usize * image.width + ix as usize) * run..][..run]);
+                dst.copy_from_slice(
+                    &image.data[(iy as usize * image.width + ix as usize) * run..][..run],
+                );
             } else {
                 dst.fill(0);
             }
@@ -780,7 +1004,8 @@ fn gathered_rows(layer: &Layer, image: &ChannelsLast, first: usize, n: usize, k:
 #[inline(always)]
 fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize, rows: &mut [u16]) {
     let spec = layer.spec;
-    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) = (spec.kernel, spec.stride, spec.padding, spec.dilation);
+    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) =
+        (spec.kernel, spec.stride, spec.padding, spec.dilation);
     let is = tensor.shape();
     let plane = is.h * is.w;
     let data = layer.planar_bf16;
@@ -788,11 +1013,15 @@ fn im2col_rows(layer: &Layer, tensor: &Tensor, first: usize, n: usize, k: usize,
     let (mut oy, mut ox) = (first / layer.out_width, first % layer.out_width);
     for row in rows[..n * k].chunks_exact_mut(k) {
         let (iy, ix) = ((oy * sy) as isize - py as isize, (ox * sx) as isize - px as isize);
-        let inside = iy >= 0 && iy as usize + (kh - 1) * dy < is.h && ix >= 0 && ix as usize + (kw - 1) * dx < is.w;
+        let inside = iy >= 0
+            && iy as usize + (kh - 1) * dy < is.h
+            && ix >= 0
+            && ix as usize + (kw - 1) * dx < is.w;
         if inside {
             // The whole window inside the input: no checks per tap.
             let base = iy as usize * is.w + ix as usize;
-            let lines = (0..is.c).flat_map(|ic| (0..kh).map(move |ky| ic * plane + base + ky * dy * is.w));
+            let lines =
+                (0..is.c).flat_map(|ic| (0..kh).map(move |ky| ic * plane + base + ky * dy * is.w));
             if (kw, dx) == (3, 1) {
                 // The stem's case: each kernel row is three neighbours, one fixed-size copy.
                 for (dst, start) in row[..used].chunks_exact_mut(3).zip(lines) {

@@ -57,7 +57,10 @@ wide_simd! {
 fn finish_values_inline(finish: &Finish, oc: usize, first: usize, values: &mut [f32]) {
     let bias = finish.bias[oc];
     match finish.residual {
-        Some(r) => values.iter_mut().zip(&r[oc * finish.plane + first..]).for_each(|(v, &r)| *v += bias + r),
+        Some(r) => values
+            .iter_mut()
+            .zip(&r[oc * finish.plane + first..])
+            .for_each(|(v, &r)| *v += bias + r),
         None => values.iter_mut().for_each(|v| *v += bias),
     }
     finish.activation.apply_slice(values);
@@ -81,12 +84,21 @@ impl PackedConv {
 
     /// The layer's weights for its channels-last kernel of `kind` ([`LayerWeights::new`]; a
     /// layer runs as one kind only).
-    pub fn channels_last(&self, spec: &Conv2dSpec, weights: &Conv2dWeights, kind: ChannelsLastKind) -> &LayerWeights {
+    pub fn channels_last(
+        &self,
+        spec: &Conv2dSpec,
+        weights: &Conv2dWeights,
+        kind: ChannelsLastKind,
+    ) -> &LayerWeights {
         self.channels_last.get_or_init(|| LayerWeights::new(spec, weights, kind))
     }
 
     fn taps(&self, weights: &Conv2dWeights, m: usize, ipg: usize, taps: usize) -> &[PackedA] {
-        self.taps.get_or_init(|| (0..taps).map(|t| PackedA::new(m, ipg, |i, ic| weights.weight[(i * ipg + ic) * taps + t])).collect())
+        self.taps.get_or_init(|| {
+            (0..taps)
+                .map(|t| PackedA::new(m, ipg, |i, ic| weights.weight[(i * ipg + ic) * taps + t]))
+                .collect()
+        })
     }
 }
 
@@ -141,9 +153,26 @@ impl DstBlock {
 /// `dst` must be valid for writes of its `m x n` block, and no other thread may touch that
 /// block meanwhile.
 #[allow(clippy::too_many_arguments)]
-unsafe fn gemm_into(m: usize, n: usize, k: usize, dst: DstBlock, lhs: &[f32], lhs_strides: (usize, usize), rhs: &[f32], rhs_row_stride: usize, threads: usize) {
-    assert!(lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1 && rhs.len() >= (k - 1) * rhs_row_stride + n);
-    let parallelism = if threads > 1 && m * n * k > 1 << 16 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+unsafe fn gemm_into(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: DstBlock,
+    lhs: &[f32],
+    lhs_strides: (usize, usize),
+    rhs: &[f32],
+    rhs_row_stride: usize,
+    threads: usize,
+) {
+    assert!(
+        lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1
+            && rhs.len() >= (k - 1) * rhs_row_stride + n
+    );
+    let parallelism = if threads > 1 && m * n * k > 1 << 16 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
     // SAFETY: lhs and rhs cover their strided extents (asserted); dst is the caller's promise.
     unsafe {
         gemm::gemm(
@@ -186,12 +215,32 @@ fn gemm_accumulate(
 ) {
     assert!(dst.len() >= (m - 1) * dst_row_stride + n);
     // SAFETY: the exclusive borrow covers the block.
-    unsafe { gemm_into(m, n, k, DstBlock { ptr: dst.as_mut_ptr(), row_stride: dst_row_stride }, lhs, lhs_strides, rhs, rhs_row_stride, threads) }
+    unsafe {
+        gemm_into(
+            m,
+            n,
+            k,
+            DstBlock { ptr: dst.as_mut_ptr(), row_stride: dst_row_stride },
+            lhs,
+            lhs_strides,
+            rhs,
+            rhs_row_stride,
+            threads,
+        )
+    }
 }
 
 /// Writes the im2col matrix of one group for output pixels `pixels` (row-major over the output
 /// plane): rows (ic, ky, kx), one column per pixel.
-fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel: usize, pixels: Range<usize>, columns: &mut [f32]) {
+fn im2col(
+    input: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    first_channel: usize,
+    pixels: Range<usize>,
+    columns: &mut [f32],
+) {
     let (kh, kw) = spec.kernel;
     let (sy, sx) = spec.stride;
     let (py, px) = spec.padding;
@@ -214,8 +263,10 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
                 let src = &plane[iy as usize * is.w..][..is.w];
                 // Output columns whose input column ox * sx + shift lies inside the row: lo..hi.
                 let shift = (kx * dx) as isize - px as isize;
-                let lo = (if shift < 0 { ((-shift) as usize).div_ceil(sx) } else { 0 }).clamp(ox0, ox1);
-                let hi = ((is.w as isize - shift + sx as isize - 1) / sx as isize).clamp(lo as isize, ox1 as isize) as usize;
+                let lo =
+                    (if shift < 0 { ((-shift) as usize).div_ceil(sx) } else { 0 }).clamp(ox0, ox1);
+                let hi = ((is.w as isize - shift + sx as isize - 1) / sx as isize)
+                    .clamp(lo as isize, ox1 as isize) as usize;
                 dst[..lo - ox0].fill(0.0);
                 dst[hi - ox0..].fill(0.0);
                 let inside = &mut dst[lo - ox0..hi - ox0];
@@ -224,7 +275,10 @@ fn im2col(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, first_channel:
                     if sx == 1 {
                         inside.copy_from_slice(&src[first..first + inside.len()]);
                     } else {
-                        inside.iter_mut().zip(src[first..].iter().step_by(sx)).for_each(|(d, &s)| *d = s);
+                        inside
+                            .iter_mut()
+                            .zip(src[first..].iter().step_by(sx))
+                            .for_each(|(d, &s)| *d = s);
                     }
                 }
             }
@@ -289,18 +343,38 @@ fn per_tap(
         for tap in 0..taps {
             let (ky, kx) = (tap / kw, tap % kw);
             let rhs = &padded[start + ky * dy * wp + kx * dx..];
-            gemm_accumulate(opg, n, ipg, tile, n, &lhs[tap..], (k_stride, taps), rhs, padded_plane, 1);
+            gemm_accumulate(
+                opg,
+                n,
+                ipg,
+                tile,
+                n,
+                &lhs[tap..],
+                (k_stride, taps),
+                rhs,
+                padded_plane,
+                1,
+            );
         }
     };
     let tiles = &mut scratch.tile[..opg * grid];
     for_each_chunk(tiles, opg * TAP_CHUNK, threads > 1, tap_chunk);
-    scatter_grid_tiles(tiles, opg, os, wp, dst, |_, _, sums, out| out.iter_mut().zip(sums).for_each(|(d, s)| *d += s));
+    scatter_grid_tiles(tiles, opg, os, wp, dst, |_, _, sums, out| {
+        out.iter_mut().zip(sums).for_each(|(d, s)| *d += s)
+    });
 }
 
 /// Hands each run of the per-tap tiles (chunks of [`TAP_CHUNK`] grid positions, `opg` rows
 /// each, grid rows `wp` wide) that lands inside the output to `emit(plane, first pixel, sums,
 /// output run)`; grid positions past the output width are dropped.
-fn scatter_grid_tiles(tiles: &[f32], opg: usize, os: Shape, wp: usize, dst: &mut [f32], mut emit: impl FnMut(usize, usize, &[f32], &mut [f32])) {
+fn scatter_grid_tiles(
+    tiles: &[f32],
+    opg: usize,
+    os: Shape,
+    wp: usize,
+    dst: &mut [f32],
+    mut emit: impl FnMut(usize, usize, &[f32], &mut [f32]),
+) {
     let plane = os.h * os.w;
     for (index, tile) in tiles.chunks(opg * TAP_CHUNK).enumerate() {
         let start = index * TAP_CHUNK;
@@ -361,7 +435,11 @@ fn per_tap_bf16(
         let (low, high) = (input_plane(2 * p), (2 * p + 1 < ipg).then(|| input_plane(2 * p + 1)));
         for y in 0..is.h {
             let row = (y * is.w)..(y + 1) * is.w;
-            amx::pair_slices(&low[row.clone()], high.map(|h| &h[row]), &mut out[(y + py) * wp + px..][..is.w]);
+            amx::pair_slices(
+                &low[row.clone()],
+                high.map(|h| &h[row]),
+                &mut out[(y + py) * wp + px..][..is.w],
+            );
         }
     };
     for_each_chunk(&mut pairs[..rows * row_stride], row_stride, threads > 1, pair_row);
@@ -376,7 +454,18 @@ fn per_tap_bf16(
         let n = tile.len() / opg;
         // SAFETY: AMX is available (the caller's check); every tap's B lies inside `pairs`
         // (row_stride covers the largest offset plus a padded block); the tile is this task's.
-        unsafe { amx::gemm_bf16(opg, n, taps, pairs[index * TAP_CHUNK..].as_ptr(), tap_offsets, row_stride, tile.as_mut_ptr(), n) }
+        unsafe {
+            amx::gemm_bf16(
+                opg,
+                n,
+                taps,
+                pairs[index * TAP_CHUNK..].as_ptr(),
+                tap_offsets,
+                row_stride,
+                tile.as_mut_ptr(),
+                n,
+            )
+        }
     };
     let tiles = &mut tile[..opg * grid];
     for_each_chunk(tiles, opg * TAP_CHUNK, threads > 1, tap_chunk);
@@ -392,7 +481,13 @@ fn per_tap_bf16(
 ///
 /// # Safety
 /// As [`gemm_into`] for `dst`; AMX must be available.
-unsafe fn chunk_bf16<'a>(a: &PackedA, (first_out, first, n): (usize, usize, usize), row: impl Fn(usize) -> &'a [f32], dst: DstBlock, finish: &Finish) {
+unsafe fn chunk_bf16<'a>(
+    a: &PackedA,
+    (first_out, first, n): (usize, usize, usize),
+    row: impl Fn(usize) -> &'a [f32],
+    dst: DstBlock,
+    finish: &Finish,
+) {
     CHUNK_PAIRS.with(|cell| {
         let mut pairs = cell.borrow_mut();
         let stride = amx::pair_columns(n);
@@ -402,7 +497,18 @@ unsafe fn chunk_bf16<'a>(a: &PackedA, (first_out, first, n): (usize, usize, usiz
         }
         amx::pack_pairs(a.k(), n, stride, row, &mut pairs[..len]);
         // SAFETY: the pairs cover A's k in whole tiles and `stride` columns; dst as promised.
-        unsafe { amx::gemm_bf16(a.m(), n, std::slice::from_ref(a), pairs.as_ptr(), &[0], stride, dst.ptr, dst.row_stride) }
+        unsafe {
+            amx::gemm_bf16(
+                a.m(),
+                n,
+                std::slice::from_ref(a),
+                pairs.as_ptr(),
+                &[0],
+                stride,
+                dst.ptr,
+                dst.row_stride,
+            )
+        }
         // Finished row by row while the chunk is in cache (whole rows vectorise better than blocks).
         for i in 0..a.m() {
             // SAFETY: row i of the chunk's block, inside dst (the caller's promise).
@@ -436,14 +542,16 @@ pub(super) unsafe fn finished_product(
         None => {
             for i in 0..m {
                 // SAFETY: row i of dst's block.
-                let out = unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
+                let out =
+                    unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
                 out.fill(0.0);
             }
             let lhs = &weights.weight[first_out * k..(first_out + m) * k];
             // SAFETY: the caller's.
             unsafe { gemm_into(m, n, k, dst, lhs, (k, 1), rhs, rhs_stride, 1) };
             for i in 0..m {
-                let out = unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
+                let out =
+                    unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
                 finish.apply(first_out + i, first, out);
             }
         }
@@ -461,7 +569,15 @@ thread_local! {
 /// Depthwise convolution of one image into `out` (channels x plane), finished. Each plane is first copied into a zero-padded buffer whose rows hold the columns
 /// in `sx` phases (column `c` at `(c % sx) * phase_width + c / sx`), so every tap of every
 /// stride is one contiguous run with no bounds checks.
-fn depthwise(input: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, weights: &[f32], out: &mut [f32], finish: &Finish) {
+fn depthwise(
+    input: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    weights: &[f32],
+    out: &mut [f32],
+    finish: &Finish,
+) {
     let (kh, kw) = spec.kernel;
     let sx = spec.stride.1;
     let (py, px) = spec.padding;
@@ -519,7 +635,16 @@ wide_simd! {
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn depthwise_plane_inline(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) {
+fn depthwise_plane_inline(
+    src: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    layout: &PlaneLayout,
+    padded: &mut [f32],
+    w: &[f32],
+    dst: &mut [f32],
+) {
     let (kh, kw) = spec.kernel;
     let (sy, sx) = spec.stride;
     let (dy, dx) = spec.dilation;
@@ -540,7 +665,8 @@ fn depthwise_plane_inline(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, 
         }
     }
     // Tap (ky, kx) of output row oy reads the run starting at oy * sy * row_len + offset(ky, kx).
-    let offset = |ky: usize, kx: usize| ky * dy * row_len + (kx * dx % sx) * phase_width + kx * dx / sx;
+    let offset =
+        |ky: usize, kx: usize| ky * dy * row_len + (kx * dx % sx) * phase_width + kx * dx / sx;
     if let (3, 3) = (kh, kw) {
         let offsets: [usize; 9] = std::array::from_fn(|t| offset(t / 3, t % 3));
         let w: &[f32; 9] = w.try_into().expect("3x3 weights");
@@ -591,7 +717,12 @@ fn few_outputs(input: &[f32], lhs: &[f32], dst: &mut [f32], plane: usize, thread
         let pixels = index * chunk..plane.min((index + 1) * chunk);
         for (o, weights) in lhs.chunks_exact(inputs).enumerate() {
             // SAFETY: chunk `index` writes only pixels `pixels` of each output plane, inside dst.
-            let out = unsafe { std::slice::from_raw_parts_mut(dst_block.shifted(o * plane + pixels.start).ptr, pixels.len()) };
+            let out = unsafe {
+                std::slice::from_raw_parts_mut(
+                    dst_block.shifted(o * plane + pixels.start).ptr,
+                    pixels.len(),
+                )
+            };
             for (i, &w) in weights.iter().enumerate() {
                 axpy(w, &input[i * plane + pixels.start..i * plane + pixels.end], out);
             }
@@ -617,7 +748,10 @@ fn axpy_inline(a: f32, x: &[f32], out: &mut [f32]) {
 /// Whether [`conv2d_native_into`] multiplies this layer in bf16 under `options`: bf16 asked
 /// for, AMX present, one group, at least 16 output channels (one tile of rows).
 pub fn runs_in_bf16(spec: &Conv2dSpec, options: NativeOptions) -> bool {
-    options.precision == Precision::Bf16 && spec.groups == 1 && spec.out_channels >= 16 && amx::available()
+    options.precision == Precision::Bf16
+        && spec.groups == 1
+        && spec.out_channels >= 16
+        && amx::available()
 }
 
 /// Native convolution into channels `offset..` of `out`: same contract as
@@ -657,7 +791,10 @@ pub fn conv2d_native_into(
         let finishes_itself = spec.is_depthwise() || bf16;
         if !finishes_itself {
             dst.par_chunks_mut(plane).enumerate().for_each(|(oc, row)| match residual {
-                Some(r) => row.iter_mut().zip(&r[oc * plane..]).for_each(|(d, r)| *d = weights.bias[oc] + r),
+                Some(r) => row
+                    .iter_mut()
+                    .zip(&r[oc * plane..])
+                    .for_each(|(d, r)| *d = weights.bias[oc] + r),
                 None => row.fill(weights.bias[oc]),
             });
         }
@@ -668,7 +805,13 @@ pub fn conv2d_native_into(
                 let lhs = &weights.weight[g * opg * k..(g + 1) * opg * k];
                 let group_dst = &mut dst[g * opg * plane..(g + 1) * opg * plane];
                 if pointwise && opg <= FEW_OUTPUTS && !bf16 {
-                    few_outputs(&image[g * ipg * plane..(g + 1) * ipg * plane], lhs, group_dst, plane, options.threads);
+                    few_outputs(
+                        &image[g * ipg * plane..(g + 1) * ipg * plane],
+                        lhs,
+                        group_dst,
+                        plane,
+                        options.threads,
+                    );
                     continue;
                 }
                 // Per tap when the padded grid wastes little (wide maps, small padding: the
@@ -679,9 +822,30 @@ pub fn conv2d_native_into(
                 if !pointwise && (per_tap_wastes_little(spec, is.w, os.w) || tiny) {
                     if bf16 {
                         let taps = packed.taps(weights, opg, ipg, spec.kernel.0 * spec.kernel.1);
-                        per_tap_bf16(image, is, os, spec, g * ipg, taps, group_dst, &finish, scratch, options.threads);
+                        per_tap_bf16(
+                            image,
+                            is,
+                            os,
+                            spec,
+                            g * ipg,
+                            taps,
+                            group_dst,
+                            &finish,
+                            scratch,
+                            options.threads,
+                        );
                     } else {
-                        per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, options.threads);
+                        per_tap(
+                            image,
+                            is,
+                            os,
+                            spec,
+                            g * ipg,
+                            lhs,
+                            group_dst,
+                            scratch,
+                            options.threads,
+                        );
                     }
                     continue;
                 }
@@ -699,16 +863,46 @@ pub fn conv2d_native_into(
                     let dst = unsafe { block.shifted(start) };
                     // SAFETY (all arms): AMX checked in `bf16`; dst as above.
                     match (columns, whole) {
-                        (None, Some(a)) => unsafe { chunk_bf16(a, (g * opg, start, n), |kk| &image[(g * ipg + kk) * plane + start..][..n], dst, &finish) },
+                        (None, Some(a)) => unsafe {
+                            chunk_bf16(
+                                a,
+                                (g * opg, start, n),
+                                |kk| &image[(g * ipg + kk) * plane + start..][..n],
+                                dst,
+                                &finish,
+                            )
+                        },
                         (None, None) => {
                             let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
-                            unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), rhs, plane, inner_threads) }
+                            unsafe {
+                                gemm_into(opg, n, k, dst, lhs, (k, 1), rhs, plane, inner_threads)
+                            }
                         }
                         (Some(columns), whole) => {
                             im2col(image, is, os, spec, g * ipg, pixels, columns);
                             match whole {
-                                Some(a) => unsafe { chunk_bf16(a, (g * opg, start, n), |kk| &columns[kk * n..][..n], dst, &finish) },
-                                None => unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), columns, n, inner_threads) },
+                                Some(a) => unsafe {
+                                    chunk_bf16(
+                                        a,
+                                        (g * opg, start, n),
+                                        |kk| &columns[kk * n..][..n],
+                                        dst,
+                                        &finish,
+                                    )
+                                },
+                                None => unsafe {
+                                    gemm_into(
+                                        opg,
+                                        n,
+                                        k,
+                                        dst,
+                                        lhs,
+                                        (k, 1),
+                                        columns,
+                                        n,
+                                        inner_threads,
+                                    )
+                                },
                             }
                         }
                     }

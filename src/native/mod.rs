@@ -19,7 +19,10 @@ pub(crate) fn has_wide_simd() -> bool {
     {
         static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *WIDE.get_or_init(|| {
-            is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("fma")
+            is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("fma")
         })
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -53,7 +56,12 @@ pub(crate) use wide_simd;
 
 /// `f((index, chunk))` for each `chunk_len`-long piece of `data`, in order: spread over rayon's
 /// pool where `parallel`, else on the calling thread.
-pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, parallel: bool, f: impl Fn((usize, &mut [T])) + Sync + Send) {
+pub(crate) fn for_each_chunk<T: Send>(
+    data: &mut [T],
+    chunk_len: usize,
+    parallel: bool,
+    f: impl Fn((usize, &mut [T])) + Sync + Send,
+) {
     use rayon::prelude::*;
     if parallel {
         data.par_chunks_mut(chunk_len).enumerate().for_each(f);
@@ -159,6 +167,9 @@ pub struct NativeOptions {
 impl Default for NativeOptions {
     /// One thread per available core, f32.
     fn default() -> Self {
-        Self { threads: std::thread::available_parallelism().map_or(1, |n| n.get()), precision: Precision::F32 }
+        Self {
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            precision: Precision::F32,
+        }
     }
 }

@@ -18,7 +18,12 @@ thread_local! {
 }
 
 /// Resizes `input` into channels `offset..` of `out`, as [`crate::ops::resize::resize_bilinear_cpu_into`].
-pub fn resize_bilinear_native_into(input: &Tensor, spec: &ResizeSpec, out: &mut Tensor, offset: ChannelOffset) -> Result<(), OpError> {
+pub fn resize_bilinear_native_into(
+    input: &Tensor,
+    spec: &ResizeSpec,
+    out: &mut Tensor,
+    offset: ChannelOffset,
+) -> Result<(), OpError> {
     let is = input.shape();
     let os = spec.output_shape(is)?;
     check_output("resize_bilinear (native)", os, out.shape(), offset)?;
@@ -31,13 +36,16 @@ pub fn resize_bilinear_native_into(input: &Tensor, spec: &ResizeSpec, out: &mut 
     let total = out.shape();
     for n in 0..is.n {
         let start = total.index(n, offset.0, 0, 0);
-        out.data_mut()[start..start + is.c * plane_len].par_chunks_mut(plane_len).enumerate().for_each(|(c, dst)| {
-            ACROSS.with(|cell| {
-                let mut across = cell.borrow_mut();
-                across.resize(is.h * os.w, 0.0);
-                resize_plane(input.plane(n, c), is.w, &xs, &ys, &mut across, dst);
-            })
-        });
+        out.data_mut()[start..start + is.c * plane_len]
+            .par_chunks_mut(plane_len)
+            .enumerate()
+            .for_each(|(c, dst)| {
+                ACROSS.with(|cell| {
+                    let mut across = cell.borrow_mut();
+                    across.resize(is.h * os.w, 0.0);
+                    resize_plane(input.plane(n, c), is.w, &xs, &ys, &mut across, dst);
+                })
+            });
     }
     Ok(())
 }
@@ -48,7 +56,14 @@ wide_simd! {
 }
 
 #[inline(always)]
-fn resize_plane_inline(plane: &[f32], in_w: usize, xs: &[(usize, usize, f32)], ys: &[(usize, usize, f32)], across: &mut [f32], dst: &mut [f32]) {
+fn resize_plane_inline(
+    plane: &[f32],
+    in_w: usize,
+    xs: &[(usize, usize, f32)],
+    ys: &[(usize, usize, f32)],
+    across: &mut [f32],
+    dst: &mut [f32],
+) {
     let out_w = xs.len();
     for (row, src) in across.chunks_exact_mut(out_w).zip(plane.chunks_exact(in_w)) {
         for (a, &(x0, x1, fx)) in row.iter_mut().zip(xs) {

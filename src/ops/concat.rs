@@ -7,7 +7,11 @@ use crate::tensor::{Shape, Tensor};
 const OP: &str = "copy_channels";
 
 /// CPU twin: copies `input` into channels `offset..offset + C` of `out`.
-pub fn copy_channels_cpu_into(input: &Tensor, out: &mut Tensor, offset: ChannelOffset) -> Result<(), OpError> {
+pub fn copy_channels_cpu_into(
+    input: &Tensor,
+    out: &mut Tensor,
+    offset: ChannelOffset,
+) -> Result<(), OpError> {
     let s = input.shape();
     check_output(OP, s, out.shape(), offset)?;
     let total = out.shape();
@@ -22,7 +26,10 @@ pub fn copy_channels_cpu_into(input: &Tensor, out: &mut Tensor, offset: ChannelO
 
 /// CPU twin: concatenates tensors along channels.
 pub fn concat_cpu(parts: &[&Tensor]) -> Result<Tensor, OpError> {
-    let first = parts.first().ok_or(OpError::Spec { op: OP, detail: "nothing to concatenate".into() })?.shape();
+    let first = parts
+        .first()
+        .ok_or(OpError::Spec { op: OP, detail: "nothing to concatenate".into() })?
+        .shape();
     let channels = parts.iter().map(|p| p.shape().c).sum();
     let mut out = Tensor::zeros(Shape::new(first.n, channels, first.h, first.w));
     let mut offset = 0;
@@ -45,7 +52,12 @@ struct Params {
 }
 
 /// Prepares the copy of `input` into channels `offset..` of `output`.
-pub fn copy_channels_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTensor, offset: ChannelOffset) -> Result<PreparedDispatch, OpError> {
+pub fn copy_channels_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+    offset: ChannelOffset,
+) -> Result<PreparedDispatch, OpError> {
     let s = input.shape;
     check_output(OP, s, output.shape, offset)?;
     let params = Params {
@@ -56,7 +68,14 @@ pub fn copy_channels_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTensor
         out_c_offset: to_u32(OP, offset.0)?,
         _pad: [0; 3],
     };
-    PreparedDispatch::new(ctx, ShaderFamily::Concat, OP, &params, &[(1, &input.buffer), (2, &output.buffer)], s.len())
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Concat,
+        OP,
+        &params,
+        &[(1, &input.buffer), (2, &output.buffer)],
+        s.len(),
+    )
 }
 
 #[cfg(test)]

@@ -107,10 +107,14 @@ impl Conv2dSpec {
         if self.in_channels == 0 || self.out_channels == 0 || kh == 0 || kw == 0 {
             return bad(format!("channels and kernel must be positive (spec {self:?})"));
         }
-        if self.stride.0 == 0 || self.stride.1 == 0 || self.dilation.0 == 0 || self.dilation.1 == 0 {
+        if self.stride.0 == 0 || self.stride.1 == 0 || self.dilation.0 == 0 || self.dilation.1 == 0
+        {
             return bad(format!("stride and dilation must be positive (spec {self:?})"));
         }
-        if self.groups == 0 || self.in_channels % self.groups != 0 || self.out_channels % self.groups != 0 {
+        if self.groups == 0
+            || self.in_channels % self.groups != 0
+            || self.out_channels % self.groups != 0
+        {
             return bad(format!(
                 "groups {} must divide in_channels {} and out_channels {}",
                 self.groups, self.in_channels, self.out_channels
@@ -123,7 +127,10 @@ impl Conv2dSpec {
     pub fn output_shape(&self, input: Shape) -> Result<Shape, OpError> {
         self.validate()?;
         if input.c != self.in_channels {
-            return Err(OpError::Shape { op: OP, detail: format!("expects {} input channels, got {input}", self.in_channels) });
+            return Err(OpError::Shape {
+                op: OP,
+                detail: format!("expects {} input channels, got {input}", self.in_channels),
+            });
         }
         let extent = |size: usize, k: usize, s: usize, p: usize, d: usize| {
             let span = d * (k - 1) + 1;
@@ -133,7 +140,10 @@ impl Conv2dSpec {
         let w = extent(input.w, self.kernel.1, self.stride.1, self.padding.1, self.dilation.1);
         match (h, w) {
             (Some(h), Some(w)) => Ok(Shape::new(input.n, self.out_channels, h, w)),
-            _ => Err(OpError::Shape { op: OP, detail: format!("input {input} is smaller than the dilated kernel of {self:?}") }),
+            _ => Err(OpError::Shape {
+                op: OP,
+                detail: format!("input {input} is smaller than the dilated kernel of {self:?}"),
+            }),
         }
     }
 }
@@ -182,7 +192,10 @@ pub fn check_call(
     }
     match residual {
         Some(r) if r != result => {
-            return Err(OpError::Shape { op: OP, detail: format!("residual {r} does not match the result {result}") });
+            return Err(OpError::Shape {
+                op: OP,
+                detail: format!("residual {r} does not match the result {result}"),
+            });
         }
         _ => {}
     }
@@ -214,15 +227,18 @@ pub fn conv2d_cpu_into(
                 for icg in 0..ipg {
                     let ic = g * ipg + icg;
                     for ky in 0..kh {
-                        let iy = (oy * spec.stride.0 + ky * spec.dilation.0) as isize - spec.padding.0 as isize;
+                        let iy = (oy * spec.stride.0 + ky * spec.dilation.0) as isize
+                            - spec.padding.0 as isize;
                         if iy < 0 || iy >= is.h as isize {
                             continue;
                         }
-                        let in_row = &input.plane(n, ic)[iy as usize * is.w..(iy as usize + 1) * is.w];
+                        let in_row =
+                            &input.plane(n, ic)[iy as usize * is.w..(iy as usize + 1) * is.w];
                         for kx in 0..kw {
                             let w = weights.weight[((oc * ipg + icg) * kh + ky) * kw + kx];
                             for (ox, acc) in row.iter_mut().enumerate() {
-                                let ix = (ox * spec.stride.1 + kx * spec.dilation.1) as isize - spec.padding.1 as isize;
+                                let ix = (ox * spec.stride.1 + kx * spec.dilation.1) as isize
+                                    - spec.padding.1 as isize;
                                 if ix >= 0 && (ix as usize) < is.w {
                                     *acc += w * in_row[ix as usize];
                                 }
@@ -242,7 +258,12 @@ pub fn conv2d_cpu_into(
 }
 
 /// CPU twin returning a new tensor.
-pub fn conv2d_cpu(input: &Tensor, weights: &Conv2dWeights, spec: &Conv2dSpec, residual: Option<&Tensor>) -> Result<Tensor, OpError> {
+pub fn conv2d_cpu(
+    input: &Tensor,
+    weights: &Conv2dWeights,
+    spec: &Conv2dSpec,
+    residual: Option<&Tensor>,
+) -> Result<Tensor, OpError> {
     let mut out = Tensor::zeros(spec.output_shape(input.shape())?);
     conv2d_cpu_into(input, weights, spec, residual, &mut out, ChannelOffset(0))?;
     Ok(out)
@@ -280,7 +301,8 @@ fn pack_weights(spec: &Conv2dSpec, weight: &[f32]) -> Vec<f32> {
         let block = g * bpg + within / LANES;
         for ic in 0..ipg {
             for t in 0..taps {
-                packed[((block * ipg + ic) * taps + t) * LANES + within % LANES] = weight[(oc * ipg + ic) * taps + t];
+                packed[((block * ipg + ic) * taps + t) * LANES + within % LANES] =
+                    weight[(oc * ipg + ic) * taps + t];
             }
         }
     }
@@ -289,7 +311,11 @@ fn pack_weights(spec: &Conv2dSpec, weight: &[f32]) -> Vec<f32> {
 
 impl GpuConv2dWeights {
     /// Uploads and packs `weights` for `spec`.
-    pub fn new(ctx: &GpuContext, spec: Conv2dSpec, weights: &Conv2dWeights) -> Result<Self, OpError> {
+    pub fn new(
+        ctx: &GpuContext,
+        spec: Conv2dSpec,
+        weights: &Conv2dWeights,
+    ) -> Result<Self, OpError> {
         spec.validate()?;
         weights.check(&spec)?;
         let packed = buffer_init(ctx, "conv weights", &pack_weights(&spec, &weights.weight))?;
@@ -375,7 +401,13 @@ pub fn conv2d_gpu(
     };
     // Without a residual the binding still needs a buffer; the bias is read-only, so it serves.
     let residual_buffer = residual.map_or(&weights.bias, |r| &r.buffer);
-    let buffers = [(1, &input.buffer), (2, &weights.packed), (3, &weights.bias), (4, residual_buffer), (5, &output.buffer)];
+    let buffers = [
+        (1, &input.buffer),
+        (2, &weights.packed),
+        (3, &weights.bias),
+        (4, residual_buffer),
+        (5, &output.buffer),
+    ];
     let (entry, invocations) = if spec.is_depthwise() {
         ("conv2d_depthwise", os.n * os.c * os.h * x_blocks)
     } else {
@@ -393,17 +425,22 @@ mod tests {
         let spec = Conv2dSpec::new(8, 16, 3).stride(2).padding(6).dilation(6);
         // (17 + 12 - 12 - 1) / 2 + 1 = 9
         assert_eq!(spec.output_shape(Shape::new(1, 8, 17, 17)).unwrap(), Shape::new(1, 16, 9, 9));
-        assert!(Conv2dSpec::new(8, 16, 3).dilation(4).output_shape(Shape::new(1, 8, 5, 5)).is_err());
+        assert!(Conv2dSpec::new(8, 16, 3)
+            .dilation(4)
+            .output_shape(Shape::new(1, 8, 5, 5))
+            .is_err());
         assert!(Conv2dSpec::new(6, 4, 1).groups(4).validate().is_err());
     }
 
     #[test]
     fn cpu_twin_matches_a_hand_computed_case() {
         // 1 channel 3x3 input, 2x2 kernel of ones, bias 1, ReLU, residual -10 at (0,0).
-        let input = Tensor::from_vec(Shape::new(1, 1, 3, 3), (1..=9).map(|v| v as f32).collect()).unwrap();
+        let input =
+            Tensor::from_vec(Shape::new(1, 1, 3, 3), (1..=9).map(|v| v as f32).collect()).unwrap();
         let spec = Conv2dSpec::new(1, 1, 2).activation(Activation::Relu);
         let weights = Conv2dWeights { weight: vec![1.0; 4], bias: vec![1.0] };
-        let residual = Tensor::from_vec(Shape::new(1, 1, 2, 2), vec![-30.0, 0.0, 0.0, 0.0]).unwrap();
+        let residual =
+            Tensor::from_vec(Shape::new(1, 1, 2, 2), vec![-30.0, 0.0, 0.0, 0.0]).unwrap();
         let out = conv2d_cpu(&input, &weights, &spec, Some(&residual)).unwrap();
         assert_eq!(out.data(), &[0.0, 17.0, 25.0, 29.0]);
     }

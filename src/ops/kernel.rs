@@ -33,7 +33,11 @@ impl PreparedDispatch {
         let max = ctx.limits.max_compute_workgroups_per_dimension;
         let grid = Dispatch::covering(invocations as u64, max);
         if grid.y > max {
-            return Err(GpuError::TooLarge { bytes: invocations as u64 * 4, limit: ctx.max_binding_bytes() }.into());
+            return Err(GpuError::TooLarge {
+                bytes: invocations as u64 * 4,
+                limit: ctx.max_binding_bytes(),
+            }
+            .into());
         }
         let pipeline = ctx.pipelines.get(&ctx.device, family, entry_point);
         let params_buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -41,7 +45,8 @@ impl PreparedDispatch {
             contents: bytemuck::bytes_of(params),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() }];
+        let mut entries =
+            vec![wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() }];
         entries.extend(buffers.iter().map(|(binding, buffer)| wgpu::BindGroupEntry {
             binding: *binding,
             resource: buffer.as_entire_binding(),
@@ -64,9 +69,13 @@ impl PreparedDispatch {
 
 /// Records `dispatches` in order into one compute pass, submits, and waits for completion.
 pub fn submit(ctx: &GpuContext, dispatches: &[&PreparedDispatch]) -> Result<(), GpuError> {
-    let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("ops") });
+    let mut encoder =
+        ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("ops") });
     {
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ops"), timestamp_writes: None });
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("ops"),
+            timestamp_writes: None,
+        });
         for d in dispatches {
             d.record(&mut pass);
         }

@@ -37,7 +37,9 @@ pub enum OpError {
 }
 
 /// Activation applied in a fused epilogue.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Activation {
     /// Identity.
@@ -87,11 +89,19 @@ impl Activation {
 pub struct ChannelOffset(pub usize);
 
 /// Checks that `out` can hold a result of `result` shape at `offset`.
-pub(crate) fn check_output(op: &'static str, result: Shape, out: Shape, offset: ChannelOffset) -> Result<(), OpError> {
+pub(crate) fn check_output(
+    op: &'static str,
+    result: Shape,
+    out: Shape,
+    offset: ChannelOffset,
+) -> Result<(), OpError> {
     if out.n != result.n || out.h != result.h || out.w != result.w || offset.0 + result.c > out.c {
         return Err(OpError::Shape {
             op,
-            detail: format!("a {result} result at channel offset {} does not fit an output of shape {out}", offset.0),
+            detail: format!(
+                "a {result} result at channel offset {} does not fit an output of shape {out}",
+                offset.0
+            ),
         });
     }
     Ok(())
@@ -99,5 +109,6 @@ pub(crate) fn check_output(op: &'static str, result: Shape, out: Shape, offset: 
 
 /// Converts a size to the u32 the shaders index with, or fails.
 pub(crate) fn to_u32(op: &'static str, v: usize) -> Result<u32, OpError> {
-    u32::try_from(v).map_err(|_| OpError::Shape { op, detail: format!("size {v} exceeds u32 indexing") })
+    u32::try_from(v)
+        .map_err(|_| OpError::Shape { op, detail: format!("size {v} exceeds u32 indexing") })
 }

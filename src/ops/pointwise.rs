@@ -36,7 +36,11 @@ pub fn add_cpu(a: &Tensor, b: &Tensor) -> Result<Tensor, OpError> {
     Ok(out)
 }
 
-fn check_same(op: &'static str, a: crate::tensor::Shape, b: crate::tensor::Shape) -> Result<(), OpError> {
+fn check_same(
+    op: &'static str,
+    a: crate::tensor::Shape,
+    b: crate::tensor::Shape,
+) -> Result<(), OpError> {
     if a != b {
         return Err(OpError::Shape { op, detail: format!("shapes {a} and {b} differ") });
     }
@@ -55,27 +59,59 @@ struct Params {
 impl Params {
     fn of(op: &'static str, t: &GpuTensor) -> Result<Self, OpError> {
         let s = t.shape;
-        Ok(Self { batch: to_u32(op, s.n)?, channels: to_u32(op, s.c)?, plane: to_u32(op, s.plane())?, len: to_u32(op, s.len())? })
+        Ok(Self {
+            batch: to_u32(op, s.n)?,
+            channels: to_u32(op, s.c)?,
+            plane: to_u32(op, s.plane())?,
+            len: to_u32(op, s.len())?,
+        })
     }
 }
 
 /// Prepares softmax over channels of `input` into `output` (same shape).
-pub fn softmax_channels_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTensor) -> Result<PreparedDispatch, OpError> {
+pub fn softmax_channels_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, OpError> {
     check_same("softmax_channels", input.shape, output.shape)?;
     let params = Params::of("softmax_channels", input)?;
     let n = input.shape.n * input.shape.plane();
-    PreparedDispatch::new(ctx, ShaderFamily::Pointwise, "softmax_channels", &params, &[(1, &input.buffer), (3, &output.buffer)], n)
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Pointwise,
+        "softmax_channels",
+        &params,
+        &[(1, &input.buffer), (3, &output.buffer)],
+        n,
+    )
 }
 
 /// Prepares the sigmoid of `input` into `output` (same shape).
-pub fn sigmoid_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTensor) -> Result<PreparedDispatch, OpError> {
+pub fn sigmoid_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, OpError> {
     check_same("sigmoid", input.shape, output.shape)?;
     let params = Params::of("sigmoid", input)?;
-    PreparedDispatch::new(ctx, ShaderFamily::Pointwise, "sigmoid", &params, &[(1, &input.buffer), (3, &output.buffer)], input.shape.len())
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Pointwise,
+        "sigmoid",
+        &params,
+        &[(1, &input.buffer), (3, &output.buffer)],
+        input.shape.len(),
+    )
 }
 
 /// Prepares `output = a + b` (all three of one shape).
-pub fn add_gpu(ctx: &GpuContext, a: &GpuTensor, b: &GpuTensor, output: &GpuTensor) -> Result<PreparedDispatch, OpError> {
+pub fn add_gpu(
+    ctx: &GpuContext,
+    a: &GpuTensor,
+    b: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, OpError> {
     check_same("add", a.shape, b.shape)?;
     check_same("add", a.shape, output.shape)?;
     let params = Params::of("add", a)?;

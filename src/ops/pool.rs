@@ -49,7 +49,13 @@ struct Params {
 }
 
 impl Params {
-    fn new(op: &'static str, input: Shape, result: Shape, out_c_total: usize, offset: ChannelOffset) -> Result<Self, OpError> {
+    fn new(
+        op: &'static str,
+        input: Shape,
+        result: Shape,
+        out_c_total: usize,
+        offset: ChannelOffset,
+    ) -> Result<Self, OpError> {
         let u = |v: usize| to_u32(op, v);
         Ok(Self {
             batch: u(input.n)?,
@@ -76,7 +82,14 @@ fn prepare(
     output: &GpuTensor,
     invocations: usize,
 ) -> Result<PreparedDispatch, OpError> {
-    PreparedDispatch::new(ctx, ShaderFamily::Pool, entry, params, &[(1, &input.buffer), (2, &output.buffer)], invocations)
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Pool,
+        entry,
+        params,
+        &[(1, &input.buffer), (2, &output.buffer)],
+        invocations,
+    )
 }
 
 /// CPU twin of global average pooling: `[N, C, H, W] -> [N, C, 1, 1]`.
@@ -93,22 +106,43 @@ pub fn global_avg_pool_cpu(input: &Tensor) -> Tensor {
 }
 
 /// Prepares global average pooling into a `[N, C, 1, 1]` output.
-pub fn global_avg_pool_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTensor) -> Result<PreparedDispatch, OpError> {
+pub fn global_avg_pool_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, OpError> {
     let s = input.shape;
     let result = Shape::new(s.n, s.c, 1, 1);
     if output.shape != result || s.plane() == 0 {
-        return Err(OpError::Shape { op: "global_avg_pool", detail: format!("{s} pools into {result}, not {}", output.shape) });
+        return Err(OpError::Shape {
+            op: "global_avg_pool",
+            detail: format!("{s} pools into {result}, not {}", output.shape),
+        });
     }
-    prepare(ctx, "global_avg_pool", &Params::new("global_avg_pool", s, result, s.c, ChannelOffset(0))?, input, output, s.n * s.c)
+    prepare(
+        ctx,
+        "global_avg_pool",
+        &Params::new("global_avg_pool", s, result, s.c, ChannelOffset(0))?,
+        input,
+        output,
+        s.n * s.c,
+    )
 }
 
 /// CPU twin of the broadcast: `[N, C, 1, 1]` copied over every pixel of channels
 /// `offset..offset + C` of `out`.
-pub fn broadcast_plane_cpu_into(input: &Tensor, out: &mut Tensor, offset: ChannelOffset) -> Result<(), OpError> {
+pub fn broadcast_plane_cpu_into(
+    input: &Tensor,
+    out: &mut Tensor,
+    offset: ChannelOffset,
+) -> Result<(), OpError> {
     let s = input.shape();
     let total = out.shape();
     if s.h != 1 || s.w != 1 {
-        return Err(OpError::Shape { op: "broadcast_plane", detail: format!("input {s} is not [N, C, 1, 1]") });
+        return Err(OpError::Shape {
+            op: "broadcast_plane",
+            detail: format!("input {s} is not [N, C, 1, 1]"),
+        });
     }
     check_output("broadcast_plane", Shape::new(s.n, s.c, total.h, total.w), total, offset)?;
     for n in 0..s.n {
@@ -121,11 +155,19 @@ pub fn broadcast_plane_cpu_into(input: &Tensor, out: &mut Tensor, offset: Channe
 }
 
 /// Prepares the broadcast of a `[N, C, 1, 1]` input over channels `offset..` of `output`.
-pub fn broadcast_plane_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTensor, offset: ChannelOffset) -> Result<PreparedDispatch, OpError> {
+pub fn broadcast_plane_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+    offset: ChannelOffset,
+) -> Result<PreparedDispatch, OpError> {
     let s = input.shape;
     let result = Shape::new(s.n, s.c, output.shape.h, output.shape.w);
     if s.h != 1 || s.w != 1 {
-        return Err(OpError::Shape { op: "broadcast_plane", detail: format!("input {s} is not [N, C, 1, 1]") });
+        return Err(OpError::Shape {
+            op: "broadcast_plane",
+            detail: format!("input {s} is not [N, C, 1, 1]"),
+        });
     }
     check_output("broadcast_plane", result, output.shape, offset)?;
     let params = Params::new("broadcast_plane", s, result, output.shape.c, offset)?;
@@ -133,7 +175,12 @@ pub fn broadcast_plane_gpu(ctx: &GpuContext, input: &GpuTensor, output: &GpuTens
 }
 
 /// CPU twin of max pooling, written into channels `offset..` of `out`.
-pub fn max_pool2d_cpu_into(input: &Tensor, spec: &MaxPoolSpec, out: &mut Tensor, offset: ChannelOffset) -> Result<(), OpError> {
+pub fn max_pool2d_cpu_into(
+    input: &Tensor,
+    spec: &MaxPoolSpec,
+    out: &mut Tensor,
+    offset: ChannelOffset,
+) -> Result<(), OpError> {
     let s = input.shape();
     let os = spec.output_shape(s)?;
     check_output("max_pool2d", os, out.shape(), offset)?;
@@ -193,7 +240,10 @@ mod tests {
     #[test]
     fn max_pool_of_the_resnet_stem_halves_the_size() {
         let spec = MaxPoolSpec { kernel: 3, stride: 2, padding: 1 };
-        assert_eq!(spec.output_shape(Shape::new(1, 4, 112, 112)).unwrap(), Shape::new(1, 4, 56, 56));
+        assert_eq!(
+            spec.output_shape(Shape::new(1, 4, 112, 112)).unwrap(),
+            Shape::new(1, 4, 56, 56)
+        );
         let input = Tensor::from_vec(Shape::new(1, 1, 2, 2), vec![1.0, -2.0, 3.0, 4.0]).unwrap();
         assert_eq!(max_pool2d_cpu(&input, &spec).unwrap().data(), &[4.0]);
     }

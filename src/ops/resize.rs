@@ -34,17 +34,26 @@ impl ResizeSpec {
     /// Output shape for `input`.
     pub fn output_shape(&self, input: Shape) -> Result<Shape, OpError> {
         if self.out_h == 0 || self.out_w == 0 || input.h == 0 || input.w == 0 {
-            return Err(OpError::Spec { op: OP, detail: format!("cannot resize {input} to {}x{}", self.out_h, self.out_w) });
+            return Err(OpError::Spec {
+                op: OP,
+                detail: format!("cannot resize {input} to {}x{}", self.out_h, self.out_w),
+            });
         }
         Ok(Shape::new(input.n, input.c, self.out_h, self.out_w))
     }
 }
 
 /// The two source indices and the weight of the second along one axis.
-pub fn source_taps(dst: usize, in_size: usize, out_size: usize, alignment: CornerAlignment) -> (usize, usize, f32) {
+pub fn source_taps(
+    dst: usize,
+    in_size: usize,
+    out_size: usize,
+    alignment: CornerAlignment,
+) -> (usize, usize, f32) {
     let src = match alignment {
         CornerAlignment::Corners => {
-            let scale = if out_size > 1 { (in_size - 1) as f32 / (out_size - 1) as f32 } else { 0.0 };
+            let scale =
+                if out_size > 1 { (in_size - 1) as f32 / (out_size - 1) as f32 } else { 0.0 };
             scale * dst as f32
         }
         CornerAlignment::HalfPixel => {
@@ -59,14 +68,24 @@ pub fn source_taps(dst: usize, in_size: usize, out_size: usize, alignment: Corne
 
 /// The bilinear mix of a row-major `plane` of width `w` at the source taps `(y0, y1, fy)`,
 /// `(x0, x1, fx)` of [`source_taps`].
-pub fn bilinear_sample(plane: &[f32], w: usize, (y0, y1, fy): (usize, usize, f32), (x0, x1, fx): (usize, usize, f32)) -> f32 {
+pub fn bilinear_sample(
+    plane: &[f32],
+    w: usize,
+    (y0, y1, fy): (usize, usize, f32),
+    (x0, x1, fx): (usize, usize, f32),
+) -> f32 {
     let top = (1.0 - fx) * plane[y0 * w + x0] + fx * plane[y0 * w + x1];
     let bottom = (1.0 - fx) * plane[y1 * w + x0] + fx * plane[y1 * w + x1];
     (1.0 - fy) * top + fy * bottom
 }
 
 /// CPU twin, written into channels `offset..` of `out`.
-pub fn resize_bilinear_cpu_into(input: &Tensor, spec: &ResizeSpec, out: &mut Tensor, offset: ChannelOffset) -> Result<(), OpError> {
+pub fn resize_bilinear_cpu_into(
+    input: &Tensor,
+    spec: &ResizeSpec,
+    out: &mut Tensor,
+    offset: ChannelOffset,
+) -> Result<(), OpError> {
     let is = input.shape();
     let os = spec.output_shape(is)?;
     check_output(OP, os, out.shape(), offset)?;
@@ -80,14 +99,17 @@ pub fn resize_bilinear_cpu_into(input: &Tensor, spec: &ResizeSpec, out: &mut Ten
     for n in 0..is.n {
         let start = total.index(n, offset.0, 0, 0);
         // Channel planes are independent: one task each (the native backend runs this twin).
-        out.data_mut()[start..start + is.c * plane_len].par_chunks_mut(plane_len).enumerate().for_each(|(c, dst)| {
-            let plane = input.plane(n, c);
-            for (row, &yt) in dst.chunks_mut(os.w).zip(&ys) {
-                for (d, &xt) in row.iter_mut().zip(&xs) {
-                    *d = bilinear_sample(plane, is.w, yt, xt);
+        out.data_mut()[start..start + is.c * plane_len]
+            .par_chunks_mut(plane_len)
+            .enumerate()
+            .for_each(|(c, dst)| {
+                let plane = input.plane(n, c);
+                for (row, &yt) in dst.chunks_mut(os.w).zip(&ys) {
+                    for (d, &xt) in row.iter_mut().zip(&xs) {
+                        *d = bilinear_sample(plane, is.w, yt, xt);
+                    }
                 }
-            }
-        });
+            });
     }
     Ok(())
 }
@@ -138,7 +160,14 @@ pub fn resize_bilinear_gpu(
         align_corners: u32::from(spec.alignment == CornerAlignment::Corners),
         _pad: [0; 3],
     };
-    PreparedDispatch::new(ctx, ShaderFamily::Resize, "resize_bilinear", &params, &[(1, &input.buffer), (2, &output.buffer)], os.len())
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Resize,
+        "resize_bilinear",
+        &params,
+        &[(1, &input.buffer), (2, &output.buffer)],
+        os.len(),
+    )
 }
 
 #[cfg(test)]
@@ -148,7 +177,8 @@ mod tests {
     #[test]
     fn taps_match_pytorch_for_upsampling_by_two() {
         // PyTorch, align_corners=False, 2 -> 4: sources -0.25 (clamped 0), 0.25, 0.75, 1.25.
-        let taps: Vec<_> = (0..4).map(|d| source_taps(d, 2, 4, CornerAlignment::HalfPixel)).collect();
+        let taps: Vec<_> =
+            (0..4).map(|d| source_taps(d, 2, 4, CornerAlignment::HalfPixel)).collect();
         assert_eq!(taps, vec![(0, 1, 0.0), (0, 1, 0.25), (0, 1, 0.75), (1, 1, 0.25)]);
         // align_corners=True, 2 -> 3: sources 0, 0.5, 1.
         let taps: Vec<_> = (0..3).map(|d| source_taps(d, 2, 3, CornerAlignment::Corners)).collect();

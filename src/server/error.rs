@@ -161,19 +161,22 @@ impl ApiError {
     /// The HTTP status.
     pub fn status(&self) -> StatusCode {
         match self {
-            ApiError::EmptyBody | ApiError::InvalidQuery(_) | ApiError::InvalidMultipart(_) | ApiError::MissingImage => {
-                StatusCode::BAD_REQUEST
-            }
+            ApiError::EmptyBody
+            | ApiError::InvalidQuery(_)
+            | ApiError::InvalidMultipart(_)
+            | ApiError::MissingImage => StatusCode::BAD_REQUEST,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Image(ImageError::Empty) => StatusCode::BAD_REQUEST,
-            ApiError::Image(ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }) => StatusCode::PAYLOAD_TOO_LARGE,
-            ApiError::Image(ImageError::UnsupportedFormat { .. } | ImageError::Corrupt { .. }) | ApiError::InvalidRoi(_) => {
-                StatusCode::UNPROCESSABLE_ENTITY
+            ApiError::Image(ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }) => {
+                StatusCode::PAYLOAD_TOO_LARGE
             }
-            ApiError::QueueFull { .. } | ApiError::Overloaded { .. } | ApiError::NotReady { .. } | ApiError::Timeout { .. } => {
-                StatusCode::SERVICE_UNAVAILABLE
-            }
+            ApiError::Image(ImageError::UnsupportedFormat { .. } | ImageError::Corrupt { .. })
+            | ApiError::InvalidRoi(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::QueueFull { .. }
+            | ApiError::Overloaded { .. }
+            | ApiError::NotReady { .. }
+            | ApiError::Timeout { .. } => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Status { status, .. } => *status,
         }
@@ -188,7 +191,9 @@ impl ApiError {
             ApiError::MissingImage => "missing_image",
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::BodyTooLarge { .. } => "body_too_large",
-            ApiError::Image(ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }) => "image_too_large",
+            ApiError::Image(ImageError::TooManyPixels { .. } | ImageError::TooLarge { .. }) => {
+                "image_too_large"
+            }
             ApiError::Image(ImageError::UnsupportedFormat { .. }) => "not_an_image",
             ApiError::Image(ImageError::Corrupt { .. }) => "corrupt_image",
             ApiError::InvalidRoi(_) => "invalid_roi",
@@ -246,7 +251,11 @@ mod tests {
             (ImageError::Empty, 400, "empty_body"),
             (ImageError::UnsupportedFormat { detected: None }, 422, "not_an_image"),
             (ImageError::Corrupt { reason: "x".into() }, 422, "corrupt_image"),
-            (ImageError::TooManyPixels { width: 9, height: 9, max_pixels: 1 }, 413, "image_too_large"),
+            (
+                ImageError::TooManyPixels { width: 9, height: 9, max_pixels: 1 },
+                413,
+                "image_too_large",
+            ),
         ];
         for (e, status, code) in cases {
             let api = ApiError::from(e);

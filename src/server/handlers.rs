@@ -22,12 +22,17 @@ use crate::api::DetectionJson;
 pub const GRASP_COUNT_HEADER: &str = "x-grasp-count";
 
 /// Parses, queues and awaits one grasp job; records its stage times.
-async fn detect(state: &AppState, request: Request, output: Output) -> Result<(JobResult, &ModelInfo), ApiError> {
+async fn detect(
+    state: &AppState,
+    request: Request,
+    output: Output,
+) -> Result<(JobResult, &ModelInfo), ApiError> {
     let started = Instant::now();
     let config = state.config();
     let pool = state.pool()?;
     let _admitted = state.admit()?;
-    let model = state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
+    let model =
+        state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
     let options = GraspQuery::from_uri(request.uri())?.options()?;
     let bytes = image_bytes(request, config.max_body_bytes).await?;
     let receiver = pool.submit(Job { bytes, options, output }).map_err(|e| match e {
@@ -35,14 +40,19 @@ async fn detect(state: &AppState, request: Request, output: Output) -> Result<(J
             state.metrics().record_queue_full();
             ApiError::QueueFull { capacity: config.queue, retry_after_s: config.retry_after_s }
         }
-        SubmitError::Closed => {
-            ApiError::NotReady { reason: "the service is shutting down".into(), retry_after_s: config.retry_after_s }
-        }
+        SubmitError::Closed => ApiError::NotReady {
+            reason: "the service is shutting down".into(),
+            retry_after_s: config.retry_after_s,
+        },
     })?;
     let remaining = config.request_timeout.saturating_sub(started.elapsed());
-    let timeout = || ApiError::Timeout { limit_ms: config.request_timeout.as_millis(), retry_after_s: config.retry_after_s };
+    let timeout = || ApiError::Timeout {
+        limit_ms: config.request_timeout.as_millis(),
+        retry_after_s: config.retry_after_s,
+    };
     let answer = tokio::time::timeout(remaining, receiver).await.map_err(|_| timeout())?;
-    let result = answer.map_err(|_| ApiError::Internal("the worker dropped the request".into()))??;
+    let result =
+        answer.map_err(|_| ApiError::Internal("the worker dropped the request".into()))??;
     let sample = StageSample {
         queue_ms: result.queue_ms,
         detector: result.detection.timings,
@@ -55,16 +65,24 @@ async fn detect(state: &AppState, request: Request, output: Output) -> Result<(J
 }
 
 /// `POST /v1/grasps`: the grasps as JSON.
-pub async fn grasps(State(state): State<AppState>, request: Request) -> Result<Json<DetectionJson>, ApiError> {
+pub async fn grasps(
+    State(state): State<AppState>,
+    request: Request,
+) -> Result<Json<DetectionJson>, ApiError> {
     let (result, model) = detect(&state, request, Output::Grasps).await?;
     Ok(Json(DetectionJson::new(&result.detection, &model.model_id, &model.backend)))
 }
 
 /// `POST /v1/grasps/overlay`: the image with the grasps drawn, as PNG.
-pub async fn overlay(State(state): State<AppState>, request: Request) -> Result<Response, ApiError> {
+pub async fn overlay(
+    State(state): State<AppState>,
+    request: Request,
+) -> Result<Response, ApiError> {
     let (result, _) = detect(&state, request, Output::Overlay).await?;
     let count = result.detection.grasps.len();
-    let png = result.overlay_png.ok_or_else(|| ApiError::Internal("the worker made no overlay".into()))?;
+    let png = result
+        .overlay_png
+        .ok_or_else(|| ApiError::Internal("the worker made no overlay".into()))?;
     let mut response = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
     response.headers_mut().insert(GRASP_COUNT_HEADER, HeaderValue::from(count));
     Ok(response)
@@ -89,7 +107,8 @@ pub async fn live() -> Json<Health> {
 /// draining or failed.
 pub async fn ready(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
     let phase = state.phase();
-    let status = if phase == Phase::Ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let status =
+        if phase == Phase::Ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     let reason = match &phase {
         Phase::Failed(reason) => Some(reason.clone()),
         _ => None,
@@ -116,5 +135,8 @@ pub async fn latency(State(state): State<AppState>) -> Json<LatencyReport> {
 
 /// Any unknown path.
 pub async fn not_found(request: Request) -> ApiError {
-    ApiError::Status { status: StatusCode::NOT_FOUND, message: format!("no endpoint {} {}", request.method(), request.uri().path()) }
+    ApiError::Status {
+        status: StatusCode::NOT_FOUND,
+        message: format!("no endpoint {} {}", request.method(), request.uri().path()),
+    }
 }

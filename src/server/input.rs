@@ -29,7 +29,9 @@ pub struct GraspQuery {
 }
 
 fn parse<T: FromStr>(name: &str, value: &str, what: &str) -> Result<T, ApiError> {
-    value.trim().parse().map_err(|_| ApiError::InvalidQuery(format!("{name} must be {what}, not {:?}", clip(value))))
+    value.trim().parse().map_err(|_| {
+        ApiError::InvalidQuery(format!("{name} must be {what}, not {:?}", clip(value)))
+    })
 }
 
 fn clip(value: &str) -> String {
@@ -39,9 +41,12 @@ fn clip(value: &str) -> String {
 impl GraspQuery {
     /// Parses the query string of `uri`.
     pub fn from_uri(uri: &Uri) -> Result<Self, ApiError> {
-        Query::<Self>::try_from_uri(uri)
-            .map(|Query(q)| q)
-            .map_err(|e| ApiError::InvalidQuery(format!("bad query string: {}; parameters are top_k, min_confidence, roi, base", e.body_text())))
+        Query::<Self>::try_from_uri(uri).map(|Query(q)| q).map_err(|e| {
+            ApiError::InvalidQuery(format!(
+                "bad query string: {}; parameters are top_k, min_confidence, roi, base",
+                e.body_text()
+            ))
+        })
     }
 
     /// The detection options, checked.
@@ -103,7 +108,10 @@ pub fn body_kind(headers: &HeaderMap) -> Result<BodyKind, ApiError> {
 
 /// Refuses a body whose declared length is over `limit` before reading any of it.
 pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), ApiError> {
-    let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse::<u64>().ok());
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
     match declared {
         Some(n) if n > limit as u64 => Err(ApiError::BodyTooLarge { limit }),
         _ => Ok(()),
@@ -112,7 +120,9 @@ pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), Ap
 
 fn buffer_error(rejection: BytesRejection, limit: usize) -> ApiError {
     match rejection {
-        BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => ApiError::BodyTooLarge { limit },
+        BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
+            ApiError::BodyTooLarge { limit }
+        }
         other => ApiError::Status { status: other.status(), message: other.body_text() },
     }
 }
@@ -121,7 +131,9 @@ fn buffer_error(rejection: BytesRejection, limit: usize) -> ApiError {
 pub async fn image_bytes(request: Request, limit: usize) -> Result<Bytes, ApiError> {
     check_declared_length(request.headers(), limit)?;
     let bytes = match body_kind(request.headers())? {
-        BodyKind::Raw => Bytes::from_request(request, &()).await.map_err(|r| buffer_error(r, limit))?,
+        BodyKind::Raw => {
+            Bytes::from_request(request, &()).await.map_err(|r| buffer_error(r, limit))?
+        }
         BodyKind::Multipart => multipart_image(request, limit).await?,
     };
     if bytes.is_empty() {
@@ -131,7 +143,9 @@ pub async fn image_bytes(request: Request, limit: usize) -> Result<Bytes, ApiErr
 }
 
 async fn multipart_image(request: Request, limit: usize) -> Result<Bytes, ApiError> {
-    let mut form = Multipart::from_request(request, &()).await.map_err(|e| ApiError::InvalidMultipart(e.body_text()))?;
+    let mut form = Multipart::from_request(request, &())
+        .await
+        .map_err(|e| ApiError::InvalidMultipart(e.body_text()))?;
     let field_error = |e: axum::extract::multipart::MultipartError| match e.status() {
         StatusCode::PAYLOAD_TOO_LARGE => ApiError::BodyTooLarge { limit },
         _ => ApiError::InvalidMultipart(e.body_text()),
@@ -141,7 +155,9 @@ async fn multipart_image(request: Request, limit: usize) -> Result<Bytes, ApiErr
             continue;
         }
         if !is_raw_image(field.content_type()) {
-            return Err(ApiError::UnsupportedMediaType(clip(field.content_type().unwrap_or_default())));
+            return Err(ApiError::UnsupportedMediaType(clip(
+                field.content_type().unwrap_or_default(),
+            )));
         }
         return field.bytes().await.map_err(field_error);
     }
@@ -162,7 +178,16 @@ mod tests {
         assert_eq!((o.top_k, o.min_confidence, o.base), (3, 0.5, Some(12.5)));
         assert_eq!(o.roi, Some(Roi { x: 10, y: 20, w: 300, h: 200 }));
         assert_eq!(query("").unwrap(), DetectOptions::default());
-        for bad in ["top_k=0", "top_k=abc", "top_k=101", "min_confidence=2", "min_confidence=nan", "base=-1", "roi=1,2,3", "topk=3"] {
+        for bad in [
+            "top_k=0",
+            "top_k=abc",
+            "top_k=101",
+            "min_confidence=2",
+            "min_confidence=nan",
+            "base=-1",
+            "roi=1,2,3",
+            "topk=3",
+        ] {
             let e = query(bad).unwrap_err();
             assert_eq!(e.code(), "invalid_query", "{bad}: {e}");
         }
@@ -180,6 +205,9 @@ mod tests {
         assert_eq!(kind("IMAGE/JPEG; q=1"), Ok(BodyKind::Raw));
         assert_eq!(kind("multipart/form-data; boundary=x"), Ok(BodyKind::Multipart));
         assert_eq!(kind("text/plain"), Err("unsupported_media_type"));
-        assert_eq!(body_kind(&HeaderMap::new()).map_err(|e| e.code()), Err("unsupported_media_type"));
+        assert_eq!(
+            body_kind(&HeaderMap::new()).map_err(|e| e.code()),
+            Err("unsupported_media_type")
+        );
     }
 }

@@ -83,7 +83,10 @@ impl LatencyWindow {
     /// A window of the last `capacity` requests (at least 1).
     pub fn new(capacity: usize) -> Self {
         let capacity = capacity.max(1);
-        let rings = Stage::ALL.iter().map(|s| (*s, Ring { capacity, samples: VecDeque::with_capacity(capacity) })).collect();
+        let rings = Stage::ALL
+            .iter()
+            .map(|s| (*s, Ring { capacity, samples: VecDeque::with_capacity(capacity) }))
+            .collect();
         Self { capacity, rings: Mutex::new(rings) }
     }
 
@@ -100,7 +103,10 @@ impl LatencyWindow {
     /// The summary of every stage.
     pub fn report(&self) -> LatencyReport {
         let rings = self.rings.lock().unwrap_or_else(|e| e.into_inner());
-        let stages = rings.iter().map(|(s, r)| (s.name(), LatencySummary::of(r.samples.iter().copied()))).collect();
+        let stages = rings
+            .iter()
+            .map(|(s, r)| (s.name(), LatencySummary::of(r.samples.iter().copied())))
+            .collect();
         LatencyReport { window: self.capacity, stages }
     }
 }
@@ -113,7 +119,10 @@ mod tests {
     fn nearest_rank_percentiles() {
         let values: Vec<f64> = (1..=100).map(f64::from).collect();
         let s = LatencySummary::of(values.iter().rev().copied());
-        assert_eq!((s.count, s.p50_ms, s.p90_ms, s.p99_ms, s.max_ms), (100, Some(50.0), Some(90.0), Some(99.0), Some(100.0)));
+        assert_eq!(
+            (s.count, s.p50_ms, s.p90_ms, s.p99_ms, s.max_ms),
+            (100, Some(50.0), Some(90.0), Some(99.0), Some(100.0))
+        );
         assert_eq!(LatencySummary::of([7.0]).p99_ms, Some(7.0));
         assert_eq!(LatencySummary::of([]).p50_ms, None);
     }

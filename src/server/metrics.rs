@@ -11,8 +11,9 @@ use std::sync::Mutex;
 use super::stages::{Stage, StageSample};
 
 /// Upper bounds (seconds) of the duration histograms' buckets.
-pub const DURATION_BUCKETS: [f64; 16] =
-    [0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.075, 0.1, 0.25, 0.5, 0.75, 1.0, 2.5, 5.0, 10.0, 30.0];
+pub const DURATION_BUCKETS: [f64; 16] = [
+    0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.075, 0.1, 0.25, 0.5, 0.75, 1.0, 2.5, 5.0, 10.0, 30.0,
+];
 
 /// The content type of the text format.
 pub const CONTENT_TYPE: &str = "text/plain; version=0.0.4; charset=utf-8";
@@ -31,7 +32,8 @@ impl Histogram {
         if self.counts.is_empty() {
             self.counts = vec![0; DURATION_BUCKETS.len() + 1];
         }
-        let bucket = DURATION_BUCKETS.iter().position(|b| seconds <= *b).unwrap_or(DURATION_BUCKETS.len());
+        let bucket =
+            DURATION_BUCKETS.iter().position(|b| seconds <= *b).unwrap_or(DURATION_BUCKETS.len());
         self.counts[bucket] += 1;
         self.sum += seconds;
         self.count += 1;
@@ -41,7 +43,9 @@ impl Histogram {
     fn write(&self, out: &mut String, name: &str, labels: &str) {
         let sep = if labels.is_empty() { "" } else { "," };
         let mut cumulative = 0;
-        for (i, bound) in DURATION_BUCKETS.iter().map(|b| b.to_string()).chain(["+Inf".to_string()]).enumerate() {
+        for (i, bound) in
+            DURATION_BUCKETS.iter().map(|b| b.to_string()).chain(["+Inf".to_string()]).enumerate()
+        {
             cumulative += self.counts.get(i).copied().unwrap_or(0);
             let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{bound}\"}} {cumulative}");
         }
@@ -142,14 +146,24 @@ impl Metrics {
 
     /// The number of requests counted for `route` with `status` (all methods).
     pub fn request_count(&self, route: &str, status: u16) -> u64 {
-        self.counters().requests.iter().filter(|((r, _, s), _)| r == route && *s == status).map(|(_, n)| n).sum()
+        self.counters()
+            .requests
+            .iter()
+            .filter(|((r, _, s), _)| r == route && *s == status)
+            .map(|(_, n)| n)
+            .sum()
     }
 
     /// The text exposition of everything.
     pub fn render(&self, gauges: &Gauges) -> String {
         let c = self.counters();
         let mut out = String::new();
-        header(&mut out, "trigrasp_http_requests_total", "counter", "HTTP requests answered, by route, method and status.");
+        header(
+            &mut out,
+            "trigrasp_http_requests_total",
+            "counter",
+            "HTTP requests answered, by route, method and status.",
+        );
         for ((route, method, status), n) in &c.requests {
             let _ = writeln!(
                 out,
@@ -167,22 +181,56 @@ impl Metrics {
         header(&mut out, name, "histogram", "Time per stage of served grasp requests (queue, decode, preprocess, inference, postprocess, request).");
         let empty = Histogram::default();
         for stage in Stage::ALL {
-            c.stages.get(&stage).unwrap_or(&empty).write(&mut out, name, &format!("stage=\"{}\"", stage.name()));
+            c.stages.get(&stage).unwrap_or(&empty).write(
+                &mut out,
+                name,
+                &format!("stage=\"{}\"", stage.name()),
+            );
         }
         let gauge = |out: &mut String, name: &str, help: &str, value: String| {
             header(out, name, "gauge", help);
             let _ = writeln!(out, "{name} {value}");
         };
-        header(&mut out, "trigrasp_queue_full_total", "counter", "Grasp requests refused with 503 because the queue was full.");
+        header(
+            &mut out,
+            "trigrasp_queue_full_total",
+            "counter",
+            "Grasp requests refused with 503 because the queue was full.",
+        );
         let _ = writeln!(out, "trigrasp_queue_full_total {}", c.queue_full);
-        gauge(&mut out, "trigrasp_http_requests_in_flight", "Requests being served now.", self.in_flight().to_string());
-        gauge(&mut out, "trigrasp_queue_depth", "Grasp jobs waiting for a worker.", gauges.queue_depth.to_string());
-        gauge(&mut out, "trigrasp_queue_capacity", "Most grasp jobs that may wait.", gauges.queue_capacity.to_string());
+        gauge(
+            &mut out,
+            "trigrasp_http_requests_in_flight",
+            "Requests being served now.",
+            self.in_flight().to_string(),
+        );
+        gauge(
+            &mut out,
+            "trigrasp_queue_depth",
+            "Grasp jobs waiting for a worker.",
+            gauges.queue_depth.to_string(),
+        );
+        gauge(
+            &mut out,
+            "trigrasp_queue_capacity",
+            "Most grasp jobs that may wait.",
+            gauges.queue_capacity.to_string(),
+        );
         gauge(&mut out, "trigrasp_workers", "Inference workers.", gauges.workers.to_string());
-        gauge(&mut out, "trigrasp_ready", "1 when the service is ready for traffic.", u8::from(gauges.ready).to_string());
+        gauge(
+            &mut out,
+            "trigrasp_ready",
+            "1 when the service is ready for traffic.",
+            u8::from(gauges.ready).to_string(),
+        );
         if let Some((model, backend)) = &gauges.model {
             header(&mut out, "trigrasp_model_info", "gauge", "The model served and its backend.");
-            let _ = writeln!(out, "trigrasp_model_info{{model_id=\"{}\",backend=\"{}\"}} 1", escape(model), escape(backend));
+            let _ = writeln!(
+                out,
+                "trigrasp_model_info{{model_id=\"{}\",backend=\"{}\"}} 1",
+                escape(model),
+                escape(backend)
+            );
         }
         out
     }
@@ -199,11 +247,21 @@ mod tests {
         m.record_request("/v1/grasps", "POST", 200, 0.2);
         m.record_request("/v1/grasps", "POST", 415, 100.0);
         let text = m.render(&Gauges::default());
-        assert!(text.contains("trigrasp_http_requests_total{route=\"/v1/grasps\",method=\"POST\",status=\"200\"} 2"));
-        assert!(text.contains("trigrasp_http_request_duration_seconds_bucket{route=\"/v1/grasps\",le=\"0.005\"} 1"));
-        assert!(text.contains("trigrasp_http_request_duration_seconds_bucket{route=\"/v1/grasps\",le=\"0.25\"} 2"));
-        assert!(text.contains("trigrasp_http_request_duration_seconds_bucket{route=\"/v1/grasps\",le=\"+Inf\"} 3"));
-        assert!(text.contains("trigrasp_http_request_duration_seconds_count{route=\"/v1/grasps\"} 3"));
+        assert!(text.contains(
+            "trigrasp_http_requests_total{route=\"/v1/grasps\",method=\"POST\",status=\"200\"} 2"
+        ));
+        assert!(text.contains(
+            "trigrasp_http_request_duration_seconds_bucket{route=\"/v1/grasps\",le=\"0.005\"} 1"
+        ));
+        assert!(text.contains(
+            "trigrasp_http_request_duration_seconds_bucket{route=\"/v1/grasps\",le=\"0.25\"} 2"
+        ));
+        assert!(text.contains(
+            "trigrasp_http_request_duration_seconds_bucket{route=\"/v1/grasps\",le=\"+Inf\"} 3"
+        ));
+        assert!(
+            text.contains("trigrasp_http_request_duration_seconds_count{route=\"/v1/grasps\"} 3")
+        );
         assert!(text.contains("trigrasp_stage_duration_seconds_count{stage=\"inference\"} 0"));
         assert_eq!(m.request_count("/v1/grasps", 415), 1);
     }

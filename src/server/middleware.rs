@@ -51,12 +51,18 @@ pub fn request_span(request: &axum::http::Request<Body>) -> tracing::Span {
 
 /// Counts the request (in flight, then by route and status, with its duration).
 pub async fn track(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    let route = request.extensions().get::<MatchedPath>().map_or("unmatched", |m| m.as_str()).to_string();
+    let route =
+        request.extensions().get::<MatchedPath>().map_or("unmatched", |m| m.as_str()).to_string();
     let method = request.method().clone();
     let _in_flight = state.metrics().start_request();
     let start = Instant::now();
     let response = next.run(request).await;
-    state.metrics().record_request(&route, method.as_str(), response.status().as_u16(), start.elapsed().as_secs_f64());
+    state.metrics().record_request(
+        &route,
+        method.as_str(),
+        response.status().as_u16(),
+        start.elapsed().as_secs_f64(),
+    );
     response
 }
 
@@ -75,12 +81,18 @@ pub async fn json_errors(response: Response) -> Response {
         return response;
     }
     let (mut parts, body) = response.into_parts();
-    let text = axum::body::to_bytes(body, MAX_MESSAGE_BYTES).await.map(|b| String::from_utf8_lossy(&b).trim().to_string());
+    let text = axum::body::to_bytes(body, MAX_MESSAGE_BYTES)
+        .await
+        .map(|b| String::from_utf8_lossy(&b).trim().to_string());
     let message = match text {
         Ok(t) if !t.is_empty() => t,
         _ => match status {
-            StatusCode::REQUEST_TIMEOUT => "the request did not arrive in time: send the whole body promptly".to_string(),
-            StatusCode::METHOD_NOT_ALLOWED => "this endpoint does not take that method (see /openapi.json)".to_string(),
+            StatusCode::REQUEST_TIMEOUT => {
+                "the request did not arrive in time: send the whole body promptly".to_string()
+            }
+            StatusCode::METHOD_NOT_ALLOWED => {
+                "this endpoint does not take that method (see /openapi.json)".to_string()
+            }
             _ => status.canonical_reason().unwrap_or("error").to_string(),
         },
     };
@@ -93,6 +105,9 @@ pub async fn json_errors(response: Response) -> Response {
 /// The answer to a handler that panicked: 500 with the error JSON; the server goes on.
 pub fn panic_response(payload: Box<dyn Any + Send + 'static>) -> Response {
     tracing::error!(panic = %panic_message(payload.as_ref()), "handler panicked");
-    ApiError::Status { status: StatusCode::INTERNAL_SERVER_ERROR, message: "internal error: the handler failed".into() }
-        .into_response()
+    ApiError::Status {
+        status: StatusCode::INTERNAL_SERVER_ERROR,
+        message: "internal error: the handler failed".into(),
+    }
+    .into_response()
 }

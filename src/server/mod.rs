@@ -75,11 +75,18 @@ pub struct Server {
 fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelInfo), ServerError> {
     let start = Instant::now();
     let load = |e: &dyn std::fmt::Display| ServerError::Load(e.to_string());
-    let model = Model::load(&config.weights).map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
+    let model = Model::load(&config.weights)
+        .map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
     let backend = config.backend.open_with(config.precision).map_err(|e| load(&e))?;
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
-    let info = ModelInfo::new(&model, config.weights.display().to_string(), &backend, config.workers);
-    let pool_config = PoolConfig { workers: config.workers, queue: config.queue, limits: config.image_limits, heads: config.heads };
+    let info =
+        ModelInfo::new(&model, config.weights.display().to_string(), &backend, config.workers);
+    let pool_config = PoolConfig {
+        workers: config.workers,
+        queue: config.queue,
+        limits: config.image_limits,
+        heads: config.heads,
+    };
     let pool = WorkerPool::start(Arc::new(model), backend, pool_config).map_err(|e| load(&e))?;
     tracing::info!(workers = config.workers, ms = start.elapsed().as_millis() as u64, "ready");
     Ok((pool, info))
@@ -93,10 +100,14 @@ impl Server {
 
     /// Binds with `extra` routes merged in, served behind the same layers (an embedding
     /// program's own endpoints).
-    pub async fn bind_with(config: ServerConfig, extra: Router<AppState>) -> Result<Self, ServerError> {
+    pub async fn bind_with(
+        config: ServerConfig,
+        extra: Router<AppState>,
+    ) -> Result<Self, ServerError> {
         config.validate()?;
         let addr = config.addr;
-        let listener = TcpListener::bind(addr).await.map_err(|source| ServerError::Bind { addr, source })?;
+        let listener =
+            TcpListener::bind(addr).await.map_err(|source| ServerError::Bind { addr, source })?;
         let state = AppState::new(config);
         let app = routes::with_layers(routes::routes().merge(extra), state.clone());
         Ok(Self { listener, state, app })
@@ -114,7 +125,10 @@ impl Server {
 
     /// Loads the model in the background and serves until `shutdown` resolves (or the model
     /// fails to load), then drains; see the module doc.
-    pub async fn run(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServerError> {
+    pub async fn run(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), ServerError> {
         let state = self.state;
         let loader = state.clone();
         tokio::task::spawn_blocking(move || match load_model(loader.config()) {
@@ -146,7 +160,8 @@ impl Server {
                 stopping.notify_one();
             }
         };
-        let serve = axum::serve(self.listener, self.app).with_graceful_shutdown(graceful).into_future();
+        let serve =
+            axum::serve(self.listener, self.app).with_graceful_shutdown(graceful).into_future();
         let limit = state.config().shutdown_timeout;
         let served = tokio::select! {
             r = serve => r,

@@ -23,9 +23,12 @@ mod tests {
         let paths = doc["paths"].as_object().unwrap();
         let mut described: Vec<(String, String)> = paths
             .iter()
-            .flat_map(|(path, ops)| ops.as_object().unwrap().keys().map(move |m| (m.clone(), path.clone())))
+            .flat_map(|(path, ops)| {
+                ops.as_object().unwrap().keys().map(move |m| (m.clone(), path.clone()))
+            })
             .collect();
-        let mut served: Vec<(String, String)> = ENDPOINTS.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+        let mut served: Vec<(String, String)> =
+            ENDPOINTS.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
         described.sort();
         served.sort();
         assert_eq!(described, served);

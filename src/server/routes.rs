@@ -12,7 +12,9 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use tracing::Level;
 
-use super::middleware::{json_errors, panic_response, request_span, track, RequestIds, REQUEST_ID_HEADER};
+use super::middleware::{
+    json_errors, panic_response, request_span, track, RequestIds, REQUEST_ID_HEADER,
+};
 use super::state::AppState;
 use super::{handlers, openapi, page};
 
@@ -63,7 +65,10 @@ pub fn with_layers(routes: Router<AppState>, state: AppState) -> Router {
     routes
         .fallback(handlers::not_found)
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
-        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, config.request_timeout + OUTER_TIMEOUT_GRACE))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            config.request_timeout + OUTER_TIMEOUT_GRACE,
+        ))
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(axum::middleware::map_response(json_errors))
         .layer(axum::middleware::from_fn_with_state(state.clone(), track))

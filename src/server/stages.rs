@@ -21,8 +21,14 @@ pub enum Stage {
 
 impl Stage {
     /// Every stage, in the order of the path.
-    pub const ALL: [Stage; 6] =
-        [Stage::Queue, Stage::Decode, Stage::Preprocess, Stage::Inference, Stage::Postprocess, Stage::Request];
+    pub const ALL: [Stage; 6] = [
+        Stage::Queue,
+        Stage::Decode,
+        Stage::Preprocess,
+        Stage::Inference,
+        Stage::Postprocess,
+        Stage::Request,
+    ];
 
     /// The label value / JSON key.
     pub fn name(self) -> &'static str {

@@ -17,7 +17,10 @@ use thiserror::Error;
 use tokio::sync::oneshot;
 
 use super::error::panic_message;
-use crate::grasp::{decode_image, draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle};
+use crate::grasp::{
+    decode_image, draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits,
+    OverlayStyle,
+};
 use crate::model::{Backend, Engine, HeadEvaluation, Model, ModelError};
 
 /// What a job answers with.
@@ -136,7 +139,10 @@ fn ms_since(start: Instant) -> f64 {
 }
 
 /// Runs one job on `detector`.
-fn process(detector: &mut Detector, job: &Job) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
+fn process(
+    detector: &mut Detector,
+    job: &Job,
+) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
     let start = Instant::now();
     let mut image = decode_image(&job.bytes, &detector.limits).map_err(DetectError::from)?;
     let decode_ms = ms_since(start);
@@ -148,7 +154,9 @@ fn process(detector: &mut Detector, job: &Job) -> Result<(Detection, Option<Vec<
         Output::Overlay => {
             draw_grasps(&mut image, &detection.grasps, &OverlayStyle::default());
             let mut png = Vec::new();
-            image.write_to(&mut Cursor::new(&mut png), ImageFormat::Png).map_err(|e| JobError::Encode(e.to_string()))?;
+            image
+                .write_to(&mut Cursor::new(&mut png), ImageFormat::Png)
+                .map_err(|e| JobError::Encode(e.to_string()))?;
             Some(png)
         }
     };
@@ -167,12 +175,17 @@ fn work(
     started: mpsc::Sender<Result<(), StartError>>,
 ) {
     let warm = || -> Result<Detector, StartError> {
-        let engine = Engine::new(model, backend).map_err(|source| StartError::Engine { worker: index, source })?.with_head_evaluation(heads);
+        let engine = Engine::new(model, backend)
+            .map_err(|source| StartError::Engine { worker: index, source })?
+            .with_head_evaluation(heads);
         let mut detector = Detector::new(engine, limits);
         let side = detector.engine().model().config.input_size as u32;
         let start = Instant::now();
         detector
-            .detect(&RgbImage::from_pixel(side, side, Rgb([128, 128, 128])), &DetectOptions::default())
+            .detect(
+                &RgbImage::from_pixel(side, side, Rgb([128, 128, 128])),
+                &DetectOptions::default(),
+            )
             .map_err(|e| StartError::WarmUp { worker: index, message: e.to_string() })?;
         tracing::info!(worker = index, warm_up_ms = ms_since(start), "worker warmed up");
         Ok(detector)
@@ -187,7 +200,10 @@ fn work(
             return;
         }
         Err(p) => {
-            let _ = started.send(Err(StartError::WarmUp { worker: index, message: panic_message(p.as_ref()) }));
+            let _ = started.send(Err(StartError::WarmUp {
+                worker: index,
+                message: panic_message(p.as_ref()),
+            }));
             return;
         }
     };
@@ -202,7 +218,12 @@ fn work(
         let queue_ms = ms_since(envelope.enqueued);
         let outcome = catch_unwind(AssertUnwindSafe(|| process(&mut detector, &envelope.job)));
         let result = match outcome {
-            Ok(r) => r.map(|(detection, overlay_png, overlay_ms)| JobResult { detection, overlay_png, queue_ms, overlay_ms }),
+            Ok(r) => r.map(|(detection, overlay_png, overlay_ms)| JobResult {
+                detection,
+                overlay_png,
+                queue_ms,
+                overlay_ms,
+            }),
             Err(p) => {
                 let message = panic_message(p.as_ref());
                 tracing::error!(worker = index, %message, "worker panicked on a job");
@@ -217,18 +238,29 @@ fn work(
 impl WorkerPool {
     /// Starts `config.workers` workers for `model` on `backend` and waits until each has made
     /// its engine and run one warm-up inference. Blocking.
-    pub fn start(model: Arc<Model>, backend: Backend, config: PoolConfig) -> Result<Self, StartError> {
+    pub fn start(
+        model: Arc<Model>,
+        backend: Backend,
+        config: PoolConfig,
+    ) -> Result<Self, StartError> {
         let (sender, receiver) = mpsc::sync_channel(config.queue);
         let receiver = Arc::new(Mutex::new(receiver));
         let depth = Arc::new(AtomicUsize::new(0));
         let (started_tx, started_rx) = mpsc::channel();
         let mut threads = Vec::with_capacity(config.workers);
         for index in 0..config.workers {
-            let (model, backend, queue, depth, started) =
-                (model.clone(), backend.clone(), receiver.clone(), depth.clone(), started_tx.clone());
+            let (model, backend, queue, depth, started) = (
+                model.clone(),
+                backend.clone(),
+                receiver.clone(),
+                depth.clone(),
+                started_tx.clone(),
+            );
             let handle = std::thread::Builder::new()
                 .name(format!("trigrasp-worker-{index}"))
-                .spawn(move || work(index, model, backend, config.limits, config.heads, queue, depth, started))
+                .spawn(move || {
+                    work(index, model, backend, config.limits, config.heads, queue, depth, started)
+                })
                 .map_err(|e| StartError::Thread(e.to_string()))?;
             threads.push(handle);
         }
@@ -250,7 +282,10 @@ impl WorkerPool {
     }
 
     /// Queues a job; the receiver yields its result. Never blocks.
-    pub fn submit(&self, job: Job) -> Result<oneshot::Receiver<Result<JobResult, JobError>>, SubmitError> {
+    pub fn submit(
+        &self,
+        job: Job,
+    ) -> Result<oneshot::Receiver<Result<JobResult, JobError>>, SubmitError> {
         let (reply, receiver) = oneshot::channel();
         let guard = self.sender.lock().unwrap_or_else(|e| e.into_inner());
         let sender = guard.as_ref().ok_or(SubmitError::Closed)?;

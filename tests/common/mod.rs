@@ -38,7 +38,9 @@ impl Rng {
 
 /// The adapter preference for tests: `TRIGRASP_TEST_ADAPTER` (auto, hardware, software).
 fn preference() -> AdapterPreference {
-    std::env::var("TRIGRASP_TEST_ADAPTER").ok().map_or(AdapterPreference::Auto, |v| v.parse().expect("TRIGRASP_TEST_ADAPTER"))
+    std::env::var("TRIGRASP_TEST_ADAPTER")
+        .ok()
+        .map_or(AdapterPreference::Auto, |v| v.parse().expect("TRIGRASP_TEST_ADAPTER"))
 }
 
 /// The process's GPU context. Fails the test (never skips) when no adapter can be created.
@@ -95,7 +97,10 @@ fn conv(spec: Conv2dSpec, input: Shape) -> ConvCase {
 /// Odd and prime sizes, 1x1 spatial inputs, channel counts not a multiple of 4.
 pub fn dense_cases() -> Vec<ConvCase> {
     vec![
-        conv(Conv2dSpec::new(3, 5, 3).padding(1).activation(Activation::Relu), Shape::new(2, 3, 17, 13)),
+        conv(
+            Conv2dSpec::new(3, 5, 3).padding(1).activation(Activation::Relu),
+            Shape::new(2, 3, 17, 13),
+        ),
         conv(Conv2dSpec::new(7, 9, 3).padding(1), Shape::new(1, 7, 11, 7)),
         conv(Conv2dSpec::new(5, 3, 1), Shape::new(1, 5, 1, 1)),
         conv(Conv2dSpec::new(6, 10, 3).padding(1), Shape::new(1, 6, 1, 1)),
@@ -109,7 +114,8 @@ pub fn atrous_cases() -> Vec<ConvCase> {
     let mut cases = Vec::new();
     for rate in [1usize, 2, 4, 6, 12, 18] {
         for pad in [rate, rate / 2, rate + 3] {
-            let spec = Conv2dSpec::new(6, 5, 3).dilation(rate).padding(pad).activation(Activation::Relu);
+            let spec =
+                Conv2dSpec::new(6, 5, 3).dilation(rate).padding(pad).activation(Activation::Relu);
             let input = Shape::new(1, 6, 2 * rate + 7, rate + 11);
             if spec.output_shape(input).is_ok() {
                 cases.push(conv(spec, input));
@@ -123,7 +129,10 @@ pub fn atrous_cases() -> Vec<ConvCase> {
 pub fn strided_cases() -> Vec<ConvCase> {
     vec![
         conv(Conv2dSpec::new(3, 8, 3).stride(2).padding(1), Shape::new(1, 3, 31, 29)),
-        conv(Conv2dSpec::new(3, 16, 7).stride(2).padding(3).activation(Activation::Relu), Shape::new(1, 3, 37, 41)),
+        conv(
+            Conv2dSpec::new(3, 16, 7).stride(2).padding(3).activation(Activation::Relu),
+            Shape::new(1, 3, 37, 41),
+        ),
         conv(Conv2dSpec::new(8, 12, 1).stride(2), Shape::new(1, 8, 9, 10)),
         conv(Conv2dSpec::new(5, 6, 3).stride(2).dilation(2).padding(2), Shape::new(1, 5, 19, 14)),
     ]
@@ -132,7 +141,10 @@ pub fn strided_cases() -> Vec<ConvCase> {
 /// Depthwise and grouped layers.
 pub fn grouped_cases() -> Vec<ConvCase> {
     vec![
-        conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).activation(Activation::Relu6), Shape::new(1, 13, 15, 9)),
+        conv(
+            Conv2dSpec::new(13, 13, 3).groups(13).padding(1).activation(Activation::Relu6),
+            Shape::new(1, 13, 15, 9),
+        ),
         conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).stride(2), Shape::new(2, 13, 15, 9)),
         conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(2).dilation(2), Shape::new(1, 8, 7, 23)),
         conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(12).dilation(12), Shape::new(1, 8, 30, 5)),
@@ -145,14 +157,24 @@ pub fn grouped_cases() -> Vec<ConvCase> {
 /// Fused residual and writes at a channel offset.
 pub fn fused_cases() -> Vec<ConvCase> {
     vec![
-        ConvCase { spec: Conv2dSpec::new(16, 24, 1), input: Shape::new(1, 16, 9, 9), residual: true, offset: 0 },
+        ConvCase {
+            spec: Conv2dSpec::new(16, 24, 1),
+            input: Shape::new(1, 16, 9, 9),
+            residual: true,
+            offset: 0,
+        },
         ConvCase {
             spec: Conv2dSpec::new(7, 6, 3).padding(1).activation(Activation::Relu),
             input: Shape::new(2, 7, 5, 6),
             residual: true,
             offset: 5,
         },
-        ConvCase { spec: Conv2dSpec::new(9, 9, 3).groups(9).padding(1), input: Shape::new(1, 9, 8, 8), residual: true, offset: 3 },
+        ConvCase {
+            spec: Conv2dSpec::new(9, 9, 3).groups(9).padding(1),
+            input: Shape::new(1, 9, 8, 8),
+            residual: true,
+            offset: 3,
+        },
     ]
 }
 
@@ -160,11 +182,19 @@ pub fn fused_cases() -> Vec<ConvCase> {
 /// (padded grid at most 15% wider than the output) over several pixel chunks.
 pub fn wide_cases() -> Vec<ConvCase> {
     vec![
-        conv(Conv2dSpec::new(7, 9, 3).padding(1).activation(Activation::Relu), Shape::new(2, 7, 23, 41)),
+        conv(
+            Conv2dSpec::new(7, 9, 3).padding(1).activation(Activation::Relu),
+            Shape::new(2, 7, 23, 41),
+        ),
         conv(Conv2dSpec::new(5, 6, 3).dilation(2).padding(2), Shape::new(1, 5, 13, 45)),
         conv(Conv2dSpec::new(4, 3, 3), Shape::new(1, 4, 9, 40)),
         conv(Conv2dSpec::new(12, 18, 3).groups(3).padding(1), Shape::new(1, 12, 7, 50)),
-        ConvCase { spec: Conv2dSpec::new(6, 4, 3).padding(1), input: Shape::new(1, 6, 6, 30), residual: true, offset: 2 },
+        ConvCase {
+            spec: Conv2dSpec::new(6, 4, 3).padding(1),
+            input: Shape::new(1, 6, 6, 30),
+            residual: true,
+            offset: 2,
+        },
     ]
 }
 
@@ -172,12 +202,28 @@ pub fn wide_cases() -> Vec<ConvCase> {
 /// three routes, with edge sizes: rows not a multiple of 32, odd K, pixels not a multiple of 32.
 pub fn bf16_cases() -> Vec<ConvCase> {
     vec![
-        ConvCase { spec: Conv2dSpec::new(17, 36, 1).activation(Activation::Relu6), input: Shape::new(1, 17, 13, 21), residual: true, offset: 1 },
+        ConvCase {
+            spec: Conv2dSpec::new(17, 36, 1).activation(Activation::Relu6),
+            input: Shape::new(1, 17, 13, 21),
+            residual: true,
+            offset: 1,
+        },
         conv(Conv2dSpec::new(40, 64, 1), Shape::new(1, 40, 30, 30)),
-        conv(Conv2dSpec::new(19, 32, 3).padding(1).activation(Activation::Relu), Shape::new(2, 19, 9, 45)),
-        ConvCase { spec: Conv2dSpec::new(8, 20, 3).dilation(2).padding(2), input: Shape::new(1, 8, 11, 50), residual: false, offset: 3 },
+        conv(
+            Conv2dSpec::new(19, 32, 3).padding(1).activation(Activation::Relu),
+            Shape::new(2, 19, 9, 45),
+        ),
+        ConvCase {
+            spec: Conv2dSpec::new(8, 20, 3).dilation(2).padding(2),
+            input: Shape::new(1, 8, 11, 50),
+            residual: false,
+            offset: 3,
+        },
         conv(Conv2dSpec::new(33, 48, 3).dilation(6).padding(6), Shape::new(1, 33, 10, 10)),
-        conv(Conv2dSpec::new(3, 16, 3).stride(2).padding(1).activation(Activation::Relu6), Shape::new(1, 3, 33, 31)),
+        conv(
+            Conv2dSpec::new(3, 16, 3).stride(2).padding(1).activation(Activation::Relu6),
+            Shape::new(1, 3, 33, 31),
+        ),
     ]
 }
 
@@ -196,12 +242,22 @@ impl ConvCase {
         let mut rng = Rng::new(seed);
         let spec = self.spec;
         let input = rng.tensor(self.input);
-        let weights = Conv2dWeights { weight: rng.vec(spec.weight_len()), bias: rng.vec(spec.out_channels) };
+        let weights =
+            Conv2dWeights { weight: rng.vec(spec.weight_len()), bias: rng.vec(spec.out_channels) };
         let result = spec.output_shape(self.input).unwrap();
         let residual = self.residual.then(|| rng.tensor(result));
-        let prefill = rng.tensor(Shape::new(result.n, result.c + self.offset + 1, result.h, result.w));
+        let prefill =
+            rng.tensor(Shape::new(result.n, result.c + self.offset + 1, result.h, result.w));
         let mut expected = prefill.clone();
-        conv2d_cpu_into(&input, &weights, &spec, residual.as_ref(), &mut expected, ChannelOffset(self.offset)).unwrap();
+        conv2d_cpu_into(
+            &input,
+            &weights,
+            &spec,
+            residual.as_ref(),
+            &mut expected,
+            ChannelOffset(self.offset),
+        )
+        .unwrap();
         ConvData { input, weights, residual, prefill, expected }
     }
 }

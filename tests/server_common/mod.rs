@@ -18,8 +18,13 @@ use trigrasp::server::{AppState, Server, ServerConfig, ServerError};
 /// The small model of the tests (MobileNetV2 + ASPP [1,2,4,6] at 96x96, made by
 /// train/gnac/golden.py): fast on the CPU backend.
 pub fn test_weights() -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mbv2_aspp1246/weights.safetensors");
-    assert!(path.exists(), "the test model {} is missing (train/gnac/golden.py makes it)", path.display());
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/golden/mbv2_aspp1246/weights.safetensors");
+    assert!(
+        path.exists(),
+        "the test model {} is missing (train/gnac/golden.py makes it)",
+        path.display()
+    );
     path
 }
 
@@ -74,7 +79,11 @@ impl TestServer {
         let (stop, stopped) = oneshot::channel::<()>();
         let (bound_tx, bound_rx) = std::sync::mpsc::channel();
         let thread = std::thread::spawn(move || {
-            let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()
+                .unwrap();
             runtime.block_on(async move {
                 let server = Server::bind_with(config, extra).await?;
                 bound_tx.send((server.local_addr().unwrap(), server.state())).unwrap();
@@ -85,7 +94,8 @@ impl TestServer {
                     .await
             })
         });
-        let (addr, state) = bound_rx.recv_timeout(Duration::from_secs(30)).expect("the server did not bind");
+        let (addr, state) =
+            bound_rx.recv_timeout(Duration::from_secs(30)).expect("the server did not bind");
         Self { addr, state, stop: Some(stop), thread: Some(thread) }
     }
 
@@ -142,16 +152,26 @@ impl Answer {
 
     /// The body as JSON.
     pub fn json(&self) -> serde_json::Value {
-        serde_json::from_slice(&self.body)
-            .unwrap_or_else(|e| panic!("status {}: body is not JSON ({e}): {}", self.status, String::from_utf8_lossy(&self.body)))
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
+            panic!(
+                "status {}: body is not JSON ({e}): {}",
+                self.status,
+                String::from_utf8_lossy(&self.body)
+            )
+        })
     }
 
     /// The error code of an error answer (checks the error JSON shape).
     pub fn error_code(&self) -> String {
         let json = self.json();
-        let message = json["error"]["message"].as_str().unwrap_or_else(|| panic!("no error.message in {json}"));
+        let message = json["error"]["message"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no error.message in {json}"));
         assert!(!message.is_empty());
-        json["error"]["code"].as_str().unwrap_or_else(|| panic!("no error.code in {json}")).to_string()
+        json["error"]["code"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no error.code in {json}"))
+            .to_string()
     }
 
     pub fn text(&self) -> String {
@@ -191,7 +211,11 @@ pub fn read_answer(stream: &mut TcpStream) -> Answer {
         if let Some(end) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
             break end;
         }
-        assert!(fill(&mut raw), "the connection closed before the answer's head: {:?}", String::from_utf8_lossy(&raw));
+        assert!(
+            fill(&mut raw),
+            "the connection closed before the answer's head: {:?}",
+            String::from_utf8_lossy(&raw)
+        );
     };
     let head = std::str::from_utf8(&raw[..head_end]).unwrap().to_string();
     let mut lines = head.split("\r\n");
@@ -233,7 +257,13 @@ pub fn head(method: &str, path: &str, headers: &[(&str, &str)], body_len: Option
 }
 
 /// Sends one request and reads its answer.
-pub fn request(addr: SocketAddr, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Answer {
+pub fn request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &[u8],
+) -> Answer {
     let mut stream = connect(addr);
     let body_len = (method != "GET").then_some(body.len());
     stream.write_all(head(method, path, headers, body_len).as_bytes()).unwrap();
@@ -275,5 +305,9 @@ pub fn multipart(parts: &[(&str, &str, &str, &[u8])]) -> (String, Vec<u8>) {
 /// A sample from the Prometheus text: the value of the line `name{labels}` (exact match of the
 /// part before the value).
 pub fn metric(text: &str, series: &str) -> Option<f64> {
-    text.lines().find_map(|l| l.strip_prefix(series).and_then(|rest| rest.strip_prefix(' ')).map(|v| v.trim().parse().unwrap()))
+    text.lines().find_map(|l| {
+        l.strip_prefix(series)
+            .and_then(|rest| rest.strip_prefix(' '))
+            .map(|v| v.trim().parse().unwrap())
+    })
 }
