@@ -69,6 +69,7 @@ class AugmentParams:
     """Ranges of the random augmentation (network-input pixels for shifts)."""
 
     scale: tuple[float, float] = (0.85, 1.15)
+    log_scale: bool = False  # draw the scale log-uniformly (even odds of zooming in and out)
     crop_shift: float = 20.0  # crops are already shifted by up to 35 px; a little more
     raw_shift: float = 35.0  # 50 raw px, as the crops224 preprocessing did
     mirror: bool = True
@@ -82,11 +83,19 @@ def random_similarity(centre_in, base_scale: float, is_raw: bool, out_size: int,
     shift_max = p.raw_shift if is_raw else p.crop_shift
     return Similarity.make(
         centre_in, out_size,
-        scale=base_scale * rng.uniform(*p.scale),
+        scale=base_scale * draw_scale(p, rng),
         alpha=rng.uniform(0.0, 2.0 * math.pi),
         mirror=bool(p.mirror and rng.random() < 0.5),
         shift=rng.uniform(-shift_max, shift_max, size=2),
     )
+
+
+def draw_scale(p: AugmentParams, rng: np.random.Generator) -> float:
+    """One random scale factor from `p.scale`, uniform or log-uniform."""
+    lo, hi = p.scale
+    if p.log_scale:
+        return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+    return float(rng.uniform(lo, hi))
 
 
 def jitter_colour(img: torch.Tensor, p: AugmentParams, rng: np.random.Generator) -> torch.Tensor:

@@ -221,6 +221,7 @@ docs/accuracy.md.
 - seed: {info['seed']}
 - epoch: {info['epoch']}{' (best so far)' if info['select'] == 'best' else ''}; schedule: {info['schedule']}
 - training time so far: {info['train_time_min']:.1f} min on {info['device']}
+- augmentation: {info.get('augment', 'default')}
 - loss: CE(confidence, class weights [1, {info['pos_weight']}]) + {info['w_angle']} * BCE(angle) + {info['w_width']} * MSE(width)
 - init: {info['init']}
 - command (from the repository root): `{info['command']}`
@@ -261,6 +262,9 @@ def parse_args(argv=None):
     ap.add_argument("--pos-weight", type=float, default=4.0, help="CE weight of the graspable class")
     ap.add_argument("--w-angle", type=float, default=5.0)
     ap.add_argument("--w-width", type=float, default=10.0)
+    ap.add_argument("--scale-range", default="0.85,1.15",
+                    help="random scale of each sample, lo,hi (1: the crops' own object scale)")
+    ap.add_argument("--log-scale", action="store_true", help="draw the scale log-uniformly in --scale-range")
     ap.add_argument("--repeat-raw", type=int, default=2, help="visits of each raw frame per epoch")
     ap.add_argument("--seed", type=int, default=42)
     ap.add_argument("--threads", type=int, default=2)
@@ -333,7 +337,9 @@ def main(argv=None) -> None:
     train_samples = load_crops(data_root, train_ids) + load_raw(data_root, train_ids)
     test_ids = set().union(*split["tests"].values())
     val_samples = test_samples(data_root, {"test": sorted(test_ids)})[: args.val_limit]
-    dataset = GraspDataset(train_samples, cfg, AugmentParams(), repeat_raw=args.repeat_raw, seed=args.seed)
+    lo, hi = (float(v) for v in args.scale_range.split(","))
+    augment = AugmentParams(scale=(lo, hi), log_scale=args.log_scale)
+    dataset = GraspDataset(train_samples, cfg, augment, repeat_raw=args.repeat_raw, seed=args.seed)
     print(f"data {data_root}: {len(dataset)} training samples/epoch ({len(train_ids)} ids), "
           f"{len(val_samples)} validation crops ({split['kind']} test ids)")
 
@@ -449,6 +455,8 @@ def main(argv=None) -> None:
             "test_ids": ", ".join(f"{len(ids)} {k}" for k, ids in split["tests"].items()),
             "train_samples": len(dataset), "select": args.select,
             "data": str(args.data or "../shared/data/cornell"), "init": init_desc,
+            "augment": f"rotation 0-360 deg, mirror, scale {lo:g}-{hi:g}"
+            + (" log-uniform" if args.log_scale else "") + f", shift, colour; raw frames x{args.repeat_raw}",
             "pos_weight": args.pos_weight, "w_angle": args.w_angle, "w_width": args.w_width,
             "train_time_min": elapsed / 60.0, "device": f"CPU, {args.threads} threads"
             + (", bf16 autocast" if args.bf16 else ""), "command": repo_relative(" ; resumed: ".join(commands)),

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The training recipe of the per-split models and the shipped all-data model (docs/accuracy.md).
+# Usage, from train/ with the venv of train/README.md: ./recipe.sh iw|ow [threads]
+# Starts runs/recipe-<split>/, or resumes it from its last.pt when one is there: a long schedule
+# runs in several pieces (a session's time is short), always with these same arguments.
+set -euo pipefail
+cd "$(dirname "$0")"
+split=${1:?usage: recipe.sh iw|ow [threads]}
+threads=${2:-2}
+python=${PYTHON:-../.venv/bin/python}
+name="recipe-$split"
+mkdir -p "runs/$name"
+resume=()
+[ -f "runs/$name/last.pt" ] && resume=(--resume auto)
+export OMP_WAIT_POLICY=PASSIVE
+exec "$python" -m gnac.train --name "$name" --split "$split" --select last --aspp-rates 1,3,6,9 \
+  --epochs 60 --milestones 30,45,54 --val-every 5 --seed 42 --scale-range 0.6,1.7 --log-scale \
+  --threads "$threads" --export "runs/$name/weights.safetensors" \
+  --model-id "gnac-mbv2-aspp1369-$split-v4" "${resume[@]}" >> "runs/$name/log.txt" 2>&1
