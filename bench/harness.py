@@ -472,7 +472,7 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
           "", f"`{TRIGRASP_PEAKS}` is what `trigrasp predict`, `eval` and `serve` run on the cpu backend (in bf16 with "
           "`--precision bf16|auto`, as the deployed service does on AMX CPUs: the bf16 row with heads at 5 peaks): the network "
           "up to the confidence map, then the angle and width heads evaluated only at the decoded peaks "
-          "(`src/model/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
+          "(`src/backend/native/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
           "The peers compute the whole maps; the rows above them compare like with like."]
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
     g = rep.get("gemm")

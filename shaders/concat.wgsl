@@ -17,7 +17,7 @@ fn copy_channels(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = (wg.y * nwg.x + wg.x) * 64u + lid;
+    let id = flat_id(wg, nwg, lid);
     if (id >= p.batch * p.channels * p.plane) {
         return;
     }

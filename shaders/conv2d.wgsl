@@ -24,10 +24,6 @@ struct Params {
 @group(0) @binding(4) var<storage, read> residual: array<f32>;
 @group(0) @binding(5) var<storage, read_write> output: array<f32>;
 
-fn flat_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wg.y * nwg.x + wg.x) * 64u + lid;
-}
-
 fn activate(v: f32) -> f32 {
     switch p.activation {
         case 1u: { return max(v, 0.0); }

@@ -9,10 +9,6 @@ struct Params {
 @group(0) @binding(2) var<storage, read> other: array<f32>;
 @group(0) @binding(3) var<storage, read_write> output: array<f32>;
 
-fn flat_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wg.y * nwg.x + wg.x) * 64u + lid;
-}
-
 // Softmax across the channels of each pixel: one invocation per (n, pixel).
 @compute @workgroup_size(64)
 fn softmax_channels(

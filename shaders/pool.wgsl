@@ -11,10 +11,6 @@ struct Params {
 @group(0) @binding(1) var<storage, read> input: array<f32>;
 @group(0) @binding(2) var<storage, read_write> output: array<f32>;
 
-fn flat_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wg.y * nwg.x + wg.x) * 64u + lid;
-}
-
 // [N, C, H, W] -> [N, C, 1, 1]: one invocation per (n, c).
 @compute @workgroup_size(64)
 fn global_avg_pool(

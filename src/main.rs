@@ -3,18 +3,18 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use trigrasp::api::DetectionJson;
+use trigrasp::args::{default_weights_path, parse_backend, parse_precision, ModelArgs};
+use trigrasp::backend::native::PrecisionChoice;
+use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
+use trigrasp::backend::BackendChoice;
 use trigrasp::bench::{bench_kernels, bench_model, BenchConfig, ModelBenchConfig};
 use trigrasp::eval::{self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Split, SplitKind};
-use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
-use trigrasp::model::{default_weights_path, BackendChoice, Engine, HeadEvaluation, Model};
-use trigrasp::native::PrecisionChoice;
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
@@ -26,40 +26,6 @@ use trigrasp::server::ServeArgs;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// Which weights and backend run the model.
-#[derive(clap::Args, Debug, Clone)]
-struct ModelArgs {
-    /// Weights file (safetensors); default: the shipped weights.
-    #[arg(long, env = "TRIGRASP_WEIGHTS")]
-    weights: Option<PathBuf>,
-    /// Backend: auto (a hardware GPU, else the CPU), cpu, gpu, software (wgpu on lavapipe).
-    #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto")]
-    backend: String,
-    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend; the same
-    /// grasps for less work) or dense (whole maps).
-    #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks")]
-    heads: String,
-    /// Arithmetic of the cpu backend's convolutions: f32, bf16 (AMX CPUs only) or auto (bf16
-    /// where AMX is, else f32).
-    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
-    precision: String,
-}
-
-impl ModelArgs {
-    fn load(&self) -> Result<Engine> {
-        let path = match &self.weights {
-            Some(p) => p.clone(),
-            None => default_weights_path(),
-        };
-        let model =
-            Model::load(&path).with_context(|| format!("loading weights {}", path.display()))?;
-        let precision = self.precision.parse::<PrecisionChoice>()?;
-        let backend = self.backend.parse::<BackendChoice>()?.open_with(precision)?;
-        let heads = self.heads.parse::<HeadEvaluation>()?;
-        Ok(Engine::new(Arc::new(model), backend)?.with_head_evaluation(heads))
-    }
 }
 
 #[derive(Subcommand)]
@@ -144,11 +110,11 @@ enum BenchCommand {
     /// Time the whole forward pass (batch 1) on each backend; conv GFLOP/s and the GEMM peak.
     Model {
         /// Backends, comma-separated: cpu, software, gpu, cpu-reference, auto.
-        #[arg(long, value_delimiter = ',', default_value = "cpu")]
+        #[arg(long, value_delimiter = ',', default_value = "cpu", value_parser = parse_backend)]
         backend: Vec<BackendChoice>,
         /// The cpu backend's arithmetic: f32, bf16 (AMX CPUs only) or auto.
-        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
-        precision: String,
+        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+        precision: PrecisionChoice,
         /// Weights file (safetensors); default: the shipped weights.
         #[arg(long, env = "TRIGRASP_WEIGHTS")]
         weights: Option<PathBuf>,
@@ -206,7 +172,7 @@ fn eval_command(
     let split = Split::load(&eval::splits_dir(splits.as_deref()), kind)?;
     let mut samples = eval::list_samples(&root, set, &split.test)?;
     samples.truncate(limit.unwrap_or(usize::MAX));
-    let engine = model.load()?;
+    let engine = model.engine()?;
     let (model_id, backend) = (engine.model().model_id.clone(), engine.backend().describe());
     let mut detector = Detector::new(engine, ImageLimits::default());
     let what = format!(
@@ -266,7 +232,7 @@ fn eval_command(
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Predict { image, json, top_k, min_confidence, roi, base, overlay, model } => {
-            let engine = model.load()?;
+            let engine = model.engine()?;
             let (model_id, backend) =
                 (engine.model().model_id.clone(), engine.backend().describe());
             let mut detector = Detector::new(engine, ImageLimits::default());
@@ -384,7 +350,7 @@ fn run(cli: Cli) -> Result<()> {
             let config = ModelBenchConfig {
                 weights: weights.unwrap_or_else(default_weights_path),
                 backends: backend,
-                precision: precision.parse()?,
+                precision,
                 size,
                 warmup,
                 runs,

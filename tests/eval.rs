@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Arc;
 
+use trigrasp::backend::{BackendChoice, Engine};
 use trigrasp::eval::dataset::{read_crop_labels, read_raw_labels};
 use trigrasp::eval::{
     self, list_samples, score, EvalConfig, EvalSet, Event, Outcome, Sample, ScoringConfig, Split,
@@ -14,7 +15,7 @@ use trigrasp::eval::{
 };
 use trigrasp::grasp::{Detector, Grasp, ImageLimits};
 use trigrasp::model::graph::{ConvLayer, LayerId, LayerSource};
-use trigrasp::model::{Backbone, BackendChoice, Engine, Model, ModelConfig, ModelError, Network};
+use trigrasp::model::{Backbone, Model, ModelConfig, ModelError, Network};
 use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::tensor::Shape;
 
@@ -35,6 +36,7 @@ fn close(a: f32, b: f32) -> bool {
 }
 
 #[test]
+#[allow(clippy::excessive_precision)] // the label file's own digits
 fn crop_labels_of_a_real_file() {
     let rects = read_crop_labels(&data().join("crops224/labels/pcd0100_1.txt")).unwrap();
     assert_eq!(rects.len(), 4);

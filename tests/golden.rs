@@ -11,7 +11,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use common::{assert_close, gpu_shared};
-use trigrasp::model::{Backend, Engine, Model, WeightsFile};
+use trigrasp::backend::native::NativeBackend;
+use trigrasp::backend::reference::ReferenceBackend;
+use trigrasp::backend::wgpu::WgpuBackend;
+use trigrasp::backend::{Backend, Engine};
+use trigrasp::model::{Model, WeightsFile};
 use trigrasp::tensor::{Shape, Tensor};
 
 const TOLERANCE: f32 = 1e-3;
@@ -62,11 +66,11 @@ fn golden_cases_cover_the_required_variants() {
     );
 }
 
-fn check_case(dir: &Path, backend: Backend) {
+fn check_case(dir: &Path, backend: Arc<dyn Backend>) {
     check_case_within(dir, backend, TOLERANCE)
 }
 
-fn check_case_within(dir: &Path, backend: Backend, tolerance: f32) {
+fn check_case_within(dir: &Path, backend: Arc<dyn Backend>, tolerance: f32) {
     let model = Arc::new(Model::load(&dir.join("weights.safetensors")).unwrap());
     let input = read_tensor(&dir.join("input.safetensors"), "input");
     let outputs = dir.join("outputs.safetensors");
@@ -86,14 +90,14 @@ fn check_case_within(dir: &Path, backend: Backend, tolerance: f32) {
 #[test]
 fn cpu_twins_match_pytorch() {
     for dir in cases() {
-        check_case(&dir, Backend::CpuReference);
+        check_case(&dir, Arc::new(ReferenceBackend));
     }
 }
 
 #[test]
 fn native_cpu_matches_pytorch() {
     for dir in cases() {
-        check_case(&dir, Backend::Native(trigrasp::native::NativeOptions::default()));
+        check_case(&dir, NativeBackend::arc(trigrasp::backend::native::NativeOptions::default()));
     }
 }
 
@@ -106,13 +110,13 @@ const BF16_TOLERANCE: f32 = 0.1;
 
 #[test]
 fn native_cpu_bf16_stays_near_pytorch() {
-    use trigrasp::native::{NativeOptions, Precision, PrecisionError};
+    use trigrasp::backend::native::{NativeOptions, Precision, PrecisionError};
     match Precision::Bf16.check_supported() {
         Ok(precision) => {
             for dir in cases() {
                 check_case_within(
                     &dir,
-                    Backend::Native(NativeOptions { precision, ..NativeOptions::default() }),
+                    NativeBackend::arc(NativeOptions { precision, ..NativeOptions::default() }),
                     BF16_TOLERANCE,
                 );
             }
@@ -125,6 +129,6 @@ fn native_cpu_bf16_stays_near_pytorch() {
 #[test]
 fn wgpu_matches_pytorch() {
     for dir in cases() {
-        check_case(&dir, Backend::Wgpu(gpu_shared().clone()));
+        check_case(&dir, WgpuBackend::arc(gpu_shared().clone()));
     }
 }

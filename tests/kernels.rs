@@ -9,20 +9,24 @@ use common::{
     assert_close, atrous_cases, dense_cases, fused_cases, gpu, grouped_cases, strided_cases,
     wide_cases, ConvCase, Rng,
 };
-use trigrasp::gpu::GpuTensor;
-use trigrasp::ops::concat::{concat_cpu, copy_channels_gpu};
-use trigrasp::ops::conv2d::{conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights};
-use trigrasp::ops::pointwise::{
-    add_cpu, add_gpu, sigmoid_cpu, sigmoid_gpu, softmax_channels_cpu, softmax_channels_gpu,
+use trigrasp::backend::reference::concat::concat_cpu;
+use trigrasp::backend::reference::pointwise::{add_cpu, sigmoid_cpu, softmax_channels_cpu};
+use trigrasp::backend::reference::pool::{
+    broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into,
 };
-use trigrasp::ops::pool::{
-    broadcast_plane_cpu_into, broadcast_plane_gpu, global_avg_pool_cpu, global_avg_pool_gpu,
-    max_pool2d_cpu_into, max_pool2d_gpu, MaxPoolSpec,
+use trigrasp::backend::reference::resize::resize_bilinear_cpu_into;
+use trigrasp::backend::wgpu::ops::concat::copy_channels_gpu;
+use trigrasp::backend::wgpu::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
+use trigrasp::backend::wgpu::ops::pointwise::{add_gpu, sigmoid_gpu, softmax_channels_gpu};
+use trigrasp::backend::wgpu::ops::pool::{
+    broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu,
 };
-use trigrasp::ops::resize::{
-    resize_bilinear_cpu_into, resize_bilinear_gpu, CornerAlignment, ResizeSpec,
-};
-use trigrasp::ops::{submit, ChannelOffset};
+use trigrasp::backend::wgpu::ops::resize::resize_bilinear_gpu;
+use trigrasp::backend::wgpu::{submit, GpuTensor};
+use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
+use trigrasp::ops::pool::MaxPoolSpec;
+use trigrasp::ops::resize::{CornerAlignment, ResizeSpec};
+use trigrasp::ops::ChannelOffset;
 use trigrasp::tensor::{Shape, Tensor};
 
 const TOLERANCE: f32 = 1e-4;

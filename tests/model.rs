@@ -8,9 +8,13 @@ mod common;
 use std::sync::Arc;
 
 use common::{assert_close, gpu_shared, Rng};
+use trigrasp::backend::native::NativeBackend;
+use trigrasp::backend::native::NativeOptions;
+use trigrasp::backend::reference::ReferenceBackend;
+use trigrasp::backend::wgpu::WgpuBackend;
+use trigrasp::backend::Engine;
 use trigrasp::model::graph::{ConvLayer, LayerId, LayerSource};
-use trigrasp::model::{Backbone, Backend, Engine, Model, ModelConfig, ModelError, Network};
-use trigrasp::native::NativeOptions;
+use trigrasp::model::{Backbone, Model, ModelConfig, ModelError, Network};
 use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::tensor::Shape;
 
@@ -69,13 +73,13 @@ fn check_variant(config: ModelConfig, seed: u64) {
     let model = Arc::new(random_model(config, seed));
     let input = Rng::new(seed + 1).tensor(Shape::new(1, 3, size, size));
     let model_for_native = model.clone();
-    let mut cpu = Engine::new(model.clone(), Backend::CpuReference).unwrap();
-    let mut wgpu = Engine::new(model, Backend::Wgpu(gpu_shared().clone())).unwrap();
+    let mut cpu = Engine::new(model.clone(), Arc::new(ReferenceBackend)).unwrap();
+    let mut wgpu = Engine::new(model, WgpuBackend::arc(gpu_shared().clone())).unwrap();
     let expected = cpu.run(&input).unwrap();
     let actual = wgpu.run(&input).unwrap();
     let native = Engine::new(
         model_for_native,
-        Backend::Native(NativeOptions { threads: 2, ..NativeOptions::default() }),
+        NativeBackend::arc(NativeOptions { threads: 2, ..NativeOptions::default() }),
     )
     .unwrap()
     .run(&input)

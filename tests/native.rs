@@ -8,12 +8,13 @@
 mod common;
 
 use common::{all_conv_cases, assert_close, bf16_cases};
-use trigrasp::native::amx::{self, round_to_bf16};
-use trigrasp::native::{
+use trigrasp::backend::native::amx::{self, round_to_bf16};
+use trigrasp::backend::native::{
     conv2d_native_into, runs_in_bf16, ConvScratch, NativeOptions, Precision, PrecisionChoice,
     PrecisionError,
 };
-use trigrasp::ops::conv2d::{conv2d_cpu_into, Conv2dWeights};
+use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
+use trigrasp::ops::conv2d::Conv2dWeights;
 use trigrasp::ops::ChannelOffset;
 use trigrasp::tensor::Tensor;
 
@@ -125,7 +126,7 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
 #[test]
 fn fused_inverted_residual_block_equals_its_layers_run_apart() {
     use common::Rng;
-    use trigrasp::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
+    use trigrasp::backend::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::ops::Activation;
     use trigrasp::tensor::Shape;
@@ -241,7 +242,7 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
 #[test]
 fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
     use common::Rng;
-    use trigrasp::native::channels_last::{
+    use trigrasp::backend::native::channels_last::{
         broadcast, conv, fits_at_offset, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights,
     };
     use trigrasp::ops::conv2d::Conv2dSpec;
@@ -401,7 +402,7 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
 /// gathered (small atrous maps), im2col (planar input).
 #[test]
 fn channels_last_cases_cover_every_kind() {
-    use trigrasp::native::channels_last::ChannelsLastKind;
+    use trigrasp::backend::native::channels_last::ChannelsLastKind;
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::tensor::Shape;
     let of = |spec: Conv2dSpec, is: Shape, cl: bool| ChannelsLastKind::of(&spec, is, cl);
@@ -436,8 +437,9 @@ fn channels_last_cases_cover_every_kind() {
 #[test]
 fn channels_last_resize_matches_the_twin() {
     use common::Rng;
-    use trigrasp::native::channels_last::{resize_bilinear, ChannelsLast};
-    use trigrasp::ops::resize::{resize_bilinear_cpu_into, CornerAlignment, ResizeSpec};
+    use trigrasp::backend::native::channels_last::{resize_bilinear, ChannelsLast};
+    use trigrasp::backend::reference::resize::resize_bilinear_cpu_into;
+    use trigrasp::ops::resize::{CornerAlignment, ResizeSpec};
     use trigrasp::tensor::Shape;
     for (case, &(is, (h, w), alignment, offset, total)) in [
         (Shape::new(1, 64, 5, 5), (20, 20), CornerAlignment::HalfPixel, 0, 80),
@@ -467,7 +469,7 @@ fn channels_last_resize_matches_the_twin() {
 /// Writes that would overlap another writer's channels, or do not fit, are refused.
 #[test]
 fn channels_last_writes_stay_inside_their_channels() {
-    use trigrasp::native::channels_last::{broadcast, fits_at_offset, ChannelsLast};
+    use trigrasp::backend::native::channels_last::{broadcast, fits_at_offset, ChannelsLast};
     use trigrasp::tensor::Shape;
     assert!(
         fits_at_offset(0, 256, 1280)
@@ -489,7 +491,7 @@ fn channels_last_writes_stay_inside_their_channels() {
 #[test]
 fn channels_last_images_round_trip_bf16_values() {
     use common::Rng;
-    use trigrasp::native::channels_last::ChannelsLast;
+    use trigrasp::backend::native::channels_last::ChannelsLast;
     use trigrasp::tensor::Shape;
     let tensor = rounded(&Rng::new(9).tensor(Shape::new(1, 37, 5, 6)));
     let image = ChannelsLast::from_planar(&tensor).unwrap();
@@ -507,8 +509,9 @@ fn channels_last_images_round_trip_bf16_values() {
 #[test]
 fn native_resize_equals_the_twin_bitwise() {
     use common::Rng;
-    use trigrasp::native::resize_bilinear_native_into;
-    use trigrasp::ops::resize::{resize_bilinear_cpu_into, CornerAlignment, ResizeSpec};
+    use trigrasp::backend::native::resize_bilinear_native_into;
+    use trigrasp::backend::reference::resize::resize_bilinear_cpu_into;
+    use trigrasp::ops::resize::{CornerAlignment, ResizeSpec};
     use trigrasp::tensor::Shape;
     let cases = [
         (Shape::new(1, 256, 20, 20), (80, 80), CornerAlignment::HalfPixel, 0),
@@ -538,4 +541,32 @@ fn native_resize_equals_the_twin_bitwise() {
         ChannelOffset(0)
     )
     .is_err());
+}
+
+/// `TRIGRASP_SIMD=narrow` (the second native run of `.ci/run`) turns the AVX-512 copies of the
+/// hot loops and AMX off, as on an AVX2-only CPU; the other tests of this file then check the
+/// narrow paths against the twin.
+#[test]
+fn the_simd_switch_selects_the_narrow_paths() {
+    use trigrasp::backend::native::{has_wide_simd, narrow_simd_forced};
+    if narrow_simd_forced() {
+        assert!(!has_wide_simd(), "narrow asked for: no AVX-512 copies");
+        assert!(!amx::available(), "narrow asked for: no AMX");
+        eprintln!("native kernels: narrow SIMD paths (TRIGRASP_SIMD=narrow)");
+    } else {
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(
+            has_wide_simd(),
+            is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("fma"),
+            "without the switch the wide paths run exactly where the CPU has AVX-512"
+        );
+        eprintln!(
+            "native kernels: {} SIMD paths, AMX {}",
+            if has_wide_simd() { "wide (AVX-512)" } else { "narrow" },
+            amx::available()
+        );
+    }
 }

@@ -7,8 +7,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use trigrasp::model::{Backend, Engine, HeadEvaluation, HeadSample, MapOutputs, Model};
-use trigrasp::native::NativeOptions;
+use trigrasp::backend::native::NativeBackend;
+use trigrasp::backend::native::NativeOptions;
+use trigrasp::backend::reference::ReferenceBackend;
+use trigrasp::backend::{Engine, HeadEvaluation, HeadSample};
+use trigrasp::model::{MapOutputs, Model};
 use trigrasp::tensor::{Shape, Tensor};
 
 fn golden_weights() -> Vec<PathBuf> {
@@ -35,7 +38,7 @@ fn input(size: usize, seed: usize) -> Tensor {
 }
 
 fn engine(model: &Arc<Model>, heads: HeadEvaluation) -> Engine {
-    Engine::new(Arc::clone(model), Backend::Native(NativeOptions::default()))
+    Engine::new(Arc::clone(model), NativeBackend::arc(NativeOptions::default()))
         .unwrap()
         .with_head_evaluation(heads)
 }
@@ -57,7 +60,7 @@ fn at_points(
     points: impl Fn(usize) -> Vec<(usize, usize)>,
 ) -> Vec<AtPoints> {
     let engine = |model: &Arc<Model>, heads| {
-        Engine::new(Arc::clone(model), Backend::Native(options))
+        Engine::new(Arc::clone(model), NativeBackend::arc(options))
             .unwrap()
             .with_head_evaluation(heads)
     };
@@ -69,9 +72,10 @@ fn at_points(
             let x = input(size, seed);
             let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
             let mut sparse = engine(&model, HeadEvaluation::AtPeaks);
-            let confidence = sparse.run_confidence(&x).unwrap();
+            let mut features = sparse.confidence(&x).unwrap();
             let points = points(size);
-            let samples = sparse.heads_at(0, &points).unwrap();
+            let samples = features.heads_at(0, &points).unwrap();
+            let confidence = features.confidence;
             AtPoints { weights, maps, confidence, points, samples }
         })
         .collect()
@@ -141,7 +145,7 @@ fn heads_at_pixels_equal_the_dense_maps() {
 /// place moves them by the whole scale.
 #[test]
 fn heads_at_pixels_stay_near_the_dense_maps_in_bf16() {
-    use trigrasp::native::{Precision, PrecisionError};
+    use trigrasp::backend::native::{Precision, PrecisionError};
     let precision = match Precision::Bf16.check_supported() {
         Ok(p) => p,
         Err(e) => return assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16"),
@@ -164,9 +168,8 @@ fn dense_engines_answer_heads_at_from_their_maps() {
     let model = Arc::new(Model::load(&golden_weights()[0]).unwrap());
     let x = input(model.config.input_size, 3);
     let maps = engine(&model, HeadEvaluation::Dense).run(&x).unwrap();
-    let mut reference = Engine::new(Arc::clone(&model), Backend::CpuReference).unwrap();
-    reference.run_confidence(&x).unwrap();
-    let s = &reference.heads_at(0, &[(4, 9)]).unwrap()[0];
+    let mut reference = Engine::new(Arc::clone(&model), Arc::new(ReferenceBackend)).unwrap();
+    let s = &reference.confidence(&x).unwrap().heads_at(0, &[(4, 9)]).unwrap()[0];
     assert!((s.width - maps.width.at(0, 0, 9, 4)).abs() <= 1e-4);
     assert!((s.angle[3] - maps.angle.at(0, 3, 9, 4)).abs() <= 1e-4);
 }
@@ -176,14 +179,14 @@ fn heads_at_refuses_what_it_cannot_answer() {
     let model = Arc::new(Model::load(&golden_weights()[0]).unwrap());
     let size = model.config.input_size;
     for heads in [HeadEvaluation::AtPeaks, HeadEvaluation::Dense] {
+        // Heads read before a run, or after another run, do not compile: `Features` borrows
+        // the engine for the run that made it.
         let mut e = engine(&model, heads);
-        assert!(e.heads_at(0, &[(0, 0)]).is_err(), "{heads:?}: no run yet");
-        e.run_confidence(&input(size, 1)).unwrap();
-        assert!(e.heads_at(0, &[(size, 0)]).is_err(), "{heads:?}: column past the map");
-        assert!(e.heads_at(1, &[(0, 0)]).is_err(), "{heads:?}: batch item past the input");
-        // A dense run in between invalidates the kept features.
-        e.run(&input(size, 2)).unwrap();
-        assert!(e.heads_at(0, &[(0, 0)]).is_err(), "{heads:?}: stale after run");
+        let mut features = e.confidence(&input(size, 1)).unwrap();
+        assert!(features.heads_at(0, &[(size, 0)]).is_err(), "{heads:?}: column past the map");
+        assert!(features.heads_at(0, &[(0, size)]).is_err(), "{heads:?}: row past the map");
+        assert!(features.heads_at(1, &[(0, 0)]).is_err(), "{heads:?}: batch item past the input");
+        assert!(features.heads_at(0, &[(0, 0)]).is_ok(), "{heads:?}: a pixel inside");
     }
 }
 

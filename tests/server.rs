@@ -879,7 +879,7 @@ fn sigterm_drains_and_exits_the_binary() {
 
 #[test]
 fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
-    use trigrasp::native::{amx, PrecisionChoice};
+    use trigrasp::backend::native::{amx, PrecisionChoice};
     let mut config = test_config();
     config.precision = PrecisionChoice::Auto;
     let server = TestServer::start(config);

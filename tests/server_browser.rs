@@ -2,7 +2,7 @@
 //! HTTP API. The page loads, a Cornell frame is picked in its file input, and the triangles
 //! are drawn on the canvas (the page's grasp counter, and canvas pixels that differ from the
 //! bare image). Needs the Debian packages `chromium` and `chromium-driver` (.ci/run installs
-//! them); a screenshot is left in `target/server-browser.png`.
+//! them); a screenshot is left in `CARGO_TARGET_TMPDIR/server-browser.png`.
 
 mod server_common;
 
@@ -226,7 +226,7 @@ fn the_demo_page_draws_the_triangles_of_a_picked_image() {
     );
 
     let png = base64_decode(browser.session_call("GET", "/screenshot", None).as_str().unwrap());
-    let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/server-browser.png");
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("server-browser.png");
     std::fs::write(&out, &png).unwrap();
     assert!(image::load_from_memory(&png).is_ok(), "the screenshot is not an image");
     println!("page: {shown}; screenshot {}", out.display());

@@ -3,17 +3,21 @@
 //! milliseconds and GFLOP/s.
 
 use super::{filled, Spread};
-use crate::gpu::{GpuContext, GpuTensor};
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions};
-use crate::ops::conv2d::{
-    conv2d_cpu_into, conv2d_gpu, Conv2dSpec, Conv2dWeights, GpuConv2dWeights,
-};
-use crate::ops::pointwise::{softmax_channels_cpu, softmax_channels_gpu};
-use crate::ops::pool::{
-    global_avg_pool_cpu, global_avg_pool_gpu, max_pool2d_cpu, max_pool2d_gpu, MaxPoolSpec,
-};
-use crate::ops::resize::{resize_bilinear_cpu, resize_bilinear_gpu, CornerAlignment, ResizeSpec};
-use crate::ops::{submit, Activation, ChannelOffset, OpError, PreparedDispatch};
+use crate::backend::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::backend::reference::conv2d::conv2d_cpu_into;
+use crate::backend::reference::pointwise::softmax_channels_cpu;
+use crate::backend::reference::pool::{global_avg_pool_cpu, max_pool2d_cpu};
+use crate::backend::reference::resize::resize_bilinear_cpu;
+use crate::backend::wgpu::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
+use crate::backend::wgpu::ops::pointwise::softmax_channels_gpu;
+use crate::backend::wgpu::ops::pool::{global_avg_pool_gpu, max_pool2d_gpu};
+use crate::backend::wgpu::ops::resize::resize_bilinear_gpu;
+use crate::backend::wgpu::{submit, GpuContext, GpuError, GpuTensor, PreparedDispatch};
+use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
+use crate::ops::pool::MaxPoolSpec;
+use crate::ops::resize::{CornerAlignment, ResizeSpec};
+use crate::ops::OpError;
+use crate::ops::{Activation, ChannelOffset};
 use crate::tensor::{Shape, Tensor};
 
 /// How long to measure.
@@ -49,22 +53,30 @@ impl BenchRow {
     }
 }
 
-fn median_ms(repeats: usize, run: impl FnMut() -> Result<(), OpError>) -> Result<f64, OpError> {
-    Ok(Spread::measure(repeats, run)?.median_ms)
+fn median_ms<E: Into<GpuError>>(
+    repeats: usize,
+    mut run: impl FnMut() -> Result<(), E>,
+) -> Result<f64, GpuError> {
+    Ok(Spread::measure(repeats, || run().map_err(Into::into))?.median_ms)
 }
+
+/// Runs a case on the CPU (the twin or the native kernel).
+type CpuRun = Box<dyn Fn(&Tensor) -> Result<(), OpError>>;
+/// Prepares a case's dispatch on the GPU, with the tensors it writes.
+type GpuPrepare =
+    Box<dyn Fn(&GpuContext, &GpuTensor) -> Result<(PreparedDispatch, Vec<GpuTensor>), GpuError>>;
 
 /// One benchmark case: how to run it on the CPU and how to prepare it on the GPU.
 struct Case {
     name: String,
     input: Shape,
     flops: u64,
-    cpu: Box<dyn Fn(&Tensor) -> Result<(), OpError>>,
-    native: Option<Box<dyn Fn(&Tensor) -> Result<(), OpError>>>,
-    gpu:
-        Box<dyn Fn(&GpuContext, &GpuTensor) -> Result<(PreparedDispatch, Vec<GpuTensor>), OpError>>,
+    cpu: CpuRun,
+    native: Option<CpuRun>,
+    gpu: GpuPrepare,
 }
 
-fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError> {
+fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, GpuError> {
     let out = spec.output_shape(input)?;
     let weights = Conv2dWeights {
         weight: filled(Shape::new(1, 1, 1, spec.weight_len())).into_vec(),
@@ -105,7 +117,7 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, OpError
     })
 }
 
-fn cases() -> Result<Vec<Case>, OpError> {
+fn cases() -> Result<Vec<Case>, GpuError> {
     let relu = Activation::Relu;
     let mut cases = vec![
         conv_case(
@@ -198,7 +210,7 @@ fn cases() -> Result<Vec<Case>, OpError> {
 pub fn bench_kernels(
     gpu: Option<&GpuContext>,
     config: BenchConfig,
-) -> Result<Vec<BenchRow>, OpError> {
+) -> Result<Vec<BenchRow>, GpuError> {
     let mut rows = Vec::new();
     for case in cases()? {
         let input = filled(case.input);
@@ -207,9 +219,7 @@ pub fn bench_kernels(
                 let x = GpuTensor::upload(ctx, &input)?;
                 let (dispatch, _outputs) = (case.gpu)(ctx, &x)?;
                 submit(ctx, &[&dispatch])?; // compiles the pipeline
-                Some(median_ms(config.repeats, || {
-                    submit(ctx, &[&dispatch]).map_err(OpError::from)
-                })?)
+                Some(median_ms(config.repeats, || submit(ctx, &[&dispatch]))?)
             }
             None => None,
         };

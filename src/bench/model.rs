@@ -9,13 +9,13 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{filled, gflops, Spread};
+use crate::backend::native::{
+    conv2d_native_into, ConvScratch, NativeBackend, NativeOptions, PackedConv, PrecisionChoice,
+};
+use crate::backend::{BackendChoice, BackendError, Engine, HeadEvaluation};
 use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
 use crate::model::graph::Node;
-use crate::model::native::NativePlan;
-use crate::model::{
-    Backend, BackendChoice, Engine, HeadEvaluation, MapOutputs, Model, ModelError, Network, Plan,
-};
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv, PrecisionChoice};
+use crate::model::{MapOutputs, Model, ModelError, Network, Plan};
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
 
@@ -25,6 +25,9 @@ pub enum ModelBenchError {
     /// Loading or running the model failed.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// Running the model on a backend failed.
+    #[error(transparent)]
+    Backend(#[from] BackendError),
     /// A single convolution (per-layer timing) failed.
     #[error(transparent)]
     Op(#[from] OpError),
@@ -183,17 +186,6 @@ pub struct ModelBenchReport {
     pub backends: Vec<BackendReport>,
 }
 
-/// The name `--backend` accepts for `choice`.
-fn choice_name(choice: BackendChoice) -> &'static str {
-    match choice {
-        BackendChoice::Auto => "auto",
-        BackendChoice::Cpu => "cpu",
-        BackendChoice::CpuReference => "cpu-reference",
-        BackendChoice::Gpu => "gpu",
-        BackendChoice::Software => "software",
-    }
-}
-
 /// Times one `size x size x size` sgemm (`C = A B`, row-major, fixed fills) on `threads`
 /// threads: one untimed call, then `runs` timed ones.
 pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
@@ -350,10 +342,7 @@ fn bench_backend(
     let plan = model.plan(input.shape())?;
     let flops = 2 * plan.macs(model.network());
     let forward_gflops = gflops(flops, spread.median_ms);
-    let native = match engine.backend() {
-        Backend::Native(options) => Some(*options),
-        Backend::CpuReference | Backend::Wgpu(_) => None,
-    };
+    let native = engine.backend().as_any().downcast_ref::<NativeBackend>().map(|b| b.options);
     let conv_layers = match native {
         Some(options) if config.layer_runs > 0 => {
             Some(conv_layers(model, &plan, options, config.layer_runs, peak)?)
@@ -373,7 +362,7 @@ fn bench_backend(
         None => (None, None),
     };
     let report = BackendReport {
-        backend: choice_name(choice).into(),
+        backend: choice.name().into(),
         description: engine.backend().describe(),
         spread,
         forward_gflops,
@@ -413,28 +402,30 @@ fn stage_name(network: &Network, node: &Node) -> String {
 /// Runs the detector's inference `runs` times on a profiling native plan: mean milliseconds per
 /// stage, the heads at the peaks last; and per plan node that took any time.
 fn detector_stages(
-    model: &Model,
+    model: &std::sync::Arc<Model>,
     plan: &Plan,
     options: NativeOptions,
     input: &Tensor,
     runs: usize,
 ) -> Result<(Vec<StageTime>, Vec<StageTime>), ModelBenchError> {
     let network = model.network();
-    let mut native = NativePlan::new(network, plan, options);
+    let backend = std::sync::Arc::new(NativeBackend::new(options));
+    let mut engine =
+        Engine::new(model.clone(), backend)?.with_head_evaluation(HeadEvaluation::AtPeaks);
     let points = timed_points(input.shape());
-    native.run_confidence(network, plan, input)?;
-    native.heads_at(network, plan, 0, &points)?;
-    native.enable_profile(plan);
+    engine.confidence(input)?.heads_at(0, &points)?;
+    engine.prepared(input.shape())?.enable_profile();
     let mut heads_s = 0.0;
     for _ in 0..runs {
-        native.run_confidence(network, plan, input)?;
+        let mut features = engine.confidence(input)?;
         let started = std::time::Instant::now();
-        native.heads_at(network, plan, 0, &points)?;
+        features.heads_at(0, &points)?;
         heads_s += started.elapsed().as_secs_f64();
     }
+    let profile = engine.prepared(input.shape())?.profile().unwrap_or(&[]).to_vec();
     let mut stages: Vec<StageTime> = Vec::new();
     let mut nodes = Vec::new();
-    for (node, &s) in plan.nodes.iter().zip(native.profile().unwrap_or(&[])) {
+    for (node, &s) in plan.nodes.iter().zip(&profile) {
         let stage = stage_name(network, node);
         let ms = 1e3 * s / runs as f64;
         if ms > 0.0 {
@@ -480,8 +471,7 @@ fn time_heads_at_peaks(
 ) -> Result<Spread, ModelBenchError> {
     let points = timed_points(input.shape());
     let mut once = || -> Result<(), ModelBenchError> {
-        engine.run_confidence(input)?;
-        engine.heads_at(0, &points)?;
+        engine.confidence(input)?.heads_at(0, &points)?;
         Ok(())
     };
     for _ in 0..config.warmup.max(1) {
@@ -492,7 +482,7 @@ fn time_heads_at_peaks(
 
 /// Runs the benchmark: the GEMM peak first (when asked), then each backend in turn.
 pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelBenchError> {
-    if config.size == 0 || config.size % 16 != 0 {
+    if config.size == 0 || !config.size.is_multiple_of(16) {
         return Err(ModelBenchError::Size(config.size));
     }
     let model = std::sync::Arc::new(Model::load(&config.weights)?);

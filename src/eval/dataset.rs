@@ -168,7 +168,7 @@ pub fn parse_raw_labels(text: &str) -> Result<RawLabels, LineError> {
         };
         corners.push((line, Point::new(number(x, line)?, number(y, line)?)));
     }
-    if corners.len() % 4 != 0 {
+    if !corners.len().is_multiple_of(4) {
         let last = corners.last().map_or(0, |(line, _)| *line);
         return Err(LineError::new(
             last,
@@ -407,7 +407,7 @@ impl Sample {
 }
 
 /// The image id of a file name `pcd{id}{suffix}` with a 4-digit id, e.g. `pcd0100_1.png`.
-fn image_id<'a>(file_name: &'a str, suffix: impl Fn(&str) -> bool) -> Option<&'a str> {
+fn image_id(file_name: &str, suffix: impl Fn(&str) -> bool) -> Option<&str> {
     let rest = file_name.strip_prefix("pcd")?;
     let (id, tail) = rest.split_at_checked(4)?;
     (id.bytes().all(|b| b.is_ascii_digit()) && suffix(tail)).then_some(id)

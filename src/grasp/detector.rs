@@ -11,7 +11,7 @@ use super::preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
 };
 use super::triangle::Grasp;
-use crate::model::{Engine, ModelError};
+use crate::backend::{BackendError, Engine};
 
 /// What a caller may ask of one detection.
 #[derive(Clone, Debug, PartialEq)]
@@ -80,7 +80,7 @@ pub enum DetectError {
     #[error("invalid option: {0}")]
     Options(String),
     #[error("model failure: {0}")]
-    Model(#[from] ModelError),
+    Model(#[from] BackendError),
     #[error("decoding the network's maps failed: {0}")]
     Decode(#[from] DecodeError),
 }
@@ -158,13 +158,22 @@ impl Detector {
         bytes: &[u8],
         options: &DetectOptions,
     ) -> Result<Detection, DetectError> {
+        self.detect_decoded(bytes, options).map(|(detection, _)| detection)
+    }
+
+    /// Decodes PNG or JPEG bytes and detects grasps in them; returns the decoded image too (to
+    /// draw on). The timings include the decoding.
+    pub fn detect_decoded(
+        &mut self,
+        bytes: &[u8],
+        options: &DetectOptions,
+    ) -> Result<(Detection, RgbImage), DetectError> {
         options.validate()?;
         let start = Instant::now();
         let image = decode_image(bytes, &self.limits)?;
         let decode_ms = ms_since(start);
-        let mut detection = self.detect(&image, options)?;
-        detection.timings.decode_ms = decode_ms;
-        Ok(detection)
+        let detection = self.detect_timed(&image, options, decode_ms)?;
+        Ok((detection, image))
     }
 
     /// Detects grasps in a decoded image.
@@ -172,6 +181,16 @@ impl Detector {
         &mut self,
         image: &RgbImage,
         options: &DetectOptions,
+    ) -> Result<Detection, DetectError> {
+        self.detect_timed(image, options, 0.0)
+    }
+
+    /// [`Self::detect`], its timings saying decoding took `decode_ms`.
+    fn detect_timed(
+        &mut self,
+        image: &RgbImage,
+        options: &DetectOptions,
+        decode_ms: f64,
     ) -> Result<Detection, DetectError> {
         options.validate()?;
         let roi =
@@ -183,7 +202,7 @@ impl Detector {
         // Inference is the network up to the confidence map, then the angle and width heads at
         // the peaks (computed there alone on the native backend: see model::peak_heads).
         let start = Instant::now();
-        let confidence = self.engine.run_confidence(&input)?;
+        let mut features = self.engine.confidence(&input)?;
         let mut inference_ms = ms_since(start);
 
         let start = Instant::now();
@@ -192,12 +211,12 @@ impl Detector {
             min_confidence: options.min_confidence,
             ..self.decode.clone()
         };
-        let peaks = find_grasp_peaks(&confidence, 0, &config)?;
+        let peaks = find_grasp_peaks(&features.confidence, 0, &config)?;
         let mut postprocess_ms = ms_since(start);
 
         let start = Instant::now();
         let points: Vec<(usize, usize)> = peaks.iter().map(|p| (p.x, p.y)).collect();
-        let samples = self.engine.heads_at(0, &points)?;
+        let samples = features.heads_at(0, &points)?;
         inference_ms += ms_since(start);
 
         let start = Instant::now();
@@ -219,7 +238,7 @@ impl Detector {
             width: image.width(),
             height: image.height(),
             roi,
-            timings: StageTimings { decode_ms: 0.0, preprocess_ms, inference_ms, postprocess_ms },
+            timings: StageTimings { decode_ms, preprocess_ms, inference_ms, postprocess_ms },
         })
     }
 }

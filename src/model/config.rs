@@ -118,7 +118,11 @@ impl ModelConfig {
         if self.input_size < 16 {
             return bad(format!("input_size {} is below 16", self.input_size));
         }
-        if self.std.iter().any(|s| *s <= 0.0) || !(self.width_scale > 0.0) || !(self.base > 0.0) {
+        // Written as negations so that NaN fails too.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        let not_positive =
+            self.std.iter().any(|s| !(*s > 0.0)) || !(self.width_scale > 0.0) || !(self.base > 0.0);
+        if not_positive {
             return bad("std, width_scale and base must be positive".into());
         }
         match self.backbone {
@@ -155,11 +159,9 @@ mod tests {
 
     #[test]
     fn invalid_configs_are_refused_with_reasons() {
-        let mut c = ModelConfig::default();
-        c.aspp_rates = vec![6, 12];
+        let c = ModelConfig { aspp_rates: vec![6, 12], ..ModelConfig::default() };
         assert!(matches!(c.validate(), Err(ModelError::Config(m)) if m.contains("start with 1")));
-        let mut c = ModelConfig::default();
-        c.output_stride = 4;
+        let c = ModelConfig { output_stride: 4, ..ModelConfig::default() };
         assert!(c.validate().is_err());
         assert!(ModelConfig::from_json(r#"{"backbone": {"kind": "vgg"}}"#).is_err());
     }

@@ -53,6 +53,31 @@ pub enum Node {
     MaxPool { spec: MaxPoolSpec, input: ValueId, output: ValueId },
 }
 
+impl Node {
+    /// The value the node writes.
+    pub fn output(&self) -> ValueId {
+        match self {
+            Self::Conv { output, .. }
+            | Self::Resize { output, .. }
+            | Self::GlobalAvgPool { output, .. }
+            | Self::Broadcast { output, .. }
+            | Self::MaxPool { output, .. } => *output,
+        }
+    }
+
+    /// The values the node reads (its input, and a convolution's residual).
+    pub fn inputs(&self) -> impl Iterator<Item = ValueId> {
+        let (input, residual) = match self {
+            Self::Conv { input, residual, .. } => (*input, *residual),
+            Self::Resize { input, .. }
+            | Self::GlobalAvgPool { input, .. }
+            | Self::Broadcast { input, .. }
+            | Self::MaxPool { input, .. } => (*input, None),
+        };
+        std::iter::once(input).chain(residual)
+    }
+}
+
 /// The three output maps of GNAC, in plan values.
 #[derive(Clone, Copy, Debug)]
 pub struct OutputIds {

@@ -1,28 +1,22 @@
-//! Layer operations. Each kernel family has one module here and one WGSL file under
-//! `shaders/`; each module holds the family's specification types, its CPU twin (plain Rust,
-//! obviously correct: the oracle the WGSL kernels are tested against) and the constructor of
-//! its prepared GPU dispatch.
+//! What every backend shares about the layer operations: their specifications (shapes,
+//! parameters, the epilogue's activation), and the one check of each call's shapes. The
+//! kernels themselves live with their backends (`backend::reference` holds the CPU twins,
+//! `backend::native` the fast CPU kernels, `backend::wgpu` the WGSL dispatches).
 //!
-//! | module      | shader                 | kernels |
-//! |-------------|------------------------|---------|
-//! | `conv2d`    | `shaders/conv2d.wgsl`  | conv with stride, padding, dilation, groups; bias, ReLU/ReLU6, residual |
-//! | `resize`    | `shaders/resize.wgsl`  | bilinear resize, both `align_corners` |
-//! | `pool`      | `shaders/pool.wgsl`    | global average pool, broadcast, max pool |
-//! | `pointwise` | `shaders/pointwise.wgsl` | softmax over channels, sigmoid, add |
-//! | `concat`    | `shaders/concat.wgsl`  | copy into a channel offset |
+//! | module      | specification |
+//! |-------------|---------------|
+//! | `conv2d`    | [`conv2d::Conv2dSpec`] (stride, padding, dilation, groups, activation), weights, [`conv2d::check_call`] |
+//! | `resize`    | [`resize::ResizeSpec`], the bilinear source taps |
+//! | `pool`      | [`pool::MaxPoolSpec`] |
+//! | `pointwise` | the shape check of elementwise ops |
 
-pub mod concat;
 pub mod conv2d;
-mod kernel;
 pub mod pointwise;
 pub mod pool;
 pub mod resize;
 
-pub use kernel::{submit, PreparedDispatch};
-
 use thiserror::Error;
 
-use crate::gpu::GpuError;
 use crate::tensor::Shape;
 
 /// Errors from building or running an operation.
@@ -32,8 +26,6 @@ pub enum OpError {
     Shape { op: &'static str, detail: String },
     #[error("{op}: invalid parameters: {detail}")]
     Spec { op: &'static str, detail: String },
-    #[error(transparent)]
-    Gpu(#[from] GpuError),
 }
 
 /// Activation applied in a fused epilogue.

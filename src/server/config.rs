@@ -7,9 +7,10 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+use crate::args::ModelArgs;
+use crate::backend::native::PrecisionChoice;
+use crate::backend::{BackendChoice, HeadEvaluation};
 use crate::grasp::ImageLimits;
-use crate::model::{default_weights_path, BackendChoice, HeadEvaluation};
-use crate::native::PrecisionChoice;
 
 /// Default largest request body: 32 MiB.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
@@ -45,19 +46,9 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "TRIGRASP_ADDR", default_value = "0.0.0.0:8080")]
     pub addr: SocketAddr,
-    /// Weights file (safetensors); default: the shipped weights.
-    #[arg(long, env = "TRIGRASP_WEIGHTS")]
-    pub weights: Option<PathBuf>,
-    /// Backend: auto (a hardware GPU, else the native CPU path), cpu, gpu, software (wgpu on
-    /// lavapipe), cpu-reference (the kernel twins).
-    #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto")]
-    pub backend: BackendChoice,
-    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend) or dense.
-    #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks")]
-    pub heads: HeadEvaluation,
-    /// Arithmetic of the cpu backend's convolutions: f32, bf16 (AMX CPUs only) or auto.
-    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
-    pub precision: PrecisionChoice,
+    /// Weights, backend, heads and precision.
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Inference workers, each with its own engine.
     #[arg(long, env = "TRIGRASP_WORKERS", default_value_t = DEFAULT_WORKERS)]
     pub workers: usize,
@@ -183,10 +174,10 @@ impl TryFrom<ServeArgs> for ServerConfig {
     fn try_from(a: ServeArgs) -> Result<Self, ConfigError> {
         let config = Self {
             addr: a.addr,
-            weights: a.weights.unwrap_or_else(default_weights_path),
-            backend: a.backend,
-            heads: a.heads,
-            precision: a.precision,
+            weights: a.model.weights_path(),
+            backend: a.model.backend,
+            heads: a.model.heads,
+            precision: a.model.precision,
             workers: a.workers,
             queue: a.queue,
             max_in_flight: a.max_in_flight,

@@ -79,8 +79,12 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelInfo), ServerEr
         .map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
     let backend = config.backend.open_with(config.precision).map_err(|e| load(&e))?;
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
-    let info =
-        ModelInfo::new(&model, config.weights.display().to_string(), &backend, config.workers);
+    let info = ModelInfo::new(
+        &model,
+        config.weights.display().to_string(),
+        backend.as_ref(),
+        config.workers,
+    );
     let pool_config = PoolConfig {
         workers: config.workers,
         queue: config.queue,

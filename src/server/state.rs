@@ -12,7 +12,8 @@ use super::error::ApiError;
 use super::latency::LatencyWindow;
 use super::metrics::{Gauges, Metrics};
 use super::worker::WorkerPool;
-use crate::model::{Backend, Model, ModelConfig};
+use crate::backend::Backend;
+use crate::model::{Model, ModelConfig};
 
 /// Where the service is in its life.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -77,20 +78,14 @@ pub struct ModelInfo {
 
 impl ModelInfo {
     /// What is known of `model` served from `weights` on `backend`.
-    pub fn new(model: &Model, weights: String, backend: &Backend, workers: usize) -> Self {
-        let adapter = match backend {
-            Backend::CpuReference | Backend::Native(_) => None,
-            Backend::Wgpu(ctx) => {
-                let a = &ctx.adapter;
-                Some(AdapterJson {
-                    name: a.name.clone(),
-                    api: a.api.clone(),
-                    device_type: a.device_type.clone(),
-                    driver: a.driver.clone(),
-                    is_software: a.is_software,
-                })
-            }
-        };
+    pub fn new(model: &Model, weights: String, backend: &dyn Backend, workers: usize) -> Self {
+        let adapter = backend.adapter().map(|a| AdapterJson {
+            name: a.name,
+            api: a.api,
+            device_type: a.device_type,
+            driver: a.driver,
+            is_software: a.is_software,
+        });
         Self {
             model_id: model.model_id.clone(),
             weights,

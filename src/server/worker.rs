@@ -17,11 +17,11 @@ use thiserror::Error;
 use tokio::sync::oneshot;
 
 use super::error::panic_message;
+use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::{
-    decode_image, draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits,
-    OverlayStyle,
+    draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,
 };
-use crate::model::{Backend, Engine, HeadEvaluation, Model, ModelError};
+use crate::model::Model;
 
 /// What a job answers with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -90,7 +90,7 @@ pub enum StartError {
         /// Which worker.
         worker: usize,
         /// Why.
-        source: ModelError,
+        source: BackendError,
     },
     /// The warm-up detection failed.
     #[error("worker {worker}: warm-up failed: {message}")]
@@ -143,11 +143,7 @@ fn process(
     detector: &mut Detector,
     job: &Job,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
-    let start = Instant::now();
-    let mut image = decode_image(&job.bytes, &detector.limits).map_err(DetectError::from)?;
-    let decode_ms = ms_since(start);
-    let mut detection = detector.detect(&image, &job.options)?;
-    detection.timings.decode_ms = decode_ms;
+    let (detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
     let start = Instant::now();
     let overlay = match job.output {
         Output::Grasps => None,
@@ -167,9 +163,8 @@ fn process(
 fn work(
     index: usize,
     model: Arc<Model>,
-    backend: Backend,
-    limits: ImageLimits,
-    heads: HeadEvaluation,
+    backend: Arc<dyn Backend>,
+    config: PoolConfig,
     queue: Arc<Mutex<Receiver<Envelope>>>,
     depth: Arc<AtomicUsize>,
     started: mpsc::Sender<Result<(), StartError>>,
@@ -177,8 +172,8 @@ fn work(
     let warm = || -> Result<Detector, StartError> {
         let engine = Engine::new(model, backend)
             .map_err(|source| StartError::Engine { worker: index, source })?
-            .with_head_evaluation(heads);
-        let mut detector = Detector::new(engine, limits);
+            .with_head_evaluation(config.heads);
+        let mut detector = Detector::new(engine, config.limits);
         let side = detector.engine().model().config.input_size as u32;
         let start = Instant::now();
         detector
@@ -240,7 +235,7 @@ impl WorkerPool {
     /// its engine and run one warm-up inference. Blocking.
     pub fn start(
         model: Arc<Model>,
-        backend: Backend,
+        backend: Arc<dyn Backend>,
         config: PoolConfig,
     ) -> Result<Self, StartError> {
         let (sender, receiver) = mpsc::sync_channel(config.queue);
@@ -258,9 +253,7 @@ impl WorkerPool {
             );
             let handle = std::thread::Builder::new()
                 .name(format!("trigrasp-worker-{index}"))
-                .spawn(move || {
-                    work(index, model, backend, config.limits, config.heads, queue, depth, started)
-                })
+                .spawn(move || work(index, model, backend, config, queue, depth, started))
                 .map_err(|e| StartError::Thread(e.to_string()))?;
             threads.push(handle);
         }

@@ -5,8 +5,9 @@
 
 use std::sync::{Arc, OnceLock};
 
-use trigrasp::gpu::{AdapterPreference, GpuContext, GpuOptions};
-use trigrasp::ops::conv2d::{conv2d_cpu_into, Conv2dSpec, Conv2dWeights};
+use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
+use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
+use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::ops::{Activation, ChannelOffset};
 use trigrasp::tensor::{Shape, Tensor};
 

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use axum::Router;
 use tokio::sync::oneshot;
-use trigrasp::model::BackendChoice;
+use trigrasp::backend::BackendChoice;
 use trigrasp::server::{AppState, Server, ServerConfig, ServerError};
 
 /// The small model of the tests (MobileNetV2 + ASPP [1,2,4,6] at 96x96, made by

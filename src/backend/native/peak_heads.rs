@@ -9,22 +9,13 @@
 //! outside the map are zeroed, which is exactly the zero padding the dense layer sees. The
 //! results equal the dense maps up to floating-point summation order.
 
-use super::graph::{HeadChain, Network};
-use super::ModelError;
-use crate::native::channels_last::ChannelsLast;
-use crate::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
+use super::channels_last::ChannelsLast;
+use super::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
+use crate::backend::BackendError;
+use crate::model::graph::{HeadChain, Network};
 use crate::ops::resize::{bilinear_sample, source_taps};
 use crate::ops::ChannelOffset;
 use crate::tensor::{Shape, Tensor};
-
-/// The angle logits and the width value at one output pixel.
-#[derive(Clone, Debug, PartialEq)]
-pub struct HeadSample {
-    /// Angle-bin logits (k values).
-    pub angle: Vec<f32>,
-    /// Opening / width_scale.
-    pub width: f32,
-}
 
 /// The decoder features the heads read: planar, or the channels-last image the bf16 plan keeps.
 #[derive(Clone, Copy)]
@@ -64,11 +55,11 @@ pub fn chain_at(
     scratch: &mut ConvScratch,
     options: NativeOptions,
     packed: &[PackedConv],
-) -> Result<Vec<f32>, ModelError> {
+) -> Result<Vec<f32>, BackendError> {
     let fs = features.shape();
     let up = chain.upsample;
     if item >= fs.n || x >= up.out_w || y >= up.out_h {
-        return Err(ModelError::Graph(format!(
+        return Err(BackendError::Graph(format!(
             "head sample at item {item}, pixel ({x}, {y}) is outside the {}x{} output",
             up.out_w, up.out_h
         )));
@@ -83,7 +74,7 @@ pub fn chain_at(
             && s.padding.0 * 2 == s.dilation.0 * (s.kernel.0 - 1)
             && s.padding.1 * 2 == s.dilation.1 * (s.kernel.1 - 1);
         if !same_size {
-            return Err(ModelError::Graph(format!(
+            return Err(BackendError::Graph(format!(
                 "{}: heads evaluated at pixels need stride-1, same-size convolutions",
                 l.name
             )));
@@ -98,7 +89,7 @@ pub fn chain_at(
         let spec = crate::ops::conv2d::Conv2dSpec { padding: (0, 0), ..l.spec };
         let shape = spec
             .output_shape(window.values.shape())
-            .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
+            .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
         let mut out = Tensor::zeros(shape);
         conv2d_native_into(
             &window.values,
@@ -111,7 +102,7 @@ pub fn chain_at(
             options,
             packed.get(layer.0),
         )
-        .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))?;
+        .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
         window = Window {
             top: window.top + l.spec.padding.0 as isize,
             left: window.left + l.spec.padding.1 as isize,

@@ -34,7 +34,8 @@ const TILE_N: usize = 16;
 const A_TILE: usize = 16 * TILE_K;
 
 /// Whether this CPU and kernel run AMX bf16 (CPUID amx-tile + amx-bf16, AVX-512BW for packing,
-/// and the kernel granted the tile state). Asked once per process.
+/// and the kernel granted the tile state), and `TRIGRASP_SIMD=narrow` does not emulate an
+/// AVX2-only CPU ([`super::SIMD_ENV`]). Asked once per process.
 pub fn available() -> bool {
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
     *AVAILABLE.get_or_init(detect)
@@ -48,7 +49,9 @@ fn detect() -> bool {
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 fn detect() -> bool {
-    let has_avx512 = is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw");
+    let has_avx512 = !super::narrow_simd_forced()
+        && is_x86_feature_detected!("avx512f")
+        && is_x86_feature_detected!("avx512bw");
     let leaf7 = std::arch::x86_64::__cpuid_count(7, 0);
     let amx = (leaf7.edx >> 22) & 1 == 1 && (leaf7.edx >> 24) & 1 == 1;
     const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
@@ -507,7 +510,7 @@ mod tests {
     #[test]
     fn row_products_sum_every_tap_and_skip_the_rows_past_m() {
         if !available() {
-            assert!(!available());
+            eprintln!("not run: no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)");
             return;
         }
         // Two taps reading the same rows shifted by 0 and 3 (a per-tap convolution's grid).
@@ -568,7 +571,7 @@ mod tests {
     fn products_match_the_bf16_reference_at_every_edge_shape() {
         if !available() {
             // Hosts without AMX never take this path: the conv layer checks available().
-            assert!(!available());
+            eprintln!("not run: no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)");
             return;
         }
         for &(m, n, k) in

@@ -5,8 +5,8 @@ use std::sync::Arc;
 
 use wgpu::util::DeviceExt;
 
-use super::{to_u32, OpError};
-use crate::gpu::{Dispatch, GpuContext, GpuError, ShaderFamily};
+use super::{Dispatch, GpuContext, GpuError, ShaderFamily};
+use crate::ops::to_u32;
 
 /// One kernel launch with all its bindings fixed.
 pub struct PreparedDispatch {
@@ -28,7 +28,7 @@ impl PreparedDispatch {
         params: &P,
         buffers: &[(u32, &wgpu::Buffer)],
         invocations: usize,
-    ) -> Result<Self, OpError> {
+    ) -> Result<Self, GpuError> {
         to_u32(entry_point, invocations)?;
         let max = ctx.limits.max_compute_workgroups_per_dimension;
         let grid = Dispatch::covering(invocations as u64, max);
@@ -36,8 +36,7 @@ impl PreparedDispatch {
             return Err(GpuError::TooLarge {
                 bytes: invocations as u64 * 4,
                 limit: ctx.max_binding_bytes(),
-            }
-            .into());
+            });
         }
         let pipeline = ctx.pipelines.get(&ctx.device, family, entry_point);
         let params_buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {

@@ -19,14 +19,30 @@ pub enum ShaderFamily {
 }
 
 impl ShaderFamily {
-    /// The WGSL source of the family.
+    /// The WGSL source of the family: `shaders/prelude.wgsl` (what every kernel shares), then
+    /// the family's own file.
     pub fn source(self) -> &'static str {
         match self {
-            Self::Conv2d => include_str!("../../shaders/conv2d.wgsl"),
-            Self::Resize => include_str!("../../shaders/resize.wgsl"),
-            Self::Pool => include_str!("../../shaders/pool.wgsl"),
-            Self::Pointwise => include_str!("../../shaders/pointwise.wgsl"),
-            Self::Concat => include_str!("../../shaders/concat.wgsl"),
+            Self::Conv2d => concat!(
+                include_str!("../../../shaders/prelude.wgsl"),
+                include_str!("../../../shaders/conv2d.wgsl")
+            ),
+            Self::Resize => concat!(
+                include_str!("../../../shaders/prelude.wgsl"),
+                include_str!("../../../shaders/resize.wgsl")
+            ),
+            Self::Pool => concat!(
+                include_str!("../../../shaders/prelude.wgsl"),
+                include_str!("../../../shaders/pool.wgsl")
+            ),
+            Self::Pointwise => concat!(
+                include_str!("../../../shaders/prelude.wgsl"),
+                include_str!("../../../shaders/pointwise.wgsl")
+            ),
+            Self::Concat => concat!(
+                include_str!("../../../shaders/prelude.wgsl"),
+                include_str!("../../../shaders/concat.wgsl")
+            ),
         }
     }
 
@@ -87,5 +103,33 @@ impl PipelineCache {
     /// True before any pipeline was compiled.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::wgpu::WORKGROUP_SIZE;
+
+    #[test]
+    fn every_family_has_the_prelude_and_its_workgroup_size() {
+        let prelude = include_str!("../../../shaders/prelude.wgsl");
+        assert!(prelude.contains(&format!("const WORKGROUP_SIZE: u32 = {WORKGROUP_SIZE}u;")));
+        for family in ShaderFamily::ALL {
+            let source = family.source();
+            assert!(source.starts_with(prelude), "{family:?} starts with the prelude");
+            let own = &source[prelude.len()..];
+            assert!(!own.contains("fn flat_id"), "{family:?} keeps no copy of flat_id");
+            let sizes: Vec<&str> =
+                own.match_indices("@workgroup_size(").map(|(i, m)| &own[i + m.len()..]).collect();
+            assert!(!sizes.is_empty(), "{family:?} has kernels");
+            for rest in sizes {
+                let size = &rest[..rest.find(')').unwrap()];
+                assert!(
+                    size == WORKGROUP_SIZE.to_string() || size == "WORKGROUP_SIZE",
+                    "{family:?}: @workgroup_size({size}) is not {WORKGROUP_SIZE}"
+                );
+            }
+        }
     }
 }

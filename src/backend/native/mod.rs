@@ -1,25 +1,89 @@
 //! The native CPU backend's kernels: convolution as GEMM (im2col where needed) on the `gemm`
 //! crate (AVX-512 / AVX2 micro-kernels, multithreaded), direct depthwise convolution, fused
 //! epilogues, a separable bilinear resize (bitwise equal to its twin), and the channels-last
-//! bf16 layout of the backbone and ASPP on AMX hosts. Results equal the CPU twins in `ops` up to
-//! summation order; pooling and broadcasts are cheap and run on the twins' `_into` forms.
+//! bf16 layout of the backbone and ASPP on AMX hosts. Results equal the CPU twins of the
+//! reference backend up to summation order; pooling and broadcasts are cheap and run on the
+//! twins' `_into` forms. [`plan`] runs a whole plan, [`peak_heads`] the heads at chosen pixels.
 
 pub mod amx;
 pub mod block;
 pub mod channels_last;
 mod conv;
+pub mod peak_heads;
+mod plan;
 mod resize;
 
+use std::sync::Arc;
+
 pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};
+pub use plan::NativePlan;
 pub use resize::resize_bilinear_native_into;
 
-/// Whether the CPU has the AVX-512 subset the `wide_simd!` copies of hot loops are compiled for.
-pub(crate) fn has_wide_simd() -> bool {
+use super::{Backend, BackendError, LoadedModel, PreparedPlan};
+use crate::model::{Model, Plan};
+
+/// The native CPU kernels as a backend.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NativeBackend {
+    /// Threads and precision.
+    pub options: NativeOptions,
+}
+
+impl NativeBackend {
+    /// The backend with `options`.
+    pub fn new(options: NativeOptions) -> Self {
+        Self { options }
+    }
+
+    /// The backend with `options`, shared.
+    pub fn arc(options: NativeOptions) -> Arc<dyn Backend> {
+        Arc::new(Self::new(options))
+    }
+}
+
+impl Backend for NativeBackend {
+    fn describe(&self) -> String {
+        format!("cpu ({} threads, {})", self.options.threads, self.options.precision.name())
+    }
+
+    fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
+        Ok(Box::new(NativeModel { model, options: self.options }))
+    }
+
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+}
+
+struct NativeModel {
+    model: Arc<Model>,
+    options: NativeOptions,
+}
+
+impl LoadedModel for NativeModel {
+    fn prepare(&self, plan: Plan) -> Result<Box<dyn PreparedPlan>, BackendError> {
+        Ok(Box::new(plan::NativePrepared::new(Arc::clone(&self.model), plan, self.options)))
+    }
+}
+
+/// The environment variable that forces the narrow SIMD paths: `TRIGRASP_SIMD=narrow` runs the
+/// native kernels as they run on a CPU without AVX-512 (AVX2-only hosts), whatever this CPU has.
+pub const SIMD_ENV: &str = "TRIGRASP_SIMD";
+
+/// Whether [`SIMD_ENV`] asks for the narrow paths (no AVX-512, so no AMX either).
+pub fn narrow_simd_forced() -> bool {
+    std::env::var(SIMD_ENV).is_ok_and(|v| v.eq_ignore_ascii_case("narrow"))
+}
+
+/// Whether the `wide_simd!` copies of hot loops run: the CPU has the AVX-512 subset they are
+/// compiled for, and [`SIMD_ENV`] does not ask for the narrow paths.
+pub fn has_wide_simd() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *WIDE.get_or_init(|| {
-            is_x86_feature_detected!("avx512f")
+            !narrow_simd_forced()
+                && is_x86_feature_detected!("avx512f")
                 && is_x86_feature_detected!("avx512bw")
                 && is_x86_feature_detected!("avx512vl")
                 && is_x86_feature_detected!("fma")
@@ -44,7 +108,7 @@ macro_rules! wide_simd {
                 $body($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
-            if $crate::native::has_wide_simd() {
+            if $crate::backend::native::has_wide_simd() {
                 // SAFETY: the features were detected on this CPU.
                 return unsafe { wide($($arg),*) };
             }

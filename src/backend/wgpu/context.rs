@@ -58,6 +58,8 @@ pub enum GpuError {
     Readback(String),
     #[error("the device reported an error: {0}")]
     Device(String),
+    #[error(transparent)]
+    Op(#[from] crate::ops::OpError),
 }
 
 /// What a client needs to know about the adapter in use.

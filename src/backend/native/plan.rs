@@ -3,19 +3,26 @@
 //! all but the angle and width heads and then evaluate those at chosen pixels
 //! ([`super::peak_heads`]).
 
+use std::sync::Arc;
+
 use rayon::prelude::*;
 
-use super::graph::{LayerId, Network, Node, Plan, ValueId};
-use super::peak_heads::{chain_at, FeatureMap, HeadSample};
-use super::{MapOutputs, ModelError};
-use crate::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
-use crate::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
-use crate::native::{
+use super::block::{is_inverted_residual, BlockLayer, InvertedResidual};
+use super::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
+use super::peak_heads::{chain_at, FeatureMap};
+use super::{
     amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv,
     Precision,
 };
-use crate::ops::concat::copy_channels_cpu_into;
-use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
+use crate::backend::reference::concat::copy_channels_cpu_into;
+use crate::backend::reference::pool::{
+    broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into,
+};
+use crate::backend::{
+    BackendError, Features, HeadEvaluation, HeadSample, HeadSource, PreparedPlan,
+};
+use crate::model::graph::{LayerId, Network, Node, Plan, ValueId};
+use crate::model::{MapOutputs, Model};
 use crate::ops::ChannelOffset;
 use crate::tensor::{Shape, Tensor};
 
@@ -56,18 +63,6 @@ struct ChannelsLastLayout {
     last_writer: Vec<Option<usize>>,
 }
 
-/// The values a node reads.
-fn reads(node: &Node) -> impl Iterator<Item = ValueId> {
-    let (input, residual) = match node {
-        Node::Conv { input, residual, .. } => (*input, *residual),
-        Node::Resize { input, .. }
-        | Node::GlobalAvgPool { input, .. }
-        | Node::Broadcast { input, .. }
-        | Node::MaxPool { input, .. } => (*input, None),
-    };
-    std::iter::once(input).chain(residual)
-}
-
 impl ChannelsLastLayout {
     fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
         if options.precision != Precision::Bf16
@@ -77,7 +72,7 @@ impl ChannelsLastLayout {
             return Self::default();
         }
         let mut writers = vec![Vec::new(); plan.values.len()];
-        plan.nodes.iter().enumerate().for_each(|(i, n)| writers[output_of(n).0].push(i));
+        plan.nodes.iter().enumerate().for_each(|(i, n)| writers[n.output().0].push(i));
         let mut capable = vec![false; plan.nodes.len()];
         // Per value, once decided (when first read, after the nodes writing it): an image or not.
         let mut is_image: Vec<Option<bool>> = vec![None; plan.values.len()];
@@ -93,7 +88,7 @@ impl ChannelsLastLayout {
             is_image[v.0] = Some(false);
         }
         for (i, node) in plan.nodes.iter().enumerate() {
-            reads(node).for_each(|v| _ = decide(v, &capable, &mut is_image));
+            node.inputs().for_each(|v| _ = decide(v, &capable, &mut is_image));
             let image = |v: &ValueId| is_image[v.0] == Some(true);
             capable[i] = match node {
                 Node::Conv { layer, input, residual, output, offset } => {
@@ -125,14 +120,14 @@ impl ChannelsLastLayout {
         let is_image: Vec<bool> =
             (0..plan.values.len()).map(|v| decide(ValueId(v), &capable, &mut is_image)).collect();
         let nodes: Vec<bool> =
-            plan.nodes.iter().zip(&capable).map(|(n, &c)| c && is_image[output_of(n).0]).collect();
+            plan.nodes.iter().zip(&capable).map(|(n, &c)| c && is_image[n.output().0]).collect();
         let mut planar = vec![false; plan.values.len()];
         for (node, &cl) in plan.nodes.iter().zip(&nodes) {
             match node {
                 // A channels-last broadcast reads its (1x1) input planar.
                 Node::Broadcast { input, .. } if cl => planar[input.0] = true,
                 _ if cl => {}
-                _ => reads(node).for_each(|v| planar[v.0] = true),
+                _ => node.inputs().for_each(|v| planar[v.0] = true),
             }
         }
         // The heads at the peaks read the decoder features from their image.
@@ -158,7 +153,7 @@ fn find_blocks(
     layout: &ChannelsLastLayout,
 ) -> Vec<Option<usize>> {
     let mut readers = vec![0usize; plan.values.len()];
-    plan.nodes.iter().flat_map(reads).for_each(|v| readers[v.0] += 1);
+    plan.nodes.iter().flat_map(Node::inputs).for_each(|v| readers[v.0] += 1);
     let private = |v: ValueId| readers[v.0] == 1 && v != plan.heads.features && v != plan.input;
     let mut bands = vec![None; plan.nodes.len()];
     for (i, window) in plan.nodes.windows(3).enumerate() {
@@ -213,16 +208,6 @@ struct FusedStep<'a> {
     name: &'a str,
 }
 
-fn output_of(node: &Node) -> ValueId {
-    match node {
-        Node::Conv { output, .. }
-        | Node::Resize { output, .. }
-        | Node::GlobalAvgPool { output, .. }
-        | Node::Broadcast { output, .. }
-        | Node::MaxPool { output, .. } => *output,
-    }
-}
-
 /// One plan node the layout runs channels-last.
 struct ChannelsLastStep<'a> {
     network: &'a Network,
@@ -241,10 +226,10 @@ impl ChannelsLastStep<'_> {
         packed: &[PackedConv],
         values: &[Tensor],
         out: &mut Tensor,
-    ) -> Result<(), ModelError> {
-        let out_id = output_of(self.node);
+    ) -> Result<(), BackendError> {
+        let out_id = self.node.output();
         let Some(mut image) = layout.images[out_id.0].take() else {
-            return Err(ModelError::Graph("a channels-last node's output has no image".into()));
+            return Err(BackendError::Graph("a channels-last node's output has no image".into()));
         };
         let written = self.write(layout, packed, values, &mut image);
         let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(self.index);
@@ -265,9 +250,9 @@ impl ChannelsLastStep<'_> {
         packed: &[PackedConv],
         values: &[Tensor],
         image: &mut ChannelsLast,
-    ) -> Result<(), ModelError> {
+    ) -> Result<(), BackendError> {
         let missing =
-            |what: &str| ModelError::Graph(format!("a channels-last node's {what} has no image"));
+            |what: &str| BackendError::Graph(format!("a channels-last node's {what} has no image"));
         match self.node {
             Node::Conv { layer, input, residual, offset, .. } => {
                 let l = &self.network.layers[layer.0];
@@ -280,7 +265,7 @@ impl ChannelsLastStep<'_> {
                     layout.images[input.0].is_some(),
                 )
                 .ok_or_else(|| {
-                    ModelError::Graph(format!("{} has no channels-last form here", l.name))
+                    BackendError::Graph(format!("{} has no channels-last form here", l.name))
                 })?;
                 let residual = match residual {
                     Some(r) => {
@@ -298,7 +283,7 @@ impl ChannelsLastStep<'_> {
                     offset.0,
                     self.threads,
                 )
-                .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
             }
             Node::Broadcast { input, offset, .. } => {
                 Ok(channels_last::broadcast(&values[input.0], image, offset.0)?)
@@ -307,7 +292,7 @@ impl ChannelsLastStep<'_> {
                 let source = layout.images[input.0].as_ref().ok_or_else(|| missing("input"))?;
                 Ok(channels_last::resize_bilinear(source, spec, image, offset.0)?)
             }
-            _ => Err(ModelError::Graph(
+            _ => Err(BackendError::Graph(
                 "only convolutions, broadcasts and resizes run channels-last".into(),
             )),
         }
@@ -364,7 +349,7 @@ impl NativePlan {
         network: &Network,
         plan: &Plan,
         input: &Tensor,
-    ) -> Result<MapOutputs, ModelError> {
+    ) -> Result<MapOutputs, BackendError> {
         self.execute(network, plan, input, plan.nodes.iter().enumerate())?;
         let o = plan.outputs;
         Ok(MapOutputs {
@@ -381,7 +366,7 @@ impl NativePlan {
         network: &Network,
         plan: &Plan,
         input: &Tensor,
-    ) -> Result<Tensor, ModelError> {
+    ) -> Result<Tensor, BackendError> {
         self.execute(network, plan, input, plan.nodes_without_angle_width())?;
         Ok(self.values[plan.outputs.confidence.0].clone())
     }
@@ -394,7 +379,7 @@ impl NativePlan {
         plan: &Plan,
         item: usize,
         points: &[(usize, usize)],
-    ) -> Result<Vec<HeadSample>, ModelError> {
+    ) -> Result<Vec<HeadSample>, BackendError> {
         let features = match &self.channels_last.images.get(plan.heads.features.0) {
             Some(Some(image)) => FeatureMap::ChannelsLast(image),
             _ => FeatureMap::Planar(&self.values[plan.heads.features.0]),
@@ -426,10 +411,10 @@ impl NativePlan {
         plan: &Plan,
         input: &Tensor,
         nodes: impl Iterator<Item = (usize, &'p Node)>,
-    ) -> Result<(), ModelError> {
+    ) -> Result<(), BackendError> {
         let slot = &mut self.values[plan.input.0];
         if input.shape() != slot.shape() {
-            return Err(ModelError::Graph(format!(
+            return Err(BackendError::Graph(format!(
                 "input {} does not match the plan's {}",
                 input.shape(),
                 slot.shape()
@@ -467,7 +452,7 @@ impl NativePlan {
                 }
                 _ => None,
             };
-            let out_id = block.as_ref().map_or(output_of(node), |b| b.output);
+            let out_id = block.as_ref().map_or(node.output(), |b| b.output);
             // Nodes never read the value they write: move it out while writing.
             let mut out = std::mem::replace(
                 &mut self.values[out_id.0],
@@ -496,8 +481,9 @@ impl NativePlan {
                         self.options,
                         step.rows,
                     );
-                    result
-                        .map_err(|e| ModelError::Graph(format!("{} (fused block): {e}", step.name)))
+                    result.map_err(|e| {
+                        BackendError::Graph(format!("{} (fused block): {e}", step.name))
+                    })
                 }
                 (Node::Conv { layer, input, residual, offset, .. }, None) => {
                     let l = &network.layers[layer.0];
@@ -514,7 +500,7 @@ impl NativePlan {
                         self.options,
                         packed,
                     )
-                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
                 }
                 (Node::Resize { spec, input, offset, .. }, None) => {
                     resize_bilinear_native_into(&v[input.0], spec, &mut out, *offset)
@@ -541,5 +527,77 @@ impl NativePlan {
             result?;
         }
         Ok(())
+    }
+}
+
+/// A native plan with the model and plan it runs: the backend's [`PreparedPlan`].
+pub(super) struct NativePrepared {
+    model: Arc<Model>,
+    plan: Plan,
+    runner: NativePlan,
+}
+
+impl NativePrepared {
+    pub(super) fn new(model: Arc<Model>, plan: Plan, options: NativeOptions) -> Self {
+        let runner = NativePlan::new(model.network(), &plan, options);
+        Self { model, plan, runner }
+    }
+}
+
+impl PreparedPlan for NativePrepared {
+    fn run(&mut self, input: &Tensor) -> Result<MapOutputs, BackendError> {
+        self.runner.run(self.model.network(), &self.plan, input)
+    }
+
+    /// Under [`HeadEvaluation::AtPeaks`] the angle and width heads are skipped here and run at
+    /// the requested pixels only ([`super::peak_heads`]).
+    fn confidence(
+        &mut self,
+        input: &Tensor,
+        heads: HeadEvaluation,
+    ) -> Result<Features<'_>, BackendError> {
+        if heads == HeadEvaluation::Dense {
+            return Ok(Features::dense(self.run(input)?));
+        }
+        let network = self.model.network();
+        let confidence = self.runner.run_confidence(network, &self.plan, input)?;
+        let items = input.shape().n;
+        Ok(Features::new(
+            confidence,
+            PeakHeads { network, plan: &self.plan, runner: &mut self.runner, items },
+        ))
+    }
+
+    fn enable_profile(&mut self) -> bool {
+        self.runner.enable_profile(&self.plan);
+        true
+    }
+
+    fn profile(&self) -> Option<&[f64]> {
+        self.runner.profile()
+    }
+}
+
+/// The heads of one [`NativePrepared::confidence`] run, evaluated at the pixels asked for.
+struct PeakHeads<'a> {
+    network: &'a Network,
+    plan: &'a Plan,
+    runner: &'a mut NativePlan,
+    items: usize,
+}
+
+impl HeadSource for PeakHeads<'_> {
+    fn heads_at(
+        &mut self,
+        item: usize,
+        points: &[(usize, usize)],
+    ) -> Result<Vec<HeadSample>, BackendError> {
+        if item >= self.items {
+            return Err(BackendError::Graph(format!(
+                "head sample at item {item}: the run had {} items",
+                self.items
+            )));
+        }
+        self.runner.heads_at(self.network, self.plan, item, points)
     }
 }

@@ -4,13 +4,14 @@
 
 use std::sync::Arc;
 
-use super::graph::{Network, Node, Plan, ValueId};
-use super::{MapOutputs, ModelError};
-use crate::gpu::{GpuContext, GpuTensor, Readback};
-use crate::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
-use crate::ops::pool::{broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu};
-use crate::ops::resize::resize_bilinear_gpu;
-use crate::ops::{ChannelOffset, PreparedDispatch};
+use super::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
+use super::ops::pool::{broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu};
+use super::ops::resize::resize_bilinear_gpu;
+use super::{GpuContext, GpuTensor, PreparedDispatch, Readback};
+use crate::backend::{BackendError, PreparedPlan};
+use crate::model::graph::{Network, Node, Plan, ValueId};
+use crate::model::MapOutputs;
+use crate::ops::ChannelOffset;
 use crate::tensor::Tensor;
 
 /// A network's weights on the device, shared by its prepared plans.
@@ -20,13 +21,13 @@ pub struct GpuWeights {
 
 impl GpuWeights {
     /// Uploads every layer of `network`.
-    pub fn upload(ctx: &GpuContext, network: &Network) -> Result<Self, ModelError> {
+    pub fn upload(ctx: &GpuContext, network: &Network) -> Result<Self, BackendError> {
         let layers = network
             .layers
             .iter()
             .map(|l| {
                 GpuConv2dWeights::new(ctx, l.spec, &l.weights)
-                    .map_err(|e| ModelError::Graph(format!("{}: {e}", l.name)))
+                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
             })
             .collect::<Result<_, _>>()?;
         Ok(Self { layers })
@@ -49,14 +50,14 @@ impl GpuPlan {
         weights: &GpuWeights,
         network: &Network,
         plan: &Plan,
-    ) -> Result<Self, ModelError> {
+    ) -> Result<Self, BackendError> {
         let values =
             plan.values.iter().map(|s| GpuTensor::new(&ctx, *s)).collect::<Result<Vec<_>, _>>()?;
         let dispatches = {
             let v = |id: ValueId| &values[id.0];
             plan.nodes
                 .iter()
-                .map(|node| -> Result<PreparedDispatch, ModelError> {
+                .map(|node| -> Result<PreparedDispatch, BackendError> {
                     Ok(match node {
                         Node::Conv { layer, input, residual, output, offset } => conv2d_gpu(
                             &ctx,
@@ -67,7 +68,7 @@ impl GpuPlan {
                             *offset,
                         )
                         .map_err(|e| {
-                            ModelError::Graph(format!("{}: {e}", network.layers[layer.0].name))
+                            BackendError::Graph(format!("{}: {e}", network.layers[layer.0].name))
                         })?,
                         Node::Resize { spec, input, output, offset } => {
                             resize_bilinear_gpu(&ctx, v(*input), spec, v(*output), *offset)?
@@ -92,7 +93,7 @@ impl GpuPlan {
     }
 
     /// Runs one inference.
-    pub fn run(&self, input: &Tensor) -> Result<MapOutputs, ModelError> {
+    fn infer(&self, input: &Tensor) -> Result<MapOutputs, BackendError> {
         self.values[self.input.0].write(&self.ctx, input)?;
         let mut encoder = self
             .ctx
@@ -117,5 +118,11 @@ impl GpuPlan {
             angle: a.1.read(&self.ctx)?,
             width: w.1.read(&self.ctx)?,
         })
+    }
+}
+
+impl PreparedPlan for GpuPlan {
+    fn run(&mut self, input: &Tensor) -> Result<MapOutputs, BackendError> {
+        self.infer(input)
     }
 }

@@ -1,19 +1,19 @@
-//! Runs a plan on the CPU twins of the kernels: the reference path, and the fallback where
-//! there is no GPU.
+//! Runs a plan on the CPU twins of the kernels.
 
-use super::graph::{Network, Node, Plan};
-use super::{MapOutputs, ModelError};
-use crate::ops::concat::copy_channels_cpu_into;
-use crate::ops::conv2d::conv2d_cpu_into;
-use crate::ops::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
-use crate::ops::resize::resize_bilinear_cpu_into;
+use super::concat::copy_channels_cpu_into;
+use super::conv2d::conv2d_cpu_into;
+use super::pool::{broadcast_plane_cpu_into, global_avg_pool_cpu, max_pool2d_cpu_into};
+use super::resize::resize_bilinear_cpu_into;
+use crate::backend::BackendError;
+use crate::model::graph::{Network, Node, Plan};
+use crate::model::MapOutputs;
 use crate::ops::ChannelOffset;
 use crate::tensor::Tensor;
 
 /// Executes `plan` of `network` on `input`.
-pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, ModelError> {
+pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, BackendError> {
     if input.shape() != plan.values[plan.input.0] {
-        return Err(ModelError::Graph(format!(
+        return Err(BackendError::Graph(format!(
             "input {} does not match the plan's {}",
             input.shape(),
             plan.values[plan.input.0]
@@ -23,19 +23,13 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
     values[plan.input.0] = Some(input.clone());
     for node in &plan.nodes {
         // Every node writes a value other than the ones it reads: take it out while writing.
-        let output_id = match node {
-            Node::Conv { output, .. }
-            | Node::Resize { output, .. }
-            | Node::GlobalAvgPool { output, .. }
-            | Node::Broadcast { output, .. }
-            | Node::MaxPool { output, .. } => *output,
-        };
+        let output_id = node.output();
         let mut out =
             values[output_id.0].take().unwrap_or_else(|| Tensor::zeros(plan.values[output_id.0]));
-        let get = |id: super::graph::ValueId| {
+        let get = |id: crate::model::graph::ValueId| {
             values[id.0]
                 .as_ref()
-                .ok_or_else(|| ModelError::Graph(format!("value {} read before written", id.0)))
+                .ok_or_else(|| BackendError::Graph(format!("value {} read before written", id.0)))
         };
         match node {
             Node::Conv { layer, input, residual, offset, .. } => {
@@ -49,7 +43,7 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
                     &mut out,
                     *offset,
                 )
-                .map_err(|e| ModelError::Graph(format!("{}: {e}", layer.name)))?;
+                .map_err(|e| BackendError::Graph(format!("{}: {e}", layer.name)))?;
             }
             Node::Resize { spec, input, offset, .. } => {
                 resize_bilinear_cpu_into(get(*input)?, spec, &mut out, *offset)?
@@ -68,8 +62,8 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
         }
         values[output_id.0] = Some(out);
     }
-    let mut take = |id: super::graph::ValueId| {
-        values[id.0].take().ok_or_else(|| ModelError::Graph("an output was never written".into()))
+    let mut take = |id: crate::model::graph::ValueId| {
+        values[id.0].take().ok_or_else(|| BackendError::Graph("an output was never written".into()))
     };
     Ok(MapOutputs {
         confidence: take(plan.outputs.confidence)?,

@@ -1,6 +1,5 @@
 //! Device tensors and the pool they come from.
 
-use std::collections::HashMap;
 use std::sync::mpsc;
 
 use wgpu::util::DeviceExt;
@@ -15,8 +14,8 @@ fn storage_usage() -> wgpu::BufferUsages {
     wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC
 }
 
-/// Bytes a buffer for `len` f32 values takes, rounded up to 256 so that pooled buffers of
-/// nearly equal sizes are shared.
+/// Bytes a buffer for `len` f32 values takes, rounded up to 256 (the offset alignment of
+/// storage bindings).
 fn buffer_bytes(len: usize) -> u64 {
     ((len as u64 * 4).max(MIN_BUFFER_BYTES)).div_ceil(256) * 256
 }
@@ -153,34 +152,4 @@ pub fn buffer_init(
         contents: bytemuck::cast_slice(&padded),
         usage: storage_usage(),
     }))
-}
-
-/// Recycles device tensors by buffer size, so repeated work allocates nothing after warm-up.
-#[derive(Default)]
-pub struct BufferPool {
-    free: HashMap<u64, Vec<wgpu::Buffer>>,
-    allocated: usize,
-}
-
-impl BufferPool {
-    /// A tensor of `shape`, from a freed buffer of the same size class when there is one.
-    /// Its contents are whatever the buffer held before.
-    pub fn acquire(&mut self, ctx: &GpuContext, shape: Shape) -> Result<GpuTensor, GpuError> {
-        let size = buffer_bytes(shape.len());
-        if let Some(buffer) = self.free.get_mut(&size).and_then(Vec::pop) {
-            return Ok(GpuTensor { buffer, shape });
-        }
-        self.allocated += 1;
-        GpuTensor::new(ctx, shape)
-    }
-
-    /// Returns a tensor's buffer to the pool.
-    pub fn release(&mut self, tensor: GpuTensor) {
-        self.free.entry(tensor.buffer.size()).or_default().push(tensor.buffer);
-    }
-
-    /// How many buffers the pool has created in all.
-    pub fn allocations(&self) -> usize {
-        self.allocated
-    }
 }

@@ -1,0 +1,109 @@
+//! The arguments every command that runs the model shares (`predict`, `eval`, `serve`): which
+//! weights, backend, head evaluation and precision, each a flag and an environment variable.
+//! The edge parses the user's words into the inner layers' types here, and finds the shipped
+//! weights.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use thiserror::Error;
+
+use crate::backend::native::PrecisionChoice;
+use crate::backend::{BackendChoice, BackendError, Engine, HeadEvaluation};
+use crate::model::{Model, ModelError};
+
+/// The shipped weights, relative to the repository root (or an installation's root).
+pub const SHIPPED_WEIGHTS: &str = "weights/gnac-mbv2.safetensors";
+
+/// Which weights and backend run the model.
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct ModelArgs {
+    /// Weights file (safetensors); default: the shipped weights (`weights/gnac-mbv2.safetensors`
+    /// under the working directory, else beside or above the executable).
+    #[arg(long, env = "TRIGRASP_WEIGHTS")]
+    pub weights: Option<PathBuf>,
+    /// Backend: auto (a hardware GPU, else the CPU), cpu, gpu, software (wgpu on lavapipe),
+    /// cpu-reference (the kernel twins).
+    #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto", value_parser = parse_backend)]
+    pub backend: BackendChoice,
+    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend; the same
+    /// grasps for less work) or dense (whole maps).
+    #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks", value_parser = parse_heads)]
+    pub heads: HeadEvaluation,
+    /// Arithmetic of the cpu backend's convolutions: f32, bf16 (AMX CPUs only) or auto (bf16
+    /// where AMX is, else f32).
+    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+    pub precision: PrecisionChoice,
+}
+
+/// Why the model could not be made ready.
+#[derive(Debug, Error)]
+pub enum LoadError {
+    #[error("loading weights {path}: {source}")]
+    Weights { path: String, source: ModelError },
+    #[error(transparent)]
+    Backend(#[from] BackendError),
+}
+
+impl ModelArgs {
+    /// The weights file: the one given, else the shipped weights ([`default_weights_path`]).
+    pub fn weights_path(&self) -> PathBuf {
+        self.weights.clone().unwrap_or_else(default_weights_path)
+    }
+
+    /// Loads the weights and binds them to the chosen backend.
+    pub fn engine(&self) -> Result<Engine, LoadError> {
+        let path = self.weights_path();
+        let model = Model::load(&path)
+            .map_err(|source| LoadError::Weights { path: path.display().to_string(), source })?;
+        let backend = self.backend.open_with(self.precision)?;
+        Ok(Engine::new(Arc::new(model), backend)?.with_head_evaluation(self.heads))
+    }
+}
+
+/// `--backend`: auto, cpu (native), cpu-reference, gpu (wgpu) or software (lavapipe).
+pub fn parse_backend(s: &str) -> Result<BackendChoice, String> {
+    let choice = match s.to_ascii_lowercase().as_str() {
+        "native" => Some(BackendChoice::Cpu),
+        "reference" => Some(BackendChoice::CpuReference),
+        "wgpu" => Some(BackendChoice::Gpu),
+        "wgpu-software" | "lavapipe" => Some(BackendChoice::Software),
+        name => BackendChoice::NAMES.iter().find(|(_, n)| *n == name).map(|(c, _)| *c),
+    };
+    choice.ok_or_else(|| {
+        format!("unknown backend {s:?}: use auto, cpu, gpu, software or cpu-reference")
+    })
+}
+
+/// `--heads`: peaks or dense.
+pub fn parse_heads(s: &str) -> Result<HeadEvaluation, String> {
+    match s.to_ascii_lowercase().as_str() {
+        "peaks" | "at-peaks" => Ok(HeadEvaluation::AtPeaks),
+        "dense" => Ok(HeadEvaluation::Dense),
+        _ => Err(format!("unknown head evaluation {s:?}: use peaks or dense")),
+    }
+}
+
+/// `--precision`: auto, f32 or bf16.
+pub fn parse_precision(s: &str) -> Result<PrecisionChoice, String> {
+    s.parse().map_err(|e: crate::backend::native::PrecisionError| e.to_string())
+}
+
+/// Where the shipped weights are: under the working directory, else under the folder of the
+/// executable or one of its parents (a checkout's `target/release/trigrasp`, an installation's
+/// `bin/`). Never a path fixed at build time: a copied binary finds the weights beside it or
+/// says plainly that it did not.
+pub fn default_weights_path() -> PathBuf {
+    let local = PathBuf::from(SHIPPED_WEIGHTS);
+    if local.exists() {
+        return local;
+    }
+    let exe = std::env::current_exe().ok();
+    exe.as_deref()
+        .and_then(Path::parent)
+        .into_iter()
+        .flat_map(Path::ancestors)
+        .map(|dir| dir.join(SHIPPED_WEIGHTS))
+        .find(|p| p.exists())
+        .unwrap_or(local)
+}

@@ -1,0 +1,243 @@
+//! Where a model runs. A [`Backend`] loads a [`Model`] ([`LoadedModel`]: weights uploaded or
+//! packed once) and prepares it per input shape ([`PreparedPlan`]: values allocated, the graph
+//! re-planned as the backend likes: fusion, channels-last, heads at the peaks). [`Engine`] keeps
+//! one prepared plan per input shape seen.
+//!
+//! One folder per backend, each owning its kernels and its plan runner:
+//! - [`reference`]: the CPU twins of the kernels, obviously correct, the oracle of the others;
+//! - [`native`]: the fast CPU kernels (GEMM, AMX bf16, channels-last, heads at the peaks);
+//! - [`wgpu`]: the WGSL kernels on a wgpu device (a hardware GPU or Mesa's software adapter).
+//!
+//! Decoding reads the confidence map first and the angle and width heads only at its peaks:
+//! [`PreparedPlan::confidence`] returns [`Features`], which borrow the plan, so heads cannot be
+//! read from a run other than the one that made them (the compiler refuses it).
+
+mod engine;
+pub mod native;
+pub mod reference;
+pub mod wgpu;
+
+use std::sync::Arc;
+
+use thiserror::Error;
+
+pub use engine::Engine;
+
+use crate::model::{MapOutputs, Model, ModelError, Plan};
+use crate::ops::OpError;
+use crate::tensor::Tensor;
+
+/// Errors from preparing or running a model on a backend.
+#[derive(Debug, Error)]
+pub enum BackendError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("model graph: {0}")]
+    Graph(String),
+    #[error(transparent)]
+    Op(#[from] OpError),
+    #[error(transparent)]
+    Gpu(#[from] wgpu::GpuError),
+    #[error(transparent)]
+    Precision(#[from] native::PrecisionError),
+}
+
+/// The angle logits and the width value at one output pixel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HeadSample {
+    /// Angle-bin logits (k values).
+    pub angle: Vec<f32>,
+    /// Opening / width_scale.
+    pub width: f32,
+}
+
+/// How [`PreparedPlan::confidence`] gets the angle and width values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum HeadEvaluation {
+    /// Only at the requested pixels, where the backend can (the native one): the same values
+    /// up to summation order, for a fraction of the heads' cost.
+    #[default]
+    AtPeaks,
+    /// Whole maps on every backend, then read at the pixels.
+    Dense,
+}
+
+/// A place where models run.
+pub trait Backend: Send + Sync {
+    /// A short description for logs and responses, e.g. `cpu (2 threads, f32)`.
+    fn describe(&self) -> String;
+
+    /// Binds `model` to this backend: uploads or packs what every plan of it shares.
+    fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError>;
+
+    /// The wgpu adapter the backend runs on, if it runs on one.
+    fn adapter(&self) -> Option<wgpu::AdapterSummary> {
+        None
+    }
+
+    /// The backend as its own type, for what only one backend offers (benchmarks of the native
+    /// kernels).
+    fn as_any(&self) -> &dyn std::any::Any;
+}
+
+/// A model bound to a backend.
+pub trait LoadedModel: Send {
+    /// Prepares `plan` (one input shape) of the model.
+    fn prepare(&self, plan: Plan) -> Result<Box<dyn PreparedPlan>, BackendError>;
+}
+
+/// A plan ready to run: its values allocated, its dispatches or kernels chosen.
+pub trait PreparedPlan: Send {
+    /// Runs the network on a normalised `[N, 3, H, W]` input: the three maps.
+    fn run(&mut self, input: &Tensor) -> Result<MapOutputs, BackendError>;
+
+    /// Runs the network for decoding: the confidence logits, and the angle and width heads
+    /// readable at chosen pixels. A backend that can evaluate the heads at those pixels alone
+    /// does so under [`HeadEvaluation::AtPeaks`]; the default computes the whole maps.
+    fn confidence(
+        &mut self,
+        input: &Tensor,
+        heads: HeadEvaluation,
+    ) -> Result<Features<'_>, BackendError> {
+        _ = heads;
+        Ok(Features::dense(self.run(input)?))
+    }
+
+    /// Starts timing every plan node from the next run on, where the backend can (benchmarks).
+    fn enable_profile(&mut self) -> bool {
+        false
+    }
+
+    /// The seconds summed per plan node since profiling was enabled.
+    fn profile(&self) -> Option<&[f64]> {
+        None
+    }
+}
+
+/// What answers [`Features::heads_at`]: a backend's own head evaluation.
+pub trait HeadSource {
+    /// The angle logits and width at output pixels `(x, y)` of batch item `item`.
+    fn heads_at(
+        &mut self,
+        item: usize,
+        points: &[(usize, usize)],
+    ) -> Result<Vec<HeadSample>, BackendError>;
+}
+
+/// The confidence logits of one run, and its heads at any pixels.
+pub struct Features<'a> {
+    /// Confidence logits `[N, 2, H, W]` (class 1: graspable).
+    pub confidence: Tensor,
+    heads: Box<dyn HeadSource + 'a>,
+}
+
+impl<'a> Features<'a> {
+    /// Features whose heads `heads` evaluates.
+    pub fn new(confidence: Tensor, heads: impl HeadSource + 'a) -> Self {
+        Self { confidence, heads: Box::new(heads) }
+    }
+
+    /// Features of whole maps: the heads are read from them.
+    pub fn dense(maps: MapOutputs) -> Features<'static> {
+        let MapOutputs { confidence, angle, width } = maps;
+        Features::new(confidence, DenseHeads { angle, width })
+    }
+
+    /// The angle logits and width at output pixels `(x, y)` of batch item `item`.
+    pub fn heads_at(
+        &mut self,
+        item: usize,
+        points: &[(usize, usize)],
+    ) -> Result<Vec<HeadSample>, BackendError> {
+        self.heads.heads_at(item, points)
+    }
+}
+
+/// The heads read from whole angle and width maps.
+struct DenseHeads {
+    angle: Tensor,
+    width: Tensor,
+}
+
+impl HeadSource for DenseHeads {
+    fn heads_at(
+        &mut self,
+        item: usize,
+        points: &[(usize, usize)],
+    ) -> Result<Vec<HeadSample>, BackendError> {
+        let a = self.angle.shape();
+        points
+            .iter()
+            .map(|&(x, y)| {
+                if item >= a.n || x >= a.w || y >= a.h {
+                    return Err(BackendError::Graph(format!(
+                        "head sample at item {item}, pixel ({x}, {y}) is outside the maps {a}"
+                    )));
+                }
+                let angle = (0..a.c).map(|c| self.angle.at(item, c, y, x)).collect();
+                Ok(HeadSample { angle, width: self.width.at(item, 0, y, x) })
+            })
+            .collect()
+    }
+}
+
+/// Which backend to run on, as a user picks it (`--backend`, `TRIGRASP_BACKEND`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// wgpu on a hardware GPU when there is one, else the native CPU kernels.
+    #[default]
+    Auto,
+    /// The native CPU kernels.
+    Cpu,
+    /// The CPU twins (slow; for checking).
+    CpuReference,
+    /// wgpu on a hardware GPU.
+    Gpu,
+    /// wgpu on the software adapter (Mesa lavapipe): the GPU kernels, run on the CPU.
+    Software,
+}
+
+impl BackendChoice {
+    /// Every choice with its name, as the command line spells it.
+    pub const NAMES: [(Self, &'static str); 5] = [
+        (Self::Auto, "auto"),
+        (Self::Cpu, "cpu"),
+        (Self::CpuReference, "cpu-reference"),
+        (Self::Gpu, "gpu"),
+        (Self::Software, "software"),
+    ];
+
+    /// The name of the choice, as the command line spells it.
+    pub fn name(self) -> &'static str {
+        Self::NAMES.iter().find(|(c, _)| *c == self).map_or("auto", |(_, n)| n)
+    }
+
+    /// Opens the backend with f32 native kernels: creates the GPU context where one is needed.
+    pub fn open(self) -> Result<Arc<dyn Backend>, BackendError> {
+        self.open_with(native::PrecisionChoice::F32)
+    }
+
+    /// Opens the backend; `precision` applies to the native CPU kernels (it is checked even when
+    /// a GPU is picked, so a bad choice fails the same way on every host).
+    pub fn open_with(
+        self,
+        precision: native::PrecisionChoice,
+    ) -> Result<Arc<dyn Backend>, BackendError> {
+        use self::wgpu::{AdapterPreference, GpuContext, GpuOptions, WgpuBackend};
+        let native = native::NativeBackend::new(native::NativeOptions {
+            precision: precision.resolve()?,
+            ..Default::default()
+        });
+        let wgpu = |adapter| -> Result<Arc<dyn Backend>, BackendError> {
+            let ctx = GpuContext::new(GpuOptions { adapter, apis: None })?;
+            Ok(Arc::new(WgpuBackend::new(Arc::new(ctx))))
+        };
+        match self {
+            Self::Cpu => Ok(Arc::new(native)),
+            Self::CpuReference => Ok(Arc::new(reference::ReferenceBackend)),
+            Self::Gpu => wgpu(AdapterPreference::Hardware),
+            Self::Software => wgpu(AdapterPreference::Software),
+            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Arc::new(native))),
+        }
+    }
+}

@@ -1,0 +1,171 @@
+//! The WGSL kernels (wgpu backend): 2-D convolution with stride, padding, dilation and groups, and a fused epilogue
+//! `out = act(conv(x) + bias + residual)`. Shader: `shaders/conv2d.wgsl`.
+
+use crate::backend::wgpu::{
+    buffer_init, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
+};
+use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
+use crate::ops::{to_u32, ChannelOffset};
+
+const OP: &str = "conv2d";
+
+/// Convolution weights on the device, packed in vec4 lanes of 4 output channels.
+pub struct GpuConv2dWeights {
+    spec: Conv2dSpec,
+    packed: wgpu::Buffer,
+    bias: wgpu::Buffer,
+}
+
+/// Output channels a block of the blocked kernel covers (one vec4 lane each).
+const LANES: usize = 4;
+
+/// Packs `[out, in/g, kh, kw]` weights into the layout the shader reads (see conv2d.wgsl).
+fn pack_weights(spec: &Conv2dSpec, weight: &[f32]) -> Vec<f32> {
+    let (kh, kw) = spec.kernel;
+    let taps = kh * kw;
+    if spec.is_depthwise() {
+        let blocks = spec.out_channels.div_ceil(LANES);
+        let mut packed = vec![0.0; blocks * taps * LANES];
+        for c in 0..spec.out_channels {
+            for t in 0..taps {
+                packed[((c / LANES) * taps + t) * LANES + c % LANES] = weight[c * taps + t];
+            }
+        }
+        return packed;
+    }
+    let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
+    let bpg = opg.div_ceil(LANES);
+    let mut packed = vec![0.0; spec.groups * bpg * ipg * taps * LANES];
+    for oc in 0..spec.out_channels {
+        let (g, within) = (oc / opg, oc % opg);
+        let block = g * bpg + within / LANES;
+        for ic in 0..ipg {
+            for t in 0..taps {
+                packed[((block * ipg + ic) * taps + t) * LANES + within % LANES] =
+                    weight[(oc * ipg + ic) * taps + t];
+            }
+        }
+    }
+    packed
+}
+
+impl GpuConv2dWeights {
+    /// Uploads and packs `weights` for `spec`.
+    pub fn new(
+        ctx: &GpuContext,
+        spec: Conv2dSpec,
+        weights: &Conv2dWeights,
+    ) -> Result<Self, GpuError> {
+        spec.validate()?;
+        weights.check(&spec)?;
+        let packed = buffer_init(ctx, "conv weights", &pack_weights(&spec, &weights.weight))?;
+        let bias = buffer_init(ctx, "conv bias", &weights.bias)?;
+        Ok(Self { spec, packed, bias })
+    }
+
+    /// The layer's spec.
+    pub fn spec(&self) -> &Conv2dSpec {
+        &self.spec
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    batch: u32,
+    in_c: u32,
+    in_h: u32,
+    in_w: u32,
+    out_c: u32,
+    out_h: u32,
+    out_w: u32,
+    out_c_total: u32,
+    out_c_offset: u32,
+    kernel_h: u32,
+    kernel_w: u32,
+    stride_y: u32,
+    stride_x: u32,
+    pad_y: u32,
+    pad_x: u32,
+    dil_y: u32,
+    dil_x: u32,
+    groups: u32,
+    in_per_group: u32,
+    out_per_group: u32,
+    blocks_per_group: u32,
+    x_blocks: u32,
+    activation: u32,
+    has_residual: u32,
+}
+
+/// Prepares the convolution of `input` into channels `offset..` of `output` on the GPU.
+pub fn conv2d_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    weights: &GpuConv2dWeights,
+    residual: Option<&GpuTensor>,
+    output: &GpuTensor,
+    offset: ChannelOffset,
+) -> Result<PreparedDispatch, GpuError> {
+    let spec = &weights.spec;
+    let is = input.shape;
+    let os = check_call(spec, is, None, residual.map(|r| r.shape), output.shape, offset)?;
+    let u = |v: usize| to_u32(OP, v);
+    let x_blocks = os.w.div_ceil(LANES);
+    let bpg = if spec.is_depthwise() { 1 } else { spec.out_per_group().div_ceil(LANES) };
+    let params = Params {
+        batch: u(os.n)?,
+        in_c: u(is.c)?,
+        in_h: u(is.h)?,
+        in_w: u(is.w)?,
+        out_c: u(os.c)?,
+        out_h: u(os.h)?,
+        out_w: u(os.w)?,
+        out_c_total: u(output.shape.c)?,
+        out_c_offset: u(offset.0)?,
+        kernel_h: u(spec.kernel.0)?,
+        kernel_w: u(spec.kernel.1)?,
+        stride_y: u(spec.stride.0)?,
+        stride_x: u(spec.stride.1)?,
+        pad_y: u(spec.padding.0)?,
+        pad_x: u(spec.padding.1)?,
+        dil_y: u(spec.dilation.0)?,
+        dil_x: u(spec.dilation.1)?,
+        groups: u(spec.groups)?,
+        in_per_group: u(spec.in_per_group())?,
+        out_per_group: u(spec.out_per_group())?,
+        blocks_per_group: u(bpg)?,
+        x_blocks: u(x_blocks)?,
+        activation: spec.activation.code(),
+        has_residual: u32::from(residual.is_some()),
+    };
+    // Without a residual the binding still needs a buffer; the bias is read-only, so it serves.
+    let residual_buffer = residual.map_or(&weights.bias, |r| &r.buffer);
+    let buffers = [
+        (1, &input.buffer),
+        (2, &weights.packed),
+        (3, &weights.bias),
+        (4, residual_buffer),
+        (5, &output.buffer),
+    ];
+    let (entry, invocations) = if spec.is_depthwise() {
+        ("conv2d_depthwise", os.n * os.c * os.h * x_blocks)
+    } else {
+        ("conv2d_blocked", os.n * spec.groups * bpg * os.h * x_blocks)
+    };
+    PreparedDispatch::new(ctx, ShaderFamily::Conv2d, entry, &params, &buffers, invocations)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packing_puts_each_output_channel_in_its_lane() {
+        let spec = Conv2dSpec::new(2, 6, 1).groups(2);
+        let weight: Vec<f32> = (0..6).map(|v| v as f32).collect();
+        let packed = pack_weights(&spec, &weight);
+        // 2 groups x 1 block x 1 input x 1 tap x 4 lanes; group 1 starts at block 1.
+        assert_eq!(packed, vec![0.0, 1.0, 2.0, 0.0, 3.0, 4.0, 5.0, 0.0]);
+    }
+}

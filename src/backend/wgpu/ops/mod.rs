@@ -1,0 +1,16 @@
+//! The kernel families' GPU halves: each module packs its parameters (the mirror of its WGSL
+//! `Params` struct) and prepares its dispatch. One WGSL file per family under `shaders/`.
+//!
+//! | module      | shader                 |
+//! |-------------|------------------------|
+//! | `conv2d`    | `shaders/conv2d.wgsl`  |
+//! | `resize`    | `shaders/resize.wgsl`  |
+//! | `pool`      | `shaders/pool.wgsl`    |
+//! | `pointwise` | `shaders/pointwise.wgsl` |
+//! | `concat`    | `shaders/concat.wgsl`  |
+
+pub mod concat;
+pub mod conv2d;
+pub mod pointwise;
+pub mod pool;
+pub mod resize;

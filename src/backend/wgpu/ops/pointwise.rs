@@ -1,0 +1,77 @@
+//! The WGSL kernels (wgpu backend): Softmax over channels, sigmoid, elementwise add. Shader: `shaders/pointwise.wgsl`.
+
+use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
+use crate::ops::pointwise::check_same;
+use crate::ops::{to_u32, OpError};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    batch: u32,
+    channels: u32,
+    plane: u32,
+    len: u32,
+}
+
+impl Params {
+    fn of(op: &'static str, t: &GpuTensor) -> Result<Self, OpError> {
+        let s = t.shape;
+        Ok(Self {
+            batch: to_u32(op, s.n)?,
+            channels: to_u32(op, s.c)?,
+            plane: to_u32(op, s.plane())?,
+            len: to_u32(op, s.len())?,
+        })
+    }
+}
+
+/// Prepares softmax over channels of `input` into `output` (same shape).
+pub fn softmax_channels_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, GpuError> {
+    check_same("softmax_channels", input.shape, output.shape)?;
+    let params = Params::of("softmax_channels", input)?;
+    let n = input.shape.n * input.shape.plane();
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Pointwise,
+        "softmax_channels",
+        &params,
+        &[(1, &input.buffer), (3, &output.buffer)],
+        n,
+    )
+}
+
+/// Prepares the sigmoid of `input` into `output` (same shape).
+pub fn sigmoid_gpu(
+    ctx: &GpuContext,
+    input: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, GpuError> {
+    check_same("sigmoid", input.shape, output.shape)?;
+    let params = Params::of("sigmoid", input)?;
+    PreparedDispatch::new(
+        ctx,
+        ShaderFamily::Pointwise,
+        "sigmoid",
+        &params,
+        &[(1, &input.buffer), (3, &output.buffer)],
+        input.shape.len(),
+    )
+}
+
+/// Prepares `output = a + b` (all three of one shape).
+pub fn add_gpu(
+    ctx: &GpuContext,
+    a: &GpuTensor,
+    b: &GpuTensor,
+    output: &GpuTensor,
+) -> Result<PreparedDispatch, GpuError> {
+    check_same("add", a.shape, b.shape)?;
+    check_same("add", a.shape, output.shape)?;
+    let params = Params::of("add", a)?;
+    let buffers = [(1, &a.buffer), (2, &b.buffer), (3, &output.buffer)];
+    PreparedDispatch::new(ctx, ShaderFamily::Pointwise, "add", &params, &buffers, a.shape.len())
+}
