@@ -10,6 +10,12 @@ threads=${2:-2}
 python=${PYTHON:-../.venv/bin/python}
 name="recipe-$split"
 mkdir -p "runs/$name"
+# A machine keeps $HOME between sessions but not the work tree's ignored files: take the last
+# checkpoint back from the copy kept there when this checkout has none.
+backup="${TRIGRASP_RUNS_BACKUP:-$HOME/.cache/trigrasp/runs}/$name"
+if [ ! -f "runs/$name/last.pt" ] && [ -f "$backup/last.pt" ]; then
+  cp -p "$backup"/* "runs/$name/"
+fi
 resume=()
 [ -f "runs/$name/last.pt" ] && resume=(--resume auto)
 export OMP_WAIT_POLICY=PASSIVE
