@@ -9,6 +9,7 @@ mod context;
 mod dispatch;
 mod kernel;
 pub mod ops;
+mod params;
 mod pipeline;
 mod plan;
 

@@ -1,19 +1,21 @@
 //! The WGSL kernels (wgpu backend): Channel concatenation by copying into a channel offset. Shader: `shaders/concat.wgsl`.
 
+use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
 use crate::ops::{check_output, to_u32, ChannelOffset};
 
 const OP: &str = "copy_channels";
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    channels: u32,
-    plane: u32,
-    out_c_total: u32,
-    out_c_offset: u32,
-    _pad: [u32; 3],
+wgsl_params! {
+    /// Mirror of `struct Params` in `shaders/concat.wgsl`.
+    struct Params {
+        batch: u32,
+        channels: u32,
+        plane: u32,
+        out_c_total: u32,
+        out_c_offset: u32,
+        _pad: [u32; 3],
+    }
 }
 
 /// Prepares the copy of `input` into channels `offset..` of `output`.
@@ -41,4 +43,18 @@ pub fn copy_channels_gpu(
         &[(1, &input.buffer), (2, &output.buffer)],
         s.len(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_match_the_wgsl_struct() {
+        crate::backend::wgpu::params::assert_matches_wgsl(
+            crate::backend::wgpu::ShaderFamily::Concat,
+            &Params::layout(),
+            std::mem::size_of::<Params>(),
+        );
+    }
 }

@@ -1,6 +1,7 @@
 //! The WGSL kernels (wgpu backend): 2-D convolution with stride, padding, dilation and groups, and a fused epilogue
 //! `out = act(conv(x) + bias + residual)`. Shader: `shaders/conv2d.wgsl`.
 
+use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{
     buffer_init, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
 };
@@ -69,33 +70,34 @@ impl GpuConv2dWeights {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    in_c: u32,
-    in_h: u32,
-    in_w: u32,
-    out_c: u32,
-    out_h: u32,
-    out_w: u32,
-    out_c_total: u32,
-    out_c_offset: u32,
-    kernel_h: u32,
-    kernel_w: u32,
-    stride_y: u32,
-    stride_x: u32,
-    pad_y: u32,
-    pad_x: u32,
-    dil_y: u32,
-    dil_x: u32,
-    groups: u32,
-    in_per_group: u32,
-    out_per_group: u32,
-    blocks_per_group: u32,
-    x_blocks: u32,
-    activation: u32,
-    has_residual: u32,
+wgsl_params! {
+    /// Mirror of `struct Params` in `shaders/conv2d.wgsl`.
+    struct Params {
+        batch: u32,
+        in_c: u32,
+        in_h: u32,
+        in_w: u32,
+        out_c: u32,
+        out_h: u32,
+        out_w: u32,
+        out_c_total: u32,
+        out_c_offset: u32,
+        kernel_h: u32,
+        kernel_w: u32,
+        stride_y: u32,
+        stride_x: u32,
+        pad_y: u32,
+        pad_x: u32,
+        dil_y: u32,
+        dil_x: u32,
+        groups: u32,
+        in_per_group: u32,
+        out_per_group: u32,
+        blocks_per_group: u32,
+        x_blocks: u32,
+        activation: u32,
+        has_residual: u32,
+    }
 }
 
 /// Prepares the convolution of `input` into channels `offset..` of `output` on the GPU.
@@ -167,5 +169,14 @@ mod tests {
         let packed = pack_weights(&spec, &weight);
         // 2 groups x 1 block x 1 input x 1 tap x 4 lanes; group 1 starts at block 1.
         assert_eq!(packed, vec![0.0, 1.0, 2.0, 0.0, 3.0, 4.0, 5.0, 0.0]);
+    }
+
+    #[test]
+    fn params_match_the_wgsl_struct() {
+        crate::backend::wgpu::params::assert_matches_wgsl(
+            crate::backend::wgpu::ShaderFamily::Conv2d,
+            &Params::layout(),
+            std::mem::size_of::<Params>(),
+        );
     }
 }

@@ -1,16 +1,18 @@
 //! The WGSL kernels (wgpu backend): Softmax over channels, sigmoid, elementwise add. Shader: `shaders/pointwise.wgsl`.
 
+use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
 use crate::ops::pointwise::check_same;
 use crate::ops::{to_u32, OpError};
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    channels: u32,
-    plane: u32,
-    len: u32,
+wgsl_params! {
+    /// Mirror of `struct Params` in `shaders/pointwise.wgsl`.
+    struct Params {
+        batch: u32,
+        channels: u32,
+        plane: u32,
+        len: u32,
+    }
 }
 
 impl Params {
@@ -74,4 +76,18 @@ pub fn add_gpu(
     let params = Params::of("add", a)?;
     let buffers = [(1, &a.buffer), (2, &b.buffer), (3, &output.buffer)];
     PreparedDispatch::new(ctx, ShaderFamily::Pointwise, "add", &params, &buffers, a.shape.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_match_the_wgsl_struct() {
+        crate::backend::wgpu::params::assert_matches_wgsl(
+            crate::backend::wgpu::ShaderFamily::Pointwise,
+            &Params::layout(),
+            std::mem::size_of::<Params>(),
+        );
+    }
 }

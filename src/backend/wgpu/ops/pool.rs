@@ -1,26 +1,28 @@
 //! The WGSL kernels (wgpu backend): Global average pooling, its broadcast back over a plane (ASPP image pooling), and max
 //! pooling (ResNet stem). Shader: `shaders/pool.wgsl`.
 
+use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
 use crate::ops::pool::MaxPoolSpec;
 use crate::ops::{check_output, to_u32, ChannelOffset, OpError};
 use crate::tensor::Shape;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    channels: u32,
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    out_c_total: u32,
-    out_c_offset: u32,
-    kernel: u32,
-    stride: u32,
-    pad: u32,
-    _pad: u32,
+wgsl_params! {
+    /// Mirror of `struct Params` in `shaders/pool.wgsl`.
+    struct Params {
+        batch: u32,
+        channels: u32,
+        in_h: u32,
+        in_w: u32,
+        out_h: u32,
+        out_w: u32,
+        out_c_total: u32,
+        out_c_offset: u32,
+        kernel: u32,
+        stride: u32,
+        pad: u32,
+        _pad: u32,
+    }
 }
 
 impl Params {
@@ -129,4 +131,18 @@ pub fn max_pool2d_gpu(
     params.stride = to_u32("max_pool2d", spec.stride)?;
     params.pad = to_u32("max_pool2d", spec.padding)?;
     prepare(ctx, "max_pool2d", &params, input, output, os.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_match_the_wgsl_struct() {
+        crate::backend::wgpu::params::assert_matches_wgsl(
+            crate::backend::wgpu::ShaderFamily::Pool,
+            &Params::layout(),
+            std::mem::size_of::<Params>(),
+        );
+    }
 }

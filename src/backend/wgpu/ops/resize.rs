@@ -1,25 +1,27 @@
 //! The WGSL kernels (wgpu backend): Bilinear resizing with PyTorch's `F.interpolate(mode="bilinear")` semantics, for both
 //! `align_corners` settings. Shader: `shaders/resize.wgsl`.
 
+use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
 use crate::ops::resize::{CornerAlignment, ResizeSpec};
 use crate::ops::{check_output, to_u32, ChannelOffset};
 
 const OP: &str = "resize_bilinear";
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    channels: u32,
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    out_c_total: u32,
-    out_c_offset: u32,
-    align_corners: u32,
-    _pad: [u32; 3],
+wgsl_params! {
+    /// Mirror of `struct Params` in `shaders/resize.wgsl`.
+    struct Params {
+        batch: u32,
+        channels: u32,
+        in_h: u32,
+        in_w: u32,
+        out_h: u32,
+        out_w: u32,
+        out_c_total: u32,
+        out_c_offset: u32,
+        align_corners: u32,
+        _pad: [u32; 3],
+    }
 }
 
 /// Prepares the resize of `input` into channels `offset..` of `output`.
@@ -54,4 +56,18 @@ pub fn resize_bilinear_gpu(
         &[(1, &input.buffer), (2, &output.buffer)],
         os.len(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_match_the_wgsl_struct() {
+        crate::backend::wgpu::params::assert_matches_wgsl(
+            crate::backend::wgpu::ShaderFamily::Resize,
+            &Params::layout(),
+            std::mem::size_of::<Params>(),
+        );
+    }
 }
