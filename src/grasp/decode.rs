@@ -72,60 +72,6 @@ pub enum DecodeError {
     Config(&'static str),
 }
 
-/// Decodes the grasps of batch item 0 (see [`decode_item`]).
-pub fn decode(
-    confidence_logits: &Tensor,
-    angle_logits: &Tensor,
-    width: &Tensor,
-    cfg: &DecodeConfig,
-) -> Result<Vec<Grasp>, DecodeError> {
-    decode_item(confidence_logits, angle_logits, width, 0, cfg)
-}
-
-/// Decodes the grasps of every batch item, one list per item.
-pub fn decode_batch(
-    confidence_logits: &Tensor,
-    angle_logits: &Tensor,
-    width: &Tensor,
-    cfg: &DecodeConfig,
-) -> Result<Vec<Vec<Grasp>>, DecodeError> {
-    (0..confidence_logits.shape().n)
-        .map(|n| decode_item(confidence_logits, angle_logits, width, n, cfg))
-        .collect()
-}
-
-/// Decodes the grasps of batch item `index` from the three output maps: `confidence_logits`
-/// `[N, 2, H, W]` (class 1 = graspable), `angle_logits` `[N, k, H, W]`, `width` `[N, 1, H, W]`.
-///
-/// Returns at most `cfg.top_k` grasps, best first, in map pixel coordinates. A grasp's
-/// `confidence` is the smoothed graspable probability at its peak (the value it was ranked by).
-pub fn decode_item(
-    confidence_logits: &Tensor,
-    angle_logits: &Tensor,
-    width: &Tensor,
-    index: usize,
-    cfg: &DecodeConfig,
-) -> Result<Vec<Grasp>, DecodeError> {
-    let (cs, as_, ws) = (confidence_logits.shape(), angle_logits.shape(), width.shape());
-    check_config(cfg)?;
-    expect_channels("confidence", 2, cs.c)?;
-    expect_channels("angle", cfg.angle_bins, as_.c)?;
-    expect_channels("width", 1, ws.c)?;
-    let same = |s: Shape| (s.n, s.h, s.w) == (cs.n, cs.h, cs.w);
-    if !same(as_) || !same(ws) {
-        return Err(DecodeError::ShapeMismatch { confidence: cs, angle: as_, width: ws });
-    }
-    let peaks = find_grasp_peaks(confidence_logits, index, cfg)?;
-    peaks
-        .iter()
-        .map(|p| {
-            let logits: Vec<f32> =
-                (0..cfg.angle_bins).map(|j| angle_logits.at(index, j, p.y, p.x)).collect();
-            grasp_at_peak(p, &logits, width.at(index, 0, p.y, p.x), cfg)
-        })
-        .collect()
-}
-
 /// A confidence peak: map pixel and smoothed graspable probability.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Peak {
@@ -137,7 +83,7 @@ pub struct Peak {
     pub confidence: f32,
 }
 
-/// The first half of [`decode_item`]: the grasp points of batch item `index`, best first, from
+/// The first half of decoding: the grasp points of batch item `index`, best first, from
 /// the confidence logits alone. The angle and width are then needed only at these pixels
 /// ([`grasp_at_peak`]).
 pub fn find_grasp_peaks(
@@ -164,7 +110,7 @@ pub fn find_grasp_peaks(
         .collect())
 }
 
-/// The second half of [`decode_item`]: the grasp at `peak` from the k angle-bin logits and the
+/// The second half of decoding: the grasp at `peak` from the k angle-bin logits and the
 /// width value there.
 pub fn grasp_at_peak(
     peak: &Peak,
@@ -318,6 +264,62 @@ fn refine_angle(scores: &[f32]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    // The whole-map decoding (confidence peaks, then the heads read from the maps), as a
+    // backend computing dense maps is decoded: these tests drive the two halves through it.
+    /// Decodes the grasps of batch item 0 (see [`decode_item`]).
+    fn decode(
+        confidence_logits: &Tensor,
+        angle_logits: &Tensor,
+        width: &Tensor,
+        cfg: &DecodeConfig,
+    ) -> Result<Vec<Grasp>, DecodeError> {
+        decode_item(confidence_logits, angle_logits, width, 0, cfg)
+    }
+
+    /// Decodes the grasps of every batch item, one list per item.
+    fn decode_batch(
+        confidence_logits: &Tensor,
+        angle_logits: &Tensor,
+        width: &Tensor,
+        cfg: &DecodeConfig,
+    ) -> Result<Vec<Vec<Grasp>>, DecodeError> {
+        (0..confidence_logits.shape().n)
+            .map(|n| decode_item(confidence_logits, angle_logits, width, n, cfg))
+            .collect()
+    }
+
+    /// Decodes the grasps of batch item `index` from the three output maps: `confidence_logits`
+    /// `[N, 2, H, W]` (class 1 = graspable), `angle_logits` `[N, k, H, W]`, `width` `[N, 1, H, W]`.
+    ///
+    /// Returns at most `cfg.top_k` grasps, best first, in map pixel coordinates. A grasp's
+    /// `confidence` is the smoothed graspable probability at its peak (the value it was ranked by).
+    fn decode_item(
+        confidence_logits: &Tensor,
+        angle_logits: &Tensor,
+        width: &Tensor,
+        index: usize,
+        cfg: &DecodeConfig,
+    ) -> Result<Vec<Grasp>, DecodeError> {
+        let (cs, as_, ws) = (confidence_logits.shape(), angle_logits.shape(), width.shape());
+        check_config(cfg)?;
+        expect_channels("confidence", 2, cs.c)?;
+        expect_channels("angle", cfg.angle_bins, as_.c)?;
+        expect_channels("width", 1, ws.c)?;
+        let same = |s: Shape| (s.n, s.h, s.w) == (cs.n, cs.h, cs.w);
+        if !same(as_) || !same(ws) {
+            return Err(DecodeError::ShapeMismatch { confidence: cs, angle: as_, width: ws });
+        }
+        let peaks = find_grasp_peaks(confidence_logits, index, cfg)?;
+        peaks
+            .iter()
+            .map(|p| {
+                let logits: Vec<f32> =
+                    (0..cfg.angle_bins).map(|j| angle_logits.at(index, j, p.y, p.x)).collect();
+                grasp_at_peak(p, &logits, width.at(index, 0, p.y, p.x), cfg)
+            })
+            .collect()
+    }
     use crate::grasp::triangle::angle_distance;
     use std::f32::consts::PI;
 

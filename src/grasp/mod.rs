@@ -6,7 +6,7 @@
 //! - [`mod@preprocess`]: safe PNG/JPEG decoding under a pixel limit ([`decode_image`]), the region of
 //!   interest ([`Roi`]), crop + bilinear resize + normalisation ([`preprocess()`]) and the
 //!   [`Transform`] back to image pixels.
-//! - [`mod@decode`]: output maps to grasps ([`decode()`]): softmax, smoothing, peaks
+//! - [`mod@decode`]: output maps to grasps ([`find_grasp_peaks`], then [`grasp_at_peak`]): softmax, smoothing, peaks
 //!   with non-maximum suppression, angle bins with sub-bin refinement, width.
 //! - [`overlay`]: grasps drawn on an image ([`draw_grasps`]).
 //! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
@@ -20,10 +20,7 @@ pub mod overlay;
 pub mod preprocess;
 pub mod triangle;
 
-pub use decode::{
-    decode, decode_batch, decode_item, find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError,
-    Peak,
-};
+pub use decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
 pub use detector::{DetectError, DetectOptions, Detection, Detector, StageTimings, MAX_TOP_K};
 pub use overlay::{draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle, RANK_PALETTE};
 pub use preprocess::{
