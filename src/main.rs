@@ -28,6 +28,34 @@ struct Cli {
     command: Command,
 }
 
+/// `trigrasp eval`'s arguments.
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Which split: iw (image-wise) or ow (object-wise).
+    #[arg(long)]
+    split: SplitKind,
+    /// Cornell data folder (default: ../shared/data/cornell).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Folder of the split files iw.json and ow.json (default: train/splits).
+    #[arg(long)]
+    splits: Option<PathBuf>,
+    /// Images: crops (crops224, the whole crop as ROI) or raw (640x480 frames, the crops' window).
+    #[arg(long, default_value = "crops")]
+    set: EvalSet,
+    /// Evaluate only the first N images (by name).
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Print every image's grasp and verdict.
+    #[arg(long)]
+    verbose: bool,
+    /// Base d of the triangle metric in network-input pixels (default: the model's).
+    #[arg(long)]
+    base: Option<f32>,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Detect grasps in a PNG or JPEG image.
@@ -56,28 +84,7 @@ enum Command {
         model: ModelArgs,
     },
     /// Accuracy on the test images of a split: the paper's triangle metric and the rectangle metric.
-    Eval {
-        /// Which split: iw (image-wise) or ow (object-wise).
-        #[arg(long)]
-        split: SplitKind,
-        /// Cornell data folder (default: ../shared/data/cornell).
-        #[arg(long)]
-        data: Option<PathBuf>,
-        /// Folder of the split files iw.json and ow.json (default: train/splits).
-        #[arg(long)]
-        splits: Option<PathBuf>,
-        /// Images: crops (crops224, the whole crop as ROI) or raw (640x480 frames, the crops' window).
-        #[arg(long, default_value = "crops")]
-        set: EvalSet,
-        /// Evaluate only the first N images (by name).
-        #[arg(long)]
-        limit: Option<usize>,
-        /// Print every image's grasp and verdict.
-        #[arg(long)]
-        verbose: bool,
-        #[command(flatten)]
-        model: ModelArgs,
-    },
+    Eval(EvalArgs),
     /// Serve grasps over HTTP.
     Serve(ServeArgs),
     /// Show the GPU adapter that would be used.
@@ -159,20 +166,20 @@ fn open_gpu(adapter: &str) -> Result<GpuContext> {
 
 /// `trigrasp eval`: the test images of a split through the detector; progress and failures on
 /// stderr, the summary on stdout ending with the `triangle:` and `rectangle:` lines.
-fn eval_command(
-    kind: SplitKind,
-    data: Option<PathBuf>,
-    splits: Option<PathBuf>,
-    set: EvalSet,
-    limit: Option<usize>,
-    verbose: bool,
-    model: &ModelArgs,
-) -> Result<()> {
-    let root = eval::data_root(data.as_deref())?;
-    let split = Split::load(&eval::splits_dir(splits.as_deref()), kind)?;
+fn eval_command(args: &EvalArgs) -> Result<()> {
+    let (kind, set, verbose) = (args.split, args.set, args.verbose);
+    let root = eval::data_root(args.data.as_deref())?;
+    let split = Split::load(&eval::splits_dir(args.splits.as_deref()), kind)?;
     let mut samples = eval::list_samples(&root, set, &split.test)?;
-    samples.truncate(limit.unwrap_or(usize::MAX));
-    let engine = model.engine()?;
+    samples.truncate(args.limit.unwrap_or(usize::MAX));
+    if let Some(base) = args.base {
+        anyhow::ensure!(
+            base.is_finite() && base > 0.0,
+            "--base must be a positive number of pixels"
+        );
+    }
+    let engine = args.model.engine()?;
+    let configured_base = engine.model().config.base;
     let (model_id, backend) = (engine.model().model_id.clone(), engine.backend().describe());
     let mut detector = Detector::new(engine, ImageLimits::default());
     let what = format!(
@@ -181,38 +188,39 @@ fn eval_command(
     );
     eprintln!("eval: {what}, data {}", root.display());
     let start = std::time::Instant::now();
-    let report =
-        eval::evaluate(&mut detector, &samples, &EvalConfig::default(), &mut |event| match event {
-            EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
-                eprintln!("{}: failed: {why}", sample.name)
-            }
-            EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
-                let mark = |ok: bool| if ok { "ok" } else { "miss" };
-                let grasp = grasp.map_or("no grasp".into(), |g| {
-                    format!(
-                        "x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}",
-                        g.x,
-                        g.y,
-                        g.theta.to_degrees(),
-                        g.width,
-                        g.confidence
-                    )
-                });
-                println!(
-                    "{}: {grasp} triangle={} rectangle={}",
-                    sample.name,
-                    mark(verdict.triangle),
-                    mark(verdict.rectangle)
-                );
-            }
-            EvalEvent::Image { .. } => {}
-            EvalEvent::Progress { done, total, report } => eprintln!(
-                "[{done}/{total}] triangle {}, rectangle {} ({:.1} s)",
-                report.triangle(),
-                report.rectangle(),
-                start.elapsed().as_secs_f64()
-            ),
-        });
+    let config = EvalConfig { base: args.base, ..EvalConfig::default() };
+    let report = eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
+        EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
+            eprintln!("{}: failed: {why}", sample.name)
+        }
+        EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
+            let mark = |ok: bool| if ok { "ok" } else { "miss" };
+            let grasp = grasp.map_or("no grasp".into(), |g| {
+                format!(
+                    "x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}",
+                    g.x,
+                    g.y,
+                    g.theta.to_degrees(),
+                    g.width,
+                    g.confidence
+                )
+            });
+            println!(
+                "{}: {grasp} triangle={} strict={} rectangle={}",
+                sample.name,
+                mark(verdict.triangle),
+                mark(verdict.triangle_strict),
+                mark(verdict.rectangle)
+            );
+        }
+        EvalEvent::Image { .. } => {}
+        EvalEvent::Progress { done, total, report } => eprintln!(
+            "[{done}/{total}] triangle {}, rectangle {} ({:.1} s)",
+            report.triangle(),
+            report.rectangle(),
+            start.elapsed().as_secs_f64()
+        ),
+    });
     let seconds = start.elapsed().as_secs_f64();
     println!(
         "{what}, {seconds:.1} s ({:.1} ms per image)",
@@ -222,6 +230,13 @@ fn eval_command(
     println!(
         "failed: {} images (counted wrong); no grasp: {} images (counted wrong)",
         report.failed, report.no_grasp
+    );
+    let base = args.base.unwrap_or(configured_base);
+    let whose = if args.base.is_some() { "set by --base" } else { "the model's configured base" };
+    println!(
+        "metrics: triangle = base d {base} px at the network input ({whose}); triangle strict = \
+         base d = each ground-truth rectangle's jaw size; rectangle = parallel-jaw IoU > 0.25 and \
+         axis within 30 deg mod pi"
     );
     for line in report.metric_lines() {
         println!("{line}");
@@ -282,9 +297,7 @@ fn run(cli: Cli) -> Result<()> {
                 picture.save(&path).with_context(|| format!("writing {}", path.display()))?;
             }
         }
-        Command::Eval { split, data, splits, set, limit, verbose, model } => {
-            eval_command(split, data, splits, set, limit, verbose, &model)?
-        }
+        Command::Eval(args) => eval_command(&args)?,
         Command::Serve(args) => trigrasp::server::run(args)?,
         Command::Devices { adapter } => {
             let ctx = open_gpu(&adapter)?;

@@ -148,7 +148,7 @@ fn metric_on_a_real_label() {
     let truths = read_crop_labels(&data().join("crops224/labels/pcd0100_1.txt")).unwrap();
     let config = ScoringConfig::with_base(40.0);
     let [t0, t1] = truths[1].to_triangles(40.0);
-    let both = Verdict { triangle: true, rectangle: true };
+    let both = Verdict { triangle: true, triangle_strict: true, rectangle: true };
     assert_eq!(score(Some(&t0), &truths, &config), both);
     assert_eq!(
         score(Some(&t1), &truths, &config),
@@ -252,36 +252,38 @@ fn evaluation_runs_the_detector_and_counts_add_up() {
     assert_eq!(report.no_grasp, 0);
 }
 
-#[test]
-fn the_command_prints_the_two_metric_lines_last() {
+/// `trigrasp eval` with the small golden model on three test crops; `extra` flags appended.
+fn eval_stdout(extra: &[&str]) -> String {
     let golden = Path::new(MANIFEST).join(GOLDEN_WEIGHTS);
-    if !golden.exists() {
-        eprintln!("skipped: no {GOLDEN_WEIGHTS}");
-        return;
-    }
+    assert!(golden.exists(), "{GOLDEN_WEIGHTS} is committed");
     let out = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
-        .args([
-            "eval",
-            "--split",
-            "ow",
-            "--limit",
-            "3",
-            "--backend",
-            "cpu",
-            "--verbose",
-            "--weights",
-        ])
+        .args(["eval", "--split", "ow", "--limit", "3", "--backend", "cpu", "--verbose"])
+        .args(extra)
+        .arg("--weights")
         .arg(&golden)
         .current_dir(MANIFEST)
         .output()
         .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    stdout
+}
+
+#[test]
+fn the_command_prints_the_three_metric_lines_last_and_their_rules() {
+    let stdout = eval_stdout(&[]);
     let lines: Vec<&str> = stdout.lines().collect();
-    let [.., skipped, _failed, triangle, rectangle] = lines[..] else { panic!("{stdout}") };
+    let [.., skipped, _failed, rules, triangle, strict, rectangle] = lines[..] else {
+        panic!("{stdout}")
+    };
     assert!(skipped.starts_with("skipped: "), "{stdout}");
+    assert!(rules.starts_with("metrics: triangle = base d "), "{rules}");
+    assert!(rules.contains("(the model's configured base)"), "{rules}");
+    assert!(rules.contains("triangle strict = base d = each ground-truth rectangle's jaw size"));
     let mut counted = Vec::new();
-    for (line, name) in [(triangle, "triangle"), (rectangle, "rectangle")] {
+    for (line, name) in
+        [(triangle, "triangle"), (strict, "triangle strict"), (rectangle, "rectangle")]
+    {
         let rest = line.strip_prefix(&format!("{name}: ")).unwrap_or_else(|| panic!("{line}"));
         let (pct, counts) = rest.split_once("% (").unwrap();
         let (k, n) = counts.trim_end_matches(')').split_once('/').unwrap();
@@ -290,6 +292,23 @@ fn the_command_prints_the_two_metric_lines_last() {
         assert_eq!(pct, format!("{:.2}", if n == 0 { 0.0 } else { 100.0 * k as f64 / n as f64 }));
         counted.push(n);
     }
-    // --verbose: one line per scored image (none failed here).
-    assert_eq!(lines.iter().filter(|l| l.contains(" triangle=")).count(), counted[0]);
+    // --verbose: one line per scored image (none failed here), each with the three verdicts.
+    let scored =
+        lines.iter().filter(|l| l.contains(" triangle=") && l.contains(" strict=")).count();
+    assert_eq!(scored, counted[0]);
+}
+
+#[test]
+fn base_overrides_the_configured_base_and_is_checked() {
+    let stdout = eval_stdout(&["--base", "7.5"]);
+    assert!(
+        stdout.contains("metrics: triangle = base d 7.5 px at the network input (set by --base)")
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .args(["eval", "--split", "ow", "--limit", "1", "--base", "0"])
+        .current_dir(MANIFEST)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--base must be a positive number"));
 }

@@ -5,6 +5,9 @@
 //!   least one of the two triangles (theta and theta + pi, the same base) of at least one
 //!   ground-truth rectangle: angle difference on the circle under 30 degrees and triangle IoU
 //!   over 0.25 ([`Grasp::matches_any`]).
+//! - **triangle strict**: the same, except that against each ground-truth rectangle both
+//!   triangles take that rectangle's own jaw size (its edge p2->p3) as their base: the paper
+//!   does not give d, and a base larger than the jaws makes the IoU kinder (SPEC section 3).
 //! - **rectangle**: the prediction as a parallel-jaw rectangle (centre, axis theta mod pi,
 //!   opening w, jaw size by [`JawSize`]) matches at least one ground-truth rectangle: axis
 //!   difference mod pi under 30 degrees and rectangle IoU over 0.25 ([`GraspRectangle::matches`]).
@@ -49,8 +52,10 @@ impl ScoringConfig {
 /// Whether one prediction is correct under each metric.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Verdict {
-    /// Correct under the paper's triangle metric.
+    /// Correct under the paper's triangle metric with the configured base.
     pub triangle: bool,
+    /// Correct under the triangle metric with each ground-truth rectangle's jaw as the base.
+    pub triangle_strict: bool,
     /// Correct under the rectangle metric.
     pub rectangle: bool,
 }
@@ -71,6 +76,9 @@ pub fn score(
     let triangle_pred = Grasp { base: config.base, ..*pred };
     let triangle =
         truths.iter().any(|t| triangle_pred.matches_any(&t.to_triangles(config.base), crit));
+    let triangle_strict = truths
+        .iter()
+        .any(|t| Grasp { base: t.jaw, ..*pred }.matches_any(&t.to_triangles(t.jaw), crit));
     let rectangle = truths.iter().any(|t| {
         let jaw = match config.jaw {
             JawSize::HalfOpening => pred.width / 2.0,
@@ -78,7 +86,7 @@ pub fn score(
         };
         grasp_rectangle(pred, jaw).matches(t, crit)
     });
-    Verdict { triangle, rectangle }
+    Verdict { triangle, triangle_strict, rectangle }
 }
 
 /// What became of one image.
@@ -130,8 +138,10 @@ pub struct Report {
     pub images: usize,
     /// Images counted, n: the labelled ones (failures included, as wrong).
     pub evaluated: usize,
-    /// Correct under the triangle metric.
+    /// Correct under the triangle metric (configured base).
     pub triangle_correct: usize,
+    /// Correct under the triangle metric with each label's jaw as the base.
+    pub triangle_strict_correct: usize,
     /// Correct under the rectangle metric.
     pub rectangle_correct: usize,
     /// Images without ground truth, left out of n.
@@ -156,6 +166,7 @@ impl Report {
                 self.evaluated += 1;
                 self.no_grasp += usize::from(grasp.is_none());
                 self.triangle_correct += usize::from(verdict.triangle);
+                self.triangle_strict_correct += usize::from(verdict.triangle_strict);
                 self.rectangle_correct += usize::from(verdict.rectangle);
             }
         }
@@ -166,15 +177,24 @@ impl Report {
         Ratio { k: self.triangle_correct, n: self.evaluated }
     }
 
+    /// The triangle metric with each ground-truth rectangle's jaw size as the base.
+    pub fn triangle_strict(&self) -> Ratio {
+        Ratio { k: self.triangle_strict_correct, n: self.evaluated }
+    }
+
     /// The rectangle metric.
     pub fn rectangle(&self) -> Ratio {
         Ratio { k: self.rectangle_correct, n: self.evaluated }
     }
 
-    /// The two closing lines: `triangle: P% (k/n)` and `rectangle: P% (k/n)`, the same lines
-    /// the Python evaluator prints.
-    pub fn metric_lines(&self) -> [String; 2] {
-        [format!("triangle: {}", self.triangle()), format!("rectangle: {}", self.rectangle())]
+    /// The three closing lines, `triangle: P% (k/n)`, `triangle strict: P% (k/n)` and
+    /// `rectangle: P% (k/n)`: the same lines the Python evaluator prints.
+    pub fn metric_lines(&self) -> [String; 3] {
+        [
+            format!("triangle: {}", self.triangle()),
+            format!("triangle strict: {}", self.triangle_strict()),
+            format!("rectangle: {}", self.rectangle()),
+        ]
     }
 }
 
@@ -202,7 +222,7 @@ mod tests {
         for g in [a, b] {
             assert_eq!(
                 score(Some(&g), &[truth()], &config()),
-                Verdict { triangle: true, rectangle: true }
+                Verdict { triangle: true, triangle_strict: true, rectangle: true }
             );
         }
     }
@@ -220,7 +240,7 @@ mod tests {
         let g = pred(0.3 + PI + 20f32.to_radians());
         assert_eq!(
             score(Some(&g), &[truth()], &config()),
-            Verdict { triangle: true, rectangle: true }
+            Verdict { triangle: true, triangle_strict: true, rectangle: true }
         );
     }
 
@@ -258,17 +278,38 @@ mod tests {
     }
 
     #[test]
+    fn the_strict_base_is_each_labels_jaw() {
+        // A thin label (jaw 4) and a prediction 6 px beside it along the jaw: with base 40 the
+        // triangles overlap mostly, with base 4 they barely touch.
+        let thin = GraspRectangle { jaw: 4.0, ..truth() };
+        let (ux, uy) = (0.3f32.sin(), 0.3f32.cos()); // the jaw direction (normal to theta)
+        let g = Grasp { x: truth().x + 6.0 * ux, y: truth().y + 6.0 * uy, ..pred(0.3) };
+        let v = score(Some(&g), &[thin], &config());
+        assert!(v.triangle && !v.triangle_strict, "{v:?}");
+        // The label's own triangles pass both, whatever base the prediction carries.
+        let [own, _] = thin.to_triangles(4.0);
+        let v = score(Some(&Grasp { base: 40.0, ..own }), &[thin], &config());
+        assert!(v.triangle && v.triangle_strict, "{v:?}");
+    }
+
+    #[test]
     fn report_counts_add_up() {
         let mut r = Report::default();
-        let ok = Verdict { triangle: true, rectangle: false };
+        let ok = Verdict { triangle: true, triangle_strict: false, rectangle: false };
+        let strict = Verdict { triangle: true, triangle_strict: true, rectangle: true };
         r.record(&Outcome::Scored { grasp: Some(pred(0.3)), verdict: ok });
         r.record(&Outcome::Scored { grasp: None, verdict: Verdict::default() });
         r.record(&Outcome::Unlabelled);
         r.record(&Outcome::Failed("broken".into()));
-        assert_eq!((r.images, r.evaluated, r.skipped, r.failed, r.no_grasp), (4, 3, 1, 1, 1));
+        r.record(&Outcome::Scored { grasp: Some(pred(0.3)), verdict: strict });
+        assert_eq!((r.images, r.evaluated, r.skipped, r.failed, r.no_grasp), (5, 4, 1, 1, 1));
         assert_eq!(
             r.metric_lines(),
-            ["triangle: 33.33% (1/3)".to_string(), "rectangle: 0.00% (0/3)".to_string()]
+            [
+                "triangle: 50.00% (2/4)".to_string(),
+                "triangle strict: 25.00% (1/4)".to_string(),
+                "rectangle: 25.00% (1/4)".to_string()
+            ]
         );
         assert_eq!(Report::default().triangle().to_string(), "0.00% (0/0)");
         assert_eq!(Ratio { k: 2, n: 3 }.to_string(), "66.67% (2/3)");

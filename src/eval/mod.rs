@@ -27,6 +27,9 @@ pub struct EvalConfig {
     pub criteria: MatchCriteria,
     /// Jaw size of the predicted rectangle.
     pub jaw: JawSize,
+    /// Base d of the triangle metric in network-input pixels, instead of the model's
+    /// configured `base` (`trigrasp eval --base D`).
+    pub base: Option<f32>,
     /// A progress event every this many images (0: none).
     pub progress_every: usize,
 }
@@ -34,7 +37,12 @@ pub struct EvalConfig {
 impl Default for EvalConfig {
     /// 30 degrees / 0.25, jaw w/2, progress every 50 images.
     fn default() -> Self {
-        Self { criteria: MatchCriteria::default(), jaw: JawSize::default(), progress_every: 50 }
+        Self {
+            criteria: MatchCriteria::default(),
+            jaw: JawSize::default(),
+            base: None,
+            progress_every: 50,
+        }
     }
 }
 
@@ -85,7 +93,7 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
     };
     let roi = sample.roi(image.width(), image.height());
     let model = &detector.engine().model().config;
-    let base = base_in_image(model.base, model.input_size, &roi);
+    let base = base_in_image(config.base.unwrap_or(model.base), model.input_size, &roi);
     let options = DetectOptions { roi: Some(roi), top_k: 1, min_confidence: 0.0, base: Some(base) };
     match detector.detect(&image, &options) {
         Ok(detection) => {
