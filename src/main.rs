@@ -52,6 +52,10 @@ struct EvalArgs {
     /// Base d of the triangle metric in network-input pixels (default: the model's).
     #[arg(long)]
     base: Option<f32>,
+    /// Score weights whose model card says they were trained on this split's test ids (the
+    /// figures then measure memory, not accuracy, and are marked so).
+    #[arg(long)]
+    allow_trained_on_test: bool,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -180,6 +184,26 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     }
     let engine = args.model.engine()?;
     let configured_base = engine.model().config.base;
+    let contaminated = match eval::held_out_splits(engine.model().card.as_ref()) {
+        Some(held_out) if !held_out.iter().any(|k| k == kind.name()) => {
+            let which = if held_out.is_empty() { "none".to_string() } else { held_out.join(", ") };
+            anyhow::ensure!(
+                args.allow_trained_on_test,
+                "these weights were trained on the {kind} split's test ids (their model card holds \
+                 out the test ids of: {which}), so their score there measures memory, not accuracy; \
+                 evaluate the per-split weights instead, or pass --allow-trained-on-test"
+            );
+            eprintln!("WARNING: the weights were trained on the {kind} test ids: the figures below are not accuracy");
+            true
+        }
+        Some(_) => false,
+        None => {
+            eprintln!(
+                "warning: the weights' model card does not say which ids they were trained on"
+            );
+            false
+        }
+    };
     let (model_id, backend) = (engine.model().model_id.clone(), engine.backend().describe());
     let mut detector = Detector::new(engine, ImageLimits::default());
     let what = format!(
@@ -238,6 +262,9 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
          base d = each ground-truth rectangle's jaw size; rectangle = parallel-jaw IoU > 0.25 and \
          axis within 30 deg mod pi"
     );
+    if contaminated {
+        println!("WARNING: trained on these test ids (--allow-trained-on-test): not an accuracy");
+    }
     for line in report.metric_lines() {
         println!("{line}");
     }

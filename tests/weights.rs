@@ -105,3 +105,33 @@ fn a_missing_or_invalid_configuration_is_refused() {
     );
     assert!(matches!(load(b"not a safetensors file").err().unwrap(), ModelError::Format(_)));
 }
+
+/// Weights whose card says which test sets they held out: `trigrasp eval` refuses a split whose
+/// test ids they were trained on, and with `--allow-trained-on-test` scores it marked as such.
+#[test]
+fn eval_refuses_weights_trained_on_the_test_ids() {
+    let bytes = rewrite(|_, meta| {
+        meta.insert(trigrasp::model::CARD_KEY.into(), r#"{"held_out": ["iw"]}"#.into());
+    });
+    let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("held-out-iw.safetensors");
+    std::fs::write(&path, bytes).unwrap();
+    let eval = |split: &str, extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+            .args(["eval", "--split", split, "--limit", "2", "--backend", "cpu", "--weights"])
+            .arg(&path)
+            .args(extra)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap()
+    };
+    let clean = eval("iw", &[]);
+    assert!(clean.status.success(), "{}", String::from_utf8_lossy(&clean.stderr));
+    assert!(!String::from_utf8_lossy(&clean.stdout).contains("WARNING"));
+    let refused = eval("ow", &[]);
+    assert!(!refused.status.success());
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(why.contains("trained on the ow split's test ids") && why.contains("iw"), "{why}");
+    let allowed = eval("ow", &["--allow-trained-on-test"]);
+    assert!(allowed.status.success(), "{}", String::from_utf8_lossy(&allowed.stderr));
+    assert!(String::from_utf8_lossy(&allowed.stdout).contains("WARNING: trained on these test ids"));
+}

@@ -67,6 +67,18 @@ pub enum Event<'a> {
     },
 }
 
+/// The splits whose test ids the weights were not trained on, as their model card says: its
+/// `held_out` list, else the splits its `accuracy` was measured on (cards before `held_out`
+/// existed validated on exactly the test sets they held out). `None`: the card does not say
+/// (no card, or one without either entry).
+pub fn held_out_splits(card: Option<&serde_json::Value>) -> Option<Vec<String>> {
+    let card = card?;
+    if let Some(list) = card.get("held_out").and_then(|v| v.as_array()) {
+        return Some(list.iter().filter_map(|v| v.as_str().map(str::to_owned)).collect());
+    }
+    card.get("accuracy").and_then(|a| a.as_object()).map(|a| a.keys().cloned().collect())
+}
+
 /// The base d, in the pixels of an image whose region of interest is `roi`, of a model whose
 /// `base` is `model_base` network-input pixels at input side `input_size` (the scale the
 /// detector maps its grasps by).
@@ -124,4 +136,22 @@ pub fn evaluate(
         }
     }
     report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::held_out_splits;
+    use serde_json::json;
+
+    #[test]
+    fn held_out_comes_from_the_card() {
+        assert_eq!(held_out_splits(None), None);
+        assert_eq!(held_out_splits(Some(&json!({"golden": true}))), None);
+        let old = json!({"accuracy": {"iw": {}, "ow": {}}});
+        assert_eq!(held_out_splits(Some(&old)), Some(vec!["iw".to_string(), "ow".to_string()]));
+        let all_data = json!({"held_out": [], "accuracy": {"iw": {}}});
+        assert_eq!(held_out_splits(Some(&all_data)), Some(vec![]));
+        let per_split = json!({"held_out": ["ow"]});
+        assert_eq!(held_out_splits(Some(&per_split)), Some(vec!["ow".to_string()]));
+    }
 }
