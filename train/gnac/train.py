@@ -5,10 +5,11 @@
 Adam (lr 1e-3, halved at fixed epoch milestones); loss = class-weighted softmax cross-entropy
 (confidence) + w_angle * sigmoid BCE (angle bins, graspable pixels) + w_width * MSE (width,
 graspable pixels). MobileNetV2 starts from the ImageNet weights. After every epoch the model is
-validated (paper metric, top-1, on the split's test crops) as the exported file will compute it
-(folded, f16, evaluated in f32); the weights are exported with a model card on improvement
-(`--select best`) or every validated epoch (`--select last`: the final epoch of the schedule is
-the result, no test set picks it).
+validated (top-1 on the split's test crops: the paper's triangle metric with the configured base,
+the strict triangle metric with each label's jaw as base, the rectangle metric) as the exported
+file will compute it (folded, f16, evaluated in f32); the weights are exported with a model card
+on improvement of the mean triangle accuracy (`--select best`) or every validated epoch
+(`--select last`: the final epoch of the schedule is the result, no test set picks it).
 
 `--split iw,ow` trains on the ids that both splits train on and validates on both test sets, so
 one model has an honest image-wise and an object-wise accuracy (the committed model). Everything under `runs/<name>/`: log, `metrics.csv`,
@@ -46,11 +47,15 @@ from .splits import SPLITS_DIR, read_split
 RUNS_DIR = REPO_ROOT / "train" / "runs"
 SHORT_NAMES = {"mobilenet_v2": "mbv2", "resnet": "resnet", "plain": "plain"}
 LOSS_KEYS = ("loss", "loss_confidence", "loss_angle", "loss_width")
+# Validation metrics, as `Accuracy` attributes: the triangle metric with the configured base, the
+# strict one (base = each ground-truth rectangle's jaw) and the rectangle metric. Rows of runs made
+# before `triangle_strict` existed lack it (blank in metrics.csv, absent from the plot).
+METRICS = ("triangle", "triangle_strict", "rectangle")
 
 
 def csv_fields(kinds: list[str]) -> list[str]:
-    """metrics.csv columns: losses, then triangle/rectangle accuracy per validated split."""
-    accs = [f"{m}_{k}" for k in kinds for m in ("triangle", "rectangle")]
+    """metrics.csv columns: losses, then the accuracy of each metric per validated split."""
+    accs = [f"{m}_{k}" for k in kinds for m in METRICS]
     return ["epoch", "steps", "lr", *LOSS_KEYS, *accs, "train_s", "val_s", "elapsed_s"]
 
 
@@ -174,9 +179,10 @@ def plot_history(path: Path, rows: list[dict], kinds: list[str]) -> None:
     a1.legend()
     a1.set_title("training loss")
     for kind in kinds:
-        for m in ("triangle", "rectangle"):
+        for m in METRICS:
             pts = [(r["epoch"], r[f"{m}_{kind}"]) for r in rows if r.get(f"{m}_{kind}") not in (None, "")]
-            a2.plot([e for e, _ in pts], [v for _, v in pts], marker=".", label=f"{m} {kind}")
+            if pts:
+                a2.plot([e for e, _ in pts], [v for _, v in pts], marker=".", label=f"{m.replace('_', ' ')} {kind}")
     a2.set_xlabel("epoch")
     a2.set_ylabel("top-1 accuracy (%)")
     a2.legend()
@@ -192,6 +198,8 @@ def model_card(path: Path, info: dict, cfg: GnacConfig) -> None:
     rows = "\n".join(
         f"| {kind} | triangle (paper metric: angle < 30 deg, triangle IoU > 0.25, base d = {cfg.base:g}) "
         f"| {a['triangle']:.2f}% ({a['triangle_k']}/{a['n']}) |\n"
+        f"| {kind} | triangle strict (angle < 30 deg, triangle IoU > 0.25, base d = each ground-truth "
+        f"rectangle's jaw size) | {a['triangle_strict']:.2f}% ({a['triangle_strict_k']}/{a['n']}) |\n"
         f"| {kind} | rectangle (angle < 30 deg mod pi, IoU > 0.25) | {a['rectangle']:.2f}% ({a['rectangle_k']}/{a['n']}) |"
         for kind, a in info["accuracy"].items())
     splits = ", ".join(f"`train/splits/{k}.json`" for k in info["accuracy"])
@@ -439,8 +447,8 @@ def main(argv=None) -> None:
         row = {"epoch": epoch + 1, "steps": steps, "lr": lr, **{k: v / max(steps, 1) for k, v in sums.items()},
                "train_s": round(train_s, 1), "val_s": round(val_s, 1), "elapsed_s": round(elapsed, 1)}
         for k, a in (accs or {}).items():
-            row[f"triangle_{k}"] = Accuracy.pct(a.triangle, a.n)
-            row[f"rectangle_{k}"] = Accuracy.pct(a.rectangle, a.n)
+            for m in METRICS:
+                row[f"{m}_{k}"] = Accuracy.pct(getattr(a, m), a.n)
         history.append(row)
         print(f"epoch {epoch + 1}: lr {lr:g} loss {row['loss']:.4f} (conf {row['loss_confidence']:.4f} "
               f"angle {row['loss_angle']:.4f} width {row['loss_width']:.5f}) | "
@@ -461,9 +469,8 @@ def main(argv=None) -> None:
             "train_time_min": elapsed / 60.0, "device": f"CPU, {args.threads} threads"
             + (", bf16 autocast" if args.bf16 else ""), "command": repo_relative(" ; resumed: ".join(commands)),
             "time": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "accuracy": {k: {"n": a.n, "triangle": Accuracy.pct(a.triangle, a.n),
-                             "rectangle": Accuracy.pct(a.rectangle, a.n), "triangle_k": a.triangle,
-                             "rectangle_k": a.rectangle} for k, a in (accs or {}).items()},
+            "accuracy": {k: {"n": a.n, **{m: Accuracy.pct(getattr(a, m), a.n) for m in METRICS},
+                             **{f"{m}_k": getattr(a, m) for m in METRICS}} for k, a in (accs or {}).items()},
         }
         improved = accs is not None and (score(accs) > best or args.select == "last")
         if improved:

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import re
@@ -22,9 +23,11 @@ from gnac.decode import Grasp, decode_top1, refine_bin
 from gnac.export import (calibrate_batch_norm, export, folded_tensors, identity_running_var,
                          load_folded, read_folded)
 from gnac.geometry import angle_diff, iou, rectangle, triangle
-from gnac.metric import rectangle_correct, triangle_correct
+from gnac.evaluate import Accuracy, metrics_line
+from gnac.metric import rectangle_correct, triangle_correct, triangle_strict_correct
 from gnac.model import ConvUnit, Gnac
 from gnac.targets import angle_bin_weights, grasp_maps
+from gnac.train import csv_fields, write_csv
 
 torch.set_num_threads(2)
 
@@ -218,6 +221,63 @@ class GeometryTest(unittest.TestCase):
             self.assertTrue(rectangle_correct(Grasp(51, 60, theta, 30, 1), gt))
         self.assertFalse(triangle_correct(Grasp(51, 60, math.radians(70), 30, 1), gt, 40.0))
         self.assertFalse(triangle_correct(Grasp(90, 60, math.radians(20), 30, 1), gt, 40.0))
+
+    def test_strict_metric_takes_each_rectangles_jaw(self):
+        # a thin label: opening 30 px along x, jaw 4 px; a second, far away, with a wide jaw
+        gt = np.array([[50.0, 60.0, 0.0, 30.0, 4.0], [150.0, 60.0, 0.0, 30.0, 40.0]])
+        for theta in (0.0, math.pi):  # the label itself, in either orientation
+            self.assertTrue(triangle_strict_correct(Grasp(50, 60, theta, 30, 1), gt))
+            self.assertTrue(triangle_correct(Grasp(50, 60, theta, 30, 1), gt, None))
+        shifted = Grasp(50, 65, 0.0, 30, 1)  # 5 px sideways, across the jaw
+        pred40, gt40 = triangle(50, 65, 0.0, 30, 40), triangle(50, 60, 0.0, 30, 40)
+        pred4, gt4 = triangle(50, 65, 0.0, 30, 4), triangle(50, 60, 0.0, 30, 4)
+        self.assertGreater(iou(pred40, gt40), 0.25)
+        self.assertLess(iou(pred4, gt4), 0.25)
+        self.assertTrue(triangle_correct(shifted, gt, 40.0))
+        self.assertFalse(triangle_strict_correct(shifted, gt))
+        # the wide second label, 100 px away, does not make the strict rule take base 40 elsewhere
+        self.assertTrue(triangle_strict_correct(Grasp(150, 65, 0.0, 30, 1), gt))
+        # the angle and IoU thresholds still apply
+        self.assertFalse(triangle_strict_correct(Grasp(50, 60, math.radians(35), 30, 1), gt))
+        self.assertFalse(triangle_strict_correct(Grasp(50, 60, 0.0, 30, 1), np.zeros((0, 5))))
+
+
+class AccuracyTest(unittest.TestCase):
+    def test_lines_format(self):
+        acc = Accuracy(triangle=300, triangle_strict=268, rectangle=284, n=325)
+        self.assertEqual(acc.lines(), ["triangle: 92.31% (300/325)", "triangle strict: 82.46% (268/325)",
+                                       "rectangle: 87.38% (284/325)"])
+        self.assertEqual(Accuracy().lines(), ["triangle: 0.00% (0/0)", "triangle strict: 0.00% (0/0)",
+                                              "rectangle: 0.00% (0/0)"])
+
+    def test_restricted_keeps_every_metric(self):
+        g = Grasp(0, 0, 0, 10, 1)
+        acc = Accuracy(per_image=[("a", "a_1", True, False, True, g), ("b", "b_1", True, True, False, g),
+                                  ("c", "c_1", False, True, True, g)])
+        sub = acc.restricted({"a", "b"})
+        self.assertEqual((sub.triangle, sub.triangle_strict, sub.rectangle, sub.n), (2, 1, 1, 2))
+        self.assertEqual(len(sub.per_image), 2)
+
+    def test_metrics_line(self):
+        rules = ("triangle strict = base d = each ground-truth rectangle's jaw size; "
+                 "rectangle = parallel-jaw IoU > 0.25 and axis within 30 deg mod pi")
+        self.assertEqual(metrics_line(40.0, 40.0), "metrics: triangle = base d 40 px at the network input "
+                         "(the model's configured base); " + rules)
+        self.assertTrue(metrics_line(18.5, 40.0).startswith("metrics: triangle = base d 18.5 px at the network "
+                                                            "input (--base, overriding the model's configured base 40); "))
+
+    def test_metrics_csv_keeps_old_rows(self):
+        self.assertEqual(csv_fields(["iw"])[-6:-3], ["triangle_iw", "triangle_strict_iw", "rectangle_iw"])
+        old = {"epoch": 1, "steps": 2, "lr": 1e-3, "loss": 1.0, "loss_confidence": 0.5, "loss_angle": 0.3,
+               "loss_width": 0.2, "triangle_iw": 50.0, "rectangle_iw": 40.0, "train_s": 1, "val_s": 1,
+               "elapsed_s": 2}
+        new = {**old, "epoch": 2, "triangle_strict_iw": 30.0}
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "metrics.csv"
+            write_csv(path, [old, new], ["iw"])
+            with path.open(newline="") as f:
+                rows = list(csv.DictReader(f))
+        self.assertEqual([r["triangle_strict_iw"] for r in rows], ["", "30.0"])
 
 
 class DataTest(unittest.TestCase):
