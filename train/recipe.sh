@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # The training recipe of the per-split models and the shipped all-data model (docs/accuracy.md).
-# Usage, from train/ with the venv of train/README.md: ./recipe.sh iw|ow [threads]
+# Usage, from train/ with the venv of train/README.md: ./recipe.sh iw|ow|all [threads]
+# (iw, ow: the per-split models, whose test sets measure the recipe; all: the shipped model,
+# trained the same way on every labelled id)
 # Starts runs/recipe-<split>/, or resumes it from its last.pt when one is there: a long schedule
 # runs in several pieces (a session's time is short), always with these same arguments.
 set -euo pipefail
 cd "$(dirname "$0")"
-split=${1:?usage: recipe.sh iw|ow [threads]}
+split=${1:?usage: recipe.sh iw|ow|all [threads]}
 threads=${2:-2}
 python=${PYTHON:-../.venv/bin/python}
 name="recipe-$split"

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from .augment import AugmentParams
 from .config import BackboneConfig, GnacConfig
-from .data import REPO_ROOT, load_crops, load_raw, resolve_data_root
+from .data import REPO_ROOT, all_ids, load_crops, load_raw, resolve_data_root
 from .dataset import GraspDataset
 from .evaluate import Accuracy, evaluate_model, test_samples
 from .export import (DTYPES, atomic_write, calibrate_batch_norm, export, folded_tensors, load_folded_into,
@@ -74,12 +74,19 @@ def build_config(args) -> GnacConfig:
     return cfg.replace(**changes) if changes else cfg
 
 
-# The committed model trains on the ids both splits train on; its files carry no split suffix.
-SHIPPED_SPLIT = "iw+ow"
+# The shipped model trains on every labelled id (`--split all`); its files carry no split suffix
+# (nor do those of the earlier model trained on the ids both splits train on, `iw,ow`).
+SHIPPED_SPLITS = ("all", "iw+ow")
 
 
 def split_suffix(split_kind: str) -> str:
-    return "" if split_kind in ("iw", SHIPPED_SPLIT) else f"-{split_kind.replace('+', '-')}"
+    return "" if split_kind in SHIPPED_SPLITS else f"-{split_kind.replace('+', '-')}"
+
+
+def all_data_split(data_root: Path) -> dict:
+    """Every labelled image id of the data (crops and raw frames) for training, no test set:
+    the production model. Its accuracy is the per-split models' of the same recipe."""
+    return {"kind": "all", "seed": None, "train": all_ids(data_root), "tests": {}}
 
 
 def default_model_id(cfg: GnacConfig, split_kind: str) -> str:
@@ -202,30 +209,39 @@ def model_card(path: Path, info: dict, cfg: GnacConfig) -> None:
         f"rectangle's jaw size) | {a['triangle_strict']:.2f}% ({a['triangle_strict_k']}/{a['n']}) |\n"
         f"| {kind} | rectangle (angle < 30 deg mod pi, IoU > 0.25) | {a['rectangle']:.2f}% ({a['rectangle_k']}/{a['n']}) |"
         for kind, a in info["accuracy"].items())
-    splits = ", ".join(f"`train/splits/{k}.json`" for k in info["accuracy"])
+    splits = ", ".join(f"`train/splits/{k}.json`" for k in info["accuracy"]) or "none (every labelled id)"
     if info["select"] == "last":
         chosen = ("This is the last epoch validated under a fixed schedule: the test sets measured it but "
                   "chose nothing.")
     else:
         chosen = ("Validation ran on the test split itself and picked this epoch, so the figures are "
                   "slightly optimistic (no separate validation set: the data copy is small).")
+    if info["accuracy"]:
+        accuracy = f"""## Accuracy (top-1 on the crops224 crops of each split's test ids; `trigrasp eval --split <split>`)
+| split | metric | accuracy |
+|---|---|---|
+{rows}
+
+{chosen} Figures are those of the exported file (folded, {info['dtype']}, evaluated in f32). See
+docs/accuracy.md."""
+    else:
+        accuracy = """## Accuracy
+Trained on every labelled image id of the data (crops and raw frames): no test set is left, so
+these weights have no accuracy of their own, and `trigrasp eval` refuses to score them on a
+split's test ids (they were trained on them). The recipe's accuracy is that of the per-split
+models trained by the same command on each split's training ids, measured on its test ids:
+`weights/gnac-mbv2-iw.md` and `weights/gnac-mbv2-ow.md`, and docs/accuracy.md."""
     text = f"""# {info['model_id']}
 
 GNAC (DeepLab V3+ with ASPP) for the three-finger gripper, trained by `train/gnac/train.py`.
 Exported (batch norm folded, {info['dtype']}) to `{info['weights']}`; the same facts are in its
 `trigrasp.card` metadata. Written automatically by the training run.
 
-## Accuracy (top-1 on the crops224 crops of each split's test ids; `trigrasp eval --split <split>`)
-| split | metric | accuracy |
-|---|---|---|
-{rows}
-
-{chosen} Figures are those of the exported file (folded, {info['dtype']}, evaluated in f32). See
-docs/accuracy.md.
+{accuracy}
 
 ## Training
 - data: `{info['data']}` (crops224 crops and raw frames of the train ids: {info['train_samples']} samples per epoch)
-- split: {splits}, seed {info['split_seed']}: trained on the {info['train_ids']} image ids that {"every listed split trains on" if len(info["accuracy"]) > 1 else "the split trains on"} (test ids: {info['test_ids']})
+- split: {splits}, seed {info['split_seed']}: trained on the {info['train_ids']} image ids that {"every listed split trains on" if len(info["accuracy"]) > 1 else "the split trains on" if info["accuracy"] else "the data labels"} (test ids: {info['test_ids']})
 - seed: {info['seed']}
 - epoch: {info['epoch']}{' (best so far)' if info['select'] == 'best' else ''}; schedule: {info['schedule']}
 - training time so far: {info['train_time_min']:.1f} min on {info['device']}
@@ -248,8 +264,9 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--name", required=True, help="run name: artefacts go to train/runs/<name>/")
     ap.add_argument("--data", default=None, help="Cornell folder (default ../shared/data/cornell from the repo root)")
-    ap.add_argument("--split", default="iw", help="iw, ow, a split .json, or a comma list (iw,ow: train on the "
-                    "ids all of them train on, validate on each test set)")
+    ap.add_argument("--split", default="iw", help="iw, ow, a split .json, a comma list (iw,ow: train on the "
+                    "ids all of them train on, validate on each test set), or all (every labelled id, no "
+                    "test set: the production model)")
     ap.add_argument("--select", choices=("best", "last"), default="best",
                     help="export on a better validation score (mean triangle over the splits) or every "
                          "validated epoch (the schedule's last epoch is the result)")
@@ -339,7 +356,13 @@ def main(argv=None) -> None:
         cfg = build_config(args)
 
     data_root = resolve_data_root(args.data)
-    split = combined_split([read_split(s, args.splits_dir) for s in args.split.split(",")])
+    if args.split == "all":
+        split = all_data_split(data_root)
+        if args.select != "last":
+            print("--split all has no test set: every validated epoch is exported (--select last)")
+            args.select = "last"
+    else:
+        split = combined_split([read_split(s, args.splits_dir) for s in args.split.split(",")])
     kinds = list(split["tests"])
     train_ids = set(split["train"])
     train_samples = load_crops(data_root, train_ids) + load_raw(data_root, train_ids)
@@ -389,6 +412,8 @@ def main(argv=None) -> None:
     def validate() -> tuple[dict[str, Accuracy], float]:
         """Accuracy per split of the weights as exported: folded, rounded to the export dtype,
         run in f32 (what `trigrasp eval` runs)."""
+        if not split["tests"]:
+            return {}, 0.0
         t = time.time()
         exported = Gnac(cfg)
         load_folded_into(exported, folded_tensors(model.eval(), DTYPES[args.export_dtype]))
@@ -397,6 +422,8 @@ def main(argv=None) -> None:
         return {k: acc.restricted(ids) for k, ids in split["tests"].items()}, time.time() - t
 
     def score(accs: dict[str, Accuracy]) -> float:
+        if not accs:
+            return 0.0
         return sum(Accuracy.pct(a.triangle, a.n) for a in accs.values()) / len(accs)
 
     def describe(accs: dict[str, Accuracy]) -> str:
@@ -460,7 +487,8 @@ def main(argv=None) -> None:
             if export_path.resolve().is_relative_to(REPO_ROOT) else str(export_path),
             "dtype": args.export_dtype, "epoch": epoch + 1, "schedule": schedule.describe(),
             "seed": args.seed, "split_seed": split["seed"], "train_ids": len(split["train"]),
-            "test_ids": ", ".join(f"{len(ids)} {k}" for k, ids in split["tests"].items()),
+            "test_ids": ", ".join(f"{len(ids)} {k}" for k, ids in split["tests"].items()) or "none",
+            "held_out": list(split["tests"]),
             "train_samples": len(dataset), "select": args.select,
             "data": str(args.data or "../shared/data/cornell"), "init": init_desc,
             "augment": f"rotation 0-360 deg, mirror, scale {lo:g}-{hi:g}"
@@ -488,7 +516,10 @@ def main(argv=None) -> None:
             save_checkpoint(run_dir / "best.pt", state)
         write_csv(run_dir / "metrics.csv", history, kinds)
         plot_history(run_dir / "metrics.png", history, kinds)
-    print(f"done: {'last' if args.select == 'last' else 'best'} mean triangle accuracy {best:.2f}% ({split['kind']})")
+    if split["tests"]:
+        print(f"done: {'last' if args.select == 'last' else 'best'} mean triangle accuracy {best:.2f}% ({split['kind']})")
+    else:
+        print(f"done: {split['kind']} (no test set; the per-split runs of the same recipe measure it)")
 
 
 if __name__ == "__main__":

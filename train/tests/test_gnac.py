@@ -353,3 +353,22 @@ class DecodeTest(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class AllDataSplitTest(unittest.TestCase):
+    """`--split all`: the production model trains on every labelled id and holds nothing out."""
+
+    def test_every_id_trains_and_none_is_held_out(self):
+        from gnac.data import all_ids, resolve_data_root
+        from gnac.splits import read_split
+        from gnac.train import all_data_split, split_suffix
+        root = resolve_data_root(None)
+        split = all_data_split(root)
+        self.assertEqual(split["tests"], {})
+        self.assertEqual(split["train"], all_ids(root))
+        for kind in ("iw", "ow"):
+            s = read_split(kind)
+            self.assertTrue(set(s["test"]) <= set(split["train"]), kind)
+        self.assertEqual(split_suffix("all"), "")
+        self.assertEqual(split_suffix("iw"), "-iw")
+        self.assertEqual(split_suffix("ow"), "-ow")
