@@ -13,7 +13,10 @@ use trigrasp::backend::native::PrecisionChoice;
 use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
 use trigrasp::backend::BackendChoice;
 use trigrasp::bench::{bench_kernels, bench_model, BenchConfig, ModelBenchConfig};
-use trigrasp::eval::{self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Split, SplitKind};
+use trigrasp::eval::{
+    self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Report, RoiPolicy, Split, SplitKind,
+    SWEEP_SCALES,
+};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
 use trigrasp::server::ServeArgs;
 
@@ -52,6 +55,11 @@ struct EvalArgs {
     /// Base d of the triangle metric in network-input pixels (default: the model's).
     #[arg(long)]
     base: Option<f32>,
+    /// Region of interest of raw frames (`--set raw`): window (the crops' 321x321 window, the
+    /// training scale), whole (the detector's default: the centred square of the frame), or sweep
+    /// (0.6x to 1.5x of the window, one table row per scale).
+    #[arg(long, default_value = "window", value_parser = ["window", "whole", "sweep"])]
+    roi_policy: String,
     /// Score weights whose model card says they were trained on this split's test ids (the
     /// figures then measure memory, not accuracy, and are marked so).
     #[arg(long)]
@@ -211,40 +219,55 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         split.seed, samples.len(), split.test.len()
     );
     eprintln!("eval: {what}, data {}", root.display());
+    anyhow::ensure!(
+        set == EvalSet::Raw || args.roi_policy == "window",
+        "--roi-policy {} frames raw frames: add --set raw",
+        args.roi_policy
+    );
+    let policies: Vec<RoiPolicy> = match args.roi_policy.as_str() {
+        "whole" => vec![RoiPolicy::Whole],
+        "sweep" => SWEEP_SCALES.iter().map(|&s| RoiPolicy::Scaled(s)).collect(),
+        _ => vec![RoiPolicy::Window],
+    };
     let start = std::time::Instant::now();
-    let config = EvalConfig { base: args.base, ..EvalConfig::default() };
-    let report = eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
-        EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
-            eprintln!("{}: failed: {why}", sample.name)
-        }
-        EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
-            let mark = |ok: bool| if ok { "ok" } else { "miss" };
-            let grasp = grasp.map_or("no grasp".into(), |g| {
-                format!(
-                    "x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}",
-                    g.x,
-                    g.y,
-                    g.theta.to_degrees(),
-                    g.width,
-                    g.confidence
-                )
-            });
-            println!(
-                "{}: {grasp} triangle={} strict={} rectangle={}",
-                sample.name,
-                mark(verdict.triangle),
-                mark(verdict.triangle_strict),
-                mark(verdict.rectangle)
-            );
-        }
-        EvalEvent::Image { .. } => {}
-        EvalEvent::Progress { done, total, report } => eprintln!(
-            "[{done}/{total}] triangle {}, rectangle {} ({:.1} s)",
-            report.triangle(),
-            report.rectangle(),
-            start.elapsed().as_secs_f64()
-        ),
-    });
+    let mut run = |raw_roi: RoiPolicy| {
+        let config = EvalConfig { base: args.base, raw_roi, ..EvalConfig::default() };
+        eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
+            EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
+                eprintln!("{}: failed: {why}", sample.name)
+            }
+            EvalEvent::Image { sample, outcome: Outcome::Scored { grasp, verdict } } if verbose => {
+                let mark = |ok: bool| if ok { "ok" } else { "miss" };
+                let grasp = grasp.map_or("no grasp".into(), |g| {
+                    format!(
+                        "x={:.0} y={:.0} theta={:.1}deg w={:.1} conf={:.3}",
+                        g.x,
+                        g.y,
+                        g.theta.to_degrees(),
+                        g.width,
+                        g.confidence
+                    )
+                });
+                println!(
+                    "{}: {grasp} triangle={} strict={} rectangle={}",
+                    sample.name,
+                    mark(verdict.triangle),
+                    mark(verdict.triangle_strict),
+                    mark(verdict.rectangle)
+                );
+            }
+            EvalEvent::Image { .. } => {}
+            EvalEvent::Progress { done, total, report } => eprintln!(
+                "[{done}/{total}] {} triangle {}, rectangle {} ({:.1} s)",
+                raw_roi.name(),
+                report.triangle(),
+                report.rectangle(),
+                start.elapsed().as_secs_f64()
+            ),
+        })
+    };
+    let reports: Vec<(RoiPolicy, Report)> = policies.iter().map(|&p| (p, run(p))).collect();
+    let report = reports.last().map(|(_, r)| *r).unwrap_or_default();
     let seconds = start.elapsed().as_secs_f64();
     println!(
         "{what}, {seconds:.1} s ({:.1} ms per image)",
@@ -264,6 +287,20 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     );
     if contaminated {
         println!("WARNING: trained on these test ids (--allow-trained-on-test): not an accuracy");
+    }
+    if reports.len() > 1 {
+        // One row per window scale; the frame size is that of the first sample (640x480).
+        for (policy, r) in &reports {
+            let RoiPolicy::Scaled(scale) = *policy else { continue };
+            let side = policy.roi(640, 480).w;
+            println!(
+                "scale {scale:.2} (ROI {side} px): triangle {}, triangle strict {}, rectangle {}",
+                r.triangle(),
+                r.triangle_strict(),
+                r.rectangle()
+            );
+        }
+        return Ok(());
     }
     for line in report.metric_lines() {
         println!("{line}");

@@ -312,3 +312,22 @@ fn base_overrides_the_configured_base_and_is_checked() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--base must be a positive number"));
 }
+
+#[test]
+fn the_roi_sweep_prints_one_row_per_window_scale() {
+    let stdout = eval_stdout(&["--set", "raw", "--roi-policy", "sweep"]);
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("scale ")).collect();
+    let sides: Vec<&str> = rows
+        .iter()
+        .map(|r| r.split("(ROI ").nth(1).and_then(|s| s.split(' ').next()).unwrap())
+        .collect();
+    assert_eq!(sides, ["193", "225", "257", "289", "321", "385", "480"], "{stdout}");
+    assert!(rows.iter().all(|r| r.contains("triangle strict ") && r.contains("rectangle ")));
+    let out = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .args(["eval", "--split", "ow", "--limit", "1", "--roi-policy", "whole"])
+        .current_dir(MANIFEST)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "--roi-policy needs --set raw");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("add --set raw"));
+}

@@ -27,6 +27,51 @@ pub const DEFAULT_SPLITS_DIR: &str = "train/splits";
 /// the same way.
 pub const RAW_ROI: Roi = Roi { x: 160, y: 80, w: 321, h: 321 };
 
+/// How much of a raw frame the network sees (`trigrasp eval --set raw --roi-policy`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum RoiPolicy {
+    /// [`RAW_ROI`]: the crops' window, objects at the training scale.
+    #[default]
+    Window,
+    /// The detector's default: the centred square of the whole frame (what a user who sends the
+    /// frame gets; 480x480 of a 640x480 frame, objects at 321/480 = 0.67 of the training scale).
+    Whole,
+    /// A square `scale` times the window's side around the window's centre, moved (not cut) to
+    /// stay inside the frame and at most as large as its shorter side.
+    Scaled(f32),
+}
+
+/// The window scales `--roi-policy sweep` measures: 0.6x to 1.5x of the crops' window (1.5x is
+/// the whole frame's height, the largest square that fits).
+pub const SWEEP_SCALES: [f32; 7] = [0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5];
+
+impl RoiPolicy {
+    /// The region of interest in a frame of `width x height`.
+    pub fn roi(self, width: u32, height: u32) -> Roi {
+        match self {
+            Self::Window => RAW_ROI,
+            Self::Whole => Roi::centered_square(width, height),
+            Self::Scaled(scale) => {
+                let side = ((RAW_ROI.w as f32 * scale).round() as u32).clamp(1, width.min(height));
+                let centre = |start: u32, len: u32| 2 * start + len; // twice the centre
+                let place = |c2: u32, limit: u32| (c2.saturating_sub(side) / 2).min(limit - side);
+                let x = place(centre(RAW_ROI.x, RAW_ROI.w), width);
+                let y = place(centre(RAW_ROI.y, RAW_ROI.h), height);
+                Roi { x, y, w: side, h: side }
+            }
+        }
+    }
+
+    /// A short name for reports: `window`, `whole`, `x0.80`.
+    pub fn name(self) -> String {
+        match self {
+            Self::Window => "window".into(),
+            Self::Whole => "whole".into(),
+            Self::Scaled(scale) => format!("x{scale:.2}"),
+        }
+    }
+}
+
 /// Why the data could not be read.
 #[derive(Debug, Error)]
 pub enum DatasetError {
@@ -397,11 +442,12 @@ impl Sample {
         }
     }
 
-    /// The region of interest the network sees, for an image of `width x height`.
-    pub fn roi(&self, width: u32, height: u32) -> Roi {
+    /// The region of interest the network sees, for an image of `width x height`: a crop
+    /// whole, a raw frame as `raw` says.
+    pub fn roi(&self, width: u32, height: u32, raw: RoiPolicy) -> Roi {
         match self.set {
             EvalSet::Crops => Roi::full(width, height),
-            EvalSet::Raw => RAW_ROI,
+            EvalSet::Raw => raw.roi(width, height),
         }
     }
 }
@@ -469,6 +515,18 @@ pub fn list_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn roi_policies_frame_a_raw_frame() {
+        assert_eq!(RoiPolicy::Window.roi(640, 480), RAW_ROI);
+        assert_eq!(RoiPolicy::Whole.roi(640, 480), Roi { x: 80, y: 0, w: 480, h: 480 });
+        assert_eq!(RoiPolicy::Scaled(1.0).roi(640, 480), RAW_ROI);
+        // Centred on the window: (160 + 160.5, 80 + 160.5) = (320.5, 240.5).
+        assert_eq!(RoiPolicy::Scaled(0.6).roi(640, 480), Roi { x: 224, y: 144, w: 193, h: 193 });
+        // Larger than the frame's height: the largest square, moved inside.
+        assert_eq!(RoiPolicy::Scaled(1.6).roi(640, 480), Roi { x: 80, y: 0, w: 480, h: 480 });
+        assert_eq!(RoiPolicy::Scaled(0.8).name(), "x0.80");
+    }
     use std::f32::consts::PI;
 
     #[test]

@@ -14,7 +14,7 @@ pub mod metric;
 
 pub use dataset::{
     data_root, list_samples, parse_crop_labels, parse_raw_labels, splits_dir, DatasetError,
-    EvalSet, RawLabels, Sample, Split, SplitKind, RAW_ROI,
+    EvalSet, RawLabels, RoiPolicy, Sample, Split, SplitKind, RAW_ROI, SWEEP_SCALES,
 };
 pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict};
 
@@ -30,6 +30,8 @@ pub struct EvalConfig {
     /// Base d of the triangle metric in network-input pixels, instead of the model's
     /// configured `base` (`trigrasp eval --base D`).
     pub base: Option<f32>,
+    /// The region of interest of raw frames.
+    pub raw_roi: RoiPolicy,
     /// A progress event every this many images (0: none).
     pub progress_every: usize,
 }
@@ -41,6 +43,7 @@ impl Default for EvalConfig {
             criteria: MatchCriteria::default(),
             jaw: JawSize::default(),
             base: None,
+            raw_roi: RoiPolicy::Window,
             progress_every: 50,
         }
     }
@@ -103,7 +106,7 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
         Ok(img) => img,
         Err(e) => return Outcome::Failed(format!("{}: {e}", sample.image.display())),
     };
-    let roi = sample.roi(image.width(), image.height());
+    let roi = sample.roi(image.width(), image.height(), config.raw_roi);
     let model = &detector.engine().model().config;
     let base = base_in_image(config.base.unwrap_or(model.base), model.input_size, &roi);
     let options = DetectOptions { roi: Some(roi), top_k: 1, min_confidence: 0.0, base: Some(base) };
