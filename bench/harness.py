@@ -2,10 +2,11 @@
 
 Order: trigrasp's native CPU backend (`trigrasp bench model`, which also saves the input tensor
 and its outputs), trigrasp on the software adapter and on a hardware GPU where there is one, the
-ONNX export of the PyTorch twin, the Python peers (bench/peers.py), then `trigrasp serve` under
-wrk at concurrency 1 and 8. Each process's peak RSS comes from wait4; the server's from its
-/proc status (VmHWM). Writes OUT/benchmarks.md and OUT/benchmarks.json and prints the table.
-Run it through bench/run, which makes the venv, installs wrk and builds the release binary.
+ONNX export of the PyTorch twin, the Python peers (bench/peers.py: PyTorch, then ONNX Runtime
+and OpenVINO f32 and bf16 on the exported file), then `trigrasp serve` under wrk at concurrency
+1 and 8. Each process's peak RSS comes from wait4; the server's from its /proc status (VmHWM).
+Writes OUT/benchmarks.md and OUT/benchmarks.json and prints the table. Run it through bench/run,
+which makes the venv, installs wrk and builds the release binary.
 """
 
 from __future__ import annotations
@@ -35,6 +36,10 @@ TRIGRASP_CPU = "trigrasp cpu"
 TRIGRASP_PEAKS = "trigrasp cpu, heads at 5 peaks (the detector's inference)"
 TRIGRASP_BF16 = "trigrasp cpu bf16 (AMX)"
 TRIGRASP_BF16_PEAKS = "trigrasp cpu bf16 (AMX), heads at 5 peaks"
+ONNXRUNTIME = "onnxruntime fp32"
+OPENVINO_F32 = "openvino fp32"
+OPENVINO_BF16 = "openvino bf16"
+TORCH_COMPILED = "pytorch compiled bf16"
 SPREAD_KEYS = ("median_ms", "min_ms", "max_ms", "p90_ms", "runs")
 
 
@@ -175,7 +180,12 @@ class Bench:
 
     def record(self, name: str, child: Child, fields: dict) -> None:
         self.systems[name] = {**fields, "peak_rss_mib": round(child.peak_rss_mib, 1)}
-        shown = f"{fields['median_ms']:.2f} ms median" if "median_ms" in fields else f"FAILED: {fields.get('error', '')[:200]}"
+        if "median_ms" in fields:
+            shown = f"{fields['median_ms']:.2f} ms median"
+        elif "unsupported" in fields:
+            shown = f"not measured: {fields['unsupported'][:200]}"
+        else:
+            shown = f"FAILED: {fields.get('error', '')[:200]}"
         log(f"{name}: {shown}, peak RSS {child.peak_rss_mib:.0f} MiB, {child.wall_s:.0f} s")
 
     def adapter_available(self, which: str) -> str | None:
@@ -267,8 +277,9 @@ class Bench:
         except ValueError as e:
             result = {"error": f"{child.failure()} ({e})"[:2000]}
         fields = {k: v for k, v in result.items() if k not in ("system", "traceback")}
-        if "error" in result:
-            fields = {"error": result["error"], **{k: v for k, v in fields.items() if k != "error"}}
+        for first in ("unsupported", "error"):
+            if first in result:
+                fields = {first: result[first], **{k: v for k, v in fields.items() if k != first}}
         self.record(name, child, fields)
 
     def run_peers(self) -> None:
@@ -278,18 +289,21 @@ class Bench:
         if a.no_compile:
             self.notes.append("PyTorch compiled bf16 was skipped (--no-compile).")
         else:
-            self.peer("pytorch compiled bf16", "torch-compile-bf16", [], timeout=a.compile_timeout)
+            self.peer(TORCH_COMPILED, "torch-compile-bf16", [], timeout=a.compile_timeout)
         onnx = self.scratch / f"gnac-{a.size}.onnx"
         log("exporting the PyTorch twin to ONNX")
         child = run_child([sys.executable, str(ROOT / "bench" / "peers.py"), "export", "--weights", str(a.weights),
                            "--size", str(a.size), "--out", str(onnx)], a.timeout)
         if child.rc != 0:
-            self.systems["onnxruntime fp32"] = {"error": f"ONNX export failed: {child.failure()}"}
+            for name in (ONNXRUNTIME, OPENVINO_F32, OPENVINO_BF16):
+                self.systems[name] = {"error": f"ONNX export failed: {child.failure()}"}
             return
         exporter = child.json()
         self.notes.append(f"ONNX model exported from the PyTorch twin by torch.onnx's {exporter['exporter']} exporter "
-                          f"(torch {exporter['torch']}) in {child.wall_s:.0f} s.")
-        self.peer("onnxruntime fp32", "onnxruntime", ["--onnx", str(onnx)])
+                          f"(torch {exporter['torch']}) in {child.wall_s:.0f} s; ONNX Runtime and OpenVINO read this one file.")
+        self.peer(ONNXRUNTIME, "onnxruntime", ["--onnx", str(onnx)])
+        self.peer(OPENVINO_F32, "openvino-f32", ["--onnx", str(onnx)])
+        self.peer(OPENVINO_BF16, "openvino-bf16", ["--onnx", str(onnx)])
 
     # ------------------------------------------------------------ HTTP
 
@@ -396,6 +410,70 @@ def verdict(systems: dict, ours_name: str = TRIGRASP_CPU) -> list[str]:
     return lines
 
 
+def largest_stage(report: dict | None) -> dict | None:
+    """The largest stage of a `trigrasp bench model` report's stage table, with the table's total."""
+    stages = (((report or {}).get("backends") or [{}])[0].get("detector_stages")) or []
+    if not stages:
+        return None
+    top = max(stages, key=lambda st: st["ms"])
+    return {**top, "total_ms": sum(st["ms"] for st in stages)}
+
+
+def unmeasured(name: str, s: dict | None) -> str:
+    """Why row `name` has no time."""
+    if not s:
+        return f"`{name}` not measured (see notes)"
+    if "unsupported" in s:
+        return f"`{name}` not measured: {s['unsupported']}"
+    return f"`{name}` failed (see notes)"
+
+
+def runtime_verdicts(bench: Bench, table: str = "the stage table below") -> list[str]:
+    """The targets of the issue "CPU speed against the strongest CPU runtime", each from two rows
+    of this run: ratio = the peer's median / trigrasp's (above 1: trigrasp faster), met when it
+    reaches the target; a missed one names the largest stage of trigrasp's stage table in that
+    precision."""
+    systems = bench.systems
+    bf16_stages, f32_stages = largest_stage(bench.bf16_report), largest_stage(bench.trigrasp_report)
+    checks = (
+        ("bf16, whole maps", TRIGRASP_BF16, OPENVINO_BF16, 1.0, bf16_stages, TRIGRASP_BF16_PEAKS),
+        ("bf16, whole maps", TRIGRASP_BF16, TORCH_COMPILED, 1.0, bf16_stages, TRIGRASP_BF16_PEAKS),
+        ("bf16, the detector (heads at 5 peaks) against whole maps", TRIGRASP_BF16_PEAKS, OPENVINO_BF16, 2.0,
+         bf16_stages, None),
+        ("f32, whole maps", TRIGRASP_CPU, OPENVINO_F32, 1.0, f32_stages, TRIGRASP_PEAKS),
+        ("f32, whole maps", TRIGRASP_CPU, ONNXRUNTIME, 1.0, f32_stages, TRIGRASP_PEAKS),
+    )
+    lines = []
+    for what, ours_name, peer_name, target, stage, detector in checks:
+        ours, peer = systems.get(ours_name), systems.get(peer_name)
+        head = f"{what}: `{ours_name}` against `{peer_name}`, target {target:g}x (trigrasp " + \
+               ("at least as fast)" if target == 1 else f"at least {target:g}x faster)")
+        if not (ours and "median_ms" in ours):
+            lines.append(f"{head}: not judged, {unmeasured(ours_name, ours)}")
+            continue
+        if not (peer and "median_ms" in peer):
+            lines.append(f"{head}: not judged, {unmeasured(peer_name, peer)}")
+            continue
+        r = peer["median_ms"] / ours["median_ms"]
+        said = f"{r:.2f}x ({peer['median_ms']:.2f} / {ours['median_ms']:.2f} ms: " + \
+               (f"trigrasp {r:.2f}x faster)" if r >= 1 else f"the peer {1 / r:.2f}x faster)")
+        if r >= target:
+            lines.append(f"{head}: **met**, {said}")
+            continue
+        line = f"{head}: **missed**, {said}"
+        if stage:
+            line += (f"; held back most by `{stage['stage']}`, the largest stage of {table} "
+                     f"({stage['ms']:.2f} of {stage['total_ms']:.2f} ms, {100 * stage['ms'] / stage['total_ms']:.0f}%)")
+            dense_heads = ours["median_ms"] - systems.get(detector, {}).get("median_ms", ours["median_ms"]) if detector else 0
+            if dense_heads > stage["ms"]:
+                line += (f"; the whole maps also run the angle and width heads on every pixel, about {dense_heads:.2f} ms "
+                         f"here (`{ours_name}` minus `{detector}`), more than that stage")
+        else:
+            line += "; no stage table in this run to say which stage holds it back"
+        lines.append(line)
+    return lines
+
+
 def shown_path(p: Path) -> str:
     """`p` relative to the repository root where it lies inside it."""
     p = Path(p).resolve()
@@ -414,7 +492,7 @@ def versions(systems: dict) -> list[str]:
     """The peers' library versions, as they reported them."""
     found = {}
     for s in systems.values():
-        for lib in ("torch", "onnxruntime"):
+        for lib in ("torch", "onnxruntime", "openvino"):
             if lib in s:
                 found[lib] = f"{lib} {s[lib]}"
     return list(found.values())
@@ -458,6 +536,9 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for name, s in forward.items():
+        if "unsupported" in s:
+            L.append(f"| {name} | not measured | | | | | {fmt(s.get('peak_rss_mib'), 0)} | | {s['unsupported']} |")
+            continue
         if "median_ms" not in s:
             L.append(f"| {name} | failed | | | | | {fmt(s.get('peak_rss_mib'), 0)} | | see notes |")
             continue
@@ -474,6 +555,14 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
           "up to the confidence map, then the angle and width heads evaluated only at the decoded peaks "
           "(`src/backend/native/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
           "The peers compute the whole maps; the rows above them compare like with like."]
+    L += ["", "## Against the strongest CPU runtime: OpenVINO",
+          "The targets of the issue \"CPU speed against the strongest CPU runtime\", each computed from two rows of the "
+          "table above (this one run): ratio = the peer's median / trigrasp's, above 1 when trigrasp is faster. OpenVINO "
+          "reads the same ONNX file as ONNX Runtime and gets the same input tensor, compiled for the CPU with "
+          f"`PERFORMANCE_HINT=LATENCY`, `INFERENCE_NUM_THREADS={a.threads}` and `INFERENCE_PRECISION_HINT` f32 or bf16. "
+          "A missed target names the stage that holds trigrasp back: the largest stage of the stage table below "
+          "(the detector's inference in that precision).", ""]
+    L += [f"- {v}." for v in runtime_verdicts(bench)]
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
     g = rep.get("gemm")
     if cpu and g:
@@ -539,19 +628,27 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
     for name, s in systems.items():
         if "error" in s:
             L.append(f"- **{name} failed** (recorded, not measured): `{s['error'][:600]}`")
+        elif "unsupported" in s:
+            L.append(f"- {name}: not measured, {s['unsupported']}.")
         elif "compile_s" in s:
             L.append(f"- {name}: torch.compile took {s['compile_s']:.0f} s (first call, not timed).")
+        elif "openvino" in s:
+            L.append(f"- {name}: OpenVINO {s.get('openvino_build', s['openvino'])}, compiled with PERFORMANCE_HINT "
+                     f"{s.get('performance_hint')}, {s.get('num_streams')} stream(s), INFERENCE_NUM_THREADS "
+                     f"{s.get('inference_num_threads')}, INFERENCE_PRECISION_HINT {s.get('inference_precision_hint')} "
+                     f"(as the compiled model reports them), in {s.get('setup_s', 0):.1f} s (not timed).")
     L += ["- Systems: trigrasp cpu = the native backend in f32, the default (GEMM convolutions on the `gemm` crate, "
           "direct depthwise, MobileNetV2 blocks fused in row bands, preallocated plan); trigrasp cpu bf16 = the same with "
           "`--precision bf16`: activations stored in bf16, channels last, from the stem to the heads, every "
           "convolution multiplying bf16 values on AMX tiles and summing in f32 (what PyTorch's compiled bf16 does "
-          "through oneDNN); trigrasp software = our WGSL kernels on Mesa's software Vulkan adapter; PyTorch and ONNX "
-          "Runtime run the PyTorch twin (`train/gnac/model.py`) with the same folded weights (`gnac.export.load_folded`). "
+          "through oneDNN); trigrasp software = our WGSL kernels on Mesa's software Vulkan adapter; PyTorch, ONNX "
+          "Runtime and OpenVINO run the PyTorch twin (`train/gnac/model.py`) with the same folded weights "
+          "(`gnac.export.load_folded`), the last two from its one ONNX export. "
           "Each system runs in its own process; peak RSS is that process's (wait4), trigrasp's including its per-layer "
           "and GEMM-peak measurements.",
           "- `docs/benchmarks.json`: system name -> median_ms, min_ms, max_ms, p90_ms, runs (plus peak_rss_mib, "
           "max_abs_diff and versions); the HTTP rows map p50 to median_ms and add p99_ms and requests_per_s; a system "
-          "that failed has `error` instead of times."]
+          "that failed has `error` instead of times, one this CPU cannot run (OpenVINO bf16 without BF16) `unsupported`."]
     return "\n".join(L) + "\n"
 
 
@@ -560,14 +657,17 @@ def summary(bench: Bench) -> str:
     ours = bench.systems[TRIGRASP_CPU]["median_ms"]
     lines = []
     for name, s in bench.systems.items():
-        if "median_ms" not in s:
+        if "unsupported" in s:
+            lines.append(f"{name:<40} not measured: {s['unsupported'][:120]}")
+        elif "median_ms" not in s:
             lines.append(f"{name:<40} failed: {s['error'][:120]}")
         elif name.startswith("trigrasp serve"):
             lines.append(f"{name:<40} p50 {s['median_ms']:.1f} ms, p99 {s['p99_ms']:.1f} ms, {s['requests_per_s']:.2f} req/s")
         else:
             ratio = "" if name == TRIGRASP_CPU else "  " + ratio_text(name, s["median_ms"], ours)
             lines.append(f"{name:<40} {s['median_ms']:9.2f} ms (p90 {s['p90_ms']:.2f}, {s['runs']} runs){ratio}")
-    return "\n".join(lines + [f"trigrasp cpu {v}" for v in verdict(bench.systems)])
+    lines += [f"trigrasp cpu {v}" for v in verdict(bench.systems)]
+    return "\n".join(lines + [f"strongest runtime, {v.replace('**', '')}" for v in runtime_verdicts(bench, "benchmarks.md's stage table")])
 
 
 def main() -> int:

@@ -1,5 +1,5 @@
-"""The Python peers of bench/run: GNAC's PyTorch twin (train/gnac) run by PyTorch and by ONNX
-Runtime on the shipped weights, one system per process so that each one's peak RSS is its own.
+"""The Python peers of bench/run: GNAC's PyTorch twin (train/gnac) run by PyTorch, by ONNX Runtime
+and by OpenVINO on the shipped weights, one system per process so that each one's peak RSS is its own.
 
     peers.py check-env                      exit 0 when this interpreter has bench/requirements.txt
     peers.py export --weights W --size S --out M.onnx
@@ -8,9 +8,11 @@ Runtime on the shipped weights, one system per process so that each one's peak R
 `run` prints one JSON object: the forward pass's median, min, max, p90 (ms) and runs after
 warm-up, the setup time (load, compile), the largest absolute difference of the outputs from
 `--reference` (trigrasp's outputs on the same input, raw little-endian f32: confidence, angle,
-width), versions, or `error` with the reason when the system could not run. SYSTEM is one of
-SYSTEMS. Only the torch systems and `export` import torch; `onnxruntime` imports numpy and
-onnxruntime alone.
+width), versions, or `error` with the reason when the system could not run, or `unsupported` with
+the reason when this CPU lacks what the system needs (OpenVINO bf16 without BF16 among the CPU
+plugin's OPTIMIZATION_CAPABILITIES). SYSTEM is one of SYSTEMS. Only the torch systems and `export`
+import torch; `onnxruntime` imports numpy and onnxruntime alone, the `openvino-*` systems numpy
+and openvino alone (both read the ONNX file `export` wrote).
 """
 
 from __future__ import annotations
@@ -32,7 +34,13 @@ SYSTEMS = {
     "torch-eager-cl": "PyTorch eager fp32, channels-last",
     "torch-compile-bf16": "PyTorch torch.compile (inductor, freezing), bf16 autocast, channels-last",
     "onnxruntime": "ONNX Runtime fp32 (CPU provider, all graph optimisations)",
+    "openvino-f32": "OpenVINO fp32 (CPU plugin, PERFORMANCE_HINT=LATENCY, INFERENCE_PRECISION_HINT=f32)",
+    "openvino-bf16": "OpenVINO bf16 (CPU plugin, PERFORMANCE_HINT=LATENCY, INFERENCE_PRECISION_HINT=bf16)",
 }
+
+
+class Unsupported(Exception):
+    """This CPU lacks what the system needs: recorded as `unsupported`, not as a failure."""
 
 
 def pinned() -> dict[str, str]:
@@ -163,6 +171,45 @@ def onnxruntime_system(args) -> tuple[dict, object, dict]:
     return stats, out, extra
 
 
+def openvino_system(precision: str, args) -> tuple[dict, object, dict]:
+    """(spread, outputs, extra facts) of OpenVINO's CPU plugin on the exported model, compiled
+    for latency on `args.threads` threads with inference precision `precision` (f32 or bf16)."""
+    import openvino as ov
+
+    start = time.perf_counter()
+    core = ov.Core()
+    capabilities = [str(c) for c in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")]
+    extra = {"openvino": metadata.version("openvino"), "openvino_build": ov.get_version(),
+             "cpu_capabilities": capabilities}
+    if precision == "bf16" and "BF16" not in capabilities:
+        raise Unsupported("this CPU has no BF16 among OpenVINO's CPU OPTIMIZATION_CAPABILITIES "
+                          f"({', '.join(capabilities)})")
+    config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": args.threads,
+              "INFERENCE_PRECISION_HINT": precision}
+    compiled = core.compile_model(core.read_model(str(args.onnx)), "CPU", config)
+    # What the plugin settled on, to show the hints were taken as given.
+    for key in ("PERFORMANCE_HINT", "INFERENCE_NUM_THREADS", "INFERENCE_PRECISION_HINT", "NUM_STREAMS"):
+        value = compiled.get_property(key)
+        extra[key.lower()] = value.get_type_name() if isinstance(value, ov.Type) else str(value)
+    if extra["inference_precision_hint"] != precision:
+        raise RuntimeError(f"asked for INFERENCE_PRECISION_HINT {precision}, the compiled model has "
+                           f"{extra['inference_precision_hint']}")
+    request = compiled.create_infer_request()
+    x = read_f32(args.input, (1, 3, args.size, args.size)).copy()
+    extra.update(threads=args.threads, setup_s=time.perf_counter() - start)
+    # The reference's order (export's output names), else the graph's.
+    by_name = {name: o for o in compiled.outputs for name in o.get_names()}
+    wanted = ("confidence", "angle", "width")
+    outputs = [by_name[n] for n in wanted] if all(n in by_name for n in wanted) else list(compiled.outputs)
+
+    def forward():
+        result = request.infer({0: x})
+        return [result[o] for o in outputs]
+
+    stats, out = timed(forward, args.warmup, args.runs)
+    return stats, out, extra
+
+
 def export(args) -> dict:
     """Exports the twin with the weights to ONNX at [1, 3, size, size]; tries the dynamo
     exporter first, then the TorchScript one; returns which one wrote the file."""
@@ -187,11 +234,15 @@ def run(args) -> dict:
     try:
         if args.system == "onnxruntime":
             stats, out, extra = onnxruntime_system(args)
+        elif args.system.startswith("openvino-"):
+            stats, out, extra = openvino_system(args.system.removeprefix("openvino-"), args)
         else:
             stats, out, extra = torch_system(args.system, args)
         result.update(stats)
         result.update(extra)
         result["max_abs_diff"] = max_abs_diff(out, args.reference)
+    except Unsupported as e:
+        result["unsupported"] = str(e)
     except Exception as e:  # noqa: BLE001  (a peer that cannot run is recorded as such, not faked)
         result["error"] = f"{type(e).__name__}: {e}"[:2000]
         result["traceback"] = traceback.format_exc()[-4000:]
@@ -211,7 +262,7 @@ def main() -> int:
     rn.add_argument("--weights", type=Path, required=True)
     rn.add_argument("--input", type=Path, required=True, help="[1,3,S,S] raw little-endian f32")
     rn.add_argument("--size", type=int, default=320)
-    rn.add_argument("--onnx", type=Path, help="the exported model (onnxruntime)")
+    rn.add_argument("--onnx", type=Path, help="the exported model (onnxruntime, openvino-*)")
     rn.add_argument("--reference", type=Path, help="trigrasp's outputs on the same input")
     rn.add_argument("--threads", type=int, default=2)
     rn.add_argument("--warmup", type=int, default=5)
