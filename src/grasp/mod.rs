@@ -9,6 +9,8 @@
 //! - [`mod@decode`]: output maps to grasps ([`find_grasp_peaks`], then [`grasp_at_peak`]): softmax, smoothing, peaks
 //!   with non-maximum suppression, angle bins with sub-bin refinement, width.
 //! - [`overlay`]: grasps drawn on an image ([`draw_grasps`]).
+//! - [`spatial`]: grasps in metres from an aligned depth image and the camera's intrinsics
+//!   ([`spatial::lift`]): finger positions, surface normal, 6-DoF pose, gripper checks.
 //! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
 //!   per-stage timings.
 //!
@@ -18,6 +20,7 @@ pub mod decode;
 pub mod detector;
 pub mod overlay;
 pub mod preprocess;
+pub mod spatial;
 pub mod triangle;
 
 pub use decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
