@@ -245,3 +245,36 @@ fn cornell_frames_give_a_table_plane_objects_above_it_and_hand_sized_openings() 
     let (lo, mid, hi) = (openings[0], openings[openings.len() / 2], openings[openings.len() - 1]);
     assert!(lo > 0.003 && hi < 0.25 && (0.02..0.12).contains(&mid), "{lo} {mid} {hi}");
 }
+
+#[test]
+fn a_cell_describes_its_camera_and_gripper_in_json() {
+    use trigrasp::grasp::spatial::CameraSetup;
+    let setup = CameraSetup::from_json(
+        r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5},
+            "camera_pose": {"translation": [0.2, 0, 1.5], "quaternion": [1, 0, 0, 0]},
+            "gripper": {"base_m": 0.05, "opening_min_m": 0.0, "opening_max_m": 0.1, "clearance_m": 0.02}}"#,
+    )
+    .unwrap();
+    assert_eq!(setup.intrinsics, KINECT);
+    assert_eq!(setup.depth_scale, 0.001);
+    assert_eq!(setup.gripper.base_m, 0.05);
+    let pose = setup.pose().unwrap().unwrap();
+    assert!(close(pose.point([0.0, 0.0, 1.0]), [0.2, 0.0, 0.5], 1e-6));
+    let matrix = CameraSetup::from_json(
+        r#"{"intrinsics": {"fx": 500, "fy": 500, "cx": 320, "cy": 240},
+            "camera_pose": {"matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#,
+    )
+    .unwrap();
+    assert_eq!(matrix.gripper, Gripper::default());
+    assert!(matrix.pose().unwrap().is_some());
+    for bad in [
+        r#"{"intrinsics": {"fx": -1, "fy": 525, "cx": 319.5, "cy": 239.5}}"#,
+        r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5}}"#,
+        r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 1, "cy": 1}, "depth_scale": 0}"#,
+        r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 1, "cy": 1}, "camera_pose": {"matrix": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#,
+        r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 1, "cy": 1}, "lens": "fisheye"}"#,
+        "not json",
+    ] {
+        assert!(CameraSetup::from_json(bad).is_err(), "{bad}");
+    }
+}

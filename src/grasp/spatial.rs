@@ -690,3 +690,86 @@ fn quaternion_of(m: &[[f32; 3]; 3]) -> [f32; 4] {
         q
     }
 }
+
+/// The camera's pose as a cell describes it: a row-major 4x4 matrix, or a translation and a
+/// unit quaternion `[x, y, z, w]`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged, deny_unknown_fields)]
+pub enum PoseSpec {
+    /// `{"matrix": [[r00, r01, r02, tx], ..., [0, 0, 0, 1]]}`.
+    Matrix {
+        /// Row-major homogeneous matrix, metres.
+        matrix: [[f32; 4]; 4],
+    },
+    /// `{"translation": [x, y, z], "quaternion": [x, y, z, w]}`.
+    TranslationQuaternion {
+        /// Metres.
+        translation: [f32; 3],
+        /// Unit quaternion `[x, y, z, w]`.
+        quaternion: [f32; 4],
+    },
+}
+
+impl PoseSpec {
+    /// The rigid transform, or why it is not one.
+    pub fn transform(&self) -> Result<RigidTransform, SpatialError> {
+        match *self {
+            Self::Matrix { matrix } => RigidTransform::from_matrix(matrix),
+            Self::TranslationQuaternion { translation, quaternion } => {
+                RigidTransform::from_quaternion(translation, quaternion)
+            }
+        }
+    }
+}
+
+/// What a cell fixes once (a config file, or a request's `camera` part): the camera's
+/// intrinsics, the depth scale of its 16-bit depth PNGs, optionally its pose in the robot's base
+/// frame, and the gripper.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSetup {
+    /// Pinhole intrinsics in the pixels of the images sent.
+    pub intrinsics: Intrinsics,
+    /// Metres per unit of a 16-bit depth PNG (default 0.001: millimetres).
+    #[serde(default = "default_depth_scale")]
+    pub depth_scale: f32,
+    /// The camera's pose in the robot's base frame (`p_base = R p_cam + t`).
+    #[serde(default)]
+    pub camera_pose: Option<PoseSpec>,
+    /// The gripper (default [`Gripper::default`]).
+    #[serde(default)]
+    pub gripper: Gripper,
+}
+
+fn default_depth_scale() -> f32 {
+    0.001
+}
+
+impl CameraSetup {
+    /// Parses and checks a JSON description.
+    pub fn from_json(text: &str) -> Result<Self, SpatialError> {
+        let setup: Self = serde_json::from_str(text)
+            .map_err(|e| SpatialError::Intrinsics(format!("the camera description: {e}")))?;
+        setup.validate()?;
+        Ok(setup)
+    }
+
+    /// Checks every part.
+    pub fn validate(&self) -> Result<(), SpatialError> {
+        self.intrinsics.validate()?;
+        if !(self.depth_scale.is_finite() && self.depth_scale > 0.0) {
+            return Err(SpatialError::DepthFormat(format!(
+                "depth_scale {} is not a positive number of metres per unit",
+                self.depth_scale
+            )));
+        }
+        self.gripper.validate()?;
+        self.pose()?;
+        Ok(())
+    }
+
+    /// The camera's pose, when one is given.
+    pub fn pose(&self) -> Result<Option<RigidTransform>, SpatialError> {
+        self.camera_pose.as_ref().map(PoseSpec::transform).transpose()
+    }
+}
