@@ -60,6 +60,9 @@ struct EvalArgs {
     /// (0.6x to 1.5x of the window, one table row per scale).
     #[arg(long, default_value = "window", value_parser = ["window", "whole", "sweep"])]
     roi_policy: String,
+    /// Multi-scale detection: the region of interest scaled by each factor, grasps merged.
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    scales: Vec<f32>,
     /// Score weights whose model card says they were trained on this split's test ids (the
     /// figures then measure memory, not accuracy, and are marked so).
     #[arg(long)]
@@ -89,6 +92,9 @@ enum Command {
         /// Base d (distance between the two base fingers) in image pixels.
         #[arg(long)]
         base: Option<f32>,
+        /// Multi-scale detection: the region scaled by each factor (e.g. 1,0.67), grasps merged.
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        scales: Vec<f32>,
         /// Write the image with the grasps drawn on it to this PNG.
         #[arg(long)]
         overlay: Option<PathBuf>,
@@ -231,7 +237,8 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     };
     let start = std::time::Instant::now();
     let mut run = |raw_roi: RoiPolicy| {
-        let config = EvalConfig { base: args.base, raw_roi, ..EvalConfig::default() };
+        let scales = args.scales.clone();
+        let config = EvalConfig { base: args.base, raw_roi, scales, ..EvalConfig::default() };
         eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
             EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
                 eprintln!("{}: failed: {why}", sample.name)
@@ -310,14 +317,24 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Predict { image, json, top_k, min_confidence, roi, base, overlay, model } => {
+        Command::Predict {
+            image,
+            json,
+            top_k,
+            min_confidence,
+            roi,
+            base,
+            scales,
+            overlay,
+            model,
+        } => {
             let engine = model.engine()?;
             let (model_id, backend) =
                 (engine.model().model_id.clone(), engine.backend().describe());
             let mut detector = Detector::new(engine, ImageLimits::default());
             let bytes =
                 std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
-            let options = DetectOptions { roi, top_k, min_confidence, base };
+            let options = DetectOptions { roi, top_k, min_confidence, base, scales };
             let detection = detector.detect_bytes(&bytes, &options)?;
             if json {
                 println!(

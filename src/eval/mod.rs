@@ -21,7 +21,7 @@ pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict}
 use crate::grasp::{decode_image, DetectOptions, Detector, MatchCriteria, Roi};
 
 /// How a run is done.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct EvalConfig {
     /// Thresholds of a match.
     pub criteria: MatchCriteria,
@@ -32,6 +32,8 @@ pub struct EvalConfig {
     pub base: Option<f32>,
     /// The region of interest of raw frames.
     pub raw_roi: RoiPolicy,
+    /// The detector's scales ([`DetectOptions::scales`]).
+    pub scales: Vec<f32>,
     /// A progress event every this many images (0: none).
     pub progress_every: usize,
 }
@@ -44,6 +46,7 @@ impl Default for EvalConfig {
             jaw: JawSize::default(),
             base: None,
             raw_roi: RoiPolicy::Window,
+            scales: vec![1.0],
             progress_every: 50,
         }
     }
@@ -109,7 +112,13 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
     let roi = sample.roi(image.width(), image.height(), config.raw_roi);
     let model = &detector.engine().model().config;
     let base = base_in_image(config.base.unwrap_or(model.base), model.input_size, &roi);
-    let options = DetectOptions { roi: Some(roi), top_k: 1, min_confidence: 0.0, base: Some(base) };
+    let options = DetectOptions {
+        roi: Some(roi),
+        top_k: 1,
+        min_confidence: 0.0,
+        base: Some(base),
+        scales: config.scales.clone(),
+    };
     match detector.detect(&image, &options) {
         Ok(detection) => {
             let grasp = detection.grasps.first().copied();

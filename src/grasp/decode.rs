@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::f32::consts::TAU;
 use thiserror::Error;
 
-/// Settings of [`decode`].
+/// Settings of decoding ([`find_grasp_peaks`], [`grasp_at_peak`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct DecodeConfig {

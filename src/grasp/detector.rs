@@ -24,13 +24,20 @@ pub struct DetectOptions {
     pub min_confidence: f32,
     /// Base d in image pixels; `None` uses the model's (scaled to the image).
     pub base: Option<f32>,
+    /// Multi-scale detection: the region of interest scaled by each factor around its centre
+    /// (0.67: a tighter region, objects shown larger), the network run on each, the grasps
+    /// merged with non-maximum suppression in the image's pixels. `[1.0]`: one pass.
+    pub scales: Vec<f32>,
 }
 
 impl Default for DetectOptions {
     fn default() -> Self {
-        Self { roi: None, top_k: 5, min_confidence: 0.1, base: None }
+        Self { roi: None, top_k: 5, min_confidence: 0.1, base: None, scales: vec![1.0] }
     }
 }
+
+/// Most scales one detection may ask for.
+pub const MAX_SCALES: usize = 4;
 
 /// Most grasps one request may ask for.
 pub const MAX_TOP_K: usize = 100;
@@ -66,6 +73,8 @@ pub struct Detection {
     pub height: u32,
     /// The region of interest used.
     pub roi: Roi,
+    /// The scale (of [`DetectOptions::scales`]) each grasp came from, in the grasps' order.
+    pub scales: Vec<f32>,
     /// Where the time went.
     pub timings: StageTimings,
 }
@@ -106,6 +115,17 @@ impl DetectOptions {
                 "min_confidence must be in [0, 1], not {}",
                 self.min_confidence
             )));
+        }
+        if self.scales.is_empty() || self.scales.len() > MAX_SCALES {
+            return Err(DetectError::Options(format!(
+                "scales takes 1 to {MAX_SCALES} factors, not {}",
+                self.scales.len()
+            )));
+        }
+        if let Some(bad) =
+            self.scales.iter().find(|s| !(s.is_finite() && (0.25..=4.0).contains(*s)))
+        {
+            return Err(DetectError::Options(format!("a scale must be in [0.25, 4], not {bad}")));
         }
         if let Some(base) = self.base {
             if !(base.is_finite() && base > 0.0 && base <= 100_000.0) {
@@ -193,17 +213,45 @@ impl Detector {
         decode_ms: f64,
     ) -> Result<Detection, DetectError> {
         options.validate()?;
-        let roi =
-            options.roi.unwrap_or_else(|| Roi::centered_square(image.width(), image.height()));
+        let (width, height) = image.dimensions();
+        let roi = options.roi.unwrap_or_else(|| Roi::centered_square(width, height));
+        let mut timings = StageTimings { decode_ms, ..StageTimings::default() };
+        let mut found = Vec::new();
+        for &scale in &options.scales {
+            let region = if scale == 1.0 { roi } else { roi.scaled(scale, width, height) };
+            let grasps = self.detect_in(image, region, options, &mut timings)?;
+            found.extend(grasps.into_iter().map(|g| (g, scale)));
+        }
+        let start = Instant::now();
+        if options.scales.len() > 1 {
+            // The decoder's peak distance, in the image pixels of the requested region.
+            let radius =
+                self.decode.min_distance * roi.w as f32 / self.preprocess.input_size as f32;
+            found = merge_across_scales(found, radius, options.top_k);
+        }
+        let (grasps, scales) = found.into_iter().unzip();
+        timings.postprocess_ms += ms_since(start);
+        Ok(Detection { grasps, scales, width, height, roi, timings })
+    }
+
+    /// One pass of the network over `roi`: the grasps in the image's pixels, best first; the
+    /// stages' times added to `timings`.
+    fn detect_in(
+        &mut self,
+        image: &RgbImage,
+        roi: Roi,
+        options: &DetectOptions,
+        timings: &mut StageTimings,
+    ) -> Result<Vec<Grasp>, DetectError> {
         let start = Instant::now();
         let (input, transform) = preprocess(image, Some(roi), &self.preprocess)?;
-        let preprocess_ms = ms_since(start);
+        timings.preprocess_ms += ms_since(start);
 
         // Inference is the network up to the confidence map, then the angle and width heads at
-        // the peaks (computed there alone on the native backend: see model::peak_heads).
+        // the peaks (computed there alone on the native backend: see backend::native::peak_heads).
         let start = Instant::now();
         let mut features = self.engine.confidence(&input)?;
-        let mut inference_ms = ms_since(start);
+        timings.inference_ms += ms_since(start);
 
         let start = Instant::now();
         let config = DecodeConfig {
@@ -212,12 +260,12 @@ impl Detector {
             ..self.decode.clone()
         };
         let peaks = find_grasp_peaks(&features.confidence, 0, &config)?;
-        let mut postprocess_ms = ms_since(start);
+        timings.postprocess_ms += ms_since(start);
 
         let start = Instant::now();
         let points: Vec<(usize, usize)> = peaks.iter().map(|p| (p.x, p.y)).collect();
         let samples = features.heads_at(0, &points)?;
-        inference_ms += ms_since(start);
+        timings.inference_ms += ms_since(start);
 
         let start = Instant::now();
         let grasps = peaks
@@ -232,13 +280,73 @@ impl Detector {
                 Ok(mapped)
             })
             .collect::<Result<Vec<_>, DecodeError>>()?;
-        postprocess_ms += ms_since(start);
-        Ok(Detection {
-            grasps,
-            width: image.width(),
-            height: image.height(),
-            roi,
-            timings: StageTimings { decode_ms, preprocess_ms, inference_ms, postprocess_ms },
-        })
+        timings.postprocess_ms += ms_since(start);
+        Ok(grasps)
+    }
+}
+
+/// The grasps of several scales as one list: best confidence first, each kept only when no
+/// better one lies within `radius` image pixels of it, at most `top_k`.
+pub fn merge_across_scales(
+    mut found: Vec<(Grasp, f32)>,
+    radius: f32,
+    top_k: usize,
+) -> Vec<(Grasp, f32)> {
+    found.sort_by(|a, b| b.0.confidence.total_cmp(&a.0.confidence));
+    let mut kept: Vec<(Grasp, f32)> = Vec::with_capacity(top_k);
+    for (g, scale) in found {
+        if kept.len() == top_k {
+            break;
+        }
+        if kept.iter().all(|(k, _)| k.center().distance(g.center()) > radius) {
+            kept.push((g, scale));
+        }
+    }
+    kept
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grasp(x: f32, y: f32, confidence: f32) -> Grasp {
+        Grasp::new(x, y, 0.0, 30.0, 20.0, confidence)
+    }
+
+    #[test]
+    fn scales_merge_best_first_without_near_duplicates() {
+        let found = vec![
+            (grasp(10.0, 10.0, 0.5), 1.0),
+            (grasp(12.0, 10.0, 0.9), 0.67), // the same place, better: it wins
+            (grasp(80.0, 10.0, 0.7), 1.0),
+            (grasp(200.0, 10.0, 0.2), 0.67),
+        ];
+        let merged = merge_across_scales(found.clone(), 5.0, 10);
+        let got: Vec<(f32, f32)> = merged.iter().map(|(g, s)| (g.confidence, *s)).collect();
+        assert_eq!(got, vec![(0.9, 0.67), (0.7, 1.0), (0.2, 0.67)]);
+        assert_eq!(merge_across_scales(found, 5.0, 2).len(), 2);
+    }
+
+    #[test]
+    fn scales_are_checked() {
+        let with = |scales: Vec<f32>| DetectOptions { scales, ..DetectOptions::default() };
+        assert!(with(vec![1.0, 0.67]).validate().is_ok());
+        for bad in [vec![], vec![1.0; 5], vec![0.1], vec![f32::NAN], vec![1.0, 9.0]] {
+            assert!(
+                matches!(with(bad.clone()).validate(), Err(DetectError::Options(_))),
+                "{bad:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_scaled_region_keeps_its_centre_inside_the_image() {
+        let roi = Roi { x: 80, y: 0, w: 480, h: 480 };
+        assert_eq!(roi.scaled(0.5, 640, 480), Roi { x: 200, y: 120, w: 240, h: 240 });
+        assert_eq!(roi.scaled(1.0, 640, 480), roi);
+        // Larger than the image: as large as it, moved inside.
+        assert_eq!(roi.scaled(2.0, 640, 480), Roi { x: 0, y: 0, w: 640, h: 480 });
+        let corner = Roi { x: 0, y: 0, w: 100, h: 100 };
+        assert_eq!(corner.scaled(1.5, 640, 480), Roi { x: 0, y: 0, w: 150, h: 150 });
     }
 }

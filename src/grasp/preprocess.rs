@@ -167,6 +167,18 @@ impl Roi {
         Self { x: (width - side) / 2, y: (height - side) / 2, w: side, h: side }
     }
 
+    /// The region `scale` times this one's size around its centre, moved (not cut) to lie inside
+    /// a `width x height` image and at most as large as it (at least 1 pixel a side).
+    pub fn scaled(&self, scale: f32, width: u32, height: u32) -> Self {
+        let side =
+            |len: u32, limit: u32| ((len as f32 * scale).round() as u32).clamp(1, limit.max(1));
+        let (w, h) = (side(self.w, width), side(self.h, height));
+        let place = |start: u32, len: u32, new: u32, limit: u32| {
+            ((2 * start + len).saturating_sub(new) / 2).min(limit.saturating_sub(new))
+        };
+        Self { x: place(self.x, self.w, w, width), y: place(self.y, self.h, h, height), w, h }
+    }
+
     /// Checks that the region is non-empty and lies inside a `width x height` image.
     pub fn check(&self, width: u32, height: u32) -> Result<(), RoiError> {
         if self.w == 0 || self.h == 0 {

@@ -68,7 +68,8 @@ impl GraspQuery {
             Some(v) => Some(parse("base", v, "a positive number of pixels")?),
             None => None,
         };
-        let options = DetectOptions { roi, top_k, min_confidence, base };
+        let options =
+            DetectOptions { roi, top_k, min_confidence, base, ..DetectOptions::default() };
         options.validate()?;
         Ok(options)
     }
