@@ -19,7 +19,8 @@ FROM ${BASE}
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libvulkan1 mesa-vulkan-drivers \
     && rm -rf /var/lib/apt/lists/* \
-    && useradd --system --uid 10001 --no-create-home --home-dir /nonexistent --shell /usr/sbin/nologin trigrasp
+    && groupadd --system --gid 10001 trigrasp \
+    && useradd --system --uid 10001 --gid 10001 --no-create-home --home-dir /nonexistent --shell /usr/sbin/nologin trigrasp
 
 COPY trigrasp /usr/local/bin/trigrasp
 COPY weights/ /opt/trigrasp/weights/
@@ -34,8 +35,12 @@ ENV TRIGRASP_ADDR=0.0.0.0:8080 \
     NVIDIA_VISIBLE_DEVICES=all \
     NVIDIA_DRIVER_CAPABILITIES=compute,utility,graphics
 
-USER 10001
+USER 10001:10001
 EXPOSE 8080
 STOPSIGNAL SIGTERM
+# For docker and compose (Kubernetes uses its own probes; podman keeps this only with
+# `--format docker`). No curl in the image: bash's /dev/tcp asks /health/ready.
+HEALTHCHECK --interval=10s --timeout=3s --start-period=120s --retries=3 \
+  CMD ["bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/8080 && printf 'GET /health/ready HTTP/1.0\\r\\n\\r\\n' >&3 && head -n1 <&3 | grep -q ' 200 '"]
 ENTRYPOINT ["/usr/local/bin/trigrasp"]
 CMD ["serve"]

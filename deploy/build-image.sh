@@ -18,7 +18,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PROFILE=${PROFILE:-release}
-IMAGE=${IMAGE:-localhost/trigrasp:latest}
+# Tagged with the crate's version, as deploy/k8s and compose.yaml name it.
+VERSION=$(python3 -c 'import tomllib; print(tomllib.load(open("Cargo.toml", "rb"))["package"]["version"])')
+IMAGE=${IMAGE:-localhost/trigrasp:$VERSION}
 BASE_IMAGE=${BASE_IMAGE:-localhost/trigrasp-base:bookworm}
 SUITE=${SUITE:-bookworm}
 MIRROR=${MIRROR:-http://deb.debian.org/debian}
@@ -101,11 +103,12 @@ mount -t proc proc "$rootfs/proc"
 mount --bind /dev "$rootfs/dev"
 mapfile -t image_env < <(podman image inspect --format '{{range .Config.Env}}{{println .}}{{end}}' "$IMAGE" | sed '/^$/d')
 user=$(podman image inspect --format '{{.Config.User}}' "$IMAGE")
+case $user in *:*) userspec=$user ;; *) userspec=$user:$user ;; esac
 workdir=$(podman image inspect --format '{{.Config.WorkingDir}}' "$IMAGE")
 log="$work/server.log"
 env -i "${image_env[@]}" TRIGRASP_ADDR="127.0.0.1:$SMOKE_PORT" TRIGRASP_BACKEND="$SMOKE_BACKEND" TRIGRASP_LOG_FORMAT=text \
   TRIGRASP_REQUEST_TIMEOUT_MS=300000 \
-  chroot --userspec="$user:$user" "$rootfs" /bin/sh -c "cd '$workdir' && exec /usr/local/bin/trigrasp serve" >"$log" 2>&1 &
+  chroot --userspec="$userspec" "$rootfs" /bin/sh -c "cd '$workdir' && exec /usr/local/bin/trigrasp serve" >"$log" 2>&1 &
 server_pid=$!
 url="http://127.0.0.1:$SMOKE_PORT"
 
@@ -146,7 +149,9 @@ curl -fsS -F "image=@$FRAME" -o "$work/overlay.png" "$url/v1/grasps/overlay" || 
 [ "$(head -c 4 "$work/overlay.png" | tail -c 3)" = PNG ] || fail "the overlay is not a PNG"
 ok "POST /v1/grasps/overlay (multipart): $(stat -c %s "$work/overlay.png") byte PNG"
 status=$(curl -sS -o "$work/err.json" -w '%{http_code}' -H 'Content-Type: text/plain' --data-binary 'hello' "$url/v1/grasps")
-[ "$status" = 415 ] && grep -q unsupported_media_type "$work/err.json" || fail "bad content type: $status $(cat "$work/err.json")"
+if [ "$status" != 415 ] || ! grep -q unsupported_media_type "$work/err.json"; then
+  fail "bad content type: $status $(cat "$work/err.json")"
+fi
 ok "bad content type: 415 $(cat "$work/err.json")"
 fetch /metrics
 grep -q '^trigrasp_ready 1' "$work/answer" || fail "metrics: not ready"

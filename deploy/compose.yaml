@@ -1,8 +1,9 @@
 # docker compose -f deploy/compose.yaml up            (CPU)
 # docker compose -f deploy/compose.yaml --profile gpu up trigrasp-gpu   (NVIDIA container toolkit)
-# The image is built by deploy/build-image.sh (localhost/trigrasp:latest).
+# The image is built by deploy/build-image.sh, tagged with the crate's version (Cargo.toml;
+# deploy/check.sh fails when this tag differs).
 x-trigrasp: &trigrasp
-  image: localhost/trigrasp:latest
+  image: localhost/trigrasp:0.1.0
   command: ["serve"]
   stop_signal: SIGTERM
   stop_grace_period: 45s
