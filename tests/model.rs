@@ -101,6 +101,8 @@ fn check_against_reference(
     let mut features = engine.confidence(&input).unwrap();
     assert_close(&what("features"), &features.confidence, &expected.confidence, tolerance);
     let samples = features.heads_at(0, &points).unwrap();
+    assert!(features.heads_at(0, &[(size, 0)]).is_err(), "{}", what("a column past the map"));
+    assert!(features.heads_at(1, &[(0, 0)]).is_err(), "{}", what("an item past the batch"));
     let scale = |t: &Tensor| t.data().iter().fold(1f32, |m, v| m.max(v.abs()));
     let (angle_scale, width_scale) = (scale(&expected.angle), scale(&expected.width));
     for (&(x, y), s) in points.iter().zip(&samples) {

@@ -102,6 +102,33 @@ impl Readback {
         }
     }
 
+    /// Records the copy of value `from` (a flat index) of `tensor` to value `to` of this buffer.
+    pub fn record_copy_value(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        tensor: &GpuTensor,
+        from: usize,
+        to: usize,
+    ) {
+        encoder.copy_buffer_to_buffer(
+            &tensor.buffer,
+            from as u64 * 4,
+            &self.buffer,
+            to as u64 * 4,
+            Some(4),
+        );
+    }
+
+    /// The number of values the buffer holds.
+    pub fn len(&self) -> usize {
+        self.shape.len()
+    }
+
+    /// Whether the buffer holds no value.
+    pub fn is_empty(&self) -> bool {
+        self.shape.len() == 0
+    }
+
     /// Waits for the submitted copy and returns the values.
     pub fn read(&self, ctx: &GpuContext) -> Result<Tensor, GpuError> {
         let len = self.shape.len();
