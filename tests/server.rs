@@ -716,6 +716,26 @@ fn model_health_page_and_openapi_endpoints() {
     assert_eq!(doc["openapi"], "3.1.0");
     assert!(doc["paths"]["/v1/grasps"]["post"]["requestBody"]["content"]["multipart/form-data"]
         .is_object());
+    // Every answer has the fields its schema names, and no other.
+    let fields = |v: &Value| -> Vec<String> {
+        v.as_object().unwrap_or_else(|| panic!("not an object: {v}")).keys().cloned().collect()
+    };
+    let schemas = &doc["components"]["schemas"];
+    let detection = post_png(server.addr, "/v1/grasps?min_confidence=0", &frame_png()).json();
+    let latency = get(server.addr, "/v1/latency").json();
+    let error = get(server.addr, "/nowhere").json();
+    for (answer, schema) in [
+        (&detection, "Detection"),
+        (&detection["grasps"][0], "Grasp"),
+        (&model, "ModelInfo"),
+        (&latency, "Latency"),
+        (&latency["stages"]["request"], "StageLatency"),
+        (&error, "Error"),
+    ] {
+        assert_eq!(fields(answer), fields(&schemas[schema]["properties"]), "{schema}");
+    }
+    let health = fields(&schemas["Health"]["properties"]);
+    assert!(fields(&ready.json()).iter().all(|f| health.contains(f)), "Health");
 
     // A client's request id is kept; otherwise one is made.
     let answer =

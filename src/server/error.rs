@@ -1,5 +1,7 @@
 //! Every error the service answers, with its HTTP status and a stable machine-readable code.
-//! On the wire: `{"error": {"code": "...", "message": "..."}}`; 503s carry `Retry-After`.
+//! On the wire: [`ErrorJson`], `{"error": {"code": "...", "message": "..."}}`; 503s carry
+//! `Retry-After`. The errors of the layers below (the detector's, the workers') become an
+//! [`ApiError`] here, by `From`; those layers know nothing of it.
 //!
 //! | status | codes |
 //! |---|---|
@@ -15,10 +17,10 @@
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde::Serialize;
 use thiserror::Error;
 
 use super::worker::JobError;
+use crate::api::ErrorJson;
 use crate::grasp::{DetectError, ImageError, PreprocessError};
 
 /// An error answer.
@@ -116,31 +118,6 @@ impl From<JobError> for ApiError {
     }
 }
 
-/// The message of a panic payload (`&str` or `String`; else "panic").
-pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    payload
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| payload.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "panic".into())
-}
-
-/// The JSON body of an error.
-#[derive(Debug, Serialize)]
-pub struct ErrorBody {
-    /// The error.
-    pub error: ErrorDetail,
-}
-
-/// Code and message of an error.
-#[derive(Debug, Serialize)]
-pub struct ErrorDetail {
-    /// Stable machine-readable code.
-    pub code: &'static str,
-    /// For people.
-    pub message: String,
-}
-
 /// The code of a status with no more specific error.
 pub fn status_code_name(status: StatusCode) -> &'static str {
     match status.as_u16() {
@@ -217,8 +194,8 @@ impl ApiError {
     }
 
     /// The JSON body.
-    pub fn body(&self) -> ErrorBody {
-        ErrorBody { error: ErrorDetail { code: self.code(), message: self.to_string() } }
+    pub fn body(&self) -> ErrorJson {
+        ErrorJson::new(self.code(), self.to_string())
     }
 }
 

@@ -1,5 +1,6 @@
 //! The endpoint handlers: grasps (JSON and overlay PNG), health, model, metrics, latency.
-//! The demo page and the OpenAPI document have their own modules.
+//! The demo page and the OpenAPI document have their own modules; every JSON body is a type of
+//! [`crate::api`].
 
 use std::time::Instant;
 
@@ -7,16 +8,14 @@ use axum::extract::{Request, State};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde::Serialize;
 
 use super::error::ApiError;
 use super::input::{image_bytes, GraspQuery};
-use super::latency::LatencyReport;
 use super::metrics::CONTENT_TYPE as METRICS_CONTENT_TYPE;
 use super::stages::StageSample;
-use super::state::{AppState, ModelInfo, Phase};
+use super::state::{AppState, Phase};
 use super::worker::{Job, JobResult, Output, SubmitError};
-use crate::api::DetectionJson;
+use crate::api::{DetectionJson, HealthJson, LatencyJson, ModelJson};
 
 /// Header of the overlay answer: how many grasps were drawn.
 pub const GRASP_COUNT_HEADER: &str = "x-grasp-count";
@@ -26,7 +25,7 @@ async fn detect(
     state: &AppState,
     request: Request,
     output: Output,
-) -> Result<(JobResult, &ModelInfo), ApiError> {
+) -> Result<(JobResult, &ModelJson), ApiError> {
     let started = Instant::now();
     let config = state.config();
     let pool = state.pool()?;
@@ -88,24 +87,14 @@ pub async fn overlay(
     Ok(response)
 }
 
-/// The body of the health endpoints.
-#[derive(Debug, Serialize)]
-pub struct Health {
-    /// `alive`, or the phase: `loading`, `ready`, `failed`, `draining`.
-    pub status: &'static str,
-    /// Why not ready, when there is a reason.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub reason: Option<String>,
-}
-
 /// `GET /health/live`: the process answers.
-pub async fn live() -> Json<Health> {
-    Json(Health { status: "alive", reason: None })
+pub async fn live() -> Json<HealthJson> {
+    Json(HealthJson::alive())
 }
 
 /// `GET /health/ready`: 200 once the model is loaded and warmed up, 503 while loading,
 /// draining or failed.
-pub async fn ready(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
+pub async fn ready(State(state): State<AppState>) -> (StatusCode, Json<HealthJson>) {
     let phase = state.phase();
     let status =
         if phase == Phase::Ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
@@ -113,11 +102,11 @@ pub async fn ready(State(state): State<AppState>) -> (StatusCode, Json<Health>) 
         Phase::Failed(reason) => Some(reason.clone()),
         _ => None,
     };
-    (status, Json(Health { status: phase.name(), reason }))
+    (status, Json(HealthJson::phase(phase.name(), reason)))
 }
 
 /// `GET /v1/model`: configuration, weights id, card accuracy, backend and adapter.
-pub async fn model(State(state): State<AppState>) -> Result<Json<ModelInfo>, ApiError> {
+pub async fn model(State(state): State<AppState>) -> Result<Json<ModelJson>, ApiError> {
     state.pool()?;
     state.model().cloned().map(Json).ok_or_else(|| ApiError::Internal("no model".into()))
 }
@@ -129,8 +118,8 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
 }
 
 /// `GET /v1/latency`: recent p50 / p90 / p99 / max per stage.
-pub async fn latency(State(state): State<AppState>) -> Json<LatencyReport> {
-    Json(state.latency().report())
+pub async fn latency(State(state): State<AppState>) -> Json<LatencyJson> {
+    Json(LatencyJson::from(&state.latency().report()))
 }
 
 /// Any unknown path.

@@ -1,12 +1,12 @@
-//! The recent-latency summary of `GET /v1/latency`: per stage, the last N samples in a ring,
-//! summarised as p50 / p90 / p99 / max (nearest-rank percentiles).
+//! The recent-latency window behind `GET /v1/latency`: per stage, the last N samples in a ring,
+//! summarised as p50 / p90 / p99 / max (nearest-rank percentiles). Its wire form is
+//! [`LatencyJson`].
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::Mutex;
 
-use serde::Serialize;
-
 use super::stages::{Stage, StageSample};
+use crate::api::{LatencyJson, StageLatencyJson};
 
 /// The last `capacity` samples of one stage.
 #[derive(Debug)]
@@ -25,7 +25,7 @@ impl Ring {
 }
 
 /// Percentiles of one stage over the window, in milliseconds (`None` before any sample).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct LatencySummary {
     /// Samples in the window.
     pub count: usize,
@@ -63,13 +63,28 @@ pub fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
     Some(sorted[rank.clamp(1, sorted.len()) - 1])
 }
 
-/// The answer of `GET /v1/latency`.
-#[derive(Clone, Debug, Serialize)]
+/// The summary of every stage over the window.
+#[derive(Clone, Debug, PartialEq)]
 pub struct LatencyReport {
     /// How many recent requests the window holds at most.
     pub window: usize,
-    /// Per stage (`queue`, `decode`, `preprocess`, `inference`, `postprocess`, `request`).
-    pub stages: BTreeMap<&'static str, LatencySummary>,
+    /// Per stage.
+    pub stages: BTreeMap<Stage, LatencySummary>,
+}
+
+impl From<&LatencySummary> for StageLatencyJson {
+    fn from(s: &LatencySummary) -> Self {
+        let LatencySummary { count, p50_ms, p90_ms, p99_ms, max_ms } = *s;
+        Self { count, p50_ms, p90_ms, p99_ms, max_ms }
+    }
+}
+
+impl From<&LatencyReport> for LatencyJson {
+    /// The wire form: stages keyed by [`Stage::name`].
+    fn from(report: &LatencyReport) -> Self {
+        let stages = report.stages.iter().map(|(s, summary)| (s.name(), summary.into())).collect();
+        Self { window: report.window, stages }
+    }
 }
 
 /// Rings of recent samples, one per stage.
@@ -105,7 +120,7 @@ impl LatencyWindow {
         let rings = self.rings.lock().unwrap_or_else(|e| e.into_inner());
         let stages = rings
             .iter()
-            .map(|(s, r)| (s.name(), LatencySummary::of(r.samples.iter().copied())))
+            .map(|(s, r)| (*s, LatencySummary::of(r.samples.iter().copied())))
             .collect();
         LatencyReport { window: self.capacity, stages }
     }
@@ -133,7 +148,9 @@ mod tests {
         for ms in [100.0, 1.0, 2.0, 3.0] {
             window.record(&StageSample { request_ms: ms, ..StageSample::default() });
         }
-        let request = &window.report().stages["request"];
+        let report = window.report();
+        let request = &report.stages[&Stage::Request];
         assert_eq!((request.count, request.max_ms), (3, Some(3.0)));
+        assert_eq!(LatencyJson::from(&report).stages["request"].max_ms, Some(3.0));
     }
 }

@@ -15,7 +15,8 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use tower_http::request_id::{MakeRequestId, RequestId};
 
-use super::error::{panic_message, ApiError};
+use super::error::ApiError;
+use super::panic::panic_message;
 use super::state::AppState;
 
 /// The request id header.

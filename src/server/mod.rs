@@ -8,8 +8,9 @@
 //! delay, stops accepting, lets in-flight requests finish (at most the shutdown timeout) and
 //! stops the workers. Modules: `config` (flags, env), `state` (shared state, lifecycle),
 //! `worker` (engines on threads behind a bounded queue), `input` (query and body), `handlers`,
-//! `routes` + `middleware` (layers), `error` (statuses and codes), `metrics`, `latency`,
-//! `stages`, `page`, `openapi`, `logging`.
+//! `routes` + `middleware` (layers), `error` (statuses and codes; the workers' errors map into
+//! it, never the other way), `panic` (panic payload messages), `metrics`, `latency`, `stages`,
+//! `page`, `openapi`, `logging`. Every JSON body is a type of [`crate::api`].
 
 mod config;
 pub mod error;
@@ -21,6 +22,7 @@ pub mod metrics;
 pub mod middleware;
 pub mod openapi;
 pub mod page;
+pub mod panic;
 pub mod routes;
 pub mod stages;
 pub mod state;
@@ -37,9 +39,10 @@ use tokio::net::TcpListener;
 use tokio::sync::Notify;
 
 pub use config::{ConfigError, LogFormat, ServeArgs, ServerConfig};
-pub use state::{AppState, ModelInfo, Phase};
+pub use state::{AppState, Phase};
 use worker::{PoolConfig, WorkerPool};
 
+use crate::api::ModelJson;
 use crate::model::Model;
 
 /// Why the server could not run.
@@ -72,14 +75,14 @@ pub struct Server {
 }
 
 /// Loads the weights, opens the backend and starts the warmed-up workers (blocking).
-fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelInfo), ServerError> {
+fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerError> {
     let start = Instant::now();
     let load = |e: &dyn std::fmt::Display| ServerError::Load(e.to_string());
     let model = Model::load(&config.weights)
         .map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
     let backend = config.backend.open_with(config.precision).map_err(|e| load(&e))?;
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
-    let info = ModelInfo::new(
+    let info = ModelJson::new(
         &model,
         config.weights.display().to_string(),
         backend.as_ref(),

@@ -1,10 +1,9 @@
 //! What every handler shares: the configuration, the lifecycle phase (loading, ready, failed,
-//! draining), the worker pool once the model is up, what is known of the model, the metrics
-//! and the latency window.
+//! draining), the worker pool once the model is up, what is known of the model (kept as the
+//! answer of `GET /v1/model`, made once), the metrics and the latency window.
 
 use std::sync::{Arc, OnceLock};
 
-use serde::Serialize;
 use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
 
 use super::config::ServerConfig;
@@ -12,8 +11,7 @@ use super::error::ApiError;
 use super::latency::LatencyWindow;
 use super::metrics::{Gauges, Metrics};
 use super::worker::WorkerPool;
-use crate::backend::Backend;
-use crate::model::{Model, ModelConfig};
+use crate::api::ModelJson;
 
 /// Where the service is in its life.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -40,72 +38,13 @@ impl Phase {
     }
 }
 
-/// The GPU adapter, on the wire.
-#[derive(Clone, Debug, Serialize)]
-pub struct AdapterJson {
-    /// Adapter name.
-    pub name: String,
-    /// Graphics API.
-    pub api: String,
-    /// Device type.
-    pub device_type: String,
-    /// Driver.
-    pub driver: String,
-    /// A software adapter (lavapipe)?
-    pub is_software: bool,
-}
-
-/// The answer of `GET /v1/model`.
-#[derive(Clone, Debug, Serialize)]
-pub struct ModelInfo {
-    /// Weights id.
-    pub model_id: String,
-    /// Weights file served.
-    pub weights: String,
-    /// The backend running the network.
-    pub backend: String,
-    /// The GPU adapter, for wgpu backends.
-    pub adapter: Option<AdapterJson>,
-    /// The model configuration (docs/model.md).
-    pub config: ModelConfig,
-    /// The `accuracy` entry of the model card, when it has one.
-    pub accuracy: Option<serde_json::Value>,
-    /// The whole model card.
-    pub card: Option<serde_json::Value>,
-    /// Inference workers.
-    pub workers: usize,
-}
-
-impl ModelInfo {
-    /// What is known of `model` served from `weights` on `backend`.
-    pub fn new(model: &Model, weights: String, backend: &dyn Backend, workers: usize) -> Self {
-        let adapter = backend.adapter().map(|a| AdapterJson {
-            name: a.name,
-            api: a.api,
-            device_type: a.device_type,
-            driver: a.driver,
-            is_software: a.is_software,
-        });
-        Self {
-            model_id: model.model_id.clone(),
-            weights,
-            backend: backend.describe(),
-            adapter,
-            config: model.config.clone(),
-            accuracy: model.card.as_ref().and_then(|c| c.get("accuracy")).cloned(),
-            card: model.card.clone(),
-            workers,
-        }
-    }
-}
-
 struct Inner {
     config: ServerConfig,
     metrics: Metrics,
     latency: LatencyWindow,
     phase: watch::Sender<Phase>,
     pool: OnceLock<WorkerPool>,
-    model: OnceLock<ModelInfo>,
+    model: OnceLock<ModelJson>,
     admission: Arc<Semaphore>,
 }
 
@@ -171,7 +110,7 @@ impl AppState {
 
     /// Installs the started workers and what is known of their model; the phase becomes Ready
     /// (unless a shutdown came meanwhile).
-    pub fn install(&self, pool: WorkerPool, model: ModelInfo) {
+    pub fn install(&self, pool: WorkerPool, model: ModelJson) {
         let _ = self.0.model.set(model);
         let _ = self.0.pool.set(pool);
         self.set_phase(Phase::Ready);
@@ -199,7 +138,7 @@ impl AppState {
     }
 
     /// The model, once loaded.
-    pub fn model(&self) -> Option<&ModelInfo> {
+    pub fn model(&self) -> Option<&ModelJson> {
         self.0.model.get()
     }
 

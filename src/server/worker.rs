@@ -16,7 +16,7 @@ use image::{ImageFormat, Rgb, RgbImage};
 use thiserror::Error;
 use tokio::sync::oneshot;
 
-use super::error::panic_message;
+use super::panic::panic_message;
 use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::{
     draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,

@@ -1,5 +1,5 @@
-//! The JSON wire format of a detection, shared by `trigrasp predict --json` and the HTTP
-//! service (SPEC section 4). Inner types know nothing of it.
+//! The answer to a detection (`POST /v1/grasps`, `trigrasp predict --json`; SPEC section 4),
+//! built from a [`Detection`].
 
 use serde::Serialize;
 

@@ -1,0 +1,24 @@
+//! Every JSON wire format of trigrasp: the HTTP service's answers and `trigrasp predict --json`.
+//! Each is its own serde type, built from the inner types (which know nothing of the wire), so
+//! that a change inside cannot change what clients read without a change here. The server and
+//! the CLI serialise only these types.
+//!
+//! | module | wire type | where |
+//! |---|---|---|
+//! | [`detection`] | [`DetectionJson`] | `POST /v1/grasps`, `trigrasp predict --json` |
+//! | [`model_info`] | [`ModelJson`] | `GET /v1/model` |
+//! | [`health`] | [`HealthJson`] | `GET /health/live`, `GET /health/ready` |
+//! | [`latency`] | [`LatencyJson`] | `GET /v1/latency` |
+//! | [`error`] | [`ErrorJson`] | every error answer of the service |
+
+pub mod detection;
+pub mod error;
+pub mod health;
+pub mod latency;
+pub mod model_info;
+
+pub use detection::{DetectionJson, GraspJson, ImageJson, TimingsJson};
+pub use error::{ErrorDetailJson, ErrorJson};
+pub use health::HealthJson;
+pub use latency::{LatencyJson, StageLatencyJson};
+pub use model_info::{AdapterJson, BackboneJson, ModelConfigJson, ModelJson};
