@@ -627,7 +627,7 @@ fn too_many_requests_in_progress_get_503_overloaded() {
     let server = TestServer::start_with(|c| c.max_in_flight = 1);
     let png = frame_png();
     let mut slow = start_slow_upload(server.addr, &png);
-    std::thread::sleep(Duration::from_millis(200));
+    server.wait_in_progress(1); // the slow upload holds the one permit while its body arrives
     let refused = post_png(server.addr, "/v1/grasps", &png);
     assert_eq!((refused.status, refused.error_code().as_str()), (503, "overloaded"));
     assert_eq!(refused.header("retry-after"), Some("1"));
@@ -813,14 +813,16 @@ fn shutdown_turns_readiness_off_and_drains_in_flight_requests() {
     let addr = server.addr;
     let png = frame_png();
     let mut in_flight = start_slow_upload(addr, &png);
-    std::thread::sleep(Duration::from_millis(100));
+    server.wait_in_progress(1);
     server.signal_shutdown();
-    std::thread::sleep(Duration::from_millis(100));
+    wait_until("readiness to turn false on the shutdown signal", WAIT, || {
+        server.state.phase() == Phase::Draining
+    });
     // During the drain delay: still answering, but not ready.
     let ready = get(addr, "/health/ready");
     assert_eq!((ready.status, ready.json()["status"].as_str()), (503, Some("draining")));
     // After the delay the listener is closed, yet the request in flight is served.
-    std::thread::sleep(Duration::from_millis(500));
+    wait_refused(addr, "new connections to be refused after the drain delay");
     assert!(TcpStream::connect(addr).is_err(), "new connections must be refused while draining");
     in_flight.write_all(&png[png.len() / 2..]).unwrap();
     let answer = read_answer(&mut in_flight);
@@ -829,23 +831,35 @@ fn shutdown_turns_readiness_off_and_drains_in_flight_requests() {
     server.shutdown().expect("a clean stop");
 }
 
+/// A child process, killed and reaped if the test fails before it exits.
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 #[test]
 fn sigterm_drains_and_exits_the_binary() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
-        .arg("serve")
-        .env("TRIGRASP_ADDR", "127.0.0.1:0")
-        .env("TRIGRASP_WEIGHTS", test_weights())
-        .env("TRIGRASP_BACKEND", "cpu")
-        .env("TRIGRASP_QUEUE", "4")
-        .env("TRIGRASP_DRAIN_DELAY_MS", "200")
-        .env("TRIGRASP_LOG_FORMAT", "text")
-        .env("TRIGRASP_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = Reaped(
+        Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+            .arg("serve")
+            .env("TRIGRASP_ADDR", "127.0.0.1:0")
+            .env("TRIGRASP_WEIGHTS", test_weights())
+            .env("TRIGRASP_BACKEND", "cpu")
+            .env("TRIGRASP_QUEUE", "4")
+            .env("TRIGRASP_DRAIN_DELAY_MS", "200")
+            .env("TRIGRASP_LOG_FORMAT", "text")
+            .env("TRIGRASP_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let (lines_tx, lines_rx) = std::sync::mpsc::channel::<String>();
-    let stderr = child.stderr.take().unwrap();
+    let stderr = child.0.stderr.take().unwrap();
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
             let _ = lines_tx.send(line);
@@ -859,35 +873,40 @@ fn sigterm_drains_and_exits_the_binary() {
             break rest.trim().parse().unwrap();
         }
     };
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while get(addr, "/health/ready").status != 200 {
-        assert!(Instant::now() < deadline, "not ready: {log:?}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until(&format!("readiness; log: {log:?}"), Duration::from_secs(60), || {
+        get(addr, "/health/ready").status == 200
+    });
     assert_eq!(
         get(addr, "/metrics").text().lines().find(|l| l.starts_with("trigrasp_queue_capacity ")),
         Some("trigrasp_queue_capacity 4")
     );
     let png = frame_png();
     let mut in_flight = start_slow_upload(addr, &png);
-    std::thread::sleep(Duration::from_millis(100));
-    let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    // In flight: the slow upload and the metrics request that counts it.
+    wait_until("the slow upload to be in flight", WAIT, || {
+        metric(&get(addr, "/metrics").text(), "trigrasp_http_requests_in_flight") == Some(2.0)
+    });
+    let killed = Command::new("kill").args(["-TERM", &child.0.id().to_string()]).status().unwrap();
     assert!(killed.success());
-    std::thread::sleep(Duration::from_millis(300));
+    // Readiness off (the log says so), then the listener closed after the drain delay: the
+    // request in flight is still served.
+    let deadline = Instant::now() + WAIT;
+    while !log.iter().any(|l| l.contains("shutdown signal")) {
+        match lines_rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(line) => log.push(line),
+            Err(_) => panic!("no 'shutdown signal' line within {WAIT:?} of SIGTERM: {log:?}"),
+        }
+    }
+    wait_refused(addr, "the binary to stop accepting after the drain delay");
     in_flight.write_all(&png[png.len() / 2..]).unwrap();
     let answer = read_answer(&mut in_flight);
     assert_eq!(answer.status, 200, "{}", answer.text());
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("the server did not exit after SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let mut exited = None;
+    wait_until("the server to exit after SIGTERM", Duration::from_secs(20), || {
+        exited = child.0.try_wait().unwrap();
+        exited.is_some()
+    });
+    let status = exited.unwrap();
     assert!(status.success(), "exit status {status}");
     while let Ok(line) = lines_rx.recv_timeout(Duration::from_secs(5)) {
         log.push(line);

@@ -137,6 +137,11 @@ impl AppState {
         })
     }
 
+    /// Grasp requests admitted and not finished (each holds a permit of [`AppState::admit`]).
+    pub fn in_progress(&self) -> usize {
+        self.config().max_in_flight.saturating_sub(self.0.admission.available_permits())
+    }
+
     /// The model, once loaded.
     pub fn model(&self) -> Option<&ModelJson> {
         self.0.model.get()

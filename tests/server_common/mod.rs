@@ -28,6 +28,27 @@ pub fn test_weights() -> PathBuf {
     path
 }
 
+/// How often the tests poll a condition they wait for.
+pub const POLL: Duration = Duration::from_millis(10);
+
+/// How long the tests wait for a condition that should hold within milliseconds.
+pub const WAIT: Duration = Duration::from_secs(20);
+
+/// Polls `condition` every [`POLL`] until it holds; panics naming `what` once `timeout` has
+/// passed. The tests wait for conditions this way, never for a fixed time.
+pub fn wait_until(what: &str, timeout: Duration, mut condition: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !condition() {
+        assert!(Instant::now() < deadline, "gave up after {timeout:?} waiting for {what}");
+        std::thread::sleep(POLL);
+    }
+}
+
+/// Polls until `addr` refuses new connections (fails after [`WAIT`] with `what`).
+pub fn wait_refused(addr: SocketAddr, what: &str) {
+    wait_until(what, WAIT, || TcpStream::connect(addr).is_err());
+}
+
 /// A test configuration: loopback, any port, the small model on the CPU, one worker.
 pub fn test_config() -> ServerConfig {
     ServerConfig::new("127.0.0.1:0".parse().unwrap(), test_weights(), BackendChoice::Cpu)
@@ -101,11 +122,16 @@ impl TestServer {
 
     /// Polls `/health/ready` until 200 (fails after 60 s).
     pub fn wait_ready(&self) {
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while get(self.addr, "/health/ready").status != 200 {
-            assert!(Instant::now() < deadline, "the server did not become ready");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until("the server to become ready", Duration::from_secs(60), || {
+            get(self.addr, "/health/ready").status == 200
+        });
+    }
+
+    /// Polls until `n` grasp requests hold an admission permit (fails after 20 s).
+    pub fn wait_in_progress(&self, n: usize) {
+        wait_until(&format!("{n} grasp request(s) in progress"), WAIT, || {
+            self.state.in_progress() == n
+        });
     }
 
     /// Sends the shutdown signal without waiting.
