@@ -17,6 +17,7 @@ use trigrasp::eval::{
     self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Report, RoiPolicy, Split, SplitKind,
     SWEEP_SCALES,
 };
+use trigrasp::grasp::spatial::{CameraSetup, DepthImage};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
 use trigrasp::server::ServeArgs;
 
@@ -95,6 +96,21 @@ enum Command {
         /// Multi-scale detection: the region scaled by each factor (e.g. 1,0.67), grasps merged.
         #[arg(long, value_delimiter = ',', default_value = "1")]
         scales: Vec<f32>,
+        /// Depth aligned with the image: a 16-bit PNG (units of the camera file's depth_scale,
+        /// millimetres by default), or raw little-endian f32 metres with --depth-size.
+        #[arg(long, requires = "camera")]
+        depth: Option<PathBuf>,
+        /// Width and height of a raw f32 depth file, "WxH".
+        #[arg(long)]
+        depth_size: Option<String>,
+        /// The camera and gripper as JSON: intrinsics {fx, fy, cx, cy}, depth_scale, camera_pose
+        /// ({matrix} or {translation, quaternion}), gripper {base_m, opening_min_m,
+        /// opening_max_m, clearance_m}.
+        #[arg(long, requires = "depth")]
+        camera: Option<PathBuf>,
+        /// With depth: drop the grasps that fail a gripper check.
+        #[arg(long)]
+        reject_infeasible: bool,
         /// Write the image with the grasps drawn on it to this PNG.
         #[arg(long)]
         overlay: Option<PathBuf>,
@@ -325,6 +341,10 @@ fn run(cli: Cli) -> Result<()> {
             roi,
             base,
             scales,
+            depth,
+            depth_size,
+            camera,
+            reject_infeasible,
             overlay,
             model,
         } => {
@@ -335,7 +355,26 @@ fn run(cli: Cli) -> Result<()> {
             let bytes =
                 std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
             let options = DetectOptions { roi, top_k, min_confidence, base, scales };
-            let detection = detector.detect_bytes(&bytes, &options)?;
+            let mut detection = detector.detect_bytes(&bytes, &options)?;
+            if let (Some(depth), Some(camera)) = (&depth, &camera) {
+                let setup = std::fs::read_to_string(camera)
+                    .with_context(|| format!("reading {}", camera.display()))?;
+                let setup = CameraSetup::from_json(&setup)
+                    .with_context(|| format!("camera file {}", camera.display()))?;
+                let raw =
+                    std::fs::read(depth).with_context(|| format!("reading {}", depth.display()))?;
+                let depth = match &depth_size {
+                    Some(size) => {
+                        let (w, h) = size
+                            .split_once('x')
+                            .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+                            .context("--depth-size is WxH, e.g. 640x480")?;
+                        DepthImage::from_f32_le(&raw, w, h)?
+                    }
+                    None => DepthImage::from_png(&raw, setup.depth_scale)?,
+                };
+                detection.lift(&depth, &setup, reject_infeasible)?;
+            }
             if json {
                 println!(
                     "{}",

@@ -104,3 +104,69 @@ fn predict_refuses_bad_input_with_a_message() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `predict --depth --camera` on a Cornell frame, its depth and the nominal Kinect intrinsics:
+/// every grasp carries metric fingers and a pose, its base d is the gripper's 4 cm projected at
+/// its depth, and the colour-only answer has no `spatial` field.
+#[test]
+fn predict_with_depth_gives_grasps_in_metres() {
+    let raw = repo().join("../shared/data/cornell/raw");
+    let camera = Path::new(env!("CARGO_TARGET_TMPDIR")).join("kinect.json");
+    std::fs::write(
+        &camera,
+        r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}, "depth_scale": 0.001}"#,
+    )
+    .unwrap();
+    let (image, depth) = (raw.join("pcd0100r.png"), raw.join("pcd0100d.png"));
+    let args = ["predict", image.to_str().unwrap(), "--json", "--top-k", "3", "--backend", "cpu"];
+    let out = trigrasp(
+        &[&args[..], &["--depth", depth.to_str().unwrap(), "--camera", camera.to_str().unwrap()]]
+            .concat(),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let answer: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let grasps = answer["grasps"].as_array().unwrap();
+    assert!(!grasps.is_empty());
+    for g in grasps {
+        let s = &g["spatial"];
+        let z = s["depth_m"].as_f64().unwrap();
+        assert!((0.5..2.1).contains(&z), "{s}");
+        let opening = s["opening_m"].as_f64().unwrap();
+        assert!((0.003..0.25).contains(&opening), "{s}");
+        // Base-fixed in metres: 4 cm at depth z with f = 525 px.
+        let d = g["d"].as_f64().unwrap();
+        assert!((d - 0.04 * 525.0 / z).abs() < 0.5, "d {d} at {z} m");
+        let q: Vec<f64> = s["camera"]["pose"]["quaternion"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-4, "{q:?}");
+        assert_eq!(s["camera"]["fingers"].as_array().unwrap().len(), 2);
+    }
+    let colour_only = trigrasp(&args);
+    let answer: serde_json::Value = serde_json::from_slice(&colour_only.stdout).unwrap();
+    assert!(answer["grasps"].as_array().unwrap().iter().all(|g| g.get("spatial").is_none()));
+    // Depth of another size than the image is refused with the reason.
+    let other = trigrasp(
+        &[
+            &args[..],
+            &[
+                "--depth",
+                depth.to_str().unwrap(),
+                "--depth-size",
+                "4x4",
+                "--camera",
+                camera.to_str().unwrap(),
+            ],
+        ]
+        .concat(),
+    );
+    assert!(!other.status.success());
+    assert!(
+        String::from_utf8_lossy(&other.stderr).contains("bytes"),
+        "{}",
+        String::from_utf8_lossy(&other.stderr)
+    );
+}

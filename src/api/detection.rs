@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 
+use super::spatial::SpatialJson;
 use crate::grasp::{Detection, Grasp};
 
 /// One grasp on the wire.
@@ -25,6 +26,12 @@ pub struct GraspJson {
     pub apex: [f32; 2],
     /// The two base fingers, [[x, y], [x, y]].
     pub fingers: [[f32; 2]; 2],
+    /// The scale of the region it was found at (multi-scale detections only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f32>,
+    /// The grasp in metres (requests with depth only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spatial: Option<SpatialJson>,
 }
 
 impl From<&Grasp> for GraspJson {
@@ -41,6 +48,8 @@ impl From<&Grasp> for GraspJson {
             confidence: g.confidence,
             apex: [apex.x, apex.y],
             fingers: [[f1.x, f1.y], [f2.x, f2.y]],
+            scale: None,
+            spatial: None,
         }
     }
 }
@@ -82,7 +91,19 @@ impl DetectionJson {
         let t = &detection.timings;
         let r = detection.roi;
         Self {
-            grasps: detection.grasps.iter().map(GraspJson::from).collect(),
+            grasps: detection
+                .grasps
+                .iter()
+                .enumerate()
+                .map(|(i, g)| GraspJson {
+                    scale: detection.scales.get(i).copied(),
+                    spatial: detection
+                        .spatial
+                        .as_ref()
+                        .map(|s| SpatialJson::new(s.get(i).and_then(Option::as_ref))),
+                    ..GraspJson::from(g)
+                })
+                .collect(),
             image: ImageJson { width: detection.width, height: detection.height },
             roi: [r.x, r.y, r.w, r.h],
             model: model.to_string(),

@@ -10,15 +10,18 @@
 //! | [`health`] | [`HealthJson`] | `GET /health/live`, `GET /health/ready` |
 //! | [`latency`] | [`LatencyJson`] | `GET /v1/latency` |
 //! | [`error`] | [`ErrorJson`] | every error answer of the service |
+//! | [`spatial`] | [`SpatialJson`] | a grasp's `spatial` object, when depth was given |
 
 pub mod detection;
 pub mod error;
 pub mod health;
 pub mod latency;
 pub mod model_info;
+pub mod spatial;
 
 pub use detection::{DetectionJson, GraspJson, ImageJson, TimingsJson};
 pub use error::{ErrorDetailJson, ErrorJson};
 pub use health::HealthJson;
 pub use latency::{LatencyJson, StageLatencyJson};
 pub use model_info::{AdapterJson, BackboneJson, ModelConfigJson, ModelJson};
+pub use spatial::{FlagsJson, FrameJson, PoseJson, SpatialJson};

@@ -10,6 +10,7 @@ use super::decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError};
 use super::preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
 };
+use super::spatial::{lift, CameraSetup, DepthImage, Grasp3d, SpatialConfig, SpatialError};
 use super::triangle::Grasp;
 use crate::backend::{BackendError, Engine};
 
@@ -73,10 +74,48 @@ pub struct Detection {
     pub height: u32,
     /// The region of interest used.
     pub roi: Roi,
-    /// The scale (of [`DetectOptions::scales`]) each grasp came from, in the grasps' order.
+    /// The scale (of [`DetectOptions::scales`]) each grasp came from, in the grasps' order;
+    /// empty for a one-scale detection.
     pub scales: Vec<f32>,
+    /// Each grasp in metres, in the grasps' order, when depth was given ([`Detection::lift`]);
+    /// `None` for a grasp with no depth reading at its point.
+    pub spatial: Option<Vec<Option<Grasp3d>>>,
     /// Where the time went.
     pub timings: StageTimings,
+}
+
+impl Detection {
+    /// Lifts every grasp to metres with `depth` (aligned with the image) and `setup`: each
+    /// grasp's base d becomes the gripper's base projected at its depth ("base-fixed" in metres),
+    /// and with `reject_infeasible` the grasps that fail a check (or have no depth) are dropped.
+    pub fn lift(
+        &mut self,
+        depth: &DepthImage,
+        setup: &CameraSetup,
+        reject_infeasible: bool,
+    ) -> Result<(), SpatialError> {
+        setup.validate()?;
+        depth.check_aligned(self.width, self.height)?;
+        let pose = setup.pose()?;
+        let config = SpatialConfig::default();
+        let mut kept = Vec::with_capacity(self.grasps.len());
+        let mut lifted = Vec::with_capacity(self.grasps.len());
+        let mut scales = Vec::with_capacity(self.scales.len());
+        for (i, g) in self.grasps.iter().enumerate() {
+            let result = lift(g, depth, &setup.intrinsics, &setup.gripper, pose.as_ref(), &config);
+            let feasible = result.as_ref().is_some_and(|(s, _)| !s.feasibility.any());
+            if reject_infeasible && !feasible {
+                continue;
+            }
+            kept.push(result.as_ref().map_or(*g, |(_, based)| *based));
+            lifted.push(result.map(|(s, _)| s));
+            scales.extend(self.scales.get(i));
+        }
+        self.grasps = kept;
+        self.scales = scales;
+        self.spatial = Some(lifted);
+        Ok(())
+    }
 }
 
 /// Why a detection failed. The first three are the caller's fault (bad request), the rest not.
@@ -229,9 +268,12 @@ impl Detector {
                 self.decode.min_distance * roi.w as f32 / self.preprocess.input_size as f32;
             found = merge_across_scales(found, radius, options.top_k);
         }
-        let (grasps, scales) = found.into_iter().unzip();
+        let (grasps, mut scales): (Vec<Grasp>, Vec<f32>) = found.into_iter().unzip();
+        if options.scales.len() == 1 {
+            scales.clear();
+        }
         timings.postprocess_ms += ms_since(start);
-        Ok(Detection { grasps, scales, width, height, roi, timings })
+        Ok(Detection { grasps, scales, spatial: None, width, height, roi, timings })
     }
 
     /// One pass of the network over `roi`: the grasps in the image's pixels, best first; the
