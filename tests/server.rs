@@ -947,3 +947,87 @@ fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
         }
     }
 }
+
+/// `POST /v1/grasps` with a multipart `depth` (16-bit PNG, mm) and `camera` (JSON) part: the
+/// grasps come in metres; the cell's `--camera-config` stands in for a missing `camera` part;
+/// bad parts are refused with their codes; `scales` gives multi-scale grasps with their scale.
+#[test]
+fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
+    let raw = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cornell/raw");
+    let (image, depth) = (
+        std::fs::read(raw.join("pcd0100r.png")).unwrap(),
+        std::fs::read(raw.join("pcd0100d.png")).unwrap(),
+    );
+    let camera = br#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}}"#;
+    let server = TestServer::start(test_config());
+    let send = |addr, query: &str, parts: &[(&str, &str, &str, &[u8])]| {
+        let (content_type, body) = multipart(parts);
+        post(addr, &format!("/v1/grasps?{query}"), &content_type, &body)
+    };
+    let full: [(&str, &str, &str, &[u8]); 3] = [
+        ("image", "r.png", "image/png", &image),
+        ("depth", "d.png", "image/png", &depth),
+        ("camera", "camera.json", "application/json", camera),
+    ];
+    let answer = send(server.addr, "top_k=3&min_confidence=0", &full);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    for g in answer.json()["grasps"].as_array().unwrap() {
+        let s = &g["spatial"];
+        assert!((0.5..2.1).contains(&s["depth_m"].as_f64().unwrap()), "{s}");
+        assert_eq!(s["camera"]["pose"]["rotation"].as_array().unwrap().len(), 3);
+    }
+    // Without the camera part, and no --camera-config: 400 missing_camera.
+    let answer = send(server.addr, "", &full[..2]);
+    assert_eq!(
+        (answer.status, answer.json()["error"]["code"].as_str()),
+        (400, Some("missing_camera"))
+    );
+    // A camera part that is not a camera, and an 8-bit "depth".
+    let bad_camera: [(&str, &str, &str, &[u8]); 3] = [
+        full[0],
+        full[1],
+        (
+            "camera",
+            "c.json",
+            "application/json",
+            br#"{"intrinsics": {"fx": 0, "fy": 1, "cx": 0, "cy": 0}}"#,
+        ),
+    ];
+    let answer = send(server.addr, "", &bad_camera);
+    assert_eq!(
+        (answer.status, answer.json()["error"]["code"].as_str()),
+        (400, Some("invalid_camera"))
+    );
+    let colour_as_depth: [(&str, &str, &str, &[u8]); 3] =
+        [full[0], ("depth", "d.png", "image/png", &image), full[2]];
+    let answer = send(server.addr, "", &colour_as_depth);
+    assert_eq!(
+        (answer.status, answer.json()["error"]["code"].as_str()),
+        (422, Some("invalid_depth"))
+    );
+    // Multi-scale: every grasp says the scale it came from; one scale: no such field.
+    let answer = post_png(server.addr, "/v1/grasps?scales=1,0.67&min_confidence=0", &image);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let grasps = answer.json()["grasps"].as_array().unwrap().clone();
+    assert!(grasps.iter().all(|g| [1.0, 0.67].contains(&(g["scale"].as_f64().unwrap() as f32))));
+    let answer = post_png(server.addr, "/v1/grasps?scales=9", &image);
+    assert_eq!(
+        (answer.status, answer.json()["error"]["code"].as_str()),
+        (400, Some("invalid_query"))
+    );
+    drop(server);
+    // The cell's camera from --camera-config.
+    let server = TestServer::start_with(|c| {
+        c.camera = Some(
+            trigrasp::grasp::spatial::CameraSetup::from_json(std::str::from_utf8(camera).unwrap())
+                .unwrap(),
+        )
+    });
+    let answer = send(server.addr, "reject_infeasible=true", &full[..2]);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    assert!(answer.json()["grasps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|g| g["spatial"]["feasible"] == true));
+}

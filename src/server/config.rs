@@ -10,6 +10,7 @@ use thiserror::Error;
 use crate::args::ModelArgs;
 use crate::backend::native::PrecisionChoice;
 use crate::backend::{BackendChoice, HeadEvaluation};
+use crate::grasp::spatial::CameraSetup;
 use crate::grasp::ImageLimits;
 
 /// Default largest request body: 32 MiB.
@@ -80,6 +81,10 @@ pub struct ServeArgs {
     /// Recent requests covered by `GET /v1/latency`.
     #[arg(long, env = "TRIGRASP_LATENCY_WINDOW", default_value_t = DEFAULT_LATENCY_WINDOW)]
     pub latency_window: usize,
+    /// The cell's camera and gripper as JSON (the format of `predict --camera`): used for
+    /// requests that send depth without a `camera` part.
+    #[arg(long, env = "TRIGRASP_CAMERA_CONFIG")]
+    pub camera_config: Option<PathBuf>,
     /// Log format.
     #[arg(long, env = "TRIGRASP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -94,6 +99,14 @@ pub enum ConfigError {
     /// A count that must be at least 1 is 0.
     #[error("{0} must be at least 1")]
     Zero(&'static str),
+    /// The camera configuration file cannot be used.
+    #[error("camera configuration {path}: {reason}")]
+    Camera {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// The service's configuration, typed.
@@ -129,6 +142,8 @@ pub struct ServerConfig {
     pub retry_after_s: u64,
     /// Latency window size (requests).
     pub latency_window: usize,
+    /// The cell's camera and gripper, for depth requests without a `camera` part.
+    pub camera: Option<CameraSetup>,
 }
 
 impl ServerConfig {
@@ -150,6 +165,7 @@ impl ServerConfig {
             shutdown_timeout: Duration::from_millis(DEFAULT_SHUTDOWN_TIMEOUT_MS),
             retry_after_s: DEFAULT_RETRY_AFTER_S,
             latency_window: DEFAULT_LATENCY_WINDOW,
+            camera: None,
         }
     }
 
@@ -166,6 +182,13 @@ impl ServerConfig {
             None => Ok(()),
         }
     }
+}
+
+/// Reads and checks a camera configuration file.
+fn read_camera(path: &std::path::Path) -> Result<CameraSetup, ConfigError> {
+    let failed = |reason: String| ConfigError::Camera { path: path.display().to_string(), reason };
+    let text = std::fs::read_to_string(path).map_err(|e| failed(e.to_string()))?;
+    CameraSetup::from_json(&text).map_err(|e| failed(e.to_string()))
 }
 
 impl TryFrom<ServeArgs> for ServerConfig {
@@ -188,6 +211,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
             shutdown_timeout: Duration::from_millis(a.shutdown_timeout_ms),
             retry_after_s: a.retry_after_s,
             latency_window: a.latency_window,
+            camera: a.camera_config.as_deref().map(read_camera).transpose()?,
         };
         config.validate()?;
         Ok(config)

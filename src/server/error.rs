@@ -5,12 +5,12 @@
 //!
 //! | status | codes |
 //! |---|---|
-//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image` |
+//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image`, `invalid_camera` (the camera description or gripper is unusable), `missing_camera` (depth without a camera description) |
 //! | 404 / 405 | `not_found`, `method_not_allowed` |
 //! | 408 | `request_timeout` (the client was too slow sending the request) |
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
-//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi` |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
 //! | 500 | `internal` |
 //! | 503 | `queue_full`, `overloaded` (too many requests in progress), `not_ready`, `timeout` |
 
@@ -21,6 +21,7 @@ use thiserror::Error;
 
 use super::worker::JobError;
 use crate::api::ErrorJson;
+use crate::grasp::spatial::SpatialError;
 use crate::grasp::{DetectError, ImageError, PreprocessError};
 
 /// An error answer.
@@ -53,6 +54,15 @@ pub enum ApiError {
     /// The region of interest does not fit the image.
     #[error("{0}")]
     InvalidRoi(String),
+    /// The camera description (intrinsics, pose, gripper) cannot be used.
+    #[error("{0}")]
+    InvalidCamera(String),
+    /// Depth was sent but no camera description (neither a `camera` part nor the server's).
+    #[error("a depth image needs the camera's intrinsics: send a multipart field \"camera\" (JSON) or start the service with --camera-config")]
+    MissingCamera,
+    /// The depth image cannot be used.
+    #[error("{0}")]
+    InvalidDepth(String),
     /// The queue of waiting requests is full.
     #[error("the service is busy: {capacity} requests are already waiting; retry after {retry_after_s} s")]
     QueueFull {
@@ -113,7 +123,19 @@ impl From<JobError> for ApiError {
     fn from(e: JobError) -> Self {
         match e {
             JobError::Detect(e) => e.into(),
+            JobError::Spatial(e) => e.into(),
             other => ApiError::Internal(other.to_string()),
+        }
+    }
+}
+
+impl From<SpatialError> for ApiError {
+    fn from(e: SpatialError) -> Self {
+        match e {
+            SpatialError::Intrinsics(_) | SpatialError::Pose(_) | SpatialError::Gripper(_) => {
+                ApiError::InvalidCamera(e.to_string())
+            }
+            _ => ApiError::InvalidDepth(e.to_string()),
         }
     }
 }
@@ -141,7 +163,9 @@ impl ApiError {
             ApiError::EmptyBody
             | ApiError::InvalidQuery(_)
             | ApiError::InvalidMultipart(_)
-            | ApiError::MissingImage => StatusCode::BAD_REQUEST,
+            | ApiError::MissingImage
+            | ApiError::InvalidCamera(_)
+            | ApiError::MissingCamera => StatusCode::BAD_REQUEST,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Image(ImageError::Empty) => StatusCode::BAD_REQUEST,
@@ -149,7 +173,8 @@ impl ApiError {
                 StatusCode::PAYLOAD_TOO_LARGE
             }
             ApiError::Image(ImageError::UnsupportedFormat { .. } | ImageError::Corrupt { .. })
-            | ApiError::InvalidRoi(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            | ApiError::InvalidRoi(_)
+            | ApiError::InvalidDepth(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::QueueFull { .. }
             | ApiError::Overloaded { .. }
             | ApiError::NotReady { .. }
@@ -174,6 +199,9 @@ impl ApiError {
             ApiError::Image(ImageError::UnsupportedFormat { .. }) => "not_an_image",
             ApiError::Image(ImageError::Corrupt { .. }) => "corrupt_image",
             ApiError::InvalidRoi(_) => "invalid_roi",
+            ApiError::InvalidCamera(_) => "invalid_camera",
+            ApiError::MissingCamera => "missing_camera",
+            ApiError::InvalidDepth(_) => "invalid_depth",
             ApiError::QueueFull { .. } => "queue_full",
             ApiError::Overloaded { .. } => "overloaded",
             ApiError::NotReady { .. } => "not_ready",

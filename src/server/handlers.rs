@@ -10,12 +10,13 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 
 use super::error::ApiError;
-use super::input::{image_bytes, GraspQuery};
+use super::input::{upload, GraspQuery};
 use super::metrics::CONTENT_TYPE as METRICS_CONTENT_TYPE;
 use super::stages::StageSample;
 use super::state::{AppState, Phase};
-use super::worker::{Job, JobResult, Output, SubmitError};
+use super::worker::{DepthJob, Job, JobResult, Output, SubmitError};
 use crate::api::{DetectionJson, HealthJson, LatencyJson, ModelJson};
+use crate::grasp::spatial::CameraSetup;
 
 /// Header of the overlay answer: how many grasps were drawn.
 pub const GRASP_COUNT_HEADER: &str = "x-grasp-count";
@@ -32,9 +33,33 @@ async fn detect(
     let _admitted = state.admit()?;
     let model =
         state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
-    let options = GraspQuery::from_uri(request.uri())?.options()?;
-    let bytes = image_bytes(request, config.max_body_bytes).await?;
-    let receiver = pool.submit(Job { bytes, options, output }).map_err(|e| match e {
+    let query = GraspQuery::from_uri(request.uri())?;
+    let options = query.options()?;
+    let reject_infeasible = query.reject_infeasible()?;
+    let upload = upload(request, config.max_body_bytes).await?;
+    let depth = match (upload.depth, upload.camera) {
+        (None, None) => None,
+        (None, Some(_)) => {
+            return Err(ApiError::InvalidMultipart(
+                "a \"camera\" part goes with a \"depth\" part".into(),
+            ))
+        }
+        (Some(png), camera) => {
+            let setup = match (camera, config.camera) {
+                (Some(json), _) => {
+                    let text = std::str::from_utf8(json.as_ref()).map_err(|_| {
+                        ApiError::InvalidCamera("the camera part is not UTF-8 JSON".into())
+                    })?;
+                    CameraSetup::from_json(text)?
+                }
+                (None, Some(setup)) => setup,
+                (None, None) => return Err(ApiError::MissingCamera),
+            };
+            Some(DepthJob { png, setup, reject_infeasible })
+        }
+    };
+    let job = Job { bytes: upload.image, options, output, depth };
+    let receiver = pool.submit(job).map_err(|e| match e {
         SubmitError::Full => {
             state.metrics().record_queue_full();
             ApiError::QueueFull { capacity: config.queue, retry_after_s: config.retry_after_s }

@@ -26,6 +26,10 @@ pub struct GraspQuery {
     pub roi: Option<String>,
     /// Base d, pixels.
     pub base: Option<String>,
+    /// Multi-scale detection: comma-separated factors of the region, e.g. `1,0.67`.
+    pub scales: Option<String>,
+    /// With depth: drop the grasps that fail a gripper check (`true` or `false`).
+    pub reject_infeasible: Option<String>,
 }
 
 fn parse<T: FromStr>(name: &str, value: &str, what: &str) -> Result<T, ApiError> {
@@ -43,7 +47,7 @@ impl GraspQuery {
     pub fn from_uri(uri: &Uri) -> Result<Self, ApiError> {
         Query::<Self>::try_from_uri(uri).map(|Query(q)| q).map_err(|e| {
             ApiError::InvalidQuery(format!(
-                "bad query string: {}; parameters are top_k, min_confidence, roi, base",
+                "bad query string: {}; parameters are top_k, min_confidence, roi, base, scales, reject_infeasible",
                 e.body_text()
             ))
         })
@@ -68,11 +72,39 @@ impl GraspQuery {
             Some(v) => Some(parse("base", v, "a positive number of pixels")?),
             None => None,
         };
-        let options =
-            DetectOptions { roi, top_k, min_confidence, base, ..DetectOptions::default() };
+        let scales = match &self.scales {
+            Some(v) => v
+                .split(',')
+                .map(|s| parse("scales", s, "a comma-separated list of factors in [0.25, 4]"))
+                .collect::<Result<Vec<f32>, _>>()?,
+            None => defaults.scales,
+        };
+        let options = DetectOptions { roi, top_k, min_confidence, base, scales };
         options.validate()?;
         Ok(options)
     }
+}
+
+impl GraspQuery {
+    /// `reject_infeasible`, default false.
+    pub fn reject_infeasible(&self) -> Result<bool, ApiError> {
+        match &self.reject_infeasible {
+            Some(v) => parse("reject_infeasible", v, "true or false"),
+            None => Ok(false),
+        }
+    }
+}
+
+/// What a grasp request's body carries: the image, and for grasps in metres the depth image
+/// and the camera description (multipart fields `depth` and `camera`).
+#[derive(Debug)]
+pub struct Upload {
+    /// PNG or JPEG bytes.
+    pub image: Bytes,
+    /// 16-bit PNG depth, aligned with the image.
+    pub depth: Option<Bytes>,
+    /// The camera description, JSON.
+    pub camera: Option<Bytes>,
 }
 
 /// How the body carries the image.
@@ -128,22 +160,26 @@ fn buffer_error(rejection: BytesRejection, limit: usize) -> ApiError {
     }
 }
 
-/// The image bytes of a request (the body limit is the router's `DefaultBodyLimit`, `limit`).
-pub async fn image_bytes(request: Request, limit: usize) -> Result<Bytes, ApiError> {
+/// The parts of a request (the body limit is the router's `DefaultBodyLimit`, `limit`): a raw
+/// body is the image alone; a multipart form has the field `image` and may have `depth` and
+/// `camera`.
+pub async fn upload(request: Request, limit: usize) -> Result<Upload, ApiError> {
     check_declared_length(request.headers(), limit)?;
-    let bytes = match body_kind(request.headers())? {
+    let upload = match body_kind(request.headers())? {
         BodyKind::Raw => {
-            Bytes::from_request(request, &()).await.map_err(|r| buffer_error(r, limit))?
+            let image =
+                Bytes::from_request(request, &()).await.map_err(|r| buffer_error(r, limit))?;
+            Upload { image, depth: None, camera: None }
         }
-        BodyKind::Multipart => multipart_image(request, limit).await?,
+        BodyKind::Multipart => multipart_parts(request, limit).await?,
     };
-    if bytes.is_empty() {
+    if upload.image.is_empty() {
         return Err(ApiError::EmptyBody);
     }
-    Ok(bytes)
+    Ok(upload)
 }
 
-async fn multipart_image(request: Request, limit: usize) -> Result<Bytes, ApiError> {
+async fn multipart_parts(request: Request, limit: usize) -> Result<Upload, ApiError> {
     let mut form = Multipart::from_request(request, &())
         .await
         .map_err(|e| ApiError::InvalidMultipart(e.body_text()))?;
@@ -151,18 +187,29 @@ async fn multipart_image(request: Request, limit: usize) -> Result<Bytes, ApiErr
         StatusCode::PAYLOAD_TOO_LARGE => ApiError::BodyTooLarge { limit },
         _ => ApiError::InvalidMultipart(e.body_text()),
     };
+    let (mut image, mut depth, mut camera) = (None, None, None);
     while let Some(field) = form.next_field().await.map_err(field_error)? {
-        if field.name() != Some("image") {
-            continue;
+        let slot = match field.name() {
+            Some("image") => &mut image,
+            Some("depth") => &mut depth,
+            Some("camera") => &mut camera,
+            _ => continue,
+        };
+        if slot.is_some() {
+            return Err(ApiError::InvalidMultipart(format!(
+                "the field {:?} appears twice",
+                field.name().unwrap_or_default()
+            )));
         }
-        if !is_raw_image(field.content_type()) {
+        if field.name() != Some("camera") && !is_raw_image(field.content_type()) {
             return Err(ApiError::UnsupportedMediaType(clip(
                 field.content_type().unwrap_or_default(),
             )));
         }
-        return field.bytes().await.map_err(field_error);
+        *slot = Some(field.bytes().await.map_err(field_error)?);
     }
-    Err(ApiError::MissingImage)
+    let image = image.ok_or(ApiError::MissingImage)?;
+    Ok(Upload { image, depth, camera })
 }
 
 #[cfg(test)]

@@ -18,6 +18,7 @@ use tokio::sync::oneshot;
 
 use super::panic::panic_message;
 use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
+use crate::grasp::spatial::{CameraSetup, DepthImage, SpatialError};
 use crate::grasp::{
     draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,
 };
@@ -41,6 +42,20 @@ pub struct Job {
     pub options: DetectOptions,
     /// What to make.
     pub output: Output,
+    /// Depth and the camera, for grasps in metres.
+    pub depth: Option<DepthJob>,
+}
+
+/// The depth part of a job: the 16-bit PNG, the camera it was taken with, and whether the
+/// grasps that fail a gripper check are dropped.
+#[derive(Debug)]
+pub struct DepthJob {
+    /// 16-bit PNG bytes (units of `setup.depth_scale`).
+    pub png: Bytes,
+    /// Intrinsics, pose, gripper (checked by the handler).
+    pub setup: CameraSetup,
+    /// Drop the grasps that fail a check.
+    pub reject_infeasible: bool,
 }
 
 /// A finished job.
@@ -62,6 +77,9 @@ pub enum JobError {
     /// The detector refused or failed.
     #[error(transparent)]
     Detect(#[from] DetectError),
+    /// The depth or camera could not be used.
+    #[error(transparent)]
+    Spatial(#[from] SpatialError),
     /// The overlay could not be encoded.
     #[error("encoding the overlay PNG failed: {0}")]
     Encode(String),
@@ -143,7 +161,11 @@ fn process(
     detector: &mut Detector,
     job: &Job,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
-    let (detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
+    let (mut detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
+    if let Some(d) = &job.depth {
+        let depth = DepthImage::from_png(&d.png, d.setup.depth_scale)?;
+        detection.lift(&depth, &d.setup, d.reject_infeasible)?;
+    }
     let start = Instant::now();
     let overlay = match job.output {
         Output::Grasps => None,
