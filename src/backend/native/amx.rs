@@ -14,7 +14,7 @@
 //!   row `p`, column `j` (the VNNI order `tdpbf16ps` reads); rows past `k` must be zero and the
 //!   rows padded to whole tiles (see [`pair_rows`]).
 //!
-//! [`gemm_bf16_rows`] swaps the roles for channels-last activations: A is the activations,
+//! `gemm_bf16_rows` swaps the roles for channels-last activations: A is the activations,
 //! row-major bf16 as they lie in memory (a pixel's channels are one tile row), and W the
 //! weights in pairs, packed in contiguous column blocks ([`pack_weight_blocks`]).
 
@@ -218,7 +218,7 @@ struct TileConfig {
 /// of `pair_columns(n)` pairs must be readable (zero past `k`); `dst` must be valid for reads
 /// and writes of its `m x n` block, which no other thread touches meanwhile.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn gemm_bf16(
+pub(crate) unsafe fn gemm_bf16(
     m: usize,
     n: usize,
     terms: &[PackedA],
@@ -247,16 +247,17 @@ pub unsafe fn gemm_bf16(
             let rows = BLOCK_M.min(m - m0);
             let (two_m, two_n) = (rows > 16, cols > 16);
             let full = rows == 16 * (1 + two_m as usize) && cols == 16 * (1 + two_n as usize);
-            // SAFETY: the block lies inside dst (rows, cols clipped); staging holds 32 x 32.
+            // The block lies inside dst (rows, cols clipped); staging holds 32 x 32.
             let (c, c_stride) = if full {
+                // SAFETY: a full block lies inside dst (this function's contract).
                 (unsafe { dst.add(m0 * dst_stride + n0) }, dst_stride)
             } else {
                 (staging.as_mut_ptr(), BLOCK_N)
             };
             let block = m0 / BLOCK_M;
             let steps = terms.iter().zip(offsets).flat_map(|(a, &offset)| {
-                // SAFETY: inside B_s (this function's contract).
                 (0..a.k_blocks).map(move |kb| {
+                    // SAFETY: inside B_s (this function's contract).
                     (a.tile(block, kb, 0), a.tile(block, kb, 1), unsafe {
                         b.add(offset + kb * 16 * b_stride + n0)
                     })
@@ -279,7 +280,7 @@ pub unsafe fn gemm_bf16(
     unsafe { release_tiles() };
 }
 
-/// W (`k x n`, both multiples of 32) in the layout [`gemm_bf16_rows`] reads: column blocks of
+/// W (`k x n`, both multiples of 32) in the layout `gemm_bf16_rows` reads: column blocks of
 /// 32, each its `k / 2` pair rows of 32 pairs one after the other, so that every tile load
 /// reads one contiguous run.
 pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -> Vec<u32> {
@@ -305,7 +306,7 @@ pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -
 /// to 32 rows (A's rows past `m` may hold anything; dst's get garbage), A_t for `k` values a
 /// row, W for `taps x k x n` values, dst for `n` values a row.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn gemm_bf16_rows(
+pub(crate) unsafe fn gemm_bf16_rows(
     m: usize,
     k: usize,
     n: usize,
@@ -438,7 +439,7 @@ unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(
     c_stride: usize,
 ) {
     let c_bytes = c_stride * 4;
-    // SAFETY (whole function): every pointer is inside the operands the caller vouched for.
+    // SAFETY: (the whole function) every pointer is inside the operands the caller vouched for.
     unsafe {
         let c01 = c.add(TILE_N);
         let c10 = c.add(16 * c_stride);
@@ -521,6 +522,9 @@ mod tests {
         let w: Vec<Vec<f32>> = (0..2).map(|t| values(k * n, 9 + t)).collect();
         let packed = pack_weight_blocks(2 * k, n, |kk, j| w[kk / k][(kk % k) * n + j]);
         let mut out = vec![f32::NAN; m.div_ceil(32) * 32 * n];
+        // SAFETY: AMX available (checked above); `a_bits` holds every row the shifted taps read
+        // (m rounded up to 32, plus the largest shift), `packed` both taps' k x n weights, and
+        // `out` m rounded up to 32 rows of n.
         unsafe {
             gemm_bf16_rows(
                 m,
@@ -583,6 +587,8 @@ mod tests {
             let mut pairs = vec![u32::MAX; packed.pair_rows() * stride];
             pack_pairs(k, n, stride, |kk| &b[kk * n..(kk + 1) * n], &mut pairs);
             let mut out = vec![f32::NAN; m * n];
+            // SAFETY: AMX available (checked above); `pairs` holds pair_rows(k) rows of
+            // pair_columns(n) pairs, zero past k; `out` is the whole m x n block.
             unsafe {
                 gemm_bf16(
                     m,

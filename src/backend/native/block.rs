@@ -5,13 +5,13 @@
 //! Every value is computed by the same kernels and in the same order as when the three layers
 //! run apart.
 
-use std::cell::RefCell;
-
 use rayon::prelude::*;
 
-use super::conv::{
-    depthwise_plane, finished_product, with_padded_plane, DstBlock, Finish, PackedConv, PlaneLayout,
-};
+use super::depthwise::{depthwise_plane, with_padded_plane, PlaneLayout};
+use super::epilogue::Finish;
+use super::gemm::{finished_product, DstBlock};
+use super::packing::PackedConv;
+use super::scratch::ThreadScratch;
 use super::{runs_in_bf16, NativeOptions};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{ChannelOffset, OpError};
@@ -41,11 +41,6 @@ pub struct InvertedResidual<'a> {
 
 /// Bytes of expanded rows one band aims at (with its depthwise rows, well inside a core's L2).
 const BAND_BYTES: usize = 768 * 1024;
-
-thread_local! {
-    /// Each worker's expanded rows and depthwise rows of its band.
-    static BAND: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
-}
 
 /// Whether three layer specs chain as a block [`InvertedResidual`] runs.
 pub fn is_inverted_residual(
@@ -168,12 +163,14 @@ impl InvertedResidual<'_> {
                 let (e0, e1) =
                     (top_row.max(0) as usize, ((top_row + hp as isize) as usize).min(is.h));
                 let (n_e, n_o) = ((e1 - e0) * is.w, (r1 - r0) * os.w);
-                BAND.with(|cell| {
-                    let (expanded, depthwise) = &mut *cell.borrow_mut();
+                ThreadScratch::with(|scratch| {
+                    let expanded = &mut *scratch.band_expanded.borrow_mut();
+                    let depthwise = &mut *scratch.band_depthwise.borrow_mut();
                     expanded.resize(expanded.len().max(es.c * n_e), 0.0);
                     depthwise.resize(depthwise.len().max(ds.c * n_o), 0.0);
                     let expanded_block = DstBlock { ptr: expanded.as_mut_ptr(), row_stride: n_e };
-                    // SAFETY: the block is this thread's buffer (es.c x n_e); AMX checked by runs_in_bf16.
+                    // SAFETY: the block is this thread's buffer (es.c x n_e); AMX checked by
+                    // runs_in_bf16.
                     unsafe {
                         finished_product(
                             e.weights,

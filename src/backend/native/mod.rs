@@ -3,21 +3,54 @@
 //! epilogues, a separable bilinear resize (bitwise equal to its twin), and the channels-last
 //! bf16 layout of the backbone and ASPP on AMX hosts. Results equal the CPU twins of the
 //! reference backend up to summation order; pooling and broadcasts are cheap and run on the
-//! twins' `_into` forms. [`plan`] runs a whole plan, [`peak_heads`] the heads at chosen pixels.
+//! twins' `_into` forms. [`NativePlan`] (`plan.rs`) runs a whole plan, [`peak_heads`] the heads
+//! at chosen pixels.
+//!
+//! One file per concept:
+//! - which kernel runs a layer: `strategy.rs` ([`ConvStrategy::of`] for planar f32,
+//!   [`ChannelsLastKind::of`] for channels-last bf16);
+//! - the planar convolution, "check, pick the strategy, run it": `conv.rs`
+//!   ([`conv2d_native_into`]); its kernels `depthwise.rs`, `few_outputs.rs`, `per_tap.rs`,
+//!   `pixel_chunks.rs` (1x1 and im2col in pixel chunks, over `im2col.rs`), on the products of
+//!   `gemm.rs` (f32 `gemm` crate, bf16 [`amx`] tiles), finished by `epilogue.rs`;
+//! - the packed weights both layouts multiply: `packing.rs` ([`PackedConv`], [`LayerWeights`]);
+//! - every buffer reused between calls: `scratch.rs` ([`ConvScratch`], one per caller, and
+//!   the per-thread buffers);
+//! - the SIMD chosen at run time: `simd/` ([`has_wide_simd`], `wide_simd!`, AVX-512 lanes);
+//! - the channels-last image and its kernels: [`channels_last`]; fused inverted-residual
+//!   blocks: [`block`]; the planar resize: `resize.rs`.
+
+#![deny(clippy::undocumented_unsafe_blocks)]
 
 pub mod amx;
 pub mod block;
 pub mod channels_last;
 mod conv;
+mod depthwise;
+mod epilogue;
+mod few_outputs;
+mod gemm;
+mod im2col;
+mod packing;
 pub mod peak_heads;
+mod per_tap;
+mod pixel_chunks;
 mod plan;
 mod resize;
+mod scratch;
+mod simd;
+mod strategy;
 
 use std::sync::Arc;
 
-pub use conv::{conv2d_native_into, runs_in_bf16, ConvScratch, PackedConv};
+pub use conv::conv2d_native_into;
+pub use packing::{LayerWeights, PackedConv};
 pub use plan::NativePlan;
 pub use resize::resize_bilinear_native_into;
+pub use scratch::ConvScratch;
+pub(crate) use simd::wide_simd;
+pub use simd::{has_wide_simd, narrow_simd_forced, SIMD_ENV};
+pub use strategy::{runs_in_bf16, ChannelsLastKind, ConvStrategy};
 
 use super::{Backend, BackendError, LoadedModel, PreparedPlan};
 use crate::model::{Model, Plan};
@@ -65,58 +98,6 @@ impl LoadedModel for NativeModel {
         Ok(Box::new(plan::NativePrepared::new(Arc::clone(&self.model), plan, self.options)))
     }
 }
-
-/// The environment variable that forces the narrow SIMD paths: `TRIGRASP_SIMD=narrow` runs the
-/// native kernels as they run on a CPU without AVX-512 (AVX2-only hosts), whatever this CPU has.
-pub const SIMD_ENV: &str = "TRIGRASP_SIMD";
-
-/// Whether [`SIMD_ENV`] asks for the narrow paths (no AVX-512, so no AMX either).
-pub fn narrow_simd_forced() -> bool {
-    std::env::var(SIMD_ENV).is_ok_and(|v| v.eq_ignore_ascii_case("narrow"))
-}
-
-/// Whether the `wide_simd!` copies of hot loops run: the CPU has the AVX-512 subset they are
-/// compiled for, and [`SIMD_ENV`] does not ask for the narrow paths.
-pub fn has_wide_simd() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *WIDE.get_or_init(|| {
-            !narrow_simd_forced()
-                && is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512bw")
-                && is_x86_feature_detected!("avx512vl")
-                && is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
-
-/// `wide_simd!(fn name(args) => body_fn)` defines `name`, which runs the `#[inline(always)]`
-/// function `body_fn` compiled for AVX-512 where the CPU has it (its loops then vectorise 16
-/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else as built.
-macro_rules! wide_simd {
-    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
-        $(#[$meta])*
-        #[allow(clippy::too_many_arguments)]
-        $vis fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-            #[allow(clippy::too_many_arguments)]
-            unsafe fn wide($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            #[cfg(target_arch = "x86_64")]
-            if $crate::backend::native::has_wide_simd() {
-                // SAFETY: the features were detected on this CPU.
-                return unsafe { wide($($arg),*) };
-            }
-            $body($($arg),*)
-        }
-    };
-}
-pub(crate) use wide_simd;
 
 /// `f((index, chunk))` for each `chunk_len`-long piece of `data`, in order: spread over rayon's
 /// pool where `parallel`, else on the calling thread.

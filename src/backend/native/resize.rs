@@ -3,21 +3,15 @@
 //! ([`crate::ops::resize::bilinear_sample`]: across, then down, in the same order), so the
 //! results are bitwise equal; the work per value drops from four gathers to one vectorised mix.
 
-use std::cell::RefCell;
-
 use rayon::prelude::*;
 
+use super::scratch::ThreadScratch;
 use super::wide_simd;
 use crate::ops::resize::{source_taps, ResizeSpec};
 use crate::ops::{check_output, ChannelOffset, OpError};
 use crate::tensor::Tensor;
 
-thread_local! {
-    /// Each worker's input rows interpolated across (one plane's worth).
-    static ACROSS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
-}
-
-/// Resizes `input` into channels `offset..` of `out`, as [`crate::ops::resize::resize_bilinear_cpu_into`].
+/// Resizes `input` into channels `offset..` of `out`, as [`crate::backend::reference::resize::resize_bilinear_cpu_into`].
 pub fn resize_bilinear_native_into(
     input: &Tensor,
     spec: &ResizeSpec,
@@ -40,8 +34,8 @@ pub fn resize_bilinear_native_into(
             .par_chunks_mut(plane_len)
             .enumerate()
             .for_each(|(c, dst)| {
-                ACROSS.with(|cell| {
-                    let mut across = cell.borrow_mut();
+                ThreadScratch::with(|scratch| {
+                    let mut across = scratch.across.borrow_mut();
                     across.resize(is.h * os.w, 0.0);
                     resize_plane(input.plane(n, c), is.w, &xs, &ys, &mut across, dst);
                 })

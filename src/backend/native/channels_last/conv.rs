@@ -1,0 +1,152 @@
+//! A channels-last convolution: the call checked against the layer's kind, then its kernel
+//! run in tasks of output pixels (per-tap layers in tasks of output rows).
+
+use super::depthwise::depthwise_task;
+use super::gathered::gathered_rows;
+use super::per_tap::per_tap;
+use super::pointwise::{pointwise_task, product_task};
+use super::stem::{im2col_rows, with_bf16_input};
+use super::{check_amx, fits_at_offset, ChannelsLast, OP, SLACK_PIXELS, TASK_PIXELS};
+use crate::backend::native::for_each_chunk;
+use crate::backend::native::packing::LayerWeights;
+use crate::backend::native::scratch::ThreadScratch;
+use crate::backend::native::strategy::ChannelsLastKind;
+use crate::ops::conv2d::Conv2dSpec;
+use crate::ops::OpError;
+use crate::tensor::Tensor;
+
+/// A channels-last layer's input: a channels-last image (1x1 and depthwise) or a planar f32
+/// tensor of batch 1 (im2col).
+#[derive(Clone, Copy)]
+pub enum ConvInput<'a> {
+    /// Channels-last bf16.
+    ChannelsLast(&'a ChannelsLast),
+    /// Planar f32.
+    Planar(&'a Tensor),
+}
+
+/// Runs layer `spec` (weights packed by [`LayerWeights::new`]) on `input` into channels
+/// `offset..` of `out` (see [`fits_at_offset`]), plus `residual` before the activation, on
+/// `threads` threads.
+#[allow(clippy::too_many_arguments)]
+pub fn conv(
+    input: ConvInput,
+    spec: &Conv2dSpec,
+    weights: &LayerWeights,
+    residual: Option<&ChannelsLast>,
+    out: &mut ChannelsLast,
+    offset: usize,
+    threads: usize,
+) -> Result<(), OpError> {
+    check_amx()?;
+    let (input_shape, input_channels_last) = match input {
+        ConvInput::ChannelsLast(image) => (image.shape(), true),
+        ConvInput::Planar(tensor) => (tensor.shape(), false),
+    };
+    let expected = spec.output_shape(input_shape)?;
+    let kind_fits =
+        ChannelsLastKind::of(spec, input_shape, input_channels_last) == Some(weights.kind);
+    let os = out.shape();
+    let place_fits =
+        (os.h, os.w) == (expected.h, expected.w) && fits_at_offset(offset, expected.c, os.c);
+    if !kind_fits || !place_fits || residual.is_some_and(|r| r.shape() != expected) {
+        return Err(OpError::Shape {
+            op: OP,
+            detail: format!("a {:?} layer cannot take {input_shape} to channels {offset}.. of {os} (it makes {expected})", weights.kind),
+        });
+    }
+    if let ConvInput::Planar(tensor) = input {
+        return with_bf16_input(tensor, |planar| {
+            let layer = Layer {
+                spec,
+                weights,
+                residual,
+                out_width: out.width,
+                out_stride: out.stride,
+                offset,
+                planar_bf16: planar,
+            };
+            run_tasks(&layer, input, out, threads);
+            Ok(())
+        });
+    }
+    let layer = Layer {
+        spec,
+        weights,
+        residual,
+        out_width: out.width,
+        out_stride: out.stride,
+        offset,
+        planar_bf16: &[],
+    };
+    if let (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) = (weights.kind, input) {
+        per_tap(&layer, image, out, threads);
+        return Ok(());
+    }
+    run_tasks(&layer, input, out, threads);
+    Ok(())
+}
+
+/// Runs a checked layer (not per tap) in tasks of output pixels, two per thread at least, in
+/// whole tile blocks.
+fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
+    let pixels = out.pixels();
+    let stride = out.stride;
+    let task_pixels =
+        pixels.div_ceil(2 * threads.max(1)).div_ceil(32).clamp(1, TASK_PIXELS / 32) * 32;
+    let task = |(index, chunk): (usize, &mut [u16])| {
+        // SAFETY: AMX (and so AVX-512) checked by the caller; the operands were checked against
+        // the spec.
+        unsafe { run_task(layer, input, index * task_pixels, chunk) }
+    };
+    for_each_chunk(&mut out.data[..pixels * stride], task_pixels * stride, threads > 1, task);
+}
+
+/// What every task of one layer shares.
+pub(super) struct Layer<'a> {
+    pub(super) spec: &'a Conv2dSpec,
+    pub(super) weights: &'a LayerWeights,
+    pub(super) residual: Option<&'a ChannelsLast>,
+    pub(super) out_width: usize,
+    /// The output image's channel stride, and the channel this layer's outputs start at.
+    pub(super) out_stride: usize,
+    pub(super) offset: usize,
+    /// An im2col layer's planar input rounded to bf16 once, for all its tasks.
+    pub(super) planar_bf16: &'a [u16],
+}
+
+/// Output pixels `first..` (as many as `out` holds) of one layer.
+///
+/// # Safety
+/// AMX must be available; the operands must fit the layer (as [`conv`] checks).
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16]) {
+    let w = layer.weights;
+    let n = out.len() / layer.out_stride;
+    match (input, w.kind) {
+        (ConvInput::ChannelsLast(image), ChannelsLastKind::Depthwise) => {
+            depthwise_task(layer, image, first, out)
+        }
+        (ConvInput::ChannelsLast(image), ChannelsLastKind::Pointwise) => {
+            ThreadScratch::with(|scratch| {
+                let sums = &mut *scratch.task_sums.borrow_mut();
+                // SAFETY: AMX available (the caller's); the image is the layer's checked input.
+                unsafe { pointwise_task(layer, image, first, sums, out) }
+            })
+        }
+        (input, _) => ThreadScratch::with(|scratch| {
+            let rows = &mut *scratch.task_rows.borrow_mut();
+            let sums = &mut *scratch.task_sums.borrow_mut();
+            let len = (n + SLACK_PIXELS) * w.k;
+            if rows.len() < len {
+                rows.resize(len, 0);
+            }
+            match input {
+                ConvInput::ChannelsLast(image) => gathered_rows(layer, image, first, n, w.k, rows),
+                ConvInput::Planar(tensor) => im2col_rows(layer, tensor, first, n, w.k, rows),
+            }
+            // SAFETY: AMX available (the caller's); the rows cover n + the slack rows of k values.
+            unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
+        }),
+    }
+}

@@ -1,0 +1,155 @@
+//! Channels-last bf16 activations and the kernels that read and write them: the network's
+//! layout from the stem to the heads' logits on AMX hosts ([`super::Precision::Bf16`]). In the
+//! planar f32 layout every bf16 product first repacks its input into tile pairs, and the
+//! depthwise rows of small maps vectorise badly; here a pixel's channels are one contiguous
+//! run, so
+//! - a 1x1 convolution is one AMX product whose A operand is the activations themselves
+//!   (pixels x channels, read in place) and whose W is the weights, packed once in contiguous
+//!   column blocks ([`amx::pack_weight_blocks`]) (`pointwise.rs`, whose product and finishing
+//!   the other products share);
+//! - a depthwise convolution vectorises over channels and needs no padded copy of its planes
+//!   (`depthwise.rs`);
+//! - a dense stride-1 convolution on a wide map (the heads' 3x3) is one product per kernel
+//!   tap over a zero-bordered copy of the input, whose rows for a tap are the output rows
+//!   shifted: no im2col at all, the taps summed in the tiles (`per_tap.rs`);
+//! - another dense convolution (the ASPP's atrous 3x3) gathers each output pixel's taps as
+//!   whole channel runs (a pixel-major im2col of plain copies) and multiplies them in one
+//!   product (`gathered.rs`);
+//! - a bilinear resize mixes whole channel runs of four pixels (`resize.rs`);
+//! - a dense convolution with few values per output (the stem: 3 channels x 3 x 3) reads a
+//!   planar f32 input through a small pixel-major im2col (`stem.rs`);
+//! - a concatenation is free: producers write their channels at an offset of a wider image
+//!   ([`fits_at_offset`]), a broadcast included (`broadcast.rs`).
+//!
+//! [`conv`] checks a layer and runs its kernel, which [`ChannelsLastKind::of`] picks
+//! (`super::strategy`); its weights are packed by [`LayerWeights::new`] (`super::packing`).
+//!
+//! Every layer sums in f32 and rounds its finished outputs (bias, residual and activation
+//! applied) to bf16, as PyTorch's bf16 autocast stores them. Channels are padded with zeros to
+//! whole tiles; zero weights and biases keep the padding zero from layer to layer.
+
+mod broadcast;
+mod conv;
+mod depthwise;
+mod gathered;
+mod per_tap;
+mod pointwise;
+mod resize;
+mod stem;
+
+use rayon::prelude::*;
+
+pub use self::broadcast::broadcast;
+pub use self::conv::{conv, ConvInput};
+pub(super) use self::depthwise::MAX_TAPS;
+pub use self::resize::resize_bilinear;
+use super::amx::{self, from_bf16, to_bf16};
+pub use super::packing::LayerWeights;
+pub use super::strategy::ChannelsLastKind;
+use crate::ops::OpError;
+use crate::tensor::{Shape, Tensor};
+
+/// Channels are stored in whole multiples of this (one AMX tile row of bf16).
+pub const CHANNEL_ALIGN: usize = 32;
+/// Pixels after the last one that are allocated (and zero): AMX reads rows in 32-row blocks.
+const SLACK_PIXELS: usize = 32;
+/// The most output pixels per parallel task (a task's f32 sums stay in L2).
+const TASK_PIXELS: usize = 256;
+
+const OP: &str = "conv2d (channels-last)";
+
+/// One image's activations as bf16, channels last: pixel `i` (row-major), channel `c` at
+/// `data[i * stride + c]`. Channels `channels..stride` and the slack pixels after the last
+/// one hold zeros.
+#[derive(Clone, Debug)]
+pub struct ChannelsLast {
+    height: usize,
+    width: usize,
+    channels: usize,
+    stride: usize,
+    data: Vec<u16>,
+}
+
+impl ChannelsLast {
+    /// All zeros, for an image of `shape` (batch 1).
+    pub fn zeros(shape: Shape) -> Self {
+        let stride = shape.c.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
+        Self {
+            height: shape.h,
+            width: shape.w,
+            channels: shape.c,
+            stride,
+            data: vec![0; (shape.h * shape.w + SLACK_PIXELS) * stride],
+        }
+    }
+
+    /// The image's shape, as a planar tensor's (`[1, c, h, w]`).
+    pub fn shape(&self) -> Shape {
+        Shape::new(1, self.channels, self.height, self.width)
+    }
+
+    fn pixels(&self) -> usize {
+        self.height * self.width
+    }
+
+    /// The channels of pixel `(y, x)`, as f32.
+    pub fn pixel(&self, y: usize, x: usize) -> impl Iterator<Item = f32> + '_ {
+        self.data[(y * self.width + x) * self.stride..][..self.channels]
+            .iter()
+            .map(|&v| from_bf16(v))
+    }
+
+    /// The image of a planar tensor of batch 1, rounded to bf16.
+    pub fn from_planar(tensor: &Tensor) -> Result<Self, OpError> {
+        let shape = tensor.shape();
+        if shape.n != 1 {
+            return Err(OpError::Shape {
+                op: OP,
+                detail: format!("channels-last images hold one batch item, got {shape}"),
+            });
+        }
+        let mut image = Self::zeros(shape);
+        let plane = image.pixels();
+        for (c, values) in tensor.data().chunks(plane).enumerate() {
+            for (i, &v) in values.iter().enumerate() {
+                image.data[i * image.stride + c] = to_bf16(v);
+            }
+        }
+        Ok(image)
+    }
+
+    /// Writes the image into `out` (planar f32, the same shape).
+    pub fn to_planar_into(&self, out: &mut Tensor) -> Result<(), OpError> {
+        if out.shape() != self.shape() {
+            return Err(OpError::Shape {
+                op: OP,
+                detail: format!("a {} image cannot fill a {} tensor", self.shape(), out.shape()),
+            });
+        }
+        let plane = self.pixels();
+        out.data_mut().par_chunks_mut(plane).enumerate().for_each(|(c, values)| {
+            for (i, v) in values.iter_mut().enumerate() {
+                *v = from_bf16(self.data[i * self.stride + c]);
+            }
+        });
+        Ok(())
+    }
+}
+
+/// Whether `channels` channels written from channel `offset` on fit an image of `total`
+/// channels without touching another writer's: whole tiles, or the last ones.
+pub fn fits_at_offset(offset: usize, channels: usize, total: usize) -> bool {
+    offset.is_multiple_of(CHANNEL_ALIGN)
+        && offset + channels <= total
+        && (channels.is_multiple_of(CHANNEL_ALIGN) || offset + channels == total)
+}
+
+fn check_amx() -> Result<(), OpError> {
+    match amx::available() {
+        true => Ok(()),
+        false => Err(OpError::Spec {
+            op: OP,
+            detail: "channels-last layers run on AMX tiles, which this CPU lacks".into(),
+        }),
+    }
+}

@@ -1,0 +1,93 @@
+//! The AMX product of a task's rows of pixels and the finishing of its sums: a 1x1 layer's
+//! whole kernel (A is the image itself, its pixels' channel runs read in place), and the last
+//! step of the gathered, stem and per-tap kernels (A their gathered rows or bordered grid).
+
+use super::conv::Layer;
+use super::ChannelsLast;
+use crate::backend::native::amx;
+use crate::backend::native::simd::{lanes, LANES};
+
+/// A 1x1 layer's output pixels `first..` (as many as `out` holds) into `out`.
+///
+/// # Safety
+/// AMX available; `image` the layer's checked input.
+#[inline(always)]
+pub(super) unsafe fn pointwise_task(
+    layer: &Layer,
+    image: &ChannelsLast,
+    first: usize,
+    sums: &mut Vec<f32>,
+    out: &mut [u16],
+) {
+    // SAFETY: A covers n rows past `first` plus the slack, its stride is k or more.
+    unsafe {
+        product_task(
+            layer,
+            image.data[first * image.stride..].as_ptr(),
+            image.stride,
+            first,
+            sums,
+            out,
+        )
+    }
+}
+
+/// The task's product (A rows from `a`, `a_stride` apart) into `sums`, then finished into `out`.
+///
+/// # Safety
+/// AMX available; A readable for the task's pixels rounded up to 32 rows of `k` values.
+#[inline(always)]
+pub(super) unsafe fn product_task(
+    layer: &Layer,
+    a: *const u16,
+    a_stride: usize,
+    first: usize,
+    sums: &mut Vec<f32>,
+    out: &mut [u16],
+) {
+    let w = layer.weights;
+    let n = out.len() / layer.out_stride;
+    let len = n.div_ceil(32) * 32 * w.stride;
+    if sums.len() < len {
+        sums.resize(len, 0.0);
+    }
+    // SAFETY: the caller's for A; W holds k x stride; sums hold whole blocks.
+    unsafe {
+        amx::gemm_bf16_rows(
+            n,
+            w.k,
+            w.stride,
+            a,
+            a_stride,
+            &[0],
+            w.pairs.as_ptr(),
+            sums.as_mut_ptr(),
+            w.stride,
+        )
+    };
+    for (i, (sums, out)) in
+        sums.chunks_exact(w.stride).zip(out.chunks_exact_mut(layer.out_stride)).take(n).enumerate()
+    {
+        finish_pixel(layer, sums, first + i, out);
+    }
+}
+
+/// Finishes one output pixel's sums (bias, the residual of pixel `pixel`, activation) into its
+/// row `out` of the output image (all its channels; this layer's from `layer.offset`).
+#[inline(always)]
+pub(super) fn finish_pixel(layer: &Layer, sums: &[f32], pixel: usize, out: &mut [u16]) {
+    let w = layer.weights;
+    let out = &mut out[layer.offset..][..w.stride];
+    let residual = layer.residual.map(|r| r.data[pixel * w.stride..][..w.stride].as_ptr());
+    for c0 in (0..w.stride).step_by(LANES) {
+        // SAFETY: c0 + LANES <= stride, the length of every row here.
+        unsafe {
+            let mut v =
+                lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
+            if let Some(r) = residual {
+                v = lanes::add(v, lanes::load_bf16(r.add(c0)));
+            }
+            lanes::store_bf16(out[c0..].as_mut_ptr(), lanes::activate(v, layer.spec.activation));
+        }
+    }
+}

@@ -1,0 +1,152 @@
+//! Depthwise planar convolution, computed directly: each plane copied into a zero-padded
+//! buffer (its columns in stride phases), then every tap summed as one contiguous run, the 3x3
+//! case in a single pass. The fused blocks ([`super::block`]) run the same plane kernel on
+//! their bands.
+
+use rayon::prelude::*;
+
+use super::epilogue::Finish;
+use super::scratch::ThreadScratch;
+use super::wide_simd;
+use crate::ops::conv2d::Conv2dSpec;
+use crate::tensor::Shape;
+
+/// Output values per depthwise task: fewer channels per task leave rayon's overhead on top.
+const DEPTHWISE_TASK: usize = 16384;
+
+/// Depthwise convolution of one image into `out` (channels x plane), finished. Each plane is
+/// first copied into a zero-padded buffer whose rows hold the columns in `sx` phases (column
+/// `c` at `(c % sx) * phase_width + c / sx`), so every tap of every stride is one contiguous
+/// run with no bounds checks.
+pub(super) fn depthwise(
+    input: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    weights: &[f32],
+    out: &mut [f32],
+    finish: &Finish,
+) {
+    let (kh, kw) = spec.kernel;
+    let sx = spec.stride.1;
+    let (py, px) = spec.padding;
+    let (hp, wp) = (is.h + 2 * py, is.w + 2 * px);
+    let phase_width = wp.div_ceil(sx);
+    let row_len = sx * phase_width;
+    let plane = os.h * os.w;
+    let per_task = (DEPTHWISE_TASK / plane).clamp(1, spec.out_channels);
+    let layout = PlaneLayout { hp, row_len, phase_width, top: py, left: px, sx, rows: is.h };
+    out.par_chunks_mut(plane * per_task).enumerate().for_each(|(task, block)| {
+        with_padded_plane(layout, |padded| {
+            for (index, dst) in block.chunks_mut(plane).enumerate() {
+                let c = task * per_task + index;
+                let src = &input[c * is.h * is.w..][..is.h * is.w];
+                let w = &weights[c * kh * kw..][..kh * kw];
+                depthwise_plane(src, is, os, spec, &layout, padded, w, dst);
+                finish.apply(c, 0, dst);
+            }
+        })
+    });
+}
+
+/// Runs `f` with this thread's padded plane buffer for `layout`: zero outside the rows and
+/// columns a plane of the layout is copied into (only those are rewritten per plane, so the
+/// border is zeroed only when the layout changes).
+pub(super) fn with_padded_plane<R>(layout: PlaneLayout, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    ThreadScratch::with(|scratch| {
+        let (padded, last_layout) = &mut *scratch.depthwise_plane.borrow_mut();
+        if *last_layout != Some(layout) {
+            padded.clear();
+            padded.resize(layout.hp * layout.row_len, 0.0);
+            *last_layout = Some(layout);
+        }
+        f(padded)
+    })
+}
+
+/// How a depthwise plane sits in its padded buffer: `rows` input rows of the plane start at
+/// padded row `top`, column `left`; `hp` padded rows of `row_len` (`sx` phases of `phase_width`).
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(super) struct PlaneLayout {
+    pub(super) hp: usize,
+    pub(super) row_len: usize,
+    pub(super) phase_width: usize,
+    pub(super) top: usize,
+    pub(super) left: usize,
+    pub(super) sx: usize,
+    pub(super) rows: usize,
+}
+
+wide_simd! {
+    /// One depthwise plane: `src` copied into `padded`'s interior, then every tap summed into `dst`.
+    pub(super) fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) => depthwise_plane_inline
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn depthwise_plane_inline(
+    src: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    layout: &PlaneLayout,
+    padded: &mut [f32],
+    w: &[f32],
+    dst: &mut [f32],
+) {
+    let (kh, kw) = spec.kernel;
+    let (sy, sx) = spec.stride;
+    let (dy, dx) = spec.dilation;
+    let PlaneLayout { row_len, phase_width, top, left, .. } = *layout;
+    for (y, src) in src.chunks(is.w).enumerate() {
+        let row = &mut padded[(y + top) * row_len..][..row_len];
+        if sx == 1 {
+            row[left..left + is.w].copy_from_slice(src);
+        } else {
+            for (phase, run) in row.chunks_mut(phase_width).enumerate() {
+                // Run index j holds padded column j * sx + phase, input column j * sx + phase - left.
+                let first = (left.saturating_sub(phase)).div_ceil(sx);
+                let end = (left + is.w).saturating_sub(phase).div_ceil(sx).min(phase_width);
+                for (j, slot) in run.iter_mut().enumerate().take(end).skip(first) {
+                    *slot = src[j * sx + phase - left];
+                }
+            }
+        }
+    }
+    // Tap (ky, kx) of output row oy reads the run starting at oy * sy * row_len + offset(ky, kx).
+    let offset =
+        |ky: usize, kx: usize| ky * dy * row_len + (kx * dx % sx) * phase_width + kx * dx / sx;
+    if let (3, 3) = (kh, kw) {
+        let offsets: [usize; 9] = std::array::from_fn(|t| offset(t / 3, t % 3));
+        let w: &[f32; 9] = w.try_into().expect("3x3 weights");
+        for (oy, out_row) in dst.chunks_mut(os.w).enumerate() {
+            stencil9(out_row, &padded[oy * sy * row_len..], &offsets, w);
+        }
+        return;
+    }
+    dst.fill(0.0);
+    for (oy, out_row) in dst.chunks_mut(os.w).enumerate() {
+        for ky in 0..kh {
+            for kx in 0..kw {
+                let src = &padded[oy * sy * row_len + offset(ky, kx)..][..os.w];
+                let wv = w[ky * kw + kx];
+                out_row.iter_mut().zip(src).for_each(|(o, &v)| *o += wv * v);
+            }
+        }
+    }
+}
+
+/// `out[i] = sum over taps t of w[t] * src[offsets[t] + i]`, the taps summed in order: one
+/// pass with all nine taps per output (vectorised over `i`) instead of nine passes over `out`.
+#[inline(always)]
+fn stencil9(out: &mut [f32], src: &[f32], offsets: &[usize; 9], w: &[f32; 9]) {
+    let n = out.len();
+    let taps: [&[f32]; 9] = offsets.map(|o| &src[o..o + n]);
+    for (i, o) in out.iter_mut().enumerate() {
+        let mut sum = 0.0;
+        for t in 0..9 {
+            sum += w[t] * taps[t][i];
+        }
+        *o = sum;
+    }
+}

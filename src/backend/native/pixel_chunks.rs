@@ -1,0 +1,105 @@
+//! 1x1 and im2col planar convolutions as GEMMs over chunks of output pixels, in f32 through
+//! the `gemm` crate (accumulating) or on AMX tiles (finished): the chunks run in parallel, each
+//! with single-threaded products writing its own columns. Which layers run so:
+//! [`super::ConvStrategy::of`].
+
+use rayon::prelude::*;
+
+use super::amx::PackedA;
+use super::epilogue::Finish;
+use super::for_each_chunk;
+use super::gemm::{chunk_bf16, gemm_into, DstBlock};
+use super::im2col::im2col;
+use super::scratch::ConvScratch;
+use crate::ops::conv2d::Conv2dSpec;
+use crate::tensor::Shape;
+
+/// Output pixels per GEMM: the `gemm` crate runs a 64 x 6400 x 2736 product (a GNAC head at
+/// 320x320) at 52 GFLOP/s here but 120 GFLOP/s in pieces of 400-800 columns, and the im2col piece of a
+/// chunk stays in cache.
+const PIXEL_CHUNK: usize = 256;
+
+/// Group `g` of a layer on `image` into `group_dst` (the group's `opg` output planes), chunk by
+/// chunk: a 1x1 layer (`pointwise`) reads its input planes in place, any other goes through
+/// the im2col columns in `scratch`. With `whole` (the packed weights) the chunks multiply on
+/// AMX tiles and write finished values; without, the f32 GEMMs add onto `group_dst`
+/// ([`Finish::seed`]) and `finish` is not applied.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn pixel_chunks(
+    image: &[f32],
+    is: Shape,
+    os: Shape,
+    spec: &Conv2dSpec,
+    g: usize,
+    lhs: &[f32],
+    whole: Option<&PackedA>,
+    pointwise: bool,
+    group_dst: &mut [f32],
+    finish: &Finish,
+    scratch: &mut ConvScratch,
+    threads: usize,
+) {
+    let plane = os.h * os.w;
+    let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
+    let k = ipg * spec.kernel.0 * spec.kernel.1;
+    // Pixel chunks run in parallel, each with single-threaded GEMMs writing its own
+    // columns (a chunk's GEMM is too small to share); one chunk uses all threads.
+    let chunks = plane.div_ceil(PIXEL_CHUNK);
+    let inner_threads = if chunks > 1 { 1 } else { threads };
+    let block = DstBlock { ptr: group_dst.as_mut_ptr(), row_stride: plane };
+    let run = |index: usize, columns: Option<&mut [f32]>| {
+        let pixels = index * PIXEL_CHUNK..plane.min((index + 1) * PIXEL_CHUNK);
+        let (start, n) = (pixels.start, pixels.len());
+        // SAFETY: chunk `index` writes only columns `pixels` of the group's
+        // opg x plane output, which it borrows exclusively (`group_dst`).
+        let dst = unsafe { block.shifted(start) };
+        match (columns, whole) {
+            // SAFETY: AMX checked by the strategy (`runs_in_bf16`); dst as above.
+            (None, Some(a)) => unsafe {
+                chunk_bf16(
+                    a,
+                    (g * opg, start, n),
+                    |kk| &image[(g * ipg + kk) * plane + start..][..n],
+                    dst,
+                    finish,
+                )
+            },
+            (None, None) => {
+                let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
+                // SAFETY: dst as above.
+                unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), rhs, plane, inner_threads) }
+            }
+            (Some(columns), whole) => {
+                im2col(image, is, os, spec, g * ipg, pixels, columns);
+                match whole {
+                    // SAFETY: AMX checked by the strategy (`runs_in_bf16`); dst as above.
+                    Some(a) => unsafe {
+                        chunk_bf16(
+                            a,
+                            (g * opg, start, n),
+                            |kk| &columns[kk * n..][..n],
+                            dst,
+                            finish,
+                        )
+                    },
+                    // SAFETY: dst as above.
+                    None => unsafe {
+                        gemm_into(opg, n, k, dst, lhs, (k, 1), columns, n, inner_threads)
+                    },
+                }
+            }
+        }
+    };
+    let parallel = threads > 1 && chunks > 1;
+    if pointwise {
+        if parallel {
+            (0..chunks).into_par_iter().for_each(|i| run(i, None));
+        } else {
+            (0..chunks).for_each(|i| run(i, None));
+        }
+    } else {
+        scratch.columns.resize(scratch.columns.len().max(k * plane), 0.0);
+        let columns = &mut scratch.columns[..k * plane];
+        for_each_chunk(columns, k * PIXEL_CHUNK, parallel, |(i, c)| run(i, Some(c)));
+    }
+}

@@ -1,0 +1,73 @@
+//! The SIMD the native kernels pick at run time. The crate is built for the x86-64 baseline
+//! (4 f32 lanes); where the CPU has AVX-512 the hot loops run copies compiled for it:
+//! - [`wide_simd!`] gives a plain loop a `#[target_feature]` twin, chosen by [`has_wide_simd`];
+//! - `lanes` is one AVX-512 register of f32 and the operations the channels-last kernels'
+//!   finishing loops need (`x86_64.rs`; elsewhere the never-called `fallback.rs`).
+//!
+//! [`SIMD_ENV`] (`TRIGRASP_SIMD=narrow`) turns both off, as on an AVX2-only CPU (and AMX with
+//! them: [`super::amx::available`] asks [`narrow_simd_forced`]).
+
+#[cfg(not(target_arch = "x86_64"))]
+pub(super) mod fallback;
+#[cfg(target_arch = "x86_64")]
+pub(super) mod x86_64;
+
+#[cfg(not(target_arch = "x86_64"))]
+pub(super) use fallback as lanes;
+#[cfg(target_arch = "x86_64")]
+pub(super) use x86_64 as lanes;
+
+/// f32 lanes of one AVX-512 register (`lanes::F32x16`).
+pub(super) const LANES: usize = 16;
+
+/// The environment variable that forces the narrow SIMD paths: `TRIGRASP_SIMD=narrow` runs the
+/// native kernels as they run on a CPU without AVX-512 (AVX2-only hosts), whatever this CPU has.
+pub const SIMD_ENV: &str = "TRIGRASP_SIMD";
+
+/// Whether [`SIMD_ENV`] asks for the narrow paths (no AVX-512, so no AMX either).
+pub fn narrow_simd_forced() -> bool {
+    std::env::var(SIMD_ENV).is_ok_and(|v| v.eq_ignore_ascii_case("narrow"))
+}
+
+/// Whether the `wide_simd!` copies of hot loops run: the CPU has the AVX-512 subset they are
+/// compiled for, and [`SIMD_ENV`] does not ask for the narrow paths.
+pub fn has_wide_simd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *WIDE.get_or_init(|| {
+            !narrow_simd_forced()
+                && is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// `wide_simd!(fn name(args) => body_fn)` defines `name`, which runs the `#[inline(always)]`
+/// function `body_fn` compiled for AVX-512 where the CPU has it (its loops then vectorise 16
+/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else as built.
+macro_rules! wide_simd {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn wide($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::backend::native::has_wide_simd() {
+                // SAFETY: the features were detected on this CPU.
+                return unsafe { wide($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use wide_simd;
