@@ -716,7 +716,8 @@ fn model_health_page_and_openapi_endpoints() {
     assert_eq!(doc["openapi"], "3.1.0");
     assert!(doc["paths"]["/v1/grasps"]["post"]["requestBody"]["content"]["multipart/form-data"]
         .is_object());
-    // Every answer has the fields its schema names, and no other.
+    // Every answer has the fields its schema requires, and none it does not name (optional
+    // fields such as a grasp's `spatial` appear only with the request that asks for them).
     let fields = |v: &Value| -> Vec<String> {
         v.as_object().unwrap_or_else(|| panic!("not an object: {v}")).keys().cloned().collect()
     };
@@ -732,7 +733,13 @@ fn model_health_page_and_openapi_endpoints() {
         (&latency["stages"]["request"], "StageLatency"),
         (&error, "Error"),
     ] {
-        assert_eq!(fields(answer), fields(&schemas[schema]["properties"]), "{schema}");
+        let (named, got) = (fields(&schemas[schema]["properties"]), fields(answer));
+        assert!(got.iter().all(|f| named.contains(f)), "{schema}: {got:?} beyond {named:?}");
+        let required: Vec<String> = schemas[schema]["required"]
+            .as_array()
+            .map(|r| r.iter().map(|v| v.as_str().unwrap().to_string()).collect())
+            .unwrap_or_else(|| named.clone());
+        assert!(required.iter().all(|f| got.contains(f)), "{schema}: {required:?} not in {got:?}");
     }
     let health = fields(&schemas["Health"]["properties"]);
     assert!(fields(&ready.json()).iter().all(|f| health.contains(f)), "Health");
