@@ -748,6 +748,17 @@ fn model_health_page_and_openapi_endpoints() {
     let answer =
         request(server.addr, "GET", "/health/live", &[("x-request-id", "cell-7-frame-42")], &[]);
     assert_eq!(answer.header("x-request-id"), Some("cell-7-frame-42"));
+    // An id too long, or with other characters, is not echoed: the service makes its own.
+    for bad in ["x".repeat(65), "a b".to_string(), "<script>".to_string(), "id;rm".to_string()] {
+        let answer = request(server.addr, "GET", "/health/live", &[("x-request-id", &bad)], &[]);
+        let id = answer.header("x-request-id").unwrap();
+        assert!(id != bad && !id.is_empty() && id.len() <= 64, "{bad:?} -> {id:?}");
+    }
+    // Security headers on every answer; the page keeps its own stricter policy.
+    let live = get(server.addr, "/health/live");
+    assert_eq!(live.header("x-content-type-options"), Some("nosniff"));
+    assert_eq!(live.header("content-security-policy"), Some("frame-ancestors 'none'"));
+    assert!(get(server.addr, "/nowhere").header("x-content-type-options").is_some());
     assert!(!get(server.addr, "/health/live").header("x-request-id").unwrap().is_empty());
 }
 

@@ -114,6 +114,13 @@ fn decode_checked(bytes: &[u8], limits: &ImageLimits) -> Result<RgbImage, ImageE
     if width == 0 || height == 0 {
         return Err(ImageError::corrupt(format!("the header declares a {width}x{height} image")));
     }
+    if format == ImageFormat::Jpeg && !jpeg_is_complete(bytes) {
+        // The JPEG decoder fills a missing tail with grey and reports success: a truncated
+        // upload must not become grasps on a half-grey picture.
+        return Err(ImageError::corrupt(
+            "the JPEG is truncated: no end-of-image marker after its last scan",
+        ));
+    }
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     // Worst case RGBA 16-bit, plus the metadata budget.
     let mut decode_limits =
@@ -123,6 +130,16 @@ fn decode_checked(bytes: &[u8], limits: &ImageLimits) -> Result<RgbImage, ImageE
     reader.limits(decode_limits);
     let img = reader.decode().map_err(ImageError::from_image)?;
     Ok(img.into_rgb8())
+}
+
+/// Whether a JPEG ends its last scan: an end-of-image marker (FF D9) after the last
+/// start-of-scan (FF DA). Neither can appear inside entropy-coded data (an FF there is followed
+/// by 00 or a restart marker), and an embedded thumbnail's markers come before the main image's
+/// scans, so a file cut anywhere after its first scan starts fails this.
+fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    let last_scan = bytes.windows(2).rposition(|w| w == [0xFF, 0xDA]);
+    let last_end = bytes.windows(2).rposition(|w| w == [0xFF, 0xD9]);
+    matches!((last_scan, last_end), (Some(scan), Some(end)) if end > scan)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -606,11 +623,18 @@ mod tests {
             decode_image(&png[..png.len() / 2], &ImageLimits::default()),
             Err(ImageError::Corrupt { .. })
         ));
-        // JPEG decoders may recover from a missing tail; they must not panic either way.
+        // A JPEG cut anywhere is refused as corrupt (the decoder alone would fill the tail with
+        // grey and succeed); the whole file decodes.
         let jpeg = jpeg_bytes(&ramp(20, 20));
         for len in 1..jpeg.len() {
-            let _ = decode_image(&jpeg[..len], &ImageLimits::default());
+            let res = decode_image(&jpeg[..len], &ImageLimits::default());
+            assert!(res.is_err(), "jpeg prefix {len} of {} decoded", jpeg.len());
         }
+        assert!(matches!(
+            decode_image(&jpeg[..jpeg.len() * 2 / 3], &ImageLimits::default()),
+            Err(ImageError::Corrupt { .. })
+        ));
+        assert!(decode_image(&jpeg, &ImageLimits::default()).is_ok());
     }
 
     #[test]

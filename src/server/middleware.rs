@@ -44,6 +44,45 @@ impl MakeRequestId for RequestIds {
     }
 }
 
+/// Longest client request id kept.
+pub const MAX_REQUEST_ID_LEN: usize = 64;
+
+/// Whether a client's request id is kept: 1 to 64 characters of letters, digits and `._:-`;
+/// anything else (long, binary, spaces) is replaced by one made here, so that it is neither
+/// echoed into the answer nor written into the log.
+pub fn acceptable_request_id(value: &[u8]) -> bool {
+    (1..=MAX_REQUEST_ID_LEN).contains(&value.len())
+        && value.iter().all(|b| b.is_ascii_alphanumeric() || b"._:-".contains(b))
+}
+
+/// Drops a client request id that [`acceptable_request_id`] refuses (before ids are made).
+pub async fn sanitize_request_id(mut request: Request, next: Next) -> Response {
+    let refused = request
+        .headers()
+        .get_all(REQUEST_ID_HEADER)
+        .iter()
+        .any(|v| !acceptable_request_id(v.as_bytes()));
+    if refused || request.headers().get_all(REQUEST_ID_HEADER).iter().count() > 1 {
+        request.headers_mut().remove(REQUEST_ID_HEADER);
+    }
+    next.run(request).await
+}
+
+/// Security headers on every answer: no MIME sniffing, not framed by other sites, no referrer
+/// (a page's own stricter Content-Security-Policy is kept).
+pub async fn security_headers(mut response: Response) -> Response {
+    let headers = response.headers_mut();
+    headers.insert("x-content-type-options", HeaderValue::from_static("nosniff"));
+    headers.insert("referrer-policy", HeaderValue::from_static("no-referrer"));
+    if !headers.contains_key(header::CONTENT_SECURITY_POLICY) {
+        headers.insert(
+            header::CONTENT_SECURITY_POLICY,
+            HeaderValue::from_static("frame-ancestors 'none'"),
+        );
+    }
+    response
+}
+
 /// The tracing span of one request: its id, method and path.
 pub fn request_span(request: &axum::http::Request<Body>) -> tracing::Span {
     let id = request.headers().get(REQUEST_ID_HEADER).and_then(|v| v.to_str().ok()).unwrap_or("-");

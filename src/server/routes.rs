@@ -13,7 +13,8 @@ use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use tracing::Level;
 
 use super::middleware::{
-    json_errors, panic_response, request_span, track, RequestIds, REQUEST_ID_HEADER,
+    json_errors, panic_response, request_span, sanitize_request_id, security_headers, track,
+    RequestIds, REQUEST_ID_HEADER,
 };
 use super::state::AppState;
 use super::{handlers, openapi, page};
@@ -50,8 +51,9 @@ pub fn routes() -> Router<AppState> {
 }
 
 /// `routes` (the service's, plus any an embedding program merged in) with every layer:
-/// from the outside in, request id, trace span, request id on the answer, metrics, error JSON,
-/// panic catcher, timeout, body limit.
+/// from the outside in, request id check (a bad client id dropped), request id, trace span,
+/// request id on the answer, metrics, security headers, error JSON, panic catcher, timeout,
+/// body limit.
 pub fn with_layers(routes: Router<AppState>, state: AppState) -> Router {
     let config = state.config();
     let request_id = HeaderName::from_static(REQUEST_ID_HEADER);
@@ -71,9 +73,11 @@ pub fn with_layers(routes: Router<AppState>, state: AppState) -> Router {
         ))
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(axum::middleware::map_response(json_errors))
+        .layer(axum::middleware::map_response(security_headers))
         .layer(axum::middleware::from_fn_with_state(state.clone(), track))
         .layer(PropagateRequestIdLayer::new(request_id.clone()))
         .layer(trace)
         .layer(SetRequestIdLayer::new(request_id, RequestIds::default()))
+        .layer(axum::middleware::from_fn(sanitize_request_id))
         .with_state(state)
 }
