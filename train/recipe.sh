@@ -5,8 +5,19 @@
 # trained the same way on every labelled id)
 # Starts runs/recipe-<split>/, or resumes it from its last.pt when one is there: a long schedule
 # runs in several pieces (a session's time is short), always with these same arguments.
+# ./recipe.sh --print-args iw|ow|all: the recipe's gnac.train arguments, one a line (no --threads,
+# --export, --name, --resume): train/gpu reads them from here, so the two cannot drift.
 set -euo pipefail
 cd "$(dirname "$0")"
+recipe_args() {  # the recipe of split $1
+  printf '%s\n' --split "$1" --select last --aspp-rates 1,3,6,9 \
+    --epochs 60 --milestones 30,45,54 --val-every 5 --seed 42 --scale-range 0.6,1.7 --log-scale \
+    --model-id "gnac-mbv2-aspp1369-$1-v4"
+}
+if [ "${1:-}" = --print-args ]; then
+  recipe_args "${2:?usage: recipe.sh --print-args iw|ow|all}"
+  exit 0
+fi
 split=${1:?usage: recipe.sh iw|ow|all [threads]}
 threads=${2:-2}
 python=${PYTHON:-../.venv/bin/python}
@@ -21,7 +32,6 @@ fi
 resume=()
 [ -f "runs/$name/last.pt" ] && resume=(--resume auto)
 export OMP_WAIT_POLICY=PASSIVE
-exec "$python" -m gnac.train --name "$name" --split "$split" --select last --aspp-rates 1,3,6,9 \
-  --epochs 60 --milestones 30,45,54 --val-every 5 --seed 42 --scale-range 0.6,1.7 --log-scale \
-  --threads "$threads" --export "runs/$name/weights.safetensors" \
-  --model-id "gnac-mbv2-aspp1369-$split-v4" "${resume[@]}" >> "runs/$name/log.txt" 2>&1
+mapfile -t args < <(recipe_args "$split")
+exec "$python" -m gnac.train --name "$name" "${args[@]}" \
+  --threads "$threads" --export "runs/$name/weights.safetensors" "${resume[@]}" >> "runs/$name/log.txt" 2>&1

@@ -10,6 +10,8 @@ Every rectangle becomes `(cx, cy, theta, opening, jaw)` (see `gnac.geometry`).
 
 from __future__ import annotations
 
+import io
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -31,14 +33,40 @@ _CROP_RE = re.compile(r"^pcd(\d{4})_(\d)\.png$")
 _RAW_RE = re.compile(r"^pcd(\d{4})r\.png$")
 
 
-def resolve_data_root(path: str | Path | None = None) -> Path:
+class PackedRoot:
+    """The Cornell copy packed by `gnac.pack` into one `.npz` (index JSON + image bytes), read in
+    place of the folder by every function below that takes a `root`."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        with np.load(path, allow_pickle=False) as z:
+            self.index = json.loads(z["index"].tobytes().decode())
+            self.blob = z["blob"]
+        if self.index.get("version") != 1:
+            raise ValueError(f"{path}: unknown pack version {self.index.get('version')}")
+
+    def image(self, entry: dict) -> np.ndarray:
+        data = self.blob[entry["off"]:entry["off"] + entry["len"]].tobytes()
+        with Image.open(io.BytesIO(data)) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+
+def resolve_data_root(path: str | Path | None = None) -> Path | PackedRoot:
     """The data folder: `path` as given (absolute, or relative to the current directory when it
-    exists there), else relative to the repository root (the default `../shared/data/cornell`)."""
+    exists there), else relative to the repository root (the default `../shared/data/cornell`).
+    A `.npz` file written by `gnac.pack` (same lookup) is read as a `PackedRoot` instead."""
     p = Path(path) if path is not None else DEFAULT_DATA
     if p.is_absolute() or (path is not None and p.exists()):
         root = p
     else:
         root = REPO_ROOT / p
+    if root.suffix == ".npz":
+        if not root.is_file():
+            raise FileNotFoundError(f"no packed Cornell file {root} (python -m gnac.pack)")
+        return PackedRoot(root.resolve())
     if not (root / "crops224").is_dir():
         raise FileNotFoundError(f"no Cornell data (crops224/) under {root}")
     return root.resolve()
@@ -111,12 +139,16 @@ def _read_image(path: Path) -> np.ndarray:
 
 def crop_ids(root: Path) -> list[str]:
     """Image ids that have crops in crops224/images."""
+    if isinstance(root, PackedRoot):
+        return sorted({c["id"] for c in root.index["crops"]})
     return sorted({m.group(1) for f in (root / "crops224" / "images").iterdir()
                    if (m := _CROP_RE.match(f.name))})
 
 
 def raw_ids(root: Path) -> list[str]:
     """Image ids that have a labelled raw frame in raw/."""
+    if isinstance(root, PackedRoot):
+        return sorted({r["id"] for r in root.index["raw"]})
     return sorted({m.group(1) for f in (root / "raw").iterdir()
                    if (m := _RAW_RE.match(f.name)) and (root / "raw" / f"pcd{m.group(1)}cpos.txt").exists()})
 
@@ -130,6 +162,12 @@ def load_crops(root: Path, ids: set[str] | list[str] | None = None) -> list[Samp
     """All crops (both `_1` and `_2`) of `ids` (all ids when None), sorted by name."""
     wanted = None if ids is None else set(ids)
     samples = []
+    if isinstance(root, PackedRoot):
+        for c in root.index["crops"]:  # packed in the folder's sorted order
+            if wanted is None or c["id"] in wanted:
+                rects = parse_crop_labels(c["label"]) if c["label"] is not None else np.zeros((0, 5))
+                samples.append(Sample(c["id"], c["name"], "crop", root.image(c), rects))
+        return samples
     for f in sorted((root / "crops224" / "images").iterdir()):
         m = _CROP_RE.match(f.name)
         if not m or (wanted is not None and m.group(1) not in wanted):
@@ -144,6 +182,11 @@ def load_raw(root: Path, ids: set[str] | list[str] | None = None) -> list[Sample
     """All labelled raw frames of `ids` (all when None), with their positive rectangles."""
     wanted = None if ids is None else set(ids)
     samples = []
+    if isinstance(root, PackedRoot):
+        for r in root.index["raw"]:
+            if wanted is None or r["id"] in wanted:
+                samples.append(Sample(r["id"], r["name"], "raw", root.image(r), parse_raw_labels(r["label"])))
+        return samples
     for image_id in raw_ids(root):
         if wanted is not None and image_id not in wanted:
             continue
@@ -156,7 +199,10 @@ def load_raw(root: Path, ids: set[str] | list[str] | None = None) -> list[Sample
 def read_objects(root: Path) -> dict[str, str]:
     """objects.txt -> {image id: object id}; raises if an image id maps to two objects."""
     objects: dict[str, str] = {}
-    for line in (root / "objects.txt").read_text().splitlines():
+    text = root.index["objects"] if isinstance(root, PackedRoot) else (root / "objects.txt").read_text()
+    if text is None:
+        raise FileNotFoundError(f"{root}: packed without objects.txt")
+    for line in text.splitlines():
         parts = line.split()
         if len(parts) < 2:
             continue

@@ -65,7 +65,8 @@ class Accuracy:
 @torch.no_grad()
 def evaluate_model(model: torch.nn.Module, samples: list[Sample], cfg: GnacConfig, batch_size: int = 16,
                    blur_sigma: float = DEFAULT_BLUR_SIGMA, autocast_bf16: bool = False,
-                   channels_last: bool = False, base: float | None = None) -> Accuracy:
+                   channels_last: bool = False, base: float | None = None,
+                   device: str | torch.device = "cpu") -> Accuracy:
     """Top-1 accuracy of `model` (eval mode) on `samples`, in network-input pixels. `base`: the
     base d of the (non-strict) triangle metric, default the model's configured `cfg.base`."""
     base = cfg.base if base is None else base
@@ -79,10 +80,11 @@ def evaluate_model(model: torch.nn.Module, samples: list[Sample], cfg: GnacConfi
         for i in range(0, len(views), batch_size):
             chunk = views[i:i + batch_size]
             x = torch.stack([normalize(img, cfg) for _, img, _ in chunk])
+            x = x.to(device)
             if channels_last:
                 x = x.contiguous(memory_format=torch.channels_last)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast_bf16):
-                conf, angle, width = model(x)
+            with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=autocast_bf16):
+                conf, angle, width = (o.cpu() for o in model(x))
             for (s, _, rects), g in zip(chunk, decode_top1(conf, angle, width, cfg.width_scale, blur_sigma)):
                 tri, strict = triangle_correct(g, rects, base), triangle_strict_correct(g, rects)
                 rect = rectangle_correct(g, rects)

@@ -51,8 +51,8 @@ def folded_tensors(model: Gnac, dtype: torch.dtype = torch.float32) -> dict[str,
             w, b = fold_unit(mod)
         else:
             w, b = mod.weight.float(), mod.bias.float()
-        tensors[f"{path}.weight"] = w.to(dtype).contiguous()
-        tensors[f"{path}.bias"] = b.to(dtype).contiguous()
+        tensors[f"{path}.weight"] = w.to("cpu", dtype).contiguous()
+        tensors[f"{path}.bias"] = b.to("cpu", dtype).contiguous()
     return tensors
 
 

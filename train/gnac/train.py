@@ -116,9 +116,11 @@ class Schedule:
     budget, training stops (mid-epoch if need be) once the budget is spent, `epochs` capping it."""
 
     def __init__(self, lr: float, epochs: int, milestones: list[int],
-                 budget_s: float | None = None, fractions: list[float] | None = None) -> None:
+                 budget_s: float | None = None, fractions: list[float] | None = None,
+                 stop_s: float | None = None) -> None:
         self.base, self.epochs, self.milestones = lr, epochs, milestones
         self.budget_s, self.fractions = budget_s, fractions or []
+        self.stop_s = stop_s  # a hard stop that leaves the lr schedule as it is (`--stop-after-min`)
 
     def lr(self, epoch: int, elapsed_s: float) -> float:
         if self.budget_s:
@@ -126,7 +128,8 @@ class Schedule:
         return self.base * 0.5 ** sum(epoch >= m for m in self.milestones)
 
     def out_of_time(self, elapsed_s: float) -> bool:
-        return bool(self.budget_s) and elapsed_s >= self.budget_s
+        return (bool(self.budget_s) and elapsed_s >= self.budget_s) or (
+            bool(self.stop_s) and elapsed_s >= self.stop_s)
 
     def describe(self) -> str:
         if self.budget_s:
@@ -146,7 +149,7 @@ class GraspLoss:
 
     def __call__(self, outputs, conf_t, angle_t, width_t) -> dict[str, torch.Tensor]:
         conf, angle, width = (o.float() for o in outputs)
-        l_conf = F.cross_entropy(conf, conf_t, weight=self.class_weight)
+        l_conf = F.cross_entropy(conf, conf_t, weight=self.class_weight.to(conf.device))
         mask = conf_t == 1
         if mask.any():
             a = angle.permute(0, 2, 3, 1)[mask]
@@ -282,6 +285,10 @@ def parse_args(argv=None):
                     help="training-time budget (min, train + validation, resumed runs included): "
                          "lr halves at --budget-milestones fractions of it, training stops when spent")
     ap.add_argument("--budget-milestones", default="0.5,0.75,0.9")
+    ap.add_argument("--stop-after-min", type=float, default=None,
+                    help="hard stop after this much training time (min, train + validation, resumed runs "
+                         "included), validating and exporting the epoch it stops in; unlike --budget-min "
+                         "the epoch milestones stay (the run stops short of the recipe, resumable)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--pos-weight", type=float, default=4.0, help="CE weight of the graspable class")
@@ -297,6 +304,11 @@ def parse_args(argv=None):
                     help="data loader processes (0: measured fastest on 2 cores, 0.62 vs 1.3 s/step)")
     ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True,
                     help="bf16 autocast (measured: 0.71 s vs 1.0 s per step on AMX CPUs)")
+    ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                    help="cuda: model and validation on the GPU, --bf16 autocast on cuda, pinned loaders")
+    ap.add_argument("--packed", type=Path, default=None,
+                    help="read the data from a file of `python -m gnac.pack` instead of --data")
+    ap.add_argument("--runs-dir", type=Path, default=RUNS_DIR, help="parent of the run folder <name>/")
     ap.add_argument("--no-pretrained", action="store_true", help="no ImageNet weights for MobileNetV2")
     ap.add_argument("--init", type=Path, default=None, help="start from exported .safetensors weights")
     ap.add_argument("--resume", default=None, help="a last.pt, or 'auto' for runs/<name>/last.pt")
@@ -335,13 +347,22 @@ def main(argv=None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    run_dir = RUNS_DIR / args.name
+    if args.packed is not None:
+        args.data = str(args.packed)
+    device = torch.device(args.device)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            sys.exit("--device cuda: CUDA is not available on this machine")
+        torch.backends.cudnn.benchmark = True
+        print(f"device: {torch.cuda.get_device_name(0)}", flush=True)
+    run_dir = args.runs_dir / args.name
     run_dir.mkdir(parents=True, exist_ok=True)
     command = "cd train && python -m gnac.train " + shlex.join(sys.argv[1:] if argv is None else argv)
     milestones = [int(m) for m in args.milestones.split(",") if m.strip()]
     schedule = Schedule(args.lr, args.epochs, milestones,
                         args.budget_min * 60 if args.budget_min else None,
-                        [float(f) for f in args.budget_milestones.split(",") if f.strip()])
+                        [float(f) for f in args.budget_milestones.split(",") if f.strip()],
+                        args.stop_after_min * 60 if args.stop_after_min else None)
     print(f"schedule: {schedule.describe()}")
 
     resume = None
@@ -389,7 +410,7 @@ def main(argv=None) -> None:
     elif cfg.backbone.kind == "mobilenet_v2" and not args.no_pretrained:
         n = load_imagenet_mobilenet_v2(model)
         init_desc = f"ImageNet MobileNetV2 (torchvision mobilenet_v2-b0353104.pth, {n} tensors)"
-    model = model.to(memory_format=torch.channels_last)
+    model = model.to(device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     loss_fn = GraspLoss(args.pos_weight, args.w_angle, args.w_width)
 
@@ -417,7 +438,7 @@ def main(argv=None) -> None:
         t = time.time()
         exported = Gnac(cfg)
         load_folded_into(exported, folded_tensors(model.eval(), DTYPES[args.export_dtype]))
-        acc = evaluate_model(exported, val_samples, cfg, batch_size=16)
+        acc = evaluate_model(exported.to(device), val_samples, cfg, batch_size=16, device=device)
         model.train()
         return {k: acc.restricted(ids) for k, ids in split["tests"].items()}, time.time() - t
 
@@ -442,7 +463,8 @@ def main(argv=None) -> None:
             g["lr"] = lr
         dataset.set_epoch(epoch)
         loader = DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True,
-                            num_workers=args.workers, generator=torch.Generator().manual_seed(args.seed + epoch))
+                            num_workers=args.workers, generator=torch.Generator().manual_seed(args.seed + epoch),
+                            pin_memory=device.type == "cuda", persistent_workers=False)
         model.train()
         sums = {k: 0.0 for k in LOSS_KEYS}
         steps = len(loader) if args.max_steps is None else min(args.max_steps, len(loader))
@@ -454,8 +476,10 @@ def main(argv=None) -> None:
             if schedule.out_of_time(elapsed + time.time() - t0):
                 print(f"time budget spent after {done_steps} steps of epoch {epoch + 1}", flush=True)
                 break
+            if device.type == "cuda":
+                x, conf_t, angle_t, width_t = (t.to(device, non_blocking=True) for t in (x, conf_t, angle_t, width_t))
             x = x.contiguous(memory_format=torch.channels_last)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16):
                 outputs = model(x)
             losses = loss_fn(outputs, conf_t, angle_t, width_t)
             opt.zero_grad(set_to_none=True)
@@ -494,7 +518,8 @@ def main(argv=None) -> None:
             "augment": f"rotation 0-360 deg, mirror, scale {lo:g}-{hi:g}"
             + (" log-uniform" if args.log_scale else "") + f", shift, colour; raw frames x{args.repeat_raw}",
             "pos_weight": args.pos_weight, "w_angle": args.w_angle, "w_width": args.w_width,
-            "train_time_min": elapsed / 60.0, "device": f"CPU, {args.threads} threads"
+            "train_time_min": elapsed / 60.0, "device": (f"CUDA {torch.cuda.get_device_name(0)}" if device.type == "cuda"
+                                                        else f"CPU, {args.threads} threads")
             + (", bf16 autocast" if args.bf16 else ""), "command": repo_relative(" ; resumed: ".join(commands)),
             "time": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "accuracy": {k: {"n": a.n, **{m: Accuracy.pct(getattr(a, m), a.n) for m in METRICS},

@@ -372,3 +372,32 @@ class AllDataSplitTest(unittest.TestCase):
         self.assertEqual(split_suffix("all"), "")
         self.assertEqual(split_suffix("iw"), "-iw")
         self.assertEqual(split_suffix("ow"), "-ow")
+
+
+class PackTest(unittest.TestCase):
+    """`gnac.pack` -> `PackedRoot`: the same samples as the folder (images up to JPEG loss)."""
+
+    def test_packed_samples_match_folder(self):
+        from gnac.data import (PackedRoot, crop_ids, load_crops, load_raw, raw_ids, read_objects,
+                               resolve_data_root)
+        from gnac.pack import pack
+        try:
+            root = resolve_data_root(None)
+        except FileNotFoundError:
+            self.skipTest("no Cornell data")
+        ids = set(crop_ids(root)[:2]) | set(raw_ids(root)[:1])
+        with tempfile.TemporaryDirectory() as d:
+            out = Path(d) / "few.npz"
+            pack(root, out, ids=ids)
+            packed = resolve_data_root(out)
+            self.assertIsInstance(packed, PackedRoot)
+            self.assertEqual(read_objects(packed), read_objects(root))
+            for load in (load_crops, load_raw):
+                a, b = load(root, ids), load(packed, ids)
+                self.assertTrue(a)
+                self.assertEqual([(s.image_id, s.name, s.kind) for s in a], [(s.image_id, s.name, s.kind) for s in b])
+                for sa, sb in zip(a, b):
+                    np.testing.assert_array_equal(sa.rects, sb.rects)
+                    self.assertEqual(sa.image.shape, sb.image.shape)
+                    diff = np.abs(sa.image.astype(np.int16) - sb.image.astype(np.int16)).mean()
+                    self.assertLess(diff, 3.0, sa.name)
