@@ -561,10 +561,9 @@ impl PreparedPlan for NativePrepared {
         }
         let network = self.model.network();
         let confidence = self.runner.run_confidence(network, &self.plan, input)?;
-        let items = input.shape().n;
         Ok(Features::new(
             confidence,
-            PeakHeads { network, plan: &self.plan, runner: &mut self.runner, items },
+            PeakHeads { network, plan: &self.plan, runner: &mut self.runner },
         ))
     }
 
@@ -583,7 +582,6 @@ struct PeakHeads<'a> {
     network: &'a Network,
     plan: &'a Plan,
     runner: &'a mut NativePlan,
-    items: usize,
 }
 
 impl HeadSource for PeakHeads<'_> {
@@ -592,12 +590,7 @@ impl HeadSource for PeakHeads<'_> {
         item: usize,
         points: &[(usize, usize)],
     ) -> Result<Vec<HeadSample>, BackendError> {
-        if item >= self.items {
-            return Err(BackendError::Graph(format!(
-                "head sample at item {item}: the run had {} items",
-                self.items
-            )));
-        }
+        // chain_at refuses items and pixels outside the features.
         self.runner.heads_at(self.network, self.plan, item, points)
     }
 }
