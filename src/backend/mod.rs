@@ -166,18 +166,28 @@ impl HeadSource for DenseHeads {
         points: &[(usize, usize)],
     ) -> Result<Vec<HeadSample>, BackendError> {
         let a = self.angle.shape();
-        points
+        check_head_points(a, item, points)?;
+        Ok(points
             .iter()
             .map(|&(x, y)| {
-                if item >= a.n || x >= a.w || y >= a.h {
-                    return Err(BackendError::Graph(format!(
-                        "head sample at item {item}, pixel ({x}, {y}) is outside the maps {a}"
-                    )));
-                }
                 let angle = (0..a.c).map(|c| self.angle.at(item, c, y, x)).collect();
-                Ok(HeadSample { angle, width: self.width.at(item, 0, y, x) })
+                HeadSample { angle, width: self.width.at(item, 0, y, x) }
             })
-            .collect()
+            .collect())
+    }
+}
+
+/// Refuses head samples outside maps of `shape` (batch item or pixel).
+pub(crate) fn check_head_points(
+    shape: crate::tensor::Shape,
+    item: usize,
+    points: &[(usize, usize)],
+) -> Result<(), BackendError> {
+    match points.iter().find(|&&(x, y)| item >= shape.n || x >= shape.w || y >= shape.h) {
+        Some(&(x, y)) => Err(BackendError::Graph(format!(
+            "head sample at item {item}, pixel ({x}, {y}) is outside the maps {shape}"
+        ))),
+        None => Ok(()),
     }
 }
 

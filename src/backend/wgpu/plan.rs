@@ -9,7 +9,7 @@ use super::ops::pool::{broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu}
 use super::ops::resize::resize_bilinear_gpu;
 use super::{GpuContext, GpuTensor, PreparedDispatch, Readback};
 use crate::backend::{
-    BackendError, Features, HeadEvaluation, HeadSample, HeadSource, PreparedPlan,
+    check_head_points, BackendError, Features, HeadEvaluation, HeadSample, HeadSource, PreparedPlan,
 };
 use crate::model::graph::{Network, Node, Plan, ValueId};
 use crate::model::MapOutputs;
@@ -170,11 +170,8 @@ impl HeadSource for GatheredHeads<'_> {
         let (angle, width) =
             (&plan.values[plan.outputs[1].0 .0], &plan.values[plan.outputs[2].0 .0]);
         let (a, k) = (angle.shape, angle.shape.c);
-        if let Some(&(x, y)) = points.iter().find(|&&(x, y)| item >= a.n || x >= a.w || y >= a.h) {
-            return Err(BackendError::Graph(format!(
-                "head sample at item {item}, pixel ({x}, {y}) is outside the maps {a}"
-            )));
-        }
+        check_head_points(a, item, points)?;
+
         let wanted = points.len() * (k + 1);
         if wanted == 0 {
             return Ok(Vec::new());
