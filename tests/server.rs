@@ -623,16 +623,27 @@ fn a_full_queue_answers_503_with_retry_after() {
 }
 
 #[test]
-fn too_many_requests_in_progress_get_503_overloaded() {
-    let server = TestServer::start_with(|c| c.max_in_flight = 1);
+fn too_many_requests_in_progress_get_503_overloaded_and_a_slow_upload_holds_no_slot() {
+    let server = TestServer::start_with(|c| {
+        c.max_in_flight = 1;
+        c.queue = 64;
+    });
     let png = frame_png();
+    // A slow upload is not counted against max_in_flight while its body arrives.
     let mut slow = start_slow_upload(server.addr, &png);
-    server.wait_in_progress(1); // the slow upload holds the one permit while its body arrives
-    let refused = post_png(server.addr, "/v1/grasps", &png);
-    assert_eq!((refused.status, refused.error_code().as_str()), (503, "overloaded"));
-    assert_eq!(refused.header("retry-after"), Some("1"));
+    server.wait_in_progress(1);
+    assert_eq!(post_png(server.addr, "/v1/grasps", &png).status, 200, "the upload holds no slot");
     slow.write_all(&png[png.len() / 2..]).unwrap();
     assert_eq!(read_answer(&mut slow).status, 200);
+    // Requests whose bodies are in compete for the one slot.
+    let answers = post_all_at_once(server.addr, "/v1/grasps", vec![png.clone(); 8]);
+    let refused: Vec<_> = answers.iter().filter(|a| a.status == 503).collect();
+    assert!(answers.iter().all(|a| a.status == 200 || a.status == 503));
+    assert!(!refused.is_empty(), "one slot, 8 at once: some are refused");
+    for a in &refused {
+        assert_eq!(a.error_code(), "overloaded");
+        assert_eq!(a.header("retry-after"), Some("1"));
+    }
     assert_eq!(post_png(server.addr, "/v1/grasps", &png).status, 200, "the permit is given back");
 }
 

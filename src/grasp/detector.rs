@@ -42,6 +42,11 @@ pub const MAX_SCALES: usize = 4;
 
 /// Most grasps one request may ask for.
 pub const MAX_TOP_K: usize = 100;
+/// Smallest base d a request may ask for, pixels (a hundredth of a pixel: below it the
+/// triangle is a line).
+pub const MIN_BASE_PX: f32 = 0.01;
+/// Largest base d a request may ask for, pixels.
+pub const MAX_BASE_PX: f32 = 100_000.0;
 
 /// Milliseconds spent in each stage.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -167,9 +172,9 @@ impl DetectOptions {
             return Err(DetectError::Options(format!("a scale must be in [0.25, 4], not {bad}")));
         }
         if let Some(base) = self.base {
-            if !(base.is_finite() && base > 0.0 && base <= 100_000.0) {
+            if !(MIN_BASE_PX..=MAX_BASE_PX).contains(&base) {
                 return Err(DetectError::Options(format!(
-                    "base must be a positive number of pixels, not {base}"
+                    "base must be from {MIN_BASE_PX} to {MAX_BASE_PX} pixels, not {base}"
                 )));
             }
         }

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+use super::auth::ApiKeys;
 use crate::args::ModelArgs;
 use crate::backend::native::PrecisionChoice;
 use crate::backend::{BackendChoice, HeadEvaluation};
@@ -19,8 +20,8 @@ pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
 pub const DEFAULT_WORKERS: usize = 1;
 /// Default number of requests that may wait for a worker before new ones get 503.
 pub const DEFAULT_QUEUE: usize = 16;
-/// Default number of grasp requests being read or served at once (memory bound: this times the
-/// body limit); beyond it the answer is 503 `overloaded`.
+/// Default number of grasp requests being decoded, queued or served at once (counted once their
+/// body has arrived); beyond it the answer is 503 `overloaded`.
 pub const DEFAULT_MAX_IN_FLIGHT: usize = 32;
 /// Default time a request may take from arrival to answer.
 pub const DEFAULT_REQUEST_TIMEOUT_MS: u64 = 30_000;
@@ -30,6 +31,16 @@ pub const DEFAULT_LATENCY_WINDOW: usize = 1024;
 pub const DEFAULT_SHUTDOWN_TIMEOUT_MS: u64 = 30_000;
 /// Default Retry-After of 503 answers, seconds.
 pub const DEFAULT_RETRY_AFTER_S: u64 = 1;
+/// Default most open client connections (lowered to what the descriptor limit allows).
+pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
+/// Default time a connection may take to send a request's headers.
+pub const DEFAULT_HEADER_TIMEOUT_MS: u64 = 10_000;
+/// Default time an idle keep-alive connection stays open.
+pub const DEFAULT_KEEP_ALIVE_TIMEOUT_MS: u64 = 5_000;
+/// Default slowest average body upload, bytes per second (after the first second).
+pub const DEFAULT_MIN_BODY_RATE: u64 = 16 << 10;
+/// Default most request-body bytes held in memory at once, over all requests.
+pub const DEFAULT_MAX_BUFFERED_BYTES: usize = 256 << 20;
 
 /// Log line format.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -56,7 +67,8 @@ pub struct ServeArgs {
     /// Requests that may wait for a worker; beyond that the answer is 503 with Retry-After.
     #[arg(long, env = "TRIGRASP_QUEUE", default_value_t = DEFAULT_QUEUE)]
     pub queue: usize,
-    /// Grasp requests being read or served at once; beyond that the answer is 503 with Retry-After.
+    /// Grasp requests being decoded, queued or served at once, counted once their body has
+    /// arrived; beyond that the answer is 503 with Retry-After.
     #[arg(long, env = "TRIGRASP_MAX_IN_FLIGHT", default_value_t = DEFAULT_MAX_IN_FLIGHT)]
     pub max_in_flight: usize,
     /// Largest request body in bytes (413 beyond it).
@@ -85,6 +97,37 @@ pub struct ServeArgs {
     /// requests that send depth without a `camera` part.
     #[arg(long, env = "TRIGRASP_CAMERA_CONFIG")]
     pub camera_config: Option<PathBuf>,
+    /// Most open client connections; beyond it the oldest connection with no request in
+    /// progress is closed, or the new one is refused with 503. Lowered to fit the process's
+    /// descriptor limit.
+    #[arg(long, env = "TRIGRASP_MAX_CONNECTIONS", default_value_t = DEFAULT_MAX_CONNECTIONS)]
+    pub max_connections: usize,
+    /// Milliseconds a connection may take to send a request's headers, counted from its
+    /// opening or from the previous answer; then it is closed (408).
+    #[arg(long, env = "TRIGRASP_HEADER_TIMEOUT_MS", default_value_t = DEFAULT_HEADER_TIMEOUT_MS)]
+    pub header_timeout_ms: u64,
+    /// Milliseconds a keep-alive connection may stay idle between requests.
+    #[arg(long, env = "TRIGRASP_KEEP_ALIVE_TIMEOUT_MS", default_value_t = DEFAULT_KEEP_ALIVE_TIMEOUT_MS)]
+    pub keep_alive_timeout_ms: u64,
+    /// Slowest average upload of a request body in bytes per second, after its first second
+    /// (408 `body_too_slow` below it); 0 turns the check off.
+    #[arg(long, env = "TRIGRASP_MIN_BODY_RATE", default_value_t = DEFAULT_MIN_BODY_RATE)]
+    pub min_body_rate: u64,
+    /// Most request-body bytes held in memory at once over all requests (503 `overloaded`
+    /// beyond it); at least --max-body-bytes.
+    #[arg(long, env = "TRIGRASP_MAX_BUFFERED_BYTES", default_value_t = DEFAULT_MAX_BUFFERED_BYTES)]
+    pub max_buffered_bytes: usize,
+    /// A file of API keys, one per line: then every endpoint but the health probes, the demo
+    /// page and the OpenAPI document wants `Authorization: Bearer <key>` (401 otherwise).
+    #[arg(long, env = "TRIGRASP_API_KEY_FILE")]
+    pub api_key_file: Option<PathBuf>,
+    /// With --api-key-file: leave `/metrics` open (for a scraper without the key).
+    #[arg(long, env = "TRIGRASP_OPEN_METRICS", default_value_t = false)]
+    pub open_metrics: bool,
+    /// Browser origins allowed to call the API (CORS), comma-separated, e.g.
+    /// `https://cell.example`; none by default.
+    #[arg(long, env = "TRIGRASP_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
     /// Log format.
     #[arg(long, env = "TRIGRASP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -107,6 +150,64 @@ pub enum ConfigError {
         /// Why.
         reason: String,
     },
+    /// The API key file cannot be used.
+    #[error("API key file {path}: {reason}")]
+    ApiKeys {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// A CORS origin is not `scheme://host[:port]`.
+    #[error("CORS origin {0:?} is not of the form scheme://host[:port]")]
+    CorsOrigin(String),
+    /// The memory bound on bodies is below one body.
+    #[error("max_buffered_bytes ({buffered}) must be at least max_body_bytes ({body})")]
+    BufferedBelowBody {
+        /// --max-buffered-bytes.
+        buffered: usize,
+        /// --max-body-bytes.
+        body: usize,
+    },
+}
+
+/// Limits of the connection layer (SPEC section 4: a hostile network must not take the service
+/// down).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConnectionLimits {
+    /// Most open connections.
+    pub max_connections: usize,
+    /// Longest time to receive a request's headers.
+    pub header_timeout: Duration,
+    /// Longest idle time between requests on a keep-alive connection.
+    pub keep_alive_timeout: Duration,
+    /// Slowest average body upload, bytes per second (0: unchecked).
+    pub min_body_rate: u64,
+    /// Most request-body bytes held at once over all requests.
+    pub max_buffered_bytes: usize,
+}
+
+impl Default for ConnectionLimits {
+    fn default() -> Self {
+        Self {
+            max_connections: DEFAULT_MAX_CONNECTIONS,
+            header_timeout: Duration::from_millis(DEFAULT_HEADER_TIMEOUT_MS),
+            keep_alive_timeout: Duration::from_millis(DEFAULT_KEEP_ALIVE_TIMEOUT_MS),
+            min_body_rate: DEFAULT_MIN_BODY_RATE,
+            max_buffered_bytes: DEFAULT_MAX_BUFFERED_BYTES,
+        }
+    }
+}
+
+/// Who may call the service: API keys and browser origins.
+#[derive(Clone, Debug, Default)]
+pub struct AccessConfig {
+    /// Accepted bearer tokens; none: no authentication.
+    pub api_keys: Option<ApiKeys>,
+    /// With keys: `/metrics` is open anyway.
+    pub open_metrics: bool,
+    /// Origins allowed by CORS.
+    pub cors_origins: Vec<String>,
 }
 
 /// The service's configuration, typed.
@@ -126,7 +227,7 @@ pub struct ServerConfig {
     pub workers: usize,
     /// Queue capacity (requests waiting for a worker).
     pub queue: usize,
-    /// Grasp requests being read or served at once.
+    /// Grasp requests being decoded, queued or served at once (after their upload).
     pub max_in_flight: usize,
     /// Largest request body, bytes.
     pub max_body_bytes: usize,
@@ -144,6 +245,10 @@ pub struct ServerConfig {
     pub latency_window: usize,
     /// The cell's camera and gripper, for depth requests without a `camera` part.
     pub camera: Option<CameraSetup>,
+    /// Connection limits.
+    pub connections: ConnectionLimits,
+    /// Authentication and CORS.
+    pub access: AccessConfig,
 }
 
 impl ServerConfig {
@@ -166,6 +271,8 @@ impl ServerConfig {
             retry_after_s: DEFAULT_RETRY_AFTER_S,
             latency_window: DEFAULT_LATENCY_WINDOW,
             camera: None,
+            connections: ConnectionLimits::default(),
+            access: AccessConfig::default(),
         }
     }
 
@@ -176,12 +283,32 @@ impl ServerConfig {
             ("queue", self.queue),
             ("max_in_flight", self.max_in_flight),
             ("latency_window", self.latency_window),
+            ("max_connections", self.connections.max_connections),
         ];
-        match counts.iter().find(|(_, v)| *v == 0) {
-            Some((name, _)) => Err(ConfigError::Zero(name)),
-            None => Ok(()),
+        if let Some((name, _)) = counts.iter().find(|(_, v)| *v == 0) {
+            return Err(ConfigError::Zero(name));
         }
+        if self.connections.max_buffered_bytes < self.max_body_bytes {
+            return Err(ConfigError::BufferedBelowBody {
+                buffered: self.connections.max_buffered_bytes,
+                body: self.max_body_bytes,
+            });
+        }
+        if let Some(bad) = self.access.cors_origins.iter().find(|o| !valid_origin(o)) {
+            return Err(ConfigError::CorsOrigin(bad.clone()));
+        }
+        Ok(())
     }
+}
+
+/// Whether `origin` is `http(s)://host[:port]` with nothing after (the form browsers send).
+fn valid_origin(origin: &str) -> bool {
+    let rest = origin.strip_prefix("https://").or_else(|| origin.strip_prefix("http://"));
+    rest.is_some_and(|r| {
+        !r.is_empty()
+            && r.bytes().all(|b| b.is_ascii_alphanumeric() || b"-.:[]".contains(&b))
+            && axum::http::HeaderValue::from_str(origin).is_ok()
+    })
 }
 
 /// Reads and checks a camera configuration file.
@@ -212,6 +339,18 @@ impl TryFrom<ServeArgs> for ServerConfig {
             retry_after_s: a.retry_after_s,
             latency_window: a.latency_window,
             camera: a.camera_config.as_deref().map(read_camera).transpose()?,
+            connections: ConnectionLimits {
+                max_connections: a.max_connections,
+                header_timeout: Duration::from_millis(a.header_timeout_ms),
+                keep_alive_timeout: Duration::from_millis(a.keep_alive_timeout_ms),
+                min_body_rate: a.min_body_rate,
+                max_buffered_bytes: a.max_buffered_bytes,
+            },
+            access: AccessConfig {
+                api_keys: a.api_key_file.as_deref().map(ApiKeys::read).transpose()?,
+                open_metrics: a.open_metrics,
+                cors_origins: a.cors_origins.iter().map(|o| o.trim().to_string()).collect(),
+            },
         };
         config.validate()?;
         Ok(config)

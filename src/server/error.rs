@@ -5,20 +5,23 @@
 //!
 //! | status | codes |
 //! |---|---|
-//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image`, `invalid_camera` (the camera description or gripper is unusable), `missing_camera` (depth without a camera description) |
+//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image`, `invalid_camera` (the camera description or gripper is unusable), `missing_camera` (depth without a camera description), `malformed_request` (not valid HTTP/1.1: bad characters in the target, bad or repeated Content-Length, bad chunking), `bad_request` (another malformed part) |
+//! | 401 | `unauthorized` (with `--api-key-file`: no or a wrong bearer token) |
 //! | 404 / 405 | `not_found`, `method_not_allowed` |
-//! | 408 | `request_timeout` (the client was too slow sending the request) |
+//! | 408 | `request_timeout` (the client was too slow sending the request), `header_timeout` (the headers did not arrive within `--header-timeout-ms`), `body_too_slow` (the body arrived slower than `--min-body-rate`) |
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
+//! | 414 / 431 | `uri_too_long`, `headers_too_large` (from the protocol layer) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
 //! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
 //! | 500 | `internal` |
-//! | 503 | `queue_full`, `overloaded` (too many requests in progress), `not_ready`, `timeout` |
+//! | 503 | `queue_full`, `overloaded` (too many requests in progress, the body memory bound reached, or too many connections), `not_ready`, `timeout` |
 
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use thiserror::Error;
 
+use super::request_log::ErrorNote;
 use super::worker::JobError;
 use crate::api::ErrorJson;
 use crate::grasp::spatial::SpatialError;
@@ -71,13 +74,29 @@ pub enum ApiError {
         /// Seconds to wait.
         retry_after_s: u64,
     },
-    /// Too many grasp requests are being read or served.
-    #[error("the service is overloaded: {limit} requests are in progress; retry after {retry_after_s} s")]
+    /// Too many grasp requests in progress, or the bound on buffered request bodies reached.
+    #[error("the service is overloaded: {reason}; retry after {retry_after_s} s")]
     Overloaded {
-        /// The limit.
-        limit: usize,
+        /// Which limit.
+        reason: String,
         /// Seconds to wait.
         retry_after_s: u64,
+    },
+    /// With API keys: no bearer token, or not an accepted one.
+    #[error("{}", if *sent_key { "the bearer token is not an accepted API key" } else { "this endpoint needs an API key: send Authorization: Bearer <key>" })]
+    Unauthorized {
+        /// Whether the request sent a token at all.
+        sent_key: bool,
+    },
+    /// The request is not valid HTTP/1.1 (its body's chunking, here; the protocol layer's own
+    /// head errors are rewritten in `conn::io` with the same code).
+    #[error("the request is not valid HTTP/1.1: {0}")]
+    Malformed(String),
+    /// The body arrived slower than the minimum rate.
+    #[error("the request body arrived slower than {min_rate} bytes/s: send it at once")]
+    BodyTooSlow {
+        /// The minimum rate, bytes/s.
+        min_rate: u64,
     },
     /// The model is not loaded yet (or failed to load).
     #[error("the service is not ready: {reason}")]
@@ -144,11 +163,14 @@ impl From<SpatialError> for ApiError {
 pub fn status_code_name(status: StatusCode) -> &'static str {
     match status.as_u16() {
         400 => "bad_request",
+        401 => "unauthorized",
         404 => "not_found",
         405 => "method_not_allowed",
         408 => "request_timeout",
         413 => "body_too_large",
+        414 => "uri_too_long",
         415 => "unsupported_media_type",
+        431 => "headers_too_large",
         422 => "unprocessable",
         503 => "unavailable",
         s if s >= 500 => "internal",
@@ -179,6 +201,9 @@ impl ApiError {
             | ApiError::Overloaded { .. }
             | ApiError::NotReady { .. }
             | ApiError::Timeout { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Unauthorized { .. } => StatusCode::UNAUTHORIZED,
+            ApiError::Malformed(_) => StatusCode::BAD_REQUEST,
+            ApiError::BodyTooSlow { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Status { status, .. } => *status,
         }
@@ -206,6 +231,9 @@ impl ApiError {
             ApiError::Overloaded { .. } => "overloaded",
             ApiError::NotReady { .. } => "not_ready",
             ApiError::Timeout { .. } => "timeout",
+            ApiError::Unauthorized { .. } => "unauthorized",
+            ApiError::Malformed(_) => "malformed_request",
+            ApiError::BodyTooSlow { .. } => "body_too_slow",
             ApiError::Internal(_) => "internal",
             ApiError::Status { status, .. } => status_code_name(*status),
         }
@@ -231,17 +259,13 @@ impl IntoResponse for ApiError {
     /// The error JSON with its status; logged in the request's span (500 as an error, 503 as a warning).
     fn into_response(self) -> Response {
         let status = self.status();
-        if status == StatusCode::INTERNAL_SERVER_ERROR {
-            tracing::error!(status = status.as_u16(), code = self.code(), message = %self, "request failed");
-        } else if status.is_server_error() {
-            tracing::warn!(status = status.as_u16(), code = self.code(), message = %self, "request not served");
-        } else {
-            tracing::info!(status = status.as_u16(), code = self.code(), message = %self, "request refused");
-        }
+        let note = ErrorNote { code: self.code(), message: self.to_string() };
         let mut response = (status, Json(self.body())).into_response();
         if let Some(seconds) = self.retry_after_s() {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(seconds));
         }
+        // The request's one log line (request_log) says what went wrong.
+        response.extensions_mut().insert(note);
         response
     }
 }

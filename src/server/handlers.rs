@@ -30,13 +30,15 @@ async fn detect(
     let started = Instant::now();
     let config = state.config();
     let pool = state.pool()?;
-    let _admitted = state.admit()?;
     let model =
         state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
     let query = GraspQuery::from_uri(request.uri())?;
     let options = query.options()?;
     let reject_infeasible = query.reject_infeasible()?;
     let upload = upload(request, config.max_body_bytes).await?;
+    // Counted once the body is in: a slow upload holds only its bytes (the connection layer's
+    // memory bound and minimum rate), never a slot of the model's.
+    let _admitted = state.admit()?;
     let depth = match (upload.depth, upload.camera) {
         (None, None) => None,
         (None, Some(_)) => {

@@ -69,7 +69,7 @@ impl GraspQuery {
             None => None,
         };
         let base = match &self.base {
-            Some(v) => Some(parse("base", v, "a positive number of pixels")?),
+            Some(v) => Some(parse("base", v, "a number of pixels from 0.01 to 100000")?),
             None => None,
         };
         let scales = match &self.scales {

@@ -78,6 +78,49 @@ pub struct Gauges {
     pub ready: bool,
     /// Model id and backend, once loaded.
     pub model: Option<(String, String)>,
+    /// Request-body bytes held now (rounded up to KiB per request).
+    pub buffered_bytes: usize,
+    /// Most request-body bytes that may be held.
+    pub buffered_capacity: usize,
+}
+
+/// What happened to connections, by outcome (the labels of `trigrasp_connections_total`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ConnectionEvent {
+    /// Accepted and served.
+    Accepted,
+    /// Refused at the cap (every connection busy).
+    Refused,
+    /// Closed to make room at the cap (it had no request in progress).
+    Evicted,
+    /// Closed after the keep-alive timeout with no request.
+    IdleClosed,
+    /// Closed because its headers did not arrive within the header timeout.
+    HeaderTimeout,
+    /// Closed after a request head the protocol layer could not parse.
+    ProtocolError,
+}
+
+impl ConnectionEvent {
+    const ALL: [ConnectionEvent; 6] = [
+        ConnectionEvent::Accepted,
+        ConnectionEvent::Refused,
+        ConnectionEvent::Evicted,
+        ConnectionEvent::IdleClosed,
+        ConnectionEvent::HeaderTimeout,
+        ConnectionEvent::ProtocolError,
+    ];
+
+    fn label(self) -> &'static str {
+        match self {
+            ConnectionEvent::Accepted => "accepted",
+            ConnectionEvent::Refused => "refused",
+            ConnectionEvent::Evicted => "evicted",
+            ConnectionEvent::IdleClosed => "idle_closed",
+            ConnectionEvent::HeaderTimeout => "header_timeout",
+            ConnectionEvent::ProtocolError => "protocol_error",
+        }
+    }
 }
 
 #[derive(Debug, Default)]
@@ -90,6 +133,12 @@ struct Counters {
     stages: BTreeMap<Stage, Histogram>,
     /// Requests refused because the queue was full.
     queue_full: u64,
+    /// Error answers by code.
+    errors: BTreeMap<&'static str, u64>,
+    /// Connection outcomes.
+    connections: BTreeMap<ConnectionEvent, u64>,
+    /// Failed accepts (descriptor exhaustion and the like).
+    accept_errors: u64,
 }
 
 /// The service's counters and histograms.
@@ -97,6 +146,16 @@ struct Counters {
 pub struct Metrics {
     counters: Mutex<Counters>,
     in_flight: AtomicI64,
+    open_connections: AtomicI64,
+}
+
+/// An open connection, counted until dropped.
+pub struct OpenConnection<'m>(&'m Metrics);
+
+impl Drop for OpenConnection<'_> {
+    fn drop(&mut self) {
+        self.0.open_connections.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 /// Decrements the in-flight gauge when dropped (also when a request is cancelled).
@@ -142,6 +201,37 @@ impl Metrics {
     /// Counts a request refused with a full queue.
     pub fn record_queue_full(&self) {
         self.counters().queue_full += 1;
+    }
+
+    /// Counts an error answer by its code.
+    pub fn record_error(&self, code: &'static str) {
+        *self.counters().errors.entry(code).or_default() += 1;
+    }
+
+    /// Error answers with `code` so far.
+    pub fn error_count(&self, code: &str) -> u64 {
+        self.counters().errors.get(code).copied().unwrap_or(0)
+    }
+
+    /// Counts a connection outcome.
+    pub fn record_connection(&self, event: ConnectionEvent) {
+        *self.counters().connections.entry(event).or_default() += 1;
+    }
+
+    /// Counts a failed accept.
+    pub fn record_accept_error(&self) {
+        self.counters().accept_errors += 1;
+    }
+
+    /// Counts a connection as open until the guard drops.
+    pub fn open_connection(&self) -> OpenConnection<'_> {
+        self.open_connections.fetch_add(1, Ordering::Relaxed);
+        OpenConnection(self)
+    }
+
+    /// Connections open now.
+    pub fn open_connections(&self) -> i64 {
+        self.open_connections.load(Ordering::Relaxed)
     }
 
     /// The number of requests counted for `route` with `status` (all methods).
@@ -198,6 +288,33 @@ impl Metrics {
             "Grasp requests refused with 503 because the queue was full.",
         );
         let _ = writeln!(out, "trigrasp_queue_full_total {}", c.queue_full);
+        header(
+            &mut out,
+            "trigrasp_errors_total",
+            "counter",
+            "Error answers by error code (refusals included).",
+        );
+        for (code, n) in &c.errors {
+            let _ = writeln!(out, "trigrasp_errors_total{{code=\"{code}\"}} {n}");
+        }
+        header(
+            &mut out,
+            "trigrasp_connections_total",
+            "counter",
+            "Client connections by outcome: accepted, refused at the cap, evicted at the cap, closed idle, closed for slow headers, closed after an unparsable request.",
+        );
+        for event in ConnectionEvent::ALL {
+            let n = c.connections.get(&event).copied().unwrap_or(0);
+            let _ =
+                writeln!(out, "trigrasp_connections_total{{outcome=\"{}\"}} {n}", event.label());
+        }
+        header(
+            &mut out,
+            "trigrasp_accept_errors_total",
+            "counter",
+            "Failed accepts (for instance no file descriptor left).",
+        );
+        let _ = writeln!(out, "trigrasp_accept_errors_total {}", c.accept_errors);
         gauge(
             &mut out,
             "trigrasp_http_requests_in_flight",
@@ -217,6 +334,24 @@ impl Metrics {
             gauges.queue_capacity.to_string(),
         );
         gauge(&mut out, "trigrasp_workers", "Inference workers.", gauges.workers.to_string());
+        gauge(
+            &mut out,
+            "trigrasp_connections_open",
+            "Client connections open now.",
+            self.open_connections().to_string(),
+        );
+        gauge(
+            &mut out,
+            "trigrasp_buffered_body_bytes",
+            "Request-body bytes held in memory now.",
+            gauges.buffered_bytes.to_string(),
+        );
+        gauge(
+            &mut out,
+            "trigrasp_buffered_body_capacity_bytes",
+            "Most request-body bytes that may be held (--max-buffered-bytes).",
+            gauges.buffered_capacity.to_string(),
+        );
         gauge(
             &mut out,
             "trigrasp_ready",

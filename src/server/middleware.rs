@@ -17,6 +17,7 @@ use tower_http::request_id::{MakeRequestId, RequestId};
 
 use super::error::ApiError;
 use super::panic::panic_message;
+use super::request_log::ErrorNote;
 use super::state::AppState;
 
 /// The request id header.
@@ -97,6 +98,9 @@ pub async fn track(State(state): State<AppState>, request: Request, next: Next) 
     let _in_flight = state.metrics().start_request();
     let start = Instant::now();
     let response = next.run(request).await;
+    if let Some(note) = response.extensions().get::<ErrorNote>() {
+        state.metrics().record_error(note.code);
+    }
     state.metrics().record_request(
         &route,
         method.as_str(),
@@ -136,10 +140,13 @@ pub async fn json_errors(response: Response) -> Response {
             _ => status.canonical_reason().unwrap_or("error").to_string(),
         },
     };
-    let json = ApiError::Status { status, message }.into_response();
+    let (json_parts, json) = ApiError::Status { status, message }.into_response().into_parts();
+    if let Some(note) = json_parts.extensions.get::<ErrorNote>() {
+        parts.extensions.insert(note.clone());
+    }
     parts.headers.remove(header::CONTENT_LENGTH);
     parts.headers.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
-    Response::from_parts(parts, json.into_body())
+    Response::from_parts(parts, json)
 }
 
 /// The answer to a handler that panicked: 500 with the error JSON; the server goes on.

@@ -12,7 +12,9 @@
 //! it, never the other way), `panic` (panic payload messages), `metrics`, `latency`, `stages`,
 //! `page`, `openapi`, `logging`. Every JSON body is a type of [`crate::api`].
 
+pub mod auth;
 mod config;
+pub mod conn;
 pub mod error;
 pub mod handlers;
 pub mod input;
@@ -23,12 +25,13 @@ pub mod middleware;
 pub mod openapi;
 pub mod page;
 pub mod panic;
+pub mod request_log;
 pub mod routes;
 pub mod stages;
 pub mod state;
 pub mod worker;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Instant;
@@ -38,7 +41,7 @@ use thiserror::Error;
 use tokio::net::TcpListener;
 use tokio::sync::Notify;
 
-pub use config::{ConfigError, LogFormat, ServeArgs, ServerConfig};
+pub use config::{AccessConfig, ConfigError, ConnectionLimits, LogFormat, ServeArgs, ServerConfig};
 pub use state::{AppState, Phase};
 use worker::{PoolConfig, WorkerPool};
 
@@ -167,8 +170,17 @@ impl Server {
                 stopping.notify_one();
             }
         };
-        let serve =
-            axum::serve(self.listener, self.app).with_graceful_shutdown(graceful).into_future();
+        let summaries = {
+            let log = state.request_log().clone();
+            tokio::spawn(async move {
+                let mut tick = tokio::time::interval(request_log::SUMMARY_INTERVAL);
+                loop {
+                    tick.tick().await;
+                    log.summarise();
+                }
+            })
+        };
+        let serve = conn::serve(self.listener, self.app, state.clone(), graceful);
         let limit = state.config().shutdown_timeout;
         let served = tokio::select! {
             r = serve => r,
@@ -177,6 +189,8 @@ impl Server {
                 Ok(())
             }
         };
+        summaries.abort();
+        state.request_log().summarise();
         let workers = state.clone();
         let _ = tokio::task::spawn_blocking(move || workers.stop_workers()).await;
         tracing::info!("stopped");

@@ -9,9 +9,10 @@ use axum::Router;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::timeout::TimeoutLayer;
-use tower_http::trace::{DefaultOnResponse, TraceLayer};
-use tracing::Level;
+use tower_http::trace::TraceLayer;
 
+use super::auth::{cors_layer, require_key};
+use super::conn::body_failures;
 use super::middleware::{
     json_errors, panic_response, request_span, sanitize_request_id, security_headers, track,
     RequestIds, REQUEST_ID_HEADER,
@@ -51,9 +52,10 @@ pub fn routes() -> Router<AppState> {
 }
 
 /// `routes` (the service's, plus any an embedding program merged in) with every layer:
-/// from the outside in, request id check (a bad client id dropped), request id, trace span,
-/// request id on the answer, metrics, security headers, error JSON, panic catcher, timeout,
-/// body limit.
+/// from the outside in, request id check (a bad client id dropped), request id, trace span
+/// (and the request's rate-limited log line), request id on the answer, CORS (when origins are
+/// configured), metrics, security headers, error JSON, API key, panic catcher, timeout, body
+/// limit, body failures (a body cut off by the connection layer answers for itself).
 pub fn with_layers(routes: Router<AppState>, state: AppState) -> Router {
     let config = state.config();
     let request_id = HeaderName::from_static(REQUEST_ID_HEADER);
@@ -61,20 +63,27 @@ pub fn with_layers(routes: Router<AppState>, state: AppState) -> Router {
     // a readiness probe's 503 while the model loads is no error.
     let trace = TraceLayer::new_for_http()
         .make_span_with(request_span)
-        .on_response(DefaultOnResponse::new().level(Level::INFO))
+        .on_response(state.request_log().clone())
         .on_failure(());
     // Each `layer` call wraps the ones before it (and maps its answer back to an axum response).
-    routes
+    let router = routes
         .fallback(handlers::not_found)
+        .layer(axum::middleware::from_fn_with_state(state.clone(), body_failures))
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
             config.request_timeout + OUTER_TIMEOUT_GRACE,
         ))
         .layer(CatchPanicLayer::custom(panic_response))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), require_key))
         .layer(axum::middleware::map_response(json_errors))
         .layer(axum::middleware::map_response(security_headers))
-        .layer(axum::middleware::from_fn_with_state(state.clone(), track))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), track));
+    let router = match cors_layer(&config.access) {
+        Some(cors) => router.layer(cors),
+        None => router,
+    };
+    router
         .layer(PropagateRequestIdLayer::new(request_id.clone()))
         .layer(trace)
         .layer(SetRequestIdLayer::new(request_id, RequestIds::default()))

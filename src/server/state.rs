@@ -7,9 +7,11 @@ use std::sync::{Arc, OnceLock};
 use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
 
 use super::config::ServerConfig;
+use super::conn::body::BodyRules;
 use super::error::ApiError;
 use super::latency::LatencyWindow;
 use super::metrics::{Gauges, Metrics};
+use super::request_log::RequestLog;
 use super::worker::WorkerPool;
 use crate::api::ModelJson;
 
@@ -46,6 +48,8 @@ struct Inner {
     pool: OnceLock<WorkerPool>,
     model: OnceLock<ModelJson>,
     admission: Arc<Semaphore>,
+    body_budget: Arc<Semaphore>,
+    request_log: RequestLog,
 }
 
 /// The shared state; cheap to clone.
@@ -57,6 +61,7 @@ impl AppState {
     pub fn new(config: ServerConfig) -> Self {
         let latency = LatencyWindow::new(config.latency_window);
         let admission = Arc::new(Semaphore::new(config.max_in_flight));
+        let body_budget = BodyRules::budget_for(config.connections.max_buffered_bytes);
         Self(Arc::new(Inner {
             config,
             metrics: Metrics::default(),
@@ -65,6 +70,8 @@ impl AppState {
             pool: OnceLock::new(),
             model: OnceLock::new(),
             admission,
+            body_budget,
+            request_log: RequestLog::default(),
         }))
     }
 
@@ -132,7 +139,7 @@ impl AppState {
     /// is given back on drop), else refuses it at once.
     pub fn admit(&self) -> Result<OwnedSemaphorePermit, ApiError> {
         self.0.admission.clone().try_acquire_owned().map_err(|_| ApiError::Overloaded {
-            limit: self.config().max_in_flight,
+            reason: format!("{} requests are in progress", self.config().max_in_flight),
             retry_after_s: self.config().retry_after_s,
         })
     }
@@ -156,7 +163,25 @@ impl AppState {
             workers: pool.map_or(0, WorkerPool::workers),
             ready: self.phase() == Phase::Ready,
             model: self.model().map(|m| (m.model_id.clone(), m.backend.clone())),
+            buffered_bytes: self.buffered_bytes(),
+            buffered_capacity: self.config().connections.max_buffered_bytes,
         }
+    }
+
+    /// The permits of the bound on buffered request bodies (KiB each).
+    pub fn body_budget(&self) -> &Arc<Semaphore> {
+        &self.0.body_budget
+    }
+
+    /// Request-body bytes held now, by the permits taken.
+    pub fn buffered_bytes(&self) -> usize {
+        let total = BodyRules::permits_for(self.config().connections.max_buffered_bytes);
+        total.saturating_sub(self.0.body_budget.available_permits()) * 1024
+    }
+
+    /// The rate limiter of request log lines.
+    pub fn request_log(&self) -> &RequestLog {
+        &self.0.request_log
     }
 
     /// Closes the queue and waits for the workers (blocking).

@@ -127,10 +127,10 @@ impl TestServer {
         });
     }
 
-    /// Polls until `n` grasp requests hold an admission permit (fails after 20 s).
+    /// Polls until `n` requests are being handled (uploads included; fails after 20 s).
     pub fn wait_in_progress(&self, n: usize) {
-        wait_until(&format!("{n} grasp request(s) in progress"), WAIT, || {
-            self.state.in_progress() == n
+        wait_until(&format!("{n} request(s) in progress"), WAIT, || {
+            self.state.metrics().in_flight() == n as i64
         });
     }
 
