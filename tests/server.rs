@@ -121,10 +121,7 @@ fn cornell_frames_give_grasps_inside_the_image() {
     let answer = post(server.addr, "/v1/grasps?min_confidence=0", "image/jpeg", &jpeg);
     assert_eq!(answer.status, 200, "{}", answer.text());
     check_detection(&answer.json(), 640, 480, 5);
-    let (content_type, body) = multipart(&[
-        ("note", "n.txt", "text/plain", b"ignored"),
-        ("image", "frame.png", "image/png", &frame_png()),
-    ]);
+    let (content_type, body) = multipart(&[("image", "frame.png", "image/png", &frame_png())]);
     let answer = post(server.addr, "/v1/grasps?top_k=2&min_confidence=0", &content_type, &body);
     assert_eq!(answer.status, 200, "{}", answer.text());
     check_detection(&answer.json(), 640, 480, 2);
@@ -187,7 +184,8 @@ fn every_bad_input_gets_its_status_and_a_json_error() {
         "the frame must fit the body limit, the noise image not"
     );
     let gif = b"GIF89a\x01\x00\x01\x00\x80\x00\x00\xff\xff\xff\x00\x00\x00!\xf9\x04\x00\x00\x00\x00\x00,\x00\x00\x00\x00\x01\x00\x01\x00\x00\x02\x02D\x01\x00;".to_vec();
-    let (missing_ct, missing_body) = multipart(&[("file", "x.png", "image/png", &png)]);
+    let (missing_ct, missing_body) = multipart(&[("depth", "x.png", "image/png", &png)]);
+    let (unknown_ct, unknown_body) = multipart(&[("file", "x.png", "image/png", &png)]);
     let (text_part_ct, text_part_body) = multipart(&[("image", "x.txt", "text/plain", b"hello")]);
     let ct = |v: &str| vec![("Content-Type", v.to_string())];
     let grasps = |q: &str| format!("/v1/grasps{q}");
@@ -382,6 +380,15 @@ fn every_bad_input_gets_its_status_and_a_json_error() {
             png.clone(),
             400,
             "invalid_query",
+        ),
+        (
+            "multipart with an unknown field",
+            "POST",
+            grasps(""),
+            vec![("Content-Type", unknown_ct)],
+            unknown_body,
+            400,
+            "invalid_multipart",
         ),
         (
             "multipart without image",
@@ -671,7 +678,11 @@ fn a_panicking_handler_gives_500_and_the_server_goes_on() {
 
 #[test]
 fn slow_requests_time_out_with_json_errors() {
-    let server = TestServer::start_with(|c| c.request_timeout = Duration::from_millis(1));
+    let server = TestServer::start_with(|c| {
+        c.request_timeout = Duration::from_millis(1);
+        // The outer timeout, not the body rate, is what this test is about.
+        c.connections.min_body_rate = 0;
+    });
     // The model cannot answer within 1 ms: the handler gives up with 503.
     let answer = post_png(server.addr, "/v1/grasps", &frame_png());
     assert_eq!((answer.status, answer.error_code().as_str()), (503, "timeout"));
@@ -1025,7 +1036,7 @@ fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
     let answer = send(server.addr, "", &bad_camera);
     assert_eq!(
         (answer.status, answer.json()["error"]["code"].as_str()),
-        (400, Some("invalid_camera"))
+        (422, Some("invalid_camera"))
     );
     let colour_as_depth: [(&str, &str, &str, &[u8]); 3] =
         [full[0], ("depth", "d.png", "image/png", &image), full[2]];

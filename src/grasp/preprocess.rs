@@ -218,15 +218,23 @@ impl fmt::Display for Roi {
 impl FromStr for Roi {
     type Err = RoiError;
 
-    /// Parses `"x,y,w,h"` (spaces around the numbers allowed). Checks the size is non-zero;
-    /// use [`Roi::check`] against the image.
+    /// Parses `"x,y,w,h"`: each a decimal integer of 1 to 9 digits without a sign or leading
+    /// zeros (spaces around the numbers allowed; the OpenAPI pattern says the same). Checks the
+    /// size is non-zero; use [`Roi::check`] against the image.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let syntax = || RoiError::Syntax { input: s.chars().take(64).collect() };
-        let parts: Vec<u32> = s
-            .split(',')
-            .map(|p| p.trim().parse::<u32>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| syntax())?;
+        let number = |p: &str| {
+            let digits = p.trim_matches(' ');
+            let plain = (1..=9).contains(&digits.len())
+                && digits.bytes().all(|b| b.is_ascii_digit())
+                && (digits == "0" || !digits.starts_with('0'));
+            if plain {
+                digits.parse::<u32>().ok()
+            } else {
+                None
+            }
+        };
+        let parts: Vec<u32> = s.split(',').map(number).collect::<Option<_>>().ok_or_else(syntax)?;
         let [x, y, w, h] = parts[..] else { return Err(syntax()) };
         let roi = Roi { x, y, w, h };
         if w == 0 || h == 0 {
@@ -675,6 +683,9 @@ mod tests {
             "1.5,0,5,5",
             "1;2;3;4",
             "99999999999,0,1,1",
+            "+1,0,5,5",
+            "01,0,5,5",
+            "1,0,5,\t5",
         ] {
             assert!(matches!(bad.parse::<Roi>(), Err(RoiError::Syntax { .. })), "{bad:?}");
         }

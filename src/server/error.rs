@@ -5,14 +5,14 @@
 //!
 //! | status | codes |
 //! |---|---|
-//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image`, `invalid_camera` (the camera description or gripper is unusable), `missing_camera` (depth without a camera description), `malformed_request` (not valid HTTP/1.1: bad characters in the target, bad or repeated Content-Length, bad chunking), `bad_request` (another malformed part) |
+//! | 400 | `empty_body`, `invalid_query`, `invalid_multipart`, `missing_image`, `missing_camera` (depth without a camera description), `malformed_request` (not valid HTTP/1.1: bad characters in the target, bad or repeated Content-Length, bad chunking), `bad_request` (another malformed part) |
 //! | 401 | `unauthorized` (with `--api-key-file`: no or a wrong bearer token) |
 //! | 404 / 405 | `not_found`, `method_not_allowed` |
 //! | 408 | `request_timeout` (the client was too slow sending the request), `header_timeout` (the headers did not arrive within `--header-timeout-ms`), `body_too_slow` (the body arrived slower than `--min-body-rate`) |
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
 //! | 414 / 431 | `uri_too_long`, `headers_too_large` (from the protocol layer) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
-//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_camera` (the camera part is not the camera JSON, or its values are unusable), `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
 //! | 500 | `internal` |
 //! | 503 | `queue_full`, `overloaded` (too many requests in progress, the body memory bound reached, or too many connections), `not_ready`, `timeout` |
 
@@ -186,7 +186,6 @@ impl ApiError {
             | ApiError::InvalidQuery(_)
             | ApiError::InvalidMultipart(_)
             | ApiError::MissingImage
-            | ApiError::InvalidCamera(_)
             | ApiError::MissingCamera => StatusCode::BAD_REQUEST,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
@@ -196,6 +195,7 @@ impl ApiError {
             }
             ApiError::Image(ImageError::UnsupportedFormat { .. } | ImageError::Corrupt { .. })
             | ApiError::InvalidRoi(_)
+            | ApiError::InvalidCamera(_)
             | ApiError::InvalidDepth(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::QueueFull { .. }
             | ApiError::Overloaded { .. }

@@ -193,7 +193,12 @@ async fn multipart_parts(request: Request, limit: usize) -> Result<Upload, ApiEr
             Some("image") => &mut image,
             Some("depth") => &mut depth,
             Some("camera") => &mut camera,
-            _ => continue,
+            other => {
+                return Err(ApiError::InvalidMultipart(format!(
+                    "unknown field {:?}: the fields are image, depth and camera",
+                    clip(other.unwrap_or_default())
+                )))
+            }
         };
         if slot.is_some() {
             return Err(ApiError::InvalidMultipart(format!(
