@@ -18,7 +18,7 @@ use trigrasp::eval::{
     SWEEP_SCALES,
 };
 use trigrasp::grasp::spatial::{CameraSetup, DepthImage};
-use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
+use trigrasp::grasp::{draw_checked, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
@@ -96,8 +96,9 @@ enum Command {
         /// Multi-scale detection: the region scaled by each factor (e.g. 1,0.67), grasps merged.
         #[arg(long, value_delimiter = ',', default_value = "1")]
         scales: Vec<f32>,
-        /// Depth aligned with the image: a 16-bit PNG (units of the camera file's depth_scale,
-        /// millimetres by default), or raw little-endian f32 metres with --depth-size.
+        /// Depth aligned with the image: a 16-bit PNG or TIFF (units of the camera file's
+        /// depth_scale, millimetres by default), a 32-bit float TIFF (metres), or raw
+        /// little-endian f32 metres with --depth-size.
         #[arg(long, requires = "camera")]
         depth: Option<PathBuf>,
         /// Width and height of a raw f32 depth file, "WxH".
@@ -371,7 +372,7 @@ fn run(cli: Cli) -> Result<()> {
                             .context("--depth-size is WxH, e.g. 640x480")?;
                         DepthImage::from_f32_le(&raw, w, h)?
                     }
-                    None => DepthImage::from_png(&raw, setup.depth_scale)?,
+                    None => DepthImage::from_file_bytes(&raw, setup.depth_scale)?,
                 };
                 detection.lift(&depth, &setup, reject_infeasible)?;
             }
@@ -413,7 +414,13 @@ fn run(cli: Cli) -> Result<()> {
             }
             if let Some(path) = overlay {
                 let mut picture = trigrasp::grasp::decode_image(&bytes, &detector.limits)?;
-                draw_grasps(&mut picture, &detection.grasps, &OverlayStyle::default());
+                let checks = detection.feasibility();
+                draw_checked(
+                    &mut picture,
+                    &detection.grasps,
+                    checks.as_deref(),
+                    &OverlayStyle::default(),
+                );
                 picture.save(&path).with_context(|| format!("writing {}", path.display()))?;
             }
         }

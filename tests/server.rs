@@ -1049,3 +1049,208 @@ fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
         .iter()
         .all(|g| g["spatial"]["feasible"] == true));
 }
+
+fn cornell_raw(name: &str) -> Vec<u8> {
+    let raw = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cornell/raw");
+    std::fs::read(raw.join(name)).unwrap()
+}
+
+/// The grasps of a `/v1/grasps` answer as the library's type (the JSON's f32 values round-trip).
+fn grasps_of(json: &Value) -> Vec<trigrasp::grasp::Grasp> {
+    let f = |g: &Value, k: &str| g[k].as_f64().unwrap() as f32;
+    json["grasps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| {
+            let theta = f(g, "theta");
+            trigrasp::grasp::Grasp::new(
+                f(g, "x"),
+                f(g, "y"),
+                theta,
+                f(g, "w"),
+                f(g, "d"),
+                f(g, "confidence"),
+            )
+        })
+        .collect()
+}
+
+/// The checks of a `/v1/grasps` answer with depth, from each grasp's `spatial.flags`.
+fn checks_of(json: &Value) -> Vec<trigrasp::grasp::spatial::Feasibility> {
+    json["grasps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| {
+            let flag = |k: &str| g["spatial"]["flags"][k].as_bool().unwrap();
+            trigrasp::grasp::spatial::Feasibility {
+                no_valid_depth: flag("no_valid_depth"),
+                depth_unreliable: flag("depth_unreliable"),
+                opening_out_of_range: flag("opening_out_of_range"),
+                finger_collision: flag("finger_collision"),
+            }
+        })
+        .collect()
+}
+
+/// The colour-only overlay is what it always was: the image with `draw_grasps` of the answer's
+/// grasps (the unchanged drawing function, so the same bytes as before depth existed). With
+/// depth, grasps failing a check are drawn dashed in the infeasible colour with the legend:
+/// exactly `draw_checked` of the answer's grasps and flags, and not the plain drawing.
+#[test]
+fn the_overlay_is_unchanged_without_depth_and_shows_the_failed_checks_with_it() {
+    use trigrasp::grasp::{decode_image, draw_checked, draw_grasps, ImageLimits, OverlayStyle};
+    let server = TestServer::start(test_config());
+    let image = cornell_raw("pcd0100r.png");
+    let frame = decode_image(&image, &ImageLimits::default()).unwrap();
+    let query = "top_k=4&min_confidence=0";
+    let answer = post_png(server.addr, &format!("/v1/grasps?{query}"), &image);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let grasps = grasps_of(&answer.json());
+    assert_eq!(grasps.len(), 4);
+    let drawn = post_png(server.addr, &format!("/v1/grasps/overlay?{query}"), &image);
+    assert_eq!(drawn.status, 200);
+    let mut expected = frame.clone();
+    draw_grasps(&mut expected, &grasps, &OverlayStyle::default());
+    let got = image::load_from_memory(&drawn.body).unwrap().to_rgb8();
+    assert_eq!(got, expected, "the colour-only overlay changed");
+
+    // With depth and a gripper that opens at most 2 cm: every grasp fails opening_out_of_range.
+    let camera = br#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5},
+        "gripper": {"base_m": 0.04, "opening_min_m": 0.0, "opening_max_m": 0.02, "clearance_m": 0.01}}"#;
+    let depth = cornell_raw("pcd0100d.png");
+    let parts: [(&str, &str, &str, &[u8]); 3] = [
+        ("image", "r.png", "image/png", &image),
+        ("depth", "d.png", "image/png", &depth),
+        ("camera", "c.json", "application/json", camera),
+    ];
+    let (content_type, body) = multipart(&parts);
+    let answer = post(server.addr, &format!("/v1/grasps?{query}"), &content_type, &body);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let json = answer.json();
+    let (grasps, checks) = (grasps_of(&json), checks_of(&json));
+    assert!(checks.iter().all(|c| c.opening_out_of_range), "{json}");
+    let drawn = post(server.addr, &format!("/v1/grasps/overlay?{query}"), &content_type, &body);
+    assert_eq!(drawn.status, 200, "{}", drawn.text());
+    let got = image::load_from_memory(&drawn.body).unwrap().to_rgb8();
+    let mut expected = frame.clone();
+    draw_checked(&mut expected, &grasps, Some(&checks), &OverlayStyle::default());
+    assert_eq!(got, expected);
+    let mut plain = frame.clone();
+    draw_grasps(&mut plain, &grasps, &OverlayStyle::default());
+    assert_ne!(got, plain, "the failed checks are not shown");
+    let red = got.pixels().filter(|p| **p == trigrasp::grasp::INFEASIBLE_COLOUR).count();
+    assert!(red > 200, "{red} pixels in the infeasible colour");
+}
+
+/// Every bad depth or camera input through HTTP is a clear 4xx naming the problem; the camera
+/// can come as the `camera` query parameter (URL-encoded JSON) instead of a part; a float TIFF
+/// depth part works like the 16-bit PNG.
+#[test]
+fn bad_depth_and_camera_inputs_are_4xx_and_the_camera_may_be_a_query_parameter() {
+    let server = TestServer::start(test_config());
+    let image = cornell_raw("pcd0100r.png");
+    let depth = cornell_raw("pcd0100d.png");
+    let kinect = r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}}"#;
+    let send = |query: &str, depth: (&str, &[u8]), camera: Option<&str>| {
+        let mut parts: Vec<(&str, &str, &str, &[u8])> =
+            vec![("image", "r.png", "image/png", &image), ("depth", "d", depth.0, depth.1)];
+        if let Some(c) = camera {
+            parts.push(("camera", "c.json", "application/json", c.as_bytes()));
+        }
+        let (content_type, body) = multipart(&parts);
+        post(server.addr, &format!("/v1/grasps?top_k=2&{query}"), &content_type, &body)
+    };
+    let code =
+        |a: &Answer| (a.status, a.json()["error"]["code"].as_str().unwrap_or("").to_string());
+    let png16 = |w: u32, h: u32, v: u16| {
+        let mut png = Vec::new();
+        image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(w, h, image::Luma([v]))
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
+        png
+    };
+    let float_tiff = |values: &[f32]| {
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        tiff::encoder::TiffEncoder::new(&mut bytes)
+            .unwrap()
+            .write_image::<tiff::encoder::colortype::Gray32Float>(640, 480, values)
+            .unwrap();
+        bytes.into_inner()
+    };
+    let mut grey8 = Vec::new();
+    image::GrayImage::from_pixel(640, 480, image::Luma([100]))
+        .write_to(&mut std::io::Cursor::new(&mut grey8), image::ImageFormat::Png)
+        .unwrap();
+    let (small, zeros, nan) =
+        (png16(320, 240, 1000), png16(640, 480, 0), float_tiff(&vec![f32::NAN; 640 * 480]));
+    for (what, depth, message) in [
+        ("another size", ("image/png", &small[..]), "320x240"),
+        ("all zero", ("image/png", &zeros[..]), "no valid reading"),
+        ("all NaN", ("image/tiff", &nan[..]), "no valid reading"),
+        ("8-bit", ("image/png", &grey8[..]), "16-bit"),
+    ] {
+        let a = send("", depth, Some(kinect));
+        assert_eq!(code(&a), (422, "invalid_depth".into()), "{what}: {}", a.text());
+        let m = a.json()["error"]["message"].as_str().unwrap().to_string();
+        assert!(m.contains(message), "{what}: {m}");
+    }
+    let with = |extra: &str| kinect.replacen("}}", &format!("}}, {extra}}}"), 1);
+    for (what, camera) in [
+        ("no intrinsics", r#"{"depth_scale": 0.001}"#.to_string()),
+        ("absurd fx", kinect.replace("\"fx\": 525", "\"fx\": 1e9")),
+        ("negative fy", kinect.replace("\"fy\": 525", "\"fy\": -5")),
+        ("zero depth scale", with(r#""depth_scale": 0"#)),
+        (
+            "non-rigid pose",
+            with(r#""camera_pose": {"matrix": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#),
+        ),
+        (
+            "empty opening range",
+            with(
+                r#""gripper": {"base_m": 0.04, "opening_min_m": 0.2, "opening_max_m": 0.1, "clearance_m": 0.01}"#,
+            ),
+        ),
+        ("unknown field", with(r#""fov": 60"#)),
+        ("not JSON", "fx=525".into()),
+    ] {
+        let a = send("", ("image/png", &depth), Some(&camera));
+        assert_eq!(code(&a), (400, "invalid_camera".into()), "{what} ({camera}): {}", a.text());
+        assert!(serde_json::from_str::<Value>(&camera).is_ok() || what == "not JSON", "{camera}");
+    }
+    // The camera as a query parameter: the same grasps as with the part.
+    let encoded: String =
+        kinect
+            .bytes()
+            .map(|b| {
+                if b.is_ascii_alphanumeric() {
+                    (b as char).to_string()
+                } else {
+                    format!("%{b:02X}")
+                }
+            })
+            .collect();
+    let by_part = send("min_confidence=0", ("image/png", &depth), Some(kinect));
+    let by_query = send(&format!("min_confidence=0&camera={encoded}"), ("image/png", &depth), None);
+    assert_eq!((by_part.status, by_query.status), (200, 200), "{}", by_query.text());
+    assert_eq!(by_part.json()["grasps"], by_query.json()["grasps"]);
+    assert!(by_query.json()["grasps"][0]["spatial"]["depth_m"].as_f64().is_some());
+    let a = send(&format!("camera={encoded}"), ("image/png", &depth), Some(kinect));
+    assert_eq!(code(&a), (400, "invalid_camera".into()), "given twice: {}", a.text());
+    let a = send("camera=%7B%22fx%22%3A1%7D", ("image/png", &depth), None);
+    assert_eq!(code(&a), (400, "invalid_camera".into()), "{}", a.text());
+    let a = post_png(server.addr, &format!("/v1/grasps?camera={encoded}"), &image);
+    assert_eq!(code(&a), (400, "invalid_query".into()), "camera without depth: {}", a.text());
+    // The same depth as a float TIFF in metres: the same grasps in metres.
+    let metres: Vec<f32> = image::load_from_memory(&depth)
+        .unwrap()
+        .into_luma16()
+        .into_raw()
+        .into_iter()
+        .map(|mm| f32::from(mm) * 0.001)
+        .collect();
+    let by_tiff = send("min_confidence=0", ("image/tiff", &float_tiff(&metres)), Some(kinect));
+    assert_eq!(by_tiff.status, 200, "{}", by_tiff.text());
+    assert_eq!(by_part.json()["grasps"], by_tiff.json()["grasps"]);
+}

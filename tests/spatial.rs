@@ -278,3 +278,66 @@ fn a_cell_describes_its_camera_and_gripper_in_json() {
         assert!(CameraSetup::from_json(bad).is_err(), "{bad}");
     }
 }
+
+/// A single-channel TIFF of `values` (row by row, `w x h`) written with the `tiff` crate.
+fn tiff_of<C: tiff::encoder::colortype::ColorType>(w: u32, h: u32, values: &[C::Inner]) -> Vec<u8>
+where
+    [C::Inner]: tiff::encoder::TiffValue,
+{
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    tiff::encoder::TiffEncoder::new(&mut bytes).unwrap().write_image::<C>(w, h, values).unwrap();
+    bytes.into_inner()
+}
+
+#[test]
+fn float_and_16_bit_tiffs_are_read_by_their_magic_bytes() {
+    use tiff::encoder::colortype::{Gray16, Gray32Float, Gray8, RGB32Float};
+    // A tilted plane in float metres: the same lift as from the f32 values themselves.
+    let tilted = plane([0.0, 0.34, -0.94], 0.8);
+    let metres: Vec<f32> = (0..H)
+        .flat_map(|v| (0..W).map(move |u| (u, v)))
+        .map(|(u, v)| tilted.at(u.into(), v.into()).unwrap())
+        .collect();
+    let float = tiff_of::<Gray32Float>(W, H, &metres);
+    assert!(float.starts_with(b"II*\0"));
+    let read = DepthImage::from_file_bytes(&float, 0.001).unwrap();
+    assert_eq!(read, tilted, "float TIFF metres are read as they were written");
+    let g = Grasp::new(300.0, 250.0, 0.5, 60.0, 20.0, 0.9);
+    assert_eq!(lift_default(&g, &read), lift_default(&g, &tilted));
+    // 16-bit TIFF in millimetres, like the 16-bit PNG, and a PNG through the same entry point.
+    let mm: Vec<u16> = vec![1000; 6];
+    let read = DepthImage::from_file_bytes(&tiff_of::<Gray16>(3, 2, &mm), 0.001).unwrap();
+    assert_eq!(read.size(), (3, 2));
+    assert!((read.at(2, 1).unwrap() - 1.0).abs() < 1e-6);
+    let mut png = Vec::new();
+    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(3, 2, image::Luma([1000u16]))
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    assert_eq!(DepthImage::from_file_bytes(&png, 0.001).unwrap(), read);
+    // Refused: colour and 8-bit TIFFs, all-NaN and all-zero floats, a truncated file, bytes
+    // that are neither PNG nor TIFF.
+    let rgb = tiff_of::<RGB32Float>(2, 2, &[1.0; 12]);
+    assert!(matches!(
+        DepthImage::from_file_bytes(&rgb, 0.001),
+        Err(SpatialError::DepthBitDepth(_))
+    ));
+    let grey8 = tiff_of::<Gray8>(2, 2, &[7; 4]);
+    assert!(matches!(
+        DepthImage::from_file_bytes(&grey8, 0.001),
+        Err(SpatialError::DepthBitDepth(_))
+    ));
+    for empty in [[f32::NAN; 4], [0.0; 4], [-1.0; 4]] {
+        let t = tiff_of::<Gray32Float>(2, 2, &empty);
+        assert_eq!(DepthImage::from_file_bytes(&t, 0.001), Err(SpatialError::DepthEmpty));
+    }
+    assert!(matches!(
+        DepthImage::from_file_bytes(&float[..float.len() / 2], 0.001),
+        Err(SpatialError::DepthFormat(_))
+    ));
+    for junk in [&b"II*\0 not really"[..], b"GIF89a", b""] {
+        assert!(
+            matches!(DepthImage::from_file_bytes(junk, 0.001), Err(SpatialError::DepthFormat(_))),
+            "{junk:?}"
+        );
+    }
+}

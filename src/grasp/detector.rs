@@ -10,7 +10,9 @@ use super::decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError};
 use super::preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
 };
-use super::spatial::{lift, CameraSetup, DepthImage, Grasp3d, SpatialConfig, SpatialError};
+use super::spatial::{
+    lift, CameraSetup, DepthImage, Feasibility, Grasp3d, SpatialConfig, SpatialError,
+};
 use super::triangle::Grasp;
 use crate::backend::{BackendError, Engine};
 
@@ -85,6 +87,14 @@ pub struct Detection {
 }
 
 impl Detection {
+    /// The gripper checks of each grasp, in order, when depth was given (a grasp with no depth
+    /// reading fails `no_valid_depth`); `None` for a colour-only detection.
+    pub fn feasibility(&self) -> Option<Vec<Feasibility>> {
+        let spatial = self.spatial.as_ref()?;
+        let no_depth = Feasibility { no_valid_depth: true, ..Feasibility::default() };
+        Some(spatial.iter().map(|s| s.as_ref().map_or(no_depth, |s| s.feasibility)).collect())
+    }
+
     /// Lifts every grasp to metres with `depth` (aligned with the image) and `setup`: each
     /// grasp's base d becomes the gripper's base projected at its depth ("base-fixed" in metres),
     /// and with `reject_infeasible` the grasps that fail a check (or have no depth) are dropped.

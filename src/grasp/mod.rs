@@ -8,7 +8,9 @@
 //!   [`Transform`] back to image pixels.
 //! - [`mod@decode`]: output maps to grasps ([`find_grasp_peaks`], then [`grasp_at_peak`]): softmax, smoothing, peaks
 //!   with non-maximum suppression, angle bins with sub-bin refinement, width.
-//! - [`overlay`]: grasps drawn on an image ([`draw_grasps`]).
+//! - [`overlay`]: grasps drawn on an image ([`draw_grasps`]; with depth [`draw_checked`]: the
+//!   grasps that fail a gripper check dashed, with their flags; the letters come from a small
+//!   bitmap font, `glyphs`).
 //! - [`spatial`]: grasps in metres from an aligned depth image and the camera's intrinsics
 //!   ([`spatial::lift`]): finger positions, surface normal, 6-DoF pose, gripper checks.
 //! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
@@ -18,6 +20,7 @@
 
 pub mod decode;
 pub mod detector;
+mod glyphs;
 pub mod overlay;
 pub mod preprocess;
 pub mod spatial;
@@ -25,7 +28,10 @@ pub mod triangle;
 
 pub use decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
 pub use detector::{DetectError, DetectOptions, Detection, Detector, StageTimings, MAX_TOP_K};
-pub use overlay::{draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle, RANK_PALETTE};
+pub use overlay::{
+    check_letters, draw_checked, draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle,
+    CHECK_LEGEND, INFEASIBLE_COLOUR, RANK_PALETTE,
+};
 pub use preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
     RoiError, Transform,

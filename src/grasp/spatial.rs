@@ -36,9 +36,9 @@ pub struct DepthImage {
 /// Why a depth image, camera or gripper description cannot be used.
 #[derive(Debug, Error, PartialEq)]
 pub enum SpatialError {
-    #[error("the depth image is not a decodable 16-bit PNG: {0}")]
+    #[error("the depth image is not a decodable 16-bit PNG or float TIFF: {0}")]
     DepthFormat(String),
-    #[error("the depth PNG has {0}; depth must be one 16-bit channel (millimetres, ROS 16UC1)")]
+    #[error("the depth image has {0}; depth must be one 16-bit channel (PNG or TIFF, millimetres, ROS 16UC1) or one 32-bit float channel (TIFF, metres)")]
     DepthBitDepth(String),
     #[error("a raw float depth image of {width}x{height} needs {expected} bytes, not {actual}")]
     DepthLength { width: u32, height: u32, expected: usize, actual: usize },
@@ -46,6 +46,8 @@ pub enum SpatialError {
     DepthSize { depth_w: u32, depth_h: u32, image_w: u32, image_h: u32 },
     #[error("the depth image has no valid reading (all zero or not finite)")]
     DepthEmpty,
+    #[error("invalid camera description: {0}")]
+    Camera(String),
     #[error("invalid camera intrinsics: {0}")]
     Intrinsics(String),
     #[error("invalid camera pose: {0}")]
@@ -54,7 +56,61 @@ pub enum SpatialError {
     Gripper(String),
 }
 
+/// The first bytes of a PNG file.
+const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
+
+/// Whether `bytes` start like a TIFF file (little- or big-endian, classic or BigTIFF).
+fn is_tiff(bytes: &[u8]) -> bool {
+    [b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"].iter().any(|m| bytes.starts_with(*m))
+}
+
 impl DepthImage {
+    /// A depth file of either format, told by its first bytes: a 16-bit PNG ([`Self::from_png`])
+    /// or a TIFF ([`Self::from_tiff`]); anything else is refused.
+    pub fn from_file_bytes(bytes: &[u8], scale: f32) -> Result<Self, SpatialError> {
+        if bytes.starts_with(PNG_MAGIC) {
+            Self::from_png(bytes, scale)
+        } else if is_tiff(bytes) {
+            Self::from_tiff(bytes, scale)
+        } else {
+            Err(SpatialError::DepthFormat(
+                "the bytes start like neither a PNG nor a TIFF file".into(),
+            ))
+        }
+    }
+
+    /// A single-channel TIFF: 32- or 64-bit float in metres (the Cornell `pcdXXXXd.tiff`
+    /// convention), or 16-bit unsigned in units of `scale` metres, uncompressed, LZW or Deflate.
+    pub fn from_tiff(bytes: &[u8], scale: f32) -> Result<Self, SpatialError> {
+        use tiff::decoder::{Decoder, DecodingResult};
+        use tiff::ColorType;
+        let format = |e: tiff::TiffError| SpatialError::DepthFormat(e.to_string());
+        let mut decoder = Decoder::new(std::io::Cursor::new(bytes)).map_err(format)?;
+        let (width, height) = decoder.dimensions().map_err(format)?;
+        let colour = decoder.colortype().map_err(format)?;
+        if !matches!(colour, ColorType::Gray(16 | 32 | 64)) {
+            return Err(SpatialError::DepthBitDepth(format!("TIFF colour type {colour:?}")));
+        }
+        let metres = match decoder.read_image().map_err(format)? {
+            DecodingResult::F32(v) => v,
+            DecodingResult::F64(v) => v.into_iter().map(|z| z as f32).collect(),
+            DecodingResult::U16(v) => {
+                if !(scale.is_finite() && scale > 0.0) {
+                    return Err(SpatialError::DepthFormat(format!(
+                        "depth scale {scale} is not positive"
+                    )));
+                }
+                v.into_iter().map(|z| f32::from(z) * scale).collect()
+            }
+            _ => {
+                return Err(SpatialError::DepthBitDepth(format!(
+                    "TIFF {colour:?} samples that are neither float nor unsigned 16-bit"
+                )))
+            }
+        };
+        Self::new(width, height, metres)
+    }
+
     /// A 16-bit single-channel PNG, `scale` metres per unit (0.001: millimetres).
     pub fn from_png(bytes: &[u8], scale: f32) -> Result<Self, SpatialError> {
         if !(scale.is_finite() && scale > 0.0) {
@@ -749,7 +805,7 @@ impl CameraSetup {
     /// Parses and checks a JSON description.
     pub fn from_json(text: &str) -> Result<Self, SpatialError> {
         let setup: Self = serde_json::from_str(text)
-            .map_err(|e| SpatialError::Intrinsics(format!("the camera description: {e}")))?;
+            .map_err(|e| SpatialError::Camera(format!("not the JSON of a camera: {e}")))?;
         setup.validate()?;
         Ok(setup)
     }
@@ -758,7 +814,7 @@ impl CameraSetup {
     pub fn validate(&self) -> Result<(), SpatialError> {
         self.intrinsics.validate()?;
         if !(self.depth_scale.is_finite() && self.depth_scale > 0.0) {
-            return Err(SpatialError::DepthFormat(format!(
+            return Err(SpatialError::Camera(format!(
                 "depth_scale {} is not a positive number of metres per unit",
                 self.depth_scale
             )));

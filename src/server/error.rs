@@ -10,7 +10,7 @@
 //! | 408 | `request_timeout` (the client was too slow sending the request) |
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
-//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG/TIFF or float TIFF, another size than the image, no valid reading) |
 //! | 500 | `internal` |
 //! | 503 | `queue_full`, `overloaded` (too many requests in progress), `not_ready`, `timeout` |
 
@@ -132,9 +132,10 @@ impl From<JobError> for ApiError {
 impl From<SpatialError> for ApiError {
     fn from(e: SpatialError) -> Self {
         match e {
-            SpatialError::Intrinsics(_) | SpatialError::Pose(_) | SpatialError::Gripper(_) => {
-                ApiError::InvalidCamera(e.to_string())
-            }
+            SpatialError::Camera(_)
+            | SpatialError::Intrinsics(_)
+            | SpatialError::Pose(_)
+            | SpatialError::Gripper(_) => ApiError::InvalidCamera(e.to_string()),
             _ => ApiError::InvalidDepth(e.to_string()),
         }
     }

@@ -37,25 +37,38 @@ async fn detect(
     let options = query.options()?;
     let reject_infeasible = query.reject_infeasible()?;
     let upload = upload(request, config.max_body_bytes).await?;
-    let depth = match (upload.depth, upload.camera) {
-        (None, None) => None,
-        (None, Some(_)) => {
+    let query_camera = query.camera()?;
+    let depth = match (upload.depth, upload.camera, query_camera) {
+        (None, None, None) => None,
+        (None, Some(_), _) => {
             return Err(ApiError::InvalidMultipart(
                 "a \"camera\" part goes with a \"depth\" part".into(),
             ))
         }
-        (Some(png), camera) => {
-            let setup = match (camera, config.camera) {
-                (Some(json), _) => {
+        (None, None, Some(_)) => {
+            return Err(ApiError::InvalidQuery(
+                "the camera parameter goes with a \"depth\" part".into(),
+            ))
+        }
+        (Some(_), Some(_), Some(_)) => {
+            return Err(ApiError::InvalidCamera(
+                "the camera is given twice: as a \"camera\" part and as the camera parameter"
+                    .into(),
+            ))
+        }
+        (Some(bytes), part, from_query) => {
+            // A request's camera (part, else parameter), else the cell's --camera-config.
+            let setup = match (part, from_query, config.camera) {
+                (Some(json), _, _) => {
                     let text = std::str::from_utf8(json.as_ref()).map_err(|_| {
                         ApiError::InvalidCamera("the camera part is not UTF-8 JSON".into())
                     })?;
                     CameraSetup::from_json(text)?
                 }
-                (None, Some(setup)) => setup,
-                (None, None) => return Err(ApiError::MissingCamera),
+                (None, Some(setup), _) | (None, None, Some(setup)) => setup,
+                (None, None, None) => return Err(ApiError::MissingCamera),
             };
-            Some(DepthJob { png, setup, reject_infeasible })
+            Some(DepthJob { bytes, setup, reject_infeasible })
         }
     };
     let job = Job { bytes: upload.image, options, output, depth };

@@ -11,6 +11,7 @@ use axum::http::{header, HeaderMap, StatusCode, Uri};
 use serde::Deserialize;
 
 use super::error::ApiError;
+use crate::grasp::spatial::CameraSetup;
 use crate::grasp::{DetectOptions, Roi, MAX_TOP_K};
 
 /// The query string of the grasp endpoints; values are parsed by [`GraspQuery::options`] so
@@ -30,6 +31,8 @@ pub struct GraspQuery {
     pub scales: Option<String>,
     /// With depth: drop the grasps that fail a gripper check (`true` or `false`).
     pub reject_infeasible: Option<String>,
+    /// With depth: the camera description JSON (URL-encoded), instead of a `camera` part.
+    pub camera: Option<String>,
 }
 
 fn parse<T: FromStr>(name: &str, value: &str, what: &str) -> Result<T, ApiError> {
@@ -47,7 +50,7 @@ impl GraspQuery {
     pub fn from_uri(uri: &Uri) -> Result<Self, ApiError> {
         Query::<Self>::try_from_uri(uri).map(|Query(q)| q).map_err(|e| {
             ApiError::InvalidQuery(format!(
-                "bad query string: {}; parameters are top_k, min_confidence, roi, base, scales, reject_infeasible",
+                "bad query string: {}; parameters are top_k, min_confidence, roi, base, scales, reject_infeasible, camera",
                 e.body_text()
             ))
         })
@@ -86,6 +89,11 @@ impl GraspQuery {
 }
 
 impl GraspQuery {
+    /// The `camera` parameter: a camera description, checked (400 `invalid_camera`).
+    pub fn camera(&self) -> Result<Option<CameraSetup>, ApiError> {
+        self.camera.as_deref().map(CameraSetup::from_json).transpose().map_err(ApiError::from)
+    }
+
     /// `reject_infeasible`, default false.
     pub fn reject_infeasible(&self) -> Result<bool, ApiError> {
         match &self.reject_infeasible {
@@ -101,7 +109,7 @@ impl GraspQuery {
 pub struct Upload {
     /// PNG or JPEG bytes.
     pub image: Bytes,
-    /// 16-bit PNG depth, aligned with the image.
+    /// Depth aligned with the image: a 16-bit PNG or TIFF, or a float TIFF.
     pub depth: Option<Bytes>,
     /// The camera description, JSON.
     pub camera: Option<Bytes>,
@@ -126,6 +134,11 @@ fn media_type(value: &str) -> String {
 /// Whether a content type names a raw image (also true for none: a multipart part may omit it).
 fn is_raw_image(content_type: Option<&str>) -> bool {
     content_type.is_none_or(|t| RAW_TYPES.contains(&media_type(t).as_str()))
+}
+
+/// Whether a content type names a TIFF (a depth part may be one).
+fn is_tiff(content_type: Option<&str>) -> bool {
+    content_type.is_some_and(|t| media_type(t) == "image/tiff")
 }
 
 /// The body kind from the Content-Type header (415 for any other or none).
@@ -201,7 +214,12 @@ async fn multipart_parts(request: Request, limit: usize) -> Result<Upload, ApiEr
                 field.name().unwrap_or_default()
             )));
         }
-        if field.name() != Some("camera") && !is_raw_image(field.content_type()) {
+        let allowed = match field.name() {
+            Some("camera") => true,
+            Some("depth") => is_raw_image(field.content_type()) || is_tiff(field.content_type()),
+            _ => is_raw_image(field.content_type()),
+        };
+        if !allowed {
             return Err(ApiError::UnsupportedMediaType(clip(
                 field.content_type().unwrap_or_default(),
             )));

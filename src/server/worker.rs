@@ -20,7 +20,7 @@ use super::panic::panic_message;
 use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::spatial::{CameraSetup, DepthImage, SpatialError};
 use crate::grasp::{
-    draw_grasps, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,
+    draw_checked, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,
 };
 use crate::model::Model;
 
@@ -46,12 +46,12 @@ pub struct Job {
     pub depth: Option<DepthJob>,
 }
 
-/// The depth part of a job: the 16-bit PNG, the camera it was taken with, and whether the
+/// The depth part of a job: the depth file (16-bit PNG or TIFF), the camera it was taken with, and whether the
 /// grasps that fail a gripper check are dropped.
 #[derive(Debug)]
 pub struct DepthJob {
-    /// 16-bit PNG bytes (units of `setup.depth_scale`).
-    pub png: Bytes,
+    /// A 16-bit PNG or TIFF (units of `setup.depth_scale`) or a float TIFF (metres).
+    pub bytes: Bytes,
     /// Intrinsics, pose, gripper (checked by the handler).
     pub setup: CameraSetup,
     /// Drop the grasps that fail a check.
@@ -163,14 +163,20 @@ fn process(
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
     let (mut detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
     if let Some(d) = &job.depth {
-        let depth = DepthImage::from_png(&d.png, d.setup.depth_scale)?;
+        let depth = DepthImage::from_file_bytes(&d.bytes, d.setup.depth_scale)?;
         detection.lift(&depth, &d.setup, d.reject_infeasible)?;
     }
     let start = Instant::now();
     let overlay = match job.output {
         Output::Grasps => None,
         Output::Overlay => {
-            draw_grasps(&mut image, &detection.grasps, &OverlayStyle::default());
+            let checks = detection.feasibility();
+            draw_checked(
+                &mut image,
+                &detection.grasps,
+                checks.as_deref(),
+                &OverlayStyle::default(),
+            );
             let mut png = Vec::new();
             image
                 .write_to(&mut Cursor::new(&mut png), ImageFormat::Png)
