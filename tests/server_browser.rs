@@ -1,7 +1,8 @@
 //! The demo page in a real browser: headless Chromium driven through chromedriver's WebDriver
 //! HTTP API. The page loads, a Cornell frame is picked in its file input, and the triangles
 //! are drawn on the canvas (the page's grasp counter, and canvas pixels that differ from the
-//! bare image). Needs the Debian packages `chromium` and `chromium-driver` (.ci/run installs
+//! bare image). With a depth frame picked first, the grasps come in metres and the page's 3D
+//! table shows them. Needs the Debian packages `chromium` and `chromium-driver` (.ci/run installs
 //! them); a screenshot is left in `CARGO_TARGET_TMPDIR/server-browser.png`.
 
 mod server_common;
@@ -230,4 +231,99 @@ fn the_demo_page_draws_the_triangles_of_a_picked_image() {
     std::fs::write(&out, &png).unwrap();
     assert!(image::load_from_memory(&png).is_ok(), "the screenshot is not an image");
     println!("page: {shown}; screenshot {}", out.display());
+}
+
+/// What the page's 3D table shows: whether it is visible, its rows' cells, and the first grasp's
+/// figures in metres as the page got them.
+const INSPECT_3D: &str = r##"
+const table = document.getElementById("grasps3d");
+const rows = Array.from(table.querySelectorAll("tbody tr")).map((r) =>
+  Array.from(r.cells).map((c) => c.textContent));
+const g = window.trigrasp.result.grasps[0];
+return { hidden: table.hidden, rows: rows, spatial: g.spatial, grasps: window.trigrasp.result.grasps.length,
+  status: document.getElementById("status").textContent };
+"##;
+
+#[test]
+fn the_demo_page_sends_a_depth_frame_and_shows_the_grasps_in_metres() {
+    let server = TestServer::start(test_config());
+    let browser = Browser::start();
+    browser.session_call("POST", "/url", Some(json!({"url": format!("http://{}/", server.addr)})));
+    let pick = |selector: &str, path: &Path| {
+        let input = browser.session_call(
+            "POST",
+            "/element",
+            Some(json!({"using": "css selector", "value": selector})),
+        );
+        let input = input[ELEMENT].as_str().expect("the file input").to_string();
+        browser.session_call(
+            "POST",
+            &format!("/element/{input}/value"),
+            Some(json!({"text": path.canonicalize().unwrap().display().to_string()})),
+        );
+    };
+    // The camera text area comes filled with the Cornell Kinect's nominal intrinsics.
+    let camera = browser.script("return JSON.parse(document.getElementById('camera').value)");
+    assert_eq!(camera["intrinsics"], json!({"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}));
+    let raw = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cornell/raw");
+    pick("#depth", &raw.join("pcd0100d.png"));
+    assert_eq!(browser.script("return document.body.dataset.state"), "idle", "no image yet");
+    pick("#file", &raw.join("pcd0100r.png"));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let state = loop {
+        let state = browser.script("return document.body.dataset.state");
+        if state == "done" || state == "error" {
+            break state;
+        }
+        assert!(Instant::now() < deadline, "the page did not finish: {state}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let shown = browser.script(INSPECT_3D);
+    assert_eq!(state, "done", "the page reported an error: {shown}");
+    assert_eq!(shown["hidden"], false, "{shown}");
+    let rows = shown["rows"].as_array().unwrap();
+    assert_eq!(rows.len() as u64, shown["grasps"].as_u64().unwrap());
+    assert!(!rows.is_empty(), "{shown}");
+    // The first row: rank, the point in metres (three numbers, z the depth of a Cornell table),
+    // opening, base 0.040 m, depth, spread, approach, checks.
+    let first: Vec<&str> =
+        rows[0].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
+    assert_eq!(first.len(), 8, "{first:?}");
+    let point: Vec<f64> = first[1].split(", ").map(|v| v.parse().unwrap()).collect();
+    assert_eq!(point.len(), 3, "{first:?}");
+    assert!((0.5..2.1).contains(&point[2]), "{first:?}");
+    let spatial = &shown["spatial"];
+    assert_eq!(first[2], format!("{:.3}", spatial["opening_m"].as_f64().unwrap()));
+    assert_eq!(first[3], "0.040");
+    assert_eq!(first[4], format!("{:.3}", spatial["depth_m"].as_f64().unwrap()));
+    let feasible = spatial["feasible"].as_bool().unwrap();
+    assert_eq!(first[7] == "ok", feasible, "{first:?} {spatial}");
+    // One request, multipart, through the service.
+    let metrics = get(server.addr, "/metrics").text();
+    assert_eq!(
+        metric(
+            &metrics,
+            r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#
+        ),
+        Some(1.0)
+    );
+    let png = base64_decode(browser.session_call("GET", "/screenshot", None).as_str().unwrap());
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("server-browser-depth.png");
+    std::fs::write(&out, &png).unwrap();
+    // No depth again: the same image, the 3D table hidden.
+    browser.script("document.getElementById('clear-depth').click(); return null");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let served = || {
+        let text = get(server.addr, "/metrics").text();
+        metric(
+            &text,
+            r#"trigrasp_http_requests_total{route="/v1/grasps",method="POST",status="200"}"#,
+        )
+    };
+    while served() != Some(2.0) || browser.script("return document.body.dataset.state") != "done" {
+        assert!(Instant::now() < deadline, "the page did not detect again without depth");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(browser.script("return document.getElementById('grasps3d').hidden"), true);
+    assert!(browser.script("return window.trigrasp.result.grasps[0].spatial").is_null());
 }
