@@ -12,7 +12,8 @@
 # Environment: PYTHON (default python3), TRIGRASP_READY_TIMEOUT_S (default 120),
 # TRIGRASP_CLIENT_EXTRAS=numpy (install the numpy extra, so that the array test runs too; without
 # it that one test is skipped and says so), TRIGRASP_FRAMES_DIR (Cornell frames; default
-# ../shared/data/cornell/unlabelled beside the repository).
+# ../shared/data/cornell/unlabelled beside the repository), TRIGRASP_RAW_DIR (raw frames with their
+# depth; default ../shared/data/cornell/raw).
 set -euo pipefail
 
 here="$(cd "$(dirname "$0")" && pwd)"

@@ -58,7 +58,7 @@ pub enum ApiError {
     #[error("{0}")]
     InvalidCamera(String),
     /// Depth was sent but no camera description (neither a `camera` part nor the server's).
-    #[error("a depth image needs the camera's intrinsics: send a multipart field \"camera\" (JSON) or start the service with --camera-config")]
+    #[error("a depth image needs the camera's intrinsics: send a multipart field \"camera\" (JSON) or the camera query parameter, or start the service with --camera-config")]
     MissingCamera,
     /// The depth image cannot be used.
     #[error("{0}")]

@@ -20,7 +20,10 @@ from fakeserver import FakeServer, Reply, error_reply, json_reply
 from trigrasp_client import (
     Client,
     Detection,
+    Frame,
     Grasp,
+    Spatial,
+    encode_png16,
     TrigraspError,
     TrigraspUnavailable,
     encode_png,
@@ -69,6 +72,87 @@ DETECTION = {
         "postprocess": 1.39,
         "total": 66.7,
     },
+}
+
+# The `spatial` object of a real answer with depth (pcd0100r.png, its depth, the Kinect's
+# nominal intrinsics; `trigrasp predict --depth --camera --json`).
+SPATIAL = {
+    "feasible": True,
+    "flags": {
+        "no_valid_depth": False,
+        "depth_unreliable": False,
+        "opening_out_of_range": False,
+        "finger_collision": False
+    },
+    "depth_m": 1.016,
+    "depth_spread_m": 0.0005275348,
+    "holes": 0.0,
+    "opening_m": 0.10087133,
+    "base_m": 0.04,
+    "camera": {
+        "center": [
+            -0.06427757,
+            0.1016,
+            1.016
+        ],
+        "apex": [
+            -0.01413871,
+            0.1068812,
+            1.0145999
+        ],
+        "fingers": [
+            [
+                -0.1125273,
+                0.08207087,
+                1.0313079
+            ],
+            [
+                -0.116305545,
+                0.11056673,
+                1.0034922
+            ]
+        ],
+        "approach": [
+            -0.053039517,
+            0.6939213,
+            0.7180947
+        ],
+        "normal": [
+            0.053039517,
+            -0.6939213,
+            -0.7180947
+        ],
+        "pose": {
+            "position": [
+                -0.06427757,
+                0.1016,
+                1.016
+            ],
+            "quaternion": [
+                0.00683022,
+                -0.37537453,
+                -0.9252846,
+                0.053812567
+            ],
+            "rotation": [
+                [
+                    -0.9941151,
+                    0.09445609,
+                    -0.053039517
+                ],
+                [
+                    -0.10471165,
+                    -0.71239644,
+                    0.6939213
+                ],
+                [
+                    0.02775993,
+                    0.69539154,
+                    0.7180947
+                ]
+            ]
+        }
+    }
 }
 
 TINY_PNG = encode_png(2, 1, bytes([255, 0, 0, 0, 0, 255]))
@@ -326,13 +410,10 @@ class ParseTest(unittest.TestCase):
 
     def test_unknown_fields_are_kept(self):
         later = copy.deepcopy(DETECTION)
-        spatial = {"position_m": [0.1, -0.02, 0.61], "quaternion": [0, 0, 0.2, 0.98], "flags": []}
-        later["grasps"][0]["spatial"] = spatial
         later["grasps"][0]["rank"] = 1
         later["camera"] = {"frame": "base"}
         later["timings_ms"]["spatial"] = 2.5
         d = Detection.from_json(later)
-        self.assertEqual(d.grasps[0].spatial, spatial)
         self.assertEqual(d.grasps[0].raw["rank"], 1)
         self.assertIsNone(d.grasps[1].spatial)
         self.assertEqual(d.raw["camera"], {"frame": "base"})
@@ -412,3 +493,115 @@ class PngTest(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main(verbosity=2)
+
+
+class DepthTest(unittest.TestCase):
+    def test_spatial_is_typed(self):
+        answer = copy.deepcopy(DETECTION)
+        answer["grasps"][0]["spatial"] = copy.deepcopy(SPATIAL)
+        answer["grasps"][0]["spatial"]["future_field"] = 7
+        d = Detection.from_json(answer)
+        s = d.grasps[0].spatial
+        self.assertIsInstance(s, Spatial)
+        self.assertIsNone(d.grasps[1].spatial)
+        self.assertTrue(s.feasible)
+        self.assertEqual(s.failed, [])
+        self.assertEqual((s.depth_m, s.opening_m, s.base_m), (1.016, 0.10087133, 0.04))
+        self.assertIsInstance(s.camera, Frame)
+        self.assertEqual(s.camera.center, tuple(SPATIAL["camera"]["center"]))
+        self.assertEqual(s.camera.fingers[1], tuple(SPATIAL["camera"]["fingers"][1]))
+        self.assertEqual(s.camera.pose.quaternion, tuple(SPATIAL["camera"]["pose"]["quaternion"]))
+        self.assertEqual(s.camera.pose.rotation[2], tuple(SPATIAL["camera"]["pose"]["rotation"][2]))
+        self.assertIsNone(s.base_frame)
+        self.assertEqual(s.raw["future_field"], 7)
+        # No depth reading: the numbers are None and the flag says why.
+        none = {
+            "feasible": False,
+            "flags": dict(SPATIAL["flags"], no_valid_depth=True),
+            "depth_m": None,
+            "depth_spread_m": None,
+            "holes": None,
+            "opening_m": None,
+            "base_m": None,
+            "camera": None,
+        }
+        s = Spatial.from_json(none)
+        self.assertEqual((s.feasible, s.failed, s.depth_m, s.camera), (False, ["no_valid_depth"], None, None))
+        # Broken: a missing flag, a point of two numbers.
+        for broken in (
+            dict(SPATIAL, flags={"no_valid_depth": False}),
+            dict(SPATIAL, camera=dict(SPATIAL["camera"], center=[0.1, 0.2])),
+            dict(SPATIAL, feasible="yes"),
+        ):
+            with self.assertRaises(ValueError):
+                Spatial.from_json(broken)
+        broken_answer = copy.deepcopy(DETECTION)
+        broken_answer["grasps"][0]["spatial"] = {"feasible": True}
+        with FakeServer([json_reply(200, broken_answer)]) as server:
+            with self.assertRaises(TrigraspError) as caught:
+                Client(server.url).grasps(TINY_PNG)
+        self.assertEqual(caught.exception.code, "invalid_response")
+
+    def test_depth_and_camera_are_sent_as_multipart_parts(self):
+        import email.parser
+        import json as json_
+
+        depth = encode_png16(2, 1, [1000, 65535])
+        camera = {"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}}
+        replies = [json_reply(200, DETECTION) for _ in range(4)]
+        with tempfile.TemporaryDirectory() as tmp, FakeServer(replies) as server:
+            path = Path(tmp) / "camera.json"
+            path.write_text(json_.dumps(camera))
+            client = Client(server.url)
+            client.grasps(TINY_PNG, depth=depth, camera=camera, reject_infeasible=True)
+            client.grasps(TINY_PNG, depth=io.BytesIO(depth), camera=json_.dumps(camera))
+            client.grasps(TINY_PNG, depth=depth, camera=path)
+            client.grasps(TINY_PNG, depth=b"II*\x00rest of a tiff")  # the server's --camera-config
+            requests = server.requests
+        for i, r in enumerate(requests):
+            kind = r.headers["content-type"]
+            self.assertTrue(kind.startswith("multipart/form-data; boundary="), kind)
+            message = email.parser.BytesParser().parsebytes(
+                f"Content-Type: {kind}\r\n\r\n".encode() + r.body
+            )
+            parts = {p.get_param("name", header="content-disposition"): p for p in message.get_payload()}
+            self.assertEqual(parts["image"].get_payload(decode=True), TINY_PNG)
+            self.assertEqual(parts["image"].get_content_type(), "image/png")
+            if i < 3:
+                self.assertEqual(parts["depth"].get_payload(decode=True), depth)
+                self.assertEqual(parts["depth"].get_content_type(), "image/png")
+                sent = json_.loads(parts["camera"].get_payload(decode=True))
+                self.assertEqual(sent, camera)
+                self.assertEqual(parts["camera"].get_content_type(), "application/json")
+            else:
+                self.assertEqual(parts["depth"].get_content_type(), "image/tiff")
+                self.assertNotIn("camera", parts)
+        self.assertEqual(requests[0].query.get("reject_infeasible"), ["true"])
+        self.assertNotIn("reject_infeasible", requests[1].query)
+        with self.assertRaises(ValueError):
+            Client("http://127.0.0.1:9").grasps(TINY_PNG, camera=camera)
+        with self.assertRaises(TypeError):
+            Client("http://127.0.0.1:9").grasps(TINY_PNG, depth=12)
+
+    def test_encode_png16(self):
+        png = encode_png16(3, 2, [0, 1, 2, 1000, 65535, 7])
+        self.assertEqual(png_size(png), (3, 2))
+        self.assertEqual(png[24:26], bytes([16, 0]), "bit depth 16, greyscale")
+        idat = png.index(b"IDAT")
+        (length,) = struct.unpack(">I", png[idat - 4 : idat])
+        raw = zlib.decompress(png[idat + 4 : idat + 4 + length])
+        self.assertEqual(raw, b"\x00" + struct.pack(">3H", 0, 1, 2) + b"\x00" + struct.pack(">3H", 1000, 65535, 7))
+        for bad in ((3, 2, [1, 2]), (3, 1, [1, 2, 70000]), (0, 1, [])):
+            with self.assertRaises(ValueError):
+                encode_png16(*bad)
+
+    @unittest.skipIf(numpy is None, "numpy is not installed: the depth array test did NOT run")
+    def test_depth_array_is_sent_as_a_16_bit_png(self):
+        depth = numpy.array([[1000, 1200], [0, 65535]], dtype=numpy.uint16)
+        with FakeServer([json_reply(200, DETECTION)]) as server:
+            Client(server.url).grasps(TINY_PNG, depth=depth)
+            body = server.requests[0].body
+        self.assertIn(encode_png16(2, 2, [1000, 1200, 0, 65535]), body)
+        with self.assertRaises(TypeError):
+            Client("http://127.0.0.1:9").grasps(TINY_PNG, depth=depth.astype(numpy.float32))
+

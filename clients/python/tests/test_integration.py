@@ -16,7 +16,7 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
-from trigrasp_client import Client, TrigraspError, encode_png, png_size
+from trigrasp_client import Client, Spatial, TrigraspError, encode_png, encode_png16, png_size
 
 URL = os.environ.get("TRIGRASP_URL", "").rstrip("/")
 SKIP_REASON = (
@@ -30,6 +30,10 @@ FRAMES_DIR = Path(
     os.environ.get("TRIGRASP_FRAMES_DIR", REPO.parent / "shared/data/cornell/unlabelled")
 )
 PREFERRED = ("pcd0251r.png", "pcd0460r.png")
+# Raw frames with their aligned depth (pcdXXXXd.png, 16-bit millimetres).
+RAW_DIR = Path(os.environ.get("TRIGRASP_RAW_DIR", REPO.parent / "shared/data/cornell/raw"))
+# The Cornell Kinect's nominal intrinsics (the data set's README).
+KINECT = {"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}, "depth_scale": 0.001}
 
 
 def frames():
@@ -137,6 +141,76 @@ class LiveServerTest(unittest.TestCase):
                     self.client.grasps(image, **query)
                 self.assertEqual((caught.exception.status, caught.exception.code), (status, code))
                 self.assertTrue(caught.exception.message)
+
+
+    def test_depth_gives_grasps_in_metres(self):
+        image, depth = RAW_DIR / "pcd0100r.png", RAW_DIR / "pcd0100d.png"
+        if not (image.is_file() and depth.is_file()):
+            raise AssertionError(f"no Cornell raw frame with depth in {RAW_DIR}")
+        detection = self.client.grasps(image, depth=depth, camera=KINECT, top_k=3, min_confidence=0)
+        self.assertGreater(len(detection.grasps), 0)
+        for g in detection.grasps:
+            s = g.spatial
+            self.assertIsInstance(s, Spatial)
+            # The Cornell table is 0.7-2 m from the Kinect; the base is the gripper's 4 cm.
+            self.assertTrue(0.5 < s.depth_m < 2.1, s)
+            self.assertEqual(s.base_m, 0.04)
+            self.assertGreaterEqual(s.opening_m, 0)
+            self.assertEqual(s.feasible, not s.failed)
+            self.assertAlmostEqual(s.camera.center[2], s.depth_m, places=4)
+            self.assertAlmostEqual(sum(v * v for v in s.camera.pose.quaternion), 1.0, places=4)
+            # The pixel base d is the gripper's base at that depth (f = 525).
+            self.assertAlmostEqual(g.d, 0.04 * 525 / s.depth_m, places=2)
+        # The same request by hand (multipart with urllib) gives the same JSON.
+        boundary = "integration-test-boundary"
+        body = b""
+        parts = [
+            ("image", "image/png", image.read_bytes()),
+            ("depth", "image/png", depth.read_bytes()),
+            ("camera", "application/json", json.dumps(KINECT).encode()),
+        ]
+        for name, kind, data in parts:
+            body += (
+                f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"; filename="{name}"'
+                f"\r\nContent-Type: {kind}\r\n\r\n"
+            ).encode() + data + b"\r\n"
+        body += f"--{boundary}--\r\n".encode()
+        request = urllib.request.Request(
+            f"{URL}/v1/grasps?top_k=3&min_confidence=0",
+            data=body,
+            method="POST",
+            headers={"Content-Type": f"multipart/form-data; boundary={boundary}"},
+        )
+        with urllib.request.urlopen(request, timeout=60) as answer:
+            raw = json.load(answer)
+        self.assertEqual([g.raw for g in detection.grasps], raw["grasps"])
+        # reject_infeasible keeps only the feasible ones; the overlay with depth is a PNG.
+        kept = self.client.grasps(image, depth=depth, camera=KINECT, reject_infeasible=True)
+        self.assertTrue(all(g.spatial.feasible for g in kept.grasps))
+        png = self.client.overlay(image, depth=depth, camera=json.dumps(KINECT), top_k=2)
+        self.assertEqual(png_size(png), (640, 480))
+        # A flat 16-bit depth of 1 m made by the client: every grasp at 1 m.
+        flat = encode_png16(640, 480, [1000] * (640 * 480))
+        for g in self.client.grasps(image, depth=flat, camera=KINECT, min_confidence=0).grasps:
+            self.assertAlmostEqual(g.spatial.depth_m, 1.0, places=5)
+
+    def test_depth_errors(self):
+        image = RAW_DIR / "pcd0100r.png"
+        small = encode_png16(4, 4, [1000] * 16)
+        zero = encode_png16(640, 480, [0] * (640 * 480))
+        bad_camera = {"intrinsics": {"fx": 0, "fy": 525, "cx": 319.5, "cy": 239.5}}
+        cases = [
+            (dict(depth=small, camera=KINECT), 422, "invalid_depth"),
+            (dict(depth=zero, camera=KINECT), 422, "invalid_depth"),
+            (dict(depth=image, camera=KINECT), 422, "invalid_depth"),  # 8-bit colour
+            (dict(depth=small, camera=bad_camera), 400, "invalid_camera"),
+            (dict(depth=small), 400, "missing_camera"),  # the test server has no --camera-config
+        ]
+        for args, status, code in cases:
+            with self.subTest(code=code, args=sorted(args)):
+                with self.assertRaises(TrigraspError) as caught:
+                    self.client.grasps(image, **args)
+                self.assertEqual((caught.exception.status, caught.exception.code), (status, code))
 
 
 if __name__ == "__main__":

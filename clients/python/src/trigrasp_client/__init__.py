@@ -8,20 +8,25 @@
 
 from ._client import Client
 from ._errors import TrigraspError, TrigraspUnavailable
-from ._models import Detection, Grasp, ImageSize, Timings
-from ._png import encode_png, png_size
+from ._models import Detection, Flags, Frame, Grasp, ImageSize, Pose, Spatial, Timings
+from ._png import encode_png, encode_png16, png_size
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Client",
     "Detection",
+    "Flags",
+    "Frame",
     "Grasp",
     "ImageSize",
+    "Pose",
+    "Spatial",
     "Timings",
     "TrigraspError",
     "TrigraspUnavailable",
     "encode_png",
+    "encode_png16",
     "png_size",
     "__version__",
 ]

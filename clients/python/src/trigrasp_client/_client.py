@@ -17,7 +17,14 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 from ._errors import TrigraspError, TrigraspUnavailable
 from ._models import Detection
-from ._png import PNG_SIGNATURE, array_to_png, content_type, is_array
+from ._png import (
+    PNG_SIGNATURE,
+    array_to_depth_png,
+    array_to_png,
+    content_type,
+    depth_content_type,
+    is_array,
+)
 
 __all__ = ["Client"]
 
@@ -27,6 +34,11 @@ USER_AGENT = f"trigrasp-client/{VERSION} (python urllib)"
 # What ``image`` may be: a path, the encoded bytes, a binary file object, or an HxWx3 uint8 array.
 Image = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, Any]
 Roi = Union[str, Sequence[int]]
+# What ``depth`` may be: a path, the file's bytes (16-bit PNG or TIFF, float TIFF), a binary file
+# object, or an HxW uint16 array (sent as a 16-bit PNG).
+Depth = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, Any]
+# What ``camera`` may be: the description as a dict, as JSON text, or a path to a JSON file.
+Camera = Union[Mapping[str, Any], str, "os.PathLike[str]", bytes]
 
 
 def _retry_after(value: Optional[str]) -> Optional[float]:
@@ -90,11 +102,81 @@ def _image_body(image: Image) -> Tuple[bytes, str]:
     return data, content_type(data)
 
 
+def _read(value: Any, what: str) -> bytes:
+    """The bytes of a path, bytes-like or binary file object."""
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return bytes(value)
+    if isinstance(value, (str, os.PathLike)):
+        with open(value, "rb") as f:
+            return f.read()
+    if hasattr(value, "read"):
+        data = value.read()
+        if not isinstance(data, (bytes, bytearray)):
+            raise TypeError(f"a {what} file object must be opened in binary mode ('rb')")
+        return bytes(data)
+    raise TypeError(f"{what} must be a path, bytes or a binary file object, not {type(value).__name__}")
+
+
+def _depth_body(depth: Depth) -> Tuple[bytes, str]:
+    """The ``depth`` part and its Content-Type."""
+    data = array_to_depth_png(depth) if is_array(depth) else _read(depth, "depth")
+    return data, depth_content_type(data)
+
+
+def _camera_json(camera: Camera) -> bytes:
+    """The ``camera`` part: a dict as JSON, JSON text as is, or a JSON file's bytes."""
+    if isinstance(camera, Mapping):
+        return json.dumps(camera).encode("utf-8")
+    if isinstance(camera, str) and camera.lstrip().startswith("{"):
+        return camera.encode("utf-8")
+    if isinstance(camera, (bytes, bytearray)):
+        return bytes(camera)
+    if isinstance(camera, (str, os.PathLike)):
+        with open(camera, "rb") as f:
+            return f.read()
+    raise TypeError(
+        f"camera must be a dict, JSON text or a path to a JSON file, not {type(camera).__name__}"
+    )
+
+
+def _multipart(parts: Sequence[Tuple[str, str, str, bytes]]) -> Tuple[bytes, str]:
+    """A ``multipart/form-data`` body of ``(name, filename, content type, bytes)`` parts and its
+    Content-Type."""
+    boundary = "trigrasp-" + os.urandom(12).hex()
+    chunks = []
+    for name, filename, kind, data in parts:
+        chunks.append(
+            f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"; '
+            f'filename="{filename}"\r\nContent-Type: {kind}\r\n\r\n'.encode("ascii")
+        )
+        chunks += [data, b"\r\n"]
+    chunks.append(f"--{boundary}--\r\n".encode("ascii"))
+    return b"".join(chunks), f"multipart/form-data; boundary={boundary}"
+
+
+def _grasp_body(
+    image: Image, depth: Optional[Depth], camera: Optional[Camera]
+) -> Tuple[bytes, str]:
+    """The body of a grasp request: the image alone, or with depth a multipart form of the
+    image, the depth and (when given) the camera."""
+    data, kind = _image_body(image)
+    if depth is None:
+        if camera is not None:
+            raise ValueError("camera goes with depth: pass depth=... too")
+        return data, kind
+    depth_data, depth_kind = _depth_body(depth)
+    parts = [("image", "image", kind, data), ("depth", "depth", depth_kind, depth_data)]
+    if camera is not None:
+        parts.append(("camera", "camera.json", "application/json", _camera_json(camera)))
+    return _multipart(parts)
+
+
 def _query(
     top_k: Optional[int],
     min_confidence: Optional[float],
     roi: Optional[Roi],
     base: Optional[float],
+    reject_infeasible: Optional[bool] = None,
 ) -> List[Tuple[str, str]]:
     query = []
     if top_k is not None:
@@ -112,6 +194,8 @@ def _query(
         query.append(("roi", text))
     if base is not None:
         query.append(("base", repr(float(base))))
+    if reject_infeasible is not None:
+        query.append(("reject_infeasible", "true" if reject_infeasible else "false"))
     return query
 
 
@@ -221,6 +305,9 @@ class Client:
         min_confidence: Optional[float] = None,
         roi: Optional[Roi] = None,
         base: Optional[float] = None,
+        depth: Optional[Depth] = None,
+        camera: Optional[Camera] = None,
+        reject_infeasible: Optional[bool] = None,
     ) -> Detection:
         """The grasps in ``image``, best first (``POST /v1/grasps``).
 
@@ -228,12 +315,19 @@ class Client:
         array (sent as PNG). ``top_k`` (1-100, server default 5), ``min_confidence`` ([0, 1],
         default 0.1), ``roi`` ``(x, y, w, h)`` or ``"x,y,w,h"`` (default the centred square),
         ``base`` (d in pixels, default the model's).
+
+        Grasps in metres: ``depth`` aligned with the image (a path, the bytes of a 16-bit PNG or
+        TIFF in the camera's ``depth_scale`` units or of a float TIFF in metres, a binary file
+        object, or an HxW ``uint16`` array) and ``camera`` (``{"intrinsics": {"fx", "fy", "cx",
+        "cy"}, "depth_scale", "camera_pose", "gripper"}`` as a dict, JSON text or a JSON file's
+        path; omit it when the server has ``--camera-config``); every grasp then has
+        ``spatial``. ``reject_infeasible=True`` drops the grasps that fail a gripper check.
         """
-        data, kind = _image_body(image)
+        data, kind = _grasp_body(image, depth, camera)
         status, headers, answer = self._request(
             "POST",
             "/v1/grasps",
-            query=_query(top_k, min_confidence, roi, base),
+            query=_query(top_k, min_confidence, roi, base, reject_infeasible),
             body=data,
             headers={"Content-Type": kind, "Accept": "application/json"},
         )
@@ -253,14 +347,17 @@ class Client:
         min_confidence: Optional[float] = None,
         roi: Optional[Roi] = None,
         base: Optional[float] = None,
+        depth: Optional[Depth] = None,
+        camera: Optional[Camera] = None,
+        reject_infeasible: Optional[bool] = None,
     ) -> bytes:
         """PNG of ``image`` with the grasps drawn (``POST /v1/grasps/overlay``); same arguments
-        as :meth:`grasps`."""
-        data, kind = _image_body(image)
+        as :meth:`grasps` (with depth, grasps failing a check are drawn dashed in red)."""
+        data, kind = _grasp_body(image, depth, camera)
         status, headers, answer = self._request(
             "POST",
             "/v1/grasps/overlay",
-            query=_query(top_k, min_confidence, roi, base),
+            query=_query(top_k, min_confidence, roi, base, reject_infeasible),
             body=data,
             headers={"Content-Type": kind, "Accept": "image/png"},
         )

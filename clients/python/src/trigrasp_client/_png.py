@@ -1,4 +1,5 @@
-"""A minimal PNG encoder (8-bit RGB, standard library only) and image sniffing."""
+"""A minimal PNG encoder (8-bit RGB, 16-bit grey for depth; standard library only) and image
+sniffing."""
 
 from __future__ import annotations
 
@@ -37,6 +38,53 @@ def encode_png(width: int, height: int, rgb: bytes, *, level: int = 6) -> bytes:
         + _chunk(b"IDAT", zlib.compress(raw, level))
         + _chunk(b"IEND", b"")
     )
+
+
+def encode_png16(width: int, height: int, values: Any, *, level: int = 6) -> bytes:
+    """A 16-bit greyscale PNG (a depth image: millimetres, ROS ``16UC1``) of ``height`` rows of
+    ``width`` values in 0..65535 given row by row (any sequence of integers)."""
+    width, height = int(width), int(height)
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, not {width}x{height}")
+    values = list(values)
+    if len(values) != width * height:
+        raise ValueError(f"{width}x{height} needs {width * height} values, not {len(values)}")
+    try:
+        data = struct.pack(f">{len(values)}H", *values)
+    except struct.error as e:
+        raise ValueError(f"16-bit depth values must be integers in 0..65535: {e}") from None
+    stride = 2 * width
+    raw = b"".join(b"\x00" + data[row * stride : (row + 1) * stride] for row in range(height))
+    # IHDR: bit depth 16, colour type 0 (greyscale).
+    header = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
+    return (
+        PNG_SIGNATURE
+        + _chunk(b"IHDR", header)
+        + _chunk(b"IDAT", zlib.compress(raw, level))
+        + _chunk(b"IEND", b"")
+    )
+
+
+def depth_content_type(data: bytes) -> str:
+    """The Content-Type of a depth file: PNG, TIFF, or octet-stream (the server decides)."""
+    if data[:8] == PNG_SIGNATURE:
+        return "image/png"
+    if data[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        return "image/tiff"
+    return "application/octet-stream"
+
+
+def array_to_depth_png(depth: Any) -> bytes:
+    """16-bit PNG of an HxW ``uint16`` array (units of the camera's ``depth_scale``)."""
+    import numpy as np
+
+    a = np.asarray(depth)
+    if a.dtype != np.uint16 or a.ndim != 2:
+        raise TypeError(
+            "a depth array must be HxW uint16 (millimetres); send float metres as a float "
+            f"TIFF file, not a {a.dtype} array of shape {tuple(a.shape)}"
+        )
+    return encode_png16(a.shape[1], a.shape[0], a.ravel().tolist())
 
 
 def png_size(data: bytes) -> Tuple[int, int]:
