@@ -170,3 +170,97 @@ fn predict_with_depth_gives_grasps_in_metres() {
         String::from_utf8_lossy(&other.stderr)
     );
 }
+
+/// The README's worked example (a Cornell frame, its depth, the nominal Kinect intrinsics and
+/// the README's gripper, shipped weights): its top grasp's figures in metres; the same depth as
+/// a float TIFF in metres gives the same answer; `--overlay` with a gripper too small for every
+/// grasp draws them dashed in the infeasible colour, and without depth it is the plain drawing.
+#[test]
+fn predict_reproduces_the_readme_example_from_png_or_float_tiff_depth() {
+    let raw = repo().join("../shared/data/cornell/raw");
+    let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let camera = tmp.join("readme-camera.json");
+    let setup = r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}, "depth_scale": 0.001,
+ "gripper": {"base_m": 0.04, "opening_min_m": 0.01, "opening_max_m": 0.12, "clearance_m": 0.01}}"#;
+    std::fs::write(&camera, setup).unwrap();
+    let (image, depth) = (raw.join("pcd0100r.png"), raw.join("pcd0100d.png"));
+    let run = |depth: &Path, extra: &[&str]| {
+        let args = [
+            "predict",
+            image.to_str().unwrap(),
+            "--json",
+            "--top-k",
+            "1",
+            "--backend",
+            "cpu",
+            "--depth",
+            depth.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+        ];
+        let out = trigrasp(&[&args[..], extra].concat());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let answer = run(&depth, &[]);
+    let g = &answer["grasps"][0];
+    let s = &g["spatial"];
+    let num = |v: &serde_json::Value| v.as_f64().unwrap();
+    // The README's numbers: 1.016 m, 0.101 m open, d 20.7 px, approach [-0.05, 0.69, 0.72].
+    assert_eq!(num(&s["depth_m"]) as f32, 1.016, "{s}");
+    assert!((num(&s["opening_m"]) - 0.1009).abs() < 0.002, "{s}");
+    assert!((num(&g["d"]) - 20.67).abs() < 0.01, "{g}");
+    let approach: Vec<f64> = s["camera"]["approach"].as_array().unwrap().iter().map(num).collect();
+    for (a, want) in approach.iter().zip([-0.05, 0.69, 0.72]) {
+        assert!((a - want).abs() < 0.02, "{approach:?}");
+    }
+    assert_eq!(s["feasible"], true, "{s}");
+
+    // The same depth in float metres, as a TIFF.
+    let mm = image::open(&depth).unwrap().into_luma16();
+    let (w, h) = mm.dimensions();
+    let metres: Vec<f32> = mm.into_raw().into_iter().map(|v| f32::from(v) * 0.001).collect();
+    let tiff_path = tmp.join("pcd0100d-metres.tiff");
+    let mut file = std::fs::File::create(&tiff_path).unwrap();
+    tiff::encoder::TiffEncoder::new(&mut file)
+        .unwrap()
+        .write_image::<tiff::encoder::colortype::Gray32Float>(w, h, &metres)
+        .unwrap();
+    drop(file);
+    let from_tiff = run(&tiff_path, &[]);
+    assert_eq!(from_tiff["grasps"], answer["grasps"]);
+
+    // The overlay with every grasp failing opening_out_of_range, and without depth.
+    let small = tmp.join("small-gripper.json");
+    std::fs::write(&small, setup.replace("\"opening_max_m\": 0.12", "\"opening_max_m\": 0.02"))
+        .unwrap();
+    let drawn = tmp.join("predict-depth-overlay.png");
+    let args = [
+        "predict",
+        image.to_str().unwrap(),
+        "--top-k",
+        "3",
+        "--backend",
+        "cpu",
+        "--depth",
+        depth.to_str().unwrap(),
+        "--camera",
+        small.to_str().unwrap(),
+        "--overlay",
+        drawn.to_str().unwrap(),
+    ];
+    let out = trigrasp(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let red = image::open(&drawn)
+        .unwrap()
+        .into_rgb8()
+        .pixels()
+        .filter(|p| **p == trigrasp::grasp::INFEASIBLE_COLOUR)
+        .count();
+    assert!(red > 200, "{red} pixels in the infeasible colour");
+    let plain = tmp.join("predict-plain-overlay.png");
+    let out = trigrasp(&[&args[..6], &["--overlay", plain.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let plain = image::open(&plain).unwrap().into_rgb8();
+    assert!(!plain.pixels().any(|p| *p == trigrasp::grasp::INFEASIBLE_COLOUR));
+}
