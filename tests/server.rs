@@ -1146,7 +1146,7 @@ fn the_overlay_is_unchanged_without_depth_and_shows_the_failed_checks_with_it() 
 
 /// Every bad depth or camera input through HTTP is a clear 4xx naming the problem; the camera
 /// can come as the `camera` query parameter (URL-encoded JSON) instead of a part; a float TIFF
-/// depth part works like the 16-bit PNG.
+/// depth part, and raw f32 metres with `depth_size=WxH`, work like the 16-bit PNG.
 #[test]
 fn bad_depth_and_camera_inputs_are_4xx_and_the_camera_may_be_a_query_parameter() {
     let server = TestServer::start(test_config());
@@ -1253,4 +1253,18 @@ fn bad_depth_and_camera_inputs_are_4xx_and_the_camera_may_be_a_query_parameter()
     let by_tiff = send("min_confidence=0", ("image/tiff", &float_tiff(&metres)), Some(kinect));
     assert_eq!(by_tiff.status, 200, "{}", by_tiff.text());
     assert_eq!(by_part.json()["grasps"], by_tiff.json()["grasps"]);
+    // And as raw little-endian f32 metres with depth_size; a wrong size or a bad one refused.
+    let raw: Vec<u8> = metres.iter().flat_map(|z| z.to_le_bytes()).collect();
+    let octets = "application/octet-stream";
+    let by_raw = send("min_confidence=0&depth_size=640x480", (octets, &raw), Some(kinect));
+    assert_eq!(by_raw.status, 200, "{}", by_raw.text());
+    assert_eq!(by_part.json()["grasps"], by_raw.json()["grasps"]);
+    let a = send("depth_size=640x479", (octets, &raw), Some(kinect));
+    assert_eq!(code(&a), (422, "invalid_depth".into()), "{}", a.text());
+    for bad in ["640", "0x480", "axb", "640x480x3"] {
+        let a = send(&format!("depth_size={bad}"), (octets, &raw), Some(kinect));
+        assert_eq!(code(&a), (400, "invalid_query".into()), "{bad}: {}", a.text());
+    }
+    let a = post_png(server.addr, "/v1/grasps?depth_size=640x480", &image);
+    assert_eq!(code(&a), (400, "invalid_query".into()), "depth_size without depth: {}", a.text());
 }

@@ -36,8 +36,12 @@ async fn detect(
     let query = GraspQuery::from_uri(request.uri())?;
     let options = query.options()?;
     let reject_infeasible = query.reject_infeasible()?;
-    let upload = upload(request, config.max_body_bytes).await?;
     let query_camera = query.camera()?;
+    let raw_size = query.depth_size()?;
+    let upload = upload(request, config.max_body_bytes).await?;
+    if raw_size.is_some() && upload.depth.is_none() {
+        return Err(ApiError::InvalidQuery("depth_size goes with a \"depth\" part".into()));
+    }
     let depth = match (upload.depth, upload.camera, query_camera) {
         (None, None, None) => None,
         (None, Some(_), _) => {
@@ -68,7 +72,7 @@ async fn detect(
                 (None, Some(setup), _) | (None, None, Some(setup)) => setup,
                 (None, None, None) => return Err(ApiError::MissingCamera),
             };
-            Some(DepthJob { bytes, setup, reject_infeasible })
+            Some(DepthJob { bytes, raw_size, setup, reject_infeasible })
         }
     };
     let job = Job { bytes: upload.image, options, output, depth };

@@ -33,6 +33,8 @@ pub struct GraspQuery {
     pub reject_infeasible: Option<String>,
     /// With depth: the camera description JSON (URL-encoded), instead of a `camera` part.
     pub camera: Option<String>,
+    /// With depth: `WxH` of a raw depth part (little-endian f32 metres, row by row).
+    pub depth_size: Option<String>,
 }
 
 fn parse<T: FromStr>(name: &str, value: &str, what: &str) -> Result<T, ApiError> {
@@ -50,7 +52,7 @@ impl GraspQuery {
     pub fn from_uri(uri: &Uri) -> Result<Self, ApiError> {
         Query::<Self>::try_from_uri(uri).map(|Query(q)| q).map_err(|e| {
             ApiError::InvalidQuery(format!(
-                "bad query string: {}; parameters are top_k, min_confidence, roi, base, scales, reject_infeasible, camera",
+                "bad query string: {}; parameters are top_k, min_confidence, roi, base, scales, reject_infeasible, camera, depth_size",
                 e.body_text()
             ))
         })
@@ -92,6 +94,23 @@ impl GraspQuery {
     /// The `camera` parameter: a camera description, checked (400 `invalid_camera`).
     pub fn camera(&self) -> Result<Option<CameraSetup>, ApiError> {
         self.camera.as_deref().map(CameraSetup::from_json).transpose().map_err(ApiError::from)
+    }
+
+    /// `depth_size=WxH`: the size of a raw f32 depth part (400 `invalid_query` when malformed).
+    pub fn depth_size(&self) -> Result<Option<(u32, u32)>, ApiError> {
+        let Some(v) = &self.depth_size else { return Ok(None) };
+        let bad = || {
+            ApiError::InvalidQuery(format!(
+                "depth_size must be WxH in pixels (e.g. 640x480), not {:?}",
+                clip(v)
+            ))
+        };
+        let (w, h) = v.trim().split_once('x').ok_or_else(bad)?;
+        let (w, h): (u32, u32) = (w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?);
+        if w == 0 || h == 0 {
+            return Err(bad());
+        }
+        Ok(Some((w, h)))
     }
 
     /// `reject_infeasible`, default false.

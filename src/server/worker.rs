@@ -50,8 +50,11 @@ pub struct Job {
 /// grasps that fail a gripper check are dropped.
 #[derive(Debug)]
 pub struct DepthJob {
-    /// A 16-bit PNG or TIFF (units of `setup.depth_scale`) or a float TIFF (metres).
+    /// A 16-bit PNG or TIFF (units of `setup.depth_scale`) or a float TIFF (metres); with
+    /// `raw_size`, little-endian f32 metres.
     pub bytes: Bytes,
+    /// Width and height of a raw f32 depth (`depth_size`), else `None` (a PNG or TIFF).
+    pub raw_size: Option<(u32, u32)>,
     /// Intrinsics, pose, gripper (checked by the handler).
     pub setup: CameraSetup,
     /// Drop the grasps that fail a check.
@@ -163,7 +166,10 @@ fn process(
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
     let (mut detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
     if let Some(d) = &job.depth {
-        let depth = DepthImage::from_file_bytes(&d.bytes, d.setup.depth_scale)?;
+        let depth = match d.raw_size {
+            Some((w, h)) => DepthImage::from_f32_le(&d.bytes, w, h)?,
+            None => DepthImage::from_file_bytes(&d.bytes, d.setup.depth_scale)?,
+        };
         detection.lift(&depth, &d.setup, d.reject_infeasible)?;
     }
     let start = Instant::now();
