@@ -12,7 +12,7 @@
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
 //! | 414 / 431 | `uri_too_long`, `headers_too_large` (from the protocol layer) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
-//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_camera` (the camera part is not the camera JSON, or its values are unusable), `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_camera` (the camera description is not its JSON, or its values are unusable, or it came twice), `missing_depth` (the `camera` or `depth_size` parameter without a depth part), `invalid_depth` (not a 16-bit PNG/TIFF or float TIFF, another size than the image, no valid reading) |
 //! | 500 | `internal` |
 //! | 503 | `queue_full`, `overloaded` (too many requests in progress, the body memory bound reached, or too many connections), `not_ready`, `timeout` |
 
@@ -61,7 +61,7 @@ pub enum ApiError {
     #[error("{0}")]
     InvalidCamera(String),
     /// Depth was sent but no camera description (neither a `camera` part nor the server's).
-    #[error("a depth image needs the camera's intrinsics: send a multipart field \"camera\" (JSON) or start the service with --camera-config")]
+    #[error("a depth image needs the camera's intrinsics: send a multipart field \"camera\" (JSON) or the camera query parameter, or start the service with --camera-config")]
     MissingCamera,
     /// The depth image cannot be used.
     #[error("{0}")]
@@ -82,6 +82,9 @@ pub enum ApiError {
         /// Seconds to wait.
         retry_after_s: u64,
     },
+    /// A query parameter about the depth image (`camera`, `depth_size`) without a depth part.
+    #[error("the {0} parameter goes with a multipart \"depth\" part, and there is none")]
+    MissingDepth(String),
     /// With API keys: no bearer token, or not an accepted one.
     #[error("{}", if *sent_key { "the bearer token is not an accepted API key" } else { "this endpoint needs an API key: send Authorization: Bearer <key>" })]
     Unauthorized {
@@ -151,9 +154,10 @@ impl From<JobError> for ApiError {
 impl From<SpatialError> for ApiError {
     fn from(e: SpatialError) -> Self {
         match e {
-            SpatialError::Intrinsics(_) | SpatialError::Pose(_) | SpatialError::Gripper(_) => {
-                ApiError::InvalidCamera(e.to_string())
-            }
+            SpatialError::Camera(_)
+            | SpatialError::Intrinsics(_)
+            | SpatialError::Pose(_)
+            | SpatialError::Gripper(_) => ApiError::InvalidCamera(e.to_string()),
             _ => ApiError::InvalidDepth(e.to_string()),
         }
     }
@@ -196,6 +200,7 @@ impl ApiError {
             ApiError::Image(ImageError::UnsupportedFormat { .. } | ImageError::Corrupt { .. })
             | ApiError::InvalidRoi(_)
             | ApiError::InvalidCamera(_)
+            | ApiError::MissingDepth(_)
             | ApiError::InvalidDepth(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::QueueFull { .. }
             | ApiError::Overloaded { .. }
@@ -227,6 +232,7 @@ impl ApiError {
             ApiError::InvalidCamera(_) => "invalid_camera",
             ApiError::MissingCamera => "missing_camera",
             ApiError::InvalidDepth(_) => "invalid_depth",
+            ApiError::MissingDepth(_) => "missing_depth",
             ApiError::QueueFull { .. } => "queue_full",
             ApiError::Overloaded { .. } => "overloaded",
             ApiError::NotReady { .. } => "not_ready",
