@@ -204,8 +204,18 @@ pub async fn serve(
         state.metrics().record_connection(ConnectionEvent::Accepted);
         tasks.spawn(serve_connection(stream, conn, slot, context.clone(), drain_rx.clone()));
     }
-    drop(listener);
     context.closing.store(true, Ordering::Release);
+    // Connections the kernel has completed but the loop not yet taken would be reset with the
+    // listener: take them too (their answers close them).
+    // (A zero timeout polls the accept once: only what is already there.)
+    while let Ok(Ok((stream, _))) = tokio::time::timeout(Duration::ZERO, listener.accept()).await {
+        if let Admission::Admitted(conn, slot) | Admission::AdmittedByEviction(conn, slot) =
+            registry.admit()
+        {
+            tasks.spawn(serve_connection(stream, conn, slot, context.clone(), drain_rx.clone()));
+        }
+    }
+    drop(listener);
     let _ = drain_tx.send(true);
     while tasks.join_next().await.is_some() {}
     Ok(())
@@ -294,12 +304,16 @@ async fn serve_connection(
             }
             _ = tick.tick(), if !shutting_down => {
                 let idle = !conn.busy() && conn.idle_for() >= limits.keep_alive_timeout;
-                let drained = drain_deadline.is_some_and(|d| tokio::time::Instant::now() >= d);
+                // Draining: a busy connection closes after its answer (which says so); an idle
+                // one once it has been quiet for the grace, so a request already sent is served.
+                let drained = drain_deadline.is_some_and(|d| tokio::time::Instant::now() >= d)
+                    && !conn.busy()
+                    && conn.idle_for() >= DRAIN_IDLE_GRACE;
                 if idle && !drained {
                     metrics.record_connection(ConnectionEvent::IdleClosed);
                 }
                 if idle || drained {
-                    // Idle: closes now; with a request in progress: after its answer.
+                    // Idle: closes now.
                     connection.as_mut().graceful_shutdown();
                     shutting_down = true;
                 }
