@@ -4,12 +4,15 @@
 #
 #   1. deploy/.venv from deploy/requirements-check.txt (made once, remade when that file changes);
 #   2. shellcheck on scripts/test, .ci/run and deploy/*.sh;
-#   3. the tests of deploy/kustomize.py (each also against `kubectl kustomize` where kubectl is);
+#   3. the tests of deploy/kustomize.py (each also against `kubectl kustomize` where kubectl is)
+#      and of check_tools.py's Dockerfile rules;
 #   4. renders deploy/k8s/base and deploy/k8s/gpu with deploy/kustomize.py, and where kubectl
 #      is, with `kubectl kustomize` too: the two must agree;
 #   5. the rules no linter knows (deploy/check_tools.py manifests): namespace trigrasp, image
-#      tag = the crate's version (also in compose.yaml), the cpu and gpu variants' selectors
-#      disjoint, the security settings, ingress to port 8080 only, the README's skip list;
+#      tag VERSION-TARGET (the crate's version; cpu, gpu; compose.yaml too), the variants'
+#      selectors disjoint, the security settings, ingress to port 8080 only, deploy/Dockerfile's
+#      targets (cpu FROM scratch, gpu, software; user 10001, a HEALTHCHECK), the README's skip
+#      list;
 #   6. kubernetes-validate --strict against the schemas of Kubernetes $K8S_VERSION;
 #   7. checkov on deploy/ (Dockerfile, secrets) and on the rendered manifests (kubernetes):
 #      any finding whose ID is not in deploy/checkov-skips.txt fails, and so does a listed ID
@@ -70,7 +73,7 @@ shell_scripts() {
 renderer_tests() {
   local reference=""
   if have_kubectl; then reference=kubectl; fi
-  KUSTOMIZE_REFERENCE=$reference "$py" -m unittest deploy/test_kustomize.py 2>&1 || return 1
+  KUSTOMIZE_REFERENCE=$reference "$py" -m unittest deploy/test_kustomize.py deploy/test_check_tools.py 2>&1 || return 1
   if [ -n "$reference" ]; then
     echo "(each rendering also compared with kubectl kustomize)"
   else
@@ -142,7 +145,7 @@ dockerfiles() {
 }
 
 step "shellcheck" shell_scripts
-step "kustomize renderer tests" renderer_tests
+step "kustomize renderer and check_tools tests" renderer_tests
 step "render deploy/k8s/base and deploy/k8s/gpu" render
 step "manifest rules" manifest_rules
 step "kubernetes-validate (Kubernetes $K8S_VERSION, strict)" schemas

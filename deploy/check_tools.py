@@ -4,6 +4,7 @@
   check_tools.py same A.yaml B.yaml         the two renderings hold the same resources
   check_tools.py manifests BASE.yaml GPU.yaml
                                             the rules of deploy/README.md that no linter checks
+                                            (manifests, compose.yaml, deploy/Dockerfile's targets)
   check_tools.py checkov REPORT.json...     checkov's findings: counts, failures, stale skips
 
 Each exits non-zero, with a message, when its check fails.
@@ -127,9 +128,10 @@ def check_render(path: str, variant: str, version: str) -> list[str]:
                     != (True, UID, "RuntimeDefault"):
                 problems.append(f"{name}: pod securityContext is not runAsNonRoot, uid {UID}, seccomp RuntimeDefault")
             for c in spec["containers"]:
-                image = c["image"]
-                if not image.endswith(f":{version}") and f":{version}@" not in image:
-                    problems.append(f"{name}: image {image} is not the crate's version {version}")
+                # The image of the variant's target (deploy/Dockerfile), tagged VERSION-TARGET.
+                image, tag = c["image"], f"{version}-{variant}"
+                if not image.endswith(f":{tag}") and f":{tag}@" not in image:
+                    problems.append(f"{name}: image {image} is not the crate's version and target {tag}")
                 cs = c.get("securityContext", {})
                 if cs.get("readOnlyRootFilesystem") is not True or cs.get("allowPrivilegeEscalation") is not False \
                         or (cs.get("capabilities") or {}).get("drop") != ["ALL"]:
@@ -147,15 +149,65 @@ def check_render(path: str, variant: str, version: str) -> list[str]:
     return [f"{path}: {p}" for p in problems]
 
 
+TARGETS = ("cpu", "gpu", "software")
+
+
+def dockerfile_stages(path: str) -> dict[str, dict]:
+    """Each stage of a Dockerfile: its FROM image and its last USER (continuation lines joined)."""
+    with open(path, encoding="utf-8") as f:
+        text = re.sub(r"\\\n", " ", f.read())
+    stages, current = {}, None
+    for line in text.splitlines():
+        words = line.split()
+        if not words or words[0].startswith("#"):
+            continue
+        op = words[0].upper()
+        if op == "FROM":
+            name = words[3] if len(words) >= 4 and words[2].upper() == "AS" else f"#{len(stages)}"
+            current = stages.setdefault(name, {"from": words[1], "user": None, "healthcheck": False})
+        elif current is not None and op == "USER":
+            current["user"] = words[1]
+        elif current is not None and op == "HEALTHCHECK":
+            current["healthcheck"] = True
+    return stages
+
+
+def check_dockerfile(path: str) -> list[str]:
+    """deploy/Dockerfile has the targets build-image.sh, compose.yaml and k8s/ name: cpu FROM
+    scratch, each target's user 10001 and a HEALTHCHECK (also inherited from its parent stage)."""
+    stages = dockerfile_stages(path)
+    problems = []
+    for target in TARGETS:
+        stage = stages.get(target)
+        if stage is None:
+            problems.append(f"{path}: no stage '{target}' (FROM ... AS {target})")
+            continue
+        chain = [stage]
+        while chain[-1]["from"] in stages:
+            chain.append(stages[chain[-1]["from"]])
+        user = next((s["user"] for s in chain if s["user"]), None)
+        if user not in (f"{UID}", f"{UID}:{UID}"):
+            problems.append(f"{path}: target {target} runs as {user!r}, not {UID}:{UID}")
+        if not any(s["healthcheck"] for s in chain):
+            problems.append(f"{path}: target {target} has no HEALTHCHECK")
+    if "cpu" in stages and stages["cpu"]["from"] != "scratch":
+        problems.append(f"{path}: target cpu is FROM {stages['cpu']['from']}, not scratch")
+    return problems
+
+
 def cmd_manifests(args: list[str]) -> None:
     version = cargo_version()
     problems = check_render(args[0], "cpu", version) + check_render(args[1], "gpu", version)
+    problems += check_dockerfile(os.path.join(DEPLOY, "Dockerfile"))
     with open(os.path.join(DEPLOY, "compose.yaml"), encoding="utf-8") as f:
         compose = yaml.safe_load(f)
     for name, service in compose["services"].items():
         image = service.get("image") or compose.get("x-trigrasp", {}).get("image", "")
-        if not image.endswith(f":{version}"):
-            problems.append(f"compose.yaml: {name}'s image {image} is not the crate's version {version}")
+        target = (service.get("labels") or {}).get("trigrasp/variant", "")
+        if target not in TARGETS:
+            problems.append(f"compose.yaml: {name} has no label trigrasp/variant: cpu, gpu or software")
+        elif not image.endswith(f":{version}-{target}"):
+            problems.append(f"compose.yaml: {name}'s image {image} is not {version}-{target}")
     # The README quotes the skip list: the two must not drift.
     with open(README, encoding="utf-8") as f:
         text = f.read()
@@ -171,8 +223,10 @@ def cmd_manifests(args: list[str]) -> None:
         print(f"FAIL: {p}", file=sys.stderr)
     if problems:
         sys.exit(1)
-    print(f"manifests: namespace {NAMESPACE}, image version {version}, variants cpu/gpu disjoint, "
-          f"security settings, API-port-only ingress; compose image {version}; README skip list in sync")
+    print(f"manifests: namespace {NAMESPACE}, images {version}-cpu and {version}-gpu, variants cpu/gpu "
+          f"disjoint, security settings, API-port-only ingress; compose images {version}-TARGET; "
+          f"Dockerfile targets {', '.join(TARGETS)} (cpu FROM scratch, user {UID}, HEALTHCHECK); "
+          f"README skip list in sync")
 
 
 def reports(paths: list[str]):

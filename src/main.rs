@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -19,6 +20,7 @@ use trigrasp::eval::{
 };
 use trigrasp::grasp::spatial::{CameraSetup, DepthImage};
 use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
+use trigrasp::server::probe::{probe, ProbeConfig};
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
@@ -121,6 +123,19 @@ enum Command {
     Eval(EvalArgs),
     /// Serve grasps over HTTP.
     Serve(ServeArgs),
+    /// Ask a running service's health endpoint; exit status 0 when it answers 200 (for container
+    /// health checks in images without a shell).
+    Probe {
+        /// `host:port` of the service.
+        #[arg(long, env = "TRIGRASP_PROBE_ADDR", default_value = "127.0.0.1:8080")]
+        addr: String,
+        /// The path asked.
+        #[arg(long, default_value = "/health/ready")]
+        path: String,
+        /// Limit for connecting, and for writing and each read, in milliseconds.
+        #[arg(long, env = "TRIGRASP_PROBE_TIMEOUT_MS", default_value_t = 3000)]
+        timeout_ms: u64,
+    },
     /// Show the GPU adapter that would be used.
     Devices {
         /// Which adapter: auto (hardware GPU, else software), hardware, software.
@@ -419,6 +434,10 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval(args) => eval_command(&args)?,
         Command::Serve(args) => trigrasp::server::run(args)?,
+        Command::Probe { addr, path, timeout_ms } => {
+            let config = ProbeConfig { addr, path, timeout: Duration::from_millis(timeout_ms) };
+            println!("{}", probe(&config)?);
+        }
         Command::Devices { adapter } => {
             let ctx = open_gpu(&adapter)?;
             println!("adapter: {}", ctx.adapter);

@@ -10,7 +10,8 @@
 //! `worker` (engines on threads behind a bounded queue), `input` (query and body), `handlers`,
 //! `routes` + `middleware` (layers), `error` (statuses and codes; the workers' errors map into
 //! it, never the other way), `panic` (panic payload messages), `metrics`, `latency`, `stages`,
-//! `page`, `openapi`, `logging`. Every JSON body is a type of [`crate::api`].
+//! `page`, `openapi`, `logging`; `probe` is the client side of `/health/*` for container health
+//! checks (`trigrasp probe`). Every JSON body is a type of [`crate::api`].
 
 mod config;
 pub mod error;
@@ -23,6 +24,7 @@ pub mod middleware;
 pub mod openapi;
 pub mod page;
 pub mod panic;
+pub mod probe;
 pub mod routes;
 pub mod stages;
 pub mod state;

@@ -89,7 +89,7 @@ spec:
             privileged: false
             capabilities: {drop: [ALL]}
           volumeMounts:
-            # XDG_RUNTIME_DIR of the Vulkan loader (the image sets it to /tmp); the root is read-only.
+            # Scratch space under the read-only root; the gpu image's XDG_RUNTIME_DIR (Vulkan loader).
             - {name: tmp, mountPath: /tmp}
       volumes:
         - name: tmp

@@ -10,7 +10,8 @@ resources:
   - pdb.yaml
   - hpa.yaml
 images:
-  # The crate's version (Cargo.toml); deploy/check.sh fails when they differ. Pushed to a
-  # registry: kustomize edit set image localhost/trigrasp=REGISTRY/trigrasp:0.1.0@sha256:...
+  # The cpu image (deploy/Dockerfile, target cpu): the crate's version (Cargo.toml) and the
+  # target; deploy/check.sh fails when they differ. Pushed to a registry: kustomize edit set
+  # image localhost/trigrasp=REGISTRY/trigrasp:0.1.0-cpu@sha256:...
   - name: localhost/trigrasp
-    newTag: "0.1.0"
+    newTag: "0.1.0-cpu"
