@@ -13,7 +13,7 @@ the 503s, and retried after 1 s). The process exits 1 when any
 request failed so (a wrong answer is not a measurement).
 
     deploy/measure-rss.py TARGET/release/trigrasp [--workers 1,2] [--concurrency 8,32]
-        [--seconds 20] [--frame ../shared/data/cornell/unlabelled/pcd0251r.png | --synthetic WxH]
+        [--seconds 20] [--frame ../shared/data/cornell/unlabelled/pcd0251r.png | --synthetic WxH [--noise]]
         [--json]
 
 Standard library only. Other server settings come from the environment (TRIGRASP_*), as the
@@ -170,16 +170,20 @@ def measure(binary: str, workers: int, concurrencies: list[int], seconds: float,
     return rows
 
 
-def synthetic_png(width: int, height: int) -> bytes:
-    """A smooth RGB PNG of any size (small to send, full size to decode): the decode's memory."""
+def synthetic_png(width: int, height: int, noise: bool) -> bytes:
+    """An RGB PNG of any size: smooth (small to send, full size to decode: the decode's memory)
+    or noise (incompressible: the body is as large as the pixels, the bodies' memory)."""
     import struct
     import zlib
 
-    rgb = bytearray(width * 3)
-    for x in range(width):
-        v = x * 255 // width
-        rgb[3 * x:3 * x + 3] = bytes((v, (x * 7) & 255, 255 - v))
-    raw = (b"\x00" + bytes(rgb)) * height
+    if noise:
+        raw = b"".join(b"\x00" + os.urandom(width * 3) for _ in range(height))
+    else:
+        rgb = bytearray(width * 3)
+        for x in range(width):
+            v = x * 255 // width
+            rgb[3 * x:3 * x + 3] = bytes((v, (x * 7) & 255, 255 - v))
+        raw = (b"\x00" + bytes(rgb)) * height
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
@@ -196,12 +200,15 @@ def main() -> None:
     ap.add_argument("--concurrency", default="8,32")
     ap.add_argument("--seconds", type=float, default=20)
     ap.add_argument("--frame", default="../shared/data/cornell/unlabelled/pcd0251r.png")
-    ap.add_argument("--synthetic", metavar="WxH", help="post a generated WxH PNG instead of --frame")
+    ap.add_argument("--synthetic", metavar="WxH", help="post a generated smooth WxH PNG instead of --frame")
+    ap.add_argument("--noise", action="store_true", help="--synthetic's PNG is random pixels (incompressible)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.synthetic:
         width, _, height = args.synthetic.partition("x")
-        frame = synthetic_png(int(width), int(height))
+        frame = synthetic_png(int(width), int(height), args.noise)
+        print(f"synthetic {args.synthetic} PNG{' of noise' if args.noise else ''}: {len(frame)} bytes",
+              file=sys.stderr)
     else:
         with open(args.frame, "rb") as f:
             frame = f.read()

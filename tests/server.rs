@@ -1049,3 +1049,35 @@ fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
         .iter()
         .all(|g| g["spatial"]["feasible"] == true));
 }
+
+/// `trigrasp probe` (the images' HEALTHCHECK): 0 on the live service's 200, 1 with the status
+/// on another path, 1 with "no answer" once the service is gone.
+#[test]
+fn probe_command_reports_the_service_health() {
+    let server = TestServer::start(test_config());
+    let probe = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+            .arg("probe")
+            .args(["--addr", &server.addr.to_string(), "--timeout-ms", "10000"])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ready = probe(&[]);
+    assert!(ready.status.success(), "probe of a ready service: {ready:?}");
+    assert!(String::from_utf8_lossy(&ready.stdout).contains(" 200 "), "{ready:?}");
+    let live = probe(&["--path", "/health/live"]);
+    assert!(live.status.success(), "probe of /health/live: {live:?}");
+    let missing = probe(&["--path", "/no/such/path"]);
+    assert_eq!(missing.status.code(), Some(1), "{missing:?}");
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("answered 404"), "{missing:?}");
+    let addr = server.addr;
+    server.shutdown().unwrap();
+    wait_refused(addr, "the server to stop listening");
+    let gone = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .args(["probe", "--addr", &addr.to_string()])
+        .output()
+        .unwrap();
+    assert_eq!(gone.status.code(), Some(1), "{gone:?}");
+    assert!(String::from_utf8_lossy(&gone.stderr).contains("no answer from"), "{gone:?}");
+}
