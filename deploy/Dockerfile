@@ -13,8 +13,9 @@
 # The binary is built on the host (`cargo build --release`) and copied in with the shipped
 # weights: deploy/build-image.sh assembles the build context (trigrasp, weights/), builds each
 # target with `podman build --isolation=chroot` on a base made locally with debootstrap
-# (BASE=localhost/trigrasp-base:bookworm-slim) and adds the OCI labels (version, revision, source,
-# created, the weights' model id). With a registry at hand, the default base works too.
+# (BASE=localhost/trigrasp-base:bookworm-slim) and passes the OCI labels' values as build
+# arguments (version, revision, source, created, the weights' model id and sha256). With a
+# registry at hand, the default base works too.
 ARG BASE=docker.io/library/debian:bookworm-slim
 
 # The cpu image's root filesystem, collected on the Debian base: the binary's shared libraries
@@ -51,6 +52,21 @@ HEALTHCHECK --interval=10s --timeout=3s --start-period=120s --retries=3 \
   CMD ["/usr/local/bin/trigrasp", "probe"]
 ENTRYPOINT ["/usr/local/bin/trigrasp"]
 CMD ["serve"]
+# The OCI labels (deploy/build-image.sh passes the values, and the same facts as
+# build-info.json, whose content also keys the layer cache: podman reuses a cached LABEL layer
+# whatever the build arguments); last, so that new values do not invalidate the layers above.
+COPY build-info.json /opt/trigrasp/build-info.json
+ARG VERSION=unknown REVISION=unknown SOURCE=unknown CREATED=unknown MODEL_ID=unknown \
+    WEIGHTS_SHA256=unknown
+LABEL org.opencontainers.image.title="trigrasp" \
+      org.opencontainers.image.description="Three-finger grasp detection (GNAC) over HTTP" \
+      org.opencontainers.image.version="${VERSION}" \
+      org.opencontainers.image.revision="${REVISION}" \
+      org.opencontainers.image.source="${SOURCE}" \
+      org.opencontainers.image.created="${CREATED}" \
+      io.trigrasp.model-id="${MODEL_ID}" \
+      io.trigrasp.weights-sha256="${WEIGHTS_SHA256}" \
+      io.trigrasp.target="cpu"
 
 # Debian with the Vulkan loader and the user: the gpu and software images' common part. The
 # packages come before the binary in every chain, so a new binary reuses their cached layers.
@@ -87,6 +103,21 @@ HEALTHCHECK --interval=10s --timeout=3s --start-period=120s --retries=3 \
   CMD ["/usr/local/bin/trigrasp", "probe"]
 ENTRYPOINT ["/usr/local/bin/trigrasp"]
 CMD ["serve"]
+# The OCI labels (deploy/build-image.sh passes the values, and the same facts as
+# build-info.json, whose content also keys the layer cache: podman reuses a cached LABEL layer
+# whatever the build arguments); last, so that new values do not invalidate the layers above.
+COPY build-info.json /opt/trigrasp/build-info.json
+ARG VERSION=unknown REVISION=unknown SOURCE=unknown CREATED=unknown MODEL_ID=unknown \
+    WEIGHTS_SHA256=unknown
+LABEL org.opencontainers.image.title="trigrasp" \
+      org.opencontainers.image.description="Three-finger grasp detection (GNAC) over HTTP" \
+      org.opencontainers.image.version="${VERSION}" \
+      org.opencontainers.image.revision="${REVISION}" \
+      org.opencontainers.image.source="${SOURCE}" \
+      org.opencontainers.image.created="${CREATED}" \
+      io.trigrasp.model-id="${MODEL_ID}" \
+      io.trigrasp.weights-sha256="${WEIGHTS_SHA256}" \
+      io.trigrasp.target="gpu"
 
 # Mesa's lavapipe (mesa-vulkan-drivers: LLVM and what it pulls in, most of this image's size).
 FROM vulkan AS lavapipe
@@ -112,3 +143,18 @@ HEALTHCHECK --interval=10s --timeout=3s --start-period=120s --retries=3 \
   CMD ["/usr/local/bin/trigrasp", "probe"]
 ENTRYPOINT ["/usr/local/bin/trigrasp"]
 CMD ["serve"]
+# The OCI labels (deploy/build-image.sh passes the values, and the same facts as
+# build-info.json, whose content also keys the layer cache: podman reuses a cached LABEL layer
+# whatever the build arguments); last, so that new values do not invalidate the layers above.
+COPY build-info.json /opt/trigrasp/build-info.json
+ARG VERSION=unknown REVISION=unknown SOURCE=unknown CREATED=unknown MODEL_ID=unknown \
+    WEIGHTS_SHA256=unknown
+LABEL org.opencontainers.image.title="trigrasp" \
+      org.opencontainers.image.description="Three-finger grasp detection (GNAC) over HTTP" \
+      org.opencontainers.image.version="${VERSION}" \
+      org.opencontainers.image.revision="${REVISION}" \
+      org.opencontainers.image.source="${SOURCE}" \
+      org.opencontainers.image.created="${CREATED}" \
+      io.trigrasp.model-id="${MODEL_ID}" \
+      io.trigrasp.weights-sha256="${WEIGHTS_SHA256}" \
+      io.trigrasp.target="software"

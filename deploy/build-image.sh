@@ -161,15 +161,26 @@ fi
 source_url=${SOURCE:-$(git remote get-url origin 2>/dev/null || echo "unknown (no git remote; set SOURCE=URL)")}
 created=$(date -u +%Y-%m-%dT%H:%M:%SZ)
 weights_sha=$(sha256sum "$WEIGHTS" | cut -d' ' -f1)
-labels=(
-  --label "org.opencontainers.image.title=trigrasp"
-  --label "org.opencontainers.image.description=Three-finger grasp detection (GNAC) over HTTP"
-  --label "org.opencontainers.image.version=$VERSION"
-  --label "org.opencontainers.image.revision=$revision"
-  --label "org.opencontainers.image.source=$source_url"
-  --label "org.opencontainers.image.created=$created"
-  --label "io.trigrasp.model-id=$model_id"
-  --label "io.trigrasp.weights-sha256=$weights_sha"
+# As build arguments (deploy/Dockerfile's LABEL) and as /opt/trigrasp/build-info.json in the
+# image (podman's cache ignores build arguments and --label; a file's content it does not).
+# Checked on the built image below.
+python3 - "$work/context/build-info.json" "$VERSION" "$revision" "$source_url" "$created" \
+  "$model_id" "$weights_sha" <<'EOF'
+import json, sys
+out, *values = sys.argv[1:]
+keys = ["version", "revision", "source", "created", "model_id", "weights_sha256"]
+with open(out, "w") as f:
+    json.dump(dict(zip(keys, values)), f, indent=1)
+    f.write("\n")
+EOF
+chmod 0644 "$work/context/build-info.json"
+label_args=(
+  --build-arg "VERSION=$VERSION"
+  --build-arg "REVISION=$revision"
+  --build-arg "SOURCE=$source_url"
+  --build-arg "CREATED=$created"
+  --build-arg "MODEL_ID=$model_id"
+  --build-arg "WEIGHTS_SHA256=$weights_sha"
 )
 printf '%s\n' "version $VERSION, revision $revision, model $model_id, source $source_url"
 
@@ -364,12 +375,17 @@ for target in "${targets[@]}"; do
   step "podman build --isolation=chroot --target $target -> $image"
   # --format docker: OCI image configs have no HEALTHCHECK.
   podman build --isolation=chroot --format docker --target "$target" --build-arg "BASE=$BASE_IMAGE" \
-    "${labels[@]}" --label "io.trigrasp.target=$target" -t "$image" -f deploy/Dockerfile "$work/context"
+    "${label_args[@]}" -t "$image" -f deploy/Dockerfile "$work/context"
   size=$(podman image inspect --format '{{.Size}}' "$image")
   digest=$(podman image inspect --format '{{.Digest}}' "$image")
   mb=$(python3 -c "print(f'{$size / 1e6:.1f}')")
   echo "$image: $mb MB ($size bytes), $digest"
-  podman image inspect --format '{{range $k, $v := .Labels}}{{$k}}={{$v}}{{println}}{{end}}' "$image" | grep -E '^(org.opencontainers|io.trigrasp)'
+  podman image inspect --format '{{range $k, $v := .Labels}}{{$k}}={{$v}}{{println}}{{end}}' "$image" \
+    | grep -E '^(org.opencontainers|io.trigrasp)' | tee "$work/labels"
+  for want in "org.opencontainers.image.version=$VERSION" "org.opencontainers.image.revision=$revision" \
+    "org.opencontainers.image.created=$created" "io.trigrasp.model-id=$model_id" "io.trigrasp.target=$target"; do
+    grep -qxF "$want" "$work/labels" || fail "$image: label $want missing"
+  done
   result="not smoke-tested (SKIP_SMOKE=1)"
   if [ "${SKIP_SMOKE:-0}" != 1 ]; then
     step "smoke test $image"
