@@ -130,7 +130,7 @@ enum Command {
         #[arg(long, env = "TRIGRASP_PROBE_ADDR", default_value = "127.0.0.1:8080")]
         addr: String,
         /// The path asked.
-        #[arg(long, default_value = "/health/ready")]
+        #[arg(long, env = "TRIGRASP_PROBE_PATH", default_value = "/health/ready")]
         path: String,
         /// Limit for connecting, and for writing and each read, in milliseconds.
         #[arg(long, env = "TRIGRASP_PROBE_TIMEOUT_MS", default_value_t = 3000)]
