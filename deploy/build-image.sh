@@ -231,6 +231,11 @@ if not uid.isdigit() or not (gid or uid).isdigit():
     sys.exit(f"image user {uid}:{gid} is not numeric: the smoke test cannot resolve names")
 workdir = open(config + ".workdir").read().strip()
 os.chroot(mnt)
+try:
+    open("/.smoke-write-test", "w").close()
+    sys.exit("the root filesystem is writable: the read-only mount did not take")
+except OSError:
+    pass
 os.chdir(workdir)
 os.setgroups([])
 os.setgid(int(gid or uid))
