@@ -36,8 +36,8 @@ pub enum RoiPolicy {
     /// The detector's default: the centred square of the whole frame (what a user who sends the
     /// frame gets; 480x480 of a 640x480 frame, objects at 321/480 = 0.67 of the training scale).
     Whole,
-    /// A square `scale` times the window's side around the window's centre, moved (not cut) to
-    /// stay inside the frame and at most as large as its shorter side.
+    /// A square `scale` times the window's side around the window's centre ([`Roi::scaled`]:
+    /// at most as large as the frame's shorter side, moved, not cut, to stay inside it).
     Scaled(f32),
 }
 
@@ -51,14 +51,7 @@ impl RoiPolicy {
         match self {
             Self::Window => RAW_ROI,
             Self::Whole => Roi::centered_square(width, height),
-            Self::Scaled(scale) => {
-                let side = ((RAW_ROI.w as f32 * scale).round() as u32).clamp(1, width.min(height));
-                let centre = |start: u32, len: u32| 2 * start + len; // twice the centre
-                let place = |c2: u32, limit: u32| (c2.saturating_sub(side) / 2).min(limit - side);
-                let x = place(centre(RAW_ROI.x, RAW_ROI.w), width);
-                let y = place(centre(RAW_ROI.y, RAW_ROI.h), height);
-                Roi { x, y, w: side, h: side }
-            }
+            Self::Scaled(scale) => RAW_ROI.scaled(scale, width, height),
         }
     }
 

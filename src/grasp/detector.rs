@@ -386,8 +386,9 @@ mod tests {
         let roi = Roi { x: 80, y: 0, w: 480, h: 480 };
         assert_eq!(roi.scaled(0.5, 640, 480), Roi { x: 200, y: 120, w: 240, h: 240 });
         assert_eq!(roi.scaled(1.0, 640, 480), roi);
-        // Larger than the image: as large as it, moved inside.
-        assert_eq!(roi.scaled(2.0, 640, 480), Roi { x: 0, y: 0, w: 640, h: 480 });
+        // Larger than the image: the largest square that fits, centred (before the aspect was
+        // kept this was the whole 640x480 frame, which squashed objects by 3/4 across).
+        assert_eq!(roi.scaled(2.0, 640, 480), Roi { x: 80, y: 0, w: 480, h: 480 });
         let corner = Roi { x: 0, y: 0, w: 100, h: 100 };
         assert_eq!(corner.scaled(1.5, 640, 480), Roi { x: 0, y: 0, w: 150, h: 150 });
     }

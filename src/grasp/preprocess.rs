@@ -184,16 +184,33 @@ impl Roi {
         Self { x: (width - side) / 2, y: (height - side) / 2, w: side, h: side }
     }
 
-    /// The region `scale` times this one's size around its centre, moved (not cut) to lie inside
-    /// a `width x height` image and at most as large as it (at least 1 pixel a side).
+    /// The region `scale` times this one's size around its centre, keeping its aspect ratio
+    /// (the network input is square: a region squashed on one side squashes the objects). Where
+    /// the scaled region is larger than the `width x height` image on a side, it shrinks, both
+    /// sides by the same factor, to the largest that fits; it is then moved (not cut) to lie
+    /// inside the image. At least 1 pixel a side.
     pub fn scaled(&self, scale: f32, width: u32, height: u32) -> Self {
-        let side =
-            |len: u32, limit: u32| ((len as f32 * scale).round() as u32).clamp(1, limit.max(1));
-        let (w, h) = (side(self.w, width), side(self.h, height));
-        let place = |start: u32, len: u32, new: u32, limit: u32| {
-            ((2 * start + len).saturating_sub(new) / 2).min(limit.saturating_sub(new))
+        let centre_x = self.x as f32 + self.w as f32 / 2.0;
+        let centre_y = self.y as f32 + self.h as f32 / 2.0;
+        let (w, h) = (self.w as f32 * scale, self.h as f32 * scale);
+        Self::around(centre_x, centre_y, w, h, width, height)
+    }
+
+    /// The region of (about) `w x h` pixels centred on `(centre_x, centre_y)` (continuous
+    /// coordinates: the image spans `0..width`), kept inside a `width x height` image: shrunk
+    /// keeping its aspect ratio where it is larger than the image, then moved inside. Used by
+    /// [`Roi::scaled`] and the region chosen from depth (`grasp::depth_roi`).
+    pub fn around(centre_x: f32, centre_y: f32, w: f32, h: f32, width: u32, height: u32) -> Self {
+        let (width, height) = (width.max(1), height.max(1));
+        let (w, h) = (w.max(1.0), h.max(1.0));
+        let fit = (width as f32 / w).min(height as f32 / h).min(1.0);
+        let side = |len: f32, limit: u32| ((len * fit).round() as u32).clamp(1, limit);
+        let (w, h) = (side(w, width), side(h, height));
+        let place = |centre: f32, len: u32, limit: u32| {
+            let start = (centre - len as f32 / 2.0).floor().max(0.0) as u32;
+            start.min(limit - len)
         };
-        Self { x: place(self.x, self.w, w, width), y: place(self.y, self.h, h, height), w, h }
+        Self { x: place(centre_x, w, width), y: place(centre_y, h, height), w, h }
     }
 
     /// Checks that the region is non-empty and lies inside a `width x height` image.
@@ -711,6 +728,77 @@ mod tests {
             Roi { x: 0, y: 0, w: 5, h: 0 }.check(640, 480),
             Err(RoiError::ZeroSize { .. })
         ));
+    }
+
+    #[test]
+    fn scaled_roi_keeps_its_aspect_and_stays_inside() {
+        let mut rng = Rng(0x5EED_0F5C_A1ED);
+        let (mut shrunk, mut moved) = (0, 0);
+        for (width, height) in [(640u32, 480u32), (480, 640), (300, 300), (1920, 1080), (7, 5)] {
+            for _ in 0..200 {
+                let w = 1 + (rng.next() % width as u64) as u32;
+                let h = 1 + (rng.next() % height as u64) as u32;
+                let x = (rng.next() % (width - w + 1) as u64) as u32;
+                let y = (rng.next() % (height - h + 1) as u64) as u32;
+                let roi = Roi { x, y, w, h };
+                for scale in [0.25f32, 0.5, 0.67, 0.9, 1.0, 1.1, 1.5, 2.0, 4.0] {
+                    let s = roi.scaled(scale, width, height);
+                    assert!(
+                        s.check(width, height).is_ok(),
+                        "{roi} x{scale} -> {s} in {width}x{height}"
+                    );
+                    // The aspect ratio is kept to the rounding of one pixel on a side.
+                    let aspect = (s.w as f32 * roi.h as f32 - s.h as f32 * roi.w as f32).abs();
+                    let slack = (roi.w.max(roi.h)) as f32;
+                    assert!(aspect <= slack, "{roi} x{scale} -> {s}: aspect changed");
+                    let want_w = roi.w as f32 * scale;
+                    let want_h = roi.h as f32 * scale;
+                    if want_w <= width as f32 && want_h <= height as f32 {
+                        // It fits: the size asked for (rounded; at least 1 pixel).
+                        assert!(
+                            (s.w as f32 - want_w.max(1.0)).abs() <= 1.0,
+                            "{roi} x{scale} -> {s}"
+                        );
+                        assert!(
+                            (s.h as f32 - want_h.max(1.0)).abs() <= 1.0,
+                            "{roi} x{scale} -> {s}"
+                        );
+                    } else {
+                        // Too large: one side spans the image.
+                        assert!(s.w == width || s.h == height, "{roi} x{scale} -> {s}");
+                        shrunk += 1;
+                    }
+                    // The centre stays put unless the region had to move to stay inside.
+                    let dx = (2 * s.x + s.w) as i64 - (2 * roi.x + roi.w) as i64;
+                    let dy = (2 * s.y + s.h) as i64 - (2 * roi.y + roi.h) as i64;
+                    let at_edge =
+                        |start: u32, len: u32, limit: u32| start == 0 || start + len == limit;
+                    if dx.abs() > 2 || dy.abs() > 2 {
+                        assert!(
+                            at_edge(s.x, s.w, width) || at_edge(s.y, s.h, height),
+                            "{roi} x{scale} -> {s}: moved but not against an edge"
+                        );
+                        moved += 1;
+                    }
+                }
+            }
+        }
+        assert!(shrunk > 100 && moved > 100, "the edges were exercised: {shrunk} {moved}");
+    }
+
+    #[test]
+    fn scaled_roi_examples() {
+        // Near the right edge of a 640x480 frame, x1.5: the same square, moved left.
+        let edge = Roi { x: 560, y: 200, w: 80, h: 80 };
+        assert_eq!(edge.scaled(1.5, 640, 480), Roi { x: 520, y: 180, w: 120, h: 120 });
+        // A square larger than the frame's height: the 480 square, not a 480-high rectangle.
+        let square = Roi { x: 160, y: 80, w: 321, h: 321 };
+        assert_eq!(square.scaled(1.6, 640, 480), Roi { x: 80, y: 0, w: 480, h: 480 });
+        // A wide region too wide for the frame: shrunk on both sides by the same factor.
+        let wide = Roi { x: 0, y: 100, w: 600, h: 200 };
+        assert_eq!(wide.scaled(2.0, 640, 480), Roi { x: 0, y: 93, w: 640, h: 213 });
+        assert_eq!(square.scaled(1.0, 640, 480), square);
+        assert_eq!(Roi::around(0.0, 0.0, 0.0, 0.0, 10, 10), Roi { x: 0, y: 0, w: 1, h: 1 });
     }
 
     // --- resize and normalisation ---
