@@ -17,8 +17,11 @@ use trigrasp::eval::{
     self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Report, RoiPolicy, Split, SplitKind,
     SWEEP_SCALES,
 };
+use trigrasp::grasp::depth_roi::RoiChoice;
 use trigrasp::grasp::spatial::{CameraSetup, DepthImage};
-use trigrasp::grasp::{draw_grasps, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
+use trigrasp::grasp::{
+    draw_grasps, parse_scales, DetectOptions, Detector, ImageLimits, OverlayStyle,
+};
 use trigrasp::server::ServeArgs;
 
 #[derive(Parser)]
@@ -57,13 +60,16 @@ struct EvalArgs {
     #[arg(long)]
     base: Option<f32>,
     /// Region of interest of raw frames (`--set raw`): window (the crops' 321x321 window, the
-    /// training scale), whole (the detector's default: the centred square of the frame), or sweep
-    /// (0.6x to 1.5x of the window, one table row per scale).
-    #[arg(long, default_value = "window", value_parser = ["window", "whole", "sweep"])]
+    /// training scale), whole (the detector's default: the centred square of the frame), sweep
+    /// (0.6x to 1.5x of the window, one table row per scale), or depth (chosen from the frame's
+    /// depth `pcdXXXXd.png` with the Kinect's nominal intrinsics so the table lands at the
+    /// training scale, centred on the default square).
+    #[arg(long, default_value = "window", value_parser = ["window", "whole", "sweep", "depth"])]
     roi_policy: String,
-    /// Multi-scale detection: the region of interest scaled by each factor, grasps merged.
-    #[arg(long, value_delimiter = ',', default_value = "1")]
-    scales: Vec<f32>,
+    /// Multi-scale detection: `auto` (1,0.67) or factors of the region of interest (e.g.
+    /// 1,0.75,0.5), the network run on each, grasps merged.
+    #[arg(long, default_value = "1", value_parser = parse_scales_arg)]
+    scales: Scales,
     /// Score weights whose model card says they were trained on this split's test ids (the
     /// figures then measure memory, not accuracy, and are marked so).
     #[arg(long)]
@@ -87,15 +93,17 @@ enum Command {
         /// Smallest confidence to return, in [0, 1].
         #[arg(long, default_value_t = 0.1)]
         min_confidence: f32,
-        /// Region of interest "x,y,w,h" in image pixels (default: the centred square).
+        /// Region of interest "x,y,w,h" in image pixels (default: the centred square), or
+        /// "auto-depth" (with --depth: sized so the table lands at the training scale).
         #[arg(long)]
-        roi: Option<Roi>,
+        roi: Option<RoiChoice>,
         /// Base d (distance between the two base fingers) in image pixels.
         #[arg(long)]
         base: Option<f32>,
-        /// Multi-scale detection: the region scaled by each factor (e.g. 1,0.67), grasps merged.
-        #[arg(long, value_delimiter = ',', default_value = "1")]
-        scales: Vec<f32>,
+        /// Multi-scale detection: `auto` (1,0.67) or factors of the region (e.g. 1,0.67), the
+        /// network run on each, grasps merged.
+        #[arg(long, default_value = "1", value_parser = parse_scales_arg)]
+        scales: Scales,
         /// Depth aligned with the image: a 16-bit PNG (units of the camera file's depth_scale,
         /// millimetres by default), or raw little-endian f32 metres with --depth-size.
         #[arg(long, requires = "camera")]
@@ -192,6 +200,14 @@ enum BenchCommand {
     },
 }
 
+/// The detector's scales as one command-line value (`auto` or `1,0.67`).
+#[derive(Clone, Debug)]
+struct Scales(Vec<f32>);
+
+fn parse_scales_arg(text: &str) -> Result<Scales, String> {
+    parse_scales(text).map(Scales).map_err(|e| e.to_string())
+}
+
 fn open_gpu(adapter: &str) -> Result<GpuContext> {
     let preference: AdapterPreference = adapter.parse()?;
     GpuContext::new(GpuOptions { adapter: preference, apis: None })
@@ -248,12 +264,13 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     );
     let policies: Vec<RoiPolicy> = match args.roi_policy.as_str() {
         "whole" => vec![RoiPolicy::Whole],
+        "depth" => vec![RoiPolicy::Depth],
         "sweep" => SWEEP_SCALES.iter().map(|&s| RoiPolicy::Scaled(s)).collect(),
         _ => vec![RoiPolicy::Window],
     };
     let start = std::time::Instant::now();
     let mut run = |raw_roi: RoiPolicy| {
-        let scales = args.scales.clone();
+        let scales = args.scales.0.clone();
         let config = EvalConfig { base: args.base, raw_roi, scales, ..EvalConfig::default() };
         eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
             EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
@@ -290,6 +307,22 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         })
     };
     let reports: Vec<(RoiPolicy, Report)> = policies.iter().map(|&p| (p, run(p))).collect();
+    if policies.contains(&RoiPolicy::Depth) {
+        let mut sides: Vec<u32> = samples
+            .iter()
+            .filter_map(|s| eval::depth_roi(s, RoiPolicy::Depth.roi(640, 480)).ok())
+            .map(|roi| roi.w)
+            .collect();
+        sides.sort_unstable();
+        if let (Some(first), Some(last)) = (sides.first(), sides.last()) {
+            println!(
+                "depth ROI side: median {} px (min {first}, max {last}) over {} frames; the window is {} px",
+                sides[sides.len() / 2],
+                sides.len(),
+                eval::RAW_ROI.w
+            );
+        }
+    }
     let report = reports.last().map(|(_, r)| *r).unwrap_or_default();
     let seconds = start.elapsed().as_secs_f64();
     println!(
@@ -354,26 +387,59 @@ fn run(cli: Cli) -> Result<()> {
             let mut detector = Detector::new(engine, ImageLimits::default());
             let bytes =
                 std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
-            let options = DetectOptions { roi, top_k, min_confidence, base, scales };
-            let mut detection = detector.detect_bytes(&bytes, &options)?;
-            if let (Some(depth), Some(camera)) = (&depth, &camera) {
-                let setup = std::fs::read_to_string(camera)
-                    .with_context(|| format!("reading {}", camera.display()))?;
-                let setup = CameraSetup::from_json(&setup)
-                    .with_context(|| format!("camera file {}", camera.display()))?;
-                let raw =
-                    std::fs::read(depth).with_context(|| format!("reading {}", depth.display()))?;
-                let depth = match &depth_size {
-                    Some(size) => {
-                        let (w, h) = size
-                            .split_once('x')
-                            .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
-                            .context("--depth-size is WxH, e.g. 640x480")?;
-                        DepthImage::from_f32_le(&raw, w, h)?
+            let given = match roi {
+                Some(RoiChoice::Given(roi)) => Some(roi),
+                Some(RoiChoice::FromDepth) | None => None,
+            };
+            let options =
+                DetectOptions { roi: given, top_k, min_confidence, base, scales: scales.0 };
+            let spatial = match (&depth, &camera) {
+                (Some(depth), Some(camera)) => {
+                    let setup = std::fs::read_to_string(camera)
+                        .with_context(|| format!("reading {}", camera.display()))?;
+                    let setup = CameraSetup::from_json(&setup)
+                        .with_context(|| format!("camera file {}", camera.display()))?;
+                    let raw = std::fs::read(depth)
+                        .with_context(|| format!("reading {}", depth.display()))?;
+                    let depth = match &depth_size {
+                        Some(size) => {
+                            let (w, h) = size
+                                .split_once('x')
+                                .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+                                .context("--depth-size is WxH, e.g. 640x480")?;
+                            DepthImage::from_f32_le(&raw, w, h)?
+                        }
+                        None => DepthImage::from_png(&raw, setup.depth_scale)?,
+                    };
+                    Some((depth, setup))
+                }
+                _ => None,
+            };
+            let mut detection = match (&spatial, roi) {
+                (Some((depth, setup)), Some(RoiChoice::FromDepth)) => {
+                    let (detection, _, chosen) = detector.detect_decoded_depth_roi(
+                        &bytes,
+                        &options,
+                        depth,
+                        &setup.intrinsics,
+                    )?;
+                    if !json {
+                        println!(
+                            "region from depth: {} (table at {:.3} m)",
+                            chosen.roi, chosen.table_depth_m
+                        );
                     }
-                    None => DepthImage::from_png(&raw, setup.depth_scale)?,
-                };
-                detection.lift(&depth, &setup, reject_infeasible)?;
+                    detection
+                }
+                (None, Some(RoiChoice::FromDepth)) => {
+                    anyhow::bail!(
+                        "--roi auto-depth chooses the region from depth: add --depth and --camera"
+                    )
+                }
+                _ => detector.detect_bytes(&bytes, &options)?,
+            };
+            if let Some((depth, setup)) = &spatial {
+                detection.lift(depth, setup, reject_infeasible)?;
             }
             if json {
                 println!(

@@ -213,6 +213,7 @@ fn crop(name: &str) -> Sample {
         image: root.join(format!("crops224/images/{name}.png")),
         labels: labels.exists().then_some(labels),
         set: EvalSet::Crops,
+        depth: None,
     }
 }
 

@@ -994,6 +994,40 @@ fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
         assert!((0.5..2.1).contains(&s["depth_m"].as_f64().unwrap()), "{s}");
         assert_eq!(s["camera"]["pose"]["rotation"].as_array().unwrap().len(), 3);
     }
+    // The region chosen from depth: Cornell's table at the training scale, the crops' 321-pixel
+    // window (tests/depth_roi.rs), about the default square's centre.
+    let answer = send(server.addr, "roi=auto-depth&top_k=2&min_confidence=0", &full);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let roi: Vec<u64> =
+        answer.json()["roi"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert!((315..=330).contains(&roi[2]) && roi[2] == roi[3], "roi {roi:?}");
+    assert!((155..=165).contains(&roi[0]) && (75..=85).contains(&roi[1]), "roi {roi:?}");
+    // roi=auto-depth without a depth part: 400 invalid_query, saying what to send.
+    let answer = post_png(server.addr, "/v1/grasps?roi=auto-depth", &image);
+    assert_eq!(
+        (answer.status, answer.json()["error"]["code"].as_str()),
+        (400, Some("invalid_query"))
+    );
+    assert!(answer.text().contains("depth"), "{}", answer.text());
+    // A depth image of another size than the picture: 422 invalid_depth.
+    let small = {
+        let mut png = Vec::new();
+        image::DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(
+            64,
+            48,
+            image::Luma([1000u16]),
+        ))
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+        png
+    };
+    let misaligned: [(&str, &str, &str, &[u8]); 3] =
+        [full[0], ("depth", "d.png", "image/png", &small), full[2]];
+    let answer = send(server.addr, "roi=auto-depth", &misaligned);
+    assert_eq!(
+        (answer.status, answer.json()["error"]["code"].as_str()),
+        (422, Some("invalid_depth"))
+    );
     // Without the camera part, and no --camera-config: 400 missing_camera.
     let answer = send(server.addr, "", &full[..2]);
     assert_eq!(
@@ -1025,6 +1059,10 @@ fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
     );
     // Multi-scale: every grasp says the scale it came from; one scale: no such field.
     let answer = post_png(server.addr, "/v1/grasps?scales=1,0.67&min_confidence=0", &image);
+    assert_eq!(answer.status, 200, "{}", answer.text());
+    let grasps = answer.json()["grasps"].as_array().unwrap().clone();
+    assert!(grasps.iter().all(|g| [1.0, 0.67].contains(&(g["scale"].as_f64().unwrap() as f32))));
+    let answer = post_png(server.addr, "/v1/grasps?scales=auto&min_confidence=0", &image);
     assert_eq!(answer.status, 200, "{}", answer.text());
     let grasps = answer.json()["grasps"].as_array().unwrap().clone();
     assert!(grasps.iter().all(|g| [1.0, 0.67].contains(&(g["scale"].as_f64().unwrap() as f32))));

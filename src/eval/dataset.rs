@@ -12,6 +12,7 @@ use std::str::FromStr;
 use serde::Deserialize;
 use thiserror::Error;
 
+use crate::grasp::spatial::Intrinsics;
 use crate::grasp::{GraspRectangle, Point, Roi};
 
 /// The data folder, relative to the repository root.
@@ -27,6 +28,11 @@ pub const DEFAULT_SPLITS_DIR: &str = "train/splits";
 /// the same way.
 pub const RAW_ROI: Roi = Roi { x: 160, y: 80, w: 321, h: 321 };
 
+/// The nominal intrinsics of Cornell's Kinect v1 at 640x480 (the data's README; the dataset
+/// does not record them).
+pub const CORNELL_INTRINSICS: Intrinsics =
+    Intrinsics { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 };
+
 /// How much of a raw frame the network sees (`trigrasp eval --set raw --roi-policy`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub enum RoiPolicy {
@@ -36,6 +42,11 @@ pub enum RoiPolicy {
     /// The detector's default: the centred square of the whole frame (what a user who sends the
     /// frame gets; 480x480 of a 640x480 frame, objects at 321/480 = 0.67 of the training scale).
     Whole,
+    /// Chosen from the frame's depth (`raw/pcdXXXXd.png`, millimetres) and
+    /// [`CORNELL_INTRINSICS`] so the table lands at the training scale
+    /// ([`crate::grasp::depth_roi::roi_from_depth`]), centred on the default square; [`Self::roi`]
+    /// is that square, the region the table is looked for in.
+    Depth,
     /// A square `scale` times the window's side around the window's centre ([`Roi::scaled`]:
     /// at most as large as the frame's shorter side, moved, not cut, to stay inside it).
     Scaled(f32),
@@ -50,7 +61,7 @@ impl RoiPolicy {
     pub fn roi(self, width: u32, height: u32) -> Roi {
         match self {
             Self::Window => RAW_ROI,
-            Self::Whole => Roi::centered_square(width, height),
+            Self::Whole | Self::Depth => Roi::centered_square(width, height),
             Self::Scaled(scale) => RAW_ROI.scaled(scale, width, height),
         }
     }
@@ -60,6 +71,7 @@ impl RoiPolicy {
         match self {
             Self::Window => "window".into(),
             Self::Whole => "whole".into(),
+            Self::Depth => "depth".into(),
             Self::Scaled(scale) => format!("x{scale:.2}"),
         }
     }
@@ -423,6 +435,8 @@ pub struct Sample {
     pub labels: Option<PathBuf>,
     /// Crop or raw frame (label format and ROI).
     pub set: EvalSet,
+    /// A raw frame's aligned depth (`pcdXXXXd.png`), where it exists.
+    pub depth: Option<PathBuf>,
 }
 
 impl Sample {
@@ -493,12 +507,17 @@ pub fn list_samples(
         if set == EvalSet::Raw && labels.is_none() {
             continue;
         }
+        let depth = match set {
+            EvalSet::Crops => None,
+            EvalSet::Raw => Some(folder.join(format!("pcd{id}d.png"))).filter(|p| p.exists()),
+        };
         samples.push(Sample {
             name,
             image_id: id.to_string(),
             image: folder.join(file_name),
             labels,
             set,
+            depth,
         });
     }
     samples.sort_by(|a, b| a.name.cmp(&b.name));

@@ -14,10 +14,13 @@ pub mod metric;
 
 pub use dataset::{
     data_root, list_samples, parse_crop_labels, parse_raw_labels, splits_dir, DatasetError,
-    EvalSet, RawLabels, RoiPolicy, Sample, Split, SplitKind, RAW_ROI, SWEEP_SCALES,
+    EvalSet, RawLabels, RoiPolicy, Sample, Split, SplitKind, CORNELL_INTRINSICS, RAW_ROI,
+    SWEEP_SCALES,
 };
 pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict};
 
+use crate::grasp::depth_roi::{roi_from_depth, DepthRoiConfig};
+use crate::grasp::spatial::DepthImage;
 use crate::grasp::{decode_image, DetectOptions, Detector, MatchCriteria, Roi};
 
 /// How a run is done.
@@ -109,7 +112,13 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
         Ok(img) => img,
         Err(e) => return Outcome::Failed(format!("{}: {e}", sample.image.display())),
     };
-    let roi = sample.roi(image.width(), image.height(), config.raw_roi);
+    let mut roi = sample.roi(image.width(), image.height(), config.raw_roi);
+    if sample.set == EvalSet::Raw && config.raw_roi == RoiPolicy::Depth {
+        roi = match depth_roi(sample, roi) {
+            Ok(roi) => roi,
+            Err(why) => return Outcome::Failed(why),
+        };
+    }
     let model = &detector.engine().model().config;
     let base = base_in_image(config.base.unwrap_or(model.base), model.input_size, &roi);
     let options = DetectOptions {
@@ -127,6 +136,18 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
         }
         Err(e) => Outcome::Failed(format!("{}: {e}", sample.image.display())),
     }
+}
+
+/// The region of a raw frame chosen from its depth ([`RoiPolicy::Depth`]), the table looked for
+/// in `around`; the error names the file.
+pub fn depth_roi(sample: &Sample, around: Roi) -> Result<Roi, String> {
+    let path = sample.depth.as_ref().ok_or_else(|| format!("{}: no depth image", sample.name))?;
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let depth =
+        DepthImage::from_png(&bytes, 0.001).map_err(|e| format!("{}: {e}", path.display()))?;
+    roi_from_depth(&depth, &CORNELL_INTRINSICS, &around, &DepthRoiConfig::default())
+        .map(|chosen| chosen.roi)
+        .map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// Evaluates every sample in order, telling `observer` about each image and the progress.

@@ -7,10 +7,13 @@ use image::RgbImage;
 use thiserror::Error;
 
 use super::decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError};
+use super::depth_roi::{roi_from_depth, DepthRoi, DepthRoiConfig, DepthRoiError};
 use super::preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
 };
-use super::spatial::{lift, CameraSetup, DepthImage, Grasp3d, SpatialConfig, SpatialError};
+use super::spatial::{
+    lift, CameraSetup, DepthImage, Grasp3d, Intrinsics, SpatialConfig, SpatialError,
+};
 use super::triangle::Grasp;
 use crate::backend::{BackendError, Engine};
 
@@ -39,6 +42,46 @@ impl Default for DetectOptions {
 
 /// Most scales one detection may ask for.
 pub const MAX_SCALES: usize = 4;
+
+/// The scales `scales=auto` (`--scales auto`) stands for: the region and its inner 0.67, so
+/// objects of a whole frame's default region (0.67 of the training scale) are also seen at the
+/// training scale. Chosen by docs/accuracy.md's scale table (the whole frame gains 12-14 strict
+/// points with it) against the cost per extra scale in docs/benchmarks.md (one more pass of the
+/// network).
+pub const AUTO_SCALES: [f32; 2] = [1.0, 0.67];
+
+/// Parses the scales of a detection: `auto` ([`AUTO_SCALES`]) or comma-separated factors, each
+/// in [0.25, 4], 1 to [`MAX_SCALES`] of them.
+pub fn parse_scales(text: &str) -> Result<Vec<f32>, DetectError> {
+    let shown: String = text.chars().take(64).collect();
+    let scales = if text.trim() == "auto" {
+        AUTO_SCALES.to_vec()
+    } else {
+        text.split(',')
+            .map(|s| s.trim().parse::<f32>())
+            .collect::<Result<Vec<f32>, _>>()
+            .map_err(|_| {
+                DetectError::Options(format!(
+                    "scales must be \"auto\" or comma-separated factors in [0.25, 4] (e.g. 1,0.67), not {shown:?}"
+                ))
+            })?
+    };
+    check_scales(&scales)?;
+    Ok(scales)
+}
+
+fn check_scales(scales: &[f32]) -> Result<(), DetectError> {
+    if scales.is_empty() || scales.len() > MAX_SCALES {
+        return Err(DetectError::Options(format!(
+            "scales takes 1 to {MAX_SCALES} factors, not {}",
+            scales.len()
+        )));
+    }
+    if let Some(bad) = scales.iter().find(|s| !(s.is_finite() && (0.25..=4.0).contains(*s))) {
+        return Err(DetectError::Options(format!("a scale must be in [0.25, 4], not {bad}")));
+    }
+    Ok(())
+}
 
 /// Most grasps one request may ask for.
 pub const MAX_TOP_K: usize = 100;
@@ -118,7 +161,8 @@ impl Detection {
     }
 }
 
-/// Why a detection failed. The first three are the caller's fault (bad request), the rest not.
+/// Why a detection failed. Image, Preprocess, Options and DepthRoi are the caller's fault (bad
+/// request), the rest not.
 #[derive(Debug, Error)]
 pub enum DetectError {
     #[error(transparent)]
@@ -131,12 +175,14 @@ pub enum DetectError {
     Model(#[from] BackendError),
     #[error("decoding the network's maps failed: {0}")]
     Decode(#[from] DecodeError),
+    #[error(transparent)]
+    DepthRoi(#[from] DepthRoiError),
 }
 
 impl DetectError {
     /// True when the request, not the service, is at fault.
     pub fn is_client_error(&self) -> bool {
-        matches!(self, Self::Image(_) | Self::Preprocess(_) | Self::Options(_))
+        matches!(self, Self::Image(_) | Self::Preprocess(_) | Self::Options(_) | Self::DepthRoi(_))
     }
 }
 
@@ -155,17 +201,7 @@ impl DetectOptions {
                 self.min_confidence
             )));
         }
-        if self.scales.is_empty() || self.scales.len() > MAX_SCALES {
-            return Err(DetectError::Options(format!(
-                "scales takes 1 to {MAX_SCALES} factors, not {}",
-                self.scales.len()
-            )));
-        }
-        if let Some(bad) =
-            self.scales.iter().find(|s| !(s.is_finite() && (0.25..=4.0).contains(*s)))
-        {
-            return Err(DetectError::Options(format!("a scale must be in [0.25, 4], not {bad}")));
-        }
+        check_scales(&self.scales)?;
         if let Some(base) = self.base {
             if !(base.is_finite() && base > 0.0 && base <= 100_000.0) {
                 return Err(DetectError::Options(format!(
@@ -233,6 +269,59 @@ impl Detector {
         let decode_ms = ms_since(start);
         let detection = self.detect_timed(&image, options, decode_ms)?;
         Ok((detection, image))
+    }
+
+    /// [`Self::detect_decoded`] with the region of interest chosen from `depth` (aligned with
+    /// the image) and the camera's `intrinsics` ([`roi_from_depth`]), centred where
+    /// `options.roi` (or the default centred square) is; returns that choice too.
+    pub fn detect_decoded_depth_roi(
+        &mut self,
+        bytes: &[u8],
+        options: &DetectOptions,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+    ) -> Result<(Detection, RgbImage, DepthRoi), DetectError> {
+        options.validate()?;
+        let start = Instant::now();
+        let image = decode_image(bytes, &self.limits)?;
+        let decode_ms = ms_since(start);
+        let (detection, chosen) =
+            self.detect_depth_roi_timed(&image, options, depth, intrinsics, decode_ms)?;
+        Ok((detection, image, chosen))
+    }
+
+    /// [`Self::detect`] with the region of interest chosen from depth (see
+    /// [`Self::detect_decoded_depth_roi`]).
+    pub fn detect_depth_roi(
+        &mut self,
+        image: &RgbImage,
+        options: &DetectOptions,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+    ) -> Result<(Detection, DepthRoi), DetectError> {
+        self.detect_depth_roi_timed(image, options, depth, intrinsics, 0.0)
+    }
+
+    fn detect_depth_roi_timed(
+        &mut self,
+        image: &RgbImage,
+        options: &DetectOptions,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+        decode_ms: f64,
+    ) -> Result<(Detection, DepthRoi), DetectError> {
+        let (width, height) = image.dimensions();
+        depth.check_aligned(width, height).map_err(DepthRoiError::from)?;
+        let around = options.roi.unwrap_or_else(|| Roi::centered_square(width, height));
+        around.check(width, height).map_err(PreprocessError::from)?;
+        let start = Instant::now();
+        let chosen = roi_from_depth(depth, intrinsics, &around, &DepthRoiConfig::default())?;
+        let choosing_ms = ms_since(start);
+        let options = DetectOptions { roi: Some(chosen.roi), ..options.clone() };
+        let mut detection = self.detect_timed(image, &options, decode_ms)?;
+        // Choosing the region is part of the preprocessing.
+        detection.timings.preprocess_ms += choosing_ms;
+        Ok((detection, chosen))
     }
 
     /// Detects grasps in a decoded image.

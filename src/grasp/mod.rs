@@ -11,12 +11,15 @@
 //! - [`overlay`]: grasps drawn on an image ([`draw_grasps`]).
 //! - [`spatial`]: grasps in metres from an aligned depth image and the camera's intrinsics
 //!   ([`spatial::lift`]): finger positions, surface normal, 6-DoF pose, gripper checks.
+//! - [`depth_roi`]: the region of interest chosen from depth, so that the table lands at the
+//!   training scale ([`depth_roi::roi_from_depth`]).
 //! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
 //!   per-stage timings.
 //!
 //! Units: pixels (f32), x right, y down; angles in radians, counter-clockwise on screen.
 
 pub mod decode;
+pub mod depth_roi;
 pub mod detector;
 pub mod overlay;
 pub mod preprocess;
@@ -24,7 +27,10 @@ pub mod spatial;
 pub mod triangle;
 
 pub use decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
-pub use detector::{DetectError, DetectOptions, Detection, Detector, StageTimings, MAX_TOP_K};
+pub use detector::{
+    parse_scales, DetectError, DetectOptions, Detection, Detector, StageTimings, AUTO_SCALES,
+    MAX_TOP_K,
+};
 pub use overlay::{draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle, RANK_PALETTE};
 pub use preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,

@@ -11,7 +11,7 @@ use crate::args::ModelArgs;
 use crate::backend::native::PrecisionChoice;
 use crate::backend::{BackendChoice, HeadEvaluation};
 use crate::grasp::spatial::CameraSetup;
-use crate::grasp::ImageLimits;
+use crate::grasp::{parse_scales, ImageLimits};
 
 /// Default largest request body: 32 MiB.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
@@ -30,6 +30,9 @@ pub const DEFAULT_LATENCY_WINDOW: usize = 1024;
 pub const DEFAULT_SHUTDOWN_TIMEOUT_MS: u64 = 30_000;
 /// Default Retry-After of 503 answers, seconds.
 pub const DEFAULT_RETRY_AFTER_S: u64 = 1;
+
+/// Default scales of a request (`--scales`, `TRIGRASP_SCALES`).
+pub const DEFAULT_SCALES: &str = "1";
 
 /// Log line format.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -85,6 +88,10 @@ pub struct ServeArgs {
     /// requests that send depth without a `camera` part.
     #[arg(long, env = "TRIGRASP_CAMERA_CONFIG")]
     pub camera_config: Option<PathBuf>,
+    /// Scales of a request that names none (`scales=`): `auto` (1,0.67) or comma-separated
+    /// factors; docs/accuracy.md says why the default is what it is.
+    #[arg(long, env = "TRIGRASP_SCALES", default_value = DEFAULT_SCALES)]
+    pub scales: String,
     /// Log format.
     #[arg(long, env = "TRIGRASP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -99,6 +106,9 @@ pub enum ConfigError {
     /// A count that must be at least 1 is 0.
     #[error("{0} must be at least 1")]
     Zero(&'static str),
+    /// `--scales` is not `auto` or a list of factors.
+    #[error("--scales: {0}")]
+    Scales(String),
     /// The camera configuration file cannot be used.
     #[error("camera configuration {path}: {reason}")]
     Camera {
@@ -144,6 +154,8 @@ pub struct ServerConfig {
     pub latency_window: usize,
     /// The cell's camera and gripper, for depth requests without a `camera` part.
     pub camera: Option<CameraSetup>,
+    /// Scales of a request that names none.
+    pub scales: Vec<f32>,
 }
 
 impl ServerConfig {
@@ -166,6 +178,7 @@ impl ServerConfig {
             retry_after_s: DEFAULT_RETRY_AFTER_S,
             latency_window: DEFAULT_LATENCY_WINDOW,
             camera: None,
+            scales: vec![1.0],
         }
     }
 
@@ -212,6 +225,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
             retry_after_s: a.retry_after_s,
             latency_window: a.latency_window,
             camera: a.camera_config.as_deref().map(read_camera).transpose()?,
+            scales: parse_scales(&a.scales).map_err(|e| ConfigError::Scales(e.to_string()))?,
         };
         config.validate()?;
         Ok(config)

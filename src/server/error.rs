@@ -10,7 +10,7 @@
 //! | 408 | `request_timeout` (the client was too slow sending the request) |
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
-//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading) |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_depth` (not a 16-bit PNG, another size than the image, no valid reading, no table plane for `roi=auto-depth`) |
 //! | 500 | `internal` |
 //! | 503 | `queue_full`, `overloaded` (too many requests in progress), `not_ready`, `timeout` |
 
@@ -21,6 +21,7 @@ use thiserror::Error;
 
 use super::worker::JobError;
 use crate::api::ErrorJson;
+use crate::grasp::depth_roi::DepthRoiError;
 use crate::grasp::spatial::SpatialError;
 use crate::grasp::{DetectError, ImageError, PreprocessError};
 
@@ -114,6 +115,8 @@ impl From<DetectError> for ApiError {
             DetectError::Image(e) => ApiError::Image(e),
             DetectError::Preprocess(PreprocessError::Roi(e)) => ApiError::InvalidRoi(e.to_string()),
             DetectError::Options(m) => ApiError::InvalidQuery(m),
+            DetectError::DepthRoi(DepthRoiError::Camera(e)) => e.into(),
+            DetectError::DepthRoi(e) => ApiError::InvalidDepth(e.to_string()),
             other => ApiError::Internal(other.to_string()),
         }
     }

@@ -34,10 +34,19 @@ async fn detect(
     let model =
         state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
     let query = GraspQuery::from_uri(request.uri())?;
-    let options = query.options()?;
+    let options = query.options(&config.scales)?;
     let reject_infeasible = query.reject_infeasible()?;
+    let roi_from_depth = query.roi_from_depth()?;
     let upload = upload(request, config.max_body_bytes).await?;
     let depth = match (upload.depth, upload.camera) {
+        (None, None) if roi_from_depth => {
+            return Err(ApiError::InvalidQuery(
+                "roi=auto-depth chooses the region from depth: send the image as a multipart \
+                 form with a \"depth\" part (and a \"camera\" part, or start the service with \
+                 --camera-config)"
+                    .into(),
+            ))
+        }
         (None, None) => None,
         (None, Some(_)) => {
             return Err(ApiError::InvalidMultipart(
@@ -55,7 +64,7 @@ async fn detect(
                 (None, Some(setup)) => setup,
                 (None, None) => return Err(ApiError::MissingCamera),
             };
-            Some(DepthJob { png, setup, reject_infeasible })
+            Some(DepthJob { png, setup, reject_infeasible, roi_from_depth })
         }
     };
     let job = Job { bytes: upload.image, options, output, depth };

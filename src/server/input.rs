@@ -11,7 +11,8 @@ use axum::http::{header, HeaderMap, StatusCode, Uri};
 use serde::Deserialize;
 
 use super::error::ApiError;
-use crate::grasp::{DetectOptions, Roi, MAX_TOP_K};
+use crate::grasp::depth_roi::RoiChoice;
+use crate::grasp::{parse_scales, DetectOptions, MAX_TOP_K};
 
 /// The query string of the grasp endpoints; values are parsed by [`GraspQuery::options`] so
 /// that each error names its parameter.
@@ -22,11 +23,11 @@ pub struct GraspQuery {
     pub top_k: Option<String>,
     /// Smallest confidence, [0, 1].
     pub min_confidence: Option<String>,
-    /// Region of interest `x,y,w,h`.
+    /// Region of interest `x,y,w,h`, or `auto-depth` (chosen from the depth part).
     pub roi: Option<String>,
     /// Base d, pixels.
     pub base: Option<String>,
-    /// Multi-scale detection: comma-separated factors of the region, e.g. `1,0.67`.
+    /// Multi-scale detection: comma-separated factors of the region, e.g. `1,0.67`, or `auto`.
     pub scales: Option<String>,
     /// With depth: drop the grasps that fail a gripper check (`true` or `false`).
     pub reject_infeasible: Option<String>,
@@ -53,8 +54,9 @@ impl GraspQuery {
         })
     }
 
-    /// The detection options, checked.
-    pub fn options(&self) -> Result<DetectOptions, ApiError> {
+    /// The detection options, checked; `default_scales` where the query names none (the
+    /// service's `--scales`).
+    pub fn options(&self, default_scales: &[f32]) -> Result<DetectOptions, ApiError> {
         let defaults = DetectOptions::default();
         let top_k = match &self.top_k {
             Some(v) => parse("top_k", v, &format!("an integer from 1 to {MAX_TOP_K}"))?,
@@ -64,20 +66,17 @@ impl GraspQuery {
             Some(v) => parse("min_confidence", v, "a number in [0, 1]")?,
             None => defaults.min_confidence,
         };
-        let roi = match &self.roi {
-            Some(v) => Some(Roi::from_str(v).map_err(|e| ApiError::InvalidQuery(e.to_string()))?),
-            None => None,
+        let roi = match self.roi_choice()? {
+            Some(RoiChoice::Given(roi)) => Some(roi),
+            Some(RoiChoice::FromDepth) | None => None,
         };
         let base = match &self.base {
             Some(v) => Some(parse("base", v, "a positive number of pixels")?),
             None => None,
         };
         let scales = match &self.scales {
-            Some(v) => v
-                .split(',')
-                .map(|s| parse("scales", s, "a comma-separated list of factors in [0.25, 4]"))
-                .collect::<Result<Vec<f32>, _>>()?,
-            None => defaults.scales,
+            Some(v) => parse_scales(v)?,
+            None => default_scales.to_vec(),
         };
         let options = DetectOptions { roi, top_k, min_confidence, base, scales };
         options.validate()?;
@@ -86,6 +85,23 @@ impl GraspQuery {
 }
 
 impl GraspQuery {
+    /// The `roi` parameter: a rectangle or `auto-depth`.
+    fn roi_choice(&self) -> Result<Option<RoiChoice>, ApiError> {
+        self.roi
+            .as_deref()
+            .map(|v| {
+                RoiChoice::from_str(v).map_err(|e| {
+                    ApiError::InvalidQuery(format!("{e} (or roi=auto-depth with a depth part)"))
+                })
+            })
+            .transpose()
+    }
+
+    /// Whether the region of interest is to be chosen from the depth part (`roi=auto-depth`).
+    pub fn roi_from_depth(&self) -> Result<bool, ApiError> {
+        Ok(self.roi_choice()? == Some(RoiChoice::FromDepth))
+    }
+
     /// `reject_infeasible`, default false.
     pub fn reject_infeasible(&self) -> Result<bool, ApiError> {
         match &self.reject_infeasible {
@@ -215,9 +231,10 @@ async fn multipart_parts(request: Request, limit: usize) -> Result<Upload, ApiEr
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grasp::Roi;
 
     fn query(q: &str) -> Result<DetectOptions, ApiError> {
-        GraspQuery::from_uri(&format!("/v1/grasps?{q}").parse().unwrap())?.options()
+        GraspQuery::from_uri(&format!("/v1/grasps?{q}").parse().unwrap())?.options(&[1.0])
     }
 
     #[test]
@@ -240,6 +257,29 @@ mod tests {
             assert_eq!(e.code(), "invalid_query", "{bad}: {e}");
         }
         assert!(query("top_k=abc").unwrap_err().to_string().contains("top_k"));
+    }
+
+    #[test]
+    fn scales_auto_and_roi_from_depth() {
+        assert_eq!(query("scales=auto").unwrap().scales, vec![1.0, 0.67]);
+        assert_eq!(query("scales=1,0.75,0.5").unwrap().scales, vec![1.0, 0.75, 0.5]);
+        let q =
+            |s: &str| GraspQuery::from_uri(&format!("/v1/grasps?{s}").parse().unwrap()).unwrap();
+        // The service's default applies where the query names no scales.
+        assert_eq!(q("").options(&[1.0, 0.67]).unwrap().scales, vec![1.0, 0.67]);
+        for bad in ["scales=automatic", "scales=", "scales=1,,2", "scales=9", "scales=1,1,1,1,1"] {
+            let e = query(bad).unwrap_err();
+            assert_eq!(e.code(), "invalid_query", "{bad}: {e}");
+            assert!(e.to_string().contains("scale"), "{bad}: {e}");
+        }
+        assert!(query("scales=auto2").unwrap_err().to_string().contains("\"auto\""));
+        let depth = q("roi=auto-depth");
+        assert!(depth.roi_from_depth().unwrap());
+        assert_eq!(depth.options(&[1.0]).unwrap().roi, None);
+        assert!(!q("roi=1,2,3,4").roi_from_depth().unwrap());
+        let e = q("roi=auto").options(&[1.0]).unwrap_err();
+        assert_eq!(e.code(), "invalid_query");
+        assert!(e.to_string().contains("auto-depth"), "{e}");
     }
 
     #[test]

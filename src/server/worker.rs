@@ -56,6 +56,8 @@ pub struct DepthJob {
     pub setup: CameraSetup,
     /// Drop the grasps that fail a check.
     pub reject_infeasible: bool,
+    /// Choose the region of interest from the depth (`roi=auto-depth`).
+    pub roi_from_depth: bool,
 }
 
 /// A finished job.
@@ -161,11 +163,26 @@ fn process(
     detector: &mut Detector,
     job: &Job,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
-    let (mut detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
-    if let Some(d) = &job.depth {
-        let depth = DepthImage::from_png(&d.png, d.setup.depth_scale)?;
-        detection.lift(&depth, &d.setup, d.reject_infeasible)?;
-    }
+    let (detection, mut image) = match &job.depth {
+        None => detector.detect_decoded(&job.bytes, &job.options)?,
+        Some(d) => {
+            let depth = DepthImage::from_png(&d.png, d.setup.depth_scale)?;
+            let (mut detection, image) = if d.roi_from_depth {
+                let intrinsics = &d.setup.intrinsics;
+                let (detection, image, _) = detector.detect_decoded_depth_roi(
+                    &job.bytes,
+                    &job.options,
+                    &depth,
+                    intrinsics,
+                )?;
+                (detection, image)
+            } else {
+                detector.detect_decoded(&job.bytes, &job.options)?
+            };
+            detection.lift(&depth, &d.setup, d.reject_infeasible)?;
+            (detection, image)
+        }
+    };
     let start = Instant::now();
     let overlay = match job.output {
         Output::Grasps => None,
