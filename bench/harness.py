@@ -173,6 +173,7 @@ class Bench:
         self.trigrasp_report: dict | None = None
         self.bf16_report: dict | None = None
         self.http: dict = {}
+        self.scales: list[dict] = []
         self.notes: list[str] = []
         runtime = Path(tempfile.mkdtemp(prefix="bench-xdg-"))
         runtime.chmod(0o700)
@@ -264,6 +265,25 @@ class Bench:
         if peaks:
             self.systems[TRIGRASP_BF16_PEAKS] = {**spread_of(peaks), "peak_rss_mib": self.systems[TRIGRASP_BF16]["peak_rss_mib"]}
             log(f"{TRIGRASP_BF16_PEAKS}: {peaks['median_ms']:.2f} ms median")
+
+    def run_scales(self) -> None:
+        """The detector's cost per extra scale (`trigrasp bench scales`): f32, and bf16 where it runs."""
+        a = self.args
+        precisions = ["f32"] + (["bf16"] if self.bf16_report is not None else [])
+        for precision in precisions:
+            log(f"trigrasp bench scales --precision {precision}")
+            cmd = [self.trigrasp, "bench", "scales", "--image", str(a.frame), "--runs", str(a.scales_runs),
+                   "--warmup", "3", "--precision", precision, "--json"]
+            child = run_child(cmd, a.timeout, self.env)
+            if child.rc != 0:
+                self.notes.append(f"trigrasp bench scales --precision {precision} failed: {child.failure()[-300:].strip()}")
+                continue
+            report = child.json()
+            self.scales.append(report)
+            for r in report["rows"]:
+                if r["ms_per_extra_scale"] is not None:
+                    log(f"  {report['backend']}, heads {r['heads']}, scales {r['scales']}: {r['median_ms']:.2f} ms, "
+                        f"{r['ratio_to_one_scale']:.2f}x, {r['ms_per_extra_scale']:.2f} ms per extra scale")
 
     def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None) -> None:
         a = self.args
@@ -623,6 +643,23 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         t = server.get("one_request_timings_ms") or {}
         L += ["", f"Server peak RSS (VmHWM) after both rows: **{fmt(server.get('peak_rss_mib'), 0)} MiB**. One request's "
               "own stage timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in t.items() if isinstance(v, (int, float))) + "."]
+    if bench.scales:
+        first = bench.scales[0]
+        L += ["", "## Multi-scale detection: the cost per extra scale",
+              f"`trigrasp bench scales` (run by bench/run): the whole detector (preprocess, network, decoding, the merge; "
+              f"no image decoding) on `{a.frame.name}` ({first['image_size'][0]}x{first['image_size'][1]}, the default "
+              f"centred square) at the model's input {first['input_size']}, at each set of scales "
+              "(`scales=1`, `scales=auto` = 1,0.67, `scales=1,0.75,0.5`), heads at the peaks and dense, the "
+              f"{bench.scales[0]['rows'][0]['runs']} timed runs of every configuration interleaved in one process. "
+              "Cost per extra scale = (median - the one-scale median of the same heads) / extra scales.", "",
+              "| backend | heads | scales | median ms | p90 ms | network ms | x one scale | ms per extra scale |",
+              "|---|---|---|---:|---:|---:|---:|---:|"]
+        for rep in bench.scales:
+            for r in rep["rows"]:
+                extra = "-" if r["ms_per_extra_scale"] is None else f"{r['ms_per_extra_scale']:.2f}"
+                L.append(f"| {rep['backend']} | {r['heads']} | {','.join(f'{x:g}' for x in r['scales'])} "
+                         f"| {r['median_ms']:.2f} | {r['p90_ms']:.2f} | {r['inference_median_ms']:.2f} "
+                         f"| {r['ratio_to_one_scale']:.2f}x | {extra} |")
     L += ["", "## Notes"]
     L += [f"- {n}" for n in bench.notes]
     for name, s in systems.items():
@@ -648,7 +685,8 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
           "and GEMM-peak measurements.",
           "- `docs/benchmarks.json`: system name -> median_ms, min_ms, max_ms, p90_ms, runs (plus peak_rss_mib, "
           "max_abs_diff and versions); the HTTP rows map p50 to median_ms and add p99_ms and requests_per_s; a system "
-          "that failed has `error` instead of times, one this CPU cannot run (OpenVINO bf16 without BF16) `unsupported`."]
+          "that failed has `error` instead of times, one this CPU cannot run (OpenVINO bf16 without BF16) `unsupported`; "
+          "`multi_scale` holds the `trigrasp bench scales --json` reports."]
     return "\n".join(L) + "\n"
 
 
@@ -677,6 +715,8 @@ def main() -> int:
     ap.add_argument("--no-gpu", action="store_true", help="skip trigrasp on a hardware GPU")
     ap.add_argument("--no-compile", action="store_true", help="skip PyTorch compiled bf16")
     ap.add_argument("--no-http", action="store_true", help="skip the HTTP benchmark")
+    ap.add_argument("--no-scales", action="store_true", help="skip the multi-scale detector timing")
+    ap.add_argument("--scales-runs", type=int, help="timed detections per scale set (default 20; quick 3)")
     ap.add_argument("--runs", type=int, help="timed forward passes per system (default 100; quick 5)")
     ap.add_argument("--warmup", type=int, help="untimed passes first (default 10; quick 2)")
     ap.add_argument("--software-runs", type=int, help="timed passes on the software adapter (default 3; quick 1)")
@@ -693,7 +733,7 @@ def main() -> int:
     args = ap.parse_args()
     q = args.quick
     for name, full, quick in (("runs", 100, 5), ("warmup", 10, 2), ("software_runs", 3, 1), ("layer_runs", 10, 2),
-                              ("http_seconds", 20, 3)):
+                              ("http_seconds", 20, 3), ("scales_runs", 20, 3)):
         if getattr(args, name) is None:
             setattr(args, name, quick if q else full)
     args.http_warmup = 1 if q else 3
@@ -708,6 +748,10 @@ def main() -> int:
     m = machine()
     bench = Bench(args)
     bench.run_trigrasp()
+    if args.no_scales:
+        bench.notes.append("The multi-scale detector timing was skipped (--no-scales).")
+    else:
+        bench.run_scales()
     bench.run_peers()
     if args.no_http:
         bench.notes.append("The HTTP benchmark was skipped (--no-http).")
@@ -721,7 +765,8 @@ def main() -> int:
     wall = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "benchmarks.md").write_text(render(bench, m, command, started, wall))
-    (args.out / "benchmarks.json").write_text(json.dumps(bench.systems, indent=2) + "\n")
+    results = {**bench.systems, **({"multi_scale": bench.scales} if bench.scales else {})}
+    (args.out / "benchmarks.json").write_text(json.dumps(results, indent=2) + "\n")
     print(summary(bench))
     log(f"wrote {args.out / 'benchmarks.md'} and {args.out / 'benchmarks.json'} in {wall / 60:.1f} min")
     return 0

@@ -8,11 +8,15 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use trigrasp::api::DetectionJson;
-use trigrasp::args::{default_weights_path, parse_backend, parse_precision, ModelArgs};
+use trigrasp::args::{
+    default_weights_path, parse_backend, parse_heads, parse_precision, ModelArgs,
+};
 use trigrasp::backend::native::PrecisionChoice;
 use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
-use trigrasp::backend::BackendChoice;
-use trigrasp::bench::{bench_kernels, bench_model, BenchConfig, ModelBenchConfig};
+use trigrasp::backend::{BackendChoice, HeadEvaluation};
+use trigrasp::bench::{
+    bench_kernels, bench_model, bench_scales, BenchConfig, ModelBenchConfig, ScalesBenchConfig,
+};
 use trigrasp::eval::{
     self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Report, RoiPolicy, Split, SplitKind,
     SWEEP_SCALES,
@@ -194,6 +198,37 @@ enum BenchCommand {
         /// Also print the detector's time node by node (native backend).
         #[arg(long)]
         nodes: bool,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time the whole detector at several sets of scales (multi-scale detection's cost), heads
+    /// at the peaks and dense, runs interleaved.
+    Scales {
+        /// PNG or JPEG frame, run with the default region (the centred square).
+        #[arg(long)]
+        image: PathBuf,
+        /// Sets of scales separated by `;`, the first `1` (e.g. "1;1,0.67;1,0.75,0.5").
+        #[arg(long, default_value = "1;1,0.67;1,0.75,0.5")]
+        sets: String,
+        /// Head evaluations, comma-separated: peaks, dense.
+        #[arg(long, value_delimiter = ',', default_value = "peaks,dense", value_parser = parse_heads)]
+        heads: Vec<HeadEvaluation>,
+        /// Backend.
+        #[arg(long, default_value = "cpu", value_parser = parse_backend)]
+        backend: BackendChoice,
+        /// The cpu backend's arithmetic: f32, bf16 (AMX CPUs only) or auto.
+        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+        precision: PrecisionChoice,
+        /// Weights file (safetensors); default: the shipped weights.
+        #[arg(long, env = "TRIGRASP_WEIGHTS")]
+        weights: Option<PathBuf>,
+        /// Timed detections per configuration.
+        #[arg(long, default_value_t = 20)]
+        runs: usize,
+        /// Untimed detections per configuration first.
+        #[arg(long, default_value_t = 3)]
+        warmup: usize,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -561,6 +596,41 @@ fn run(cli: Cli) -> Result<()> {
                 nodes,
             };
             let report = bench_model(&config)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
+            }
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Scales {
+                    image,
+                    sets,
+                    heads,
+                    backend,
+                    precision,
+                    weights,
+                    runs,
+                    warmup,
+                    json,
+                },
+        } => {
+            let scale_sets = sets
+                .split(';')
+                .map(|set| parse_scales(set).with_context(|| format!("--sets: {set:?}")))
+                .collect::<Result<Vec<_>>>()?;
+            let config = ScalesBenchConfig {
+                weights: weights.unwrap_or_else(default_weights_path),
+                backend,
+                precision,
+                image,
+                scale_sets,
+                heads,
+                warmup,
+                runs,
+            };
+            let report = bench_scales(&config)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {

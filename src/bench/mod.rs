@@ -1,10 +1,12 @@
 //! Benchmarks behind `trigrasp bench`: [`kernels`] times each kernel family on GNAC layer
 //! shapes; [`model`] times the whole forward pass of a weights file on each backend, its
-//! convolution layers' throughput and the machine's GEMM peak. `bench/run` drives the second
-//! one next to PyTorch and ONNX Runtime.
+//! convolution layers' throughput and the machine's GEMM peak; [`scales`] times the whole
+//! detector at several sets of scales (the cost of multi-scale detection). `bench/run` drives
+//! the last two, the model next to PyTorch and ONNX Runtime.
 
 pub mod kernels;
 pub mod model;
+pub mod scales;
 
 use std::time::Instant;
 
@@ -17,6 +19,7 @@ pub use model::{
     bench_model, gemm_peak, BackendReport, GemmPeak, ModelBenchConfig, ModelBenchError,
     ModelBenchReport,
 };
+pub use scales::{bench_scales, ScalesBenchConfig, ScalesBenchError, ScalesBenchReport};
 
 /// The distribution of one measurement over its timed runs, in milliseconds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
