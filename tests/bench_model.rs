@@ -145,3 +145,53 @@ fn text_report_from_a_real_frame_and_a_bad_size() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("multiple of 16"));
 }
+
+fn bench_scales(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["bench", "scales", "--weights", WEIGHTS])
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// `trigrasp bench scales`: one row per heads and scale set, the one-scale row the baseline
+/// (ratio 1, no per-scale cost), the others their cost per extra scale from the same medians;
+/// a first set other than 1 and bad scales are refused with the reason.
+#[test]
+fn scales_report_costs_each_extra_scale_against_one_scale() {
+    let frame = "../shared/data/cornell/raw/pcd0100r.png";
+    let out = bench_scales(&["--image", frame, "--runs", "2", "--warmup", "1", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    assert_eq!(report["image_size"], serde_json::json!([640, 480]));
+    let rows = report["rows"].as_array().unwrap();
+    let keys: Vec<(String, usize)> = rows
+        .iter()
+        .map(|r| (r["heads"].as_str().unwrap().to_string(), r["scales"].as_array().unwrap().len()))
+        .collect();
+    let want = [("peaks", 1), ("peaks", 2), ("peaks", 3), ("dense", 1), ("dense", 2), ("dense", 3)];
+    assert_eq!(keys, want.map(|(h, n)| (h.to_string(), n)));
+    for heads in rows.chunks(3) {
+        let base = heads[0]["median_ms"].as_f64().unwrap();
+        assert_eq!(heads[0]["ratio_to_one_scale"].as_f64(), Some(1.0));
+        assert!(heads[0]["ms_per_extra_scale"].is_null());
+        for r in &heads[1..] {
+            let (median, extra) =
+                (r["median_ms"].as_f64().unwrap(), r["scales"].as_array().unwrap().len() - 1);
+            let per = r["ms_per_extra_scale"].as_f64().unwrap();
+            assert!((per - (median - base) / extra as f64).abs() < 1e-9, "{r}");
+            assert!((r["ratio_to_one_scale"].as_f64().unwrap() - median / base).abs() < 1e-9);
+            assert_eq!(r["runs"], 2);
+        }
+    }
+    let text =
+        bench_scales(&["--image", frame, "--runs", "1", "--warmup", "0", "--sets", "1;auto"]);
+    assert!(text.status.success(), "{}", String::from_utf8_lossy(&text.stderr));
+    assert!(String::from_utf8_lossy(&text.stdout).contains("ms/extra scale"));
+    let bad = bench_scales(&["--image", frame, "--sets", "1,0.67;1"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("first scale set must be 1"));
+    let bad = bench_scales(&["--image", frame, "--sets", "1;0.1"]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("[0.25, 4]"));
+}

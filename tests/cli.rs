@@ -170,3 +170,47 @@ fn predict_with_depth_gives_grasps_in_metres() {
         String::from_utf8_lossy(&other.stderr)
     );
 }
+
+/// `predict --roi auto-depth` sizes the region from the depth (Cornell's table: the crops'
+/// 321-pixel window), `--scales auto` runs 1 and 0.67; without depth, or with bad values, the
+/// command fails saying why.
+#[test]
+fn predict_roi_from_depth_and_auto_scales() {
+    let raw = repo().join("../shared/data/cornell/raw");
+    let camera = Path::new(env!("CARGO_TARGET_TMPDIR")).join("kinect-roi.json");
+    std::fs::write(&camera, r#"{"intrinsics": {"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5}}"#)
+        .unwrap();
+    let (image, depth) = (raw.join("pcd0100r.png"), raw.join("pcd0100d.png"));
+    let image = image.to_str().unwrap();
+    let depth_args = ["--depth", depth.to_str().unwrap(), "--camera", camera.to_str().unwrap()];
+    let base = ["predict", image, "--json", "--backend", "cpu", "--min-confidence", "0"];
+    let out =
+        trigrasp(&[&base[..], &depth_args, &["--roi", "auto-depth", "--scales", "auto"]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let answer: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let roi: Vec<u64> =
+        answer["roi"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert!((315..=330).contains(&roi[2]) && roi[2] == roi[3], "{roi:?}");
+    let grasps = answer["grasps"].as_array().unwrap();
+    assert!(!grasps.is_empty());
+    assert!(grasps.iter().all(|g| [1.0, 0.67].contains(&(g["scale"].as_f64().unwrap() as f32))));
+    // auto-depth without depth.
+    let out = trigrasp(&[&base[..], &["--roi", "auto-depth"]].concat());
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--depth"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Bad scales and regions.
+    for (flag, value, says) in [
+        ("--scales", "automatic", "\"auto\""),
+        ("--scales", "1,9", "[0.25, 4]"),
+        ("--roi", "auto", "x,y,w,h"),
+    ] {
+        let out = trigrasp(&[&base[..], &[flag, value]].concat());
+        assert!(!out.status.success(), "{flag} {value}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{flag} {value}: {err}");
+    }
+}
