@@ -74,6 +74,10 @@ struct EvalArgs {
     /// 1,0.75,0.5), the network run on each, grasps merged.
     #[arg(long, default_value = "1", value_parser = parse_scales_arg)]
     scales: Scales,
+    /// Raw frames (`--set raw`) as a camera K times as far from the table would see them (0.5
+    /// to 3): image and depth shrunk by K about the principal point, depth times K, labels mapped.
+    #[arg(long)]
+    camera_distance: Option<f32>,
     /// Score weights whose model card says they were trained on this split's test ids (the
     /// figures then measure memory, not accuracy, and are marked so).
     #[arg(long)]
@@ -303,10 +307,26 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         "sweep" => SWEEP_SCALES.iter().map(|&s| RoiPolicy::Scaled(s)).collect(),
         _ => vec![RoiPolicy::Window],
     };
+    let camera = match args.camera_distance {
+        None => None,
+        Some(k) => {
+            anyhow::ensure!(
+                set == EvalSet::Raw,
+                "--camera-distance moves the camera of raw frames: add --set raw"
+            );
+            let (lo, hi) = eval::distance::DISTANCE_RANGE;
+            Some(
+                eval::distance::FartherCamera::new(k, &eval::CORNELL_INTRINSICS).with_context(
+                    || format!("--camera-distance must be in [{lo}, {hi}], not {k}"),
+                )?,
+            )
+        }
+    };
     let start = std::time::Instant::now();
     let mut run = |raw_roi: RoiPolicy| {
         let scales = args.scales.0.clone();
-        let config = EvalConfig { base: args.base, raw_roi, scales, ..EvalConfig::default() };
+        let config =
+            EvalConfig { base: args.base, raw_roi, scales, camera, ..EvalConfig::default() };
         eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
             EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
                 eprintln!("{}: failed: {why}", sample.name)
@@ -345,7 +365,9 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     if policies.contains(&RoiPolicy::Depth) {
         let mut sides: Vec<u32> = samples
             .iter()
-            .filter_map(|s| eval::depth_roi(s, RoiPolicy::Depth.roi(640, 480)).ok())
+            .filter_map(|s| {
+                eval::depth_roi(s, RoiPolicy::Depth.roi(640, 480), camera.as_ref()).ok()
+            })
             .map(|roi| roi.w)
             .collect();
         sides.sort_unstable();
@@ -364,6 +386,13 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         "{what}, {seconds:.1} s ({:.1} ms per image)",
         1e3 * seconds / report.images.max(1) as f64
     );
+    if let Some(c) = &camera {
+        println!(
+            "camera: {} times the frames' distance (image and depth shrunk about the principal \
+             point, depth times the factor, labels mapped)",
+            c.factor
+        );
+    }
     println!("skipped: {} images without labels (not counted)", report.skipped);
     println!(
         "failed: {} images (counted wrong); no grasp: {} images (counted wrong)",

@@ -3,6 +3,8 @@
 //! is its command line; docs/accuracy.md ("How `trigrasp eval` scores") says what is counted.
 //!
 //! - [`dataset`]: label files, split files, the list of test images ([`Sample`]).
+//! - [`distance`]: raw frames as a farther or nearer camera would see them
+//!   ([`distance::FartherCamera`], `--camera-distance`).
 //! - [`metric`]: one prediction against its labels ([`score`]), and the tally ([`Report`]).
 //!
 //! Each image is decoded, run through [`Detector::detect`] with the image's region of interest
@@ -10,6 +12,7 @@
 //! and its best grasp scored. A failing image is counted wrong and the run goes on.
 
 pub mod dataset;
+pub mod distance;
 pub mod metric;
 
 pub use dataset::{
@@ -22,6 +25,7 @@ pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict}
 use crate::grasp::depth_roi::{roi_from_depth, DepthRoiConfig};
 use crate::grasp::spatial::DepthImage;
 use crate::grasp::{decode_image, DetectOptions, Detector, MatchCriteria, Roi};
+use distance::FartherCamera;
 
 /// How a run is done.
 #[derive(Clone, Debug, PartialEq)]
@@ -37,6 +41,8 @@ pub struct EvalConfig {
     pub raw_roi: RoiPolicy,
     /// The detector's scales ([`DetectOptions::scales`]).
     pub scales: Vec<f32>,
+    /// Raw frames as a camera this many times as far away sees them (`None`: as taken).
+    pub camera: Option<FartherCamera>,
     /// A progress event every this many images (0: none).
     pub progress_every: usize,
 }
@@ -50,6 +56,7 @@ impl Default for EvalConfig {
             base: None,
             raw_roi: RoiPolicy::Window,
             scales: vec![1.0],
+            camera: None,
             progress_every: 50,
         }
     }
@@ -99,9 +106,13 @@ pub fn base_in_image(model_base: f32, input_size: usize, roi: &Roi) -> f32 {
 /// [`Outcome::Failed`] naming it; an image without ground truth is [`Outcome::Unlabelled`] and is
 /// not run.
 pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalConfig) -> Outcome {
+    let camera = config.camera.filter(|_| sample.set == EvalSet::Raw);
     let truths = match sample.read_labels() {
         Ok(t) if t.is_empty() => return Outcome::Unlabelled,
-        Ok(t) => t,
+        Ok(t) => match &camera {
+            Some(c) => t.iter().map(|r| c.rectangle(r)).collect(),
+            None => t,
+        },
         Err(e) => return Outcome::Failed(e.to_string()),
     };
     let bytes = match std::fs::read(&sample.image) {
@@ -109,12 +120,15 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
         Err(e) => return Outcome::Failed(format!("cannot read {}: {e}", sample.image.display())),
     };
     let image = match decode_image(&bytes, &detector.limits) {
-        Ok(img) => img,
+        Ok(img) => match &camera {
+            Some(c) => c.image(&img),
+            None => img,
+        },
         Err(e) => return Outcome::Failed(format!("{}: {e}", sample.image.display())),
     };
     let mut roi = sample.roi(image.width(), image.height(), config.raw_roi);
     if sample.set == EvalSet::Raw && config.raw_roi == RoiPolicy::Depth {
-        roi = match depth_roi(sample, roi) {
+        roi = match depth_roi(sample, roi, camera.as_ref()) {
             Ok(roi) => roi,
             Err(why) => return Outcome::Failed(why),
         };
@@ -139,12 +153,20 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
 }
 
 /// The region of a raw frame chosen from its depth ([`RoiPolicy::Depth`]), the table looked for
-/// in `around`; the error names the file.
-pub fn depth_roi(sample: &Sample, around: Roi) -> Result<Roi, String> {
+/// in `around`, the depth as `camera` sees it where one is given; the error names the file.
+pub fn depth_roi(
+    sample: &Sample,
+    around: Roi,
+    camera: Option<&FartherCamera>,
+) -> Result<Roi, String> {
     let path = sample.depth.as_ref().ok_or_else(|| format!("{}: no depth image", sample.name))?;
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let depth =
         DepthImage::from_png(&bytes, 0.001).map_err(|e| format!("{}: {e}", path.display()))?;
+    let depth = match camera {
+        Some(c) => c.depth(&depth).map_err(|e| format!("{}: {e}", path.display()))?,
+        None => depth,
+    };
     roi_from_depth(&depth, &CORNELL_INTRINSICS, &around, &DepthRoiConfig::default())
         .map(|chosen| chosen.roi)
         .map_err(|e| format!("{}: {e}", path.display()))
