@@ -214,3 +214,19 @@ fn predict_roi_from_depth_and_auto_scales() {
         assert!(err.contains(says), "{flag} {value}: {err}");
     }
 }
+
+/// `eval --camera-distance` is for raw frames and takes 0.5 to 3; anything else is refused
+/// before any image is run.
+#[test]
+fn eval_camera_distance_is_checked() {
+    let eval = ["eval", "--split", "iw", "--backend", "cpu", "--limit", "1"];
+    for (extra, says) in [
+        (&["--set", "raw", "--camera-distance", "9"][..], "[0.5, 3]"),
+        (&["--set", "crops", "--camera-distance", "1.5"][..], "--set raw"),
+    ] {
+        let out = trigrasp(&[&eval[..], extra].concat());
+        assert!(!out.status.success(), "{extra:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{extra:?}: {err}");
+    }
+}
