@@ -9,17 +9,24 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use trigrasp::api::DetectionJson;
-use trigrasp::args::{default_weights_path, parse_backend, parse_precision, ModelArgs};
+use trigrasp::args::{
+    default_weights_path, parse_backend, parse_heads, parse_precision, ModelArgs,
+};
 use trigrasp::backend::native::PrecisionChoice;
 use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
-use trigrasp::backend::BackendChoice;
-use trigrasp::bench::{bench_kernels, bench_model, BenchConfig, ModelBenchConfig};
+use trigrasp::backend::{BackendChoice, HeadEvaluation};
+use trigrasp::bench::{
+    bench_kernels, bench_model, bench_scales, BenchConfig, ModelBenchConfig, ScalesBenchConfig,
+};
 use trigrasp::eval::{
     self, EvalConfig, EvalSet, Event as EvalEvent, Outcome, Report, RoiPolicy, Split, SplitKind,
     SWEEP_SCALES,
 };
+use trigrasp::grasp::depth_roi::RoiChoice;
 use trigrasp::grasp::spatial::{CameraSetup, DepthImage};
-use trigrasp::grasp::{draw_checked, DetectOptions, Detector, ImageLimits, OverlayStyle, Roi};
+use trigrasp::grasp::{
+    draw_checked, parse_scales, DetectOptions, Detector, ImageLimits, OverlayStyle,
+};
 use trigrasp::server::probe::{probe, ProbeConfig};
 use trigrasp::server::ServeArgs;
 
@@ -59,13 +66,20 @@ struct EvalArgs {
     #[arg(long)]
     base: Option<f32>,
     /// Region of interest of raw frames (`--set raw`): window (the crops' 321x321 window, the
-    /// training scale), whole (the detector's default: the centred square of the frame), or sweep
-    /// (0.6x to 1.5x of the window, one table row per scale).
-    #[arg(long, default_value = "window", value_parser = ["window", "whole", "sweep"])]
+    /// training scale), whole (the detector's default: the centred square of the frame), sweep
+    /// (0.6x to 1.5x of the window, one table row per scale), or depth (chosen from the frame's
+    /// depth `pcdXXXXd.png` with the Kinect's nominal intrinsics so the table lands at the
+    /// training scale, centred on the default square).
+    #[arg(long, default_value = "window", value_parser = ["window", "whole", "sweep", "depth"])]
     roi_policy: String,
-    /// Multi-scale detection: the region of interest scaled by each factor, grasps merged.
-    #[arg(long, value_delimiter = ',', default_value = "1")]
-    scales: Vec<f32>,
+    /// Multi-scale detection: `auto` (1,0.67) or factors of the region of interest (e.g.
+    /// 1,0.75,0.5), the network run on each, grasps merged.
+    #[arg(long, default_value = "1", value_parser = parse_scales_arg)]
+    scales: Scales,
+    /// Raw frames (`--set raw`) as a camera K times as far from the table would see them (0.5
+    /// to 3): image and depth shrunk by K about the principal point, depth times K, labels mapped.
+    #[arg(long)]
+    camera_distance: Option<f32>,
     /// Score weights whose model card says they were trained on this split's test ids (the
     /// figures then measure memory, not accuracy, and are marked so).
     #[arg(long)]
@@ -89,15 +103,17 @@ enum Command {
         /// Smallest confidence to return, in [0, 1].
         #[arg(long, default_value_t = 0.1)]
         min_confidence: f32,
-        /// Region of interest "x,y,w,h" in image pixels (default: the centred square).
+        /// Region of interest "x,y,w,h" in image pixels (default: the centred square), or
+        /// "auto-depth" (with --depth: sized so the table lands at the training scale).
         #[arg(long)]
-        roi: Option<Roi>,
+        roi: Option<RoiChoice>,
         /// Base d (distance between the two base fingers) in image pixels.
         #[arg(long)]
         base: Option<f32>,
-        /// Multi-scale detection: the region scaled by each factor (e.g. 1,0.67), grasps merged.
-        #[arg(long, value_delimiter = ',', default_value = "1")]
-        scales: Vec<f32>,
+        /// Multi-scale detection: `auto` (1,0.67) or factors of the region (e.g. 1,0.67), the
+        /// network run on each, grasps merged.
+        #[arg(long, default_value = "1", value_parser = parse_scales_arg)]
+        scales: Scales,
         /// Depth aligned with the image: a 16-bit PNG or TIFF (units of the camera file's
         /// depth_scale, millimetres by default), a 32-bit float TIFF (metres), or raw
         /// little-endian f32 metres with --depth-size.
@@ -206,6 +222,45 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Time the whole detector at several sets of scales (multi-scale detection's cost), heads
+    /// at the peaks and dense, runs interleaved.
+    Scales {
+        /// PNG or JPEG frame, run with the default region (the centred square).
+        #[arg(long)]
+        image: PathBuf,
+        /// Sets of scales separated by `;`, the first `1` (e.g. "1;1,0.67;1,0.75,0.5").
+        #[arg(long, default_value = "1;1,0.67;1,0.75,0.5")]
+        sets: String,
+        /// Head evaluations, comma-separated: peaks, dense.
+        #[arg(long, value_delimiter = ',', default_value = "peaks,dense", value_parser = parse_heads)]
+        heads: Vec<HeadEvaluation>,
+        /// Backend.
+        #[arg(long, default_value = "cpu", value_parser = parse_backend)]
+        backend: BackendChoice,
+        /// The cpu backend's arithmetic: f32, bf16 (AMX CPUs only) or auto.
+        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+        precision: PrecisionChoice,
+        /// Weights file (safetensors); default: the shipped weights.
+        #[arg(long, env = "TRIGRASP_WEIGHTS")]
+        weights: Option<PathBuf>,
+        /// Timed detections per configuration.
+        #[arg(long, default_value_t = 20)]
+        runs: usize,
+        /// Untimed detections per configuration first.
+        #[arg(long, default_value_t = 3)]
+        warmup: usize,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// The detector's scales as one command-line value (`auto` or `1,0.67`).
+#[derive(Clone, Debug)]
+struct Scales(Vec<f32>);
+
+fn parse_scales_arg(text: &str) -> Result<Scales, String> {
+    parse_scales(text).map(Scales).map_err(|e| e.to_string())
 }
 
 fn open_gpu(adapter: &str) -> Result<GpuContext> {
@@ -264,13 +319,30 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     );
     let policies: Vec<RoiPolicy> = match args.roi_policy.as_str() {
         "whole" => vec![RoiPolicy::Whole],
+        "depth" => vec![RoiPolicy::Depth],
         "sweep" => SWEEP_SCALES.iter().map(|&s| RoiPolicy::Scaled(s)).collect(),
         _ => vec![RoiPolicy::Window],
     };
+    let camera = match args.camera_distance {
+        None => None,
+        Some(k) => {
+            anyhow::ensure!(
+                set == EvalSet::Raw,
+                "--camera-distance moves the camera of raw frames: add --set raw"
+            );
+            let (lo, hi) = eval::distance::DISTANCE_RANGE;
+            Some(
+                eval::distance::FartherCamera::new(k, &eval::CORNELL_INTRINSICS).with_context(
+                    || format!("--camera-distance must be in [{lo}, {hi}], not {k}"),
+                )?,
+            )
+        }
+    };
     let start = std::time::Instant::now();
     let mut run = |raw_roi: RoiPolicy| {
-        let scales = args.scales.clone();
-        let config = EvalConfig { base: args.base, raw_roi, scales, ..EvalConfig::default() };
+        let scales = args.scales.0.clone();
+        let config =
+            EvalConfig { base: args.base, raw_roi, scales, camera, ..EvalConfig::default() };
         eval::evaluate(&mut detector, &samples, &config, &mut |event| match event {
             EvalEvent::Image { sample, outcome: Outcome::Failed(why) } => {
                 eprintln!("{}: failed: {why}", sample.name)
@@ -306,12 +378,37 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         })
     };
     let reports: Vec<(RoiPolicy, Report)> = policies.iter().map(|&p| (p, run(p))).collect();
+    if policies.contains(&RoiPolicy::Depth) {
+        let mut sides: Vec<u32> = samples
+            .iter()
+            .filter_map(|s| {
+                eval::depth_roi(s, RoiPolicy::Depth.roi(640, 480), camera.as_ref()).ok()
+            })
+            .map(|roi| roi.w)
+            .collect();
+        sides.sort_unstable();
+        if let (Some(first), Some(last)) = (sides.first(), sides.last()) {
+            println!(
+                "depth ROI side: median {} px (min {first}, max {last}) over {} frames; the window is {} px",
+                sides[sides.len() / 2],
+                sides.len(),
+                eval::RAW_ROI.w
+            );
+        }
+    }
     let report = reports.last().map(|(_, r)| *r).unwrap_or_default();
     let seconds = start.elapsed().as_secs_f64();
     println!(
         "{what}, {seconds:.1} s ({:.1} ms per image)",
         1e3 * seconds / report.images.max(1) as f64
     );
+    if let Some(c) = &camera {
+        println!(
+            "camera: {} times the frames' distance (image and depth shrunk about the principal \
+             point, depth times the factor, labels mapped)",
+            c.factor
+        );
+    }
     println!("skipped: {} images without labels (not counted)", report.skipped);
     println!(
         "failed: {} images (counted wrong); no grasp: {} images (counted wrong)",
@@ -370,26 +467,59 @@ fn run(cli: Cli) -> Result<()> {
             let mut detector = Detector::new(engine, ImageLimits::default());
             let bytes =
                 std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
-            let options = DetectOptions { roi, top_k, min_confidence, base, scales };
-            let mut detection = detector.detect_bytes(&bytes, &options)?;
-            if let (Some(depth), Some(camera)) = (&depth, &camera) {
-                let setup = std::fs::read_to_string(camera)
-                    .with_context(|| format!("reading {}", camera.display()))?;
-                let setup = CameraSetup::from_json(&setup)
-                    .with_context(|| format!("camera file {}", camera.display()))?;
-                let raw =
-                    std::fs::read(depth).with_context(|| format!("reading {}", depth.display()))?;
-                let depth = match &depth_size {
-                    Some(size) => {
-                        let (w, h) = size
-                            .split_once('x')
-                            .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
-                            .context("--depth-size is WxH, e.g. 640x480")?;
-                        DepthImage::from_f32_le(&raw, w, h)?
+            let given = match roi {
+                Some(RoiChoice::Given(roi)) => Some(roi),
+                Some(RoiChoice::FromDepth) | None => None,
+            };
+            let options =
+                DetectOptions { roi: given, top_k, min_confidence, base, scales: scales.0 };
+            let spatial = match (&depth, &camera) {
+                (Some(depth), Some(camera)) => {
+                    let setup = std::fs::read_to_string(camera)
+                        .with_context(|| format!("reading {}", camera.display()))?;
+                    let setup = CameraSetup::from_json(&setup)
+                        .with_context(|| format!("camera file {}", camera.display()))?;
+                    let raw = std::fs::read(depth)
+                        .with_context(|| format!("reading {}", depth.display()))?;
+                    let depth = match &depth_size {
+                        Some(size) => {
+                            let (w, h) = size
+                                .split_once('x')
+                                .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+                                .context("--depth-size is WxH, e.g. 640x480")?;
+                            DepthImage::from_f32_le(&raw, w, h)?
+                        }
+                        None => DepthImage::from_file_bytes(&raw, setup.depth_scale)?,
+                    };
+                    Some((depth, setup))
+                }
+                _ => None,
+            };
+            let mut detection = match (&spatial, roi) {
+                (Some((depth, setup)), Some(RoiChoice::FromDepth)) => {
+                    let (detection, _, chosen) = detector.detect_decoded_depth_roi(
+                        &bytes,
+                        &options,
+                        depth,
+                        &setup.intrinsics,
+                    )?;
+                    if !json {
+                        println!(
+                            "region from depth: {} (table at {:.3} m)",
+                            chosen.roi, chosen.table_depth_m
+                        );
                     }
-                    None => DepthImage::from_file_bytes(&raw, setup.depth_scale)?,
-                };
-                detection.lift(&depth, &setup, reject_infeasible)?;
+                    detection
+                }
+                (None, Some(RoiChoice::FromDepth)) => {
+                    anyhow::bail!(
+                        "--roi auto-depth chooses the region from depth: add --depth and --camera"
+                    )
+                }
+                _ => detector.detect_bytes(&bytes, &options)?,
+            };
+            if let Some((depth, setup)) = &spatial {
+                detection.lift(depth, setup, reject_infeasible)?;
             }
             if json {
                 println!(
@@ -521,6 +651,41 @@ fn run(cli: Cli) -> Result<()> {
                 nodes,
             };
             let report = bench_model(&config)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
+            }
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Scales {
+                    image,
+                    sets,
+                    heads,
+                    backend,
+                    precision,
+                    weights,
+                    runs,
+                    warmup,
+                    json,
+                },
+        } => {
+            let scale_sets = sets
+                .split(';')
+                .map(|set| parse_scales(set).with_context(|| format!("--sets: {set:?}")))
+                .collect::<Result<Vec<_>>>()?;
+            let config = ScalesBenchConfig {
+                weights: weights.unwrap_or_else(default_weights_path),
+                backend,
+                precision,
+                image,
+                scale_sets,
+                heads,
+                warmup,
+                runs,
+            };
+            let report = bench_scales(&config)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {

@@ -12,7 +12,7 @@ use crate::args::ModelArgs;
 use crate::backend::native::PrecisionChoice;
 use crate::backend::{BackendChoice, HeadEvaluation};
 use crate::grasp::spatial::CameraSetup;
-use crate::grasp::ImageLimits;
+use crate::grasp::{parse_scales, ImageLimits};
 
 /// Default largest request body: 32 MiB.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
@@ -41,6 +41,9 @@ pub const DEFAULT_KEEP_ALIVE_TIMEOUT_MS: u64 = 5_000;
 pub const DEFAULT_MIN_BODY_RATE: u64 = 16 << 10;
 /// Default most request-body bytes held in memory at once, over all requests.
 pub const DEFAULT_MAX_BUFFERED_BYTES: usize = 256 << 20;
+
+/// Default scales of a request (`--scales`, `TRIGRASP_SCALES`).
+pub const DEFAULT_SCALES: &str = "1";
 
 /// Log line format.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -128,6 +131,10 @@ pub struct ServeArgs {
     /// `https://cell.example`; none by default.
     #[arg(long, env = "TRIGRASP_CORS_ORIGINS", value_delimiter = ',')]
     pub cors_origins: Vec<String>,
+    /// Scales of a request that names none (`scales=`): `auto` (1,0.67) or comma-separated
+    /// factors; docs/accuracy.md says why the default is what it is.
+    #[arg(long, env = "TRIGRASP_SCALES", default_value = DEFAULT_SCALES)]
+    pub scales: String,
     /// Log format.
     #[arg(long, env = "TRIGRASP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -142,6 +149,9 @@ pub enum ConfigError {
     /// A count that must be at least 1 is 0.
     #[error("{0} must be at least 1")]
     Zero(&'static str),
+    /// `--scales` is not `auto` or a list of factors.
+    #[error("--scales: {0}")]
+    Scales(String),
     /// The camera configuration file cannot be used.
     #[error("camera configuration {path}: {reason}")]
     Camera {
@@ -249,6 +259,8 @@ pub struct ServerConfig {
     pub connections: ConnectionLimits,
     /// Authentication and CORS.
     pub access: AccessConfig,
+    /// Scales of a request that names none.
+    pub scales: Vec<f32>,
 }
 
 impl ServerConfig {
@@ -273,6 +285,7 @@ impl ServerConfig {
             camera: None,
             connections: ConnectionLimits::default(),
             access: AccessConfig::default(),
+            scales: vec![1.0],
         }
     }
 
@@ -351,6 +364,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
                 open_metrics: a.open_metrics,
                 cors_origins: a.cors_origins.iter().map(|o| o.trim().to_string()).collect(),
             },
+            scales: parse_scales(&a.scales).map_err(|e| ConfigError::Scales(e.to_string()))?,
         };
         config.validate()?;
         Ok(config)

@@ -12,7 +12,7 @@
 //! | 413 | `body_too_large`, `image_too_large` (pixel limit, from the header; nothing decoded) |
 //! | 414 / 431 | `uri_too_long`, `headers_too_large` (from the protocol layer) |
 //! | 415 | `unsupported_media_type` (the Content-Type is not PNG, JPEG, octet-stream or multipart) |
-//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_camera` (the camera description is not its JSON, or its values are unusable, or it came twice), `missing_depth` (the `camera` or `depth_size` parameter without a depth part), `invalid_depth` (not a 16-bit PNG/TIFF or float TIFF, another size than the image, no valid reading) |
+//! | 422 | `not_an_image`, `corrupt_image` (the bytes are not a decodable PNG/JPEG), `invalid_roi`, `invalid_camera` (the camera description is not its JSON, or its values are unusable, or it came twice), `missing_depth` (the `camera` or `depth_size` parameter without a depth part), `invalid_depth` (not a 16-bit PNG/TIFF or float TIFF, another size than the image, no valid reading, no table plane for `roi=auto-depth`) |
 //! | 500 | `internal` |
 //! | 503 | `queue_full`, `overloaded` (too many requests in progress, the body memory bound reached, or too many connections), `not_ready`, `timeout` |
 
@@ -24,6 +24,7 @@ use thiserror::Error;
 use super::request_log::ErrorNote;
 use super::worker::JobError;
 use crate::api::ErrorJson;
+use crate::grasp::depth_roi::DepthRoiError;
 use crate::grasp::spatial::SpatialError;
 use crate::grasp::{DetectError, ImageError, PreprocessError};
 
@@ -136,6 +137,8 @@ impl From<DetectError> for ApiError {
             DetectError::Image(e) => ApiError::Image(e),
             DetectError::Preprocess(PreprocessError::Roi(e)) => ApiError::InvalidRoi(e.to_string()),
             DetectError::Options(m) => ApiError::InvalidQuery(m),
+            DetectError::DepthRoi(DepthRoiError::Camera(e)) => e.into(),
+            DetectError::DepthRoi(e) => ApiError::InvalidDepth(e.to_string()),
             other => ApiError::Internal(other.to_string()),
         }
     }

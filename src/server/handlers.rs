@@ -33,16 +33,22 @@ async fn detect(
     let model =
         state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
     let query = GraspQuery::from_uri(request.uri())?;
-    let options = query.options()?;
+    let options = query.options(&config.scales)?;
     let reject_infeasible = query.reject_infeasible()?;
     let query_camera = query.camera()?;
     let raw_size = query.depth_size()?;
+    let roi_from_depth = query.roi_from_depth()?;
     let upload = upload(request, config.max_body_bytes).await?;
     // Counted once the body is in: a slow upload holds only its bytes (the connection layer's
     // memory bound and minimum rate), never a slot of the model's.
     let _admitted = state.admit()?;
-    if raw_size.is_some() && upload.depth.is_none() {
-        return Err(ApiError::MissingDepth("depth_size".into()));
+    if upload.depth.is_none() {
+        if raw_size.is_some() {
+            return Err(ApiError::MissingDepth("depth_size".into()));
+        }
+        if roi_from_depth {
+            return Err(ApiError::MissingDepth("roi=auto-depth".into()));
+        }
     }
     let depth = match (upload.depth, upload.camera, query_camera) {
         (None, None, None) => None,
@@ -51,9 +57,7 @@ async fn detect(
                 "a \"camera\" part goes with a \"depth\" part".into(),
             ))
         }
-        (None, None, Some(_)) => {
-            return Err(ApiError::MissingDepth("camera".into()))
-        }
+        (None, None, Some(_)) => return Err(ApiError::MissingDepth("camera".into())),
         (Some(_), Some(_), Some(_)) => {
             return Err(ApiError::InvalidCamera(
                 "the camera is given twice: as a \"camera\" part and as the camera parameter"
@@ -72,7 +76,7 @@ async fn detect(
                 (None, Some(setup), _) | (None, None, Some(setup)) => setup,
                 (None, None, None) => return Err(ApiError::MissingCamera),
             };
-            Some(DepthJob { bytes, raw_size, setup, reject_infeasible })
+            Some(DepthJob { bytes, raw_size, setup, reject_infeasible, roi_from_depth })
         }
     };
     let job = Job { bytes: upload.image, options, output, depth };
