@@ -1024,11 +1024,11 @@ fn depth_parts_give_grasps_in_metres_and_bad_ones_their_codes() {
         answer.json()["roi"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
     assert!((315..=330).contains(&roi[2]) && roi[2] == roi[3], "roi {roi:?}");
     assert!((155..=165).contains(&roi[0]) && (75..=85).contains(&roi[1]), "roi {roi:?}");
-    // roi=auto-depth without a depth part: 400 invalid_query, saying what to send.
+    // roi=auto-depth without a depth part: 422 missing_depth, saying what to send.
     let answer = post_png(server.addr, "/v1/grasps?roi=auto-depth", &image);
     assert_eq!(
         (answer.status, answer.json()["error"]["code"].as_str()),
-        (400, Some("invalid_query"))
+        (422, Some("missing_depth"))
     );
     assert!(answer.text().contains("depth"), "{}", answer.text());
     // A depth image of another size than the picture: 422 invalid_depth.

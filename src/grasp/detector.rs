@@ -51,20 +51,26 @@ pub const MAX_SCALES: usize = 4;
 pub const AUTO_SCALES: [f32; 2] = [1.0, 0.67];
 
 /// Parses the scales of a detection: `auto` ([`AUTO_SCALES`]) or comma-separated factors, each
-/// in [0.25, 4], 1 to [`MAX_SCALES`] of them.
+/// in [0.25, 4] written as a plain decimal (one integer digit, at most 6 decimals: `1`, `0.67`),
+/// 1 to [`MAX_SCALES`] of them. As strict as the OpenAPI pattern of `scales`.
 pub fn parse_scales(text: &str) -> Result<Vec<f32>, DetectError> {
     let shown: String = text.chars().take(64).collect();
-    let scales = if text.trim() == "auto" {
+    let plain = |s: &str| {
+        let (int, frac) = s.split_once('.').unwrap_or((s, ""));
+        let ok = int.len() == 1
+            && int.bytes().all(|b| b.is_ascii_digit())
+            && (s.len() == 1 || (1..=6).contains(&frac.len()))
+            && frac.bytes().all(|b| b.is_ascii_digit());
+        ok.then(|| s.parse::<f32>().ok()).flatten()
+    };
+    let scales = if text == "auto" {
         AUTO_SCALES.to_vec()
     } else {
-        text.split(',')
-            .map(|s| s.trim().parse::<f32>())
-            .collect::<Result<Vec<f32>, _>>()
-            .map_err(|_| {
-                DetectError::Options(format!(
-                    "scales must be \"auto\" or comma-separated factors in [0.25, 4] (e.g. 1,0.67), not {shown:?}"
-                ))
-            })?
+        text.split(',').map(plain).collect::<Option<Vec<f32>>>().ok_or_else(|| {
+            DetectError::Options(format!(
+                "scales must be \"auto\" or comma-separated factors in [0.25, 4] (e.g. 1,0.67), not {shown:?}"
+            ))
+        })?
     };
     check_scales(&scales)?;
     Ok(scales)
