@@ -18,6 +18,8 @@ use crate::grasp::{parse_scales, ImageLimits};
 pub const DEFAULT_MAX_BODY_BYTES: usize = 32 << 20;
 /// Default number of inference workers (each owns one engine).
 pub const DEFAULT_WORKERS: usize = 1;
+/// Default nice value added to the inference threads.
+pub const DEFAULT_WORKER_NICE: i32 = 5;
 /// Default number of requests that may wait for a worker before new ones get 503.
 pub const DEFAULT_QUEUE: usize = 16;
 /// Default number of grasp requests being decoded, queued or served at once (counted once their
@@ -67,6 +69,10 @@ pub struct ServeArgs {
     /// Inference workers, each with its own engine.
     #[arg(long, env = "TRIGRASP_WORKERS", default_value_t = DEFAULT_WORKERS)]
     pub workers: usize,
+    /// Nice value added to the inference threads, so that probes and refusals are answered
+    /// first when the CPU is saturated (0 to 19; 0: same priority).
+    #[arg(long, env = "TRIGRASP_WORKER_NICE", default_value_t = DEFAULT_WORKER_NICE, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub worker_nice: i32,
     /// Requests that may wait for a worker; beyond that the answer is 503 with Retry-After.
     #[arg(long, env = "TRIGRASP_QUEUE", default_value_t = DEFAULT_QUEUE)]
     pub queue: usize,
@@ -235,6 +241,8 @@ pub struct ServerConfig {
     pub precision: PrecisionChoice,
     /// Inference workers.
     pub workers: usize,
+    /// Nice value added to the inference threads.
+    pub worker_nice: i32,
     /// Queue capacity (requests waiting for a worker).
     pub queue: usize,
     /// Grasp requests being decoded, queued or served at once (after their upload).
@@ -273,6 +281,7 @@ impl ServerConfig {
             heads: HeadEvaluation::default(),
             precision: PrecisionChoice::default(),
             workers: DEFAULT_WORKERS,
+            worker_nice: DEFAULT_WORKER_NICE,
             queue: DEFAULT_QUEUE,
             max_in_flight: DEFAULT_MAX_IN_FLIGHT,
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
@@ -342,6 +351,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
             heads: a.model.heads,
             precision: a.model.precision,
             workers: a.workers,
+            worker_nice: a.worker_nice,
             queue: a.queue,
             max_in_flight: a.max_in_flight,
             max_body_bytes: a.max_body_bytes,

@@ -82,6 +82,8 @@ pub struct Server {
 /// Loads the weights, opens the backend and starts the warmed-up workers (blocking).
 fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerError> {
     let start = Instant::now();
+    // Before anything starts rayon's pool: its threads are the workers' helpers.
+    worker::lower_rayon_priority(config.worker_nice);
     let load = |e: &dyn std::fmt::Display| ServerError::Load(e.to_string());
     let model = Model::load(&config.weights)
         .map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
@@ -95,6 +97,7 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerEr
     );
     let pool_config = PoolConfig {
         workers: config.workers,
+        nice: config.worker_nice,
         queue: config.queue,
         limits: config.image_limits,
         heads: config.heads,

@@ -133,6 +133,9 @@ pub enum StartError {
 pub struct PoolConfig {
     /// Worker threads, each with its own engine.
     pub workers: usize,
+    /// Nice value added to the compute threads (workers and the global rayon pool), so that
+    /// the async threads answering probes and refusals run first; 0 leaves them alone.
+    pub nice: i32,
     /// Jobs that may wait.
     pub queue: usize,
     /// Limits on decoded images.
@@ -142,6 +145,30 @@ pub struct PoolConfig {
 }
 
 type Reply = oneshot::Sender<Result<JobResult, JobError>>;
+
+/// Raises the calling thread's nice value by `nice` (Linux: nice is per thread, and threads it
+/// starts inherit it). Lowering priority needs no privilege; a failure is ignored.
+pub fn lower_thread_priority(nice: i32) {
+    if nice <= 0 {
+        return;
+    }
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority reads only its integer arguments; `who` 0 is the calling thread.
+    unsafe {
+        let current = libc::getpriority(libc::PRIO_PROCESS, 0);
+        libc::setpriority(libc::PRIO_PROCESS, 0, (current + nice).min(19));
+    }
+}
+
+/// Builds rayon's global pool with its threads at the workers' lower priority (once per
+/// process; if a pool exists already it is left as it is).
+pub fn lower_rayon_priority(nice: i32) {
+    if nice > 0 {
+        let _ = rayon::ThreadPoolBuilder::new()
+            .start_handler(move |_| lower_thread_priority(nice))
+            .build_global();
+    }
+}
 
 struct Envelope {
     job: Job,
@@ -220,6 +247,7 @@ fn work(
     depth: Arc<AtomicUsize>,
     started: mpsc::Sender<Result<(), StartError>>,
 ) {
+    lower_thread_priority(config.nice);
     let warm = || -> Result<Detector, StartError> {
         let engine = Engine::new(model, backend)
             .map_err(|source| StartError::Engine { worker: index, source })?
