@@ -21,6 +21,7 @@ from trigrasp_client import (
     Client,
     Detection,
     Grasp,
+    Spatial,
     TrigraspError,
     TrigraspUnavailable,
     encode_png,
@@ -324,15 +325,70 @@ class ParseTest(unittest.TestCase):
         self.assertIsNone(g.spatial)
         self.assertEqual(d.raw, DETECTION)
 
+    def test_spatial_fields_are_typed(self):
+        pose = {
+            "position": [0.1, -0.02, 0.61],
+            "quaternion": [0, 0, 0.2, 0.98],
+            "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        }
+        frame = {
+            "center": [0.1, -0.02, 0.61],
+            "apex": [0.08, -0.02, 0.61],
+            "fingers": [[0.12, -0.03, 0.61], [0.12, -0.01, 0.61]],
+            "approach": [0, 0, 1],
+            "normal": [0, 0, -1],
+            "pose": pose,
+        }
+        spatial = {
+            "feasible": False,
+            "flags": {
+                "no_valid_depth": False,
+                "depth_unreliable": True,
+                "opening_out_of_range": False,
+                "finger_collision": False,
+            },
+            "depth_m": 0.61,
+            "depth_spread_m": 0.004,
+            "holes": 0.1,
+            "opening_m": 0.04,
+            "base_m": 0.02,
+            "camera": frame,
+            "future_field": 1,
+        }
+        later = copy.deepcopy(DETECTION)
+        later["grasps"][0]["spatial"] = spatial
+        later["grasps"][0]["scale"] = 0.67
+        later["grasps"][1]["spatial"] = {
+            "feasible": False,
+            "flags": {"no_valid_depth": True},
+            "depth_m": None,
+            "camera": None,
+        }
+        d = Detection.from_json(later)
+        s0 = d.grasps[0].spatial
+        self.assertIsInstance(s0, Spatial)
+        self.assertEqual((s0.feasible, s0.flags.depth_unreliable, s0.depth_m), (False, True, 0.61))
+        self.assertEqual(s0.camera.fingers[1], (0.12, -0.01, 0.61))
+        self.assertEqual(s0.camera.pose.quaternion, (0.0, 0.0, 0.2, 0.98))
+        self.assertIsNone(s0.base_frame)
+        self.assertEqual(s0.raw["future_field"], 1)
+        self.assertEqual(d.grasps[0].scale, 0.67)
+        s1 = d.grasps[1].spatial
+        self.assertTrue(s1.flags.no_valid_depth)
+        self.assertIsNone(s1.depth_m)
+        self.assertIsNone(s1.camera)
+        self.assertIsNone(d.grasps[1].scale)
+        bad = copy.deepcopy(later)
+        bad["grasps"][0]["spatial"]["camera"]["apex"] = [1, 2]
+        with self.assertRaises(ValueError):
+            Detection.from_json(bad)
+
     def test_unknown_fields_are_kept(self):
         later = copy.deepcopy(DETECTION)
-        spatial = {"position_m": [0.1, -0.02, 0.61], "quaternion": [0, 0, 0.2, 0.98], "flags": []}
-        later["grasps"][0]["spatial"] = spatial
         later["grasps"][0]["rank"] = 1
         later["camera"] = {"frame": "base"}
         later["timings_ms"]["spatial"] = 2.5
         d = Detection.from_json(later)
-        self.assertEqual(d.grasps[0].spatial, spatial)
         self.assertEqual(d.grasps[0].raw["rank"], 1)
         self.assertIsNone(d.grasps[1].spatial)
         self.assertEqual(d.raw["camera"], {"frame": "base"})

@@ -8,7 +8,7 @@
 
 from ._client import Client
 from ._errors import TrigraspError, TrigraspUnavailable
-from ._models import Detection, Grasp, ImageSize, Timings
+from ._models import Detection, Frame, Grasp, ImageSize, Pose, Spatial, SpatialFlags, Timings
 from ._png import encode_png, png_size
 
 __version__ = "0.1.0"
@@ -16,8 +16,12 @@ __version__ = "0.1.0"
 __all__ = [
     "Client",
     "Detection",
+    "Frame",
     "Grasp",
     "ImageSize",
+    "Pose",
+    "Spatial",
+    "SpatialFlags",
     "Timings",
     "TrigraspError",
     "TrigraspUnavailable",
