@@ -11,10 +11,12 @@
 //! | [`latency`] | [`LatencyJson`] | `GET /v1/latency` |
 //! | [`error`] | [`ErrorJson`] | every error answer of the service |
 //! | [`spatial`] | [`SpatialJson`] | a grasp's `spatial` object, when depth was given |
+//! | [`kserve`] | `V2*Json` | the KServe v2 / Open Inference Protocol's `/v2` bodies |
 
 pub mod detection;
 pub mod error;
 pub mod health;
+pub mod kserve;
 pub mod latency;
 pub mod model_info;
 pub mod spatial;

@@ -47,6 +47,10 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "TRIGRASP_ADDR", default_value = "0.0.0.0:8080")]
     pub addr: SocketAddr,
+    /// Address of the KServe v2 gRPC service (`inference.GRPCInferenceService`; Triton's
+    /// customary port is 8001, e.g. `0.0.0.0:8001`); unset: no gRPC.
+    #[arg(long, env = "TRIGRASP_GRPC_ADDR")]
+    pub grpc_addr: Option<SocketAddr>,
     /// Weights, backend, heads and precision.
     #[command(flatten)]
     pub model: ModelArgs,
@@ -114,6 +118,8 @@ pub enum ConfigError {
 pub struct ServerConfig {
     /// Address to listen on (port 0: any free port).
     pub addr: SocketAddr,
+    /// Address of the gRPC service (port 0: any free port); `None`: no gRPC.
+    pub grpc_addr: Option<SocketAddr>,
     /// Weights file.
     pub weights: PathBuf,
     /// Backend choice.
@@ -151,6 +157,7 @@ impl ServerConfig {
     pub fn new(addr: SocketAddr, weights: PathBuf, backend: BackendChoice) -> Self {
         Self {
             addr,
+            grpc_addr: None,
             weights,
             backend,
             heads: HeadEvaluation::default(),
@@ -197,6 +204,7 @@ impl TryFrom<ServeArgs> for ServerConfig {
     fn try_from(a: ServeArgs) -> Result<Self, ConfigError> {
         let config = Self {
             addr: a.addr,
+            grpc_addr: a.grpc_addr,
             weights: a.model.weights_path(),
             backend: a.model.backend,
             heads: a.model.heads,

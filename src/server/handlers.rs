@@ -14,7 +14,7 @@ use super::input::{upload, GraspQuery};
 use super::metrics::CONTENT_TYPE as METRICS_CONTENT_TYPE;
 use super::stages::StageSample;
 use super::state::{AppState, Phase};
-use super::worker::{DepthJob, Job, JobResult, Output, SubmitError};
+use super::worker::{DepthJob, Job, JobImage, JobResult, Output, SubmitError};
 use crate::api::{DetectionJson, HealthJson, LatencyJson, ModelJson};
 use crate::grasp::spatial::CameraSetup;
 
@@ -29,7 +29,7 @@ async fn detect(
 ) -> Result<(JobResult, &ModelJson), ApiError> {
     let started = Instant::now();
     let config = state.config();
-    let pool = state.pool()?;
+    state.pool()?;
     let _admitted = state.admit()?;
     let model =
         state.model().ok_or_else(|| ApiError::Internal("workers without a model".into()))?;
@@ -58,7 +58,17 @@ async fn detect(
             Some(DepthJob { png, setup, reject_infeasible })
         }
     };
-    let job = Job { bytes: upload.image, options, output, depth };
+    let job = Job { image: JobImage::Encoded(upload.image), options, output, depth };
+    Ok((run_job(state, job, started).await?, model))
+}
+
+/// Queues `job` on the worker pool, awaits its answer (within the request timeout counted from
+/// `started`) and records its stage times: the one path of every grasp request, whatever its
+/// protocol (`/v1/grasps`, the KServe v2 HTTP and gRPC inference). The caller has checked the
+/// options and holds an admission permit ([`AppState::admit`]).
+pub async fn run_job(state: &AppState, job: Job, started: Instant) -> Result<JobResult, ApiError> {
+    let config = state.config();
+    let pool = state.pool()?;
     let receiver = pool.submit(job).map_err(|e| match e {
         SubmitError::Full => {
             state.metrics().record_queue_full();
@@ -85,7 +95,7 @@ async fn detect(
     };
     state.metrics().record_stages(&sample);
     state.latency().record(&sample);
-    Ok((result, model))
+    Ok(result)
 }
 
 /// `POST /v1/grasps`: the grasps as JSON.

@@ -151,7 +151,8 @@ pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), Ap
     }
 }
 
-fn buffer_error(rejection: BytesRejection, limit: usize) -> ApiError {
+/// The error of a body that could not be read (413 past `limit`).
+pub fn buffer_error(rejection: BytesRejection, limit: usize) -> ApiError {
     match rejection {
         BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
             ApiError::BodyTooLarge { limit }

@@ -10,12 +10,15 @@
 //! `worker` (engines on threads behind a bounded queue), `input` (query and body), `handlers`,
 //! `routes` + `middleware` (layers), `error` (statuses and codes; the workers' errors map into
 //! it, never the other way), `panic` (panic payload messages), `metrics`, `latency`, `stages`,
-//! `page`, `openapi`, `logging`. Every JSON body is a type of [`crate::api`].
+//! `page`, `openapi`, `logging`, `kserve` (the KServe v2 / Open Inference Protocol over HTTP
+//! under `/v2` and over gRPC on `grpc_addr`, on the same workers). Every JSON body is a type of
+//! [`crate::api`].
 
 mod config;
 pub mod error;
 pub mod handlers;
 pub mod input;
+pub mod kserve;
 pub mod latency;
 mod logging;
 pub mod metrics;
@@ -70,6 +73,8 @@ pub enum ServerError {
 /// A bound server, not yet serving.
 pub struct Server {
     listener: TcpListener,
+    /// The KServe v2 gRPC listener, when `grpc_addr` is set.
+    grpc: Option<TcpListener>,
     state: AppState,
     app: Router,
 }
@@ -115,14 +120,27 @@ impl Server {
         let addr = config.addr;
         let listener =
             TcpListener::bind(addr).await.map_err(|source| ServerError::Bind { addr, source })?;
+        let grpc = match config.grpc_addr {
+            Some(addr) => Some(
+                TcpListener::bind(addr)
+                    .await
+                    .map_err(|source| ServerError::Bind { addr, source })?,
+            ),
+            None => None,
+        };
         let state = AppState::new(config);
         let app = routes::with_layers(routes::routes().merge(extra), state.clone());
-        Ok(Self { listener, state, app })
+        Ok(Self { listener, grpc, state, app })
     }
 
     /// The bound address.
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
         self.listener.local_addr()
+    }
+
+    /// The bound address of the gRPC service, when it has one.
+    pub fn grpc_addr(&self) -> Option<SocketAddr> {
+        self.grpc.as_ref().and_then(|l| l.local_addr().ok())
     }
 
     /// The shared state (phase, metrics).
@@ -145,6 +163,9 @@ impl Server {
                 loader.set_phase(Phase::Failed(e.to_string()));
             }
         });
+        // gRPC stops by itself when the service drains or fails (kserve::grpc::serve).
+        let grpc =
+            self.grpc.map(|listener| tokio::spawn(kserve::grpc::serve(listener, state.clone())));
         let stopping = Arc::new(Notify::new());
         let graceful = {
             let (state, stopping) = (state.clone(), stopping.clone());
@@ -177,6 +198,13 @@ impl Server {
                 Ok(())
             }
         };
+        if let Some(grpc) = grpc {
+            match tokio::time::timeout(limit, grpc).await {
+                Ok(Ok(Err(e))) => tracing::error!(error = %e, "the gRPC service failed"),
+                Ok(_) => {}
+                Err(_) => tracing::warn!("gRPC calls in progress did not finish in time"),
+            }
+        }
         let workers = state.clone();
         let _ = tokio::task::spawn_blocking(move || workers.stop_workers()).await;
         tracing::info!("stopped");
@@ -218,6 +246,9 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     let result = runtime.block_on(async {
         let server = Server::bind(config).await?;
         tracing::info!(addr = %server.local_addr()?, "listening");
+        if let Some(addr) = server.grpc_addr() {
+            tracing::info!(addr = %addr, "gRPC (KServe v2) listening");
+        }
         server.run(shutdown_signal()).await
     });
     runtime.shutdown_timeout(std::time::Duration::from_secs(1));

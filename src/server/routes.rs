@@ -17,10 +17,10 @@ use super::middleware::{
     RequestIds, REQUEST_ID_HEADER,
 };
 use super::state::AppState;
-use super::{handlers, openapi, page};
+use super::{handlers, kserve, openapi, page};
 
 /// Every endpoint: (method, path). The OpenAPI document describes exactly these.
-pub const ENDPOINTS: [(&str, &str); 9] = [
+pub const ENDPOINTS: [(&str, &str); 18] = [
     ("get", "/"),
     ("post", "/v1/grasps"),
     ("post", "/v1/grasps/overlay"),
@@ -30,13 +30,23 @@ pub const ENDPOINTS: [(&str, &str); 9] = [
     ("get", "/health/ready"),
     ("get", "/metrics"),
     ("get", "/openapi.json"),
+    ("get", "/v2"),
+    ("get", "/v2/health/live"),
+    ("get", "/v2/health/ready"),
+    ("get", "/v2/models/{name}"),
+    ("get", "/v2/models/{name}/versions/{version}"),
+    ("get", "/v2/models/{name}/ready"),
+    ("get", "/v2/models/{name}/versions/{version}/ready"),
+    ("post", "/v2/models/{name}/infer"),
+    ("post", "/v2/models/{name}/versions/{version}/infer"),
 ];
 
 /// Time past the request timeout after which the outer layer answers 408 (the handler's own
 /// timeout, 503, comes first while the request waits for the model).
 const OUTER_TIMEOUT_GRACE: Duration = Duration::from_secs(1);
 
-/// The service's routes, without layers.
+/// The service's routes (the `/v1` API, health, metrics, page, and the KServe v2 routes of
+/// `kserve`), without layers.
 pub fn routes() -> Router<AppState> {
     Router::new()
         .route("/", get(page::page))
@@ -48,6 +58,7 @@ pub fn routes() -> Router<AppState> {
         .route("/health/ready", get(handlers::ready))
         .route("/metrics", get(handlers::metrics))
         .route("/openapi.json", get(openapi::document))
+        .merge(kserve::routes())
 }
 
 /// `routes` (the service's, plus any an embedding program merged in) with every layer:

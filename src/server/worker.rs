@@ -3,6 +3,7 @@
 //! [`WorkerPool::submit`] a job and await its answer; a full queue is refused at once
 //! ([`SubmitError::Full`]), never waited on.
 
+use std::borrow::Cow;
 use std::io::Cursor;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -33,11 +34,20 @@ pub enum Output {
     Overlay,
 }
 
+/// The image of a job.
+#[derive(Debug)]
+pub enum JobImage {
+    /// PNG or JPEG bytes, decoded by the worker (under the pool's image limits).
+    Encoded(Bytes),
+    /// Pixels already decoded (the caller checked them against the image limits).
+    Pixels(RgbImage),
+}
+
 /// One request for the model.
 #[derive(Debug)]
 pub struct Job {
-    /// PNG or JPEG bytes.
-    pub bytes: Bytes,
+    /// The image.
+    pub image: JobImage,
     /// Detection options (already validated by the handler).
     pub options: DetectOptions,
     /// What to make.
@@ -161,7 +171,13 @@ fn process(
     detector: &mut Detector,
     job: &Job,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
-    let (mut detection, mut image) = detector.detect_decoded(&job.bytes, &job.options)?;
+    let (mut detection, image) = match &job.image {
+        JobImage::Encoded(bytes) => {
+            let (detection, image) = detector.detect_decoded(bytes, &job.options)?;
+            (detection, Cow::Owned(image))
+        }
+        JobImage::Pixels(image) => (detector.detect(image, &job.options)?, Cow::Borrowed(image)),
+    };
     if let Some(d) = &job.depth {
         let depth = DepthImage::from_png(&d.png, d.setup.depth_scale)?;
         detection.lift(&depth, &d.setup, d.reject_infeasible)?;
@@ -170,6 +186,7 @@ fn process(
     let overlay = match job.output {
         Output::Grasps => None,
         Output::Overlay => {
+            let mut image = image.into_owned();
             draw_grasps(&mut image, &detection.grasps, &OverlayStyle::default());
             let mut png = Vec::new();
             image
