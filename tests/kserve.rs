@@ -249,7 +249,8 @@ fn inference_answers_the_v1_grasps() {
     let header = json!({
         "inputs": [{"name": "image", "datatype": "BYTES", "shape": [1, 1],
                     "parameters": {"binary_data_size": raw.len()}}],
-        "parameters": {"binary_data_output": true, "min_confidence": "0", "top_k": "2", "roi": "10,0,100,100"},
+        "parameters": {"binary_data_output": true, "min_confidence": "0", "top_k": "2",
+                       "roi": "10,0,100,100"},
     });
     let (json, outputs) = binary_outputs(&post_binary(a, INFER, &header, &raw));
     assert_eq!(json["outputs"].as_array().unwrap().len(), 2);
@@ -257,7 +258,9 @@ fn inference_answers_the_v1_grasps() {
 
     // The v2 requests are counted and timed like the v1 ones.
     let metrics = get(a, "/metrics").text();
-    let served = metric(&metrics, "trigrasp_http_requests_total{route=\"/v2/models/{name}/infer\",method=\"POST\",status=\"200\"}");
+    let series = "trigrasp_http_requests_total{route=\"/v2/models/{name}/infer\",\
+                  method=\"POST\",status=\"200\"}";
+    let served = metric(&metrics, series);
     assert_eq!(served, Some(3.0), "{metrics}");
 }
 
@@ -267,7 +270,10 @@ fn bad_requests_are_refused_with_the_protocol_error() {
     let a = server.addr;
     let png = frame_png();
     let json_post = |v: Value| post(a, INFER, "application/json", &serde_json::to_vec(&v).unwrap());
-    let image_input = |datatype: &str, shape: Value, data: Value| json!({"inputs": [{"name": "image", "datatype": datatype, "shape": shape, "data": data}]});
+    let image_input = |datatype: &str, shape: Value, data: Value| {
+        let input = json!({"name": "image", "datatype": datatype, "shape": shape, "data": data});
+        json!({ "inputs": [input] })
+    };
 
     // Wrong datatype, wrong shapes, missing or extra inputs, unknown names.
     let m =
@@ -429,7 +435,9 @@ fn grpc_answers_the_v1_grasps() {
         assert!(bad.message().contains("truncated"), "{}", bad.message());
     });
     let metrics = get(server.addr, "/metrics").text();
-    let series = "trigrasp_http_requests_total{route=\"/inference.GRPCInferenceService/ModelInfer\",method=\"POST\",status=\"200\"}";
+    let series =
+        "trigrasp_http_requests_total{route=\"/inference.GRPCInferenceService/ModelInfer\",\
+                  method=\"POST\",status=\"200\"}";
     assert_eq!(metric(&metrics, series), Some(2.0), "{metrics}");
     // The gRPC service stops with the server (drain).
     drop(runtime);

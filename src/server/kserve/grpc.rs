@@ -1,11 +1,11 @@
 //! The v2 protocol over gRPC: `inference.GRPCInferenceService` (messages of
 //! `proto/grpc_predict_v2.proto`, compiled by build.rs) served with tonic on its own listener
 //! (`--grpc-addr`). It shares the HTTP side's state: the same worker pool, admission limit,
-//! request timeout and body limit (as the largest message), request metrics (route
-//! `/inference.GRPCInferenceService/<Rpc>`), and drain: it stops taking calls when the service
-//! drains (after the drain delay) or fails, and lets calls in progress finish.
+//! request timeout (also on the whole call) and body limit (as the largest message), request
+//! metrics (route `/inference.GRPCInferenceService/<Rpc>`), and drain: it stops taking calls
+//! when the service drains (after the drain delay) or fails, and lets calls in progress finish.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use tokio::net::TcpListener;
 use tonic::transport::server::TcpIncoming;
@@ -267,11 +267,16 @@ async fn stopped(state: AppState) {
 /// Serves the gRPC service on `listener` until the service drains or fails; calls in progress
 /// finish first.
 pub async fn serve(listener: TcpListener, state: AppState) -> Result<(), tonic::transport::Error> {
-    let limit = state.config().max_body_bytes;
+    let config = state.config();
     let service = GrpcInferenceServiceServer::new(Service { state: state.clone() })
-        .max_decoding_message_size(limit);
+        .max_decoding_message_size(config.max_body_bytes);
+    // A call that is still arriving when the request timeout (plus the HTTP side's grace) has
+    // passed is cut off, as a slow HTTP upload is.
+    let timeout = config.request_timeout + Duration::from_secs(1);
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     tonic::transport::Server::builder()
+        .timeout(timeout)
         .add_service(service)
-        .serve_with_incoming_shutdown(TcpIncoming::from(listener), stopped(state))
+        .serve_with_incoming_shutdown(incoming, stopped(state))
         .await
 }
