@@ -113,7 +113,17 @@ pub struct V2OutputJson {
     pub parameters: Option<Map<String, Value>>,
     /// The elements, flat row-major (absent when they are in the binary part).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub data: Option<Value>,
+    pub data: Option<V2DataJson>,
+}
+
+/// An output tensor's elements as JSON data.
+#[derive(Debug, Serialize)]
+#[serde(untagged)]
+pub enum V2DataJson {
+    /// FP32 elements, written in f32's shortest form.
+    Fp32(Vec<f32>),
+    /// BYTES elements as strings.
+    Strings(Vec<String>),
 }
 
 /// The answer to an inference request.

@@ -14,12 +14,14 @@ use axum::Json;
 use serde_json::{Map, Value};
 
 use super::error::KserveError;
-use super::infer::{infer as run_infer, InferAnswer, InferCall, Input, InputData, Param};
+use super::infer::{
+    infer as run_infer, InferAnswer, InferCall, Input, InputData, OutputData, Param,
+};
 use super::tensor::{header_length, split_body, HEADER_CONTENT_LENGTH};
 use super::{is_ready, model_metadata as metadata_of, resolve, server_metadata as server_json};
 use crate::api::kserve::{
-    V2InferRequestJson, V2InferResponseJson, V2LiveJson, V2ModelMetadataJson, V2OutputJson,
-    V2ReadyJson, V2ServerMetadataJson,
+    V2DataJson, V2InferRequestJson, V2InferResponseJson, V2LiveJson, V2ModelMetadataJson,
+    V2OutputJson, V2ReadyJson, V2ServerMetadataJson,
 };
 use crate::server::input::{buffer_error, check_declared_length};
 use crate::server::state::AppState;
@@ -277,11 +279,9 @@ fn response(answer: InferAnswer, binary_outputs: &[(String, bool)]) -> Response 
                 (Some(p), None)
             } else {
                 let data = match o.data {
-                    super::infer::OutputData::Fp32(v) => Value::from(v),
-                    super::infer::OutputData::Bytes(e) => Value::from(
-                        e.iter()
-                            .map(|b| String::from_utf8_lossy(b).into_owned())
-                            .collect::<Vec<_>>(),
+                    OutputData::Fp32(v) => V2DataJson::Fp32(v),
+                    OutputData::Bytes(e) => V2DataJson::Strings(
+                        e.iter().map(|b| String::from_utf8_lossy(b).into_owned()).collect(),
                     ),
                 };
                 (None, Some(data))
