@@ -3,6 +3,7 @@
 //! [`WorkerPool::submit`] a job and await its answer; a full queue is refused at once
 //! ([`SubmitError::Full`]), never waited on.
 
+use std::borrow::Cow;
 use std::io::Cursor;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -33,11 +34,20 @@ pub enum Output {
     Overlay,
 }
 
+/// The image of a job.
+#[derive(Debug)]
+pub enum JobImage {
+    /// PNG or JPEG bytes, decoded by the worker (under the pool's image limits).
+    Encoded(Bytes),
+    /// Pixels already decoded (the caller checked them against the image limits).
+    Pixels(RgbImage),
+}
+
 /// One request for the model.
 #[derive(Debug)]
 pub struct Job {
-    /// PNG or JPEG bytes.
-    pub bytes: Bytes,
+    /// The image.
+    pub image: JobImage,
     /// Detection options (already validated by the handler).
     pub options: DetectOptions,
     /// What to make.
@@ -193,24 +203,44 @@ fn process(
     detector: &mut Detector,
     job: &Job,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
-    let (detection, mut image) = match &job.depth {
-        None => detector.detect_decoded(&job.bytes, &job.options)?,
+    let (detection, image) = match &job.depth {
+        None => match &job.image {
+            JobImage::Encoded(bytes) => {
+                let (detection, image) = detector.detect_decoded(bytes, &job.options)?;
+                (detection, Cow::Owned(image))
+            }
+            JobImage::Pixels(image) => {
+                (detector.detect(image, &job.options)?, Cow::Borrowed(image))
+            }
+        },
         Some(d) => {
             let depth = match d.raw_size {
                 Some((w, h)) => DepthImage::from_f32_le(&d.bytes, w, h)?,
                 None => DepthImage::from_file_bytes(&d.bytes, d.setup.depth_scale)?,
             };
-            let (mut detection, image) = if d.roi_from_depth {
-                let intrinsics = &d.setup.intrinsics;
-                let (detection, image, _) = detector.detect_decoded_depth_roi(
-                    &job.bytes,
-                    &job.options,
-                    &depth,
-                    intrinsics,
-                )?;
-                (detection, image)
-            } else {
-                detector.detect_decoded(&job.bytes, &job.options)?
+            let intrinsics = &d.setup.intrinsics;
+            let (mut detection, image) = match (&job.image, d.roi_from_depth) {
+                (JobImage::Encoded(bytes), true) => {
+                    let (detection, image, _) = detector.detect_decoded_depth_roi(
+                        bytes,
+                        &job.options,
+                        &depth,
+                        intrinsics,
+                    )?;
+                    (detection, Cow::Owned(image))
+                }
+                (JobImage::Encoded(bytes), false) => {
+                    let (detection, image) = detector.detect_decoded(bytes, &job.options)?;
+                    (detection, Cow::Owned(image))
+                }
+                (JobImage::Pixels(image), true) => {
+                    let (detection, _) =
+                        detector.detect_depth_roi(image, &job.options, &depth, intrinsics)?;
+                    (detection, Cow::Borrowed(image))
+                }
+                (JobImage::Pixels(image), false) => {
+                    (detector.detect(image, &job.options)?, Cow::Borrowed(image))
+                }
             };
             detection.lift(&depth, &d.setup, d.reject_infeasible)?;
             (detection, image)
@@ -220,6 +250,7 @@ fn process(
     let overlay = match job.output {
         Output::Grasps => None,
         Output::Overlay => {
+            let mut image = image.into_owned();
             let checks = detection.feasibility();
             draw_checked(
                 &mut image,

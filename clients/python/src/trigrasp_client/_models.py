@@ -179,7 +179,8 @@ class Grasp:
     the base, counter-clockwise on screen from +x; ``w`` the opening (apex to base line), ``d``
     the base (between the two base fingers; with depth, the gripper's base at the grasp's
     depth). ``spatial`` is the grasp in metres (:class:`Spatial`) when the request had depth,
-    else ``None``.
+    else ``None``; ``scale`` the factor of the region it was found at (multi-scale requests
+    only, else ``None``).
     """
 
     x: float
@@ -192,6 +193,7 @@ class Grasp:
     apex: Point
     fingers: Tuple[Point, Point]
     spatial: Optional[Spatial] = None
+    scale: Optional[float] = None
     raw: Dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
@@ -214,6 +216,7 @@ class Grasp:
             apex=_point(obj["apex"], where + " apex"),
             fingers=(_point(fingers[0], where + " finger"), _point(fingers[1], where + " finger")),
             spatial=None if obj.get("spatial") is None else Spatial.from_json(obj["spatial"]),
+            scale=_optional_number(obj, "scale", where),
             raw=dict(obj),
         )
 
