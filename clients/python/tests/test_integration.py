@@ -203,7 +203,7 @@ class LiveServerTest(unittest.TestCase):
             (dict(depth=small, camera=KINECT), 422, "invalid_depth"),
             (dict(depth=zero, camera=KINECT), 422, "invalid_depth"),
             (dict(depth=image, camera=KINECT), 422, "invalid_depth"),  # 8-bit colour
-            (dict(depth=small, camera=bad_camera), 400, "invalid_camera"),
+            (dict(depth=small, camera=bad_camera), 422, "invalid_camera"),
             (dict(depth=small), 400, "missing_camera"),  # the test server has no --camera-config
         ]
         for args, status, code in cases:
