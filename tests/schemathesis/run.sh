@@ -4,7 +4,7 @@
 #   tests/schemathesis/run.sh TRIGRASP_BINARY [more `st run` options]
 #
 # Starts TRIGRASP_BINARY serve (the small test model, cpu backend) on a free loopback port, runs
-# every check of `st run` over /openapi.json (tests/schemathesis/schemathesis.toml says which
+# every check of `st run` over /openapi.json (all operations but the v2 inference ones, below) (tests/schemathesis/schemathesis.toml says which
 # answers a schema-valid request may get), stops the server, and fails on any failure.
 # The venv is cached at ${TRIGRASP_SCHEMATHESIS_VENV:-$HOME/.cache/trigrasp/schemathesis-venv}.
 set -euo pipefail
@@ -44,6 +44,11 @@ for _ in $(seq 1 600); do
   sleep 0.2
 done
 ready || { echo "schemathesis: the server did not become ready" >&2; exit 1; }
+# The KServe v2 inference operations are left out: their bodies are the protocol's tensors,
+# whose constraints (a shape that goes with the datatype, the binary extension's byte counts)
+# a JSON schema cannot state; tritonclient (the protocol's reference client,
+# clients/triton/run-tests.sh) and tests/kserve.rs test them. Every other route, the /v2 health
+# and metadata ones included, is checked.
 "$venv/bin/st" --config-file "$here/schemathesis.toml" run "http://127.0.0.1:$port/openapi.json" \
-  --checks all --max-examples "${TRIGRASP_SCHEMATHESIS_EXAMPLES:-100}" --workers 2 --seed 1 \
+  --exclude-path-regex '/infer$' --checks all --max-examples "${TRIGRASP_SCHEMATHESIS_EXAMPLES:-100}" --workers 2 --seed 1 \
   --no-color "$@"
