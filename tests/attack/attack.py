@@ -576,14 +576,18 @@ def fuzz(binary, report, count=2000, seed=1, workers=4):
     jpeg = jpeg_of(png)
     if jpeg:
         seeds.append((jpeg, "image/jpeg"))
-    rng = random.Random(seed)
-    bodies = [(mutate(b, rng), t) for b, t in (rng.choice(seeds) for _ in range(count))]
+    def body(i):
+        # Made when sent, from its own seed: a run of 100,000 holds one body per worker.
+        rng = random.Random(seed * 1_000_003 + i)
+        data, content_type = rng.choice(seeds)
+        return mutate(data, rng), content_type
+
     tally, lock, problems = {}, threading.Lock(), []
     with Server(binary, "--queue", 64, "--workers", 2) as server:
-        def work(chunk):
-            for body, content_type in chunk:
+        def work(indices):
+            for data, content_type in map(body, indices):
                 try:
-                    a = post_image(server.port, body, content_type, timeout=60)
+                    a = post_image(server.port, data, content_type, timeout=60)
                 except OSError as e:
                     with lock:
                         problems.append(f"{type(e).__name__}: {e}")
@@ -593,7 +597,7 @@ def fuzz(binary, report, count=2000, seed=1, workers=4):
                     tally[kind] = tally.get(kind, 0) + 1
                     if a.status >= 500 and a.status != 503:
                         problems.append(kind)
-        threads = [threading.Thread(target=work, args=(bodies[i::workers],)) for i in range(workers)]
+        threads = [threading.Thread(target=work, args=(range(i, count, workers),)) for i in range(workers)]
         started = time.time()
         for t in threads:
             t.start()
@@ -601,7 +605,8 @@ def fuzz(binary, report, count=2000, seed=1, workers=4):
             t.join()
         server.alive()
     check(not problems, f"fuzz problems: {problems[:10]} ({len(problems)})")
-    report.add(f"{count} mutated PNG/JPEG bodies (seed {seed}) in {time.time() - started:.0f} s: "
+    kinds = "PNG and JPEG" if jpeg else "PNG (no Pillow: no JPEG seed)"
+    report.add(f"{count} mutated {kinds} bodies (seed {seed}) in {time.time() - started:.0f} s: "
                f"{dict(sorted(tally.items()))}")
 
 
