@@ -343,7 +343,8 @@ def descriptors(binary, report, stalled=3000, nofile=512, hold_s=3.0):
         evicted = re.search(r'trigrasp_connections_total\{outcome="evicted"\} (\d+)', metrics)
         check(p99(lat) < LATENCY_BOUND_MS[0], f"/health/live p99 {p99(lat):.1f} ms with {stalled} stalled connections")
         check(rss_after < 300, f"RSS {rss_after:.0f} MB after the stalled connections closed")
-        report.add(f"{stalled} stalled connections against a descriptor limit of {nofile}: "
+        limit = f"a descriptor limit of {nofile}" if nofile else "the server's own descriptor limit"
+        report.add(f"{stalled} stalled connections against {limit}: "
                    f"/health/live p99 {p99(lat):.1f} ms over {len(lat)} probes, {served} grasp "
                    f"requests served, {evicted.group(1) if evicted else '?'} evicted, RSS "
                    f"{rss_before:.0f} -> {rss_peak:.0f} -> {rss_after:.0f} MB")
