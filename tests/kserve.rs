@@ -9,8 +9,6 @@ mod server_common;
 
 use std::net::{SocketAddr, TcpListener};
 
-use image::codecs::png::PngEncoder;
-use image::{ExtendedColorType, ImageEncoder, RgbImage};
 use serde_json::{json, Value};
 use server_common::*;
 use trigrasp::server::kserve::grpc::proto::grpc_inference_service_client::GrpcInferenceServiceClient;
@@ -108,14 +106,6 @@ fn v2_error(answer: &Answer, status: u16) -> String {
     let message = json["error"].as_str().unwrap_or_else(|| panic!("no error string: {json}"));
     assert!(!message.is_empty());
     message.to_string()
-}
-
-fn encode_png(img: &RgbImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    PngEncoder::new(&mut out)
-        .write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8)
-        .unwrap();
-    out
 }
 
 #[test]

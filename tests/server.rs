@@ -13,19 +13,10 @@ use std::time::{Duration, Instant};
 use axum::routing::get as get_route;
 use axum::Router;
 use image::codecs::jpeg::JpegEncoder;
-use image::codecs::png::PngEncoder;
 use image::{ExtendedColorType, ImageEncoder, RgbImage};
 use serde_json::Value;
 use server_common::*;
 use trigrasp::server::{AppState, Phase, ServerError};
-
-fn encode_png(img: &RgbImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    PngEncoder::new(&mut out)
-        .write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8)
-        .unwrap();
-    out
-}
 
 fn encode_jpeg(img: &RgbImage) -> Vec<u8> {
     let mut out = Vec::new();

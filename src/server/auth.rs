@@ -86,11 +86,15 @@ pub fn is_open(path: &str, open_metrics: bool) -> bool {
     ) || (open_metrics && path == "/metrics")
 }
 
-/// The bearer token of a request, if it sent one.
-fn bearer(request: &Request) -> Option<&[u8]> {
-    let value = request.headers().get(header::AUTHORIZATION)?.as_bytes();
+/// The token of an `Authorization` value (HTTP header or gRPC metadata) of the bearer scheme.
+pub fn bearer_token(value: &[u8]) -> Option<&[u8]> {
     let scheme = value.get(..7)?;
     scheme.eq_ignore_ascii_case(b"bearer ").then(|| value[7..].trim_ascii())
+}
+
+/// The bearer token of a request, if it sent one.
+fn bearer(request: &Request) -> Option<&[u8]> {
+    bearer_token(request.headers().get(header::AUTHORIZATION)?.as_bytes())
 }
 
 /// Refuses a request to a closed path without an accepted key (401 `unauthorized`).

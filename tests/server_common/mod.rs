@@ -67,6 +67,16 @@ pub fn cornell_frames() -> Vec<PathBuf> {
     frames
 }
 
+/// An RGB image as PNG bytes.
+pub fn encode_png(img: &image::RgbImage) -> Vec<u8> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
+        .unwrap();
+    out
+}
+
 /// The bytes of the first Cornell frame.
 pub fn frame_png() -> Vec<u8> {
     std::fs::read(&cornell_frames()[0]).unwrap()

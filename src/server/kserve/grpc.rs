@@ -14,6 +14,7 @@ use tonic::{Code, Request, Response, Status};
 use super::error::KserveError;
 use super::infer::{infer as run_infer, InferCall, Input, InputData, Param};
 use super::{is_ready, model_metadata, resolve, server_metadata};
+use crate::server::auth::bearer_token;
 use crate::server::state::{AppState, Phase};
 
 /// The generated messages, server and client of `proto/grpc_predict_v2.proto`.
@@ -278,11 +279,7 @@ pub async fn serve(listener: TcpListener, state: AppState) -> Result<(), tonic::
         move |request: Request<()>| -> Result<Request<()>, Status> {
             let Some(keys) = &keys else { return Ok(request) };
             let token =
-                request.metadata().get("authorization").map(|v| v.as_bytes()).and_then(|v| {
-                    v.get(..7)
-                        .filter(|s| s.eq_ignore_ascii_case(b"bearer "))
-                        .map(|_| v[7..].trim_ascii())
-                });
+                request.metadata().get("authorization").and_then(|v| bearer_token(v.as_bytes()));
             match token {
                 Some(token) if keys.accepts(token) => Ok(request),
                 Some(_) => {
