@@ -16,12 +16,15 @@ interpreter (bench/gpu's `--python`). Steps, each printed with its elapsed time:
  3. trigrasp cpu (native f32), a few runs: saves the input tensor every system gets and the
     outputs the gpu row is checked against;
  4. trigrasp on the adapter (`--backend gpu`, or `software` with `--adapter software`) in f32,
-    saving its outputs, the reference of every PyTorch row; the per-node table when the binary's
-    `--nodes` gives one for that backend (a small probe run decides); an f16 row only when
-    `trigrasp bench model --help` offers f16, else a row saying it is not available in this build;
+    saving its outputs, the reference of every PyTorch row: the forward, the detector's inference
+    (confidence map read back, heads gathered at 5 peaks), the per-node table (`--nodes`: GPU
+    timestamp queries, or the binary's reason there are none) and the forward's dispatches and
+    bytes (`traffic`); then f16 the same way when `--precision f16` at 32x32 runs, else rows saying
+    "not available: <the binary's error>";
  5. PyTorch eager fp32 and fp16 (bf16 autocast on the CPU), batches 1, 8 and 32, one worker process;
- 6. PyTorch torch.compile(mode="reduce-overhead") in fp16 (CUDA graphs), a second worker process,
-    its batches as the time budget allows (each new batch size compiles again);
+ 6. PyTorch torch.compile in fp16, `--compile-mode` reduce-overhead (default), max-autotune or
+    both (CUDA graphs either way), a worker process each, their batches as the time budget allows
+    (each new batch size compiles again);
  7. the report: OUT/benchmarks-gpu.md and OUT/benchmarks-gpu.json (OUT: docs/, or
     bench/out/gpu-software/ with --adapter software, or --out-dir).
 
@@ -57,12 +60,22 @@ FRAMES = (ROOT.parent / "shared" / "data" / "cornell" / "unlabelled" / "pcd0251r
 NVIDIA_ICD = Path("/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json")
 NVIDIA_EGL = Path("/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json")
 
-# The PyTorch systems: name -> (dtype, compiled, channels_last). "half" is `.half()` model and input
-# on CUDA; on the CPU it becomes bf16 autocast (fp16 is not timed on the CPU).
+# The PyTorch systems: name -> (dtype, torch.compile mode or None for eager, channels_last). "half" is
+# `.half()` model and input on CUDA; on the CPU it becomes bf16 autocast (fp16 is not timed on the CPU).
+# Both compile modes capture CUDA graphs on CUDA; max-autotune also searches kernel configurations.
 TORCH_SYSTEMS = {
-    "eager-fp32": ("float32", False, False),
-    "eager-fp16": ("half", False, True),
-    "compile-fp16": ("half", True, True),
+    "eager-fp32": ("float32", None, False),
+    "eager-fp16": ("half", None, True),
+    "compile-fp16": ("half", "reduce-overhead", True),
+    "compile-fp16-max-autotune": ("half", "max-autotune", True),
+}
+# Seconds kept free for each compiled worker still to come (a first compile and its runs).
+COMPILE_RESERVE_S = 150.0
+# --compile-mode -> the compiled systems it runs, in order.
+COMPILE_MODES = {
+    "reduce-overhead": ["compile-fp16"],
+    "max-autotune": ["compile-fp16-max-autotune"],
+    "both": ["compile-fp16", "compile-fp16-max-autotune"],
 }
 
 
@@ -77,14 +90,13 @@ def emit(obj: dict) -> None:
 # ================================================================ worker (imports torch)
 
 def row_name(system: str, device: str) -> str:
-    dtype, compiled, cl = TORCH_SYSTEMS[system]
-    layout = "channels-last" if cl else "NCHW"
+    dtype, mode, cl = TORCH_SYSTEMS[system]
     if device == "cuda":
-        if compiled:
-            return "pytorch compiled fp16 (reduce-overhead: CUDA graphs)"
+        if mode:
+            return f"pytorch compiled fp16 ({mode}: CUDA graphs)"
         return "pytorch eager fp32 (TF32 off)" if dtype == "float32" else "pytorch eager fp16"
-    if compiled:
-        return "pytorch cpu compiled bf16 autocast (reduce-overhead; no CUDA graphs on the CPU)"
+    if mode:
+        return f"pytorch cpu compiled bf16 autocast ({mode}; no CUDA graphs on the CPU)"
     return "pytorch cpu eager fp32" if dtype == "float32" else "pytorch cpu eager bf16 autocast"
 
 
@@ -132,7 +144,8 @@ def worker(args) -> int:
     x1 = torch.from_numpy(read_f32(args.input, (1, 3, args.size, args.size)).copy())
 
     for system in args.systems:
-        dtype, compiled, channels_last = TORCH_SYSTEMS[system]
+        dtype, mode, channels_last = TORCH_SYSTEMS[system]
+        compiled = mode is not None
         name = row_name(system, device)
         half_on_cpu = dtype == "half" and device == "cpu"
         try:
@@ -143,7 +156,7 @@ def worker(args) -> int:
             if channels_last:
                 model = model.to(memory_format=torch.channels_last)
             if compiled:
-                model = torch.compile(model, mode="reduce-overhead", dynamic=False)
+                model = torch.compile(model, mode=mode, dynamic=False)
         except Exception as e:  # noqa: BLE001
             emit({"event": "row", "system": name, "batch": args.batches[0], "error": f"{type(e).__name__}: {e}"[:1500],
                   "traceback": traceback.format_exc()[-3000:]})
@@ -363,7 +376,8 @@ class Drive:
         self.cpu_out = self.scratch / "trigrasp-cpu.f32"
         self.adapter_out = self.scratch / f"trigrasp-{args.backend}.f32"
         self.deadline = time.time() + args.budget_s if args.budget_s else None
-        self.nodes = None
+        self.profiles: list[dict] = []  # per trigrasp precision: how its nodes were timed, stages, nodes
+        self.traffic: list[dict] = []  # per trigrasp precision: one forward's dispatches and bytes
         self.missing: list[str] = []  # rows that should have been measured and were not
 
     def left(self) -> float:
@@ -486,60 +500,71 @@ class Drive:
         label = f"trigrasp {be} f32"
         if not self.facts.get("adapter"):
             why = f"not measured: no {a.adapter} adapter ({self.facts.get('adapter_error', '?')})"
-            self.add({"system": label, "batch": 1, "not_measured": why})
-            self.missing.append(label)
+            for name in (label, f"{label} detector", f"trigrasp {be} f16"):
+                self.add({"system": name, "batch": 1, "not_measured": why})
+                self.missing.append(name)
             self.notes.append(f"`{label}`: {why}.")
             return
-        with self.steps(f"trigrasp {be}: does --nodes give a per-node table?") as st:
+        self.trigrasp_precision("f32", self.adapter_out, lambda: self.cpu_out)
+        # f16: only where the binary and the adapter offer it; the binary says why not.
+        f16 = f"trigrasp {be} f16"
+        with self.steps(f"trigrasp {be} f16: available? (--precision f16 at 32x32)") as st:
+            probe = run([a.trigrasp, "bench", "model", "--backend", be, "--precision", "f16", "--size", "32",
+                         "--runs", "1", "--warmup", "1", "--layer-runs", "0", "--gemm-size", "0",
+                         "--weights", str(a.weights), "--json"], 300, self.env)
+            if probe.returncode != 0:
+                lines = (probe.stderr.strip() or probe.stdout.strip() or f"exit {probe.returncode}").splitlines()
+                said = next((ln for ln in lines if ln.startswith("error:")), lines[-1])  # clap adds a --help line
+                why = one_line(said.removeprefix("error: "))
+                st.outcome = f"no: {why[:300]}"
+                self.add({"system": f16, "batch": 1, "not_measured": f"not available: {why}"})
+                self.add({"system": f"{f16} detector", "batch": 1, "not_measured": f"not available: {why}"})
+                self.notes.append(f"`{f16}`: not available: `trigrasp bench model --backend {be} --precision f16` "
+                                  f"answers `{why[:600]}`.")
+                return
+            st.outcome = "yes"
+        self.trigrasp_precision("f16", self.scratch / f"trigrasp-{be}-f16.f32", self.reference)
+
+    def trigrasp_precision(self, precision: str, dump: Path, reference) -> None:
+        """trigrasp on the adapter at one precision: the forward row, the detector row, the per-node
+        table (`--nodes`: GPU timestamps where the adapter has them, else the reason) and the
+        forward's dispatches and bytes."""
+        a = self.a
+        be = a.backend
+        label = f"trigrasp {be} {precision}"
+        with self.steps(f"{label} ({a.trigrasp_runs} runs after {a.trigrasp_warmup} warm-up; detector; nodes)") as st:
             try:
-                r = self.bench_model(be, 1, 1, ["--nodes"], 300, size=32)  # small: only the table's presence counts
-                nodes = r["backends"][0].get("detector_nodes")
-                self.nodes_supported = bool(nodes)
-            except (RuntimeError, ValueError) as e:
-                self.nodes_supported = False
-                self.notes.append(f"The `--nodes` probe on the {be} backend failed ({str(e)[:300]}); no node table.")
-            st.outcome = "yes" if self.nodes_supported else "no: the per-node table is native-backend only in this build"
-        if not self.nodes_supported:
-            self.notes.append(f"Per-node table: not available for the {be} backend in this build: `trigrasp bench model "
-                              f"--backend {be} --nodes` gives no node table (`detector_nodes` is null); `--nodes` times "
-                              "the native (cpu) backend's nodes only.")
-        with self.steps(f"trigrasp {be} f32 ({a.trigrasp_runs} runs after {a.trigrasp_warmup} warm-up)") as st:
-            try:
-                extra = ["--precision", "f32", "--save-outputs", str(self.adapter_out)]
                 r = self.bench_model(be, a.trigrasp_runs, a.trigrasp_warmup,
-                                     extra + (["--nodes"] if self.nodes_supported else []), max(60, min(600, self.left())))
-                b = r["backends"][0]
-                self.add({"system": label, "batch": 1, **self.timing(b),
-                          "max_abs_diff": diff(self.adapter_out, self.cpu_out), "description": b["description"],
-                          "warmup": a.trigrasp_warmup})
-                self.facts["trigrasp_adapter_description"] = b["description"]
-                if self.nodes_supported:
-                    self.nodes = b.get("detector_nodes")
+                                     ["--precision", precision, "--save-outputs", str(dump), "--nodes"],
+                                     max(60, min(600, self.left())))
             except (RuntimeError, ValueError) as e:
                 self.add({"system": label, "batch": 1, "error": str(e)[:1500]})
                 self.missing.append(label)
                 st.outcome = "failed (see notes)"
-        # f16: only when the binary offers it.
-        help_text = run([a.trigrasp, "bench", "model", "--help"], 60, self.env).stdout
-        precision_line = next((ln for ln in help_text.splitlines() if "--precision" in ln), "")
-        f16 = f"trigrasp {be} f16"
-        if not re.search(r"\bf16\b", precision_line):  # a word of its own: bf16 is not f16
-            self.add({"system": f16, "batch": 1, "not_measured": "not available in this build"})
-            self.notes.append(f"`{f16}`: not available in this build (`trigrasp bench model --help`: "
-                              f"`{one_line(precision_line)}`).")
-            return
-        with self.steps(f"trigrasp {be} f16") as st:
-            dump = self.scratch / f"trigrasp-{be}-f16.f32"
-            try:
-                r = self.bench_model(be, a.trigrasp_runs, a.trigrasp_warmup,
-                                     ["--precision", "f16", "--save-outputs", str(dump)], max(60, min(600, self.left())))
-                b = r["backends"][0]
-                self.add({"system": f16, "batch": 1, **self.timing(b), "max_abs_diff": diff(dump, self.reference()),
-                          "description": b["description"], "warmup": a.trigrasp_warmup})
-            except (RuntimeError, ValueError) as e:
-                self.add({"system": f16, "batch": 1, "error": str(e)[:1500]})
-                self.missing.append(f16)
-                st.outcome = "failed (see notes)"
+                return
+            b = r["backends"][0]
+            self.add({"system": label, "batch": 1, **self.timing(b), "max_abs_diff": diff(dump, reference()),
+                      "description": b["description"], "warmup": a.trigrasp_warmup})
+            peaks = b.get("heads_at_peaks")
+            detector = f"{label} detector"
+            if peaks:
+                self.add({"system": detector, "batch": 1, **self.timing(peaks), "description": b["description"],
+                          "warmup": a.trigrasp_warmup})
+            else:
+                self.add({"system": detector, "batch": 1, "not_measured": "the binary gave no detector timing"})
+                self.missing.append(detector)
+            self.facts.setdefault("trigrasp_adapter_description", b["description"])
+            profile = {"precision": precision, "clock": b.get("profile_clock"), "why_not": b.get("no_profile"),
+                       "stages": b.get("detector_stages"), "nodes": b.get("detector_nodes")}
+            self.profiles.append(profile)
+            if profile["nodes"]:
+                st.outcome = f"done; nodes timed by {profile['clock']}"
+            else:
+                why = profile["why_not"] or "the binary gave no node table"
+                st.outcome = f"done; no node table: {why[:200]}"
+                self.notes.append(f"Per-node table of `{label}`: not available: {why}.")
+            if b.get("traffic"):
+                self.traffic.append({"precision": precision, **b["traffic"]})
 
     def reference(self) -> Path:
         return self.adapter_out if self.adapter_out.exists() else self.cpu_out
@@ -644,14 +669,18 @@ class Drive:
             log("  no hardware adapter, but PyTorch has CUDA: trigrasp's GPU rows are recorded as not measured")
         self.trigrasp_cpu()
         self.trigrasp_adapter()
-        self.torch_rows(["eager-fp32", "eager-fp16"], "PyTorch eager fp32 and " +
-                        ("fp16" if a.torch_device == "cuda" else "bf16 autocast (CPU)"), grace=30,
-                        reserve=0.0 if a.no_compile else 150.0)
+        compiled = [] if a.no_compile else COMPILE_MODES[a.compile_mode]
+        half = "fp16" if a.torch_device == "cuda" else "bf16 autocast (CPU)"
+        self.torch_rows(["eager-fp32", "eager-fp16"], f"PyTorch eager fp32 and {half}", grace=30,
+                        reserve=COMPILE_RESERVE_S * len(compiled))
         if a.no_compile:
             self.notes.append("PyTorch compiled: skipped (--no-compile).")
-        else:
-            self.torch_rows(["compile-fp16"], "PyTorch torch.compile reduce-overhead " +
-                            ("fp16 (CUDA graphs)" if a.torch_device == "cuda" else "bf16 autocast (CPU)"), grace=15)
+        for i, system in enumerate(compiled):
+            mode = TORCH_SYSTEMS[system][1]
+            later = len(compiled) - 1 - i  # workers still to come, each kept COMPILE_RESERVE_S
+            self.torch_rows([system], f"PyTorch torch.compile {mode} {half}" +
+                            (" (CUDA graphs)" if a.torch_device == "cuda" else ""), grace=15,
+                            reserve=COMPILE_RESERVE_S * later)
         return self.write()
 
     def write(self) -> int:
@@ -666,7 +695,8 @@ class Drive:
                "driver_env": self.facts.get("driver_env"), "torch": self.facts.get("torch"),
                "model_id": self.facts.get("model_id"), "macs": self.facts.get("macs"), "size": a.size,
                "input": self.facts.get("input"), "weights": shown(a.weights), "trigrasp": shown(a.trigrasp),
-               "machine": machine, "rows": self.rows, "nodes": self.nodes, "notes": self.notes,
+               "machine": machine, "rows": self.rows, "best": best_rows(self.rows), "profiles": self.profiles,
+               "traffic": self.traffic, "notes": self.notes,
                "steps": self.steps.done, "wall_s": round(wall, 1), "missing": self.missing}
         md, js = a.out_dir / "benchmarks-gpu.md", a.out_dir / "benchmarks-gpu.json"
         md.write_text(render(doc, a))
@@ -704,6 +734,25 @@ def rate(v: float) -> str:
 
 def fmt_diff(v) -> str:
     return "" if v is None else ("0" if v == 0 else f"{v:.3g}")
+
+
+def best_rows(rows: list[dict]) -> list[dict]:
+    """Per system measured: its batch-1 images/s and its best batch with that batch's images/s."""
+    out: dict = {}
+    for r in rows:
+        if "images_per_s" not in r:
+            continue
+        o = out.setdefault(r["system"], {"system": r["system"], "batch_1_images_per_s": None,
+                                         "best_batch": r["batch"], "best_images_per_s": r["images_per_s"]})
+        if r["batch"] == 1:
+            o["batch_1_images_per_s"] = r["images_per_s"]
+        if r["images_per_s"] > o["best_images_per_s"]:
+            o.update(best_batch=r["batch"], best_images_per_s=r["images_per_s"])
+    return list(out.values())
+
+
+def mb(b) -> str:
+    return f"{b / 1e6:.3f}" if b < 1e7 else f"{b / 1e6:.1f}"
 
 
 def table(doc: dict) -> str:
@@ -777,10 +826,47 @@ def render(doc: dict, a) -> str:
             L.append(f"| {r['system']}, with host copies | {h['median_ms']:.2f} | {h['p90_ms']:.2f} "
                      f"| {rate(1000 / h['median_ms'])} |")
         L.append("")
-    if doc.get("nodes"):
-        top = sorted(doc["nodes"], key=lambda n: -n["ms"])[:25]
-        L += [f"## trigrasp {a.backend}: the slowest nodes", "", "| node | ms |", "|---|---:|"]
-        L += [f"| {n['stage']} | {n['ms']:.3f} |" for n in top]
+    if doc.get("best"):
+        L += ["## Images/s: batch 1 and the best batch", "",
+              "Each system's batch-1 rate and its best over the batches measured (trigrasp runs batch 1 only).", "",
+              "| system | batch 1 images/s | best batch | images/s there |", "|---|---:|---:|---:|"]
+        for b in doc["best"]:
+            one = b["batch_1_images_per_s"]
+            L.append(f"| {b['system']} | {rate(one) if one else ''} | {b['best_batch']} | {rate(b['best_images_per_s'])} |")
+        L.append("")
+    for t in doc.get("traffic") or []:
+        L += [f"## trigrasp {a.backend} {t['precision']}: one forward's dispatches and bytes", "",
+              f"From the prepared plan (`trigrasp bench model --json`, `traffic`): {t['dispatches']} dispatches "
+              f"({t['nodes']} plan nodes: one kernel launch each) in one compute pass and one submit.", "",
+              "| what | MB |", "|---|---:|",
+              f"| uploaded (the input) | {mb(t['upload_bytes'])} |",
+              f"| read back by a forward (the three maps) | {mb(t['dense_readback_bytes'])} |",
+              f"| read back by the detector (confidence map, heads gathered at 5 peaks) | "
+              f"{mb(t['detector_readback_bytes'])} |",
+              f"| bound by the kernels (each dispatch's storage buffers once: an estimate of memory traffic) | "
+              f"{mb(t['bound_bytes'])} |", "",
+              f"Bound bytes over the median forward: {t['bound_gb_per_s']:.3g} GB/s (the forward's time includes "
+              "the upload and the read-back, so the kernels' own rate is higher).", ""]
+    for p in doc.get("profiles") or []:
+        title = f"## trigrasp {a.backend} {p['precision']}: the detector's inference node by node"
+        if not p.get("nodes"):
+            L += [title, "", f"Not available: {p.get('why_not') or 'the binary gave no node table'}.", ""]
+            continue
+        nodes = p["nodes"]
+        total = sum(n["ms"] for n in nodes)
+        L += [title, "", f"Timed by {p['clock']}; mean of the profiled runs, {total:.3f} ms in all "
+                         f"({len(nodes)} rows: every node that took any time, then the heads at the peaks, timed on "
+                         "the host). By stage:", "", "| stage | ms | share |", "|---|---:|---:|"]
+        stages = p.get("stages") or []
+        st_total = sum(x["ms"] for x in stages) or 1.0
+        L += [f"| {x['stage']} | {x['ms']:.3f} | {100 * x['ms'] / st_total:.1f}% |" for x in stages]
+        top = sorted(nodes, key=lambda n: -n["ms"])[:25]
+        L += ["", f"The {len(top)} slowest nodes (all of them in `benchmarks-gpu.json`):", "",
+              "| node | ms | MB bound | GB/s |", "|---|---:|---:|---:|"]
+        for n in top:
+            bound = n.get("bound_bytes")
+            extra = (f"{mb(bound)} | {bound / (n['ms'] * 1e6):.3g}" if bound and n["ms"] > 0 else " | ")
+            L.append(f"| {n['stage']} | {n['ms']:.3f} | {extra} |")
         L.append("")
     L += ["## Notes"]
     L += [f"- {n}" for n in doc["notes"]]
@@ -798,19 +884,24 @@ def render(doc: dict, a) -> str:
         L += ["- PyTorch eager fp32 runs with `torch.backends.cudnn.allow_tf32 = False` (and matmul TF32 off): plain "
               "fp32 like trigrasp's f32 kernels (PyTorch's default would use TF32 in convolutions). "
               "`cudnn.benchmark = True` for every row (algorithm search in the warm-ups). fp16 = `.half()` model and "
-              "input, channels-last; compiled = `torch.compile(model, mode=\"reduce-overhead\", dynamic=False)` on the "
-              "fp16 model, `torch.compiler.cudagraph_mark_step_begin()` before each call, one compile per batch size."]
+              "input, channels-last; compiled = `torch.compile(model, mode=MODE, dynamic=False)` on the fp16 model "
+              "(MODE: `reduce-overhead`, or `max-autotune` with its kernel search; both capture CUDA graphs), "
+              "`torch.compiler.cudagraph_mark_step_begin()` before each call, one compile per batch size."]
     else:
         L += ["- CPU: fp16 not timed; the half-precision rows are bf16 autocast on the fp32 model (channels-last), "
-              "compiled with `mode=\"reduce-overhead\"`, which on the CPU is inductor without CUDA graphs."]
-    L += ["- trigrasp measures batch 1 only (`trigrasp bench model` has no batch); its rows' images/s = 1 / median.",
+              "compiled with `mode=\"reduce-overhead\"` (or `max-autotune`), which on the CPU is inductor without CUDA "
+              "graphs."]
+    L += ["- trigrasp measures batch 1 only (`trigrasp bench model` has no batch); its rows' images/s = 1 / median. "
+          "Its `detector` rows are the product's inference: the network, the confidence map read back, the angle "
+          "and width heads gathered at 5 peaks (`heads_at_peaks`), no decoding.",
           f"- Runs: trigrasp {a.backend} {a.trigrasp_runs} after {a.trigrasp_warmup} warm-up, trigrasp cpu "
           f"{a.cpu_runs} after {a.cpu_warmup}, PyTorch {a.torch_runs} per batch after {a.torch_warmup} "
           f"(batches {', '.join(map(str, a.batches))}; compiled {', '.join(map(str, a.compile_batches))}, as the time "
           f"budget of {'no limit' if not a.budget_s else f'{a.budget_s:.0f} s'} allows).",
           "- `benchmarks-gpu.json`: the same rows (median_ms, min_ms, max_ms, p90_ms, runs, images_per_s, "
-          "max_abs_diff; `not_measured` or `error` instead where there is no time), the card, adapter, loader, "
-          "versions, notes and the steps with their seconds."]
+          "max_abs_diff; `not_measured` or `error` instead where there is no time), `best` (batch 1 and best batch "
+          "per system), trigrasp's `profiles` (per precision: the clock, stages and every node) and `traffic`, the "
+          "card, adapter, loader, versions, notes and the steps with their seconds."]
     L += ["", "## Steps", "", "| step | seconds | outcome |", "|---|---:|---|"]
     L += [f"| {s['step']} | {s['seconds']:.1f} | {s['outcome'][:300].replace('|', '/')} |" for s in doc["steps"]]
     return "\n".join(L) + "\n"
@@ -829,8 +920,9 @@ def parse_batches(text: str) -> list[int]:
 def drive_args(argv: list[str]):
     ap = argparse.ArgumentParser(
         prog="bench/gpu",
-        description="GNAC on one GPU: trigrasp bench model --backend gpu against PyTorch CUDA (eager fp32, eager "
-                    "fp16, torch.compile reduce-overhead fp16) on the same weights and input, in one run; writes "
+        description="GNAC on one GPU: trigrasp bench model --backend gpu (f32, f16 where available: forward, "
+                    "detector, node by node) against PyTorch CUDA (eager fp32, eager fp16, torch.compile fp16) on "
+                    "the same weights and input, in one run; writes "
                     "benchmarks-gpu.md and .json. --adapter software: the same script on Mesa's software adapter and "
                     "the CPU (a test run on a machine without a GPU).")
     ap.add_argument("--adapter", choices=("hardware", "software"), default="hardware",
@@ -848,7 +940,11 @@ def drive_args(argv: list[str]):
     ap.add_argument("--batches", type=parse_batches, help="PyTorch batch sizes (default 1,8,32; software 1,4, quick 1,2)")
     ap.add_argument("--compile-batches", type=parse_batches,
                     help="batch sizes of the compiled row (default: --batches; software 1: a CPU compile takes minutes)")
-    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile row")
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
+    ap.add_argument("--compile-mode", choices=tuple(COMPILE_MODES), default="reduce-overhead",
+                    help="torch.compile mode of the compiled fp16 row: reduce-overhead (CUDA graphs; default), "
+                         "max-autotune (CUDA graphs and a kernel search: a longer compile), or both, one worker "
+                         "each, within the time budget")
     ap.add_argument("--budget-s", type=float,
                     help="seconds for the whole run: later compiled batches are skipped, a worker past it killed "
                          "(default 320 on hardware, to finish under 6 minutes; 0: none, the software default)")

@@ -8,8 +8,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+@group(0) @binding(1) var<storage, read> input: array<elem>;
+@group(0) @binding(2) var<storage, read_write> output: array<elem>;
 
 @compute @workgroup_size(64)
 fn copy_channels(
@@ -24,5 +24,6 @@ fn copy_channels(
     let nc = id / p.plane;
     let c = nc % p.channels;
     let n = nc / p.channels;
+    // A copy: the value keeps its storage type.
     output[(n * p.out_c_total + p.out_c_offset + c) * p.plane + id % p.plane] = input[id];
 }

@@ -6,7 +6,8 @@
 //   conv2d_blocked:   [groups * blocks_per_group][in_per_group][kernel_h][kernel_w] x vec4
 //   conv2d_depthwise: [channel_blocks][kernel_h][kernel_w] x vec4 (lane = channel % 4)
 // Every invocation computes 4 consecutive output pixels of a row (register blocking); the
-// blocked kernel computes them for 4 output channels at once.
+// blocked kernel computes them for 4 output channels at once. Values are stored as `elem`
+// (the loader's storage precision), loaded through f32(...) and summed in f32.
 
 struct Params {
     batch: u32, in_c: u32, in_h: u32, in_w: u32,
@@ -18,11 +19,11 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read> residual: array<f32>;
-@group(0) @binding(5) var<storage, read_write> output: array<f32>;
+@group(0) @binding(1) var<storage, read> input: array<elem>;
+@group(0) @binding(2) var<storage, read> weights: array<elem4>;
+@group(0) @binding(3) var<storage, read> bias: array<elem>;
+@group(0) @binding(4) var<storage, read> residual: array<elem>;
+@group(0) @binding(5) var<storage, read_write> output: array<elem>;
 
 fn activate(v: f32) -> f32 {
     switch p.activation {
@@ -37,16 +38,16 @@ fn load(row: u32, ix: i32) -> f32 {
     if (ix < 0 || ix >= i32(p.in_w)) {
         return 0.0;
     }
-    return input[row + u32(ix)];
+    return f32(input[row + u32(ix)]);
 }
 
 // Bias, residual, activation and the store of one output value.
 fn finish(n: u32, oc: u32, oy: u32, ox: u32, value: f32) {
-    var v = value + bias[oc];
+    var v = value + f32(bias[oc]);
     if (p.has_residual != 0u) {
-        v += residual[((n * p.out_c + oc) * p.out_h + oy) * p.out_w + ox];
+        v += f32(residual[((n * p.out_c + oc) * p.out_h + oy) * p.out_w + ox]);
     }
-    output[((n * p.out_c_total + p.out_c_offset + oc) * p.out_h + oy) * p.out_w + ox] = activate(v);
+    output[((n * p.out_c_total + p.out_c_offset + oc) * p.out_h + oy) * p.out_w + ox] = elem(activate(v));
 }
 
 // Stores one pixel's 4 channel lanes, skipping lanes past the group's channels.
@@ -98,7 +99,7 @@ fn conv2d_blocked(
             }
             let row = (plane + u32(iy)) * p.in_w;
             for (var kx = 0u; kx < p.kernel_w; kx++) {
-                let w = weights[w_base + ky * p.kernel_w + kx];
+                let w = vec4<f32>(weights[w_base + ky * p.kernel_w + kx]);
                 let ix = i32(ox0 * p.stride_x + kx * p.dil_x) - i32(p.pad_x);
                 acc0 += w * load(row, ix);
                 acc1 += w * load(row, ix + sx);
@@ -143,7 +144,7 @@ fn conv2d_depthwise(
         }
         let row = (plane + u32(iy)) * p.in_w;
         for (var kx = 0u; kx < p.kernel_w; kx++) {
-            let w = weights[w_base + ky * p.kernel_w + kx][lane];
+            let w = f32(weights[w_base + ky * p.kernel_w + kx][lane]);
             let ix = i32(ox0 * p.stride_x + kx * p.dil_x) - i32(p.pad_x);
             acc += w * vec4<f32>(load(row, ix), load(row, ix + sx), load(row, ix + 2 * sx), load(row, ix + 3 * sx));
         }

@@ -5,9 +5,9 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> other: array<f32>;
-@group(0) @binding(3) var<storage, read_write> output: array<f32>;
+@group(0) @binding(1) var<storage, read> input: array<elem>;
+@group(0) @binding(2) var<storage, read> other: array<elem>;
+@group(0) @binding(3) var<storage, read_write> output: array<elem>;
 
 // Softmax across the channels of each pixel: one invocation per (n, pixel).
 @compute @workgroup_size(64)
@@ -24,14 +24,14 @@ fn softmax_channels(
     let base = n * p.channels * p.plane + id % p.plane;
     var top = -3.4028235e38;
     for (var c = 0u; c < p.channels; c++) {
-        top = max(top, input[base + c * p.plane]);
+        top = max(top, f32(input[base + c * p.plane]));
     }
     var sum = 0.0;
     for (var c = 0u; c < p.channels; c++) {
-        sum += exp(input[base + c * p.plane] - top);
+        sum += exp(f32(input[base + c * p.plane]) - top);
     }
     for (var c = 0u; c < p.channels; c++) {
-        output[base + c * p.plane] = exp(input[base + c * p.plane] - top) / sum;
+        output[base + c * p.plane] = elem(exp(f32(input[base + c * p.plane]) - top) / sum);
     }
 }
 
@@ -45,7 +45,7 @@ fn sigmoid(
     if (id >= p.len) {
         return;
     }
-    output[id] = 1.0 / (1.0 + exp(-input[id]));
+    output[id] = elem(1.0 / (1.0 + exp(-f32(input[id]))));
 }
 
 @compute @workgroup_size(64)
@@ -58,5 +58,5 @@ fn add(
     if (id >= p.len) {
         return;
     }
-    output[id] = input[id] + other[id];
+    output[id] = elem(f32(input[id]) + f32(other[id]));
 }

@@ -8,8 +8,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+@group(0) @binding(1) var<storage, read> input: array<elem>;
+@group(0) @binding(2) var<storage, read_write> output: array<elem>;
 
 // [N, C, H, W] -> [N, C, 1, 1]: one invocation per (n, c).
 @compute @workgroup_size(64)
@@ -26,9 +26,9 @@ fn global_avg_pool(
     let base = id * plane;
     var sum = 0.0;
     for (var i = 0u; i < plane; i++) {
-        sum += input[base + i];
+        sum += f32(input[base + i]);
     }
-    output[id] = sum / f32(plane);
+    output[id] = elem(sum / f32(plane));
 }
 
 // [N, C, 1, 1] -> channels [offset, offset + C) of [N, C_total, H, W].
@@ -46,6 +46,7 @@ fn broadcast_plane(
     let nc = id / plane;
     let c = nc % p.channels;
     let n = nc / p.channels;
+    // A copy: the value keeps its storage type.
     output[(n * p.out_c_total + p.out_c_offset + c) * plane + id % plane] = input[nc];
 }
 
@@ -75,10 +76,10 @@ fn max_pool2d(
             if (ix < 0 || ix >= i32(p.in_w)) {
                 continue;
             }
-            best = max(best, input[(nc * p.in_h + u32(iy)) * p.in_w + u32(ix)]);
+            best = max(best, f32(input[(nc * p.in_h + u32(iy)) * p.in_w + u32(ix)]));
         }
     }
     let n = nc / p.channels;
     let c = nc % p.channels;
-    output[((n * p.out_c_total + p.out_c_offset + c) * p.out_h + oy) * p.out_w + ox] = best;
+    output[((n * p.out_c_total + p.out_c_offset + c) * p.out_h + oy) * p.out_w + ox] = elem(best);
 }

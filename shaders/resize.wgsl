@@ -8,8 +8,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+@group(0) @binding(1) var<storage, read> input: array<elem>;
+@group(0) @binding(2) var<storage, read_write> output: array<elem>;
 
 struct Taps {
     i0: u32,
@@ -56,8 +56,8 @@ fn resize_bilinear(
     let base = (n * p.channels + c) * p.in_h;
     let r0 = (base + ty.i0) * p.in_w;
     let r1 = (base + ty.i1) * p.in_w;
-    let top = (1.0 - tx.frac) * input[r0 + tx.i0] + tx.frac * input[r0 + tx.i1];
-    let bottom = (1.0 - tx.frac) * input[r1 + tx.i0] + tx.frac * input[r1 + tx.i1];
+    let top = (1.0 - tx.frac) * f32(input[r0 + tx.i0]) + tx.frac * f32(input[r0 + tx.i1]);
+    let bottom = (1.0 - tx.frac) * f32(input[r1 + tx.i0]) + tx.frac * f32(input[r1 + tx.i1]);
     let value = (1.0 - ty.frac) * top + ty.frac * bottom;
-    output[((n * p.out_c_total + p.out_c_offset + c) * p.out_h + oy) * p.out_w + ox] = value;
+    output[((n * p.out_c_total + p.out_c_offset + c) * p.out_h + oy) * p.out_w + ox] = elem(value);
 }

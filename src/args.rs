@@ -8,8 +8,10 @@ use std::sync::Arc;
 
 use thiserror::Error;
 
-use crate::backend::native::PrecisionChoice;
-use crate::backend::{BackendChoice, BackendError, Engine, HeadEvaluation};
+use crate::backend::PrecisionChoice;
+use crate::backend::{
+    AutoChoice, AutoOptions, BackendChoice, BackendError, Engine, HeadEvaluation, OpenedBackend,
+};
 use crate::model::{Model, ModelError};
 
 /// The shipped weights, relative to the repository root (or an installation's root).
@@ -22,17 +24,20 @@ pub struct ModelArgs {
     /// under the working directory, else beside or above the executable).
     #[arg(long, env = "TRIGRASP_WEIGHTS")]
     pub weights: Option<PathBuf>,
-    /// Backend: auto (a hardware GPU, else the CPU), cpu, gpu, software (wgpu on lavapipe),
-    /// cpu-reference (the kernel twins).
+    /// Backend: auto (a hardware GPU and the CPU each timed on a detection, the faster serving;
+    /// the CPU without a hardware GPU), cpu, gpu, software (wgpu on lavapipe), cpu-reference
+    /// (the kernel twins).
     #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto", value_parser = parse_backend)]
     pub backend: BackendChoice,
     /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend; the same
     /// grasps for less work) or dense (whole maps).
     #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks", value_parser = parse_heads)]
     pub heads: HeadEvaluation,
-    /// Arithmetic of the cpu backend's convolutions: f32, bf16 (AMX CPUs only) or auto (bf16
-    /// where AMX is, else f32).
-    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+    /// Arithmetic: f32, f16 (storage of the GPU backends, adapters with SHADER_F16), bf16 (the
+    /// cpu backend's convolutions, AMX CPUs) or auto (bf16 on AMX CPUs, f16 on GPUs with
+    /// SHADER_F16, else f32); a precision the backend cannot run is an error.
+    #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
+    #[arg(value_name = "f32|f16|bf16|auto", value_parser = parse_precision)]
     pub precision: PrecisionChoice,
 }
 
@@ -53,11 +58,20 @@ impl ModelArgs {
 
     /// Loads the weights and binds them to the chosen backend.
     pub fn engine(&self) -> Result<Engine, LoadError> {
+        Ok(self.open()?.0)
+    }
+
+    /// Loads the weights and binds them to the chosen backend; with `auto`, also how it chose
+    /// (a hardware GPU and the CPU timed against each other when both are usable).
+    pub fn open(&self) -> Result<(Engine, Option<AutoChoice>), LoadError> {
         let path = self.weights_path();
         let model = Model::load(&path)
             .map_err(|source| LoadError::Weights { path: path.display().to_string(), source })?;
-        let backend = self.backend.open_with(self.precision)?;
-        Ok(Engine::new(Arc::new(model), backend)?.with_head_evaluation(self.heads))
+        let model = Arc::new(model);
+        let options = AutoOptions { heads: self.heads, ..Default::default() };
+        let OpenedBackend { backend, auto } =
+            self.backend.open_for(&model, self.precision, &options)?;
+        Ok((Engine::new(model, backend)?.with_head_evaluation(self.heads), auto))
     }
 }
 
@@ -84,9 +98,9 @@ pub fn parse_heads(s: &str) -> Result<HeadEvaluation, String> {
     }
 }
 
-/// `--precision`: auto, f32 or bf16.
+/// `--precision`: auto, f32, bf16 or f16.
 pub fn parse_precision(s: &str) -> Result<PrecisionChoice, String> {
-    s.parse().map_err(|e: crate::backend::native::PrecisionError| e.to_string())
+    s.parse().map_err(|e: crate::backend::PrecisionError| e.to_string())
 }
 
 /// Where the shipped weights are: under the working directory, else under the folder of the

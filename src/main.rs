@@ -12,8 +12,8 @@ use trigrasp::api::DetectionJson;
 use trigrasp::args::{
     default_weights_path, parse_backend, parse_heads, parse_precision, ModelArgs,
 };
-use trigrasp::backend::native::PrecisionChoice;
 use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
+use trigrasp::backend::PrecisionChoice;
 use trigrasp::backend::{BackendChoice, HeadEvaluation};
 use trigrasp::bench::{
     bench_kernels, bench_model, bench_scales, BenchConfig, ModelBenchConfig, ScalesBenchConfig,
@@ -179,14 +179,19 @@ enum BenchCommand {
         /// Timed repetitions per kernel for the CPU twins (0: skip them).
         #[arg(long, default_value_t = 3)]
         cpu_repeats: usize,
+        /// Storage of the GPU kernels: f32, f16 (adapters with SHADER_F16) or auto.
+        #[arg(long, default_value = "f32", value_name = "f32|f16|auto", value_parser = parse_precision)]
+        precision: PrecisionChoice,
     },
     /// Time the whole forward pass (batch 1) on each backend; conv GFLOP/s and the GEMM peak.
     Model {
         /// Backends, comma-separated: cpu, software, gpu, cpu-reference, auto.
         #[arg(long, value_delimiter = ',', default_value = "cpu", value_parser = parse_backend)]
         backend: Vec<BackendChoice>,
-        /// The cpu backend's arithmetic: f32, bf16 (AMX CPUs only) or auto.
-        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+        /// Arithmetic: f32, f16 (GPU backends with SHADER_F16), bf16 (cpu backend, AMX CPUs)
+        /// or auto (each backend's fast one where the machine has it).
+        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
+        #[arg(value_name = "f32|f16|bf16|auto", value_parser = parse_precision)]
         precision: PrecisionChoice,
         /// Weights file (safetensors); default: the shipped weights.
         #[arg(long, env = "TRIGRASP_WEIGHTS")]
@@ -215,7 +220,8 @@ enum BenchCommand {
         /// Write the first backend's outputs as raw little-endian f32 (confidence, angle, width).
         #[arg(long)]
         save_outputs: Option<PathBuf>,
-        /// Also print the detector's time node by node (native backend).
+        /// Also print the detector's time node by node (native: wall clock; gpu, software: GPU
+        /// timestamp queries where the adapter has them, else the reason there is no table).
         #[arg(long)]
         nodes: bool,
         /// Print the report as JSON.
@@ -237,8 +243,10 @@ enum BenchCommand {
         /// Backend.
         #[arg(long, default_value = "cpu", value_parser = parse_backend)]
         backend: BackendChoice,
-        /// The cpu backend's arithmetic: f32, bf16 (AMX CPUs only) or auto.
-        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32", value_parser = parse_precision)]
+        /// Arithmetic: f32, f16 (GPU backends with SHADER_F16), bf16 (cpu backend, AMX CPUs)
+        /// or auto (each backend's fast one where the machine has it).
+        #[arg(long, env = "TRIGRASP_PRECISION", default_value = "f32")]
+        #[arg(value_name = "f32|f16|bf16|auto", value_parser = parse_precision)]
         precision: PrecisionChoice,
         /// Weights file (safetensors); default: the shipped weights.
         #[arg(long, env = "TRIGRASP_WEIGHTS")]
@@ -265,7 +273,7 @@ fn parse_scales_arg(text: &str) -> Result<Scales, String> {
 
 fn open_gpu(adapter: &str) -> Result<GpuContext> {
     let preference: AdapterPreference = adapter.parse()?;
-    GpuContext::new(GpuOptions { adapter: preference, apis: None })
+    GpuContext::new(GpuOptions { adapter: preference, ..Default::default() })
         .context("creating the GPU context")
 }
 
@@ -283,7 +291,10 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
             "--base must be a positive number of pixels"
         );
     }
-    let engine = args.model.engine()?;
+    let (engine, auto) = args.model.open()?;
+    if let Some(auto) = auto {
+        eprintln!("eval: backend auto: {}", auto.reason);
+    }
     let configured_base = engine.model().config.base;
     let contaminated = match eval::held_out_splits(engine.model().card.as_ref()) {
         Some(held_out) if !held_out.iter().any(|k| k == kind.name()) => {
@@ -579,12 +590,19 @@ fn run(cli: Cli) -> Result<()> {
             let ctx = open_gpu(&adapter)?;
             println!("adapter: {}", ctx.adapter);
             println!("max storage binding: {} MiB", ctx.max_binding_bytes() >> 20);
+            println!("timestamp queries: {}", ctx.timestamps);
+            for (name, offered) in ctx.feature_report() {
+                println!("{name}: {}", if offered { "yes" } else { "no" });
+            }
         }
-        Command::Bench { what: BenchCommand::Kernels { adapter, repeats, cpu_repeats } } => {
+        Command::Bench {
+            what: BenchCommand::Kernels { adapter, repeats, cpu_repeats, precision },
+        } => {
             let ctx = open_gpu(&adapter)?;
-            println!("adapter: {}", ctx.adapter);
-            let config =
-                BenchConfig { repeats, cpu_twins: (cpu_repeats > 0).then_some(cpu_repeats) };
+            let precision = precision.gpu(&ctx)?;
+            println!("adapter: {} ({precision} storage)", ctx.adapter);
+            let cpu_twins = (cpu_repeats > 0).then_some(cpu_repeats);
+            let config = BenchConfig { repeats, cpu_twins, precision };
             let rows = bench_kernels(Some(&ctx), config)?;
             println!(
                 "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",

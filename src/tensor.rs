@@ -66,6 +66,12 @@ impl Tensor {
         Self { shape, data: vec![0.0; shape.len()] }
     }
 
+    /// A deterministic, non-trivial fill in [-1, 1): an input for timing runs.
+    pub fn pattern(shape: Shape) -> Self {
+        let data = (0..shape.len()).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+        Self { shape, data }
+    }
+
     /// Wraps `data` (NCHW order) as a tensor of `shape`.
     pub fn from_vec(shape: Shape, data: Vec<f32>) -> Result<Self, TensorError> {
         if data.len() != shape.len() {

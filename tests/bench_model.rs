@@ -146,6 +146,50 @@ fn text_report_from_a_real_frame_and_a_bad_size() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("multiple of 16"));
 }
 
+/// On the software adapter (the wgpu backend on lavapipe): the detector's inference, its nodes
+/// timed by GPU timestamps with the bytes each binds, and one forward's dispatches and bytes;
+/// the detector reads back far less than a forward.
+#[test]
+fn wgpu_report_times_nodes_by_timestamps_and_counts_traffic() {
+    let args = ["--backend", "software,cpu", "--size", "32", "--runs", "2", "--warmup", "1"];
+    let rest = ["--layer-runs", "0", "--gemm-size", "0", "--nodes"];
+    let out = bench_model(&[&args[..], &rest[..], &["--json"]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let (gpu, cpu) = (&report["backends"][0], &report["backends"][1]);
+    assert!(gpu["description"].as_str().unwrap().starts_with("wgpu"), "{gpu}");
+    assert_eq!(gpu["heads_at_peaks"]["runs"], 2, "the detector's inference is timed");
+    assert!(gpu["profile_clock"].as_str().unwrap().contains("GPU timestamps"), "{gpu}");
+    assert!(gpu["no_profile"].is_null());
+    let nodes = gpu["detector_nodes"].as_array().unwrap();
+    let traffic = &gpu["traffic"];
+    let dispatches = traffic["dispatches"].as_u64().unwrap();
+    assert_eq!(traffic["nodes"].as_u64(), Some(dispatches));
+    // A detection skips the dense angle and width heads and adds the peak search.
+    let detector = traffic["detector_dispatches"].as_u64().expect("a detection ran");
+    assert!(detector > 0 && detector != dispatches, "{traffic}");
+    // Every node that took time is a row, then the heads at the peaks (no bytes: host side).
+    assert!(nodes.len() > 1 && nodes.len() as u64 <= dispatches + 1, "{} rows", nodes.len());
+    let (last, node_rows) = nodes.split_last().unwrap();
+    assert!(last["stage"].as_str().unwrap().starts_with("angle + width heads at 5 peaks"));
+    assert!(last.get("bound_bytes").is_none());
+    assert!(node_rows.iter().all(|n| n["bound_bytes"].as_u64().unwrap() > 0), "{nodes:?}");
+    let bytes = |k: &str| traffic[k].as_u64().unwrap();
+    assert_eq!(bytes("upload_bytes"), 3 * 32 * 32 * 4);
+    assert!(4 * bytes("detector_readback_bytes") < bytes("dense_readback_bytes"), "{traffic}");
+    assert!(bytes("bound_bytes") > bytes("dense_readback_bytes"));
+    assert!(traffic["bound_gb_per_s"].as_f64().unwrap() > 0.0);
+    assert!(cpu["traffic"].is_null(), "the native backend moves nothing to a device");
+    assert!(cpu["profile_clock"].as_str().unwrap().contains("wall clock"));
+
+    let text = bench_model(&[&args[..], &rest[..]].concat());
+    let stdout = String::from_utf8_lossy(&text.stdout);
+    assert!(text.status.success(), "{stdout}{}", String::from_utf8_lossy(&text.stderr));
+    assert!(stdout.contains("one forward on wgpu"), "{stdout}");
+    assert!(stdout.contains(&format!("{dispatches} dispatches")), "{stdout}");
+    assert!(stdout.contains("MB bound") && stdout.contains("GPU timestamps"), "{stdout}");
+}
+
 fn bench_scales(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_trigrasp"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))

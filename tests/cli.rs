@@ -105,6 +105,32 @@ fn predict_refuses_bad_input_with_a_message() {
     );
 }
 
+/// A precision the backend lacks is refused with the reason, before any weights run; every
+/// command's `--help` names the precisions on the flag's own line.
+#[test]
+fn precisions_a_backend_lacks_are_refused_and_the_help_names_them() {
+    let frame = unlabelled_frame();
+    let frame = frame.to_str().unwrap();
+    for (backend, precision, says) in [
+        ("cpu", "f16", "the cpu backend does not run f16"),
+        ("cpu-reference", "bf16", "the cpu-reference backend does not run bf16"),
+        ("cpu", "f8", "unknown precision"),
+    ] {
+        let out = trigrasp(&["predict", frame, "--backend", backend, "--precision", precision]);
+        assert!(!out.status.success(), "{backend} {precision} must be refused");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{backend} {precision}: {err}");
+    }
+    for command in
+        [&["predict"][..], &["eval"], &["serve"], &["bench", "model"], &["bench", "scales"]]
+    {
+        let out = trigrasp(&[command, &["--help"]].concat());
+        let help = String::from_utf8_lossy(&out.stdout);
+        let line = help.lines().find(|l| l.contains("--precision")).expect("a --precision flag");
+        assert!(line.contains("f16") && line.contains("bf16"), "{command:?}: {line}");
+    }
+}
+
 /// `predict --depth --camera` on a Cornell frame, its depth and the nominal Kinect intrinsics:
 /// every grasp carries metric fingers and a pose, its base d is the gripper's 4 cm projected at
 /// its depth, and the colour-only answer has no `spatial` field.

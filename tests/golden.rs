@@ -132,3 +132,29 @@ fn wgpu_matches_pytorch() {
         check_case(&dir, WgpuBackend::arc(gpu_shared().clone()));
     }
 }
+
+/// f16 storage on the GPU path: every stored value (activations, weights, biases) rounded to
+/// 11 significant bits, products summed in f32. On these networks the worst pixel moves by
+/// 0.0013-0.0094 of the maps' scale (measured on llvmpipe; the no-ASPP case the most), bounded
+/// with a 2x margin; wiring and layout errors move values by the whole scale. Accuracy of the
+/// shipped weights in f16: docs/accuracy.md.
+const F16_TOLERANCE: f32 = 0.02;
+
+#[test]
+fn wgpu_f16_stays_near_pytorch() {
+    use trigrasp::backend::wgpu::{GpuPrecision, WgpuOptions};
+    use trigrasp::backend::PrecisionError;
+    let options = WgpuOptions { precision: GpuPrecision::F16 };
+    match WgpuBackend::with_options(gpu_shared().clone(), options) {
+        Ok(backend) => {
+            for dir in cases() {
+                check_case_within(&dir, Arc::new(backend.clone()), F16_TOLERANCE);
+            }
+        }
+        // Without SHADER_F16 there is no f16 path to check; the refusal is what it gets.
+        Err(e) => {
+            assert!(matches!(e, PrecisionError::NoShaderF16 { .. }), "{e}");
+            eprintln!("NOT RUN: f16 against PyTorch: {e}");
+        }
+    }
+}

@@ -11,45 +11,15 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{assert_close, gpu_shared, Rng};
+use common::{assert_close, gpu_shared, random_model, Rng};
 use trigrasp::backend::native::{NativeBackend, NativeOptions, Precision};
 use trigrasp::backend::reference::ReferenceBackend;
-use trigrasp::backend::wgpu::WgpuBackend;
-use trigrasp::backend::{Backend, Engine};
-use trigrasp::model::graph::{ConvLayer, LayerId, LayerSource};
-use trigrasp::model::{Backbone, Model, ModelConfig, ModelError, Network};
-use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
+use trigrasp::backend::wgpu::{GpuPrecision, WgpuBackend, WgpuOptions};
+use trigrasp::backend::{
+    Backend, BackendChoice, BackendError, Engine, PrecisionChoice, PrecisionError,
+};
+use trigrasp::model::{Backbone, ModelConfig};
 use trigrasp::tensor::{Shape, Tensor};
-
-/// Creates every layer the builder asks for with scaled random weights.
-struct RandomLayers {
-    rng: Rng,
-    network: Network,
-}
-
-impl LayerSource for RandomLayers {
-    fn layer(&mut self, name: &str, spec: Conv2dSpec) -> Result<LayerId, ModelError> {
-        if let Some(id) = self.network.find(name) {
-            return Ok(id);
-        }
-        let fan_in = (spec.in_per_group() * spec.kernel.0 * spec.kernel.1) as f32;
-        let scale = (3.0 / fan_in).sqrt();
-        let weight = self.rng.vec(spec.weight_len()).into_iter().map(|v| v * scale).collect();
-        let bias = self.rng.vec(spec.out_channels).into_iter().map(|v| v * 0.1).collect();
-        self.network.push(ConvLayer {
-            name: name.into(),
-            spec,
-            weights: Conv2dWeights { weight, bias },
-        })
-    }
-}
-
-fn random_model(config: ModelConfig, seed: u64) -> Model {
-    let mut source = RandomLayers { rng: Rng::new(seed), network: Network::default() };
-    let size = config.input_size;
-    trigrasp::model::gnac::build(&config, Shape::new(1, 3, size, size), &mut source).unwrap();
-    Model::from_network(config, "random".into(), source.network).unwrap()
-}
 
 fn small(
     backbone: Backbone,
@@ -118,7 +88,8 @@ fn check_against_reference(
 
 /// The same checks on every backend: `backend_suite! { name => backend (or None), tolerance; }`
 /// makes one module of tests per backend, each variant against the reference. A backend this
-/// host cannot run (bf16 without AMX) says so plainly and checks nothing.
+/// host cannot run (bf16 without AMX, f16 without SHADER_F16) says so plainly and checks
+/// nothing.
 macro_rules! backend_suite {
     ($($name:ident => $backend:expr, $tolerance:expr;)*) => {$(
         mod $name {
@@ -162,15 +133,76 @@ fn native(threads: usize, precision: Precision) -> Arc<dyn Backend> {
     NativeBackend::arc(NativeOptions { threads, precision })
 }
 
+/// The wgpu backend on the tests' adapter in `precision`, where the adapter runs it.
+fn wgpu(precision: GpuPrecision) -> Option<Arc<dyn Backend>> {
+    let ctx = gpu_shared().clone();
+    let backend = WgpuBackend::with_options(ctx, WgpuOptions { precision }).ok()?;
+    Some(Arc::new(backend))
+}
+
 // Tolerances against the reference, relative to each map's largest value, stated once here:
 // f32 backends differ only in summation order (1e-3); bf16 rounds every input and weight of the
 // big layers to 8 mantissa bits through some 60 layers, which moves the worst pixel of these
-// random networks by up to 9% of the maps' scale (tests/golden.rs gives the measurement).
+// random networks by up to 9% of the maps' scale (tests/golden.rs gives the measurement); f16
+// storage rounds every stored value (activations, weights, biases) to 11 significant bits
+// (2^-11 relative) and sums in f32: WGPU_F16_TOLERANCE.
 backend_suite! {
     native_f32 => Some(native(2, Precision::F32)), 1e-3;
     native_f32_one_thread => Some(native(1, Precision::F32)), 1e-3;
     native_bf16 => Precision::Bf16.check_supported().ok().map(|p| native(2, p)), 0.1;
     wgpu => Some(WgpuBackend::arc(gpu_shared().clone())), 1e-3;
+    wgpu_f16 => wgpu(GpuPrecision::F16), WGPU_F16_TOLERANCE;
+}
+
+/// f16 storage against the f32 reference: the worst pixel of the four variants here moves by
+/// 6.4e-4 of the maps' scale (measured on llvmpipe; the 2^-11 rounding of every stored value
+/// through up to 104 layers, 1e-7 in f32), bounded with an 8x margin; a wiring or layout error
+/// moves values by the whole scale.
+const WGPU_F16_TOLERANCE: f32 = 5e-3;
+
+/// `--precision` on each backend: the precision it runs, or a typed error naming why not.
+#[test]
+fn each_backend_runs_the_precisions_it_has_and_refuses_the_others() {
+    let precision_error =
+        |choice: BackendChoice, precision: PrecisionChoice| match choice.open_with(precision) {
+            Err(BackendError::Precision(e)) => e,
+            Err(e) => panic!("{choice:?} {precision:?}: expected a precision error, got {e}"),
+            Ok(b) => {
+                panic!("{choice:?} {precision:?}: expected a precision error, got {}", b.describe())
+            }
+        };
+    let runs = |choice: BackendChoice, precision: PrecisionChoice| {
+        let backend = choice.open_with(precision).unwrap();
+        assert!(backend.describe().contains(backend.precision()), "{}", backend.describe());
+        backend.precision()
+    };
+    // The cpu backends: never f16; the reference f32 only.
+    assert!(matches!(
+        precision_error(BackendChoice::Cpu, PrecisionChoice::F16),
+        PrecisionError::NotOnBackend { precision: "f16", backend: "cpu", .. }
+    ));
+    assert!(matches!(
+        precision_error(BackendChoice::CpuReference, PrecisionChoice::Bf16),
+        PrecisionError::NotOnBackend { backend: "cpu-reference", .. }
+    ));
+    assert_eq!(runs(BackendChoice::Cpu, PrecisionChoice::F32), "f32");
+    assert_eq!(runs(BackendChoice::CpuReference, PrecisionChoice::Auto), "f32");
+    // The software adapter: f32 always, f16 exactly where it has SHADER_F16, never bf16.
+    let f16 = gpu_shared().supports(GpuPrecision::F16);
+    assert_eq!(runs(BackendChoice::Software, PrecisionChoice::F32), "f32");
+    assert_eq!(
+        runs(BackendChoice::Software, PrecisionChoice::Auto),
+        if f16 { "f16" } else { "f32" }
+    );
+    if f16 {
+        assert_eq!(runs(BackendChoice::Software, PrecisionChoice::F16), "f16");
+    } else {
+        let e = precision_error(BackendChoice::Software, PrecisionChoice::F16);
+        assert!(matches!(e, PrecisionError::NoShaderF16 { .. }), "{e}");
+    }
+    let e = precision_error(BackendChoice::Software, PrecisionChoice::Bf16);
+    assert!(matches!(e, PrecisionError::NotOnBackend { precision: "bf16", backend: "wgpu", .. }));
+    assert_eq!(PrecisionChoice::Auto.gpu(gpu_shared()).unwrap() == GpuPrecision::F16, f16);
 }
 
 #[test]

@@ -56,7 +56,7 @@ fn rounded(t: &Tensor) -> Tensor {
 fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
     let options = NativeOptions { precision: Precision::Bf16, ..NativeOptions::default() };
     if amx::available() {
-        assert_eq!(PrecisionChoice::Auto.resolve(), Ok(Precision::Bf16));
+        assert_eq!(PrecisionChoice::Auto.native(), Ok(Precision::Bf16));
         assert!(
             bf16_cases().iter().all(|c| runs_in_bf16(&c.spec, options)),
             "every bf16 case takes the bf16 path"
@@ -65,7 +65,7 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
         // A host without AMX refuses bf16 when asked and keeps f32 where auto; a conv called
         // with bf16 options anyway runs f32 (checked below against the unrounded twin).
         assert_eq!(Precision::Bf16.check_supported(), Err(PrecisionError::NoAmx));
-        assert_eq!(PrecisionChoice::Auto.resolve(), Ok(Precision::F32));
+        assert_eq!(PrecisionChoice::Auto.native(), Ok(Precision::F32));
         assert!(bf16_cases().iter().all(|c| !runs_in_bf16(&c.spec, options)));
     }
     let mut scratch = ConvScratch::default();

@@ -16,6 +16,7 @@ use image::codecs::jpeg::JpegEncoder;
 use image::{ExtendedColorType, ImageEncoder, RgbImage};
 use serde_json::Value;
 use server_common::*;
+use trigrasp::backend::BackendChoice;
 use trigrasp::server::{AppState, Phase, ServerError};
 
 fn encode_jpeg(img: &RgbImage) -> Vec<u8> {
@@ -692,6 +693,40 @@ fn slow_requests_time_out_with_json_errors() {
     assert!(start.elapsed() < Duration::from_secs(10));
 }
 
+/// `--backend auto`: `/v1/model` says what it chose and why, in the fields its schema names
+/// (here, without a hardware GPU, the CPU untimed; with one, both timed).
+#[test]
+fn auto_backend_says_on_v1_model_how_it_chose() {
+    let server = TestServer::start_with(|c| c.backend = BackendChoice::Auto);
+    server.wait_ready();
+    let model = get(server.addr, "/v1/model").json();
+    let auto = &model["auto"];
+    let chosen = auto["chosen"].as_str().unwrap();
+    let reason = auto["reason"].as_str().unwrap();
+    let timings = auto["timings"].as_array().unwrap();
+    match timings.len() {
+        0 => {
+            assert_eq!(chosen, "cpu");
+            assert!(
+                reason.starts_with("no gpu adapter") && reason.ends_with("untimed"),
+                "{reason}"
+            );
+            assert!(model["backend"].as_str().unwrap().starts_with("cpu"));
+        }
+        _ => {
+            let names: Vec<_> = timings.iter().map(|t| t["backend"].as_str().unwrap()).collect();
+            assert_eq!(names, ["gpu", "cpu"], "{reason}");
+            assert!(["gpu", "cpu"].contains(&chosen));
+        }
+    }
+    let doc = get(server.addr, "/openapi.json").json();
+    let schema = &doc["components"]["schemas"]["ModelInfo"]["properties"]["auto"];
+    let named: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
+    let got: Vec<&String> = auto.as_object().unwrap().keys().collect();
+    assert_eq!(got.len(), named.len());
+    assert!(got.iter().all(|f| named.contains(f)), "{got:?} vs {named:?}");
+}
+
 #[test]
 fn model_health_page_and_openapi_endpoints() {
     let server = TestServer::start(test_config());
@@ -705,7 +740,9 @@ fn model_health_page_and_openapi_endpoints() {
     assert_eq!(model["config"]["input_size"], 96);
     assert_eq!(model["config"]["aspp_rates"], serde_json::json!([1, 2, 4, 6]));
     assert!(model["backend"].as_str().unwrap().starts_with("cpu"));
+    assert_eq!(model["precision"], "f32", "the default precision");
     assert!(model["adapter"].is_null(), "no GPU adapter on the cpu backend");
+    assert!(model["auto"].is_null(), "a backend named, not chosen by auto");
     assert_eq!(model["card"]["golden"], true);
     assert!(model["accuracy"].is_null(), "the golden card has no accuracy");
     assert!(model["weights"].as_str().unwrap().ends_with("weights.safetensors"));
@@ -949,7 +986,8 @@ fn sigterm_drains_and_exits_the_binary() {
 
 #[test]
 fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
-    use trigrasp::backend::native::{amx, PrecisionChoice};
+    use trigrasp::backend::native::amx;
+    use trigrasp::backend::PrecisionChoice;
     let mut config = test_config();
     config.precision = PrecisionChoice::Auto;
     let server = TestServer::start(config);

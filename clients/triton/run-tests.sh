@@ -17,16 +17,9 @@ set -euo pipefail
 
 here="$(cd "$(dirname "$0")" && pwd)"
 repo="$(cd "$here/../.." && pwd)"
-if [ $# -ne 1 ]; then
-  echo "usage: clients/triton/run-tests.sh TRIGRASP_BINARY" >&2
-  exit 2
-fi
-bin="$1"
-if [ ! -x "$bin" ] || [ -d "$bin" ]; then
-  echo "run-tests.sh: $bin is not an executable file" >&2
-  exit 2
-fi
-bin="$(cd "$(dirname "$bin")" && pwd)/$(basename "$bin")"
+# shellcheck source=scripts/live-server.sh
+. "$repo/scripts/live-server.sh"
+bin="$(live_server_binary "clients/triton/run-tests.sh TRIGRASP_BINARY" "$@")"
 weights="$repo/weights/gnac-mbv2.safetensors"
 python="${PYTHON:-python3}"
 venv="${TRIGRASP_TRITON_VENV:-$here/.venv}"
@@ -41,48 +34,23 @@ if [ -z "$frame" ]; then
 fi
 
 work="$(mktemp -d)"
-server_pid=""
-stop_server() {
-  [ -n "$server_pid" ] || return 0
-  local pid="$server_pid" status=0
-  server_pid=""
-  kill -0 "$pid" 2>/dev/null || { wait "$pid" 2>/dev/null || true; return 0; }
-  kill -TERM "$pid"
-  for _ in $(seq 100); do
-    kill -0 "$pid" 2>/dev/null || break
-    sleep 0.1
-  done
-  if kill -0 "$pid" 2>/dev/null; then
-    echo "== server did not stop within 10 s of SIGTERM: killing it"
-    kill -KILL "$pid" 2>/dev/null || true
-  fi
-  wait "$pid" 2>/dev/null || status=$?
-  echo "== server stopped (exit status $status)"
-}
+# shellcheck disable=SC2329 # run by the EXIT trap
 cleanup() {
-  stop_server
+  live_server_stop
   rm -rf "$work"
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 trap 'echo "FAIL: run-tests.sh line $LINENO: a command failed (exit status $?)" >&2' ERR
 
-server_log_tail() {
-  echo "-- last lines of the server's log:"
-  tail -n 40 "$work/server.log" || true
-}
-
-free_port() {
-  "$python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
-}
-port="$(free_port)"
-grpc_port="$(free_port)"
-while [ "$grpc_port" = "$port" ]; do grpc_port="$(free_port)"; done
+export PYTHON="$python"
+port="$(live_server_free_port)"
+grpc_port="$(live_server_free_port)"
+while [ "$grpc_port" = "$port" ]; do grpc_port="$(live_server_free_port)"; done
 url="http://127.0.0.1:$port"
 echo "== server: $bin serve on $url, gRPC on 127.0.0.1:$grpc_port (cpu backend, 1 worker)"
-"$bin" serve --addr "127.0.0.1:$port" --grpc-addr "127.0.0.1:$grpc_port" --backend cpu \
-  --workers 1 --weights "$weights" >"$work/server.log" 2>&1 &
-server_pid=$!
+live_server_start "$work/server.log" "$bin" serve --addr "127.0.0.1:$port" \
+  --grpc-addr "127.0.0.1:$grpc_port" --backend cpu --workers 1 --weights "$weights"
 
 # The venv is made (or checked) while the server loads its weights.
 if ! "$venv/bin/python" -c 'import tritonclient.http, tritonclient.grpc, numpy, PIL' 2>/dev/null; then
@@ -94,39 +62,19 @@ if ! "$venv/bin/python" -c 'import tritonclient.http, tritonclient.grpc, numpy, 
 fi
 "$venv/bin/python" -c 'import importlib.metadata as m; print("   tritonclient", m.version("tritonclient"), "grpcio", m.version("grpcio"))'
 
-echo "== waiting for $url/v2/health/ready (at most ${ready_timeout} s)"
-start=$SECONDS
-until "$venv/bin/python" -c '
-import sys, urllib.request
-try:
-    urllib.request.urlopen(sys.argv[1] + "/v2/health/ready", timeout=2).close()
-except Exception:
-    sys.exit(1)' "$url"; do
-  if ! kill -0 "$server_pid" 2>/dev/null; then
-    echo "FAIL: the server exited before it was ready"
-    server_log_tail
-    exit 1
-  fi
-  if [ $((SECONDS - start)) -ge "$ready_timeout" ]; then
-    echo "FAIL: the server was not ready within ${ready_timeout} s"
-    server_log_tail
-    exit 1
-  fi
-  sleep 0.25
-done
-echo "   ready after $((SECONDS - start)) s"
+PYTHON="$venv/bin/python" live_server_wait_ready "$url/v2/health/ready" "$ready_timeout"
 
 rc=0
 TRIGRASP_URL="$url" TRIGRASP_GRPC="127.0.0.1:$grpc_port" TRIGRASP_FRAME="$frame" \
   "$venv/bin/python" "$here/test_triton.py" || rc=$?
 
-if ! kill -0 "$server_pid" 2>/dev/null; then
+if ! live_server_alive; then
   echo "FAIL: the server died during the tests"
   rc=1
 fi
-stop_server
+live_server_stop
 if [ "$rc" -ne 0 ]; then
-  server_log_tail
+  live_server_log_tail
   echo "== tritonclient tests FAILED"
 else
   echo "== tritonclient tests passed"

@@ -25,5 +25,7 @@ pub use detection::{DetectionJson, GraspJson, ImageJson, TimingsJson};
 pub use error::{ErrorDetailJson, ErrorJson};
 pub use health::HealthJson;
 pub use latency::{LatencyJson, StageLatencyJson};
-pub use model_info::{AdapterJson, BackboneJson, ModelConfigJson, ModelJson};
+pub use model_info::{
+    AdapterJson, AutoChoiceJson, BackboneJson, CandidateTimingJson, ModelConfigJson, ModelJson,
+};
 pub use spatial::{FlagsJson, FrameJson, PoseJson, SpatialJson};

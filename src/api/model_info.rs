@@ -1,5 +1,5 @@
-//! The answer of `GET /v1/model`: weights id and file, backend and adapter, the model
-//! configuration and card. The configuration is mirrored field by field from
+//! The answer of `GET /v1/model`: weights id and file, backend and adapter (and how `auto`
+//! chose it), the model configuration and card. The configuration is mirrored field by field from
 //! [`ModelConfig`] (built by destructuring it, so that a field added inside does not compile
 //! until it is shown here or left out on purpose, and a field renamed inside keeps its name on
 //! the wire).
@@ -7,7 +7,7 @@
 use serde::Serialize;
 
 use crate::backend::wgpu::AdapterSummary;
-use crate::backend::Backend;
+use crate::backend::{AutoChoice, Backend, CandidateTiming};
 use crate::model::{Backbone, Model, ModelConfig};
 
 /// The GPU adapter, on the wire.
@@ -29,6 +29,50 @@ impl From<AdapterSummary> for AdapterJson {
     fn from(a: AdapterSummary) -> Self {
         let AdapterSummary { name, api, device_type, driver, is_software } = a;
         Self { name, api, device_type, driver, is_software }
+    }
+}
+
+/// How `--backend auto` chose the backend, on the wire.
+#[derive(Clone, Debug, Serialize)]
+pub struct AutoChoiceJson {
+    /// The backend serving, as `--backend` names it (`gpu` or `cpu`).
+    pub chosen: String,
+    /// Why, with each candidate's time.
+    pub reason: String,
+    /// Each candidate's timed detection, the GPU first (empty: there was no GPU to time).
+    pub timings: Vec<CandidateTimingJson>,
+}
+
+/// One candidate of `auto`, on the wire.
+#[derive(Clone, Debug, Serialize)]
+pub struct CandidateTimingJson {
+    /// As `--backend` names it.
+    pub backend: String,
+    /// As the backend describes itself.
+    pub description: String,
+    /// Milliseconds of its timed detection; null when it failed.
+    pub ms: Option<f64>,
+    /// Why it failed; null when it ran.
+    pub error: Option<String>,
+}
+
+impl From<&AutoChoice> for AutoChoiceJson {
+    fn from(a: &AutoChoice) -> Self {
+        let AutoChoice { chosen, reason, timings } = a;
+        let timing = |t: &CandidateTiming| {
+            let CandidateTiming { backend, description, ms } = t;
+            CandidateTimingJson {
+                backend: backend.to_string(),
+                description: description.clone(),
+                ms: ms.as_ref().ok().copied(),
+                error: ms.as_ref().err().cloned(),
+            }
+        };
+        Self {
+            chosen: chosen.to_string(),
+            reason: reason.clone(),
+            timings: timings.iter().map(timing).collect(),
+        }
     }
 }
 
@@ -135,10 +179,14 @@ pub struct ModelJson {
     pub model_id: String,
     /// Weights file served.
     pub weights: String,
-    /// The backend running the network.
+    /// The backend running the network (its description names the precision too).
     pub backend: String,
+    /// The precision the backend runs: `f32`, `bf16` or `f16`.
+    pub precision: String,
     /// The GPU adapter, for wgpu backends.
     pub adapter: Option<AdapterJson>,
+    /// How `--backend auto` chose the backend; null for a backend named.
+    pub auto: Option<AutoChoiceJson>,
     /// The model configuration (docs/model.md).
     pub config: ModelConfigJson,
     /// The `accuracy` entry of the model card, when it has one.
@@ -150,13 +198,22 @@ pub struct ModelJson {
 }
 
 impl ModelJson {
-    /// What is known of `model` served from `weights` on `backend` by `workers` workers.
-    pub fn new(model: &Model, weights: String, backend: &dyn Backend, workers: usize) -> Self {
+    /// What is known of `model` served from `weights` on `backend` (chosen as `auto` says,
+    /// when it was) by `workers` workers.
+    pub fn new(
+        model: &Model,
+        weights: String,
+        backend: &dyn Backend,
+        auto: Option<&AutoChoice>,
+        workers: usize,
+    ) -> Self {
         Self {
             model_id: model.model_id.clone(),
             weights,
             backend: backend.describe(),
+            precision: backend.precision().into(),
             adapter: backend.adapter().map(AdapterJson::from),
+            auto: auto.map(AutoChoiceJson::from),
             config: ModelConfigJson::from(&model.config),
             accuracy: model.card.as_ref().and_then(|c| c.get("accuracy")).cloned(),
             card: model.card.clone(),
@@ -180,6 +237,28 @@ mod tests {
                 r#""angle_bins":36,"input_size":224,"mean":[0.485,0.456,0.406],"#,
                 r#""std":[0.229,0.224,0.225],"width_scale":150.0,"base":40.0,"align_corners":false}"#
             )
+        );
+    }
+
+    #[test]
+    fn auto_choice_on_the_wire() {
+        let auto = AutoChoice {
+            chosen: "cpu",
+            reason: "gpu (g) failed: lost, cpu (c) 3.00 ms per detection: serving on cpu".into(),
+            timings: vec![
+                CandidateTiming { backend: "gpu", description: "g".into(), ms: Err("lost".into()) },
+                CandidateTiming { backend: "cpu", description: "c".into(), ms: Ok(3.0) },
+            ],
+        };
+        let json = serde_json::to_value(AutoChoiceJson::from(&auto)).unwrap();
+        assert_eq!(json["chosen"], "cpu");
+        assert_eq!(json["reason"], auto.reason.as_str());
+        assert_eq!(
+            json["timings"],
+            serde_json::json!([
+                {"backend": "gpu", "description": "g", "ms": null, "error": "lost"},
+                {"backend": "cpu", "description": "c", "ms": 3.0, "error": null}
+            ])
         );
     }
 

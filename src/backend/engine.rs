@@ -3,8 +3,11 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use super::{Backend, BackendError, Features, HeadEvaluation, LoadedModel, PreparedPlan};
+use super::{
+    Backend, BackendError, Features, GraspPoints, HeadEvaluation, LoadedModel, PreparedPlan,
+};
 use crate::model::{MapOutputs, Model};
+use crate::ops::peaks::PeakSearch;
 use crate::tensor::{Shape, Tensor};
 
 /// Plans kept per engine; more input shapes than this evict the oldest.
@@ -61,6 +64,17 @@ impl Engine {
     pub fn confidence(&mut self, input: &Tensor) -> Result<Features<'_>, BackendError> {
         let heads = self.heads;
         self.prepared(input.shape())?.confidence(input, heads)
+    }
+
+    /// Runs the network and the peak search: every batch item's grasp points
+    /// ([`PreparedPlan::grasp_points`]; the heads evaluated as [`Self::with_head_evaluation`] set).
+    pub fn grasp_points(
+        &mut self,
+        input: &Tensor,
+        search: &PeakSearch,
+    ) -> Result<GraspPoints, BackendError> {
+        let heads = self.heads;
+        self.prepared(input.shape())?.grasp_points(input, search, heads)
     }
 
     /// The prepared plan of `shape`, made on first use (the oldest evicted past [`MAX_PLANS`]).

@@ -11,19 +11,31 @@
 //! Decoding reads the confidence map first and the angle and width heads only at its peaks:
 //! [`PreparedPlan::confidence`] returns [`Features`], which borrow the plan, so heads cannot be
 //! read from a run other than the one that made them (the compiler refuses it).
+//! [`PreparedPlan::grasp_points`] is the detector's whole step: by default that confidence
+//! map, the peaks searched on the host, then the heads; the wgpu plan searches the peaks and
+//! evaluates the heads at them on the device and reads back only the result.
 
+mod auto;
 mod engine;
 pub mod native;
+mod precision;
 pub mod reference;
 pub mod wgpu;
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use thiserror::Error;
 
+pub use auto::{
+    decide, spread_pixels, time_detection, timing_search, AutoChoice, AutoOptions, CandidateTiming,
+    OpenedBackend,
+};
 pub use engine::Engine;
+pub use precision::{PrecisionChoice, PrecisionError};
 
 use crate::model::{MapOutputs, Model, ModelError, Plan};
+use crate::ops::peaks::{Peak, PeakSearch};
 use crate::ops::OpError;
 use crate::tensor::Tensor;
 
@@ -39,7 +51,7 @@ pub enum BackendError {
     #[error(transparent)]
     Gpu(#[from] wgpu::GpuError),
     #[error(transparent)]
-    Precision(#[from] native::PrecisionError),
+    Precision(#[from] PrecisionError),
 }
 
 /// The angle logits and the width value at one output pixel.
@@ -64,8 +76,12 @@ pub enum HeadEvaluation {
 
 /// A place where models run.
 pub trait Backend: Send + Sync {
-    /// A short description for logs and responses, e.g. `cpu (2 threads, f32)`.
+    /// A short description for logs and responses, e.g. `cpu (2 threads, f32)`; it names the
+    /// precision that runs.
     fn describe(&self) -> String;
+
+    /// The precision the backend runs (`f32`, `bf16`, `f16`).
+    fn precision(&self) -> &'static str;
 
     /// Binds `model` to this backend: uploads or packs what every plan of it shares.
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError>;
@@ -103,6 +119,25 @@ pub trait PreparedPlan: Send {
         Ok(Features::dense(self.run(input)?))
     }
 
+    /// Runs the network and the peak search: every batch item's grasp points (its confidence
+    /// peaks, best first, and the heads there). The default searches the peaks on the host
+    /// ([`grasp_points_on_host`]); a backend that can search them on its device, next to the
+    /// network, overrides it.
+    fn grasp_points(
+        &mut self,
+        input: &Tensor,
+        search: &PeakSearch,
+        heads: HeadEvaluation,
+    ) -> Result<GraspPoints, BackendError> {
+        grasp_points_on_host(self.confidence(input, heads)?, search)
+    }
+
+    /// Bytes the last run read back from its device, where the backend has one (traffic checks:
+    /// the detector's path reads back a few records, `run` three maps).
+    fn read_back_bytes(&self) -> Option<u64> {
+        None
+    }
+
     /// Starts timing every plan node from the next run on, where the backend can (benchmarks).
     fn enable_profile(&mut self) -> bool {
         false
@@ -112,6 +147,57 @@ pub trait PreparedPlan: Send {
     fn profile(&self) -> Option<&[f64]> {
         None
     }
+
+    /// How [`PreparedPlan::enable_profile`] times the nodes here (`Ok`, for reports), or why
+    /// it cannot (`Err`).
+    fn profile_clock(&self) -> Result<String, String> {
+        Err("this backend does not time its nodes".into())
+    }
+
+    /// What one forward records and moves on a device (dispatches, bytes up and back, bytes
+    /// bound), for backends that run on one.
+    fn traffic(&self) -> Option<wgpu::PlanTraffic> {
+        None
+    }
+}
+
+/// A grasp point of one run: a confidence peak and the angle and width heads there.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GraspPoint {
+    /// The peak (map pixel, smoothed graspable probability).
+    pub peak: Peak,
+    /// The heads at the peak.
+    pub heads: HeadSample,
+}
+
+/// The grasp points of every batch item of one run ([`PreparedPlan::grasp_points`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct GraspPoints {
+    /// One list per batch item, best first.
+    pub items: Vec<Vec<GraspPoint>>,
+    /// Seconds spent searching peaks on the host (0 where the device searched them as part of
+    /// its run): the part of the call that is decoding, not inference.
+    pub host_search_seconds: f64,
+}
+
+/// The grasp points of `features` with the peaks searched on the host (the CPU twin of
+/// `ops::peaks`), then the heads read at them.
+pub fn grasp_points_on_host(
+    mut features: Features<'_>,
+    search: &PeakSearch,
+) -> Result<GraspPoints, BackendError> {
+    let mut points = GraspPoints::default();
+    for item in 0..features.confidence.shape().n {
+        let start = Instant::now();
+        let peaks = reference::peaks::find_peaks(&features.confidence, item, search)?;
+        points.host_search_seconds += start.elapsed().as_secs_f64();
+        let pixels: Vec<(usize, usize)> = peaks.iter().map(|p| (p.x, p.y)).collect();
+        let heads = features.heads_at(item, &pixels)?;
+        points.items.push(
+            peaks.into_iter().zip(heads).map(|(peak, heads)| GraspPoint { peak, heads }).collect(),
+        );
+    }
+    Ok(points)
 }
 
 /// What answers [`Features::heads_at`]: a backend's own head evaluation.
@@ -194,7 +280,10 @@ pub(crate) fn check_head_points(
 /// Which backend to run on, as a user picks it (`--backend`, `TRIGRASP_BACKEND`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum BackendChoice {
-    /// wgpu on a hardware GPU when there is one, else the native CPU kernels.
+    /// With the model at hand ([`BackendChoice::open_for`]): a hardware GPU and the native CPU
+    /// kernels each timed on a detection when both are usable, the faster serving; else (and
+    /// in [`BackendChoice::open_with`]) wgpu on a hardware GPU when there is one, else the
+    /// native CPU kernels. Never the software adapter.
     #[default]
     Auto,
     /// The native CPU kernels.
@@ -222,32 +311,37 @@ impl BackendChoice {
         Self::NAMES.iter().find(|(c, _)| *c == self).map_or("auto", |(_, n)| n)
     }
 
-    /// Opens the backend with f32 native kernels: creates the GPU context where one is needed.
+    /// Opens the backend in f32: creates the GPU context where one is needed.
     pub fn open(self) -> Result<Arc<dyn Backend>, BackendError> {
-        self.open_with(native::PrecisionChoice::F32)
+        self.open_with(PrecisionChoice::F32)
     }
 
-    /// Opens the backend; `precision` applies to the native CPU kernels (it is checked even when
-    /// a GPU is picked, so a bad choice fails the same way on every host).
-    pub fn open_with(
-        self,
-        precision: native::PrecisionChoice,
-    ) -> Result<Arc<dyn Backend>, BackendError> {
-        use self::wgpu::{AdapterPreference, GpuContext, GpuOptions, WgpuBackend};
-        let native = native::NativeBackend::new(native::NativeOptions {
-            precision: precision.resolve()?,
-            ..Default::default()
-        });
-        let wgpu = |adapter| -> Result<Arc<dyn Backend>, BackendError> {
-            let ctx = GpuContext::new(GpuOptions { adapter, apis: None })?;
-            Ok(Arc::new(WgpuBackend::new(Arc::new(ctx))))
+    /// Opens the backend in `precision`, or says why it cannot run it (bf16 off the cpu
+    /// backend or without AMX, f16 off the GPU backends or without `SHADER_F16`). `auto`
+    /// picks the backend that can run the precision: bf16 the cpu, f16 a hardware GPU.
+    pub fn open_with(self, precision: PrecisionChoice) -> Result<Arc<dyn Backend>, BackendError> {
+        use self::wgpu::{AdapterPreference, GpuContext, GpuOptions, WgpuBackend, WgpuOptions};
+        let native = || -> Result<Arc<dyn Backend>, BackendError> {
+            let options =
+                native::NativeOptions { precision: precision.native()?, ..Default::default() };
+            Ok(native::NativeBackend::arc(options))
         };
+        let on_device = |ctx: GpuContext| -> Result<Arc<dyn Backend>, BackendError> {
+            let options = WgpuOptions { precision: precision.gpu(&ctx)? };
+            Ok(Arc::new(WgpuBackend::with_options(Arc::new(ctx), options)?))
+        };
+        let context = |adapter| GpuContext::new(GpuOptions { adapter, ..Default::default() });
         match self {
-            Self::Cpu => Ok(Arc::new(native)),
-            Self::CpuReference => Ok(Arc::new(reference::ReferenceBackend)),
-            Self::Gpu => wgpu(AdapterPreference::Hardware),
-            Self::Software => wgpu(AdapterPreference::Software),
-            Self::Auto => Ok(wgpu(AdapterPreference::Hardware).unwrap_or(Arc::new(native))),
+            Self::Cpu => native(),
+            Self::CpuReference => {
+                precision.reference()?;
+                Ok(Arc::new(reference::ReferenceBackend))
+            }
+            Self::Gpu => on_device(context(AdapterPreference::Hardware)?),
+            Self::Software => on_device(context(AdapterPreference::Software)?),
+            Self::Auto if precision == PrecisionChoice::Bf16 => native(),
+            // Without a hardware GPU the cpu backend runs (f16: its error says where f16 runs).
+            Self::Auto => context(AdapterPreference::Hardware).map_or_else(|_| native(), on_device),
         }
     }
 }

@@ -12,7 +12,9 @@ use crate::backend::wgpu::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
 use crate::backend::wgpu::ops::pointwise::softmax_channels_gpu;
 use crate::backend::wgpu::ops::pool::{global_avg_pool_gpu, max_pool2d_gpu};
 use crate::backend::wgpu::ops::resize::resize_bilinear_gpu;
-use crate::backend::wgpu::{submit, GpuContext, GpuError, GpuTensor, PreparedDispatch};
+use crate::backend::wgpu::{
+    submit, GpuContext, GpuError, GpuPrecision, GpuTensor, PreparedDispatch,
+};
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use crate::ops::pool::MaxPoolSpec;
 use crate::ops::resize::{CornerAlignment, ResizeSpec};
@@ -27,6 +29,8 @@ pub struct BenchConfig {
     pub repeats: usize,
     /// Also time the CPU twins.
     pub cpu_twins: Option<usize>,
+    /// The storage precision of the GPU kernels.
+    pub precision: GpuPrecision,
 }
 
 /// One measured kernel.
@@ -109,8 +113,8 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, GpuErro
         }),
         native: Some(Box::new(native)),
         gpu: Box::new(move |ctx, x| {
-            let w = GpuConv2dWeights::new(ctx, spec, &weights)?;
-            let y = GpuTensor::new(ctx, out)?;
+            let w = GpuConv2dWeights::new(ctx, spec, &weights, x.precision)?;
+            let y = GpuTensor::new(ctx, out, x.precision)?;
             let d = conv2d_gpu(ctx, x, &w, None, &y, ChannelOffset(0))?;
             Ok((d, vec![y]))
         }),
@@ -159,7 +163,7 @@ fn cases() -> Result<Vec<Case>, GpuError> {
         cpu: Box::new(move |x| resize_bilinear_cpu(x, &up).map(drop)),
         native: None,
         gpu: Box::new(move |ctx, x| {
-            let y = GpuTensor::new(ctx, up.output_shape(x.shape)?)?;
+            let y = GpuTensor::new(ctx, up.output_shape(x.shape)?, x.precision)?;
             Ok((resize_bilinear_gpu(ctx, x, &up, &y, ChannelOffset(0))?, vec![y]))
         }),
     });
@@ -173,7 +177,7 @@ fn cases() -> Result<Vec<Case>, GpuError> {
         }),
         native: None,
         gpu: Box::new(|ctx, x| {
-            let y = GpuTensor::new(ctx, x.shape)?;
+            let y = GpuTensor::new(ctx, x.shape, x.precision)?;
             Ok((softmax_channels_gpu(ctx, x, &y)?, vec![y]))
         }),
     });
@@ -187,7 +191,7 @@ fn cases() -> Result<Vec<Case>, GpuError> {
         }),
         native: None,
         gpu: Box::new(|ctx, x| {
-            let y = GpuTensor::new(ctx, Shape::new(1, x.shape.c, 1, 1))?;
+            let y = GpuTensor::new(ctx, Shape::new(1, x.shape.c, 1, 1), x.precision)?;
             Ok((global_avg_pool_gpu(ctx, x, &y)?, vec![y]))
         }),
     });
@@ -199,7 +203,7 @@ fn cases() -> Result<Vec<Case>, GpuError> {
         cpu: Box::new(move |x| max_pool2d_cpu(x, &pool).map(drop)),
         native: None,
         gpu: Box::new(move |ctx, x| {
-            let y = GpuTensor::new(ctx, pool.output_shape(x.shape)?)?;
+            let y = GpuTensor::new(ctx, pool.output_shape(x.shape)?, x.precision)?;
             Ok((max_pool2d_gpu(ctx, x, &pool, &y, ChannelOffset(0))?, vec![y]))
         }),
     });
@@ -216,7 +220,7 @@ pub fn bench_kernels(
         let input = filled(case.input);
         let gpu_ms = match gpu {
             Some(ctx) => {
-                let x = GpuTensor::upload(ctx, &input)?;
+                let x = GpuTensor::upload(ctx, &input, config.precision)?;
                 let (dispatch, _outputs) = (case.gpu)(ctx, &x)?;
                 submit(ctx, &[&dispatch])?; // compiles the pipeline
                 Some(median_ms(config.repeats, || submit(ctx, &[&dispatch]))?)

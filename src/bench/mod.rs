@@ -73,8 +73,7 @@ pub fn gflops(flops: u64, ms: f64) -> f64 {
 
 /// A deterministic, non-trivial fill in [-1, 1).
 fn filled(shape: Shape) -> Tensor {
-    let data = (0..shape.len()).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
-    Tensor::from_vec(shape, data).expect("length matches shape")
+    Tensor::pattern(shape)
 }
 
 #[cfg(test)]

@@ -1,7 +1,10 @@
 //! `trigrasp bench model`: the whole GNAC forward pass of a weights file at one input size
 //! (batch 1) on each requested backend: median and spread over timed runs after warm-up, the
 //! convolution layers' achieved GFLOP/s, and on the native backend the share of the machine's
-//! GEMM peak (one large sgemm through the `gemm` crate, timed in the same command).
+//! GEMM peak (one large sgemm through the `gemm` crate, timed in the same command). Every
+//! backend also times the detector's inference; where it profiles its nodes (native: wall
+//! clock; wgpu: GPU timestamp queries) the stage and node tables say where the time goes, and
+//! a wgpu backend reports what one forward dispatches and moves ([`TrafficReport`]).
 
 use std::path::{Path, PathBuf};
 
@@ -10,9 +13,12 @@ use thiserror::Error;
 
 use super::{filled, gflops, Spread};
 use crate::backend::native::{
-    conv2d_native_into, ConvScratch, NativeBackend, NativeOptions, PackedConv, PrecisionChoice,
+    conv2d_native_into, ConvScratch, NativeBackend, NativeOptions, PackedConv,
 };
-use crate::backend::{BackendChoice, BackendError, Engine, HeadEvaluation};
+use crate::backend::wgpu::PlanTraffic;
+use crate::backend::{
+    spread_pixels, Backend, BackendChoice, BackendError, Engine, HeadEvaluation, PrecisionChoice,
+};
 use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
 use crate::model::graph::Node;
 use crate::model::{MapOutputs, Model, ModelError, Network, Plan};
@@ -67,7 +73,8 @@ pub struct ModelBenchConfig {
     pub save_input: Option<PathBuf>,
     /// Write the first backend's outputs here (raw little-endian f32: confidence, angle, width).
     pub save_outputs: Option<PathBuf>,
-    /// Also report the detector's time node by node.
+    /// Also report the detector's time node by node; on backends other than the native one,
+    /// also by stage (the native backend always gives its stages).
     pub nodes: bool,
 }
 
@@ -131,8 +138,10 @@ pub struct ConvLayers {
 pub struct BackendReport {
     /// As requested (`cpu`, `software`, ...).
     pub backend: String,
-    /// As the engine describes it (threads, adapter).
+    /// As the engine describes it (threads, adapter, precision).
     pub description: String,
+    /// The precision that ran (`f32`, `bf16`, `f16`).
+    pub precision: String,
     /// Forward-pass times.
     #[serde(flatten)]
     pub spread: Spread,
@@ -142,14 +151,61 @@ pub struct BackendReport {
     pub forward_share_of_gemm_peak: Option<f64>,
     /// The convolutions alone (native backend, when asked).
     pub conv_layers: Option<ConvLayers>,
-    /// The detector's inference on the native backend: the network up to the confidence map,
-    /// then the angle and width heads at [`PEAKS_TIMED`] pixels only (`HeadEvaluation::AtPeaks`).
+    /// The detector's inference: the network up to the confidence map, then the angle and
+    /// width heads at [`PEAKS_TIMED`] pixels (`HeadEvaluation::AtPeaks`: on the native backend
+    /// computed there alone; on wgpu the confidence map read back and the heads gathered there).
     pub heads_at_peaks: Option<Spread>,
-    /// Where that inference spends its time (native backend).
+    /// Where that inference spends its time (native backend; others with `--nodes`, where they
+    /// time their nodes).
     pub detector_stages: Option<Vec<StageTime>>,
-    /// The same, node by node in plan order (native backend, when asked): a fused block is
-    /// named by its first layer.
+    /// The same, node by node in plan order (when asked): on the native backend a fused block
+    /// is named by its first layer.
     pub detector_nodes: Option<Vec<StageTime>>,
+    /// How the stage and node times were taken (`PreparedPlan::profile_clock`).
+    pub profile_clock: Option<String>,
+    /// Why there are no stage and node times when they were asked for.
+    pub no_profile: Option<String>,
+    /// What one forward dispatches and moves (wgpu backends).
+    pub traffic: Option<TrafficReport>,
+}
+
+/// One forward of a wgpu plan: dispatches and bytes ([`PlanTraffic`] at this input).
+#[derive(Clone, Debug, Serialize)]
+pub struct TrafficReport {
+    /// Plan nodes.
+    pub nodes: usize,
+    /// Dispatches one forward records.
+    pub dispatches: usize,
+    /// Dispatches one detection records (the network without the heads it evaluates at the
+    /// peaks, then the peak search and those heads); `None` when no detection ran first.
+    pub detector_dispatches: Option<usize>,
+    /// Bytes uploaded per forward (the input).
+    pub upload_bytes: u64,
+    /// Bytes read back by a forward (`run`: the three maps).
+    pub dense_readback_bytes: u64,
+    /// Bytes read back by the detector's inference with its heads at [`PEAKS_TIMED`] peaks.
+    pub detector_readback_bytes: u64,
+    /// Bytes of the storage buffers the dispatches bind, summed (each dispatch's distinct
+    /// buffers once): an estimate of one forward's memory traffic.
+    pub bound_bytes: u64,
+    /// `bound_bytes` over the median forward time, in GB/s (the time includes the upload and
+    /// the read-back: a lower bound of what the kernels achieve).
+    pub bound_gb_per_s: f64,
+}
+
+impl TrafficReport {
+    fn new(traffic: &PlanTraffic, forward_ms: f64) -> Self {
+        Self {
+            nodes: traffic.nodes,
+            dispatches: traffic.dispatches,
+            detector_dispatches: traffic.detector_dispatches,
+            upload_bytes: traffic.upload_bytes,
+            dense_readback_bytes: traffic.dense_readback_bytes,
+            detector_readback_bytes: traffic.detector_readback_bytes(PEAKS_TIMED),
+            bound_bytes: traffic.bound_bytes(),
+            bound_gb_per_s: traffic.bound_bytes() as f64 / (forward_ms * 1e6),
+        }
+    }
 }
 
 /// Mean time of one stage of the detector's inference.
@@ -159,6 +215,9 @@ pub struct StageTime {
     pub stage: String,
     /// Milliseconds per inference.
     pub ms: f64,
+    /// Bytes the node's dispatch binds (node rows on wgpu backends: [`PlanTraffic`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bound_bytes: Option<u64>,
 }
 
 /// Pixels the `heads_at_peaks` timing evaluates the angle and width heads at (the detector's
@@ -349,21 +408,22 @@ fn bench_backend(
         }
         _ => None,
     };
-    let heads_at_peaks = match native {
-        Some(_) => Some(time_heads_at_peaks(&mut engine, input, config)?),
-        None => None,
+    let heads_at_peaks = Some(time_heads_at_peaks(&mut engine, input, config)?);
+    let traffic =
+        engine.prepared(input.shape())?.traffic().map(|t| TrafficReport::new(&t, spread.median_ms));
+    let profiled = if native.is_some() || config.nodes {
+        detector_stages(model, &plan, engine.backend(), input, config.runs.max(1))?
+    } else {
+        Err(String::new())
     };
-    let (detector_stages, detector_nodes) = match native {
-        Some(options) => {
-            let (stages, nodes) =
-                detector_stages(model, &plan, options, input, config.runs.max(1))?;
-            (Some(stages), config.nodes.then_some(nodes))
-        }
-        None => (None, None),
+    let (detector_stages, detector_nodes, profile_clock, no_profile) = match profiled {
+        Ok(p) => (Some(p.stages), config.nodes.then_some(p.nodes), Some(p.clock), None),
+        Err(why) => (None, None, None, config.nodes.then_some(why)),
     };
     let report = BackendReport {
         backend: choice.name().into(),
         description: engine.backend().describe(),
+        precision: engine.backend().precision().into(),
         spread,
         forward_gflops,
         forward_share_of_gemm_peak: native.and(peak).map(|p| forward_gflops / p.gflops),
@@ -371,15 +431,16 @@ fn bench_backend(
         heads_at_peaks,
         detector_stages,
         detector_nodes,
+        profile_clock,
+        no_profile,
+        traffic,
     };
     Ok((report, outputs))
 }
 
 /// The [`PEAKS_TIMED`] pixels, spread over the map, at which the heads are timed.
 fn timed_points(input: Shape) -> Vec<(usize, usize)> {
-    (0..PEAKS_TIMED)
-        .map(|i| ((2 * i + 1) * input.w / (2 * PEAKS_TIMED), (i * 7 + 3) % input.h))
-        .collect()
+    spread_pixels(input.w, input.h, PEAKS_TIMED)
 }
 
 /// The stage a plan node belongs to in [`detector_stages`].
@@ -399,22 +460,35 @@ fn stage_name(network: &Network, node: &Node) -> String {
     }
 }
 
-/// Runs the detector's inference `runs` times on a profiling native plan: mean milliseconds per
-/// stage, the heads at the peaks last; and per plan node that took any time.
+/// The detector's inference profiled: per stage, per node, and how it was timed.
+struct Profiled {
+    stages: Vec<StageTime>,
+    nodes: Vec<StageTime>,
+    clock: String,
+}
+
+/// Runs the detector's inference `runs` times on a profiling plan of `backend` (a plan of its
+/// own: profiling stays on): mean milliseconds per stage, the heads at the peaks last; and per
+/// plan node that took any time. `Err`: why `backend` cannot time its nodes.
 fn detector_stages(
     model: &std::sync::Arc<Model>,
     plan: &Plan,
-    options: NativeOptions,
+    backend: &std::sync::Arc<dyn Backend>,
     input: &Tensor,
     runs: usize,
-) -> Result<(Vec<StageTime>, Vec<StageTime>), ModelBenchError> {
+) -> Result<Result<Profiled, String>, ModelBenchError> {
     let network = model.network();
-    let backend = std::sync::Arc::new(NativeBackend::new(options));
     let mut engine =
-        Engine::new(model.clone(), backend)?.with_head_evaluation(HeadEvaluation::AtPeaks);
+        Engine::new(model.clone(), backend.clone())?.with_head_evaluation(HeadEvaluation::AtPeaks);
     let points = timed_points(input.shape());
     engine.confidence(input)?.heads_at(0, &points)?;
-    engine.prepared(input.shape())?.enable_profile();
+    let prepared = engine.prepared(input.shape())?;
+    let clock = match prepared.profile_clock() {
+        Ok(clock) if prepared.enable_profile() => clock,
+        Ok(clock) => return Ok(Err(format!("{clock}: could not be enabled"))),
+        Err(why) => return Ok(Err(why)),
+    };
+    let bound = prepared.traffic().map(|t| t.bound_bytes_per_node);
     let mut heads_s = 0.0;
     for _ in 0..runs {
         let mut features = engine.confidence(input)?;
@@ -425,25 +499,27 @@ fn detector_stages(
     let profile = engine.prepared(input.shape())?.profile().unwrap_or(&[]).to_vec();
     let mut stages: Vec<StageTime> = Vec::new();
     let mut nodes = Vec::new();
-    for (node, &s) in plan.nodes.iter().zip(&profile) {
+    for (i, (node, &s)) in plan.nodes.iter().zip(&profile).enumerate() {
         let stage = stage_name(network, node);
         let ms = 1e3 * s / runs as f64;
         if ms > 0.0 {
-            nodes.push(StageTime { stage: node_name(network, plan, node), ms });
+            let bound_bytes = bound.as_ref().and_then(|b| b.get(i).copied());
+            nodes.push(StageTime { stage: node_name(network, plan, node), ms, bound_bytes });
         }
         match stages.iter_mut().find(|t| t.stage == stage) {
             Some(t) => t.ms += ms,
-            None if ms > 0.0 => stages.push(StageTime { stage, ms }),
+            None if ms > 0.0 => stages.push(StageTime { stage, ms, bound_bytes: None }),
             None => {}
         }
     }
     let heads = StageTime {
         stage: format!("angle + width heads at {PEAKS_TIMED} peaks"),
         ms: 1e3 * heads_s / runs as f64,
+        bound_bytes: None,
     };
     nodes.push(heads.clone());
     stages.push(heads);
-    Ok((stages, nodes))
+    Ok(Ok(Profiled { stages, nodes, clock }))
 }
 
 /// A plan node as the per-node table names it: the layer and its input, or the op.
@@ -463,15 +539,16 @@ fn node_name(network: &Network, plan: &Plan, node: &Node) -> String {
     }
 }
 
-/// Times `run_confidence` + `heads_at` on [`PEAKS_TIMED`] pixels spread over the map.
+/// Times the detector's inference: `grasp_points` for [`PEAKS_TIMED`] peaks (the network, the
+/// peak search, the heads at the peaks; on wgpu all on the device, one small read-back).
 fn time_heads_at_peaks(
     engine: &mut Engine,
     input: &Tensor,
     config: &ModelBenchConfig,
 ) -> Result<Spread, ModelBenchError> {
-    let points = timed_points(input.shape());
+    let search = crate::backend::timing_search(PEAKS_TIMED);
     let mut once = || -> Result<(), ModelBenchError> {
-        engine.confidence(input)?.heads_at(0, &points)?;
+        engine.grasp_points(input, &search)?;
         Ok(())
     };
     for _ in 0..config.warmup.max(1) {
@@ -563,13 +640,38 @@ impl std::fmt::Display for ModelBenchReport {
                 )?;
             }
         }
+        for (b, t) in self.backends.iter().filter_map(|b| b.traffic.as_ref().map(|t| (b, t))) {
+            let mb = |bytes: u64| bytes as f64 / 1e6;
+            writeln!(
+                f,
+                "one forward on {}: {} dispatches ({} nodes; a detection {}), {:.3} MB uploaded, \
+                 {:.3} MB read back by a forward, {:.3} MB by the detector (heads at \
+                 {PEAKS_TIMED} peaks); its kernels bind {:.1} MB ({:.2} GB/s at the median \
+                 forward)",
+                b.description,
+                t.dispatches,
+                t.nodes,
+                t.detector_dispatches.map_or("not run".to_string(), |d| format!("{d} dispatches")),
+                mb(t.upload_bytes),
+                mb(t.dense_readback_bytes),
+                mb(t.detector_readback_bytes),
+                mb(t.bound_bytes),
+                t.bound_gb_per_s
+            )?;
+        }
         for (b, stages) in
             self.backends.iter().filter_map(|b| b.detector_stages.as_ref().map(|s| (b, s)))
         {
             let total: f64 = stages.iter().map(|s| s.ms).sum();
-            writeln!(f, "detector's inference by stage on {} (mean of profiled runs, {total:.2} ms in all):", b.description)?;
+            let clock = b.profile_clock.as_deref().unwrap_or("?");
+            writeln!(f, "detector's inference by stage on {} (mean of profiled runs, {total:.2} ms in all; {clock}):", b.description)?;
             for s in stages {
                 writeln!(f, "  {:<34} {:>8.2} ms {:>5.1}%", s.stage, s.ms, 100.0 * s.ms / total)?;
+            }
+        }
+        for b in &self.backends {
+            if let Some(why) = &b.no_profile {
+                writeln!(f, "no node table on {}: {why}", b.description)?;
             }
         }
         for (b, nodes) in
@@ -577,7 +679,17 @@ impl std::fmt::Display for ModelBenchReport {
         {
             writeln!(f, "the same on {}, node by node:", b.description)?;
             for s in nodes {
-                writeln!(f, "  {:<60} {:>8.3} ms", s.stage, s.ms)?;
+                match s.bound_bytes {
+                    Some(bytes) => writeln!(
+                        f,
+                        "  {:<60} {:>8.3} ms {:>9.2} MB bound {:>7.2} GB/s",
+                        s.stage,
+                        s.ms,
+                        bytes as f64 / 1e6,
+                        bytes as f64 / (s.ms * 1e6)
+                    )?,
+                    None => writeln!(f, "  {:<60} {:>8.3} ms", s.stage, s.ms)?,
+                }
             }
         }
         for (b, layers) in

@@ -12,7 +12,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::Spread;
-use crate::backend::native::PrecisionChoice;
+use crate::backend::PrecisionChoice;
 use crate::backend::{BackendChoice, BackendError, Engine, HeadEvaluation};
 use crate::grasp::{decode_image, DetectError, DetectOptions, Detector, ImageLimits};
 use crate::model::{Model, ModelError};

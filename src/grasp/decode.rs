@@ -11,6 +11,8 @@
 //! preprocessing.
 
 use super::triangle::{normalize_angle, Grasp};
+pub use crate::ops::peaks::Peak;
+use crate::ops::peaks::PeakSearch;
 use crate::tensor::{Shape, Tensor};
 use serde::{Deserialize, Serialize};
 use std::f32::consts::TAU;
@@ -38,6 +40,19 @@ pub struct DecodeConfig {
     pub width_scale: f32,
     /// Base d given to every grasp, map pixels (`base` of the model, or the request's).
     pub base: f32,
+}
+
+impl DecodeConfig {
+    /// The peak search part of the configuration (the first half of decoding, which backends
+    /// may run next to the network).
+    pub fn peak_search(&self) -> PeakSearch {
+        PeakSearch {
+            top_k: self.top_k,
+            min_confidence: self.min_confidence,
+            min_distance: self.min_distance,
+            sigma: self.sigma,
+        }
+    }
 }
 
 impl Default for DecodeConfig {
@@ -70,17 +85,9 @@ pub enum DecodeError {
     /// The configuration cannot be used.
     #[error("invalid decode configuration: {0}")]
     Config(&'static str),
-}
-
-/// A confidence peak: map pixel and smoothed graspable probability.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Peak {
-    /// Column.
-    pub x: usize,
-    /// Row.
-    pub y: usize,
-    /// Smoothed graspable probability there.
-    pub confidence: f32,
+    /// The peak search refused its input.
+    #[error("{0}")]
+    Search(String),
 }
 
 /// The first half of decoding: the grasp points of batch item `index`, best first, from
@@ -92,22 +99,13 @@ pub fn find_grasp_peaks(
     cfg: &DecodeConfig,
 ) -> Result<Vec<Peak>, DecodeError> {
     let cs = confidence_logits.shape();
-    check_config(cfg)?;
+    cfg.validate()?;
     expect_channels("confidence", 2, cs.c)?;
     if index >= cs.n {
         return Err(DecodeError::BatchIndex { index, batch: cs.n });
     }
-    let (h, w) = (cs.h, cs.w);
-    if h == 0 || w == 0 || cfg.top_k == 0 {
-        return Ok(Vec::new());
-    }
-    let prob =
-        graspable_probability(confidence_logits.plane(index, 0), confidence_logits.plane(index, 1));
-    let smooth = gaussian_blur(&prob, h, w, cfg.sigma);
-    Ok(find_peaks(&smooth, h, w, cfg)
-        .into_iter()
-        .map(|i| Peak { x: i % w, y: i / w, confidence: smooth[i] })
-        .collect())
+    crate::backend::reference::peaks::find_peaks(confidence_logits, index, &cfg.peak_search())
+        .map_err(|e| DecodeError::Search(e.to_string()))
 }
 
 /// The second half of decoding: the grasp at `peak` from the k angle-bin logits and the
@@ -139,6 +137,13 @@ fn expect_channels(map: &'static str, expected: usize, actual: usize) -> Result<
     }
 }
 
+impl DecodeConfig {
+    /// Refuses settings no decoding can use.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        check_config(self)
+    }
+}
+
 fn check_config(cfg: &DecodeConfig) -> Result<(), DecodeError> {
     if cfg.angle_bins == 0 {
         return Err(DecodeError::Config("angle_bins must be at least 1"));
@@ -157,91 +162,6 @@ fn check_config(cfg: &DecodeConfig) -> Result<(), DecodeError> {
 
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
-}
-
-/// Softmax over two classes, class 1: `sigmoid(l1 - l0)`.
-fn graspable_probability(not_graspable: &[f32], graspable: &[f32]) -> Vec<f32> {
-    not_graspable.iter().zip(graspable).map(|(&l0, &l1)| sigmoid(l1 - l0)).collect()
-}
-
-/// Normalised 1-D Gaussian kernel of radius `ceil(3 sigma)`.
-fn gaussian_kernel(sigma: f32) -> Vec<f32> {
-    let r = (3.0 * sigma).ceil() as i64;
-    let k: Vec<f32> = (-r..=r).map(|i| (-((i * i) as f32) / (2.0 * sigma * sigma)).exp()).collect();
-    let sum: f32 = k.iter().sum();
-    k.into_iter().map(|v| v / sum).collect()
-}
-
-/// Separable Gaussian blur of an `h x w` plane, replicating edge pixels. `sigma == 0` copies.
-fn gaussian_blur(src: &[f32], h: usize, w: usize, sigma: f32) -> Vec<f32> {
-    if sigma == 0.0 {
-        return src.to_vec();
-    }
-    let kernel = gaussian_kernel(sigma);
-    let r = (kernel.len() / 2) as isize;
-    // One pass along an axis: `len` samples, `at(line, i)` an index into the plane.
-    let pass = |input: &[f32], lines: usize, len: usize, at: &dyn Fn(usize, usize) -> usize| {
-        let mut out = vec![0.0f32; input.len()];
-        for line in 0..lines {
-            for i in 0..len {
-                let mut acc = 0.0f32;
-                for (t, &kv) in kernel.iter().enumerate() {
-                    let j = (i as isize + t as isize - r).clamp(0, len as isize - 1) as usize;
-                    acc += kv * input[at(line, j)];
-                }
-                out[at(line, i)] = acc;
-            }
-        }
-        out
-    };
-    let rows = pass(src, h, w, &|y, x| y * w + x);
-    pass(&rows, w, h, &|x, y| y * w + x)
-}
-
-/// Indices of the accepted peaks, best first: local maxima (>= their 8 neighbours) at or above
-/// `min_confidence`, greedily kept when at least `min_distance` from every better kept peak.
-/// Kept peaks are bucketed in a grid of `min_distance` cells, so the suppression is linear in
-/// the number of candidates whatever `top_k`.
-fn find_peaks(p: &[f32], h: usize, w: usize, cfg: &DecodeConfig) -> Vec<usize> {
-    let is_local_max = |y: usize, x: usize| {
-        let v = p[y * w + x];
-        (y.saturating_sub(1)..(y + 2).min(h))
-            .all(|yy| (x.saturating_sub(1)..(x + 2).min(w)).all(|xx| p[yy * w + xx] <= v))
-    };
-    let mut candidates: Vec<usize> =
-        (0..h * w).filter(|&i| p[i] >= cfg.min_confidence && is_local_max(i / w, i % w)).collect();
-    // Best first; ties in raster order, so the result is deterministic.
-    candidates.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(a.cmp(&b)));
-
-    let min_d2 = cfg.min_distance * cfg.min_distance;
-    // Cell side >= min_distance: a suppressor lies in the candidate's cell or a neighbour.
-    let cell = cfg.min_distance.max(1.0);
-    let cells_of = |len: usize| ((len as f32 / cell).ceil() as usize).max(1);
-    let (gw, gh) = (cells_of(w), cells_of(h));
-    let cell_at = |i: usize| {
-        (((i % w) as f32 / cell) as usize).min(gw - 1)
-            + (((i / w) as f32 / cell) as usize).min(gh - 1) * gw
-    };
-    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
-    let mut kept: Vec<usize> = Vec::with_capacity(cfg.top_k.min(candidates.len()));
-    for i in candidates {
-        if kept.len() == cfg.top_k {
-            break;
-        }
-        let (cx, cy) = (cell_at(i) % gw, cell_at(i) / gw);
-        let far = |&j: &usize| {
-            let (dy, dx) = ((i / w) as f32 - (j / w) as f32, (i % w) as f32 - (j % w) as f32);
-            dx * dx + dy * dy >= min_d2
-        };
-        let free = (cy.saturating_sub(1)..(cy + 2).min(gh)).all(|y| {
-            (cx.saturating_sub(1)..(cx + 2).min(gw)).all(|x| grid[y * gw + x].iter().all(far))
-        });
-        if free {
-            grid[cy * gw + cx].push(i);
-            kept.push(i);
-        }
-    }
-    kept
 }
 
 /// Angle from the k bin scores (bin j centred on `j * 2 pi / k`): the best bin, moved by the
@@ -454,46 +374,6 @@ mod tests {
     }
 
     #[test]
-    fn grid_suppression_equals_brute_force() {
-        // Pseudo-random peaky map; compare with a direct O(n^2) greedy suppression.
-        let (h, w) = (37, 53);
-        let mut state = 12345u32;
-        let p: Vec<f32> = (0..h * w)
-            .map(|_| {
-                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                (state >> 8) as f32 / (1u32 << 24) as f32
-            })
-            .collect();
-        for min_distance in [0.0f32, 1.0, 1.5, 2.0, 3.7, 8.0, 60.0, f32::INFINITY] {
-            for top_k in [1usize, 5, 1000] {
-                let c = DecodeConfig { min_distance, top_k, min_confidence: 0.2, ..cfg(4) };
-                let got = find_peaks(&p, h, w, &c);
-                let mut cand: Vec<usize> = find_peaks(
-                    &p,
-                    h,
-                    w,
-                    &DecodeConfig { min_distance: 0.0, top_k: usize::MAX, ..c.clone() },
-                );
-                cand.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(a.cmp(&b)));
-                let mut want: Vec<usize> = Vec::new();
-                for i in cand {
-                    let d2 = |j: usize| {
-                        ((i % w) as f32 - (j % w) as f32).powi(2)
-                            + ((i / w) as f32 - (j / w) as f32).powi(2)
-                    };
-                    if want.len() < top_k
-                        && want.iter().all(|&j| d2(j) >= min_distance * min_distance)
-                    {
-                        want.push(i);
-                    }
-                }
-                assert_eq!(got, want, "min_distance {min_distance}, top_k {top_k}");
-                assert!(!got.is_empty());
-            }
-        }
-    }
-
-    #[test]
     fn smoothing_merges_split_peak() {
         // Two strong pixels with a dip between them: two raw peaks, one smoothed peak in the
         // middle (with sigma 1.5 the middle gets 1.8 g(1) + 0.5 g(0) > 0.9 g(0) + 0.5 g(1) + 0.9 g(2)).
@@ -513,20 +393,6 @@ mod tests {
             decode(&m.conf, &m.angle, &m.width, &DecodeConfig { sigma: 1.5, ..c }).unwrap();
         let pts: Vec<(f32, f32)> = smooth.iter().map(|g| (g.x, g.y)).collect();
         assert_eq!(pts, vec![(15.0, 15.0)]);
-    }
-
-    #[test]
-    fn gaussian_blur_preserves_constant_and_mass_centre() {
-        let c = gaussian_blur(&[0.7; 35], 5, 7, 1.5);
-        assert!(c.iter().all(|v| (v - 0.7).abs() < 1e-6));
-        let mut delta = vec![0.0f32; 21 * 21];
-        delta[10 * 21 + 10] = 1.0;
-        let b = gaussian_blur(&delta, 21, 21, 2.0);
-        assert!((b.iter().sum::<f32>() - 1.0).abs() < 1e-4);
-        assert!(b[10 * 21 + 10] > b[10 * 21 + 11] && b[10 * 21 + 11] > b[10 * 21 + 12]);
-        assert!((b[10 * 21 + 11] - b[11 * 21 + 10]).abs() < 1e-7, "isotropic");
-        // 1-D Gaussian with sigma 2: ratio of neighbour to centre is exp(-1/8) per axis.
-        assert!((b[10 * 21 + 11] / b[10 * 21 + 10] - (-1.0f32 / 8.0).exp()).abs() < 1e-4);
     }
 
     #[test]

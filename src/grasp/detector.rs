@@ -6,7 +6,7 @@ use std::time::Instant;
 use image::RgbImage;
 use thiserror::Error;
 
-use super::decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError};
+use super::decode::{grasp_at_peak, DecodeConfig, DecodeError};
 use super::depth_roi::{roi_from_depth, DepthRoi, DepthRoiConfig, DepthRoiError};
 use super::preprocess::{
     decode_image, preprocess, ImageError, ImageLimits, PreprocessConfig, PreprocessError, Roi,
@@ -397,33 +397,29 @@ impl Detector {
         let (input, transform) = preprocess(image, Some(roi), &self.preprocess)?;
         timings.preprocess_ms += ms_since(start);
 
-        // Inference is the network up to the confidence map, then the angle and width heads at
-        // the peaks (computed there alone on the native backend: see backend::native::peak_heads).
-        let start = Instant::now();
-        let mut features = self.engine.confidence(&input)?;
-        timings.inference_ms += ms_since(start);
-
-        let start = Instant::now();
+        // Inference is the network up to the confidence map, the peak search, then the angle
+        // and width heads at the peaks (computed there alone where the backend can: see
+        // backend::native::peak_heads); searching peaks on the host counts as postprocessing.
         let config = DecodeConfig {
             top_k: options.top_k,
             min_confidence: options.min_confidence,
             ..self.decode.clone()
         };
-        let peaks = find_grasp_peaks(&features.confidence, 0, &config)?;
-        timings.postprocess_ms += ms_since(start);
+        config.validate()?;
+        let start = Instant::now();
+        let points = self.engine.grasp_points(&input, &config.peak_search())?;
+        let host_search_ms = points.host_search_seconds * 1e3;
+        timings.inference_ms += ms_since(start) - host_search_ms;
+        timings.postprocess_ms += host_search_ms;
+        let points = points.items.into_iter().next().unwrap_or_default();
 
         let start = Instant::now();
-        let points: Vec<(usize, usize)> = peaks.iter().map(|p| (p.x, p.y)).collect();
-        let samples = features.heads_at(0, &points)?;
-        timings.inference_ms += ms_since(start);
-
-        let start = Instant::now();
-        let grasps = peaks
+        let grasps = points
             .iter()
-            .zip(&samples)
-            .map(|(peak, sample)| {
+            .map(|point| {
+                let (peak, heads) = (&point.peak, &point.heads);
                 let mut mapped =
-                    grasp_at_peak(peak, &sample.angle, sample.width, &config)?.mapped(&transform);
+                    grasp_at_peak(peak, &heads.angle, heads.width, &config)?.mapped(&transform);
                 if let Some(base) = options.base {
                     mapped.base = base;
                 }

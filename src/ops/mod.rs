@@ -9,8 +9,10 @@
 //! | `resize`    | [`resize::ResizeSpec`], the bilinear source taps |
 //! | `pool`      | [`pool::MaxPoolSpec`] |
 //! | `pointwise` | the shape check of elementwise ops |
+//! | `peaks`     | [`peaks::PeakSearch`] (smoothing, threshold, suppression, top-k) and [`peaks::Peak`] |
 
 pub mod conv2d;
+pub mod peaks;
 pub mod pointwise;
 pub mod pool;
 pub mod resize;

@@ -9,7 +9,7 @@ use thiserror::Error;
 
 use super::auth::ApiKeys;
 use crate::args::ModelArgs;
-use crate::backend::native::PrecisionChoice;
+use crate::backend::PrecisionChoice;
 use crate::backend::{BackendChoice, HeadEvaluation};
 use crate::grasp::spatial::CameraSetup;
 use crate::grasp::{parse_scales, ImageLimits};

@@ -51,6 +51,7 @@ pub use state::{AppState, Phase};
 use worker::{PoolConfig, WorkerPool};
 
 use crate::api::ModelJson;
+use crate::backend::{AutoOptions, OpenedBackend};
 use crate::model::Model;
 
 /// Why the server could not run.
@@ -90,14 +91,22 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerEr
     // Before anything starts rayon's pool: its threads are the workers' helpers.
     worker::lower_rayon_priority(config.worker_nice);
     let load = |e: &dyn std::fmt::Display| ServerError::Load(e.to_string());
-    let model = Model::load(&config.weights)
-        .map_err(|e| load(&format!("{}: {e}", config.weights.display())))?;
-    let backend = config.backend.open_with(config.precision).map_err(|e| load(&e))?;
+    let model = Arc::new(
+        Model::load(&config.weights)
+            .map_err(|e| load(&format!("{}: {e}", config.weights.display())))?,
+    );
+    let auto_options = AutoOptions { heads: config.heads, ..Default::default() };
+    let OpenedBackend { backend, auto } =
+        config.backend.open_for(&model, config.precision, &auto_options).map_err(|e| load(&e))?;
+    if let Some(auto) = &auto {
+        tracing::info!(chosen = auto.chosen, reason = %auto.reason, "backend auto");
+    }
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
     let info = ModelJson::new(
         &model,
         config.weights.display().to_string(),
         backend.as_ref(),
+        auto.as_ref(),
         config.workers,
     );
     let pool_config = PoolConfig {
@@ -107,7 +116,7 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerEr
         limits: config.image_limits,
         heads: config.heads,
     };
-    let pool = WorkerPool::start(Arc::new(model), backend, pool_config).map_err(|e| load(&e))?;
+    let pool = WorkerPool::start(model, backend, pool_config).map_err(|e| load(&e))?;
     tracing::info!(workers = config.workers, ms = start.elapsed().as_millis() as u64, "ready");
     Ok((pool, info))
 }

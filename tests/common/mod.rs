@@ -7,6 +7,8 @@ use std::sync::{Arc, OnceLock};
 
 use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
 use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
+use trigrasp::model::graph::{ConvLayer, LayerId, LayerSource};
+use trigrasp::model::{Model, ModelConfig, ModelError, Network};
 use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::ops::{Activation, ChannelOffset};
 use trigrasp::tensor::{Shape, Tensor};
@@ -37,6 +39,37 @@ impl Rng {
     }
 }
 
+/// Creates every layer the builder asks for with scaled random weights.
+struct RandomLayers {
+    rng: Rng,
+    network: Network,
+}
+
+impl LayerSource for RandomLayers {
+    fn layer(&mut self, name: &str, spec: Conv2dSpec) -> Result<LayerId, ModelError> {
+        if let Some(id) = self.network.find(name) {
+            return Ok(id);
+        }
+        let fan_in = (spec.in_per_group() * spec.kernel.0 * spec.kernel.1) as f32;
+        let scale = (3.0 / fan_in).sqrt();
+        let weight = self.rng.vec(spec.weight_len()).into_iter().map(|v| v * scale).collect();
+        let bias = self.rng.vec(spec.out_channels).into_iter().map(|v| v * 0.1).collect();
+        self.network.push(ConvLayer {
+            name: name.into(),
+            spec,
+            weights: Conv2dWeights { weight, bias },
+        })
+    }
+}
+
+/// A GNAC of `config` with scaled random weights drawn from `seed`.
+pub fn random_model(config: ModelConfig, seed: u64) -> Model {
+    let mut source = RandomLayers { rng: Rng::new(seed), network: Network::default() };
+    let size = config.input_size;
+    trigrasp::model::gnac::build(&config, Shape::new(1, 3, size, size), &mut source).unwrap();
+    Model::from_network(config, "random".into(), source.network).unwrap()
+}
+
 /// The adapter preference for tests: `TRIGRASP_TEST_ADAPTER` (auto, hardware, software).
 fn preference() -> AdapterPreference {
     std::env::var("TRIGRASP_TEST_ADAPTER")
@@ -54,7 +87,7 @@ pub fn gpu() -> &'static GpuContext {
 pub fn gpu_shared() -> &'static Arc<GpuContext> {
     static CONTEXT: OnceLock<Arc<GpuContext>> = OnceLock::new();
     CONTEXT.get_or_init(|| {
-        let ctx = GpuContext::new(GpuOptions { adapter: preference(), apis: None })
+        let ctx = GpuContext::new(GpuOptions { adapter: preference(), ..Default::default() })
             .unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
         eprintln!("GPU tests run on adapter: {}", ctx.adapter);
         if let Ok(required) = std::env::var("TRIGRASP_REQUIRE_ADAPTER") {

@@ -22,28 +22,14 @@ if ! "$venv/bin/st" --version 2>/dev/null | grep -q "$version"; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet --disable-pip-version-check "schemathesis==$version"
 fi
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+# shellcheck source=scripts/live-server.sh
+. "$repo/scripts/live-server.sh"
+port=$(live_server_free_port)
 log="$(mktemp)"
-"$bin" serve --addr "127.0.0.1:$port" --backend cpu \
-  --weights "$repo/tests/golden/mbv2_aspp1246/weights.safetensors" >"$log" 2>&1 &
-pid=$!
-trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -f "$log"' EXIT
-ready() {
-  python3 -c 'import sys, urllib.request; urllib.request.urlopen(sys.argv[1], timeout=2)' \
-    "http://127.0.0.1:$port/health/ready" >/dev/null 2>&1
-}
-for _ in $(seq 1 600); do
-  if ready; then
-    break
-  fi
-  if ! kill -0 "$pid" 2>/dev/null; then
-    echo "schemathesis: the server exited:" >&2
-    cat "$log" >&2
-    exit 1
-  fi
-  sleep 0.2
-done
-ready || { echo "schemathesis: the server did not become ready" >&2; exit 1; }
+trap 'live_server_stop; rm -f "$log"' EXIT
+live_server_start "$log" "$bin" serve --addr "127.0.0.1:$port" --backend cpu \
+  --weights "$repo/tests/golden/mbv2_aspp1246/weights.safetensors"
+live_server_wait_ready "http://127.0.0.1:$port/health/ready" 120
 # The KServe v2 inference operations are left out: their bodies are the protocol's tensors,
 # whose constraints (a shape that goes with the datatype, the binary extension's byte counts)
 # a JSON schema cannot state; tritonclient (the protocol's reference client,

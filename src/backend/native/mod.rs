@@ -53,6 +53,9 @@ pub use simd::{has_wide_simd, narrow_simd_forced, SIMD_ENV};
 pub use strategy::{runs_in_bf16, ChannelsLastKind, ConvStrategy};
 
 use super::{Backend, BackendError, LoadedModel, PreparedPlan};
+/// The user's choice and its errors live in `backend::precision` (they span the backends);
+/// re-exported here, where they were first.
+pub use super::{PrecisionChoice, PrecisionError};
 use crate::model::{Model, Plan};
 
 /// The native CPU kernels as a backend.
@@ -77,6 +80,10 @@ impl NativeBackend {
 impl Backend for NativeBackend {
     fn describe(&self) -> String {
         format!("cpu ({} threads, {})", self.options.threads, self.options.precision.name())
+    }
+
+    fn precision(&self) -> &'static str {
+        self.options.precision.name()
     }
 
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
@@ -151,53 +158,6 @@ impl Precision {
             Self::Bf16 => "bf16",
         }
     }
-}
-
-/// The precision as a user picks it (`--precision`, `TRIGRASP_PRECISION`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum PrecisionChoice {
-    /// [`Precision::fastest`]: bf16 on AMX hosts, f32 elsewhere.
-    Auto,
-    /// Always f32.
-    #[default]
-    F32,
-    /// bf16 (an error without AMX).
-    Bf16,
-}
-
-impl PrecisionChoice {
-    /// The precision this choice means on this host.
-    pub fn resolve(self) -> Result<Precision, PrecisionError> {
-        match self {
-            Self::Auto => Ok(Precision::fastest()),
-            Self::F32 => Ok(Precision::F32),
-            Self::Bf16 => Precision::Bf16.check_supported(),
-        }
-    }
-}
-
-impl std::str::FromStr for PrecisionChoice {
-    type Err = PrecisionError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.to_ascii_lowercase().as_str() {
-            "auto" => Ok(Self::Auto),
-            "f32" | "fp32" => Ok(Self::F32),
-            "bf16" => Ok(Self::Bf16),
-            other => Err(PrecisionError::Unknown(other.to_string())),
-        }
-    }
-}
-
-/// Why a precision cannot be used.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
-pub enum PrecisionError {
-    /// bf16 asked for on a CPU (or kernel) without AMX.
-    #[error("bf16 precision needs a CPU with AMX (amx-tile, amx-bf16) and a kernel that grants it; use f32 here")]
-    NoAmx,
-    /// Not a precision name.
-    #[error("unknown precision {0:?}: use auto, f32 or bf16")]
-    Unknown(String),
 }
 
 /// Threads and arithmetic of the native kernels.

@@ -575,6 +575,10 @@ impl PreparedPlan for NativePrepared {
     fn profile(&self) -> Option<&[f64]> {
         self.runner.profile()
     }
+
+    fn profile_clock(&self) -> Result<String, String> {
+        Ok("wall clock around each node (a fused block counted on its first layer)".into())
+    }
 }
 
 /// The heads of one [`NativePrepared::confidence`] run, evaluated at the pixels asked for.

@@ -8,9 +8,11 @@
 //! | `pool`      | global average pool, broadcast, max pool |
 //! | `pointwise` | softmax over channels, sigmoid, add |
 //! | `concat`    | copy into a channel offset |
+//! | `peaks`     | peak search over the confidence logits (`ops::peaks`) |
 
 pub mod concat;
 pub mod conv2d;
+pub mod peaks;
 mod plan;
 pub mod pointwise;
 pub mod pool;
@@ -28,7 +30,11 @@ pub struct ReferenceBackend;
 
 impl Backend for ReferenceBackend {
     fn describe(&self) -> String {
-        "cpu-reference".into()
+        "cpu-reference (f32)".into()
+    }
+
+    fn precision(&self) -> &'static str {
+        "f32"
     }
 
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {

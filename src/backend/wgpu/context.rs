@@ -6,6 +6,7 @@ use std::str::FromStr;
 use thiserror::Error;
 
 use super::pipeline::PipelineCache;
+use super::GpuPrecision;
 
 /// Which kind of adapter to use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -39,6 +40,59 @@ pub struct GpuOptions {
     pub adapter: AdapterPreference,
     /// Graphics APIs to look at; `None` means all that wgpu was built with.
     pub apis: Option<wgpu::Backends>,
+    /// The most timestamp support to ask the device for: by default all the adapter offers;
+    /// less only to exercise the profiling fallbacks on an adapter that offers more.
+    pub timestamps: TimestampSupport,
+}
+
+/// How finely the device can time GPU work with timestamp queries (ordered: less to more).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
+pub enum TimestampSupport {
+    /// No timestamp queries: GPU work cannot be timed on the device.
+    None,
+    /// `Features::TIMESTAMP_QUERY`: timestamps at the beginning and end of a pass, so a
+    /// profiled plan records a pass per node.
+    PerPass,
+    /// `Features::TIMESTAMP_QUERY_INSIDE_PASSES` too: timestamps between the dispatches of one
+    /// pass.
+    #[default]
+    InsidePasses,
+}
+
+impl TimestampSupport {
+    /// What an adapter (or device) with `features` offers.
+    pub fn of(features: wgpu::Features) -> Self {
+        if features.contains(
+            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES,
+        ) {
+            Self::InsidePasses
+        } else if features.contains(wgpu::Features::TIMESTAMP_QUERY) {
+            Self::PerPass
+        } else {
+            Self::None
+        }
+    }
+
+    /// The device features this support needs.
+    pub fn features(self) -> wgpu::Features {
+        match self {
+            Self::None => wgpu::Features::empty(),
+            Self::PerPass => wgpu::Features::TIMESTAMP_QUERY,
+            Self::InsidePasses => {
+                wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
+            }
+        }
+    }
+}
+
+impl fmt::Display for TimestampSupport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::None => "none",
+            Self::PerPass => "per pass (TIMESTAMP_QUERY)",
+            Self::InsidePasses => "inside passes (TIMESTAMP_QUERY_INSIDE_PASSES)",
+        })
+    }
 }
 
 /// Errors from creating or using the GPU runtime.
@@ -58,6 +112,8 @@ pub enum GpuError {
     Readback(String),
     #[error("the device reported an error: {0}")]
     Device(String),
+    #[error("{op}: its tensors are stored in different precisions ({found}); a kernel reads and writes one")]
+    MixedPrecision { op: &'static str, found: String },
     #[error(transparent)]
     Op(#[from] crate::ops::OpError),
 }
@@ -113,10 +169,19 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     /// Limits the device was opened with (the adapter's own).
     pub limits: wgpu::Limits,
+    /// What the adapter offers (not all of it is asked for: see [`GpuContext::features`]).
+    pub adapter_features: wgpu::Features,
+    /// What the device was opened with: `SHADER_F16` where the adapter offers it.
+    pub features: wgpu::Features,
     /// Adapter description.
     pub adapter: AdapterSummary,
     /// Compiled compute pipelines, one per shader entry point.
     pub pipelines: PipelineCache,
+    /// The timestamp queries the device was opened with (what the adapter offers, at most
+    /// [`GpuOptions::timestamps`]).
+    pub timestamps: TimestampSupport,
+    /// Nanoseconds per timestamp tick (`Queue::get_timestamp_period`).
+    pub timestamp_period_ns: f32,
     _instance: wgpu::Instance,
 }
 
@@ -185,10 +250,15 @@ impl GpuContext {
             })?;
         let summary = AdapterSummary::from_info(&adapter.get_info());
         let limits = adapter.limits();
+        let timestamps = TimestampSupport::of(adapter.features()).min(options.timestamps);
+        // f16 storage is asked for only where the adapter has it, timestamp queries as far as
+        // the adapter and the options allow; nothing else optional is used.
+        let features =
+            (adapter.features() & GpuPrecision::F16.required_features()) | timestamps.features();
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("trigrasp"),
-                required_features: wgpu::Features::empty(),
+                required_features: features,
                 required_limits: limits.clone(),
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,
@@ -196,14 +266,39 @@ impl GpuContext {
             })
             .await
             .map_err(|source| GpuError::RequestDevice { adapter: summary.to_string(), source })?;
+        let timestamp_period_ns = queue.get_timestamp_period();
         Ok(Self {
             device,
             queue,
             limits,
+            adapter_features: adapter.features(),
+            features,
             adapter: summary,
             pipelines: PipelineCache::default(),
+            timestamps,
+            timestamp_period_ns,
             _instance: instance,
         })
+    }
+
+    /// Whether the device was opened with what `precision` needs (f16: `SHADER_F16`).
+    pub fn supports(&self, precision: GpuPrecision) -> bool {
+        self.features.contains(precision.required_features())
+    }
+
+    /// The adapter features that matter here (f16 storage, GPU timestamps, subgroups), each
+    /// with whether the adapter offers it: for `trigrasp devices`.
+    pub fn feature_report(&self) -> Vec<(&'static str, bool)> {
+        use wgpu::Features as F;
+        [
+            ("SHADER_F16", F::SHADER_F16),
+            ("TIMESTAMP_QUERY", F::TIMESTAMP_QUERY),
+            ("TIMESTAMP_QUERY_INSIDE_PASSES", F::TIMESTAMP_QUERY_INSIDE_PASSES),
+            ("SUBGROUP", F::SUBGROUP),
+        ]
+        .into_iter()
+        .map(|(name, feature)| (name, self.adapter_features.contains(feature)))
+        .collect()
     }
 
     /// Largest buffer that can be bound as one storage binding.
@@ -232,6 +327,24 @@ mod tests {
         assert!(rank(T::Cpu, B::Vulkan, auto) > rank(T::Cpu, B::Gl, auto));
         assert_eq!(rank(T::Cpu, B::Vulkan, AdapterPreference::Hardware), None);
         assert_eq!(rank(T::DiscreteGpu, B::Vulkan, AdapterPreference::Software), None);
+    }
+
+    #[test]
+    fn timestamp_support_from_features_and_back() {
+        use wgpu::Features as F;
+        for support in
+            [TimestampSupport::None, TimestampSupport::PerPass, TimestampSupport::InsidePasses]
+        {
+            assert_eq!(TimestampSupport::of(support.features()), support);
+        }
+        // Inside passes without the base feature is not usable.
+        assert_eq!(TimestampSupport::of(F::TIMESTAMP_QUERY_INSIDE_PASSES), TimestampSupport::None);
+        assert_eq!(
+            TimestampSupport::of(F::TIMESTAMP_QUERY | F::SHADER_F16),
+            TimestampSupport::PerPass
+        );
+        assert!(TimestampSupport::None < TimestampSupport::PerPass);
+        assert!(TimestampSupport::PerPass < TimestampSupport::InsidePasses);
     }
 
     #[test]

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use wgpu::util::DeviceExt;
 
-use super::{Dispatch, GpuContext, GpuError, ShaderFamily};
+use super::{Dispatch, GpuContext, GpuError, GpuPrecision, ShaderFamily};
 use crate::ops::to_u32;
 
 /// One kernel launch with all its bindings fixed.
@@ -15,15 +15,20 @@ pub struct PreparedDispatch {
     grid: Dispatch,
     /// The kernel's entry point, for benchmarks and traces.
     pub entry_point: &'static str,
+    /// Bytes of the storage buffers the dispatch binds, each distinct buffer once (the
+    /// parameters' uniform left out): what it may read or write, an estimate of its traffic.
+    pub bound_bytes: u64,
     _params: wgpu::Buffer,
 }
 
 impl PreparedDispatch {
-    /// Prepares `entry_point` of `family` with `params` at binding 0 and `buffers` at the
-    /// given bindings, covering `invocations` flat invocations.
+    /// Prepares `entry_point` of `family`, compiled for values stored in `precision` (the
+    /// precision of the tensors it reads and writes), with `params` at binding 0 and `buffers`
+    /// at the given bindings, covering `invocations` flat invocations.
     pub(crate) fn new<P: bytemuck::Pod>(
         ctx: &GpuContext,
         family: ShaderFamily,
+        precision: GpuPrecision,
         entry_point: &'static str,
         params: &P,
         buffers: &[(u32, &wgpu::Buffer)],
@@ -38,7 +43,7 @@ impl PreparedDispatch {
                 limit: ctx.max_binding_bytes(),
             });
         }
-        let pipeline = ctx.pipelines.get(&ctx.device, family, entry_point);
+        let pipeline = ctx.pipelines.get(&ctx.device, family, precision, entry_point);
         let params_buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(entry_point),
             contents: bytemuck::bytes_of(params),
@@ -55,7 +60,13 @@ impl PreparedDispatch {
             layout: &pipeline.get_bind_group_layout(0),
             entries: &entries,
         });
-        Ok(Self { pipeline, bind_group, grid, entry_point, _params: params_buffer })
+        let bound_bytes = buffers
+            .iter()
+            .enumerate()
+            .filter(|(i, (_, b))| !buffers[..*i].iter().any(|(_, seen)| seen == b))
+            .map(|(_, (_, b))| b.size())
+            .sum();
+        Ok(Self { pipeline, bind_group, grid, entry_point, bound_bytes, _params: params_buffer })
     }
 
     /// Records the dispatch into a compute pass.

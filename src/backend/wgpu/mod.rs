@@ -1,42 +1,76 @@
 //! The wgpu backend: the WGSL kernels (`shaders/`) on a wgpu device, a hardware GPU or Mesa's
 //! software adapter. One place owns the instance, adapter, device and queue ([`GpuContext`]);
-//! device tensors ([`GpuTensor`], [`Readback`]), compiled pipelines ([`PipelineCache`]),
-//! dispatch geometry ([`Dispatch`]) and prepared kernel launches ([`PreparedDispatch`]) sit on
-//! it; `ops` builds each kernel family's dispatches, `plan` a whole plan's.
+//! device tensors ([`GpuTensor`], [`Readback`], [`Gather`], each stored in a [`GpuPrecision`]),
+//! compiled pipelines ([`PipelineCache`], one module per family and precision), dispatch
+//! geometry ([`Dispatch`]) and prepared kernel launches ([`PreparedDispatch`]) sit on it; `ops`
+//! builds each kernel family's dispatches, `plan` a whole plan's, `detect` the detector's path
+//! through a plan (peaks and heads at them on the device), `profile` times them with timestamp
+//! queries and [`PlanTraffic`] counts what a forward moves.
 
 mod buffer;
 mod context;
+mod detect;
 mod dispatch;
 mod kernel;
 pub mod ops;
 mod params;
 mod pipeline;
 mod plan;
+mod precision;
+mod profile;
+mod traffic;
 
-pub use buffer::{buffer_init, GpuTensor, Readback};
-pub use context::{AdapterPreference, AdapterSummary, GpuContext, GpuError, GpuOptions};
+pub use buffer::{
+    buffer_init, words_buffer, zeroed_words, Gather, GpuTensor, Readback, WordReadback,
+};
+pub use context::{
+    AdapterPreference, AdapterSummary, GpuContext, GpuError, GpuOptions, TimestampSupport,
+};
+pub use detect::MAX_DEVICE_TOP_K;
 pub use dispatch::{Dispatch, WORKGROUP_SIZE};
 pub use kernel::{submit, PreparedDispatch};
-pub use pipeline::{PipelineCache, ShaderFamily};
+pub use pipeline::{header, PipelineCache, ShaderFamily};
+pub use precision::{common_precision, GpuPrecision};
+pub use traffic::PlanTraffic;
 
 use std::sync::Arc;
 
-use super::{Backend, BackendError, LoadedModel, PreparedPlan};
+use super::{Backend, BackendError, LoadedModel, PrecisionError, PreparedPlan};
 use crate::model::{Model, Plan};
+
+/// How the wgpu backend runs a model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WgpuOptions {
+    /// The type weights and activations are stored in (f32 unless asked for).
+    pub precision: GpuPrecision,
+}
 
 /// WGSL kernels on one wgpu device.
 #[derive(Clone)]
 pub struct WgpuBackend {
     ctx: Arc<GpuContext>,
+    options: WgpuOptions,
 }
 
 impl WgpuBackend {
-    /// The backend on `ctx`'s device.
+    /// The backend on `ctx`'s device, in f32.
     pub fn new(ctx: Arc<GpuContext>) -> Self {
-        Self { ctx }
+        Self { ctx, options: WgpuOptions::default() }
     }
 
-    /// The backend on `ctx`'s device, shared.
+    /// The backend on `ctx`'s device with `options`, or the reason the device cannot run them
+    /// (f16 without `SHADER_F16`).
+    pub fn with_options(
+        ctx: Arc<GpuContext>,
+        options: WgpuOptions,
+    ) -> Result<Self, PrecisionError> {
+        if !ctx.supports(options.precision) {
+            return Err(PrecisionError::NoShaderF16 { adapter: ctx.adapter.to_string() });
+        }
+        Ok(Self { ctx, options })
+    }
+
+    /// The backend on `ctx`'s device in f32, shared.
     pub fn arc(ctx: Arc<GpuContext>) -> Arc<dyn Backend> {
         Arc::new(Self::new(ctx))
     }
@@ -45,15 +79,25 @@ impl WgpuBackend {
     pub fn context(&self) -> &Arc<GpuContext> {
         &self.ctx
     }
+
+    /// The options the backend runs with.
+    pub fn options(&self) -> WgpuOptions {
+        self.options
+    }
 }
 
 impl Backend for WgpuBackend {
     fn describe(&self) -> String {
-        format!("wgpu: {}", self.ctx.adapter)
+        format!("wgpu ({}): {}", self.options.precision, self.ctx.adapter)
+    }
+
+    fn precision(&self) -> &'static str {
+        self.options.precision.name()
     }
 
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
-        let weights = plan::GpuWeights::upload(&self.ctx, model.network())?;
+        let precision = self.options.precision;
+        let weights = plan::GpuWeights::upload(&self.ctx, model.network(), precision)?;
         Ok(Box::new(WgpuModel { ctx: Arc::clone(&self.ctx), model, weights }))
     }
 

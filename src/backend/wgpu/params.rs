@@ -33,7 +33,7 @@ pub(crate) fn assert_matches_wgsl(
     layout: &[(&str, usize)],
     size: usize,
 ) {
-    let source = family.source();
+    let source = family.own_source();
     let start = source.find("struct Params {").expect("the family declares struct Params");
     let body = &source[start + "struct Params {".len()..];
     let body = &body[..body.find('}').expect("struct Params is closed")];

@@ -295,6 +295,15 @@ class Client:
             )
         return obj
 
+    def _post_image(
+        self, path: str, accept: str, body: Tuple[bytes, str], query: List[Tuple[str, str]]
+    ) -> Tuple[int, Any, bytes]:
+        """POSTs an image body (``(bytes, content type)`` of :func:`_grasp_body`) to ``path``."""
+        data, kind = body
+        return self._request(
+            "POST", path, query=query, body=data, headers={"Content-Type": kind, "Accept": accept}
+        )
+
     # -- endpoints ---------------------------------------------------------------------------
 
     def grasps(
@@ -323,13 +332,11 @@ class Client:
         path; omit it when the server has ``--camera-config``); every grasp then has
         ``spatial``. ``reject_infeasible=True`` drops the grasps that fail a gripper check.
         """
-        data, kind = _grasp_body(image, depth, camera)
-        status, headers, answer = self._request(
-            "POST",
+        status, headers, answer = self._post_image(
             "/v1/grasps",
-            query=_query(top_k, min_confidence, roi, base, reject_infeasible),
-            body=data,
-            headers={"Content-Type": kind, "Accept": "application/json"},
+            "application/json",
+            _grasp_body(image, depth, camera),
+            _query(top_k, min_confidence, roi, base, reject_infeasible),
         )
         obj = _decode_json(status, headers, answer)
         try:
@@ -353,13 +360,11 @@ class Client:
     ) -> bytes:
         """PNG of ``image`` with the grasps drawn (``POST /v1/grasps/overlay``); same arguments
         as :meth:`grasps` (with depth, grasps failing a check are drawn dashed in red)."""
-        data, kind = _grasp_body(image, depth, camera)
-        status, headers, answer = self._request(
-            "POST",
+        status, headers, answer = self._post_image(
             "/v1/grasps/overlay",
-            query=_query(top_k, min_confidence, roi, base, reject_infeasible),
-            body=data,
-            headers={"Content-Type": kind, "Accept": "image/png"},
+            "image/png",
+            _grasp_body(image, depth, camera),
+            _query(top_k, min_confidence, roi, base, reject_infeasible),
         )
         if answer[:8] != PNG_SIGNATURE:
             raise TrigraspError(

@@ -1,7 +1,9 @@
 //! The WGSL kernels (wgpu backend): Channel concatenation by copying into a channel offset. Shader: `shaders/concat.wgsl`.
 
 use crate::backend::wgpu::params::wgsl_params;
-use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
+use crate::backend::wgpu::{
+    common_precision, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
+};
 use crate::ops::{check_output, to_u32, ChannelOffset};
 
 const OP: &str = "copy_channels";
@@ -27,6 +29,7 @@ pub fn copy_channels_gpu(
 ) -> Result<PreparedDispatch, GpuError> {
     let s = input.shape;
     check_output(OP, s, output.shape, offset)?;
+    let precision = common_precision(OP, &[input.precision, output.precision])?;
     let params = Params {
         batch: to_u32(OP, s.n)?,
         channels: to_u32(OP, s.c)?,
@@ -38,6 +41,7 @@ pub fn copy_channels_gpu(
     PreparedDispatch::new(
         ctx,
         ShaderFamily::Concat,
+        precision,
         OP,
         &params,
         &[(1, &input.buffer), (2, &output.buffer)],

@@ -3,18 +3,22 @@
 
 use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{
-    buffer_init, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
+    buffer_init, common_precision, GpuContext, GpuError, GpuPrecision, GpuTensor, PreparedDispatch,
+    ShaderFamily,
 };
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{to_u32, ChannelOffset};
 
 const OP: &str = "conv2d";
 
-/// Convolution weights on the device, packed in vec4 lanes of 4 output channels.
+/// Convolution weights on the device, packed in vec4 lanes of 4 output channels, stored in the
+/// precision of the tensors they convolve (cloning shares the buffers).
+#[derive(Clone)]
 pub struct GpuConv2dWeights {
     spec: Conv2dSpec,
     packed: wgpu::Buffer,
     bias: wgpu::Buffer,
+    precision: GpuPrecision,
 }
 
 /// Output channels a block of the blocked kernel covers (one vec4 lane each).
@@ -51,22 +55,40 @@ fn pack_weights(spec: &Conv2dSpec, weight: &[f32]) -> Vec<f32> {
 }
 
 impl GpuConv2dWeights {
-    /// Uploads and packs `weights` for `spec`.
+    /// Packs `weights` for `spec` and uploads them in `precision`.
     pub fn new(
         ctx: &GpuContext,
         spec: Conv2dSpec,
         weights: &Conv2dWeights,
+        precision: GpuPrecision,
     ) -> Result<Self, GpuError> {
         spec.validate()?;
         weights.check(&spec)?;
-        let packed = buffer_init(ctx, "conv weights", &pack_weights(&spec, &weights.weight))?;
-        let bias = buffer_init(ctx, "conv bias", &weights.bias)?;
-        Ok(Self { spec, packed, bias })
+        let packed = pack_weights(&spec, &weights.weight);
+        let packed = buffer_init(ctx, "conv weights", &packed, precision)?;
+        let bias = buffer_init(ctx, "conv bias", &weights.bias, precision)?;
+        Ok(Self { spec, packed, bias, precision })
     }
 
     /// The layer's spec.
     pub fn spec(&self) -> &Conv2dSpec {
         &self.spec
+    }
+
+    /// The packed weights (the layout of `pack_weights`; for an ungrouped layer
+    /// `[ceil(out / 4)][in][kh][kw]` x vec4 of 4 output channels).
+    pub(crate) fn packed(&self) -> &wgpu::Buffer {
+        &self.packed
+    }
+
+    /// The biases, one per output channel.
+    pub(crate) fn bias(&self) -> &wgpu::Buffer {
+        &self.bias
+    }
+
+    /// The precision the weights are stored in.
+    pub fn precision(&self) -> GpuPrecision {
+        self.precision
     }
 }
 
@@ -112,6 +134,9 @@ pub fn conv2d_gpu(
     let spec = &weights.spec;
     let is = input.shape;
     let os = check_call(spec, is, None, residual.map(|r| r.shape), output.shape, offset)?;
+    let mut precisions = vec![input.precision, weights.precision, output.precision];
+    precisions.extend(residual.map(|r| r.precision));
+    let precision = common_precision(OP, &precisions)?;
     let u = |v: usize| to_u32(OP, v);
     let x_blocks = os.w.div_ceil(LANES);
     let bpg = if spec.is_depthwise() { 1 } else { spec.out_per_group().div_ceil(LANES) };
@@ -155,7 +180,8 @@ pub fn conv2d_gpu(
     } else {
         ("conv2d_blocked", os.n * spec.groups * bpg * os.h * x_blocks)
     };
-    PreparedDispatch::new(ctx, ShaderFamily::Conv2d, entry, &params, &buffers, invocations)
+    let family = ShaderFamily::Conv2d;
+    PreparedDispatch::new(ctx, family, precision, entry, &params, &buffers, invocations)
 }
 
 #[cfg(test)]

@@ -8,9 +8,13 @@
 //! | `pool`      | `shaders/pool.wgsl`    |
 //! | `pointwise` | `shaders/pointwise.wgsl` |
 //! | `concat`    | `shaders/concat.wgsl`  |
+//! | `peaks`     | `shaders/peaks.wgsl`   |
+//! | `peak_heads` | `shaders/peak_heads.wgsl` |
 
 pub mod concat;
 pub mod conv2d;
+pub mod peak_heads;
+pub mod peaks;
 pub mod pointwise;
 pub mod pool;
 pub mod resize;

@@ -1,7 +1,9 @@
 //! The WGSL kernels (wgpu backend): Softmax over channels, sigmoid, elementwise add. Shader: `shaders/pointwise.wgsl`.
 
 use crate::backend::wgpu::params::wgsl_params;
-use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
+use crate::backend::wgpu::{
+    common_precision, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
+};
 use crate::ops::pointwise::check_same;
 use crate::ops::{to_u32, OpError};
 
@@ -35,10 +37,12 @@ pub fn softmax_channels_gpu(
 ) -> Result<PreparedDispatch, GpuError> {
     check_same("softmax_channels", input.shape, output.shape)?;
     let params = Params::of("softmax_channels", input)?;
+    let precision = common_precision("softmax_channels", &[input.precision, output.precision])?;
     let n = input.shape.n * input.shape.plane();
     PreparedDispatch::new(
         ctx,
         ShaderFamily::Pointwise,
+        precision,
         "softmax_channels",
         &params,
         &[(1, &input.buffer), (3, &output.buffer)],
@@ -54,9 +58,11 @@ pub fn sigmoid_gpu(
 ) -> Result<PreparedDispatch, GpuError> {
     check_same("sigmoid", input.shape, output.shape)?;
     let params = Params::of("sigmoid", input)?;
+    let precision = common_precision("sigmoid", &[input.precision, output.precision])?;
     PreparedDispatch::new(
         ctx,
         ShaderFamily::Pointwise,
+        precision,
         "sigmoid",
         &params,
         &[(1, &input.buffer), (3, &output.buffer)],
@@ -74,8 +80,10 @@ pub fn add_gpu(
     check_same("add", a.shape, b.shape)?;
     check_same("add", a.shape, output.shape)?;
     let params = Params::of("add", a)?;
+    let precision = common_precision("add", &[a.precision, b.precision, output.precision])?;
     let buffers = [(1, &a.buffer), (2, &b.buffer), (3, &output.buffer)];
-    PreparedDispatch::new(ctx, ShaderFamily::Pointwise, "add", &params, &buffers, a.shape.len())
+    let family = ShaderFamily::Pointwise;
+    PreparedDispatch::new(ctx, family, precision, "add", &params, &buffers, a.shape.len())
 }
 
 #[cfg(test)]

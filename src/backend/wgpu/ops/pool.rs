@@ -2,7 +2,9 @@
 //! pooling (ResNet stem). Shader: `shaders/pool.wgsl`.
 
 use crate::backend::wgpu::params::wgsl_params;
-use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
+use crate::backend::wgpu::{
+    common_precision, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
+};
 use crate::ops::pool::MaxPoolSpec;
 use crate::ops::{check_output, to_u32, ChannelOffset, OpError};
 use crate::tensor::Shape;
@@ -59,9 +61,11 @@ fn prepare(
     output: &GpuTensor,
     invocations: usize,
 ) -> Result<PreparedDispatch, GpuError> {
+    let precision = common_precision(entry, &[input.precision, output.precision])?;
     PreparedDispatch::new(
         ctx,
         ShaderFamily::Pool,
+        precision,
         entry,
         params,
         &[(1, &input.buffer), (2, &output.buffer)],

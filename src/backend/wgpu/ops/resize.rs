@@ -2,7 +2,9 @@
 //! `align_corners` settings. Shader: `shaders/resize.wgsl`.
 
 use crate::backend::wgpu::params::wgsl_params;
-use crate::backend::wgpu::{GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily};
+use crate::backend::wgpu::{
+    common_precision, GpuContext, GpuError, GpuTensor, PreparedDispatch, ShaderFamily,
+};
 use crate::ops::resize::{CornerAlignment, ResizeSpec};
 use crate::ops::{check_output, to_u32, ChannelOffset};
 
@@ -35,6 +37,7 @@ pub fn resize_bilinear_gpu(
     let is = input.shape;
     let os = spec.output_shape(is)?;
     check_output(OP, os, output.shape, offset)?;
+    let precision = common_precision(OP, &[input.precision, output.precision])?;
     let u = |v: usize| to_u32(OP, v);
     let params = Params {
         batch: u(is.n)?,
@@ -51,6 +54,7 @@ pub fn resize_bilinear_gpu(
     PreparedDispatch::new(
         ctx,
         ShaderFamily::Resize,
+        precision,
         "resize_bilinear",
         &params,
         &[(1, &input.buffer), (2, &output.buffer)],
