@@ -3,7 +3,9 @@
 Order: trigrasp's native CPU backend (`trigrasp bench model`, which also saves the input tensor
 and its outputs), trigrasp on the software adapter and on a hardware GPU where there is one, the
 ONNX export of the PyTorch twin, the Python peers (bench/peers.py: PyTorch, then ONNX Runtime
-and OpenVINO f32 and bf16 on the exported file), then `trigrasp serve` under wrk at concurrency
+and OpenVINO f32 and bf16 on the exported file), the AVX2-only rows (trigrasp with TRIGRASP_SIMD=narrow,
+OpenVINO f32 with ONEDNN_MAX_CPU_ISA=AVX2, PyTorch eager fp32 with ATEN_CPU_CAPABILITY=avx2; each
+reporting the kernels it ran), then `trigrasp serve` under wrk at concurrency
 1 and 8. Each process's peak RSS comes from wait4; the server's from its /proc status (VmHWM).
 Writes OUT/benchmarks.md and OUT/benchmarks.json and prints the table. Run it through bench/run,
 which makes the venv, installs wrk and builds the release binary.
@@ -40,6 +42,18 @@ ONNXRUNTIME = "onnxruntime fp32"
 OPENVINO_F32 = "openvino fp32"
 OPENVINO_BF16 = "openvino bf16"
 TORCH_COMPILED = "pytorch compiled bf16"
+# The AVX2-only rows: each system run as it would run on a CPU without AVX-512 or AMX, as far as
+# it can be told to (AVX2_LIMITS says how); their own table, never in the main one.
+AVX2_SUFFIX = ", AVX2 only"
+TRIGRASP_AVX2 = "trigrasp cpu" + AVX2_SUFFIX
+TRIGRASP_AVX2_PEAKS = "trigrasp cpu, heads at 5 peaks" + AVX2_SUFFIX
+OPENVINO_F32_AVX2 = OPENVINO_F32 + AVX2_SUFFIX
+TORCH_EAGER_AVX2 = "pytorch eager fp32" + AVX2_SUFFIX
+AVX2_LIMITS = {
+    TRIGRASP_AVX2: {"TRIGRASP_SIMD": "narrow"},
+    OPENVINO_F32_AVX2: {"ONEDNN_MAX_CPU_ISA": "AVX2"},
+    TORCH_EAGER_AVX2: {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2"},
+}
 SPREAD_KEYS = ("median_ms", "min_ms", "max_ms", "p90_ms", "runs")
 
 
@@ -172,6 +186,7 @@ class Bench:
         self.systems: dict[str, dict] = {}
         self.trigrasp_report: dict | None = None
         self.bf16_report: dict | None = None
+        self.avx2_report: dict | None = None
         self.http: dict = {}
         self.scales: list[dict] = []
         self.notes: list[str] = []
@@ -196,11 +211,12 @@ class Bench:
             return None
         return child.stdout.splitlines()[0].removeprefix("adapter: ").strip()
 
-    def trigrasp_model(self, name: str, backend: str, runs: int, warmup: int, extra: list[str]) -> dict | None:
+    def trigrasp_model(self, name: str, backend: str, runs: int, warmup: int, extra: list[str],
+                       env: dict | None = None) -> dict | None:
         a = self.args
         cmd = [self.trigrasp, "bench", "model", "--backend", backend, "--size", str(a.size), "--runs", str(runs),
                "--warmup", str(warmup), "--image", str(a.frame), "--json", *extra]
-        child = run_child(cmd, a.timeout, self.env)
+        child = run_child(cmd, a.timeout, {**self.env, **(env or {})})
         if child.rc != 0:
             self.record(name, child, {"error": child.failure()})
             return None
@@ -256,7 +272,7 @@ class Bench:
         dump = self.scratch / "trigrasp-cpu-bf16.f32"
         report = self.trigrasp_model(TRIGRASP_BF16, "cpu", a.runs, a.warmup,
                                      ["--precision", "bf16", "--layer-runs", str(a.layer_runs), "--gemm-size", "0",
-                                      "--save-outputs", str(dump)])
+                                      "--amx-gemm-size", "1024", "--save-outputs", str(dump)])
         if report is None:
             return
         self.bf16_report = report
@@ -285,13 +301,14 @@ class Bench:
                     log(f"  {report['backend']}, heads {r['heads']}, scales {r['scales']}: {r['median_ms']:.2f} ms, "
                         f"{r['ratio_to_one_scale']:.2f}x, {r['ms_per_extra_scale']:.2f} ms per extra scale")
 
-    def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None) -> None:
+    def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None,
+             env: dict | None = None) -> None:
         a = self.args
         cmd = [sys.executable, str(ROOT / "bench" / "peers.py"), "run", system, "--weights", str(a.weights),
                "--input", str(self.input), "--size", str(a.size), "--reference", str(self.reference),
                "--threads", str(a.threads), "--warmup", str(a.warmup), "--runs", str(a.runs), *extra]
-        log(f"{name} ({system})")
-        child = run_child(cmd, timeout or a.timeout)
+        log(f"{name} ({system})" + (f" with {' '.join(f'{k}={v}' for k, v in env.items())}" if env else ""))
+        child = run_child(cmd, timeout or a.timeout, env)
         try:
             result = child.json()
         except ValueError as e:
@@ -324,6 +341,31 @@ class Bench:
         self.peer(ONNXRUNTIME, "onnxruntime", ["--onnx", str(onnx)])
         self.peer(OPENVINO_F32, "openvino-f32", ["--onnx", str(onnx)])
         self.peer(OPENVINO_BF16, "openvino-bf16", ["--onnx", str(onnx)])
+        if a.no_avx2:
+            self.notes.append("The AVX2-only rows were skipped (--no-avx2).")
+        else:
+            self.run_avx2(onnx)
+
+    def run_avx2(self, onnx: Path) -> None:
+        """The issue's AVX2-only target: each system limited to AVX2 as far as it can be (AVX2_LIMITS),
+        with what each reports of the kernels it then ran, so the limit is shown and not assumed."""
+        a = self.args
+        log("trigrasp bench model --backend cpu with TRIGRASP_SIMD=narrow (AVX2 only)")
+        dump = self.scratch / "trigrasp-cpu-avx2.f32"
+        report = self.trigrasp_model(TRIGRASP_AVX2, "cpu", a.runs, a.warmup,
+                                     ["--layer-runs", "0", "--gemm-size", "1024", "--save-outputs", str(dump)],
+                                     AVX2_LIMITS[TRIGRASP_AVX2])
+        if report is not None:
+            self.avx2_report = report
+            row = self.systems[TRIGRASP_AVX2]
+            row["max_abs_diff"] = compare(dump, self.reference)
+            row["gemm_kernels"] = (report.get("gemm") or {}).get("kernels")
+            row["gemm_gflops"] = (report.get("gemm") or {}).get("gflops")
+            peaks = report["backends"][0].get("heads_at_peaks")
+            if peaks:
+                self.systems[TRIGRASP_AVX2_PEAKS] = {**spread_of(peaks), "peak_rss_mib": row["peak_rss_mib"]}
+        self.peer(OPENVINO_F32_AVX2, "openvino-f32", ["--onnx", str(onnx)], env=AVX2_LIMITS[OPENVINO_F32_AVX2])
+        self.peer(TORCH_EAGER_AVX2, "torch-eager", [], env=AVX2_LIMITS[TORCH_EAGER_AVX2])
 
     # ------------------------------------------------------------ HTTP
 
@@ -423,7 +465,8 @@ def verdict(systems: dict, ours_name: str = TRIGRASP_CPU) -> list[str]:
     ort = systems.get("onnxruntime fp32", {})
     if "median_ms" in ort:
         lines.append(f"against ONNX Runtime fp32: {ratio_text('onnxruntime', ort['median_ms'], ours)}")
-    torch_rows = {k: v for k, v in systems.items() if k.startswith("pytorch") and "median_ms" in v}
+    torch_rows = {k: v for k, v in systems.items()
+                  if k.startswith("pytorch") and not k.endswith(AVX2_SUFFIX) and "median_ms" in v}
     if torch_rows:
         best = min(torch_rows, key=lambda k: torch_rows[k]["median_ms"])
         lines.append(f"against PyTorch's best here ({best}): {ratio_text(best, torch_rows[best]['median_ms'], ours)}")
@@ -494,6 +537,81 @@ def runtime_verdicts(bench: Bench, table: str = "the stage table below") -> list
     return lines
 
 
+def isa_evidence(name: str, s: dict) -> str:
+    """What an AVX2-only row reports of the kernels it ran: the proof of its limit, or its gaps."""
+    if name.startswith("trigrasp"):
+        kernels = s.get("gemm_kernels")
+        return ("AVX-512 loop copies and AMX off; the gemm crate's f32 products on its "
+                f"`{kernels}` kernels") if kernels else "AVX-512 loop copies and AMX off"
+    if "primitive_types" in s:
+        kinds = s["primitive_types"]
+        wide = {k: n for k, n in kinds.items() if "avx512" in k.lower() or "amx" in k.lower()}
+        avx2 = sum(n for k, n in kinds.items() if "avx2" in k.lower())
+        said = f"{avx2} nodes on `*avx2*` kernels"
+        if wide:
+            said += ("; still wider: " + ", ".join(f"`{k}` x{n}" for k, n in wide.items()) +
+                     " (OpenVINO's own JIT kernels, which ONEDNN_MAX_CPU_ISA does not limit)")
+        else:
+            said += "; none on AVX-512 or AMX kernels"
+        return said
+    if "cpu_capability" in s:
+        return (f"ATen kernels at capability `{s['cpu_capability']}`; its oneDNN convolutions asked to stay at "
+                "AVX2 by ONEDNN_MAX_CPU_ISA (PyTorch names no kernels to check it by)")
+    return "-"
+
+
+def avx2_verdict(systems: dict, report: dict | None) -> str:
+    """The AVX2-only target: trigrasp (whole maps, TRIGRASP_SIMD=narrow) against the best peer run
+    under the same limit; a miss names the largest stage of that run's stage table (`report`)."""
+    ours = systems.get(TRIGRASP_AVX2)
+    peers = {k: v for k, v in systems.items()
+             if k.endswith(AVX2_SUFFIX) and not k.startswith("trigrasp") and "median_ms" in v}
+    head = f"AVX2 only, whole maps: `{TRIGRASP_AVX2}` against the best peer under the same limit, target 1x"
+    if not (ours and "median_ms" in ours):
+        return f"{head}: not judged, {unmeasured(TRIGRASP_AVX2, ours)}"
+    if not peers:
+        return f"{head}: not judged, no limited peer was measured (see notes)"
+    best = min(peers, key=lambda k: peers[k]["median_ms"])
+    r = peers[best]["median_ms"] / ours["median_ms"]
+    said = f"`{best}`, {r:.2f}x ({peers[best]['median_ms']:.2f} / {ours['median_ms']:.2f} ms: " + \
+           (f"trigrasp {r:.2f}x faster)" if r >= 1 else f"the peer {1 / r:.2f}x faster)")
+    if r >= 1:
+        return f"{head}: **met**, {said}"
+    stage = largest_stage(report)
+    if not stage:
+        return f"{head}: **missed**, {said}; no stage table in this run to say which stage holds it back"
+    return (f"{head}: **missed**, {said}; held back most by `{stage['stage']}`, the largest stage of the AVX2-only "
+            f"run's stage table ({stage['ms']:.2f} of {stage['total_ms']:.2f} ms, "
+            f"{100 * stage['ms'] / stage['total_ms']:.0f}%, in the detector's inference)")
+
+
+def avx2_section(bench: "Bench") -> list[str]:
+    """The AVX2-only table: each limited system, its limit, what it reported running, its times."""
+    systems = bench.systems
+    rows = [k for k in systems if k.endswith(AVX2_SUFFIX)]
+    if not rows:
+        return []
+    L = ["", "## AVX2-only hosts",
+         "Most CPUs a robot cell runs on have no AMX, many no AVX-512. Each system below is run as it would run "
+         "on an AVX2-only CPU, as far as it can be told to (the environment column), on the same input; the "
+         "kernels column is what each reported running, so the limit is shown, not assumed. ONNX Runtime is not "
+         "here: its MLAS kernels are chosen by CPUID and it has no switch to limit them, so no AVX2-only figure "
+         "of it can be measured on this CPU.", "",
+         "| system | environment | kernels it ran | median ms | p90 | runs | max abs diff |",
+         "|---|---|---|---:|---:|---:|---:|"]
+    for name in rows:
+        s = systems[name]
+        env = " ".join(f"`{k}={v}`" for k, v in AVX2_LIMITS.get(name, AVX2_LIMITS.get(
+            TRIGRASP_AVX2 if name.startswith("trigrasp") else name, {})).items())
+        if "median_ms" not in s:
+            L.append(f"| {name} | {env} | - | {'not measured' if 'unsupported' in s else 'failed'} | | | |")
+            continue
+        L.append(f"| {name} | {env} | {isa_evidence(name, s)} | {s['median_ms']:.2f} | {s['p90_ms']:.2f} "
+                 f"| {s['runs']} | {fmt(s.get('max_abs_diff'))} |")
+    L += ["", f"- {avx2_verdict(systems, bench.avx2_report)}."]
+    return L
+
+
 def shown_path(p: Path) -> str:
     """`p` relative to the repository root where it lies inside it."""
     p = Path(p).resolve()
@@ -521,7 +639,7 @@ def versions(systems: dict) -> list[str]:
 def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float) -> str:
     a, systems, rep = bench.args, bench.systems, bench.trigrasp_report or {}
     ours = systems[TRIGRASP_CPU]["median_ms"]
-    forward = {k: v for k, v in systems.items() if not k.startswith("trigrasp serve")}
+    forward = {k: v for k, v in systems.items() if not k.startswith("trigrasp serve") and not k.endswith(AVX2_SUFFIX)}
     L = [
         "# Benchmarks",
         "",
@@ -583,6 +701,7 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
           "A missed target names the stage that holds trigrasp back: the largest stage of the stage table below "
           "(the detector's inference in that precision).", ""]
     L += [f"- {v}." for v in runtime_verdicts(bench)]
+    L += avx2_section(bench)
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
     g = rep.get("gemm")
     if cpu and g:
@@ -596,22 +715,33 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
         if layers:
             L += [f"- Convolutions alone (each layer timed by itself, median of {a.layer_runs}): {layers['total_ms']:.2f} ms, "
                   f"**{layers['gflops']:.1f} GFLOP/s, {100 * layers['share_of_gemm_peak']:.0f}% of the peak**."]
+            amx = (bench.bf16_report or {}).get("amx_gemm")
             if bf16:
+                if amx:
+                    L.append(f"- AMX peak: one {amx['size']}x{amx['size']}x{amx['size']} bf16 product on AMX tiles "
+                             f"(`{amx['kernels']}`, the kernel of the channels-last layers) on {amx['threads']} threads, "
+                             f"{amx['median_ms']:.2f} ms median of {amx['runs']}: **{amx['gflops']:.1f} GFLOP/s** "
+                             f"({amx['gflops'] / g['gflops']:.1f}x the f32 peak).")
+                share = (f"{100 * bf16['gflops'] / amx['gflops']:.0f}% of the AMX peak" if amx
+                         else "the AMX peak not measured")
                 L.append(f"- The same in bf16 on AMX: {bf16['total_ms']:.2f} ms, **{bf16['gflops']:.1f} GFLOP/s, "
-                         f"{100 * bf16['gflops'] / g['gflops']:.0f}% of the f32 peak** (AMX's own peak is several times higher). "
+                         f"{share}** ({100 * bf16['gflops'] / g['gflops']:.0f}% of the f32 peak). "
                          "Each layer is timed alone on the planar kernels (`conv2d_native_into`, planar f32 in and out); "
                          "the bf16 plan runs them channels-last instead, which the stage table below times.")
-            head = "| part | layers | GMAC | ms | GFLOP/s | share of peak |" + (" bf16 ms | bf16 GFLOP/s |" if bf16 else "")
-            L += ["", head, "|---|---:|---:|---:|---:|---:|" + ("---:|---:|" if bf16 else "")]
+            head = "| part | layers | GMAC | ms | GFLOP/s | share of peak |" + \
+                (" bf16 ms | bf16 GFLOP/s | share of AMX peak |" if bf16 else "")
+            L += ["", head, "|---|---:|---:|---:|---:|---:|" + ("---:|---:|---:|" if bf16 else "")]
             for grp in layers["groups"]:
                 extra = ""
                 if bf16:
                     other = next((o for o in bf16["groups"] if o["name"] == grp["name"]), None)
-                    extra = f" {other['ms']:.2f} | {other['gflops']:.1f} |" if other else " - | - |"
+                    of_amx = f"{100 * other['gflops'] / amx['gflops']:.0f}%" if (other and amx) else "-"
+                    extra = f" {other['ms']:.2f} | {other['gflops']:.1f} | {of_amx} |" if other else " - | - | - |"
                 L.append(f"| {grp['name']} | {grp['layers']} | {grp['macs'] / 1e9:.2f} | {grp['ms']:.2f} | {grp['gflops']:.1f} "
                          f"| {100 * grp['gflops'] / g['gflops']:.0f}% |" + extra)
-    staged = [(r["backends"][0]["description"], r["backends"][0].get("detector_stages"))
-              for r in (rep, bench.bf16_report or {}) if r.get("backends")]
+    staged = [(r["backends"][0]["description"] + suffix, r["backends"][0].get("detector_stages"))
+              for r, suffix in ((rep, ""), (bench.bf16_report or {}, ""), (bench.avx2_report or {}, AVX2_SUFFIX))
+              if r.get("backends")]
     staged = [(d, s) for d, s in staged if s]
     if staged:
         L += ["", "## Where the detector's inference spends its time",
@@ -716,6 +846,7 @@ def main() -> int:
     ap.add_argument("--no-compile", action="store_true", help="skip PyTorch compiled bf16")
     ap.add_argument("--no-http", action="store_true", help="skip the HTTP benchmark")
     ap.add_argument("--no-scales", action="store_true", help="skip the multi-scale detector timing")
+    ap.add_argument("--no-avx2", action="store_true", help="skip the AVX2-only rows (trigrasp, OpenVINO, PyTorch limited)")
     ap.add_argument("--scales-runs", type=int, help="timed detections per scale set (default 20; quick 3)")
     ap.add_argument("--runs", type=int, help="timed forward passes per system (default 100; quick 5)")
     ap.add_argument("--warmup", type=int, help="untimed passes first (default 10; quick 2)")

@@ -127,7 +127,9 @@ def torch_system(system: str, args) -> tuple[dict, object, dict]:
     start = time.perf_counter()
     model = load_twin(args.weights)
     x = torch.from_numpy(read_f32(args.input, (1, 3, args.size, args.size)).copy())
-    extra = {"torch": torch.__version__, "threads": torch.get_num_threads()}
+    extra = {"torch": torch.__version__, "threads": torch.get_num_threads(),
+             # What ATEN_CPU_CAPABILITY (the AVX2-only rows) left PyTorch's own kernels.
+             "cpu_capability": torch.backends.cpu.get_cpu_capability()}
     if system in ("torch-eager-cl", "torch-compile-bf16"):
         model = model.to(memory_format=torch.channels_last)
         x = x.contiguous(memory_format=torch.channels_last)
@@ -194,6 +196,15 @@ def openvino_system(precision: str, args) -> tuple[dict, object, dict]:
     if extra["inference_precision_hint"] != precision:
         raise RuntimeError(f"asked for INFERENCE_PRECISION_HINT {precision}, the compiled model has "
                            f"{extra['inference_precision_hint']}")
+    # The kernels each node compiled to (jit_avx512_FP32, brgconv_avx512_amx, jit_avx2...): what
+    # ONEDNN_MAX_CPU_ISA (the AVX2-only rows) really limited, counted by name.
+    kinds: dict[str, int] = {}
+    for op in compiled.get_runtime_model().get_ops():
+        info = op.get_rt_info()
+        if "primitiveType" in info:
+            kind = info["primitiveType"].astype(str)
+            kinds[kind] = kinds.get(kind, 0) + 1
+    extra["primitive_types"] = dict(sorted(kinds.items(), key=lambda kv: -kv[1]))
     request = compiled.create_infer_request()
     x = read_f32(args.input, (1, 3, args.size, args.size)).copy()
     extra.update(threads=args.threads, setup_s=time.perf_counter() - start)

@@ -211,6 +211,10 @@ enum BenchCommand {
         /// Side of the square sgemm timed as the GEMM peak (0: skip).
         #[arg(long, default_value_t = 1024)]
         gemm_size: usize,
+        /// Side of the square bf16 product timed on AMX tiles as the AMX peak (0: skip; a
+        /// multiple of 32; skipped on CPUs without AMX, or under TRIGRASP_SIMD=narrow).
+        #[arg(long, default_value_t = 0, value_parser = amx_gemm_side)]
+        amx_gemm_size: usize,
         /// PNG or JPEG to preprocess into the input (centred square); default: a fixed fill.
         #[arg(long)]
         image: Option<PathBuf>,
@@ -269,6 +273,16 @@ struct Scales(Vec<f32>);
 
 fn parse_scales_arg(text: &str) -> Result<Scales, String> {
     parse_scales(text).map(Scales).map_err(|e| e.to_string())
+}
+
+/// `--amx-gemm-size`: 0 (skip) or a positive multiple of 32 (whole AMX blocks).
+fn amx_gemm_side(text: &str) -> Result<usize, String> {
+    let side: usize = text.parse().map_err(|_| format!("not a whole number: {text:?}"))?;
+    if side.is_multiple_of(32) && side <= 8192 {
+        Ok(side)
+    } else {
+        Err(format!("{side} is not 0 or a multiple of 32 up to 8192"))
+    }
 }
 
 fn open_gpu(adapter: &str) -> Result<GpuContext> {
@@ -647,6 +661,7 @@ fn run(cli: Cli) -> Result<()> {
                     warmup,
                     layer_runs,
                     gemm_size,
+                    amx_gemm_size,
                     image,
                     save_input,
                     save_outputs,
@@ -663,6 +678,7 @@ fn run(cli: Cli) -> Result<()> {
                 runs,
                 layer_runs,
                 gemm_size: (gemm_size > 0).then_some(gemm_size),
+                amx_gemm_size: (amx_gemm_size > 0).then_some(amx_gemm_size),
                 image,
                 save_input,
                 save_outputs,

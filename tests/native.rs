@@ -544,14 +544,22 @@ fn native_resize_equals_the_twin_bitwise() {
 }
 
 /// `TRIGRASP_SIMD=narrow` (the second native run of `.ci/run`) turns the AVX-512 copies of the
-/// hot loops and AMX off, as on an AVX2-only CPU; the other tests of this file then check the
-/// narrow paths against the twin.
+/// hot loops, AMX and the `gemm` crate's AVX-512 kernels off, as on an AVX2-only CPU; the other
+/// tests of this file then check the narrow paths against the twin.
 #[test]
 fn the_simd_switch_selects_the_narrow_paths() {
-    use trigrasp::backend::native::{has_wide_simd, narrow_simd_forced};
+    use trigrasp::backend::native::{has_wide_simd, narrow_simd_forced, SgemmKernels};
     if narrow_simd_forced() {
         assert!(!has_wide_simd(), "narrow asked for: no AVX-512 copies");
         assert!(!amx::available(), "narrow asked for: no AMX");
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            assert_eq!(
+                SgemmKernels::current(),
+                SgemmKernels::Avx2,
+                "narrow asked for: the gemm crate's f32 products on its AVX2 kernels too"
+            );
+        }
         eprintln!("native kernels: narrow SIMD paths (TRIGRASP_SIMD=narrow)");
     } else {
         #[cfg(target_arch = "x86_64")]
@@ -563,6 +571,7 @@ fn the_simd_switch_selects_the_narrow_paths() {
                 && is_x86_feature_detected!("fma"),
             "without the switch the wide paths run exactly where the CPU has AVX-512"
         );
+        assert_eq!(SgemmKernels::current(), SgemmKernels::Native);
         eprintln!(
             "native kernels: {} SIMD paths, AMX {}",
             if has_wide_simd() { "wide (AVX-512)" } else { "narrow" },

@@ -13,7 +13,7 @@ use thiserror::Error;
 
 use super::{filled, gflops, Spread};
 use crate::backend::native::{
-    conv2d_native_into, ConvScratch, NativeBackend, NativeOptions, PackedConv,
+    conv2d_native_into, sgemm, ConvScratch, NativeBackend, NativeOptions, PackedConv, SgemmKernels,
 };
 use crate::backend::wgpu::PlanTraffic;
 use crate::backend::{
@@ -67,6 +67,9 @@ pub struct ModelBenchConfig {
     pub layer_runs: usize,
     /// Side of the square sgemm that gives the GEMM peak (`None`: skip it).
     pub gemm_size: Option<usize>,
+    /// Side of the square bf16 product that gives the AMX peak (`None`: skip it; a multiple
+    /// of 32).
+    pub amx_gemm_size: Option<usize>,
     /// A PNG or JPEG preprocessed as the detector does (centred square ROI); `None`: a fixed fill.
     pub image: Option<PathBuf>,
     /// Write the input tensor here (raw little-endian f32, NCHW).
@@ -85,6 +88,8 @@ pub struct GemmPeak {
     pub size: usize,
     /// Threads given to the `gemm` crate.
     pub threads: usize,
+    /// The crate's kernels it ran on (`avx2 (fma)` under `TRIGRASP_SIMD=narrow`).
+    pub kernels: &'static str,
     /// Time of one sgemm.
     #[serde(flatten)]
     pub spread: Spread,
@@ -241,6 +246,8 @@ pub struct ModelBenchReport {
     pub warmup: usize,
     /// The GEMM peak, when measured.
     pub gemm: Option<GemmPeak>,
+    /// The AMX peak (bf16 on tiles), when asked for and the CPU has AMX.
+    pub amx_gemm: Option<GemmPeak>,
     /// One per requested backend.
     pub backends: Vec<BackendReport>,
 }
@@ -254,11 +261,11 @@ pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
     let parallelism =
         if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     let n = size as isize;
-    let mut sgemm = || -> Result<(), std::convert::Infallible> {
+    let mut product = || -> Result<(), std::convert::Infallible> {
         // SAFETY: a, b and c each hold size * size f32 in row-major order (row stride n, column
         // stride 1); c does not alias a or b; read_dst is false, so c's contents are not read.
         unsafe {
-            gemm::gemm(
+            sgemm(
                 size,
                 size,
                 size,
@@ -274,18 +281,57 @@ pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
                 n,
                 0.0f32,
                 1.0f32,
-                false,
-                false,
-                false,
                 parallelism,
             );
         }
         Ok(())
     };
-    let _ = sgemm();
-    let Ok(spread) = Spread::measure(runs, sgemm);
+    let _ = product();
+    let Ok(spread) = Spread::measure(runs, product);
     let flops = 2 * (size as u64).pow(3);
-    GemmPeak { size, threads, spread, gflops: gflops(flops, spread.median_ms) }
+    GemmPeak {
+        size,
+        threads,
+        kernels: SgemmKernels::current().name(),
+        spread,
+        gflops: gflops(flops, spread.median_ms),
+    }
+}
+
+/// Times one `size x size x size` bf16 product on AMX tiles (`amx::product_bf16`, the kernel of
+/// the channels-last layers), its rows split across `threads` threads: the AMX peak as trigrasp's
+/// own kernel reaches it. `None` without AMX or when `size` is not a positive multiple of 32.
+pub fn amx_gemm_peak(size: usize, threads: usize, runs: usize) -> Option<GemmPeak> {
+    use crate::backend::native::amx;
+    use rayon::prelude::*;
+    if !amx::available() || size == 0 || !size.is_multiple_of(32) {
+        return None;
+    }
+    let a: Vec<u16> =
+        filled(Shape::new(1, 1, size, size)).into_vec().into_iter().map(amx::to_bf16).collect();
+    let fill = filled(Shape::new(1, 1, size, size)).into_vec();
+    let w = amx::pack_weight_blocks(size, size, |r, c| fill[r * size + c]);
+    let mut c = vec![0.0f32; size * size];
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build().ok()?;
+    // Whole 32-row blocks per thread.
+    let rows = size.div_ceil(32 * threads.max(1)) * 32;
+    let mut product = || -> Result<(), ()> {
+        pool.install(|| {
+            c.par_chunks_mut(rows * size).zip(a.par_chunks(rows * size)).try_for_each(|(dst, a)| {
+                amx::product_bf16(dst.len() / size, size, size, a, &w, dst).ok_or(())
+            })
+        })
+    };
+    product().ok()?;
+    let spread = Spread::measure(runs, product).ok()?;
+    let flops = 2 * (size as u64).pow(3);
+    Some(GemmPeak {
+        size,
+        threads,
+        kernels: "amx bf16 (trigrasp's tile kernel)",
+        spread,
+        gflops: gflops(flops, spread.median_ms),
+    })
 }
 
 /// The benchmark input: `image` preprocessed as the detector does, or a fixed fill.
@@ -567,7 +613,9 @@ pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelB
     if let Some(path) = &config.save_input {
         write_f32(path, &[input.data()])?;
     }
-    let gemm = config.gemm_size.map(|n| gemm_peak(n, NativeOptions::default().threads, 10));
+    let threads = NativeOptions::default().threads;
+    let gemm = config.gemm_size.map(|n| gemm_peak(n, threads, 10));
+    let amx_gemm = config.amx_gemm_size.and_then(|n| amx_gemm_peak(n, threads, 10));
     let mut backends = Vec::new();
     for (i, &choice) in config.backends.iter().enumerate() {
         let (report, outputs) = bench_backend(&model, choice, &input, config, gemm.as_ref())?;
@@ -588,6 +636,7 @@ pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelB
         macs: plan.macs(model.network()),
         warmup: config.warmup,
         gemm,
+        amx_gemm,
         backends,
     })
 }
@@ -607,8 +656,15 @@ impl std::fmt::Display for ModelBenchReport {
         if let Some(g) = &self.gemm {
             writeln!(
                 f,
-                "gemm peak: {0}x{0}x{0} sgemm on {1} threads: {2:.2} ms, {3:.1} GFLOP/s",
-                g.size, g.threads, g.spread.median_ms, g.gflops
+                "gemm peak: {0}x{0}x{0} sgemm on {1} threads ({4} kernels): {2:.2} ms, {3:.1} GFLOP/s",
+                g.size, g.threads, g.spread.median_ms, g.gflops, g.kernels
+            )?;
+        }
+        if let Some(g) = &self.amx_gemm {
+            writeln!(
+                f,
+                "amx peak: {0}x{0}x{0} bf16 product on {1} threads ({4}): {2:.2} ms, {3:.1} GFLOP/s",
+                g.size, g.threads, g.spread.median_ms, g.gflops, g.kernels
             )?;
         }
         let share = |s: Option<f64>| s.map_or("-".into(), |s| format!("{:.0}%", 100.0 * s));

@@ -280,6 +280,30 @@ pub(crate) unsafe fn gemm_bf16(
     unsafe { release_tiles() };
 }
 
+/// `dst (m x n) = A (m x k) * W (k x n)` on AMX tiles on the calling thread, through the
+/// kernel of the channels-last layers ([`gemm_bf16_rows`]): `a` row-major bf16 bits, `w` as
+/// [`pack_weight_blocks`] lays out `k x n`, `dst` row-major f32. `None`, and nothing written,
+/// when AMX is not [`available`] or a size is not a multiple of 32 or a slice is too short.
+pub fn product_bf16(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[u16],
+    w: &[u32],
+    dst: &mut [f32],
+) -> Option<()> {
+    let whole = |x: usize| x > 0 && x.is_multiple_of(32);
+    let fits = a.len() >= m * k && w.len() >= k / 2 * n && dst.len() >= m * n;
+    if !(available() && whole(m) && whole(k) && whole(n) && fits) {
+        return None;
+    }
+    // SAFETY: AMX is available; m is a whole number of 32-row blocks, so a's m rows of k values
+    // and dst's m rows of n values (checked above) are all the kernel reads and writes; w holds
+    // the packed k x n (k / 2 pair rows of n).
+    unsafe { gemm_bf16_rows(m, k, n, a.as_ptr(), k, &[0], w.as_ptr(), dst.as_mut_ptr(), n) };
+    Some(())
+}
+
 /// W (`k x n`, both multiples of 32) in the layout `gemm_bf16_rows` reads: column blocks of
 /// 32, each its `k / 2` pair rows of 32 pairs one after the other, so that every tile load
 /// reads one contiguous run.

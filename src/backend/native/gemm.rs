@@ -1,4 +1,4 @@
-//! The matrix products under the planar kernels: f32 through the `gemm` crate ([`gemm_into`],
+//! The matrix products under the planar kernels: f32 through the `gemm` crate (`sgemm.rs`; [`gemm_into`],
 //! [`gemm_accumulate`]), bf16 on AMX tiles for one pixel chunk ([`chunk_bf16`]), and either,
 //! finished, for one block ([`finished_product`], the fused blocks' 1x1 layers). [`DstBlock`]
 //! lets parallel tasks write disjoint column blocks of one output matrix.
@@ -6,6 +6,7 @@
 use super::amx::{self, PackedA};
 use super::epilogue::Finish;
 use super::scratch::ThreadScratch;
+use super::sgemm::{sgemm, Parallelism};
 use crate::ops::conv2d::Conv2dWeights;
 
 /// Where a GEMM writes: element (i, j) at `ptr + i * row_stride + j`. Raw, so that threads can
@@ -55,13 +56,13 @@ pub(super) unsafe fn gemm_into(
             && rhs.len() >= (k - 1) * rhs_row_stride + n
     );
     let parallelism = if threads > 1 && m * n * k > 1 << 16 {
-        gemm::Parallelism::Rayon(threads)
+        Parallelism::Rayon(threads)
     } else {
-        gemm::Parallelism::None
+        Parallelism::None
     };
     // SAFETY: lhs and rhs cover their strided extents (asserted); dst is the caller's promise.
     unsafe {
-        gemm::gemm(
+        sgemm(
             m,
             n,
             k,
@@ -77,9 +78,6 @@ pub(super) unsafe fn gemm_into(
             rhs_row_stride as isize,
             1.0f32,
             1.0f32,
-            false,
-            false,
-            false,
             parallelism,
         );
     }

@@ -38,6 +38,7 @@ mod pixel_chunks;
 mod plan;
 mod resize;
 mod scratch;
+mod sgemm;
 mod simd;
 mod strategy;
 
@@ -48,6 +49,7 @@ pub use packing::{LayerWeights, PackedConv};
 pub use plan::NativePlan;
 pub use resize::resize_bilinear_native_into;
 pub use scratch::ConvScratch;
+pub use sgemm::{sgemm, SgemmKernels};
 pub(crate) use simd::wide_simd;
 pub use simd::{has_wide_simd, narrow_simd_forced, SIMD_ENV};
 pub use strategy::{runs_in_bf16, ChannelsLastKind, ConvStrategy};
