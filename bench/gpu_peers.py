@@ -534,8 +534,10 @@ class Drive:
         label = f"trigrasp {be} {precision}"
         with self.steps(f"{label} ({a.trigrasp_runs} runs after {a.trigrasp_warmup} warm-up; detector; nodes)") as st:
             try:
+                more = [b for b in a.trigrasp_batches if b > 1]
                 r = self.bench_model(be, a.trigrasp_runs, a.trigrasp_warmup,
-                                     ["--precision", precision, "--save-outputs", str(dump), "--nodes"],
+                                     ["--precision", precision, "--save-outputs", str(dump), "--nodes",
+                                      *(["--batches", ",".join(map(str, more))] if more else [])],
                                      max(60, min(600, self.left())))
             except (RuntimeError, ValueError) as e:
                 self.add({"system": label, "batch": 1, "error": str(e)[:1500]})
@@ -553,6 +555,13 @@ class Drive:
             else:
                 self.add({"system": detector, "batch": 1, "not_measured": "the binary gave no detector timing"})
                 self.missing.append(detector)
+            for t in b.get("batches") or []:
+                self.add({"system": label, "batch": t["batch"], **self.timing(t["forward"]),
+                          "images_per_s": t["forward_images_per_s"], "description": b["description"],
+                          "warmup": a.trigrasp_warmup})
+                self.add({"system": f"{label} detector", "batch": t["batch"], **self.timing(t["detector"]),
+                          "images_per_s": t["detector_images_per_s"], "description": b["description"],
+                          "warmup": a.trigrasp_warmup})
             self.facts.setdefault("trigrasp_adapter_description", b["description"])
             profile = {"precision": precision, "clock": b.get("profile_clock"), "why_not": b.get("no_profile"),
                        "stages": b.get("detector_stages"), "nodes": b.get("detector_nodes")}
@@ -828,7 +837,8 @@ def render(doc: dict, a) -> str:
         L.append("")
     if doc.get("best"):
         L += ["## Images/s: batch 1 and the best batch", "",
-              "Each system's batch-1 rate and its best over the batches measured (trigrasp runs batch 1 only).", "",
+              "Each system's batch-1 rate and its best over the batches measured (trigrasp: `--trigrasp-batches`, the same "
+              "input repeated, run as one batch: forward and detector).", "",
               "| system | batch 1 images/s | best batch | images/s there |", "|---|---:|---:|---:|"]
         for b in doc["best"]:
             one = b["batch_1_images_per_s"]
@@ -938,6 +948,8 @@ def drive_args(argv: list[str]):
     ap.add_argument("--out-dir", type=Path, help="folder for benchmarks-gpu.md/.json (default docs/; with --adapter "
                                                  "software bench/out/gpu-software/)")
     ap.add_argument("--batches", type=parse_batches, help="PyTorch batch sizes (default 1,8,32; software 1,4, quick 1,2)")
+    ap.add_argument("--trigrasp-batches", type=parse_batches,
+                    help="trigrasp's batch sizes (default 1,8,32 on hardware; software 1: a batch there takes minutes)")
     ap.add_argument("--compile-batches", type=parse_batches,
                     help="batch sizes of the compiled row (default: --batches; software 1: a CPU compile takes minutes)")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
@@ -972,6 +984,7 @@ def drive_args(argv: list[str]):
         a.torch_runs, a.torch_warmup = (2, 1) if q else (3, 1)
         a.batches = a.batches or ([1, 2] if q else [1, 4])
     a.compile_batches = a.compile_batches or (a.batches if hw else a.batches[:1])
+    a.trigrasp_batches = a.trigrasp_batches or ([1, 8, 32] if hw else [1])
     if a.runs is not None:
         if a.runs < 1:
             ap.error("--runs: at least 1")

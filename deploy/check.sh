@@ -3,7 +3,8 @@
 # the first time; kubectl is optional. Builds nothing and talks to no cluster.
 #
 #   1. deploy/.venv from deploy/requirements-check.txt (made once, remade when that file changes);
-#   2. shellcheck on scripts/test, scripts/live-server.sh, .ci/run, deploy/*.sh and the attack, Schemathesis and client runners;
+#   2. shellcheck on scripts/test, scripts/live-server.sh, .ci/run, deploy/*.sh, bench/run, bench/gpu and the attack,
+#      Schemathesis, bench/gpu and client runners;
 #   3. the tests of deploy/kustomize.py (each also against `kubectl kustomize` where kubectl is)
 #      and of check_tools.py's Dockerfile rules;
 #   4. renders deploy/k8s/base and deploy/k8s/gpu with deploy/kustomize.py, and where kubectl
@@ -65,7 +66,7 @@ step() {
 have_kubectl() { command -v kubectl >/dev/null 2>&1 && kubectl kustomize --help >/dev/null 2>&1; }
 
 shell_scripts() {
-  local scripts=(scripts/test scripts/live-server.sh .ci/run deploy/*.sh tests/attack/run.sh tests/schemathesis/run.sh clients/python/run-tests.sh clients/triton/run-tests.sh)
+  local scripts=(scripts/test scripts/live-server.sh .ci/run deploy/*.sh tests/attack/run.sh tests/schemathesis/run.sh tests/bench_gpu/run.sh bench/gpu bench/run clients/python/run-tests.sh clients/triton/run-tests.sh)
   "$venv/bin/shellcheck" -x "${scripts[@]}" || return 1
   echo "shellcheck: ${scripts[*]} clean"
 }

@@ -228,6 +228,10 @@ enum BenchCommand {
         /// timestamp queries where the adapter has them, else the reason there is no table).
         #[arg(long)]
         nodes: bool,
+        /// Batch sizes above 1 to time as well, comma-separated (2..=64): the same input
+        /// repeated, forward and detector, images/s.
+        #[arg(long, value_delimiter = ',', value_parser = clap::value_parser!(u16).range(2..=64))]
+        batches: Vec<u16>,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -666,6 +670,7 @@ fn run(cli: Cli) -> Result<()> {
                     save_input,
                     save_outputs,
                     nodes,
+                    batches,
                     json,
                 },
         } => {
@@ -683,6 +688,7 @@ fn run(cli: Cli) -> Result<()> {
                 save_input,
                 save_outputs,
                 nodes,
+                batches: batches.into_iter().map(usize::from).collect(),
             };
             let report = bench_model(&config)?;
             if json {

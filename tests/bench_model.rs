@@ -239,3 +239,58 @@ fn scales_report_costs_each_extra_scale_against_one_scale() {
     let bad = bench_scales(&["--image", frame, "--sets", "1;0.1"]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("[0.25, 4]"));
 }
+
+/// `--batches` times the same input as larger batches (forward and detector, images/s), with
+/// `--amx-gemm-size` the AMX peak where the CPU has AMX; bad values are refused.
+#[test]
+fn batches_and_the_amx_peak_are_reported() {
+    let out = bench_model(&[
+        "--backend",
+        "cpu",
+        "--size",
+        "32",
+        "--runs",
+        "2",
+        "--warmup",
+        "1",
+        "--layer-runs",
+        "0",
+        "--gemm-size",
+        "0",
+        "--amx-gemm-size",
+        "64",
+        "--batches",
+        "2,3",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let batches = report["backends"][0]["batches"].as_array().unwrap();
+    assert_eq!(batches.iter().map(|b| b["batch"].as_u64().unwrap()).collect::<Vec<_>>(), [2, 3]);
+    for b in batches {
+        let n = b["batch"].as_f64().unwrap();
+        for (spread, rate) in
+            [("forward", "forward_images_per_s"), ("detector", "detector_images_per_s")]
+        {
+            let median = b[spread]["median_ms"].as_f64().unwrap();
+            let images_per_s = b[rate].as_f64().unwrap();
+            assert!(median > 0.0 && (images_per_s - n * 1e3 / median).abs() < 1e-6 * images_per_s);
+        }
+    }
+    let amx = &report["amx_gemm"];
+    if trigrasp::backend::native::amx::available() {
+        assert_eq!(amx["size"], 64);
+        assert!(amx["gflops"].as_f64().unwrap() > 0.0);
+    } else {
+        assert!(amx.is_null(), "no AMX here: no AMX peak, got {amx}");
+        eprintln!("no AMX on this CPU: the AMX peak was NOT measured (asserted absent)");
+    }
+    for bad in [["--batches", "1"], ["--batches", "65"], ["--amx-gemm-size", "48"]] {
+        let out = bench_model(&["--size", "32", bad[0], bad[1]]);
+        assert!(!out.status.success(), "{bad:?} accepted");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(bad[0]),
+            "{bad:?}: no word of the flag"
+        );
+    }
+}

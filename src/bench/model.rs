@@ -79,6 +79,8 @@ pub struct ModelBenchConfig {
     /// Also report the detector's time node by node; on backends other than the native one,
     /// also by stage (the native backend always gives its stages).
     pub nodes: bool,
+    /// Batch sizes above 1 to time as well (forward and detector, images/s); empty: batch 1 only.
+    pub batches: Vec<usize>,
 }
 
 /// The machine's GEMM peak: one `n x n x n` sgemm on the native backend's threads.
@@ -172,6 +174,24 @@ pub struct BackendReport {
     pub no_profile: Option<String>,
     /// What one forward dispatches and moves (wgpu backends).
     pub traffic: Option<TrafficReport>,
+    /// The same input repeated to each of [`ModelBenchConfig::batches`] items, run as one batch.
+    pub batches: Vec<BatchTiming>,
+}
+
+/// One batch size timed: the whole forward and the detector's inference (heads at
+/// [`PEAKS_TIMED`] peaks of every item), each with its images per second.
+#[derive(Clone, Debug, Serialize)]
+pub struct BatchTiming {
+    /// Items in the batch.
+    pub batch: usize,
+    /// The forward pass of the whole batch.
+    pub forward: Spread,
+    /// `batch` over the forward's median.
+    pub forward_images_per_s: f64,
+    /// The detector's inference on the whole batch.
+    pub detector: Spread,
+    /// `batch` over the detector's median.
+    pub detector_images_per_s: f64,
 }
 
 /// One forward of a wgpu plan: dispatches and bytes ([`PlanTraffic`] at this input).
@@ -480,6 +500,7 @@ fn bench_backend(
         profile_clock,
         no_profile,
         traffic,
+        batches: time_batches(&mut engine, input, config)?,
     };
     Ok((report, outputs))
 }
@@ -603,6 +624,42 @@ fn time_heads_at_peaks(
     Spread::measure(config.runs, once)
 }
 
+/// Times each of `config.batches`: the batch-1 `input` repeated, forward and detector.
+fn time_batches(
+    engine: &mut Engine,
+    input: &Tensor,
+    config: &ModelBenchConfig,
+) -> Result<Vec<BatchTiming>, ModelBenchError> {
+    let search = crate::backend::timing_search(PEAKS_TIMED);
+    let mut timings = Vec::new();
+    for &batch in &config.batches {
+        let s = input.shape();
+        let shape = Shape::new(batch, s.c, s.h, s.w);
+        let batched = Tensor::from_vec(shape, input.data().repeat(batch))
+            .expect("the repeated data has the batch's length");
+        for _ in 0..config.warmup.max(1) {
+            engine.run(&batched)?;
+            engine.grasp_points(&batched, &search)?;
+        }
+        let forward = Spread::measure(config.runs, || -> Result<(), ModelBenchError> {
+            engine.run(&batched)?;
+            Ok(())
+        })?;
+        let detector = Spread::measure(config.runs, || -> Result<(), ModelBenchError> {
+            engine.grasp_points(&batched, &search)?;
+            Ok(())
+        })?;
+        timings.push(BatchTiming {
+            batch,
+            forward,
+            forward_images_per_s: batch as f64 * 1e3 / forward.median_ms,
+            detector,
+            detector_images_per_s: batch as f64 * 1e3 / detector.median_ms,
+        });
+    }
+    Ok(timings)
+}
+
 /// Runs the benchmark: the GEMM peak first (when asked), then each backend in turn.
 pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelBenchError> {
     if config.size == 0 || !config.size.is_multiple_of(16) {
@@ -693,6 +750,17 @@ impl std::fmt::Display for ModelBenchReport {
                     f,
                     "{name:<28} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>5}",
                     p.median_ms, p.min_ms, p.max_ms, p.p90_ms, p.runs
+                )?;
+            }
+            for t in &b.batches {
+                writeln!(
+                    f,
+                    "  batch {}: forward {:.2} ms ({:.1} images/s), detector {:.2} ms ({:.1} images/s)",
+                    t.batch,
+                    t.forward.median_ms,
+                    t.forward_images_per_s,
+                    t.detector.median_ms,
+                    t.detector_images_per_s
                 )?;
             }
         }
