@@ -405,6 +405,24 @@ class Bench:
             except subprocess.TimeoutExpired:
                 server.kill()
                 server.wait()
+        # The bar of the HTTP target: the detector's inference alone at the service's input size
+        # and precision (`bench model --precision auto`, heads at 5 peaks), timed in this run.
+        size = self.http["server"].get("input_size")
+        if isinstance(size, int) and size % 16 == 0:
+            log(f"trigrasp bench model --precision auto --size {size} (the served detector's inference)")
+            child = run_child([self.trigrasp, "bench", "model", "--backend", "cpu", "--precision", "auto",
+                               "--size", str(size), "--runs", str(a.runs), "--warmup", str(a.warmup),
+                               "--layer-runs", "0", "--gemm-size", "0", "--image", str(a.frame), "--json"],
+                              a.timeout, self.env)
+            try:
+                b = child.json()["backends"][0] if child.rc == 0 else None
+            except ValueError:
+                b = None
+            if b and b.get("heads_at_peaks"):
+                self.http["detector"] = {"size": size, "description": b["description"],
+                                         **spread_of(b["heads_at_peaks"])}
+            else:
+                self.notes.append(f"The served detector's inference at {size} was not timed: {child.failure()[-300:]}")
         for c in (1, 8):
             r = self.http.get(f"c{c}")
             if r:
@@ -612,6 +630,31 @@ def avx2_section(bench: "Bench") -> list[str]:
     return L
 
 
+def http_verdict(http: dict) -> str | None:
+    """The HTTP target: `trigrasp serve` as deployed, concurrency 1, p50 within 1.3x of the detector's
+    inference alone at the same input size and precision; a miss names the request's largest stage
+    besides the inference (from one request's `timings_ms`)."""
+    c1, det = http.get("c1"), http.get("detector")
+    if not c1:
+        return None
+    head = "HTTP as deployed, concurrency 1: p50 of `trigrasp serve` against the detector's inference, target 1.3x or less"
+    if not det:
+        return f"{head}: not judged, the detector's inference at the served size was not timed (see notes)"
+    r = c1["p50_ms"] / det["median_ms"]
+    said = (f"{r:.2f}x ({c1['p50_ms']:.2f} ms p50 over {det['median_ms']:.2f} ms, {det['description']} at "
+            f"{det['size']}x{det['size']})")
+    if r <= 1.3:
+        return f"{head}: **met**, {said}"
+    stages = {k: v for k, v in ((http.get("server") or {}).get("one_request_timings_ms") or {}).items()
+              if k not in ("inference", "total")}
+    if stages:
+        top = max(stages, key=stages.get)
+        said += (f"; the largest stage of a request besides the inference is `{top}` ({stages[top]:.2f} ms of one "
+                 f"request's {((http['server'] or {}).get('one_request_timings_ms') or {}).get('total', 0):.2f} ms), "
+                 "the rest is upload, HTTP and JSON")
+    return f"{head}: **missed**, {said}"
+
+
 def shown_path(p: Path) -> str:
     """`p` relative to the repository root where it lies inside it."""
     p = Path(p).resolve()
@@ -701,6 +744,8 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
           "A missed target names the stage that holds trigrasp back: the largest stage of the stage table below "
           "(the detector's inference in that precision).", ""]
     L += [f"- {v}." for v in runtime_verdicts(bench)]
+    if (hv := http_verdict(bench.http)) is not None:
+        L.append(f"- {hv}.")
     L += avx2_section(bench)
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
     g = rep.get("gemm")
