@@ -51,6 +51,12 @@ impl std::fmt::Display for Shape {
 pub enum TensorError {
     #[error("tensor data holds {actual} values but shape {shape} needs {expected}")]
     LengthMismatch { shape: Shape, expected: usize, actual: usize },
+    #[error("cannot stack an empty list of tensors")]
+    EmptyStack,
+    #[error("cannot stack a tensor of shape {actual} onto tensors of shape {expected}")]
+    StackMismatch { expected: Shape, actual: Shape },
+    #[error("batch item {item} requested of a tensor of shape {shape}")]
+    ItemOutOfRange { item: usize, shape: Shape },
 }
 
 /// A dense NCHW tensor of `f32` in host memory.
@@ -110,6 +116,34 @@ impl Tensor {
         self.data[self.shape.index(n, c, y, x)]
     }
 
+    /// The tensors' batch items one after the other: `[sum n, C, H, W]` from tensors that agree
+    /// on C, H and W (the batch of a batched run).
+    pub fn stack(tensors: &[&Tensor]) -> Result<Self, TensorError> {
+        let first = tensors.first().ok_or(TensorError::EmptyStack)?.shape;
+        let mut data = Vec::with_capacity(tensors.iter().map(|t| t.data.len()).sum());
+        let mut n = 0;
+        for t in tensors {
+            let s = t.shape;
+            if (s.c, s.h, s.w) != (first.c, first.h, first.w) {
+                return Err(TensorError::StackMismatch { expected: first, actual: s });
+            }
+            n += s.n;
+            data.extend_from_slice(&t.data);
+        }
+        Ok(Self { shape: Shape { n, ..first }, data })
+    }
+
+    /// Batch item `item` alone, as a `[1, C, H, W]` tensor.
+    pub fn item(&self, item: usize) -> Result<Self, TensorError> {
+        let s = self.shape;
+        if item >= s.n {
+            return Err(TensorError::ItemOutOfRange { item, shape: s });
+        }
+        let len = s.c * s.h * s.w;
+        let data = self.data[item * len..(item + 1) * len].to_vec();
+        Ok(Self { shape: Shape { n: 1, ..s }, data })
+    }
+
     /// One channel plane of one batch item, `h * w` values in row-major order.
     pub fn plane(&self, n: usize, c: usize) -> &[f32] {
         let start = self.shape.index(n, c, 0, 0);
@@ -138,5 +172,21 @@ mod tests {
             err,
             TensorError::LengthMismatch { shape: Shape::new(1, 1, 2, 2), expected: 4, actual: 3 }
         );
+    }
+
+    #[test]
+    fn stack_then_item_gives_each_tensor_back() {
+        let a = Tensor::pattern(Shape::new(1, 2, 3, 4));
+        let b =
+            Tensor::from_vec(Shape::new(2, 2, 3, 4), (0..48).map(|i| i as f32).collect()).unwrap();
+        let s = Tensor::stack(&[&a, &b]).unwrap();
+        assert_eq!(s.shape(), Shape::new(3, 2, 3, 4));
+        assert_eq!(s.item(0).unwrap(), a);
+        assert_eq!(s.item(1).unwrap(), b.item(0).unwrap());
+        assert_eq!(s.item(2).unwrap().data(), &b.data()[24..]);
+        assert!(matches!(s.item(3), Err(TensorError::ItemOutOfRange { .. })));
+        assert_eq!(Tensor::stack(&[]), Err(TensorError::EmptyStack));
+        let c = Tensor::zeros(Shape::new(1, 2, 3, 5));
+        assert!(matches!(Tensor::stack(&[&a, &c]), Err(TensorError::StackMismatch { .. })));
     }
 }

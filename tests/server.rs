@@ -72,6 +72,7 @@ fn check_detection(json: &Value, width: u32, height: u32, top_k: usize) -> Vec<V
     for stage in ["decode", "preprocess", "inference", "postprocess", "total"] {
         assert!(json["timings_ms"][stage].as_f64().unwrap() >= 0.0, "timing {stage}");
     }
+    assert!(json["batch_size"].as_u64().unwrap() >= 1, "batch_size {}", json["batch_size"]);
     let grasps = json["grasps"].as_array().unwrap().clone();
     assert!(
         !grasps.is_empty() && grasps.len() <= top_k,
@@ -588,6 +589,80 @@ fn concurrent_requests_all_succeed_with_the_same_answers() {
     );
 }
 
+/// The count of `trigrasp_batch_size` observations above 1 in the metrics text.
+fn batched_requests(addr: SocketAddr) -> u64 {
+    let text = get(addr, "/metrics").text();
+    let value = |line: &str| -> u64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(line))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or_else(|| panic!("no {line} in the metrics"))
+    };
+    value("trigrasp_batch_size_count") - value("trigrasp_batch_size_bucket{le=\"1\"}")
+}
+
+#[test]
+fn concurrent_requests_batched_get_the_grasps_they_get_alone() {
+    let server = TestServer::start_with(|c| {
+        c.workers = 1;
+        c.queue = 32;
+        c.max_batch = trigrasp::server::MaxBatch::Fixed(4);
+        c.batch_wait = Duration::from_millis(50);
+    });
+    let model = get(server.addr, "/v1/model").json();
+    assert_eq!(
+        (model["max_batch"].as_u64(), model["batch_wait_us"].as_u64()),
+        (Some(4), Some(50_000))
+    );
+    let frames: Vec<Vec<u8>> =
+        cornell_frames().iter().take(4).map(|p| std::fs::read(p).unwrap()).collect();
+    // Requests of different options: each keeps its own top_k and threshold in a batch.
+    let paths = [
+        "/v1/grasps?min_confidence=0&top_k=7",
+        "/v1/grasps?min_confidence=0.2&top_k=3",
+        "/v1/grasps?top_k=1",
+        "/v1/grasps?min_confidence=0.05&top_k=20&base=12",
+    ];
+    // One at a time: each request runs alone (batch 1).
+    let alone: Vec<Value> = (0..4)
+        .map(|i| {
+            let answer = post_png(server.addr, paths[i], &frames[i]).json();
+            assert_eq!(answer["batch_size"], 1, "a lone request runs alone");
+            answer["grasps"].clone()
+        })
+        .collect();
+    assert_eq!(batched_requests(server.addr), 0);
+    // All at once, several rounds: the worker gathers them (50 ms wait) into batches.
+    let mut batched = 0;
+    for round in 0..5 {
+        let barrier = Arc::new(Barrier::new(8));
+        let handles: Vec<_> = (0..8)
+            .map(|i| {
+                let (barrier, png, path) = (barrier.clone(), frames[i % 4].clone(), paths[i % 4]);
+                let addr = server.addr;
+                std::thread::spawn(move || {
+                    barrier.wait();
+                    post_png(addr, path, &png)
+                })
+            })
+            .collect();
+        for (i, h) in handles.into_iter().enumerate() {
+            let answer = h.join().unwrap();
+            assert_eq!(answer.status, 200, "round {round}, client {i}: {}", answer.text());
+            let json = answer.json();
+            assert_eq!(json["grasps"], alone[i % 4], "round {round}, client {i}: batched != alone");
+            let size = json["batch_size"].as_u64().unwrap();
+            assert!((1..=4).contains(&size), "batch_size {size} within --max-batch 4");
+            batched += u64::from(size > 1);
+        }
+        if batched > 0 {
+            break;
+        }
+    }
+    assert!(batched > 0, "8 requests at once with a 50 ms wait were never batched");
+    assert_eq!(batched_requests(server.addr), batched, "the histogram counts the batched requests");
+}
+
 #[test]
 fn a_full_queue_answers_503_with_retry_after() {
     let server = TestServer::start_with(|c| {
@@ -746,6 +821,8 @@ fn model_health_page_and_openapi_endpoints() {
     assert_eq!(model["card"]["golden"], true);
     assert!(model["accuracy"].is_null(), "the golden card has no accuracy");
     assert!(model["weights"].as_str().unwrap().ends_with("weights.safetensors"));
+    assert_eq!(model["max_batch"], 1, "auto is 1 on the cpu backend");
+    assert_eq!(model["batch_wait_us"], 0);
 
     let page = get(server.addr, "/");
     assert_eq!(page.status, 200);

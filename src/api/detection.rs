@@ -83,6 +83,8 @@ pub struct DetectionJson {
     /// Backend that ran the network.
     pub backend: String,
     pub timings_ms: TimingsJson,
+    /// Requests in the batch of the network this one ran in (1: alone; `--max-batch`).
+    pub batch_size: usize,
 }
 
 impl DetectionJson {
@@ -115,6 +117,7 @@ impl DetectionJson {
                 postprocess: t.postprocess_ms,
                 total: t.total_ms(),
             },
+            batch_size: detection.batch_size,
         }
     }
 }

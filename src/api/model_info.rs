@@ -195,11 +195,16 @@ pub struct ModelJson {
     pub card: Option<serde_json::Value>,
     /// Inference workers.
     pub workers: usize,
+    /// Most requests a worker runs as one batch (`--max-batch`, `auto` resolved).
+    pub max_batch: usize,
+    /// Microseconds a worker waits for more requests to fill a batch (`--batch-wait-us`).
+    pub batch_wait_us: u64,
 }
 
 impl ModelJson {
     /// What is known of `model` served from `weights` on `backend` (chosen as `auto` says,
-    /// when it was) by `workers` workers.
+    /// when it was) by `workers` workers; no batching (`max_batch` 1, `batch_wait_us` 0) until
+    /// the caller sets it.
     pub fn new(
         model: &Model,
         weights: String,
@@ -218,6 +223,8 @@ impl ModelJson {
             accuracy: model.card.as_ref().and_then(|c| c.get("accuracy")).cloned(),
             card: model.card.clone(),
             workers,
+            max_batch: 1,
+            batch_wait_us: 0,
         }
     }
 }

@@ -10,8 +10,9 @@ use crate::model::{MapOutputs, Model};
 use crate::ops::peaks::PeakSearch;
 use crate::tensor::{Shape, Tensor};
 
-/// Plans kept per engine; more input shapes than this evict the oldest.
-const MAX_PLANS: usize = 4;
+/// Plans kept per engine by default; more input shapes than this evict the oldest
+/// ([`Engine::set_plan_capacity`] changes it: a batching worker keeps one per run size).
+pub const DEFAULT_PLAN_CAPACITY: usize = 4;
 
 /// A model bound to a backend, with a prepared plan per input shape seen.
 pub struct Engine {
@@ -20,6 +21,7 @@ pub struct Engine {
     loaded: Box<dyn LoadedModel>,
     plans: HashMap<Shape, Box<dyn PreparedPlan>>,
     plan_order: Vec<Shape>,
+    plan_capacity: usize,
     heads: HeadEvaluation,
 }
 
@@ -33,6 +35,7 @@ impl Engine {
             loaded,
             plans: HashMap::new(),
             plan_order: Vec::new(),
+            plan_capacity: DEFAULT_PLAN_CAPACITY,
             heads: HeadEvaluation::default(),
         })
     }
@@ -41,6 +44,26 @@ impl Engine {
     pub fn with_head_evaluation(mut self, heads: HeadEvaluation) -> Self {
         self.heads = heads;
         self
+    }
+
+    /// Keeps at most `capacity` prepared plans (at least 1), evicting the oldest beyond it now
+    /// and later.
+    pub fn set_plan_capacity(&mut self, capacity: usize) {
+        self.plan_capacity = capacity.max(1);
+        while self.plan_order.len() > self.plan_capacity {
+            let oldest = self.plan_order.remove(0);
+            self.plans.remove(&oldest);
+        }
+    }
+
+    /// The most prepared plans kept.
+    pub fn plan_capacity(&self) -> usize {
+        self.plan_capacity
+    }
+
+    /// The input shapes with a prepared plan now, oldest first.
+    pub fn planned_shapes(&self) -> &[Shape] {
+        &self.plan_order
     }
 
     /// The model.
@@ -77,11 +100,12 @@ impl Engine {
         self.prepared(input.shape())?.grasp_points(input, search, heads)
     }
 
-    /// The prepared plan of `shape`, made on first use (the oldest evicted past [`MAX_PLANS`]).
+    /// The prepared plan of `shape`, made on first use (the oldest evicted past the plan
+    /// capacity, [`DEFAULT_PLAN_CAPACITY`] unless [`Engine::set_plan_capacity`] changed it).
     pub fn prepared(&mut self, shape: Shape) -> Result<&mut dyn PreparedPlan, BackendError> {
         if !self.plans.contains_key(&shape) {
             let prepared = self.loaded.prepare(self.model.plan(shape)?)?;
-            if self.plan_order.len() == MAX_PLANS {
+            if self.plan_order.len() >= self.plan_capacity {
                 let oldest = self.plan_order.remove(0);
                 self.plans.remove(&oldest);
             }

@@ -31,7 +31,7 @@ pub use auto::{
     decide, spread_pixels, time_detection, timing_search, AutoChoice, AutoOptions, CandidateTiming,
     OpenedBackend,
 };
-pub use engine::Engine;
+pub use engine::{Engine, DEFAULT_PLAN_CAPACITY};
 pub use precision::{PrecisionChoice, PrecisionError};
 
 use crate::model::{MapOutputs, Model, ModelError, Plan};

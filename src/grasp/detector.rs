@@ -15,7 +15,9 @@ use super::spatial::{
     lift, CameraSetup, DepthImage, Feasibility, Grasp3d, Intrinsics, SpatialConfig, SpatialError,
 };
 use super::triangle::Grasp;
-use crate::backend::{BackendError, Engine};
+use super::Transform;
+use crate::backend::{BackendError, Engine, GraspPoints};
+use crate::tensor::{Shape, Tensor};
 
 /// What a caller may ask of one detection.
 #[derive(Clone, Debug, PartialEq)]
@@ -136,6 +138,9 @@ pub struct Detection {
     pub spatial: Option<Vec<Option<Grasp3d>>>,
     /// Where the time went.
     pub timings: StageTimings,
+    /// Inputs in the largest batch of the network this detection ran in (1: alone;
+    /// [`Detector::detect_batch`]).
+    pub batch_size: usize,
 }
 
 impl Detection {
@@ -243,6 +248,7 @@ pub struct Detector {
     decode: DecodeConfig,
     /// Limits applied to image bytes.
     pub limits: ImageLimits,
+    max_batch: usize,
 }
 
 impl Detector {
@@ -258,7 +264,7 @@ impl Detector {
             base: c.base,
             ..DecodeConfig::default()
         };
-        Self { engine, preprocess, decode, limits }
+        Self { engine, preprocess, decode, limits, max_batch: 1 }
     }
 
     /// The engine (model and backend).
@@ -359,17 +365,242 @@ impl Detector {
         options: &DetectOptions,
         decode_ms: f64,
     ) -> Result<Detection, DetectError> {
+        let prepared = self.prepare_timed(image, options, decode_ms)?;
+        self.detect_prepared(&prepared)
+    }
+
+    /// The largest batch one run of the network takes ([`Self::detect_batch`]); 1 unless
+    /// [`Self::set_max_batch`] raised it.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+
+    /// Lets [`Self::detect_batch`] (and the passes of one multi-scale detection) run up to
+    /// `max_batch` inputs as one batch of the network, in runs of power-of-two sizes
+    /// ([`run_sizes`]); the engine keeps a prepared plan per run size. 1 (the default) runs
+    /// every pass alone.
+    pub fn set_max_batch(&mut self, max_batch: usize) {
+        self.max_batch = max_batch.max(1);
+        let sizes = run_size_count(self.max_batch);
+        if self.engine.plan_capacity() < sizes {
+            self.engine.set_plan_capacity(sizes);
+        }
+    }
+
+    /// The first half of a detection, everything before the network: checks the options,
+    /// chooses each scale's region and preprocesses it into a `[1, 3, S, S]` input.
+    pub fn prepare(
+        &self,
+        image: &RgbImage,
+        options: &DetectOptions,
+    ) -> Result<PreparedInput, DetectError> {
+        self.prepare_timed(image, options, 0.0)
+    }
+
+    /// Decodes PNG or JPEG bytes (under the detector's image limits) and [`Self::prepare`]s
+    /// them; returns the decoded image too (to draw on). The timings include the decoding.
+    pub fn prepare_decoded(
+        &self,
+        bytes: &[u8],
+        options: &DetectOptions,
+    ) -> Result<(PreparedInput, RgbImage), DetectError> {
+        options.validate()?;
+        let start = Instant::now();
+        let image = decode_image(bytes, &self.limits)?;
+        let decode_ms = ms_since(start);
+        let prepared = self.prepare_timed(&image, options, decode_ms)?;
+        Ok((prepared, image))
+    }
+
+    fn prepare_timed(
+        &self,
+        image: &RgbImage,
+        options: &DetectOptions,
+        decode_ms: f64,
+    ) -> Result<PreparedInput, DetectError> {
         options.validate()?;
         let (width, height) = image.dimensions();
         let roi = options.roi.unwrap_or_else(|| Roi::centered_square(width, height));
-        let mut timings = StageTimings { decode_ms, ..StageTimings::default() };
-        let mut found = Vec::new();
-        for &scale in &options.scales {
-            let region = if scale == 1.0 { roi } else { roi.scaled(scale, width, height) };
-            let grasps = self.detect_in(image, region, options, &mut timings)?;
-            found.extend(grasps.into_iter().map(|g| (g, scale)));
-        }
         let start = Instant::now();
+        let passes = options
+            .scales
+            .iter()
+            .map(|&scale| {
+                let region = if scale == 1.0 { roi } else { roi.scaled(scale, width, height) };
+                let (input, transform) = preprocess(image, Some(region), &self.preprocess)?;
+                Ok(Pass { input, transform, scale })
+            })
+            .collect::<Result<Vec<_>, PreprocessError>>()?;
+        let timings =
+            StageTimings { decode_ms, preprocess_ms: ms_since(start), ..StageTimings::default() };
+        Ok(PreparedInput { options: options.clone(), width, height, roi, passes, timings })
+    }
+
+    /// The second half of a detection: the network, the peaks and the grasps of one prepared
+    /// input ([`Self::detect_batch`] of one).
+    pub fn detect_prepared(&mut self, prepared: &PreparedInput) -> Result<Detection, DetectError> {
+        self.detect_batch(std::slice::from_ref(prepared))
+            .pop()
+            .unwrap_or_else(|| Err(DetectError::Options("no input was given".into())))
+    }
+
+    /// Detects grasps in several prepared inputs at once: their passes of the same input shape
+    /// are stacked and run through the network in batches of up to [`Self::max_batch`]
+    /// ([`run_sizes`]), then each is decoded with its own options. One result per input, in
+    /// order, each the same as [`Self::detect_prepared`] of that input alone gives (up to the
+    /// backend's batch tolerance; tests/batching.rs). The peak search of a run uses the loosest
+    /// settings of its inputs (the largest `top_k`, the lowest `min_confidence`; the distance and
+    /// smoothing are the model's, the same for all) and each input keeps the peaks its own
+    /// settings would have found: the search ranks peaks best first and suppresses only by
+    /// better ones, so its first `top_k` peaks at or above a threshold do not depend on the
+    /// peaks below it or past them. A run that fails is retried input by input, so each input
+    /// gets its own error. Each input's `inference_ms` is the whole run it was part of.
+    pub fn detect_batch(
+        &mut self,
+        inputs: &[PreparedInput],
+    ) -> Vec<Result<Detection, DetectError>> {
+        let mut slots: Vec<Slot> = inputs
+            .iter()
+            .map(|p| Slot {
+                passes: vec![None; p.passes.len()],
+                error: None,
+                batch_size: 1,
+                timings: p.timings,
+            })
+            .collect();
+        // Every pass of every input, grouped by input shape (the detector's inputs are all the
+        // model's input size, so one group unless a caller mixes sizes).
+        let mut groups: Vec<(Shape, Vec<(usize, usize)>)> = Vec::new();
+        for (i, p) in inputs.iter().enumerate() {
+            for (k, pass) in p.passes.iter().enumerate() {
+                let shape = pass.input.shape();
+                match groups.iter_mut().find(|(s, _)| *s == shape) {
+                    Some((_, items)) => items.push((i, k)),
+                    None => groups.push((shape, vec![(i, k)])),
+                }
+            }
+        }
+        for (_, items) in &groups {
+            let mut start = 0;
+            for size in run_sizes(items.len(), self.max_batch) {
+                self.run_items(inputs, &items[start..start + size], &mut slots);
+                start += size;
+            }
+        }
+        inputs.iter().zip(slots).map(|(p, slot)| self.finish(p, slot)).collect()
+    }
+
+    /// One run of the network over `items` (input, pass) as one batch; each item's grasps or
+    /// error into its slot. A failed run of several is retried item by item.
+    fn run_items(
+        &mut self,
+        inputs: &[PreparedInput],
+        items: &[(usize, usize)],
+        slots: &mut [Slot],
+    ) {
+        let items: Vec<(usize, usize)> =
+            items.iter().copied().filter(|&(i, _)| slots[i].error.is_none()).collect();
+        if items.is_empty() {
+            return;
+        }
+        let pass = |(i, k): (usize, usize)| &inputs[i].passes[k];
+        // The loosest search of the run (see detect_batch).
+        let options = items.iter().map(|&(i, _)| &inputs[i].options);
+        let loosest = DecodeConfig {
+            top_k: options.clone().map(|o| o.top_k).max().unwrap_or(1),
+            min_confidence: options.map(|o| o.min_confidence).fold(f32::INFINITY, f32::min),
+            ..self.decode.clone()
+        };
+        let run = |detector: &mut Self| -> Result<(GraspPoints, f64), DetectError> {
+            loosest.validate()?;
+            let stacked;
+            let input = if items.len() == 1 {
+                &pass(items[0]).input
+            } else {
+                let tensors: Vec<&Tensor> = items.iter().map(|&it| &pass(it).input).collect();
+                stacked = Tensor::stack(&tensors)
+                    .map_err(|e| DetectError::Model(BackendError::Graph(e.to_string())))?;
+                &stacked
+            };
+            let start = Instant::now();
+            let points = detector.engine.grasp_points(input, &loosest.peak_search())?;
+            if points.items.len() != items.len() {
+                return Err(DetectError::Model(BackendError::Graph(format!(
+                    "a run of {} inputs gave the grasp points of {}",
+                    items.len(),
+                    points.items.len()
+                ))));
+            }
+            Ok((points, ms_since(start)))
+        };
+        let (points, run_ms) = match run(self) {
+            Ok(done) => done,
+            Err(e) if items.len() == 1 => {
+                slots[items[0].0].error = Some(e);
+                return;
+            }
+            Err(_) => {
+                for item in &items {
+                    self.run_items(inputs, std::slice::from_ref(item), slots);
+                }
+                return;
+            }
+        };
+        // Inference is the network up to the confidence map, the peak search, then the angle
+        // and width heads at the peaks (computed there alone where the backend can: see
+        // backend::native::peak_heads); searching peaks on the host counts as postprocessing.
+        let host_search_ms = points.host_search_seconds * 1e3;
+        for (&(i, k), found) in items.iter().zip(points.items) {
+            let start = Instant::now();
+            let input = &inputs[i];
+            let options = &input.options;
+            let config = DecodeConfig {
+                top_k: options.top_k,
+                min_confidence: options.min_confidence,
+                ..self.decode.clone()
+            };
+            let transform = &input.passes[k].transform;
+            let grasps = found
+                .iter()
+                .filter(|point| point.peak.confidence >= options.min_confidence)
+                .take(options.top_k)
+                .map(|point| {
+                    let (peak, heads) = (&point.peak, &point.heads);
+                    let mut mapped =
+                        grasp_at_peak(peak, &heads.angle, heads.width, &config)?.mapped(transform);
+                    if let Some(base) = options.base {
+                        mapped.base = base;
+                    }
+                    Ok(mapped)
+                })
+                .collect::<Result<Vec<_>, DecodeError>>();
+            let slot = &mut slots[i];
+            slot.timings.inference_ms += run_ms - host_search_ms;
+            slot.timings.postprocess_ms += host_search_ms + ms_since(start);
+            slot.batch_size = slot.batch_size.max(items.len());
+            match grasps {
+                Ok(grasps) => slot.passes[k] = Some(grasps),
+                Err(e) => slot.error = Some(e.into()),
+            }
+        }
+    }
+
+    /// An input's detection from its passes' grasps: merged across scales, best first.
+    fn finish(&self, input: &PreparedInput, slot: Slot) -> Result<Detection, DetectError> {
+        if let Some(e) = slot.error {
+            return Err(e);
+        }
+        let Slot { passes, mut timings, batch_size, .. } = slot;
+        let options = &input.options;
+        let start = Instant::now();
+        let mut found = Vec::new();
+        for (pass, grasps) in input.passes.iter().zip(passes) {
+            let grasps = grasps.ok_or_else(|| {
+                DetectError::Model(BackendError::Graph("a pass of the input did not run".into()))
+            })?;
+            found.extend(grasps.into_iter().map(|g| (g, pass.scale)));
+        }
+        let roi = input.roi;
         if options.scales.len() > 1 {
             // The decoder's peak distance, in the image pixels of the requested region.
             let radius =
@@ -381,54 +612,74 @@ impl Detector {
             scales.clear();
         }
         timings.postprocess_ms += ms_since(start);
-        Ok(Detection { grasps, scales, spatial: None, width, height, roi, timings })
+        let (width, height) = (input.width, input.height);
+        Ok(Detection { grasps, scales, spatial: None, width, height, roi, timings, batch_size })
+    }
+}
+
+/// One region pass of a prepared input: the network input and the map back to image pixels.
+#[derive(Clone, Debug)]
+struct Pass {
+    input: Tensor,
+    transform: Transform,
+    scale: f32,
+}
+
+/// A detection made ready for the network ([`Detector::prepare`]): its options, the image's
+/// size, the region, one `[1, 3, S, S]` input per scale, and the decode and preprocess times.
+#[derive(Clone, Debug)]
+pub struct PreparedInput {
+    options: DetectOptions,
+    width: u32,
+    height: u32,
+    roi: Roi,
+    passes: Vec<Pass>,
+    timings: StageTimings,
+}
+
+impl PreparedInput {
+    /// The options it was prepared with.
+    pub fn options(&self) -> &DetectOptions {
+        &self.options
     }
 
-    /// One pass of the network over `roi`: the grasps in the image's pixels, best first; the
-    /// stages' times added to `timings`.
-    fn detect_in(
-        &mut self,
-        image: &RgbImage,
-        roi: Roi,
-        options: &DetectOptions,
-        timings: &mut StageTimings,
-    ) -> Result<Vec<Grasp>, DetectError> {
-        let start = Instant::now();
-        let (input, transform) = preprocess(image, Some(roi), &self.preprocess)?;
-        timings.preprocess_ms += ms_since(start);
-
-        // Inference is the network up to the confidence map, the peak search, then the angle
-        // and width heads at the peaks (computed there alone where the backend can: see
-        // backend::native::peak_heads); searching peaks on the host counts as postprocessing.
-        let config = DecodeConfig {
-            top_k: options.top_k,
-            min_confidence: options.min_confidence,
-            ..self.decode.clone()
-        };
-        config.validate()?;
-        let start = Instant::now();
-        let points = self.engine.grasp_points(&input, &config.peak_search())?;
-        let host_search_ms = points.host_search_seconds * 1e3;
-        timings.inference_ms += ms_since(start) - host_search_ms;
-        timings.postprocess_ms += host_search_ms;
-        let points = points.items.into_iter().next().unwrap_or_default();
-
-        let start = Instant::now();
-        let grasps = points
-            .iter()
-            .map(|point| {
-                let (peak, heads) = (&point.peak, &point.heads);
-                let mut mapped =
-                    grasp_at_peak(peak, &heads.angle, heads.width, &config)?.mapped(&transform);
-                if let Some(base) = options.base {
-                    mapped.base = base;
-                }
-                Ok(mapped)
-            })
-            .collect::<Result<Vec<_>, DecodeError>>()?;
-        timings.postprocess_ms += ms_since(start);
-        Ok(grasps)
+    /// The network input shape of its passes (`[1, 3, S, S]`).
+    pub fn input_shape(&self) -> Option<Shape> {
+        self.passes.first().map(|p| p.input.shape())
     }
+
+    /// Its passes through the network (one per scale).
+    pub fn passes(&self) -> usize {
+        self.passes.len()
+    }
+}
+
+/// What [`Detector::detect_batch`] gathers of one input while its runs go.
+struct Slot {
+    passes: Vec<Option<Vec<Grasp>>>,
+    error: Option<DetectError>,
+    batch_size: usize,
+    timings: StageTimings,
+}
+
+/// The run sizes [`Detector::detect_batch`] splits `count` inputs into: powers of two, largest
+/// first, each at most `max_batch` (e.g. 5 at most 8: 4 and 1; 6 at most 2: 2, 2, 2), so that an
+/// engine prepares few plans (one per size, [`run_size_count`]).
+pub fn run_sizes(count: usize, max_batch: usize) -> Vec<usize> {
+    let cap = 1usize << (usize::BITS - 1 - max_batch.max(1).leading_zeros());
+    let mut sizes = Vec::new();
+    let mut left = count;
+    while left > 0 {
+        let size = cap.min(1 << (usize::BITS - 1 - left.leading_zeros()));
+        sizes.push(size);
+        left -= size;
+    }
+    sizes
+}
+
+/// The different run sizes up to `max_batch` (1, 2, 4, ...): the plans a batching engine keeps.
+pub fn run_size_count(max_batch: usize) -> usize {
+    (usize::BITS - max_batch.max(1).leading_zeros()) as usize
 }
 
 /// The grasps of several scales as one list: best confidence first, each kept only when no
@@ -471,6 +722,23 @@ mod tests {
         let got: Vec<(f32, f32)> = merged.iter().map(|(g, s)| (g.confidence, *s)).collect();
         assert_eq!(got, vec![(0.9, 0.67), (0.7, 1.0), (0.2, 0.67)]);
         assert_eq!(merge_across_scales(found, 5.0, 2).len(), 2);
+    }
+
+    #[test]
+    fn runs_are_powers_of_two_within_the_largest_batch() {
+        assert_eq!(run_sizes(0, 8), Vec::<usize>::new());
+        assert_eq!(run_sizes(5, 8), vec![4, 1]);
+        assert_eq!(run_sizes(7, 8), vec![4, 2, 1]);
+        assert_eq!(run_sizes(8, 8), vec![8]);
+        assert_eq!(run_sizes(9, 8), vec![8, 1]);
+        assert_eq!(run_sizes(6, 2), vec![2, 2, 2]);
+        assert_eq!(run_sizes(3, 1), vec![1, 1, 1]);
+        assert_eq!(run_sizes(20, 6), vec![4, 4, 4, 4, 4]);
+        assert_eq!(run_sizes(3, 0), vec![1, 1, 1]);
+        assert_eq!(run_size_count(1), 1);
+        assert_eq!(run_size_count(8), 4);
+        assert_eq!(run_size_count(32), 6);
+        assert_eq!(run_size_count(31), 5);
     }
 
     #[test]

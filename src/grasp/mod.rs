@@ -16,7 +16,8 @@
 //! - [`depth_roi`]: the region of interest chosen from depth, so that the table lands at the
 //!   training scale ([`depth_roi::roi_from_depth`]).
 //! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
-//!   per-stage timings.
+//!   per-stage timings; split in two ([`Detector::prepare`], [`Detector::detect_batch`]) so that
+//!   several requests run the network as one batch.
 //!
 //! Units: pixels (f32), x right, y down; angles in radians, counter-clockwise on screen.
 
@@ -31,8 +32,8 @@ pub mod triangle;
 
 pub use decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
 pub use detector::{
-    parse_scales, DetectError, DetectOptions, Detection, Detector, StageTimings, AUTO_SCALES,
-    MAX_TOP_K,
+    parse_scales, run_size_count, run_sizes, DetectError, DetectOptions, Detection, Detector,
+    PreparedInput, StageTimings, AUTO_SCALES, MAX_TOP_K,
 };
 pub use overlay::{
     check_letters, draw_checked, draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle,

@@ -44,6 +44,73 @@ pub const DEFAULT_MIN_BODY_RATE: u64 = 16 << 10;
 /// Default most request-body bytes held in memory at once, over all requests.
 pub const DEFAULT_MAX_BUFFERED_BYTES: usize = 256 << 20;
 
+/// Most requests one batched run may take (`--max-batch`).
+pub const MAX_BATCH_LIMIT: usize = 32;
+/// `--max-batch auto` on a hardware GPU. Not yet measured on one (docs/benchmarks.md, "Dynamic
+/// batching", has the CPU and software-adapter figures only): a guess that a GPU runs 8 inputs
+/// in about the time of a few.
+pub const AUTO_MAX_BATCH_GPU: usize = 8;
+/// Longest `--batch-wait-us`, microseconds.
+pub const MAX_BATCH_WAIT_US: u64 = 100_000;
+/// Default `--batch-wait-us`: 0, a worker batches only the requests already waiting and never
+/// delays a lone one.
+pub const DEFAULT_BATCH_WAIT_US: u64 = 0;
+
+/// How many waiting requests a worker runs as one batch (`--max-batch`, `TRIGRASP_MAX_BATCH`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MaxBatch {
+    /// 1 on the CPU backends and the software adapter (a batch there costs what its requests
+    /// cost one by one: docs/benchmarks.md), [`AUTO_MAX_BATCH_GPU`] on a hardware GPU.
+    #[default]
+    Auto,
+    /// This many, 1 to [`MAX_BATCH_LIMIT`].
+    Fixed(usize),
+}
+
+impl MaxBatch {
+    /// The batch size for a backend on `adapter` (`None`: a CPU backend).
+    pub fn resolve(self, adapter: Option<&crate::backend::wgpu::AdapterSummary>) -> usize {
+        match self {
+            Self::Fixed(n) => n,
+            Self::Auto => match adapter {
+                Some(a) if !a.is_software => AUTO_MAX_BATCH_GPU,
+                _ => 1,
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for MaxBatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Auto => write!(f, "auto"),
+            Self::Fixed(n) => write!(f, "{n}"),
+        }
+    }
+}
+
+impl std::str::FromStr for MaxBatch {
+    type Err = String;
+
+    /// `auto` or a whole number from 1 to [`MAX_BATCH_LIMIT`], digits only.
+    fn from_str(text: &str) -> Result<Self, String> {
+        if text == "auto" {
+            return Ok(Self::Auto);
+        }
+        let shown: String = text.chars().take(32).collect();
+        let bad = || {
+            format!("must be \"auto\" or a whole number from 1 to {MAX_BATCH_LIMIT}, not {shown:?}")
+        };
+        if text.is_empty() || text.len() > 3 || !text.bytes().all(|b| b.is_ascii_digit()) {
+            return Err(bad());
+        }
+        match text.parse::<usize>() {
+            Ok(n) if (1..=MAX_BATCH_LIMIT).contains(&n) => Ok(Self::Fixed(n)),
+            _ => Err(bad()),
+        }
+    }
+}
+
 /// Default scales of a request (`--scales`, `TRIGRASP_SCALES`).
 pub const DEFAULT_SCALES: &str = "1";
 
@@ -77,6 +144,15 @@ pub struct ServeArgs {
     /// first when the CPU is saturated (0 to 19; 0: same priority).
     #[arg(long, env = "TRIGRASP_WORKER_NICE", default_value_t = DEFAULT_WORKER_NICE, value_parser = clap::value_parser!(i32).range(0..=19))]
     pub worker_nice: i32,
+    /// Waiting grasp requests a worker runs as one batch of the network: `auto` (1 on the CPU
+    /// backends and the software adapter, 8 on a hardware GPU, not yet measured there) or 1 to
+    /// 32; each request's grasps are the same as alone.
+    #[arg(long, env = "TRIGRASP_MAX_BATCH", default_value = "auto", value_parser = clap::value_parser!(MaxBatch))]
+    pub max_batch: MaxBatch,
+    /// Microseconds a worker waits for more requests to fill a batch after taking one (0 to
+    /// 100000; 0: only the requests already waiting join it, a lone one never waits).
+    #[arg(long, env = "TRIGRASP_BATCH_WAIT_US", default_value_t = DEFAULT_BATCH_WAIT_US, value_parser = clap::value_parser!(u64).range(0..=MAX_BATCH_WAIT_US))]
+    pub batch_wait_us: u64,
     /// Requests that may wait for a worker; beyond that the answer is 503 with Retry-After.
     #[arg(long, env = "TRIGRASP_QUEUE", default_value_t = DEFAULT_QUEUE)]
     pub queue: usize,
@@ -159,6 +235,12 @@ pub enum ConfigError {
     /// A count that must be at least 1 is 0.
     #[error("{0} must be at least 1")]
     Zero(&'static str),
+    /// `max_batch` is out of range.
+    #[error("max_batch must be from 1 to {MAX_BATCH_LIMIT}, not {0}")]
+    MaxBatch(usize),
+    /// `batch_wait` is too long.
+    #[error("batch_wait must be at most {MAX_BATCH_WAIT_US} microseconds, not {0}")]
+    BatchWait(u128),
     /// `--scales` is not `auto` or a list of factors.
     #[error("--scales: {0}")]
     Scales(String),
@@ -251,6 +333,10 @@ pub struct ServerConfig {
     pub worker_nice: i32,
     /// Queue capacity (requests waiting for a worker).
     pub queue: usize,
+    /// Most requests a worker runs as one batch.
+    pub max_batch: MaxBatch,
+    /// Longest wait for more requests to fill a batch.
+    pub batch_wait: Duration,
     /// Grasp requests being decoded, queued or served at once (after their upload).
     pub max_in_flight: usize,
     /// Largest request body, bytes.
@@ -290,6 +376,8 @@ impl ServerConfig {
             workers: DEFAULT_WORKERS,
             worker_nice: DEFAULT_WORKER_NICE,
             queue: DEFAULT_QUEUE,
+            max_batch: MaxBatch::Auto,
+            batch_wait: Duration::from_micros(DEFAULT_BATCH_WAIT_US),
             max_in_flight: DEFAULT_MAX_IN_FLIGHT,
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             image_limits: ImageLimits::default(),
@@ -316,6 +404,14 @@ impl ServerConfig {
         ];
         if let Some((name, _)) = counts.iter().find(|(_, v)| *v == 0) {
             return Err(ConfigError::Zero(name));
+        }
+        if let MaxBatch::Fixed(n) = self.max_batch {
+            if !(1..=MAX_BATCH_LIMIT).contains(&n) {
+                return Err(ConfigError::MaxBatch(n));
+            }
+        }
+        if self.batch_wait > Duration::from_micros(MAX_BATCH_WAIT_US) {
+            return Err(ConfigError::BatchWait(self.batch_wait.as_micros()));
         }
         if self.connections.max_buffered_bytes < self.max_body_bytes {
             return Err(ConfigError::BufferedBelowBody {
@@ -361,6 +457,8 @@ impl TryFrom<ServeArgs> for ServerConfig {
             workers: a.workers,
             worker_nice: a.worker_nice,
             queue: a.queue,
+            max_batch: a.max_batch,
+            batch_wait: Duration::from_micros(a.batch_wait_us),
             max_in_flight: a.max_in_flight,
             max_body_bytes: a.max_body_bytes,
             image_limits: ImageLimits { max_pixels: a.max_pixels },
@@ -386,5 +484,82 @@ impl TryFrom<ServeArgs> for ServerConfig {
         };
         config.validate()?;
         Ok(config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn max_batch_parses_strictly() {
+        assert_eq!("auto".parse::<MaxBatch>(), Ok(MaxBatch::Auto));
+        assert_eq!("1".parse::<MaxBatch>(), Ok(MaxBatch::Fixed(1)));
+        assert_eq!("32".parse::<MaxBatch>(), Ok(MaxBatch::Fixed(32)));
+        for bad in ["", "0", "33", "-1", "+4", " 4", "4.0", "Auto", "1e1", "0004", "99999999999"] {
+            let err = bad.parse::<MaxBatch>().unwrap_err();
+            assert!(err.contains("from 1 to 32"), "{bad:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn batch_flags_parse_with_clear_errors() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            serve: ServeArgs,
+        }
+        let parse = |args: &[&str]| Cli::try_parse_from([&["serve"][..], args].concat());
+        let cli = parse(&[]).unwrap();
+        assert_eq!((cli.serve.max_batch, cli.serve.batch_wait_us), (MaxBatch::Auto, 0));
+        let cli = parse(&["--max-batch", "8", "--batch-wait-us", "2000"]).unwrap();
+        let config = ServerConfig::try_from(cli.serve).unwrap();
+        assert_eq!(config.max_batch, MaxBatch::Fixed(8));
+        assert_eq!(config.batch_wait, Duration::from_micros(2000));
+        for (args, says) in [
+            (&["--max-batch", "0"][..], "from 1 to 32"),
+            (&["--max-batch", "64"], "from 1 to 32"),
+            (&["--max-batch", "many"], "\"many\""),
+            (&["--batch-wait-us", "100001"], "100001"),
+            (&["--batch-wait-us", "-5"], "-5"),
+        ] {
+            let err = parse(args).err().unwrap_or_else(|| panic!("{args:?} must be refused"));
+            let text = err.to_string();
+            assert!(text.contains(says), "{args:?}: {text}");
+        }
+    }
+
+    #[test]
+    fn auto_batches_only_on_a_hardware_gpu() {
+        use crate::backend::wgpu::AdapterSummary;
+        let adapter = |is_software| AdapterSummary {
+            name: "a".into(),
+            api: "Vulkan".into(),
+            device_type: if is_software { "Cpu" } else { "DiscreteGpu" }.into(),
+            driver: String::new(),
+            is_software,
+        };
+        assert_eq!(MaxBatch::Auto.resolve(None), 1);
+        assert_eq!(MaxBatch::Auto.resolve(Some(&adapter(true))), 1);
+        assert_eq!(MaxBatch::Auto.resolve(Some(&adapter(false))), AUTO_MAX_BATCH_GPU);
+        assert_eq!(MaxBatch::Fixed(4).resolve(Some(&adapter(false))), 4);
+    }
+
+    #[test]
+    fn batch_settings_are_checked() {
+        let mut config = ServerConfig::new(
+            "127.0.0.1:0".parse().unwrap(),
+            PathBuf::from("w"),
+            BackendChoice::Cpu,
+        );
+        assert!(config.validate().is_ok());
+        config.max_batch = MaxBatch::Fixed(33);
+        assert_eq!(config.validate(), Err(ConfigError::MaxBatch(33)));
+        config.max_batch = MaxBatch::Fixed(0);
+        assert_eq!(config.validate(), Err(ConfigError::MaxBatch(0)));
+        config.max_batch = MaxBatch::Fixed(8);
+        config.batch_wait = Duration::from_micros(MAX_BATCH_WAIT_US + 1);
+        assert_eq!(config.validate(), Err(ConfigError::BatchWait(100_001)));
     }
 }

@@ -115,6 +115,7 @@ pub async fn run_job(state: &AppState, job: Job, started: Instant) -> Result<Job
         request_ms: started.elapsed().as_secs_f64() * 1e3,
     };
     state.metrics().record_stages(&sample);
+    state.metrics().record_batch_size(result.detection.batch_size);
     state.latency().record(&sample);
     Ok(result)
 }

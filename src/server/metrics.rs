@@ -1,7 +1,8 @@
 //! Prometheus metrics of the service, in the text exposition format (version 0.0.4) of
 //! `GET /metrics`: request counts by route, method and status; request duration histograms by
 //! route; stage duration histograms; requests in flight; queue depth and capacity; readiness;
-//! model identity. Histograms have explicit buckets ([`DURATION_BUCKETS`]).
+//! model identity; the batch size each grasp request ran in. Histograms have explicit buckets
+//! ([`DURATION_BUCKETS`], [`BATCH_BUCKETS`]).
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -15,10 +16,14 @@ pub const DURATION_BUCKETS: [f64; 16] = [
     0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.075, 0.1, 0.25, 0.5, 0.75, 1.0, 2.5, 5.0, 10.0, 30.0,
 ];
 
+/// Upper bounds of the batch size histogram's buckets (the run sizes: powers of two up to
+/// `--max-batch`'s largest).
+pub const BATCH_BUCKETS: [f64; 6] = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0];
+
 /// The content type of the text format.
 pub const CONTENT_TYPE: &str = "text/plain; version=0.0.4; charset=utf-8";
 
-/// A histogram over [`DURATION_BUCKETS`].
+/// A histogram over [`DURATION_BUCKETS`] (or other bounds: [`Histogram::observe_in`]).
 #[derive(Clone, Debug, Default)]
 struct Histogram {
     /// Per bucket (not cumulative); one more than the bounds, for +Inf.
@@ -29,22 +34,31 @@ struct Histogram {
 
 impl Histogram {
     fn observe(&mut self, seconds: f64) {
+        self.observe_in(&DURATION_BUCKETS, seconds);
+    }
+
+    /// Counts `value` in the buckets of `bounds` (the same bounds every time).
+    fn observe_in(&mut self, bounds: &[f64], value: f64) {
         if self.counts.is_empty() {
-            self.counts = vec![0; DURATION_BUCKETS.len() + 1];
+            self.counts = vec![0; bounds.len() + 1];
         }
-        let bucket =
-            DURATION_BUCKETS.iter().position(|b| seconds <= *b).unwrap_or(DURATION_BUCKETS.len());
+        let bucket = bounds.iter().position(|b| value <= *b).unwrap_or(bounds.len());
         self.counts[bucket] += 1;
-        self.sum += seconds;
+        self.sum += value;
         self.count += 1;
     }
 
     /// Writes the `_bucket`, `_sum` and `_count` lines; `labels` is `k="v",...` or empty.
     fn write(&self, out: &mut String, name: &str, labels: &str) {
+        self.write_in(&DURATION_BUCKETS, out, name, labels);
+    }
+
+    /// [`Histogram::write`] over `bounds`.
+    fn write_in(&self, bounds: &[f64], out: &mut String, name: &str, labels: &str) {
         let sep = if labels.is_empty() { "" } else { "," };
         let mut cumulative = 0;
         for (i, bound) in
-            DURATION_BUCKETS.iter().map(|b| b.to_string()).chain(["+Inf".to_string()]).enumerate()
+            bounds.iter().map(|b| b.to_string()).chain(["+Inf".to_string()]).enumerate()
         {
             cumulative += self.counts.get(i).copied().unwrap_or(0);
             let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{bound}\"}} {cumulative}");
@@ -131,6 +145,8 @@ struct Counters {
     durations: BTreeMap<String, Histogram>,
     /// stage -> duration histogram.
     stages: BTreeMap<Stage, Histogram>,
+    /// The batch size each served grasp request ran in.
+    batch_sizes: Histogram,
     /// Requests refused because the queue was full.
     queue_full: u64,
     /// Error answers by code.
@@ -196,6 +212,11 @@ impl Metrics {
         for (stage, ms) in sample.iter() {
             c.stages.entry(stage).or_default().observe(ms / 1e3);
         }
+    }
+
+    /// Records the batch size a served grasp request ran in.
+    pub fn record_batch_size(&self, size: usize) {
+        self.counters().batch_sizes.observe_in(&BATCH_BUCKETS, size as f64);
     }
 
     /// Counts a request refused with a full queue.
@@ -277,6 +298,14 @@ impl Metrics {
                 &format!("stage=\"{}\"", stage.name()),
             );
         }
+        let name = "trigrasp_batch_size";
+        header(
+            &mut out,
+            name,
+            "histogram",
+            "Requests in the batch of the network each served grasp request ran in (--max-batch).",
+        );
+        c.batch_sizes.write_in(&BATCH_BUCKETS, &mut out, name, "");
         let gauge = |out: &mut String, name: &str, help: &str, value: String| {
             header(out, name, "gauge", help);
             let _ = writeln!(out, "{name} {value}");
@@ -399,6 +428,25 @@ mod tests {
         );
         assert!(text.contains("trigrasp_stage_duration_seconds_count{stage=\"inference\"} 0"));
         assert_eq!(m.request_count("/v1/grasps", 415), 1);
+    }
+
+    #[test]
+    fn batch_sizes_are_a_histogram_of_run_sizes() {
+        let m = Metrics::default();
+        let text = m.render(&Gauges::default());
+        assert!(text.contains("# TYPE trigrasp_batch_size histogram"));
+        assert!(text.contains("trigrasp_batch_size_bucket{le=\"+Inf\"} 0"));
+        for size in [1, 4, 4, 3, 32] {
+            m.record_batch_size(size);
+        }
+        let text = m.render(&Gauges::default());
+        assert!(text.contains("trigrasp_batch_size_bucket{le=\"1\"} 1"), "{text}");
+        assert!(text.contains("trigrasp_batch_size_bucket{le=\"2\"} 1"));
+        assert!(text.contains("trigrasp_batch_size_bucket{le=\"4\"} 4"));
+        assert!(text.contains("trigrasp_batch_size_bucket{le=\"16\"} 4"));
+        assert!(text.contains("trigrasp_batch_size_bucket{le=\"32\"} 5"));
+        assert!(text.contains("trigrasp_batch_size_sum 44"));
+        assert!(text.contains("trigrasp_batch_size_count 5"));
     }
 
     #[test]

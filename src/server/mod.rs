@@ -46,7 +46,10 @@ use thiserror::Error;
 use tokio::net::TcpListener;
 use tokio::sync::Notify;
 
-pub use config::{AccessConfig, ConfigError, ConnectionLimits, LogFormat, ServeArgs, ServerConfig};
+pub use config::{
+    AccessConfig, ConfigError, ConnectionLimits, LogFormat, MaxBatch, ServeArgs, ServerConfig,
+    AUTO_MAX_BATCH_GPU, MAX_BATCH_LIMIT, MAX_BATCH_WAIT_US,
+};
 pub use state::{AppState, Phase};
 use worker::{PoolConfig, WorkerPool};
 
@@ -102,22 +105,33 @@ fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerEr
         tracing::info!(chosen = auto.chosen, reason = %auto.reason, "backend auto");
     }
     tracing::info!(model_id = %model.model_id, backend = %backend.describe(), "weights loaded");
-    let info = ModelJson::new(
+    let max_batch = config.max_batch.resolve(backend.adapter().as_ref());
+    let mut info = ModelJson::new(
         &model,
         config.weights.display().to_string(),
         backend.as_ref(),
         auto.as_ref(),
         config.workers,
     );
+    info.max_batch = max_batch;
+    info.batch_wait_us = config.batch_wait.as_micros() as u64;
     let pool_config = PoolConfig {
         workers: config.workers,
         nice: config.worker_nice,
         queue: config.queue,
         limits: config.image_limits,
         heads: config.heads,
+        max_batch,
+        batch_wait: config.batch_wait,
     };
     let pool = WorkerPool::start(model, backend, pool_config).map_err(|e| load(&e))?;
-    tracing::info!(workers = config.workers, ms = start.elapsed().as_millis() as u64, "ready");
+    tracing::info!(
+        workers = config.workers,
+        max_batch,
+        batch_wait_us = info.batch_wait_us,
+        ms = start.elapsed().as_millis() as u64,
+        "ready"
+    );
     Ok((pool, info))
 }
 

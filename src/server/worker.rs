@@ -2,6 +2,14 @@
 //! between threads), fed by one bounded queue. The async handlers never run the model: they
 //! [`WorkerPool::submit`] a job and await its answer; a full queue is refused at once
 //! ([`SubmitError::Full`]), never waited on.
+//!
+//! Dynamic batching: a worker that takes a job without depth gathers more such jobs from the
+//! queue (the ones waiting, and those arriving within `batch_wait`) up to `max_batch`, and runs
+//! them through the network as one batch ([`Detector::detect_batch`]: every job's grasps the same
+//! as alone); each job is decoded, preprocessed, answered and timed as its own. Depth jobs run
+//! alone (one taken while gathering runs after the batch). Every job taken off the queue is
+//! answered: a job that fails or panics in its own part gets its own error; a panic in the batched
+//! run is retried job by job.
 
 use std::borrow::Cow;
 use std::io::Cursor;
@@ -10,7 +18,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
 use image::{ImageFormat, Rgb, RgbImage};
@@ -22,6 +30,7 @@ use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::spatial::{CameraSetup, DepthImage, SpatialError};
 use crate::grasp::{
     draw_checked, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,
+    PreparedInput,
 };
 use crate::model::Model;
 
@@ -152,6 +161,10 @@ pub struct PoolConfig {
     pub limits: ImageLimits,
     /// How each engine evaluates the angle and width heads.
     pub heads: HeadEvaluation,
+    /// Most jobs run as one batch (1: no batching).
+    pub max_batch: usize,
+    /// Longest wait for more jobs to fill a batch after taking one.
+    pub batch_wait: Duration,
 }
 
 type Reply = oneshot::Sender<Result<JobResult, JobError>>;
@@ -246,6 +259,15 @@ fn process(
             (detection, image)
         }
     };
+    finish(job, detection, image)
+}
+
+/// The end of a job after its detection: the overlay, when asked for; the milliseconds it took.
+fn finish(
+    job: &Job,
+    detection: Detection,
+    image: Cow<'_, RgbImage>,
+) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
     let start = Instant::now();
     let overlay = match job.output {
         Output::Grasps => None,
@@ -268,6 +290,126 @@ fn process(
     Ok((detection, overlay, ms_since(start)))
 }
 
+/// Whether `job` may run in a batch with others (depth jobs run alone).
+fn batchable(job: &Job) -> bool {
+    job.depth.is_none()
+}
+
+/// A job's first half ([`Detector::prepare`]): its decoded image (owned when the worker decoded
+/// it) and its prepared input.
+fn prepare<'j>(
+    detector: &Detector,
+    job: &'j Job,
+) -> Result<(PreparedInput, Cow<'j, RgbImage>), JobError> {
+    Ok(match &job.image {
+        JobImage::Encoded(bytes) => {
+            let (prepared, image) = detector.prepare_decoded(bytes, &job.options)?;
+            (prepared, Cow::Owned(image))
+        }
+        JobImage::Pixels(image) => (detector.prepare(image, &job.options)?, Cow::Borrowed(image)),
+    })
+}
+
+/// A result for a job, or the job error of a panic.
+fn caught<T>(
+    index: usize,
+    outcome: std::thread::Result<Result<T, JobError>>,
+) -> Result<T, JobError> {
+    outcome.unwrap_or_else(|p| {
+        let message = panic_message(p.as_ref());
+        tracing::error!(worker = index, %message, "worker panicked on a job");
+        Err(JobError::Panicked(message))
+    })
+}
+
+/// Answers `envelope` with `result`, timed as having waited `queue_ms`.
+fn answer(
+    envelope: Envelope,
+    queue_ms: f64,
+    result: Result<(Detection, Option<Vec<u8>>, f64), JobError>,
+) {
+    let result = result.map(|(detection, overlay_png, overlay_ms)| JobResult {
+        detection,
+        overlay_png,
+        queue_ms,
+        overlay_ms,
+    });
+    let _ = envelope.reply.send(result);
+}
+
+/// Runs one job alone and answers it.
+fn run_one(index: usize, detector: &mut Detector, envelope: Envelope) {
+    let queue_ms = ms_since(envelope.enqueued);
+    let outcome = catch_unwind(AssertUnwindSafe(|| process(detector, &envelope.job)));
+    answer(envelope, queue_ms, caught(index, outcome));
+}
+
+/// Runs `batch` (batchable jobs) through the network as one batch and answers each job.
+fn run_batch(index: usize, detector: &mut Detector, batch: Vec<Envelope>) {
+    if batch.len() == 1 {
+        for envelope in batch {
+            run_one(index, detector, envelope);
+        }
+        return;
+    }
+    let queue_ms: Vec<f64> = batch.iter().map(|e| ms_since(e.enqueued)).collect();
+    // Each job's own first half; a job that fails it is answered at once.
+    let mut ready = Vec::with_capacity(batch.len());
+    for (envelope, queue_ms) in batch.into_iter().zip(queue_ms) {
+        let job = &envelope.job;
+        match caught(index, catch_unwind(AssertUnwindSafe(|| prepare(detector, job)))) {
+            Ok((prepared, image)) => {
+                let image = image.into_owned();
+                ready.push((envelope, queue_ms, prepared, image));
+            }
+            Err(e) => answer(envelope, queue_ms, Err(e)),
+        }
+    }
+    let inputs: Vec<PreparedInput> = ready.iter().map(|(_, _, p, _)| p.clone()).collect();
+    let detections: Vec<Result<Detection, JobError>> =
+        match catch_unwind(AssertUnwindSafe(|| detector.detect_batch(&inputs))) {
+            Ok(detections) if detections.len() == inputs.len() => {
+                detections.into_iter().map(|d| d.map_err(JobError::from)).collect()
+            }
+            outcome => {
+                if let Err(p) = outcome {
+                    let message = panic_message(p.as_ref());
+                    tracing::error!(
+                        worker = index,
+                        %message,
+                        "worker panicked on a batch; running its jobs one by one"
+                    );
+                }
+                let alone = |input: &PreparedInput| {
+                    let outcome = catch_unwind(AssertUnwindSafe(|| {
+                        detector.detect_prepared(input).map_err(JobError::from)
+                    }));
+                    caught(index, outcome)
+                };
+                inputs.iter().map(alone).collect()
+            }
+        };
+    for ((envelope, queue_ms, _, image), detection) in ready.into_iter().zip(detections) {
+        let job = &envelope.job;
+        let outcome = catch_unwind(AssertUnwindSafe(|| finish(job, detection?, Cow::Owned(image))));
+        let result = caught(index, outcome);
+        answer(envelope, queue_ms, result);
+    }
+}
+
+/// Takes the next job for a batch: one already waiting, or, while `deadline` is ahead, one that
+/// arrives before it; `None` when there is none (or the queue closed).
+fn next_for_batch(queue: &Mutex<Receiver<Envelope>>, deadline: Instant) -> Option<Envelope> {
+    let queue = queue.lock().unwrap_or_else(|e| e.into_inner());
+    let left = deadline.saturating_duration_since(Instant::now());
+    // Empty, timed out or closed alike: the batch is complete.
+    if left.is_zero() {
+        queue.try_recv().ok()
+    } else {
+        queue.recv_timeout(left).ok()
+    }
+}
+
 /// A worker's life: make the engine, warm up, report, then serve jobs until the queue closes.
 fn work(
     index: usize,
@@ -284,6 +426,7 @@ fn work(
             .map_err(|source| StartError::Engine { worker: index, source })?
             .with_head_evaluation(config.heads);
         let mut detector = Detector::new(engine, config.limits);
+        detector.set_max_batch(config.max_batch);
         let side = detector.engine().model().config.input_size as u32;
         let start = Instant::now();
         detector
@@ -320,22 +463,31 @@ fn work(
         if envelope.reply.is_closed() {
             continue; // the client gave up (timeout, disconnect): do not spend the model on it
         }
-        let queue_ms = ms_since(envelope.enqueued);
-        let outcome = catch_unwind(AssertUnwindSafe(|| process(&mut detector, &envelope.job)));
-        let result = match outcome {
-            Ok(r) => r.map(|(detection, overlay_png, overlay_ms)| JobResult {
-                detection,
-                overlay_png,
-                queue_ms,
-                overlay_ms,
-            }),
-            Err(p) => {
-                let message = panic_message(p.as_ref());
-                tracing::error!(worker = index, %message, "worker panicked on a job");
-                Err(JobError::Panicked(message))
+        if config.max_batch <= 1 || !batchable(&envelope.job) {
+            run_one(index, &mut detector, envelope);
+            continue;
+        }
+        // Gather more batchable jobs: the waiting ones, then those arriving within the wait.
+        let deadline = Instant::now() + config.batch_wait;
+        let mut batch = vec![envelope];
+        let mut alone = None;
+        while batch.len() < config.max_batch {
+            let Some(next) = next_for_batch(&queue, deadline) else { break };
+            depth.fetch_sub(1, Ordering::Relaxed);
+            if next.reply.is_closed() {
+                continue;
             }
-        };
-        let _ = envelope.reply.send(result);
+            if batchable(&next.job) {
+                batch.push(next);
+            } else {
+                alone = Some(next); // runs after the batch
+                break;
+            }
+        }
+        run_batch(index, &mut detector, batch);
+        if let Some(envelope) = alone {
+            run_one(index, &mut detector, envelope);
+        }
     }
     tracing::debug!(worker = index, "worker stopped");
 }

@@ -101,7 +101,17 @@ struct NativeModel {
 }
 
 impl LoadedModel for NativeModel {
+    /// A batch of several in bf16 on AMX runs item by item on the batch-1 plan
+    /// ([`plan::ItemByItem`]): the channels-last bf16 layout serves batches of one only, and the
+    /// planar bf16 kernels round differently, so a batch would not give each item its batch-1
+    /// answer.
     fn prepare(&self, plan: Plan) -> Result<Box<dyn PreparedPlan>, BackendError> {
+        let input = plan.values[plan.input.0];
+        if input.n > 1 && self.options.precision == Precision::Bf16 && amx::available() {
+            let single = self.model.plan(crate::tensor::Shape { n: 1, ..input })?;
+            let single = plan::NativePrepared::new(Arc::clone(&self.model), single, self.options);
+            return Ok(Box::new(plan::ItemByItem::new(single, input.n)));
+        }
         Ok(Box::new(plan::NativePrepared::new(Arc::clone(&self.model), plan, self.options)))
     }
 }

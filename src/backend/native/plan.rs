@@ -581,6 +581,93 @@ impl PreparedPlan for NativePrepared {
     }
 }
 
+/// A batch of `n` run item by item on a batch-1 plan (bf16 on AMX: see `NativeModel::prepare`);
+/// every item's answer is its batch-1 answer.
+pub(super) struct ItemByItem {
+    single: NativePrepared,
+    n: usize,
+}
+
+impl ItemByItem {
+    pub(super) fn new(single: NativePrepared, n: usize) -> Self {
+        Self { single, n }
+    }
+
+    /// Refuses an input of another batch than the plan's.
+    fn check(&self, input: &Tensor) -> Result<(), BackendError> {
+        if input.shape().n != self.n {
+            return Err(BackendError::Graph(format!(
+                "a plan for batches of {} was given the input {}",
+                self.n,
+                input.shape()
+            )));
+        }
+        Ok(())
+    }
+
+    fn item(input: &Tensor, item: usize) -> Result<Tensor, BackendError> {
+        input.item(item).map_err(|e| BackendError::Graph(e.to_string()))
+    }
+}
+
+impl PreparedPlan for ItemByItem {
+    fn run(&mut self, input: &Tensor) -> Result<MapOutputs, BackendError> {
+        self.check(input)?;
+        let mut maps = Vec::with_capacity(self.n);
+        for item in 0..self.n {
+            maps.push(self.single.run(&Self::item(input, item)?)?);
+        }
+        let stack = |pick: fn(&MapOutputs) -> &Tensor| {
+            Tensor::stack(&maps.iter().map(pick).collect::<Vec<_>>())
+                .map_err(|e| BackendError::Graph(e.to_string()))
+        };
+        Ok(MapOutputs {
+            confidence: stack(|m| &m.confidence)?,
+            angle: stack(|m| &m.angle)?,
+            width: stack(|m| &m.width)?,
+        })
+    }
+
+    /// The whole maps of every item (a run per item; [`Self::grasp_points`] is the detector's
+    /// path, with the heads at the peaks).
+    fn confidence(
+        &mut self,
+        input: &Tensor,
+        heads: HeadEvaluation,
+    ) -> Result<Features<'_>, BackendError> {
+        _ = heads;
+        Ok(Features::dense(self.run(input)?))
+    }
+
+    fn grasp_points(
+        &mut self,
+        input: &Tensor,
+        search: &crate::ops::peaks::PeakSearch,
+        heads: HeadEvaluation,
+    ) -> Result<crate::backend::GraspPoints, BackendError> {
+        self.check(input)?;
+        let mut points = crate::backend::GraspPoints::default();
+        for item in 0..self.n {
+            let one = self.single.grasp_points(&Self::item(input, item)?, search, heads)?;
+            points.host_search_seconds += one.host_search_seconds;
+            points.items.extend(one.items);
+        }
+        Ok(points)
+    }
+
+    fn enable_profile(&mut self) -> bool {
+        self.single.enable_profile()
+    }
+
+    fn profile(&self) -> Option<&[f64]> {
+        self.single.profile()
+    }
+
+    fn profile_clock(&self) -> Result<String, String> {
+        self.single.profile_clock()
+    }
+}
+
 /// The heads of one [`NativePrepared::confidence`] run, evaluated at the pixels asked for.
 struct PeakHeads<'a> {
     network: &'a Network,
