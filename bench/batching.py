@@ -23,6 +23,7 @@ import argparse
 import http.client
 import json
 import os
+import shlex
 import socket
 import statistics
 import subprocess
@@ -147,6 +148,19 @@ def load(port: int, frame: bytes, clients: int, seconds: float) -> dict:
     }
 
 
+def without_note(argv: list[str]) -> list[str]:
+    """The command line without `--note TEXT` (printed as its own paragraph)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--note":
+            skip = True
+        elif not a.startswith("--note="):
+            out.append(a)
+    return out
+
+
 def render(args, results: list[dict], meta: dict) -> str:
     lines = [START, "## Dynamic batching: `--max-batch` under concurrent clients",
              f"Written by `bench/batching.py` on {meta['started']} ({meta['minutes']:.1f} min), command "
@@ -250,7 +264,7 @@ def main() -> int:
             server.stop()
     meta = {
         "started": started.strftime("%Y-%m-%d %H:%M UTC"), "minutes": (time.perf_counter() - t0) / 60,
-        "command": "python3 bench/batching.py" + "".join(f" {a}" for a in sys.argv[1:]),
+        "command": shlex.join(["python3", "bench/batching.py", *without_note(sys.argv[1:])]),
         "backend": model.get("backend"), "input_size": model.get("config", {}).get("input_size"),
         "load_start": load_start, "load_end": " ".join(Path("/proc/loadavg").read_text().split()[:3]),
         "note": args.note, "verdict": verdict(results),

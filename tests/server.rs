@@ -661,6 +661,32 @@ fn concurrent_requests_batched_get_the_grasps_they_get_alone() {
     }
     assert!(batched > 0, "8 requests at once with a 50 ms wait were never batched");
     assert_eq!(batched_requests(server.addr), batched, "the histogram counts the batched requests");
+
+    // A bad image among batched requests fails alone, with its own status; the rest answer.
+    let mut bodies: Vec<Vec<u8>> = frames[..3].to_vec();
+    bodies.push(frames[3][..frames[3].len() / 2].to_vec()); // a truncated PNG
+    let barrier = Arc::new(Barrier::new(bodies.len()));
+    let handles: Vec<_> = bodies
+        .into_iter()
+        .enumerate()
+        .map(|(i, png)| {
+            let (barrier, addr) = (barrier.clone(), server.addr);
+            std::thread::spawn(move || {
+                barrier.wait();
+                post_png(addr, paths[i], &png)
+            })
+        })
+        .collect();
+    for (i, h) in handles.into_iter().enumerate() {
+        let answer = h.join().unwrap();
+        if i == 3 {
+            assert_eq!(answer.status, 422, "the truncated PNG: {}", answer.text());
+            assert_eq!(answer.json()["error"]["code"], "corrupt_image");
+        } else {
+            assert_eq!(answer.status, 200, "client {i} beside a bad image: {}", answer.text());
+            assert_eq!(answer.json()["grasps"], alone[i], "client {i} beside a bad image");
+        }
+    }
 }
 
 #[test]

@@ -498,8 +498,6 @@ impl Detector {
         items: &[(usize, usize)],
         slots: &mut [Slot],
     ) {
-        let items: Vec<(usize, usize)> =
-            items.iter().copied().filter(|&(i, _)| slots[i].error.is_none()).collect();
         if items.is_empty() {
             return;
         }
@@ -536,11 +534,11 @@ impl Detector {
         let (points, run_ms) = match run(self) {
             Ok(done) => done,
             Err(e) if items.len() == 1 => {
-                slots[items[0].0].error = Some(e);
+                slots[items[0].0].error.get_or_insert(e);
                 return;
             }
             Err(_) => {
-                for item in &items {
+                for item in items {
                     self.run_items(inputs, std::slice::from_ref(item), slots);
                 }
                 return;
@@ -580,7 +578,9 @@ impl Detector {
             slot.batch_size = slot.batch_size.max(items.len());
             match grasps {
                 Ok(grasps) => slot.passes[k] = Some(grasps),
-                Err(e) => slot.error = Some(e.into()),
+                Err(e) => {
+                    slot.error.get_or_insert(e.into());
+                }
             }
         }
     }
