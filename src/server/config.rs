@@ -59,8 +59,9 @@ pub const DEFAULT_BATCH_WAIT_US: u64 = 0;
 /// How many waiting requests a worker runs as one batch (`--max-batch`, `TRIGRASP_MAX_BATCH`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum MaxBatch {
-    /// 1 on the CPU backends and the software adapter (a batch there costs what its requests
-    /// cost one by one: docs/benchmarks.md), [`AUTO_MAX_BATCH_GPU`] on a hardware GPU.
+    /// 1 on the CPU backends and the software adapter (a batch there costs about what its
+    /// requests cost one by one, 1.06x and 1.1x the throughput at 8 clients in
+    /// docs/benchmarks.md, "Dynamic batching"), [`AUTO_MAX_BATCH_GPU`] on a hardware GPU.
     #[default]
     Auto,
     /// This many, 1 to [`MAX_BATCH_LIMIT`].
