@@ -9,7 +9,8 @@
 //! as alone); each job is decoded, preprocessed, answered and timed as its own. Depth jobs run
 //! alone (one taken while gathering runs after the batch). Every job taken off the queue is
 //! answered: a job that fails or panics in its own part gets its own error; a panic in the batched
-//! run is retried job by job.
+//! run is retried job by job. A gathering worker holds the queue while it waits, so with several
+//! workers the others take jobs again once its batch is full or its wait is over.
 
 use std::borrow::Cow;
 use std::io::Cursor;
