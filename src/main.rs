@@ -605,7 +605,7 @@ fn run(cli: Cli) -> Result<()> {
             let config = BenchConfig { repeats, cpu_twins, precision };
             let rows = bench_kernels(Some(&ctx), config)?;
             println!(
-                "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
+                "{:<44} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
                 "kernel",
                 "input",
                 "gpu ms",
@@ -624,7 +624,7 @@ fn run(cli: Cli) -> Result<()> {
                 let (c, cf) = fmt(row.cpu_ms);
                 let (n, nf) = fmt(row.native_ms);
                 println!(
-                    "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
+                    "{:<44} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
                     row.name,
                     row.input.to_string(),
                     g,

@@ -144,7 +144,7 @@ const F16_TOLERANCE: f32 = 0.02;
 fn wgpu_f16_stays_near_pytorch() {
     use trigrasp::backend::wgpu::{GpuPrecision, WgpuOptions};
     use trigrasp::backend::PrecisionError;
-    let options = WgpuOptions { precision: GpuPrecision::F16 };
+    let options = WgpuOptions { precision: GpuPrecision::F16, ..Default::default() };
     match WgpuBackend::with_options(gpu_shared().clone(), options) {
         Ok(backend) => {
             for dir in cases() {

@@ -34,13 +34,14 @@ use trigrasp::backend::wgpu::ops::pool::{
 };
 use trigrasp::backend::wgpu::ops::resize::resize_bilinear_gpu;
 use trigrasp::backend::wgpu::{
-    submit, Gather, GpuError, GpuPrecision, GpuTensor, WgpuBackend, WgpuOptions,
+    submit, ConvKernel, ConvMode, Gather, GpuError, GpuPrecision, GpuTensor, WgpuBackend,
+    WgpuOptions,
 };
 use trigrasp::backend::PrecisionError;
 use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::ops::pool::MaxPoolSpec;
 use trigrasp::ops::resize::{CornerAlignment, ResizeSpec};
-use trigrasp::ops::ChannelOffset;
+use trigrasp::ops::{Activation, ChannelOffset};
 use trigrasp::tensor::{Shape, Tensor};
 
 /// A storage precision and its tolerance (module doc).
@@ -86,7 +87,10 @@ fn in_f16(test: &str, check: fn(Storage)) {
         check(F16);
         return;
     }
-    let refused = WgpuBackend::with_options(ctx.clone(), WgpuOptions { precision: F16.precision });
+    let refused = WgpuBackend::with_options(
+        ctx.clone(),
+        WgpuOptions { precision: F16.precision, ..Default::default() },
+    );
     assert!(matches!(refused, Err(PrecisionError::NoShaderF16 { .. })), "f16 must be refused");
     eprintln!("NOT RUN: {test}: the adapter {} lacks SHADER_F16 (refusal checked)", ctx.adapter);
 }
@@ -108,6 +112,11 @@ macro_rules! in_both_storages {
 }
 
 fn run_conv_case(case: &ConvCase, seed: u64, s: Storage) {
+    run_conv_case_on(case, seed, s, ConvMode::Direct);
+}
+
+/// `case` with its dense layer on the kernel `mode` gives it, checked to be that kernel.
+fn run_conv_case_on(case: &ConvCase, seed: u64, s: Storage, mode: ConvMode) {
     let ctx = gpu();
     let d = case.data(seed);
     // The twin on the values the device holds (f32: the data as it is).
@@ -120,7 +129,9 @@ fn run_conv_case(case: &ConvCase, seed: u64, s: Storage) {
     conv2d_cpu_into(&input, &weights, &case.spec, residual.as_ref(), &mut expected, offset)
         .unwrap();
     let g_input = s.upload(&d.input);
-    let g_weights = GpuConv2dWeights::new(ctx, case.spec, &d.weights, s.precision).unwrap();
+    let g_weights =
+        GpuConv2dWeights::with_mode(ctx, case.spec, &d.weights, s.precision, mode).unwrap();
+    assert_eq!(g_weights.kernel(), ConvKernel::of(&case.spec, mode), "{:?}", case.spec);
     let g_residual = d.residual.as_ref().map(|r| s.upload(r));
     let g_out = s.upload(&d.prefill);
     let dispatch = conv2d_gpu(
@@ -135,7 +146,14 @@ fn run_conv_case(case: &ConvCase, seed: u64, s: Storage) {
     submit(ctx, &[&dispatch]).unwrap();
     let actual = g_out.download(ctx).unwrap();
     assert_close(
-        &format!("conv {:?} on {} ({})", case.spec, case.input, s.precision),
+        &format!(
+            "conv {:?} on {} ({}, {} kernel, {:?})",
+            case.spec,
+            case.input,
+            s.precision,
+            g_weights.kernel().name(),
+            g_weights.tiling()
+        ),
         &actual,
         &expected,
         s.tolerance,
@@ -146,6 +164,55 @@ fn run_all(cases: Vec<ConvCase>, seed: u64, s: Storage) {
     for (i, case) in cases.iter().enumerate() {
         run_conv_case(case, seed + i as u64, s);
     }
+}
+
+/// `cases` forced onto the implicit GEMM (their depthwise and grouped layers stay on their
+/// own kernels); at least one of them must run as a GEMM.
+fn run_all_gemm(cases: Vec<ConvCase>, seed: u64, s: Storage) {
+    let mut gemm = 0;
+    for (i, case) in cases.iter().enumerate() {
+        run_conv_case_on(case, seed + i as u64, s, ConvMode::Gemm);
+        gemm += usize::from(ConvKernel::of(&case.spec, ConvMode::Gemm) == ConvKernel::Gemm);
+    }
+    assert!(gemm > 0, "no case ran as a GEMM");
+}
+
+/// Shapes for the GEMM's tiles: channels, pixels and reductions that are not multiples of the
+/// tiles (70 outputs over 64-wide tiles, 13 x 11 pixels over 64-tall ones, K = 37 x 9 over
+/// 32-long steps), the stem (3 inputs, stride 2), 1x1 and 3x3 layers at every ASPP rate of the
+/// paper's variants with their padding, a narrow head (2 outputs), a batch of 2 with residual,
+/// activation and a channel offset.
+fn gemm_cases() -> Vec<ConvCase> {
+    let relu = Activation::Relu;
+    let conv =
+        |spec: Conv2dSpec, input: Shape| ConvCase { spec, input, residual: false, offset: 0 };
+    let mut cases = vec![
+        conv(Conv2dSpec::new(37, 70, 3).padding(1).activation(relu), Shape::new(1, 37, 13, 11)),
+        conv(Conv2dSpec::new(37, 70, 3).stride(2).padding(1), Shape::new(1, 37, 13, 11)),
+        conv(
+            Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(Activation::Relu6),
+            Shape::new(1, 3, 33, 31),
+        ),
+        conv(Conv2dSpec::new(65, 33, 1), Shape::new(1, 65, 9, 7)),
+        conv(Conv2dSpec::new(40, 2, 1), Shape::new(1, 40, 10, 10)),
+        ConvCase {
+            spec: Conv2dSpec::new(36, 20, 3).padding(1).activation(Activation::Relu6),
+            input: Shape::new(2, 36, 7, 9),
+            residual: true,
+            offset: 0,
+        },
+        ConvCase {
+            spec: Conv2dSpec::new(48, 24, 1).activation(relu),
+            input: Shape::new(2, 48, 5, 6),
+            residual: true,
+            offset: 5,
+        },
+    ];
+    for rate in [2usize, 3, 4, 6, 9, 12, 18] {
+        let spec = Conv2dSpec::new(20, 36, 3).dilation(rate).padding(rate).activation(relu);
+        cases.push(ConvCase { spec, input: Shape::new(1, 20, 15, 14), residual: false, offset: 7 });
+    }
+    cases
 }
 
 in_both_storages! {
@@ -163,6 +230,18 @@ in_both_storages! {
         |s| run_all(wide_cases(), 400, s);
     conv_large_enough_for_a_two_dimensional_dispatch,
         conv_large_enough_for_a_two_dimensional_dispatch_f16 => conv_two_dimensional;
+    gemm_tile_edges_stem_atrous_and_fused_epilogue, gemm_tile_edges_f16 =>
+        |s| run_all_gemm(gemm_cases(), 500, s);
+    gemm_dense_odd_and_prime_sizes, gemm_dense_odd_and_prime_sizes_f16 =>
+        |s| run_all_gemm(dense_cases(), 0, s);
+    gemm_atrous_rates_with_padding, gemm_atrous_rates_f16 =>
+        |s| run_all_gemm(atrous_cases(), 20, s);
+    gemm_strided_including_the_resnet_stem, gemm_strided_f16 =>
+        |s| run_all_gemm(strided_cases(), 100, s);
+    gemm_fused_residual_and_channel_offset, gemm_fused_residual_and_channel_offset_f16 =>
+        |s| run_all_gemm(fused_cases(), 300, s);
+    gemm_wide_maps_with_small_padding, gemm_wide_maps_with_small_padding_f16 =>
+        |s| run_all_gemm(wide_cases(), 400, s);
     resize_bilinear_both_alignments, resize_bilinear_both_alignments_f16 => resize_both;
     pooling_kernels, pooling_kernels_f16 => pooling;
     pointwise_kernels, pointwise_kernels_f16 => pointwise;

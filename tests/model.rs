@@ -14,7 +14,7 @@ use std::sync::Arc;
 use common::{assert_close, gpu_shared, random_model, Rng};
 use trigrasp::backend::native::{NativeBackend, NativeOptions, Precision};
 use trigrasp::backend::reference::ReferenceBackend;
-use trigrasp::backend::wgpu::{GpuPrecision, WgpuBackend, WgpuOptions};
+use trigrasp::backend::wgpu::{ConvMode, GpuPrecision, WgpuBackend, WgpuOptions};
 use trigrasp::backend::{
     Backend, BackendChoice, BackendError, Engine, PrecisionChoice, PrecisionError,
 };
@@ -133,10 +133,11 @@ fn native(threads: usize, precision: Precision) -> Arc<dyn Backend> {
     NativeBackend::arc(NativeOptions { threads, precision })
 }
 
-/// The wgpu backend on the tests' adapter in `precision`, where the adapter runs it.
-fn wgpu(precision: GpuPrecision) -> Option<Arc<dyn Backend>> {
+/// The wgpu backend on the tests' adapter in `precision`, where the adapter runs it, its dense
+/// convolutions on the kernels `conv` says.
+fn wgpu(precision: GpuPrecision, conv: ConvMode) -> Option<Arc<dyn Backend>> {
     let ctx = gpu_shared().clone();
-    let backend = WgpuBackend::with_options(ctx, WgpuOptions { precision }).ok()?;
+    let backend = WgpuBackend::with_options(ctx, WgpuOptions { precision, conv }).ok()?;
     Some(Arc::new(backend))
 }
 
@@ -151,7 +152,11 @@ backend_suite! {
     native_f32_one_thread => Some(native(1, Precision::F32)), 1e-3;
     native_bf16 => Precision::Bf16.check_supported().ok().map(|p| native(2, p)), 0.1;
     wgpu => Some(WgpuBackend::arc(gpu_shared().clone())), 1e-3;
-    wgpu_f16 => wgpu(GpuPrecision::F16), WGPU_F16_TOLERANCE;
+    wgpu_f16 => wgpu(GpuPrecision::F16, ConvMode::Auto), WGPU_F16_TOLERANCE;
+    // Every dense layer forced onto one kernel (the stem and the narrow heads included).
+    wgpu_direct => wgpu(GpuPrecision::F32, ConvMode::Direct), 1e-3;
+    wgpu_gemm => wgpu(GpuPrecision::F32, ConvMode::Gemm), 1e-3;
+    wgpu_gemm_f16 => wgpu(GpuPrecision::F16, ConvMode::Gemm), WGPU_F16_TOLERANCE;
 }
 
 /// f16 storage against the f32 reference: the worst pixel of the four variants here moves by

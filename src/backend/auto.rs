@@ -179,7 +179,7 @@ impl BackendChoice {
         let gpu_precision = precision.gpu(&ctx)?;
         let gpu: Arc<dyn Backend> = Arc::new(WgpuBackend::with_options(
             Arc::new(ctx),
-            WgpuOptions { precision: gpu_precision },
+            WgpuOptions { precision: gpu_precision, ..Default::default() },
         )?);
         let timed = |name, backend: &Arc<dyn Backend>| CandidateTiming {
             backend: name,

@@ -327,7 +327,7 @@ impl BackendChoice {
             Ok(native::NativeBackend::arc(options))
         };
         let on_device = |ctx: GpuContext| -> Result<Arc<dyn Backend>, BackendError> {
-            let options = WgpuOptions { precision: precision.gpu(&ctx)? };
+            let options = WgpuOptions { precision: precision.gpu(&ctx)?, ..Default::default() };
             Ok(Arc::new(WgpuBackend::with_options(Arc::new(ctx), options)?))
         };
         let context = |adapter| GpuContext::new(GpuOptions { adapter, ..Default::default() });

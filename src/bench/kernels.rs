@@ -13,7 +13,7 @@ use crate::backend::wgpu::ops::pointwise::softmax_channels_gpu;
 use crate::backend::wgpu::ops::pool::{global_avg_pool_gpu, max_pool2d_gpu};
 use crate::backend::wgpu::ops::resize::resize_bilinear_gpu;
 use crate::backend::wgpu::{
-    submit, GpuContext, GpuError, GpuPrecision, GpuTensor, PreparedDispatch,
+    submit, ConvKernel, ConvMode, GpuContext, GpuError, GpuPrecision, GpuTensor, PreparedDispatch,
 };
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use crate::ops::pool::MaxPoolSpec;
@@ -80,7 +80,31 @@ struct Case {
     gpu: GpuPrepare,
 }
 
-fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, GpuError> {
+/// The cases of one convolution layer: on the kernel [`ConvKernel::of`] gives it under
+/// [`ConvMode::Direct`], and for a dense layer also as an implicit GEMM (`[gemm]`; its native
+/// and CPU-twin columns are the direct row's).
+fn conv_cases(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Vec<Case>, GpuError> {
+    let direct = ConvKernel::of(&spec, ConvMode::Direct);
+    let mut cases = vec![conv_case(
+        &format!("{name} [{}]", direct.name()),
+        spec,
+        input,
+        ConvMode::Direct,
+        true,
+    )?];
+    if ConvKernel::of(&spec, ConvMode::Gemm) == ConvKernel::Gemm {
+        cases.push(conv_case(&format!("{name} [gemm]"), spec, input, ConvMode::Gemm, false)?);
+    }
+    Ok(cases)
+}
+
+fn conv_case(
+    name: &str,
+    spec: Conv2dSpec,
+    input: Shape,
+    mode: ConvMode,
+    with_native: bool,
+) -> Result<Case, GpuError> {
     let out = spec.output_shape(input)?;
     let weights = Conv2dWeights {
         weight: filled(Shape::new(1, 1, 1, spec.weight_len())).into_vec(),
@@ -111,9 +135,9 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, GpuErro
             let mut y = Tensor::zeros(out);
             conv2d_cpu_into(x, &cpu_weights, &spec, None, &mut y, ChannelOffset(0))
         }),
-        native: Some(Box::new(native)),
+        native: with_native.then(|| Box::new(native) as CpuRun),
         gpu: Box::new(move |ctx, x| {
-            let w = GpuConv2dWeights::new(ctx, spec, &weights, x.precision)?;
+            let w = GpuConv2dWeights::with_mode(ctx, spec, &weights, x.precision, mode)?;
             let y = GpuTensor::new(ctx, out, x.precision)?;
             let d = conv2d_gpu(ctx, x, &w, None, &y, ChannelOffset(0))?;
             Ok((d, vec![y]))
@@ -123,38 +147,42 @@ fn conv_case(name: &str, spec: Conv2dSpec, input: Shape) -> Result<Case, GpuErro
 
 fn cases() -> Result<Vec<Case>, GpuError> {
     let relu = Activation::Relu;
-    let mut cases = vec![
-        conv_case(
+    let convs = [
+        (
             "stem 3x3/2 3->32",
             Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(Activation::Relu6),
             Shape::new(1, 3, 320, 320),
-        )?,
-        conv_case(
+        ),
+        (
             "1x1 24->144",
             Conv2dSpec::new(24, 144, 1).activation(Activation::Relu6),
             Shape::new(1, 24, 80, 80),
-        )?,
-        conv_case(
+        ),
+        (
             "depthwise 3x3 144",
             Conv2dSpec::new(144, 144, 3).groups(144).padding(1).activation(Activation::Relu6),
             Shape::new(1, 144, 80, 80),
-        )?,
-        conv_case(
+        ),
+        (
             "aspp 1x1 320->256",
             Conv2dSpec::new(320, 256, 1).activation(relu),
             Shape::new(1, 320, 20, 20),
-        )?,
-        conv_case(
+        ),
+        (
             "aspp 3x3 rate 6 320->256",
             Conv2dSpec::new(320, 256, 3).dilation(6).padding(6).activation(relu),
             Shape::new(1, 320, 20, 20),
-        )?,
-        conv_case(
+        ),
+        (
             "head 3x3 304->64",
             Conv2dSpec::new(304, 64, 3).padding(1).activation(relu),
             Shape::new(1, 304, 80, 80),
-        )?,
+        ),
     ];
+    let mut cases = Vec::new();
+    for (name, spec, input) in convs {
+        cases.extend(conv_cases(name, spec, input)?);
+    }
     let up = ResizeSpec { out_h: 320, out_w: 320, alignment: CornerAlignment::HalfPixel };
     cases.push(Case {
         name: "resize bilinear x4".into(),

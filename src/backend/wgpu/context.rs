@@ -102,6 +102,8 @@ pub enum GpuError {
     NoAdapter { wanted: &'static str, seen: String },
     #[error("unknown adapter preference {0:?}: use auto, hardware or software")]
     UnknownPreference(String),
+    #[error("unknown convolution kernel mode {0:?} (TRIGRASP_GPU_CONV): use auto, direct or gemm")]
+    UnknownConvMode(String),
     #[error("could not open the device on adapter {adapter}: {source}")]
     RequestDevice { adapter: String, source: wgpu::RequestDeviceError },
     #[error(

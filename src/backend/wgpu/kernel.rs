@@ -8,6 +8,16 @@ use wgpu::util::DeviceExt;
 use super::{Dispatch, GpuContext, GpuError, GpuPrecision, ShaderFamily};
 use crate::ops::to_u32;
 
+/// Which compiled kernel a dispatch runs: an entry point of a family in a precision, with the
+/// values of its overridable constants (empty: the shader's defaults).
+#[derive(Clone, Copy)]
+pub(crate) struct Kernel<'a> {
+    pub family: ShaderFamily,
+    pub precision: GpuPrecision,
+    pub entry_point: &'static str,
+    pub constants: &'a super::pipeline::PipelineConstants,
+}
+
 /// One kernel launch with all its bindings fixed.
 pub struct PreparedDispatch {
     pipeline: Arc<wgpu::ComputePipeline>,
@@ -43,7 +53,41 @@ impl PreparedDispatch {
                 limit: ctx.max_binding_bytes(),
             });
         }
-        let pipeline = ctx.pipelines.get(&ctx.device, family, precision, entry_point);
+        let kernel = Kernel { family, precision, entry_point, constants: &[] };
+        Self::with_grid(ctx, kernel, params, buffers, grid)
+    }
+
+    /// Prepares a kernel whose workgroups are its own (not [`super::WORKGROUP_SIZE`] flat
+    /// invocations): `workgroups` of them, laid out like [`Dispatch::covering`]'s groups
+    /// (the kernel computes its workgroup's index as `workgroup_id.y * num_workgroups.x +
+    /// workgroup_id.x` and returns past the end), compiled with `kernel.constants`.
+    pub(crate) fn workgroups<P: bytemuck::Pod>(
+        ctx: &GpuContext,
+        kernel: Kernel<'_>,
+        params: &P,
+        buffers: &[(u32, &wgpu::Buffer)],
+        workgroups: u64,
+    ) -> Result<Self, GpuError> {
+        let max = ctx.limits.max_compute_workgroups_per_dimension;
+        let grid = Dispatch::covering(workgroups.max(1) * u64::from(super::WORKGROUP_SIZE), max);
+        if grid.y > max {
+            return Err(GpuError::TooLarge {
+                bytes: workgroups * u64::from(super::WORKGROUP_SIZE) * 4,
+                limit: ctx.max_binding_bytes(),
+            });
+        }
+        Self::with_grid(ctx, kernel, params, buffers, grid)
+    }
+
+    fn with_grid<P: bytemuck::Pod>(
+        ctx: &GpuContext,
+        kernel: Kernel<'_>,
+        params: &P,
+        buffers: &[(u32, &wgpu::Buffer)],
+        grid: Dispatch,
+    ) -> Result<Self, GpuError> {
+        let Kernel { family, precision, entry_point, constants } = kernel;
+        let pipeline = ctx.pipelines.get(&ctx.device, family, precision, entry_point, constants);
         let params_buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(entry_point),
             contents: bytemuck::bytes_of(params),

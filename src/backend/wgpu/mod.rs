@@ -9,6 +9,7 @@
 
 mod buffer;
 mod context;
+mod conv_kernel;
 mod detect;
 mod dispatch;
 mod kernel;
@@ -18,6 +19,7 @@ mod pipeline;
 mod plan;
 mod precision;
 mod profile;
+mod tiling;
 mod traffic;
 
 pub use buffer::{
@@ -26,11 +28,13 @@ pub use buffer::{
 pub use context::{
     AdapterPreference, AdapterSummary, GpuContext, GpuError, GpuOptions, TimestampSupport,
 };
+pub use conv_kernel::{ConvKernel, ConvMode, CONV_MODE_ENV, GEMM_MIN_REDUCTION};
 pub use detect::MAX_DEVICE_TOP_K;
 pub use dispatch::{Dispatch, WORKGROUP_SIZE};
 pub use kernel::{submit, PreparedDispatch};
-pub use pipeline::{header, PipelineCache, ShaderFamily};
+pub use pipeline::{header, PipelineCache, PipelineConstants, ShaderFamily};
 pub use precision::{common_precision, GpuPrecision};
+pub use tiling::{GemmTiling, TilingLimits, REGISTER_BLOCK};
 pub use traffic::PlanTraffic;
 
 use std::sync::Arc;
@@ -43,6 +47,9 @@ use crate::model::{Model, Plan};
 pub struct WgpuOptions {
     /// The type weights and activations are stored in (f32 unless asked for).
     pub precision: GpuPrecision,
+    /// How dense convolutions choose their kernel ([`ConvKernel::of`]; `Auto` defers to
+    /// `TRIGRASP_GPU_CONV` when it is set).
+    pub conv: ConvMode,
 }
 
 /// WGSL kernels on one wgpu device.
@@ -97,7 +104,8 @@ impl Backend for WgpuBackend {
 
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
         let precision = self.options.precision;
-        let weights = plan::GpuWeights::upload(&self.ctx, model.network(), precision)?;
+        let conv = self.options.conv.resolve()?;
+        let weights = plan::GpuWeights::upload(&self.ctx, model.network(), precision, conv)?;
         Ok(Box::new(WgpuModel { ctx: Arc::clone(&self.ctx), model, weights }))
     }
 

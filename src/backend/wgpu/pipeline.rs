@@ -13,6 +13,9 @@ use super::GpuPrecision;
 pub enum ShaderFamily {
     /// `shaders/conv2d.wgsl`: direct and depthwise convolution with fused epilogues.
     Conv2d,
+    /// `shaders/conv_gemm.wgsl`: convolution as an implicit GEMM with workgroup-memory tiles,
+    /// its tile sizes pipeline-overridable constants (`super::tiling`).
+    ConvGemm,
     /// `shaders/resize.wgsl`: bilinear resizing.
     Resize,
     /// `shaders/pool.wgsl`: global average pooling, its broadcast back, max pooling.
@@ -35,6 +38,7 @@ impl ShaderFamily {
     pub fn own_source(self) -> &'static str {
         match self {
             Self::Conv2d => include_str!("../../../shaders/conv2d.wgsl"),
+            Self::ConvGemm => include_str!("../../../shaders/conv_gemm.wgsl"),
             Self::Resize => include_str!("../../../shaders/resize.wgsl"),
             Self::Pool => include_str!("../../../shaders/pool.wgsl"),
             Self::Pointwise => include_str!("../../../shaders/pointwise.wgsl"),
@@ -51,8 +55,9 @@ impl ShaderFamily {
     }
 
     /// Every family, for warming up and for tests.
-    pub const ALL: [ShaderFamily; 7] = [
+    pub const ALL: [ShaderFamily; 8] = [
         Self::Conv2d,
+        Self::ConvGemm,
         Self::Resize,
         Self::Pool,
         Self::Pointwise,
@@ -72,11 +77,15 @@ pub fn header(precision: GpuPrecision) -> &'static str {
     }
 }
 
-/// A compiled pipeline's key: the family, its precision and the entry point.
-type PipelineKey = (ShaderFamily, GpuPrecision, &'static str);
+/// Values of a pipeline's overridable constants (`override NAME: u32` in WGSL), by name.
+pub type PipelineConstants = [(&'static str, f64)];
+
+/// A compiled pipeline's key: the family, its precision, the entry point and the values of its
+/// overridable constants (as bits, in the order given), so that one shader serves every tiling.
+type PipelineKey = (ShaderFamily, GpuPrecision, &'static str, Vec<(&'static str, u64)>);
 
 /// Caches shader modules (one per family and precision) and compute pipelines (each entry point
-/// of a module compiles once).
+/// of a module compiles once per set of constant values).
 #[derive(Default)]
 pub struct PipelineCache {
     modules: Mutex<HashMap<(ShaderFamily, GpuPrecision), wgpu::ShaderModule>>,
@@ -84,16 +93,19 @@ pub struct PipelineCache {
 }
 
 impl PipelineCache {
-    /// The pipeline for `entry_point` in `family` at `precision`, compiling it on first use.
-    /// Bind group layouts are derived from the shader (`layout: None`).
+    /// The pipeline for `entry_point` in `family` at `precision` with the overridable
+    /// `constants` (empty: the shader's defaults), compiling it on first use. Bind group
+    /// layouts are derived from the shader (`layout: None`).
     pub fn get(
         &self,
         device: &wgpu::Device,
         family: ShaderFamily,
         precision: GpuPrecision,
         entry_point: &'static str,
+        constants: &PipelineConstants,
     ) -> Arc<wgpu::ComputePipeline> {
-        let key = (family, precision, entry_point);
+        let bits = constants.iter().map(|&(name, v)| (name, v.to_bits())).collect();
+        let key = (family, precision, entry_point, bits);
         if let Some(p) = self.pipelines.lock().expect("pipeline cache poisoned").get(&key) {
             return p.clone();
         }
@@ -114,7 +126,10 @@ impl PipelineCache {
             layout: None,
             module: &module,
             entry_point: Some(entry_point),
-            compilation_options: Default::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
             cache: None,
         }));
         self.pipelines.lock().expect("pipeline cache poisoned").insert(key, pipeline.clone());
@@ -162,8 +177,10 @@ mod tests {
             assert!(!sizes.is_empty(), "{family:?} has kernels");
             for rest in sizes {
                 let size = &rest[..rest.find(')').unwrap()];
+                // The GEMM's workgroup is its tile's (the overridable WG, set with the tiling).
+                let tiled = family == ShaderFamily::ConvGemm && size == "WG";
                 assert!(
-                    size == WORKGROUP_SIZE.to_string() || size == "WORKGROUP_SIZE",
+                    tiled || size == WORKGROUP_SIZE.to_string() || size == "WORKGROUP_SIZE",
                     "{family:?}: @workgroup_size({size}) is not {WORKGROUP_SIZE}"
                 );
             }

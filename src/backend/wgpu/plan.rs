@@ -15,7 +15,9 @@ use super::ops::peaks::PeakRecords;
 use super::ops::pool::{broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu};
 use super::ops::resize::resize_bilinear_gpu;
 use super::profile::GpuProfiler;
-use super::{Gather, GpuContext, GpuPrecision, GpuTensor, PlanTraffic, PreparedDispatch, Readback};
+use super::{
+    ConvMode, Gather, GpuContext, GpuPrecision, GpuTensor, PlanTraffic, PreparedDispatch, Readback,
+};
 use crate::backend::{
     check_head_points, grasp_points_on_host, BackendError, Features, GraspPoints, HeadEvaluation,
     HeadSample, HeadSource, PreparedPlan,
@@ -33,17 +35,18 @@ pub struct GpuWeights {
 }
 
 impl GpuWeights {
-    /// Uploads every layer of `network` in `precision`.
+    /// Uploads every layer of `network` in `precision`, each for the kernel `conv` gives it.
     pub fn upload(
         ctx: &GpuContext,
         network: &Network,
         precision: GpuPrecision,
+        conv: ConvMode,
     ) -> Result<Self, BackendError> {
         let layers = network
             .layers
             .iter()
             .map(|l| {
-                GpuConv2dWeights::new(ctx, l.spec, &l.weights, precision)
+                GpuConv2dWeights::with_mode(ctx, l.spec, &l.weights, precision, conv)
                     .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
             })
             .collect::<Result<_, _>>()?;

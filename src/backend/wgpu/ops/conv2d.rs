@@ -1,24 +1,31 @@
 //! The WGSL kernels (wgpu backend): 2-D convolution with stride, padding, dilation and groups, and a fused epilogue
-//! `out = act(conv(x) + bias + residual)`. Shader: `shaders/conv2d.wgsl`.
+//! `out = act(conv(x) + bias + residual)`. Shaders: `shaders/conv2d.wgsl` (direct and
+//! depthwise) and `shaders/conv_gemm.wgsl` (implicit GEMM, `super::conv_gemm`); which one runs a
+//! layer is [`ConvKernel::of`]'s rule, fixed when the weights are uploaded.
 
+use super::conv_gemm::{conv_gemm_dispatch, GemmBuffers, GemmWeights};
 use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{
-    buffer_init, common_precision, GpuContext, GpuError, GpuPrecision, GpuTensor, PreparedDispatch,
-    ShaderFamily,
+    buffer_init, common_precision, ConvKernel, ConvMode, GpuContext, GpuError, GpuPrecision,
+    GpuTensor, PreparedDispatch, ShaderFamily,
 };
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{to_u32, ChannelOffset};
 
 const OP: &str = "conv2d";
 
-/// Convolution weights on the device, packed in vec4 lanes of 4 output channels, stored in the
-/// precision of the tensors they convolve (cloning shares the buffers).
+/// Convolution weights on the device, stored in the precision of the tensors they convolve
+/// (cloning shares the buffers): always packed in vec4 lanes of 4 output channels (the direct
+/// kernels' layout, which the detector's heads at the peaks read too), and for a layer that runs
+/// as a GEMM also in the GEMM's K-major layout.
 #[derive(Clone)]
 pub struct GpuConv2dWeights {
     spec: Conv2dSpec,
     packed: wgpu::Buffer,
     bias: wgpu::Buffer,
     precision: GpuPrecision,
+    kernel: ConvKernel,
+    gemm: Option<GemmWeights>,
 }
 
 /// Output channels a block of the blocked kernel covers (one vec4 lane each).
@@ -55,19 +62,51 @@ fn pack_weights(spec: &Conv2dSpec, weight: &[f32]) -> Vec<f32> {
 }
 
 impl GpuConv2dWeights {
-    /// Packs `weights` for `spec` and uploads them in `precision`.
+    /// Packs `weights` for `spec` and uploads them in `precision`, for the kernel
+    /// [`ConvKernel::of`] gives the layer under [`ConvMode::Auto`].
     pub fn new(
         ctx: &GpuContext,
         spec: Conv2dSpec,
         weights: &Conv2dWeights,
         precision: GpuPrecision,
     ) -> Result<Self, GpuError> {
+        Self::with_mode(ctx, spec, weights, precision, ConvMode::Auto)
+    }
+
+    /// Packs `weights` for `spec` and uploads them in `precision`, for the kernel
+    /// [`ConvKernel::of`] gives the layer under `mode` (the direct kernel where it says GEMM
+    /// but no tiling fits the adapter's limits).
+    pub fn with_mode(
+        ctx: &GpuContext,
+        spec: Conv2dSpec,
+        weights: &Conv2dWeights,
+        precision: GpuPrecision,
+        mode: ConvMode,
+    ) -> Result<Self, GpuError> {
         spec.validate()?;
         weights.check(&spec)?;
         let packed = pack_weights(&spec, &weights.weight);
         let packed = buffer_init(ctx, "conv weights", &packed, precision)?;
         let bias = buffer_init(ctx, "conv bias", &weights.bias, precision)?;
-        Ok(Self { spec, packed, bias, precision })
+        let mut kernel = ConvKernel::of(&spec, mode);
+        let gemm = match kernel {
+            ConvKernel::Gemm => GemmWeights::new(ctx, &spec, &weights.weight, precision)?,
+            _ => None,
+        };
+        if kernel == ConvKernel::Gemm && gemm.is_none() {
+            kernel = ConvKernel::Direct;
+        }
+        Ok(Self { spec, packed, bias, precision, kernel, gemm })
+    }
+
+    /// The kernel the layer runs.
+    pub fn kernel(&self) -> ConvKernel {
+        self.kernel
+    }
+
+    /// The GEMM's tiling, for a layer that runs as a GEMM.
+    pub fn tiling(&self) -> Option<crate::backend::wgpu::GemmTiling> {
+        self.gemm.as_ref().map(|g| g.tiling)
     }
 
     /// The layer's spec.
@@ -137,6 +176,16 @@ pub fn conv2d_gpu(
     let mut precisions = vec![input.precision, weights.precision, output.precision];
     precisions.extend(residual.map(|r| r.precision));
     let precision = common_precision(OP, &precisions)?;
+    if let Some(gemm) = &weights.gemm {
+        let buffers = GemmBuffers {
+            input: &input.buffer,
+            bias: &weights.bias,
+            residual: residual.map(|r| &r.buffer),
+            output: &output.buffer,
+        };
+        let out_total = output.shape.c;
+        return conv_gemm_dispatch(ctx, spec, gemm, precision, is, os, out_total, offset, buffers);
+    }
     let u = |v: usize| to_u32(OP, v);
     let x_blocks = os.w.div_ceil(LANES);
     let bpg = if spec.is_depthwise() { 1 } else { spec.out_per_group().div_ceil(LANES) };

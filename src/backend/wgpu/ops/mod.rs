@@ -4,6 +4,7 @@
 //! | module      | shader                 |
 //! |-------------|------------------------|
 //! | `conv2d`    | `shaders/conv2d.wgsl`  |
+//! | `conv_gemm` | `shaders/conv_gemm.wgsl` |
 //! | `resize`    | `shaders/resize.wgsl`  |
 //! | `pool`      | `shaders/pool.wgsl`    |
 //! | `pointwise` | `shaders/pointwise.wgsl` |
@@ -13,6 +14,7 @@
 
 pub mod concat;
 pub mod conv2d;
+pub mod conv_gemm;
 pub mod peak_heads;
 pub mod peaks;
 pub mod pointwise;
