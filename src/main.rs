@@ -590,6 +590,13 @@ fn run(cli: Cli) -> Result<()> {
             let ctx = open_gpu(&adapter)?;
             println!("adapter: {}", ctx.adapter);
             println!("max storage binding: {} MiB", ctx.max_binding_bytes() >> 20);
+            let l = &ctx.limits;
+            println!(
+                "compute workgroups: {} invocations, size x {}, {} bytes of workgroup memory",
+                l.max_compute_invocations_per_workgroup,
+                l.max_compute_workgroup_size_x,
+                l.max_compute_workgroup_storage_size
+            );
             println!("timestamp queries: {}", ctx.timestamps);
             for (name, offered) in ctx.feature_report() {
                 println!("{name}: {}", if offered { "yes" } else { "no" });

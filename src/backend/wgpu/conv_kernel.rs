@@ -4,11 +4,14 @@
 //! The rule (structure, not one card's timings): a depthwise layer runs its own kernel
 //! (`conv2d_depthwise`: a tap per channel has no reduction to tile); a grouped layer that is not
 //! depthwise runs the direct kernel (`conv2d_blocked`, which handles groups); every other
-//! (ungrouped) layer, 1x1, dense 3x3 strided or atrous at any rate, runs as an implicit GEMM
-//! (`conv_gemm`) when its reduction `K = in x kh x kw` fills at least one whole
-//! [`GEMM_MIN_REDUCTION`]-long step of the tiles (the stem's 3 x 3 x 3 = 27 does not: staging
-//! 27 values per tile buys no reuse over reading them), else the direct kernel. A layer whose
-//! tiles fit no tiling of the adapter's limits runs the direct kernel too.
+//! (ungrouped) layer, 1x1 at any width, dense 3x3 strided or atrous at any rate, runs as an
+//! implicit GEMM (`conv_gemm`), except a spatial kernel over fewer than
+//! [`GEMM_MIN_SPATIAL_INPUTS`] input channels: the stem on the RGB image, whose reduction
+//! (3 x 3 x 3 = 27) is less than one staged step and whose gathered tile re-reads each of its
+//! few input planes kh x kw times, so staging buys no reuse over the direct kernel's rows. A
+//! layer whose tiles fit no tiling of the adapter's limits runs the direct kernel too.
+//! Measured on lavapipe (docs/gpu-conv-kernels.md) the GEMM wins on the 1x1 and dense 3x3
+//! layers, ties on the atrous ones and on the stem.
 
 use std::str::FromStr;
 
@@ -19,9 +22,9 @@ use crate::ops::conv2d::Conv2dSpec;
 /// [`ConvMode::Auto`]: `direct`, `gemm` or `auto`.
 pub const CONV_MODE_ENV: &str = "TRIGRASP_GPU_CONV";
 
-/// The shortest reduction [`ConvMode::Auto`] runs as a GEMM: one whole step of the largest
-/// reduction tile (`tiling::GemmTiling::tk`).
-pub const GEMM_MIN_REDUCTION: usize = 32;
+/// The fewest input channels of a spatial (larger than 1x1) layer that [`ConvMode::Auto`] runs
+/// as a GEMM (the module's rule: below it, the image stem).
+pub const GEMM_MIN_SPATIAL_INPUTS: usize = 4;
 
 /// How the dense (ungrouped) convolutions choose their kernel.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -90,12 +93,12 @@ impl ConvKernel {
         if spec.groups != 1 {
             return Self::Direct;
         }
-        let reduction = spec.in_channels * spec.kernel.0 * spec.kernel.1;
+        let stem = spec.kernel != (1, 1) && spec.in_channels < GEMM_MIN_SPATIAL_INPUTS;
         match mode {
             ConvMode::Direct => Self::Direct,
             ConvMode::Gemm => Self::Gemm,
-            ConvMode::Auto if reduction >= GEMM_MIN_REDUCTION => Self::Gemm,
-            ConvMode::Auto => Self::Direct,
+            ConvMode::Auto if stem => Self::Direct,
+            ConvMode::Auto => Self::Gemm,
         }
     }
 
@@ -124,12 +127,14 @@ mod tests {
         let aspp_1x1 = Conv2dSpec::new(320, 256, 1);
         let atrous = Conv2dSpec::new(320, 256, 3).dilation(6).padding(6);
         let head = Conv2dSpec::new(304, 64, 3).padding(1);
-        let tiny_1x1 = Conv2dSpec::new(24, 144, 1);
+        let narrow_1x1 = Conv2dSpec::new(16, 96, 1);
+        let few_inputs_1x1 = Conv2dSpec::new(3, 8, 1);
         assert_eq!(ConvKernel::of(&stem, auto), ConvKernel::Direct);
-        assert_eq!(ConvKernel::of(&tiny_1x1, auto), ConvKernel::Direct);
+        // A 1x1 over few channels still reads each input once: GEMM.
+        assert_eq!(ConvKernel::of(&few_inputs_1x1, auto), ConvKernel::Gemm);
         assert_eq!(ConvKernel::of(&depthwise, auto), ConvKernel::Depthwise);
         assert_eq!(ConvKernel::of(&grouped, auto), ConvKernel::Direct);
-        for dense in [expand, aspp_1x1, atrous, head] {
+        for dense in [expand, narrow_1x1, aspp_1x1, atrous, head] {
             assert_eq!(ConvKernel::of(&dense, auto), ConvKernel::Gemm, "{dense:?}");
             assert_eq!(ConvKernel::of(&dense, ConvMode::Direct), ConvKernel::Direct);
         }

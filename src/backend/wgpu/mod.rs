@@ -28,7 +28,7 @@ pub use buffer::{
 pub use context::{
     AdapterPreference, AdapterSummary, GpuContext, GpuError, GpuOptions, TimestampSupport,
 };
-pub use conv_kernel::{ConvKernel, ConvMode, CONV_MODE_ENV, GEMM_MIN_REDUCTION};
+pub use conv_kernel::{ConvKernel, ConvMode, CONV_MODE_ENV, GEMM_MIN_SPATIAL_INPUTS};
 pub use detect::MAX_DEVICE_TOP_K;
 pub use dispatch::{Dispatch, WORKGROUP_SIZE};
 pub use kernel::{submit, PreparedDispatch};

@@ -111,7 +111,7 @@ mod tests {
         max_invocations: 256,
         max_workgroup_storage: 16384,
     };
-    /// Mesa lavapipe (llvmpipe), as it reports itself.
+    /// Mesa lavapipe (llvmpipe, Mesa 22.3.6), as `trigrasp devices` reports it.
     const LAVAPIPE: TilingLimits = TilingLimits {
         max_workgroup_size_x: 1024,
         max_invocations: 1024,
@@ -155,7 +155,7 @@ mod tests {
             GemmTiling::choose(256, 320, SMALL, 4),
             Some(GemmTiling { tm: 16, tn: 64, tk: 4 })
         );
-        // Nothing fits an adapter with 16 invocations' worth of limits below a 4x4x4 tile.
+        // With 64 bytes of workgroup memory not even a 4 x 4 x 4 tile (128 bytes) fits.
         let tiny = TilingLimits { max_workgroup_storage: 64, ..SMALL };
         assert_eq!(GemmTiling::choose(256, 320, tiny, 4), None);
     }
