@@ -608,6 +608,13 @@ fn run(cli: Cli) -> Result<()> {
             let ctx = open_gpu(&adapter)?;
             println!("adapter: {}", ctx.adapter);
             println!("max storage binding: {} MiB", ctx.max_binding_bytes() >> 20);
+            let l = &ctx.limits;
+            println!(
+                "compute workgroups: {} invocations, size x {}, {} bytes of workgroup memory",
+                l.max_compute_invocations_per_workgroup,
+                l.max_compute_workgroup_size_x,
+                l.max_compute_workgroup_storage_size
+            );
             println!("timestamp queries: {}", ctx.timestamps);
             for (name, offered) in ctx.feature_report() {
                 println!("{name}: {}", if offered { "yes" } else { "no" });
@@ -623,7 +630,7 @@ fn run(cli: Cli) -> Result<()> {
             let config = BenchConfig { repeats, cpu_twins, precision };
             let rows = bench_kernels(Some(&ctx), config)?;
             println!(
-                "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
+                "{:<44} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
                 "kernel",
                 "input",
                 "gpu ms",
@@ -642,7 +649,7 @@ fn run(cli: Cli) -> Result<()> {
                 let (c, cf) = fmt(row.cpu_ms);
                 let (n, nf) = fmt(row.native_ms);
                 println!(
-                    "{:<34} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
+                    "{:<44} {:>18} {:>10} {:>9} {:>10} {:>9} {:>10} {:>9}",
                     row.name,
                     row.input.to_string(),
                     g,
