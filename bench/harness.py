@@ -656,8 +656,12 @@ def http_verdict(http: dict) -> str | None:
 
 
 def shown_path(p: Path) -> str:
-    """`p` relative to the repository root where it lies inside it."""
-    p = Path(p).resolve()
+    """`p` relative to the repository root where it lies inside it (a relative path as given:
+    resolving it would follow a symlinked `target/` out of the tree)."""
+    p = Path(p)
+    if not p.is_absolute():
+        return str(p)
+    p = p.resolve()
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
 
 
