@@ -491,3 +491,32 @@ fn f16_tensors_round_trip_and_single_values_gather_from_either_half() {
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
     assert!(gather.record(&mut encoder, &half, shape.len()).is_err(), "past the tensor");
 }
+
+/// One GEMM shader serves every tiling through its overridable constants, so the pipeline cache
+/// must key on them: two tilings are two pipelines, the same tiling again is the cached one, and
+/// the same constants at another precision (where the adapter has f16) another.
+#[test]
+fn the_pipeline_cache_compiles_one_pipeline_per_tiling() {
+    use trigrasp::backend::wgpu::{GemmTiling, GpuPrecision, PipelineCache, ShaderFamily};
+    let device = &gpu().device;
+    let cache = PipelineCache::default();
+    let small = GemmTiling { tm: 16, tn: 16, tk: 8 }.constants();
+    let large = GemmTiling { tm: 32, tn: 16, tk: 8 }.constants();
+    let get = |constants: &[(&'static str, f64)], precision| {
+        cache.get(device, ShaderFamily::ConvGemm, precision, "conv_gemm", constants)
+    };
+    let a = get(&small, GpuPrecision::F32);
+    let b = get(&large, GpuPrecision::F32);
+    assert_eq!(cache.len(), 2, "two tilings, two pipelines");
+    assert!(!std::sync::Arc::ptr_eq(&a, &b));
+    let again = get(&small, GpuPrecision::F32);
+    assert!(std::sync::Arc::ptr_eq(&a, &again), "the same tiling is the cached pipeline");
+    assert_eq!(cache.len(), 2);
+    if gpu().supports(GpuPrecision::F16) {
+        let half = get(&small, GpuPrecision::F16);
+        assert!(!std::sync::Arc::ptr_eq(&a, &half));
+        assert_eq!(cache.len(), 3, "the same tiling in f16 is a pipeline of its own");
+    } else {
+        eprintln!("no SHADER_F16 on this adapter: the f16 key was NOT checked");
+    }
+}
