@@ -327,9 +327,8 @@ pub fn amx_gemm_peak(size: usize, threads: usize, runs: usize) -> Option<GemmPea
     if !amx::available() || size == 0 || !size.is_multiple_of(32) {
         return None;
     }
-    let a: Vec<u16> =
-        filled(Shape::new(1, 1, size, size)).into_vec().into_iter().map(amx::to_bf16).collect();
     let fill = filled(Shape::new(1, 1, size, size)).into_vec();
+    let a: Vec<u16> = fill.iter().copied().map(amx::to_bf16).collect();
     let w = amx::pack_weight_blocks(size, size, |r, c| fill[r * size + c]);
     let mut c = vec![0.0f32; size * size];
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build().ok()?;

@@ -288,12 +288,8 @@ impl Detector {
         bytes: &[u8],
         options: &DetectOptions,
     ) -> Result<(Detection, RgbImage), DetectError> {
-        options.validate()?;
-        let start = Instant::now();
-        let image = decode_image(bytes, &self.limits)?;
-        let decode_ms = ms_since(start);
-        let detection = self.detect_timed(&image, options, decode_ms)?;
-        Ok((detection, image))
+        let (prepared, image) = self.prepare_decoded(bytes, options)?;
+        Ok((self.detect_prepared(&prepared)?, image))
     }
 
     /// [`Self::detect_decoded`] with the region of interest chosen from `depth` (aligned with

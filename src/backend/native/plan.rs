@@ -628,17 +628,6 @@ impl PreparedPlan for ItemByItem {
         })
     }
 
-    /// The whole maps of every item (a run per item; [`Self::grasp_points`] is the detector's
-    /// path, with the heads at the peaks).
-    fn confidence(
-        &mut self,
-        input: &Tensor,
-        heads: HeadEvaluation,
-    ) -> Result<Features<'_>, BackendError> {
-        _ = heads;
-        Ok(Features::dense(self.run(input)?))
-    }
-
     fn grasp_points(
         &mut self,
         input: &Tensor,
