@@ -509,6 +509,21 @@ def unmeasured(name: str, s: dict | None) -> str:
     return f"`{name}` failed (see notes)"
 
 
+def ratio_said(peer_ms: float, ours_ms: float) -> str:
+    """`r`x (peer / ours ms: who is faster), r = the peer's median over trigrasp's."""
+    r = peer_ms / ours_ms
+    return f"{r:.2f}x ({peer_ms:.2f} / {ours_ms:.2f} ms: " + \
+        (f"trigrasp {r:.2f}x faster)" if r >= 1 else f"the peer {1 / r:.2f}x faster)")
+
+
+def held_back(stage: dict | None, table: str, where: str = "") -> str:
+    """What a missed target's line adds: the largest stage of `table`, or that there is none."""
+    if not stage:
+        return "; no stage table in this run to say which stage holds it back"
+    return (f"; held back most by `{stage['stage']}`, the largest stage of {table} "
+            f"({stage['ms']:.2f} of {stage['total_ms']:.2f} ms, {100 * stage['ms'] / stage['total_ms']:.0f}%{where})")
+
+
 def runtime_verdicts(bench: Bench, table: str = "the stage table below") -> list[str]:
     """The targets of the issue "CPU speed against the strongest CPU runtime", each from two rows
     of this run: ratio = the peer's median / trigrasp's (above 1: trigrasp faster), met when it
@@ -535,22 +550,16 @@ def runtime_verdicts(bench: Bench, table: str = "the stage table below") -> list
         if not (peer and "median_ms" in peer):
             lines.append(f"{head}: not judged, {unmeasured(peer_name, peer)}")
             continue
-        r = peer["median_ms"] / ours["median_ms"]
-        said = f"{r:.2f}x ({peer['median_ms']:.2f} / {ours['median_ms']:.2f} ms: " + \
-               (f"trigrasp {r:.2f}x faster)" if r >= 1 else f"the peer {1 / r:.2f}x faster)")
-        if r >= target:
+        said = ratio_said(peer["median_ms"], ours["median_ms"])
+        if peer["median_ms"] / ours["median_ms"] >= target:
             lines.append(f"{head}: **met**, {said}")
             continue
-        line = f"{head}: **missed**, {said}"
+        line = f"{head}: **missed**, {said}" + held_back(stage, table)
         if stage:
-            line += (f"; held back most by `{stage['stage']}`, the largest stage of {table} "
-                     f"({stage['ms']:.2f} of {stage['total_ms']:.2f} ms, {100 * stage['ms'] / stage['total_ms']:.0f}%)")
             dense_heads = ours["median_ms"] - systems.get(detector, {}).get("median_ms", ours["median_ms"]) if detector else 0
             if dense_heads > stage["ms"]:
                 line += (f"; the whole maps also run the angle and width heads on every pixel, about {dense_heads:.2f} ms "
                          f"here (`{ours_name}` minus `{detector}`), more than that stage")
-        else:
-            line += "; no stage table in this run to say which stage holds it back"
         lines.append(line)
     return lines
 
@@ -590,17 +599,11 @@ def avx2_verdict(systems: dict, report: dict | None) -> str:
     if not peers:
         return f"{head}: not judged, no limited peer was measured (see notes)"
     best = min(peers, key=lambda k: peers[k]["median_ms"])
-    r = peers[best]["median_ms"] / ours["median_ms"]
-    said = f"`{best}`, {r:.2f}x ({peers[best]['median_ms']:.2f} / {ours['median_ms']:.2f} ms: " + \
-           (f"trigrasp {r:.2f}x faster)" if r >= 1 else f"the peer {1 / r:.2f}x faster)")
-    if r >= 1:
+    said = f"`{best}`, " + ratio_said(peers[best]["median_ms"], ours["median_ms"])
+    if peers[best]["median_ms"] >= ours["median_ms"]:
         return f"{head}: **met**, {said}"
-    stage = largest_stage(report)
-    if not stage:
-        return f"{head}: **missed**, {said}; no stage table in this run to say which stage holds it back"
-    return (f"{head}: **missed**, {said}; held back most by `{stage['stage']}`, the largest stage of the AVX2-only "
-            f"run's stage table ({stage['ms']:.2f} of {stage['total_ms']:.2f} ms, "
-            f"{100 * stage['ms'] / stage['total_ms']:.0f}%, in the detector's inference)")
+    return f"{head}: **missed**, {said}" + held_back(largest_stage(report), "the AVX2-only run's stage table",
+                                                        ", in the detector's inference")
 
 
 def avx2_section(bench: "Bench") -> list[str]:
@@ -619,8 +622,8 @@ def avx2_section(bench: "Bench") -> list[str]:
          "|---|---|---|---:|---:|---:|---:|"]
     for name in rows:
         s = systems[name]
-        env = " ".join(f"`{k}={v}`" for k, v in AVX2_LIMITS.get(name, AVX2_LIMITS.get(
-            TRIGRASP_AVX2 if name.startswith("trigrasp") else name, {})).items())
+        limits = AVX2_LIMITS[TRIGRASP_AVX2] if name.startswith("trigrasp") else AVX2_LIMITS.get(name, {})
+        env = " ".join(f"`{k}={v}`" for k, v in limits.items())
         if "median_ms" not in s:
             L.append(f"| {name} | {env} | - | {'not measured' if 'unsupported' in s else 'failed'} | | | |")
             continue

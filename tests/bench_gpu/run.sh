@@ -6,17 +6,15 @@
 #
 #   tests/bench_gpu/run.sh TRIGRASP_BINARY
 #
-# The Python side: bench/requirements.txt (torch from PyPI runs on the CPU), in bench/.venv or
-# the venv TRIGRASP_BENCH_VENV names; made here when it lacks a pinned version.
+# The Python side: bench/requirements.txt (torch from PyPI runs on the CPU), in the venv
+# bench/run uses (bench/venv.sh: TRIGRASP_BENCH_VENV, .venv or bench/.venv), made when it lacks a
+# pinned version.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 binary=${1:?usage: tests/bench_gpu/run.sh TRIGRASP_BINARY}
-venv=${TRIGRASP_BENCH_VENV:-bench/.venv}
-if ! { [ -x "$venv/bin/python" ] && "$venv/bin/python" bench/peers.py check-env 2>/dev/null; }; then
-  echo "== venv $venv: pip install -r bench/requirements.txt (torch's CUDA packages come along; they are not used here)"
-  python3 -m venv "$venv"
-  "$venv/bin/pip" install --quiet -r bench/requirements.txt
-fi
+# shellcheck source=bench/venv.sh
+. bench/venv.sh
+bench_venv
 out=$(mktemp -d -t trigrasp-bench-gpu.XXXXXX)
 runtime=$(mktemp -d -t trigrasp-bench-gpu-xdg.XXXXXX)
 chmod 700 "$runtime"
