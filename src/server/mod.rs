@@ -91,8 +91,8 @@ pub struct Server {
 /// Loads the weights, opens the backend and starts the warmed-up workers (blocking).
 fn load_model(config: &ServerConfig) -> Result<(WorkerPool, ModelJson), ServerError> {
     let start = Instant::now();
-    // Before anything starts rayon's pool: its threads are the workers' helpers.
-    worker::lower_rayon_priority(config.worker_nice);
+    // Before anything starts rayon's pool or the team: their threads are the workers' helpers.
+    worker::lower_pool_priorities(config.worker_nice);
     let load = |e: &dyn std::fmt::Display| ServerError::Load(e.to_string());
     let model = Arc::new(
         Model::load(&config.weights)

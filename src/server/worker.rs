@@ -27,6 +27,7 @@ use thiserror::Error;
 use tokio::sync::oneshot;
 
 use super::panic::panic_message;
+use crate::backend::native::team;
 use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::spatial::{CameraSetup, DepthImage, SpatialError};
 use crate::grasp::{
@@ -184,13 +185,20 @@ pub fn lower_thread_priority(nice: i32) {
     }
 }
 
-/// Builds rayon's global pool with its threads at the workers' lower priority (once per
-/// process; if a pool exists already it is left as it is).
-pub fn lower_rayon_priority(nice: i32) {
+/// Builds rayon's global pool and the native kernels' team ([`team::Team::global`]) with their
+/// threads at the workers' lower priority (once per process; a pool or team that exists already
+/// is left as it is).
+pub fn lower_pool_priorities(nice: i32) {
     if nice > 0 {
         let _ = rayon::ThreadPoolBuilder::new()
             .start_handler(move |_| lower_thread_priority(nice))
             .build_global();
+        // The team's helpers inherit the priority of the thread that starts them.
+        let started = std::thread::spawn(move || {
+            lower_thread_priority(nice);
+            team::Team::global().is_some()
+        });
+        let _ = started.join();
     }
 }
 

@@ -5,13 +5,12 @@
 //! Every value is computed by the same kernels and in the same order as when the three layers
 //! run apart.
 
-use rayon::prelude::*;
-
 use super::depthwise::{depthwise_plane, with_padded_plane, PlaneLayout};
 use super::epilogue::Finish;
 use super::gemm::{finished_product, DstBlock};
 use super::packing::PackedConv;
 use super::scratch::ThreadScratch;
+use super::team;
 use super::{runs_in_bf16, NativeOptions};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{ChannelOffset, OpError};
@@ -228,7 +227,7 @@ impl InvertedResidual<'_> {
                 })
             };
             if options.threads > 1 {
-                (0..bands).into_par_iter().for_each(band);
+                team::for_each_index(bands, band);
             } else {
                 (0..bands).for_each(band);
             }

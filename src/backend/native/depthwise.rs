@@ -3,10 +3,9 @@
 //! case in a single pass. The fused blocks ([`super::block`]) run the same plane kernel on
 //! their bands.
 
-use rayon::prelude::*;
-
 use super::epilogue::Finish;
 use super::scratch::ThreadScratch;
+use super::team;
 use super::wide_simd;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
@@ -36,7 +35,7 @@ pub(super) fn depthwise(
     let plane = os.h * os.w;
     let per_task = (DEPTHWISE_TASK / plane).clamp(1, spec.out_channels);
     let layout = PlaneLayout { hp, row_len, phase_width, top: py, left: px, sx, rows: is.h };
-    out.par_chunks_mut(plane * per_task).enumerate().for_each(|(task, block)| {
+    team::for_each_chunk_mut(out, plane * per_task, |(task, block)| {
         with_padded_plane(layout, |padded| {
             for (index, dst) in block.chunks_mut(plane).enumerate() {
                 let c = task * per_task + index;

@@ -3,8 +3,7 @@
 //! call [`Finish::apply`] per run of values; the f32 GEMMs instead accumulate onto sums
 //! [`Finish::seed`] starts from the bias (+ residual), and [`Finish::activate`] follows.
 
-use rayon::prelude::*;
-
+use super::team;
 use super::wide_simd;
 use crate::ops::Activation;
 
@@ -28,7 +27,7 @@ impl Finish<'_> {
     /// the start of the sums an f32 GEMM accumulates onto.
     pub(super) fn seed(&self, dst: &mut [f32]) {
         let plane = self.plane;
-        dst.par_chunks_mut(plane).enumerate().for_each(|(oc, row)| match self.residual {
+        team::for_each_chunk_mut(dst, plane, |(oc, row)| match self.residual {
             Some(r) => {
                 row.iter_mut().zip(&r[oc * plane..]).for_each(|(d, r)| *d = self.bias[oc] + r)
             }
@@ -39,7 +38,7 @@ impl Finish<'_> {
     /// Applies the activation to every value of `dst` (the sums [`Self::seed`] started).
     pub(super) fn activate(&self, dst: &mut [f32]) {
         if self.activation != Activation::None {
-            dst.par_chunks_mut(4096).for_each(|c| self.activation.apply_slice(c));
+            team::for_each_chunk_mut(dst, 4096, |(_, c)| self.activation.apply_slice(c));
         }
     }
 }

@@ -1,9 +1,8 @@
 //! 1x1 planar layers with few outputs (the heads' last layers), summed directly: a GEMM of so
 //! few rows spends its time packing. Which layers run so: [`super::ConvStrategy::of`].
 
-use rayon::prelude::*;
-
 use super::gemm::DstBlock;
+use super::team;
 use super::wide_simd;
 
 /// `dst[o] += sum over i of lhs[o][i] * input[i]` for every pixel of the `plane`-long planes,
@@ -35,7 +34,7 @@ pub(super) fn few_outputs(
         }
     };
     if threads > 1 && chunks > 1 {
-        (0..chunks).into_par_iter().for_each(run);
+        team::for_each_index(chunks, run);
     } else {
         (0..chunks).for_each(run);
     }

@@ -7,6 +7,7 @@ use super::amx::{self, PackedA};
 use super::epilogue::Finish;
 use super::scratch::ThreadScratch;
 use super::sgemm::{sgemm, Parallelism};
+use super::team;
 use crate::ops::conv2d::Conv2dWeights;
 
 /// Where a GEMM writes: element (i, j) at `ptr + i * row_stride + j`. Raw, so that threads can
@@ -33,6 +34,9 @@ impl DstBlock {
     }
 }
 
+/// Columns of the pieces a product is split into on the team: whole register blocks.
+const TEAM_COLUMNS: usize = 64;
+
 /// `dst (m x n) += lhs (m x k) * rhs (k x n)`; `lhs` element (i, j) at
 /// `i * lhs_strides.0 + j * lhs_strides.1`, `rhs` row-major with `rhs_row_stride`.
 ///
@@ -55,11 +59,40 @@ pub(super) unsafe fn gemm_into(
         lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1
             && rhs.len() >= (k - 1) * rhs_row_stride + n
     );
-    let parallelism = if threads > 1 && m * n * k > 1 << 16 {
-        Parallelism::Rayon(threads)
-    } else {
-        Parallelism::None
-    };
+    let parallel = threads > 1 && m * n * k > 1 << 16;
+    if let Some(team) = team::size_here().filter(|_| parallel) {
+        // On the team: two pieces of whole column blocks per thread, each one product.
+        let per = n.div_ceil(2 * team).div_ceil(TEAM_COLUMNS) * TEAM_COLUMNS;
+        team::for_each_index(n.div_ceil(per), |piece| {
+            let first = piece * per;
+            let columns = per.min(n - first);
+            // SAFETY: the pieces are disjoint column ranges of the caller's block (each index
+            // runs once), inside lhs and rhs as asserted for the whole.
+            unsafe {
+                let part = dst.shifted(first);
+                sgemm(
+                    m,
+                    columns,
+                    k,
+                    part.ptr,
+                    1,
+                    part.row_stride as isize,
+                    true,
+                    lhs.as_ptr(),
+                    lhs_strides.1 as isize,
+                    lhs_strides.0 as isize,
+                    rhs.as_ptr().add(first),
+                    1,
+                    rhs_row_stride as isize,
+                    1.0f32,
+                    1.0f32,
+                    Parallelism::None,
+                )
+            };
+        });
+        return;
+    }
+    let parallelism = if parallel { Parallelism::Rayon(threads) } else { Parallelism::None };
     // SAFETY: lhs and rhs cover their strided extents (asserted); dst is the caller's promise.
     unsafe {
         sgemm(

@@ -41,6 +41,7 @@ mod scratch;
 mod sgemm;
 mod simd;
 mod strategy;
+pub mod team;
 
 use std::sync::Arc;
 
@@ -118,17 +119,17 @@ impl LoadedModel for NativeModel {
     }
 }
 
-/// `f((index, chunk))` for each `chunk_len`-long piece of `data`, in order: spread over rayon's
-/// pool where `parallel`, else on the calling thread.
+/// `f((index, chunk))` for each `chunk_len`-long piece of `data`: spread over the threads where
+/// `parallel` ([`team::for_each_chunk_mut`]: the team inside [`team::scope`], else rayon), else
+/// in order on the calling thread.
 pub(crate) fn for_each_chunk<T: Send>(
     data: &mut [T],
     chunk_len: usize,
     parallel: bool,
     f: impl Fn((usize, &mut [T])) + Sync + Send,
 ) {
-    use rayon::prelude::*;
     if parallel {
-        data.par_chunks_mut(chunk_len).enumerate().for_each(f);
+        team::for_each_chunk_mut(data, chunk_len, f);
     } else {
         data.chunks_mut(chunk_len).enumerate().for_each(f);
     }

@@ -3,14 +3,13 @@
 //! with single-threaded products writing its own columns. Which layers run so:
 //! [`super::ConvStrategy::of`].
 
-use rayon::prelude::*;
-
 use super::amx::PackedA;
 use super::epilogue::Finish;
 use super::for_each_chunk;
 use super::gemm::{chunk_bf16, gemm_into, DstBlock};
 use super::im2col::im2col;
 use super::scratch::ConvScratch;
+use super::team;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
 
@@ -93,7 +92,7 @@ pub(super) fn pixel_chunks(
     let parallel = threads > 1 && chunks > 1;
     if pointwise {
         if parallel {
-            (0..chunks).into_par_iter().for_each(|i| run(i, None));
+            team::for_each_index(chunks, |i| run(i, None));
         } else {
             (0..chunks).for_each(|i| run(i, None));
         }

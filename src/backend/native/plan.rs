@@ -5,11 +5,10 @@
 
 use std::sync::Arc;
 
-use rayon::prelude::*;
-
 use super::block::{is_inverted_residual, BlockLayer, InvertedResidual};
 use super::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
 use super::peak_heads::{chain_at, FeatureMap};
+use super::team;
 use super::{
     amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv,
     Precision,
@@ -386,6 +385,7 @@ impl NativePlan {
         };
         // The windows are tiny: one point per thread, each run on one thread.
         let options = NativeOptions { threads: 1, ..self.options };
+        let on_team = self.on_team();
         if self.head_scratch.len() < points.len() {
             self.head_scratch.resize_with(points.len(), ConvScratch::default);
         }
@@ -399,13 +399,43 @@ impl NativePlan {
         };
         let scratch = &mut self.head_scratch[..points.len()];
         if self.options.threads > 1 {
-            points.par_iter().zip(scratch.par_iter_mut()).map(sample).collect()
+            let mut work: Vec<_> = scratch.iter_mut().map(|s| (s, None)).collect();
+            let mut run = || {
+                team::for_each_chunk_mut(&mut work, 1, |(i, one)| {
+                    let (scratch, result) = &mut one[0];
+                    *result = Some(sample((&points[i], &mut **scratch)));
+                })
+            };
+            match on_team {
+                true => team::scope(run),
+                false => run(),
+            }
+            work.into_iter().map(|(_, r)| r.expect("every point was sampled")).collect()
         } else {
             points.iter().zip(scratch.iter_mut()).map(sample).collect()
         }
     }
 
+    /// Whether this plan's loops run on the spinning team ([`team::scope`]): with more than one
+    /// thread (the products then split on the team too, see `gemm_into`).
+    fn on_team(&self) -> bool {
+        self.options.threads > 1
+    }
+
     fn execute<'p>(
+        &mut self,
+        network: &Network,
+        plan: &Plan,
+        input: &Tensor,
+        nodes: impl Iterator<Item = (usize, &'p Node)>,
+    ) -> Result<(), BackendError> {
+        match self.on_team() {
+            true => team::scope(|| self.execute_nodes(network, plan, input, nodes)),
+            false => self.execute_nodes(network, plan, input, nodes),
+        }
+    }
+
+    fn execute_nodes<'p>(
         &mut self,
         network: &Network,
         plan: &Plan,

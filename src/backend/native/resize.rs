@@ -3,9 +3,8 @@
 //! ([`crate::ops::resize::bilinear_sample`]: across, then down, in the same order), so the
 //! results are bitwise equal; the work per value drops from four gathers to one vectorised mix.
 
-use rayon::prelude::*;
-
 use super::scratch::ThreadScratch;
+use super::team;
 use super::wide_simd;
 use crate::ops::resize::{source_taps, ResizeSpec};
 use crate::ops::{check_output, ChannelOffset, OpError};
@@ -30,16 +29,14 @@ pub fn resize_bilinear_native_into(
     let total = out.shape();
     for n in 0..is.n {
         let start = total.index(n, offset.0, 0, 0);
-        out.data_mut()[start..start + is.c * plane_len]
-            .par_chunks_mut(plane_len)
-            .enumerate()
-            .for_each(|(c, dst)| {
-                ThreadScratch::with(|scratch| {
-                    let mut across = scratch.across.borrow_mut();
-                    across.resize(is.h * os.w, 0.0);
-                    resize_plane(input.plane(n, c), is.w, &xs, &ys, &mut across, dst);
-                })
-            });
+        let planes = &mut out.data_mut()[start..start + is.c * plane_len];
+        team::for_each_chunk_mut(planes, plane_len, |(c, dst)| {
+            ThreadScratch::with(|scratch| {
+                let mut across = scratch.across.borrow_mut();
+                across.resize(is.h * os.w, 0.0);
+                resize_plane(input.plane(n, c), is.w, &xs, &ys, &mut across, dst);
+            })
+        });
     }
     Ok(())
 }

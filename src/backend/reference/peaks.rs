@@ -51,29 +51,39 @@ fn graspable_probability(not_graspable: &[f32], graspable: &[f32]) -> Vec<f32> {
 }
 
 /// Separable Gaussian blur of an `h x w` plane, replicating edge pixels. `sigma == 0` copies.
+///
+/// Each output sums its taps in kernel order, as the GPU twin does; the loops run over whole
+/// lines (taps outer, pixels inner) so that they vectorise without changing that order.
 fn gaussian_blur(src: &[f32], h: usize, w: usize, search: &PeakSearch) -> Vec<f32> {
     if search.sigma == 0.0 {
         return src.to_vec();
     }
     let kernel = search.gaussian_kernel();
-    let r = (kernel.len() / 2) as isize;
-    // One pass along an axis: `len` samples, `at(line, i)` an index into the plane.
-    let pass = |input: &[f32], lines: usize, len: usize, at: &dyn Fn(usize, usize) -> usize| {
-        let mut out = vec![0.0f32; input.len()];
-        for line in 0..lines {
-            for i in 0..len {
-                let mut acc = 0.0f32;
-                for (t, &kv) in kernel.iter().enumerate() {
-                    let j = (i as isize + t as isize - r).clamp(0, len as isize - 1) as usize;
-                    acc += kv * input[at(line, j)];
-                }
-                out[at(line, i)] = acc;
+    let r = kernel.len() / 2;
+    // Rows: each row copied once inside `r` replicated edge pixels a side.
+    let mut rows = vec![0.0f32; src.len()];
+    let mut padded = vec![0.0f32; w + 2 * r];
+    for (row, out) in src.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+        for (j, p) in padded.iter_mut().enumerate() {
+            *p = row[j.saturating_sub(r).min(w - 1)];
+        }
+        for (t, &kv) in kernel.iter().enumerate() {
+            for (o, &v) in out.iter_mut().zip(&padded[t..t + w]) {
+                *o += kv * v;
             }
         }
-        out
-    };
-    let rows = pass(src, h, w, &|y, x| y * w + x);
-    pass(&rows, w, h, &|x, y| y * w + x)
+    }
+    // Columns: each output row sums whole input rows, the edge rows replicated.
+    let mut out = vec![0.0f32; src.len()];
+    for (y, out_row) in out.chunks_exact_mut(w).enumerate() {
+        for (t, &kv) in kernel.iter().enumerate() {
+            let source = (y + t).saturating_sub(r).min(h - 1);
+            for (o, &v) in out_row.iter_mut().zip(&rows[source * w..][..w]) {
+                *o += kv * v;
+            }
+        }
+    }
+    out
 }
 
 /// Indices of the accepted peaks, best first: local maxima (>= their 8 neighbours) at or above
@@ -162,6 +172,49 @@ mod tests {
                 }
                 assert_eq!(got, want, "min_distance {min_distance}, top_k {top_k}");
                 assert!(!got.is_empty());
+            }
+        }
+    }
+
+    /// The blur as the definition reads, one pixel and one tap at a time.
+    fn naive_blur(src: &[f32], h: usize, w: usize, search: &PeakSearch) -> Vec<f32> {
+        let kernel = search.gaussian_kernel();
+        let r = (kernel.len() / 2) as isize;
+        let pass = |input: &[f32], lines: usize, len: usize, at: &dyn Fn(usize, usize) -> usize| {
+            let mut out = vec![0.0f32; input.len()];
+            for line in 0..lines {
+                for i in 0..len {
+                    let mut acc = 0.0f32;
+                    for (t, &kv) in kernel.iter().enumerate() {
+                        let j = (i as isize + t as isize - r).clamp(0, len as isize - 1) as usize;
+                        acc += kv * input[at(line, j)];
+                    }
+                    out[at(line, i)] = acc;
+                }
+            }
+            out
+        };
+        let rows = pass(src, h, w, &|y, x| y * w + x);
+        pass(&rows, w, h, &|x, y| y * w + x)
+    }
+
+    #[test]
+    fn gaussian_blur_equals_the_definition_bit_for_bit() {
+        let mut state = 99u32;
+        for (h, w) in [(1, 1), (1, 9), (7, 1), (5, 6), (37, 53), (80, 80)] {
+            let p: Vec<f32> = (0..h * w)
+                .map(|_| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (state >> 8) as f32 / (1u32 << 24) as f32
+                })
+                .collect();
+            // Radii below, near and far above the map's sides (edges replicated past both).
+            for sigma in [0.3f32, 1.0, 2.0, 7.5, 40.0] {
+                let s = PeakSearch { sigma, ..search(0.0, 1) };
+                let fast = gaussian_blur(&p, h, w, &s);
+                let naive = naive_blur(&p, h, w, &s);
+                let same = fast.iter().zip(&naive).all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{h}x{w}, sigma {sigma}");
             }
         }
     }

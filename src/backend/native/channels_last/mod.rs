@@ -37,8 +37,6 @@ mod pointwise;
 mod resize;
 mod stem;
 
-use rayon::prelude::*;
-
 pub use self::broadcast::broadcast;
 pub use self::conv::{conv, ConvInput};
 pub(super) use self::depthwise::MAX_TAPS;
@@ -46,6 +44,7 @@ pub use self::resize::resize_bilinear;
 use super::amx::{self, from_bf16, to_bf16};
 pub use super::packing::LayerWeights;
 pub use super::strategy::ChannelsLastKind;
+use super::team;
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
 
@@ -127,7 +126,7 @@ impl ChannelsLast {
             });
         }
         let plane = self.pixels();
-        out.data_mut().par_chunks_mut(plane).enumerate().for_each(|(c, values)| {
+        team::for_each_chunk_mut(out.data_mut(), plane, |(c, values)| {
             for (i, v) in values.iter_mut().enumerate() {
                 *v = from_bf16(self.data[i * self.stride + c]);
             }

@@ -2,14 +2,13 @@
 //! input copied once inside a zero border, so that a tap's rows are the output rows shifted
 //! (no im2col), every tap summed in the tiles.
 
-use rayon::prelude::*;
-
 use super::conv::Layer;
 use super::pointwise::finish_pixel;
 use super::{ChannelsLast, SLACK_PIXELS, TASK_PIXELS};
 use crate::backend::native::amx;
 use crate::backend::native::for_each_chunk;
 use crate::backend::native::scratch::ThreadScratch;
+use crate::backend::native::team;
 use crate::ops::conv2d::Conv2dSpec;
 
 /// A per-tap layer's input with its zero border, as a grid: output pixel `(y, x)` is grid
@@ -36,15 +35,13 @@ impl<'a> Grid<'a> {
         grid[..py * row_len].fill(0);
         grid[(py + image.height) * row_len..].fill(0);
         let interior = image.width * stride;
-        grid[py * row_len..(py + image.height) * row_len]
-            .par_chunks_mut(row_len)
-            .enumerate()
-            .for_each(|(y, row)| {
-                row[..px * stride].fill(0);
-                row[px * stride..px * stride + interior]
-                    .copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
-                row[px * stride + interior..].fill(0);
-            });
+        let rows = &mut grid[py * row_len..(py + image.height) * row_len];
+        team::for_each_chunk_mut(rows, row_len, |(y, row)| {
+            row[..px * stride].fill(0);
+            row[px * stride..px * stride + interior]
+                .copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
+            row[px * stride + interior..].fill(0);
+        });
         let offsets = (0..kh * kw).map(|t| (t / kw) * dy * width + (t % kw) * dx).collect();
         Self { pixels: grid, stride, width, offsets }
     }

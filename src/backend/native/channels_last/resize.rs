@@ -1,10 +1,9 @@
 //! Bilinear resize of a channels-last image: every output pixel mixes the whole channel runs
 //! of its four source pixels, with the planar twin's arithmetic.
 
-use rayon::prelude::*;
-
 use super::{check_amx, fits_at_offset, ChannelsLast, OP};
 use crate::backend::native::simd::{lanes, LANES};
+use crate::backend::native::team;
 use crate::ops::resize::{source_taps, ResizeSpec};
 use crate::ops::OpError;
 
@@ -34,26 +33,25 @@ pub fn resize_bilinear(
     let ys: Vec<_> =
         (0..os.h).map(|y| source_taps(y, input.height, os.h, spec.alignment)).collect();
     let out_stride = out.stride;
-    out.data[..os.h * os.w * out_stride].par_chunks_mut(os.w * out_stride).zip(&ys).for_each(
-        |(row, &(y0, y1, fy))| {
-            for (pixel, &(x0, x1, fx)) in row.chunks_exact_mut(out_stride).zip(&xs) {
-                let at = |y: usize, x: usize| {
-                    input.data[(y * input.width + x) * input.stride..].as_ptr()
-                };
-                // SAFETY: AMX (so AVX-512) checked; four whole runs of the input's stride, and the
-                // run at `offset` of the output pixel (fits_at_offset).
-                unsafe {
-                    mix_runs(
-                        [at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1)],
-                        fx,
-                        fy,
-                        input.stride,
-                        pixel[offset..].as_mut_ptr(),
-                    )
-                };
-            }
-        },
-    );
+    let rows = &mut out.data[..os.h * os.w * out_stride];
+    team::for_each_chunk_mut(rows, os.w * out_stride, |(y, row)| {
+        let (y0, y1, fy) = ys[y];
+        for (pixel, &(x0, x1, fx)) in row.chunks_exact_mut(out_stride).zip(&xs) {
+            let at =
+                |y: usize, x: usize| input.data[(y * input.width + x) * input.stride..].as_ptr();
+            // SAFETY: AMX (so AVX-512) checked; four whole runs of the input's stride, and the
+            // run at `offset` of the output pixel (fits_at_offset).
+            unsafe {
+                mix_runs(
+                    [at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1)],
+                    fx,
+                    fy,
+                    input.stride,
+                    pixel[offset..].as_mut_ptr(),
+                )
+            };
+        }
+    });
     Ok(())
 }
 
