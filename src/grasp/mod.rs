@@ -26,6 +26,7 @@ pub mod depth_roi;
 pub mod detector;
 mod glyphs;
 pub mod overlay;
+mod png_rows;
 pub mod preprocess;
 pub mod spatial;
 pub mod triangle;

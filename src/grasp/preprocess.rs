@@ -121,6 +121,13 @@ fn decode_checked(bytes: &[u8], limits: &ImageLimits) -> Result<RgbImage, ImageE
             "the JPEG is truncated: no end-of-image marker after its last scan",
         ));
     }
+    if format == ImageFormat::Png {
+        // 8-bit RGB (the camera case) inflates and unfilters on two threads; anything else,
+        // and anything that path refuses, is decoded below as always.
+        if let Some(image) = super::png_rows::decode_rgb8(bytes) {
+            return Ok(image);
+        }
+    }
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     // Worst case RGBA 16-bit, plus the metadata budget.
     let mut decode_limits =

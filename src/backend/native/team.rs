@@ -3,9 +3,11 @@
 //! A forward pass runs some seventy layers, each one parallel loop of a few hundred
 //! microseconds at most. On rayon's pool each loop wakes a sleeping worker (a futex wake, on a
 //! virtual machine an interrupt between cores) and puts it back to sleep after: profiled, the
-//! scheduler took about a tenth of the bf16 forward. The team's helpers instead spin for
-//! [`SPIN`] after each loop, watching for the next one, as OpenMP runtimes do; only after that
-//! long without work do they sleep, so an idle service costs no CPU.
+//! scheduler took about a tenth of the bf16 forward. The team's helpers instead spin after each
+//! loop, watching for the next one, as OpenMP runtimes do, but only while a plan runs (inside
+//! [`scope`]) and for at most [`SPIN`]: once no plan runs they sleep at once, leaving the cores
+//! to what comes between inferences (decoding the next image, answering), and an idle service
+//! costs no CPU.
 //!
 //! Loops use the team only inside [`scope`] (the bf16 channels-last plan, whose every loop is
 //! one of these): elsewhere the f32 products run on the `gemm` crate's rayon threads, which a
@@ -76,6 +78,8 @@ struct Shared {
     sleepers: AtomicUsize,
     /// Set when the team is dropped: the helpers end.
     shutdown: AtomicBool,
+    /// Plan runs inside [`scope`] now: helpers spin only while there is one.
+    scopes: AtomicUsize,
     sleep: Mutex<()>,
     wake: Condvar,
 }
@@ -96,15 +100,22 @@ thread_local! {
 }
 
 /// Runs `f` with this thread's parallel loops ([`for_each_index`], [`for_each_chunk_mut`]) on
-/// the process's team.
+/// the process's team, its helpers spinning between them.
 pub fn scope<R>(f: impl FnOnce() -> R) -> R {
-    struct Restore(bool);
+    struct Restore(bool, Option<&'static Team>);
     impl Drop for Restore {
         fn drop(&mut self) {
             IN_SCOPE.set(self.0);
+            if let Some(team) = self.1 {
+                team.shared.scopes.fetch_sub(1, Ordering::SeqCst);
+            }
         }
     }
-    let _restore = Restore(IN_SCOPE.replace(true));
+    let team = Team::global();
+    if let Some(team) = team {
+        team.shared.scopes.fetch_add(1, Ordering::SeqCst);
+    }
+    let _restore = Restore(IN_SCOPE.replace(true), team);
     f()
 }
 
@@ -130,6 +141,7 @@ impl Team {
             generation: AtomicUsize::new(0),
             sleepers: AtomicUsize::new(0),
             shutdown: AtomicBool::new(false),
+            scopes: AtomicUsize::new(0),
             sleep: Mutex::new(()),
             wake: Condvar::new(),
         });
@@ -215,7 +227,8 @@ impl Drop for Team {
     }
 }
 
-/// A helper's life: watch for new loops, work on each, sleep after [`SPIN`] without one.
+/// A helper's life: watch for new loops, work on each; sleep once no plan runs, or after
+/// [`SPIN`] without a loop.
 fn helper(shared: &Shared) {
     IS_HELPER.set(true);
     let mut seen = shared.generation.load(Ordering::SeqCst);
@@ -224,7 +237,8 @@ fn helper(shared: &Shared) {
         let mut spins = 0u32;
         while shared.generation.load(Ordering::Acquire) == seen {
             spins = spins.wrapping_add(1);
-            if spins.is_multiple_of(256) && started.elapsed() > SPIN {
+            let resting = || shared.scopes.load(Ordering::Relaxed) == 0 || started.elapsed() > SPIN;
+            if spins.is_multiple_of(256) && resting() {
                 let mut sleep = shared.sleep.lock().unwrap_or_else(|e| e.into_inner());
                 shared.sleepers.fetch_add(1, Ordering::SeqCst);
                 while shared.generation.load(Ordering::SeqCst) == seen {
@@ -300,6 +314,25 @@ mod tests {
             });
             assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "count {count}");
         }
+    }
+
+    #[test]
+    fn inside_a_scope_loops_run_back_to_back_on_the_global_team() {
+        // The global team exists wherever rayon has more than one thread (CI has two cores).
+        if rayon::current_num_threads() > 1 && std::env::var(POOL_ENV).is_err() {
+            assert!(Team::global().is_some());
+        }
+        let sum = AtomicUsize::new(0);
+        scope(|| {
+            assert_eq!(size_here(), Team::global().map(Team::size));
+            for round in 0..2000 {
+                for_each_index(3, |i| {
+                    sum.fetch_add(round * 3 + i, Ordering::Relaxed);
+                });
+            }
+        });
+        assert_eq!(sum.load(Ordering::Relaxed), (0..6000).sum::<usize>());
+        assert_eq!(size_here(), None, "outside a scope loops run on rayon");
     }
 
     #[test]
