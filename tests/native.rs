@@ -237,7 +237,7 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
 /// the residual as the bf16 image holds it. Their outputs are rounded to bf16, hence the looser
 /// tolerance (2^-8 relative, plus the sums' order). Shapes: channel counts off the 32-channel
 /// tiles, pixel counts off the 32-row blocks, stride 2, dilation 2 and 6, residuals, the stem's
-/// im2col, outputs written at a channel offset of a wider image (a concatenation) next to a
+/// direct planar-input kernel (two channel tiles, dilation, a residual), outputs written at a channel offset of a wider image (a concatenation) next to a
 /// broadcast.
 #[test]
 fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
@@ -289,6 +289,13 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
             0,
         ),
         (Conv2dSpec::new(2, 20, 3).padding(1), Shape::new(1, 2, 7, 9), false, false, 0),
+        (
+            Conv2dSpec::new(4, 40, 3).dilation(2).padding(2).activation(Activation::Relu),
+            Shape::new(1, 4, 9, 12),
+            false,
+            true,
+            0,
+        ),
         (
             Conv2dSpec::new(40, 64, 3).dilation(6).padding(6).activation(Activation::Relu),
             Shape::new(1, 40, 11, 9),
@@ -424,7 +431,7 @@ fn channels_last_cases_cover_every_kind() {
     );
     assert_eq!(
         of(Conv2dSpec::new(3, 32, 3).stride(2).padding(1), Shape::new(1, 3, 33, 30), false),
-        Some(ChannelsLastKind::Im2col)
+        Some(ChannelsLastKind::PlanarInput)
     );
     assert_eq!(
         of(Conv2dSpec::new(304, 64, 3).padding(1), Shape::new(1, 304, 80, 80), false),

@@ -64,7 +64,8 @@ pub struct LayerWeights {
     /// Rows of the product (values summed per output, padded to whole tiles; for the per-tap
     /// products all taps' rows, the input's stride each).
     pub(super) k: usize,
-    /// Depthwise: weight of tap `t`, channel `c` at `taps[t * stride + c]`.
+    /// Depthwise: weight of tap `t`, channel `c` at `taps[t * stride + c]`. Planar input
+    /// ([`ChannelsLastKind::PlanarInput`]): the `k x stride` matrix, bf16-rounded, row-major.
     pub(super) taps: Vec<f32>,
     pub(super) bias: Vec<f32>,
     pub(super) stride: usize,
@@ -103,7 +104,12 @@ impl LayerWeights {
                     rows[row_of(i / taps_per_channel, i % taps_per_channel) * stride + oc] = v
                 });
             }
-            pairs = amx::pack_weight_blocks(k, stride, |kk, oc| rows[kk * stride + oc]);
+            if kind == ChannelsLastKind::PlanarInput {
+                // The direct planar-input kernel multiplies in f32 registers (channels_last::stem).
+                taps = rows.iter().map(|&v| amx::round_to_bf16(v)).collect();
+            } else {
+                pairs = amx::pack_weight_blocks(k, stride, |kk, oc| rows[kk * stride + oc]);
+            }
         }
         Self { kind, pairs, k, taps, bias, stride }
     }

@@ -42,9 +42,9 @@ pub(super) struct ThreadScratch {
     pub(super) band_depthwise: RefCell<Vec<f32>>,
     /// A planar resize's input rows interpolated across, one plane's worth (`resize`).
     pub(super) across: RefCell<Vec<f32>>,
-    /// The calling thread's bf16 copy of a channels-last im2col layer's planar input
-    /// (`channels_last::conv`).
-    pub(super) planar_bf16: RefCell<Vec<u16>>,
+    /// The calling thread's bf16-rounded, zero-bordered copy of a channels-last layer's planar
+    /// input (`channels_last::stem`).
+    pub(super) planar_bordered: RefCell<Vec<f32>>,
     /// The calling thread's zero-bordered copy of a channels-last per-tap layer's input
     /// (`channels_last::per_tap`).
     pub(super) bordered: RefCell<Vec<u16>>,
@@ -66,7 +66,7 @@ impl ThreadScratch {
             band_expanded: RefCell::new(Vec::new()),
             band_depthwise: RefCell::new(Vec::new()),
             across: RefCell::new(Vec::new()),
-            planar_bf16: RefCell::new(Vec::new()),
+            planar_bordered: RefCell::new(Vec::new()),
             bordered: RefCell::new(Vec::new()),
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),

@@ -22,9 +22,9 @@ const TINY_MAP: usize = 64;
 /// so few rows spends its time packing.
 const FEW_OUTPUTS: usize = 8;
 
-/// The most values one output of a channels-last im2col layer may sum (the stem's 27, rounded
-/// up to tiles).
-const IM2COL_MAX_K: usize = 64;
+/// The most values one output of a channels-last planar-input layer may sum (the stem's 27,
+/// rounded up to tiles).
+const PLANAR_INPUT_MAX_K: usize = 64;
 
 /// Whether [`super::conv2d_native_into`] multiplies this layer in bf16 under `options`: bf16
 /// asked for, AMX present, one group, at least 16 output channels (one tile of rows).
@@ -115,8 +115,9 @@ pub enum ChannelsLastKind {
     /// Dense (one group), any kernel, over a channels-last input: the taps' channel runs
     /// gathered per output pixel.
     Dense,
-    /// Dense (one group, not 1x1) with at most 64 values per output, over a planar f32 input.
-    Im2col,
+    /// Dense (one group, not 1x1) with at most 64 values per output, over a planar f32 input
+    /// (the stem): each output's window summed directly.
+    PlanarInput,
 }
 
 impl ChannelsLastKind {
@@ -134,7 +135,7 @@ impl ChannelsLastKind {
             (true, false, true) => Some(Self::Dense),
             // A planar 1x1 input is better multiplied where it is (im2col would only copy it).
             (false, false, true) if !pointwise => {
-                (spec.in_channels * kh * kw <= IM2COL_MAX_K).then_some(Self::Im2col)
+                (spec.in_channels * kh * kw <= PLANAR_INPUT_MAX_K).then_some(Self::PlanarInput)
             }
             _ => None,
         }

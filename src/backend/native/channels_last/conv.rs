@@ -5,7 +5,7 @@ use super::depthwise::depthwise_task;
 use super::gathered::gathered_rows;
 use super::per_tap::per_tap;
 use super::pointwise::{pointwise_task, product_task};
-use super::stem::{im2col_rows, with_bf16_input};
+use super::stem::{stem_task, with_bordered_input, Bordered};
 use super::{check_amx, fits_at_offset, ChannelsLast, OP, SLACK_PIXELS, TASK_PIXELS};
 use crate::backend::native::for_each_chunk;
 use crate::backend::native::packing::LayerWeights;
@@ -16,7 +16,7 @@ use crate::ops::OpError;
 use crate::tensor::Tensor;
 
 /// A channels-last layer's input: a channels-last image (1x1 and depthwise) or a planar f32
-/// tensor of batch 1 (im2col).
+/// tensor of batch 1 (the stem).
 #[derive(Clone, Copy)]
 pub enum ConvInput<'a> {
     /// Channels-last bf16.
@@ -56,7 +56,7 @@ pub fn conv(
         });
     }
     if let ConvInput::Planar(tensor) = input {
-        return with_bf16_input(tensor, |planar| {
+        return with_bordered_input(tensor, spec.padding, |bordered| {
             let layer = Layer {
                 spec,
                 weights,
@@ -64,7 +64,7 @@ pub fn conv(
                 out_width: out.width,
                 out_stride: out.stride,
                 offset,
-                planar_bf16: planar,
+                bordered: Some(&bordered),
             };
             run_tasks(&layer, input, out, threads);
             Ok(())
@@ -77,7 +77,7 @@ pub fn conv(
         out_width: out.width,
         out_stride: out.stride,
         offset,
-        planar_bf16: &[],
+        bordered: None,
     };
     if let (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) = (weights.kind, input) {
         per_tap(&layer, image, out, threads);
@@ -111,8 +111,8 @@ pub(super) struct Layer<'a> {
     /// The output image's channel stride, and the channel this layer's outputs start at.
     pub(super) out_stride: usize,
     pub(super) offset: usize,
-    /// An im2col layer's planar input rounded to bf16 once, for all its tasks.
-    pub(super) planar_bf16: &'a [u16],
+    /// A planar-input layer's input, rounded to bf16 and bordered once for all its tasks.
+    pub(super) bordered: Option<&'a Bordered<'a>>,
 }
 
 /// Output pixels `first..` (as many as `out` holds) of one layer.
@@ -134,17 +134,20 @@ unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16
                 unsafe { pointwise_task(layer, image, first, sums, out) }
             })
         }
-        (input, _) => ThreadScratch::with(|scratch| {
+        (ConvInput::Planar(_), _) => {
+            let bordered =
+                layer.bordered.expect("a planar-input layer runs with its bordered input");
+            // SAFETY: AVX-512 (AMX checked by the caller); bordered for this layer.
+            unsafe { stem_task(layer, bordered, first, out) }
+        }
+        (ConvInput::ChannelsLast(image), _) => ThreadScratch::with(|scratch| {
             let rows = &mut *scratch.task_rows.borrow_mut();
             let sums = &mut *scratch.task_sums.borrow_mut();
             let len = (n + SLACK_PIXELS) * w.k;
             if rows.len() < len {
                 rows.resize(len, 0);
             }
-            match input {
-                ConvInput::ChannelsLast(image) => gathered_rows(layer, image, first, n, w.k, rows),
-                ConvInput::Planar(tensor) => im2col_rows(layer, tensor, first, n, w.k, rows),
-            }
+            gathered_rows(layer, image, first, n, w.k, rows);
             // SAFETY: AMX available (the caller's); the rows cover n + the slack rows of k values.
             unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
         }),

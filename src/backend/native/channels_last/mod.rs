@@ -17,7 +17,8 @@
 //!   product (`gathered.rs`);
 //! - a bilinear resize mixes whole channel runs of four pixels (`resize.rs`);
 //! - a dense convolution with few values per output (the stem: 3 channels x 3 x 3) reads a
-//!   planar f32 input through a small pixel-major im2col (`stem.rs`);
+//!   bf16-rounded, zero-bordered copy of its planar f32 input and sums each output's window
+//!   directly in f32 registers, no product (`stem.rs`);
 //! - a concatenation is free: producers write their channels at an offset of a wider image
 //!   ([`fits_at_offset`]), a broadcast included (`broadcast.rs`).
 //!

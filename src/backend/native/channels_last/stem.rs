@@ -1,88 +1,108 @@
 //! Channels-last dense layers over a planar f32 input with few values per output (the stem:
-//! 3 channels x 3 x 3): the input rounded to bf16 once, each output pixel's window written as
-//! one row of a small pixel-major im2col, then multiplied in one product
-//! ([`super::pointwise`]).
+//! 3 channels x 3 x 3), computed directly: the input rounded to bf16 once into a zero-bordered
+//! copy, then each output pixel's channel runs summed over its window with f32 FMAs.
+//!
+//! With 27 values per output an AMX product is mostly overhead: gathering every window into
+//! an im2col row, padding it to a 32-value tile row, and storing and reloading the sums cost
+//! more than the arithmetic. Products of bf16 values are exact in f32, so the FMAs multiply
+//! what the tiles would; only the order of the sums differs.
 
 use super::conv::Layer;
-use crate::backend::native::amx::to_bf16;
+use crate::backend::native::amx::round_to_bf16;
 use crate::backend::native::scratch::ThreadScratch;
+use crate::backend::native::simd::{lanes, LANES};
+use crate::backend::native::team;
 use crate::tensor::Tensor;
 
-/// Runs `f` with the calling thread's copy of `tensor` rounded to bf16 (what
-/// [`Layer::planar_bf16`] holds for all the layer's tasks).
-pub(super) fn with_bf16_input<R>(tensor: &Tensor, f: impl FnOnce(&[u16]) -> R) -> R {
+/// A planar input rounded to bf16 inside a zero border of the layer's padding: channel `c`,
+/// bordered row `y`, column `x` at `data[(c * height + y) * width + x]`.
+pub(super) struct Bordered<'a> {
+    pub(super) data: &'a [f32],
+    pub(super) height: usize,
+    pub(super) width: usize,
+}
+
+/// Runs `f` with the calling thread's bordered, bf16-rounded copy of `tensor` (batch 1) for a
+/// layer padded by `(py, px)` (filled on the team's threads).
+pub(super) fn with_bordered_input<R>(
+    tensor: &Tensor,
+    (py, px): (usize, usize),
+    f: impl FnOnce(Bordered) -> R,
+) -> R {
+    let s = tensor.shape();
+    let (height, width) = (s.h + 2 * py, s.w + 2 * px);
     ThreadScratch::with(|scratch| {
-        let mut planar = scratch.planar_bf16.borrow_mut();
-        planar.clear();
-        planar.extend(tensor.data().iter().map(|&v| to_bf16(v)));
-        f(&planar)
+        let mut buffer = scratch.planar_bordered.borrow_mut();
+        buffer.clear();
+        buffer.resize(s.c * height * width, 0.0);
+        let input = tensor.data();
+        team::for_each_chunk_mut(&mut buffer[..], height * width, |(c, plane)| {
+            let source = &input[c * s.h * s.w..][..s.h * s.w];
+            for (row, values) in plane[py * width..].chunks_exact_mut(width).zip(source.chunks(s.w))
+            {
+                for (d, &v) in row[px..px + s.w].iter_mut().zip(values) {
+                    *d = round_to_bf16(v);
+                }
+            }
+        });
+        f(Bordered { data: &buffer, height, width })
     })
 }
 
-/// The im2col rows (one per output pixel, `k` bf16 values: input channel, then kernel row,
-/// then kernel column, as the weights are laid out) of output pixels `first..first + n`, from
-/// the input of shape `tensor`'s as `layer.planar_bf16` holds it.
-#[inline(always)]
-pub(super) fn im2col_rows(
-    layer: &Layer,
-    tensor: &Tensor,
-    first: usize,
-    n: usize,
-    k: usize,
-    rows: &mut [u16],
-) {
+/// Output pixels `first..` (as many as `out` holds) of a planar-input layer, from `input`
+/// bordered for it. The layer's weights hold row `r = (c * kh + ky) * kw + kx` of its
+/// bf16-rounded `k x stride` matrix in `taps`.
+///
+/// # Safety
+/// AVX-512 available (AMX implies it, and the caller checked AMX); `input` bordered for this
+/// layer's input and padding.
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+pub(super) unsafe fn stem_task(layer: &Layer, input: &Bordered, first: usize, out: &mut [u16]) {
     let spec = layer.spec;
-    let ((kh, kw), (sy, sx), (py, px), (dy, dx)) =
-        (spec.kernel, spec.stride, spec.padding, spec.dilation);
-    let is = tensor.shape();
-    let plane = is.h * is.w;
-    let data = layer.planar_bf16;
-    let used = is.c * kh * kw;
-    let (mut oy, mut ox) = (first / layer.out_width, first % layer.out_width);
-    for row in rows[..n * k].chunks_exact_mut(k) {
-        let (iy, ix) = ((oy * sy) as isize - py as isize, (ox * sx) as isize - px as isize);
-        let inside = iy >= 0
-            && iy as usize + (kh - 1) * dy < is.h
-            && ix >= 0
-            && ix as usize + (kw - 1) * dx < is.w;
-        if inside {
-            // The whole window inside the input: no checks per tap.
-            let base = iy as usize * is.w + ix as usize;
-            let lines =
-                (0..is.c).flat_map(|ic| (0..kh).map(move |ky| ic * plane + base + ky * dy * is.w));
-            if (kw, dx) == (3, 1) {
-                // The stem's case: each kernel row is three neighbours, one fixed-size copy.
-                for (dst, start) in row[..used].chunks_exact_mut(3).zip(lines) {
-                    let src: &[u16; 3] = data[start..start + 3].try_into().expect("three taps");
-                    dst.copy_from_slice(src);
+    let w = layer.weights;
+    let ((kh, kw), (sy, sx), (dy, dx)) = (spec.kernel, spec.stride, spec.dilation);
+    let plane = input.height * input.width;
+    // Where each summed value reads, from the window's top-left bordered pixel.
+    let reads: Vec<usize> = (0..spec.in_channels * kh * kw)
+        .map(|r| {
+            let (c, ky, kx) = (r / (kh * kw), r / kw % kh, r % kw);
+            c * plane + ky * dy * input.width + kx * dx
+        })
+        .collect();
+    let last = reads.last().copied().unwrap_or(0);
+    for (i, pixel) in out.chunks_exact_mut(layer.out_stride).enumerate() {
+        let index = first + i;
+        let (oy, ox) = (index / layer.out_width, index % layer.out_width);
+        let corner = oy * sy * input.width + ox * sx;
+        // Every read lies inside the bordered copy (the output shape came from the bordered
+        // size), checked once per pixel rather than per value.
+        let window = &input.data[corner..=corner + last];
+        let residual = layer.residual.map(|r| r.data[index * w.stride..][..w.stride].as_ptr());
+        let pixel = &mut pixel[layer.offset..][..w.stride];
+        for c0 in (0..w.stride).step_by(2 * LANES) {
+            // SAFETY: AVX-512 (the caller's); `window[read]` is inside the window; the weight
+            // rows hold `stride` values and c0 + 2 * LANES <= stride (a multiple of 32); so do
+            // the bias, the residual's pixel and the output's pixel.
+            unsafe {
+                let (mut low, mut high) = (lanes::splat(0.0), lanes::splat(0.0));
+                for (r, &read) in reads.iter().enumerate() {
+                    let v = lanes::splat(*window.get_unchecked(read));
+                    let row = w.taps.as_ptr().add(r * w.stride + c0);
+                    low = lanes::mul_add(v, lanes::load(row), low);
+                    high = lanes::mul_add(v, lanes::load(row.add(LANES)), high);
                 }
-            } else {
-                for (dst, start) in row[..used].chunks_exact_mut(kw).zip(lines) {
-                    dst.iter_mut().enumerate().for_each(|(kx, d)| *d = data[start + kx * dx]);
+                for (half, sums) in [(0, low), (LANES, high)] {
+                    let c = c0 + half;
+                    let mut v = lanes::add(sums, lanes::load(w.bias.as_ptr().add(c)));
+                    if let Some(r) = residual {
+                        v = lanes::add(v, lanes::load_bf16(r.add(c)));
+                    }
+                    lanes::store_bf16(
+                        pixel.as_mut_ptr().add(c),
+                        lanes::activate(v, spec.activation),
+                    );
                 }
             }
-        } else {
-            row[..used].fill(0);
-            for ic in 0..is.c {
-                let channel = &data[ic * plane..][..plane];
-                for ky in 0..kh {
-                    let y = iy + (ky * dy) as isize;
-                    if y < 0 || y >= is.h as isize {
-                        continue;
-                    }
-                    for kx in 0..kw {
-                        let x = ix + (kx * dx) as isize;
-                        if x >= 0 && x < is.w as isize {
-                            row[(ic * kh + ky) * kw + kx] = channel[y as usize * is.w + x as usize];
-                        }
-                    }
-                }
-            }
-        }
-        row[used..].fill(0);
-        ox += 1;
-        if ox == layer.out_width {
-            (oy, ox) = (oy + 1, 0);
         }
     }
 }
