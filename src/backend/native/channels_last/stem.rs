@@ -59,8 +59,7 @@ pub(super) fn with_bordered_input<R>(
 #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
 pub(super) unsafe fn stem_task(layer: &Layer, input: &Bordered, first: usize, out: &mut [u16]) {
     let spec = layer.spec;
-    let w = layer.weights;
-    let ((kh, kw), (sy, sx), (dy, dx)) = (spec.kernel, spec.stride, spec.dilation);
+    let ((kh, kw), (dy, dx)) = (spec.kernel, spec.dilation);
     let plane = input.height * input.width;
     // Where each summed value reads, from the window's top-left bordered pixel.
     let reads: Vec<usize> = (0..spec.in_channels * kh * kw)
@@ -70,37 +69,80 @@ pub(super) unsafe fn stem_task(layer: &Layer, input: &Bordered, first: usize, ou
         })
         .collect();
     let last = reads.last().copied().unwrap_or(0);
-    for (i, pixel) in out.chunks_exact_mut(layer.out_stride).enumerate() {
-        let index = first + i;
-        let (oy, ox) = (index / layer.out_width, index % layer.out_width);
-        let corner = oy * sy * input.width + ox * sx;
-        // Every read lies inside the bordered copy (the output shape came from the bordered
-        // size), checked once per pixel rather than per value.
-        let window = &input.data[corner..=corner + last];
-        let residual = layer.residual.map(|r| r.data[index * w.stride..][..w.stride].as_ptr());
-        let pixel = &mut pixel[layer.offset..][..w.stride];
-        for c0 in (0..w.stride).step_by(2 * LANES) {
-            // SAFETY: AVX-512 (the caller's); `window[read]` is inside the window; the weight
-            // rows hold `stride` values and c0 + 2 * LANES <= stride (a multiple of 32); so do
-            // the bias, the residual's pixel and the output's pixel.
-            unsafe {
-                let (mut low, mut high) = (lanes::splat(0.0), lanes::splat(0.0));
-                for (r, &read) in reads.iter().enumerate() {
-                    let v = lanes::splat(*window.get_unchecked(read));
-                    let row = w.taps.as_ptr().add(r * w.stride + c0);
-                    low = lanes::mul_add(v, lanes::load(row), low);
-                    high = lanes::mul_add(v, lanes::load(row.add(LANES)), high);
+    let pixels = out.len() / layer.out_stride;
+    let mut start = 0;
+    while start < pixels {
+        // Several pixels at once: one chain of FMAs per pixel and register would wait on each
+        // add's latency.
+        let group = (pixels - start).min(GROUP);
+        // SAFETY: the caller's (AVX-512), and `first + start..` plus `group` pixels lie in `out`.
+        unsafe {
+            match group {
+                GROUP => {
+                    stem_pixels::<GROUP>(layer, input, &reads, last, first + start, start, out)
                 }
-                for (half, sums) in [(0, low), (LANES, high)] {
-                    let c = c0 + half;
-                    let mut v = lanes::add(sums, lanes::load(w.bias.as_ptr().add(c)));
+                _ => (0..group).for_each(|p| {
+                    stem_pixels::<1>(layer, input, &reads, last, first + start + p, start + p, out)
+                }),
+            }
+        }
+        start += group;
+    }
+}
+
+/// Output pixels [`stem_task`] computes at once.
+const GROUP: usize = 4;
+
+/// `P` consecutive output pixels, the first `index` (its row `slot` of `out`).
+///
+/// # Safety
+/// AVX-512 available; `slot + P` rows in `out`; `input` bordered for the layer.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn stem_pixels<const P: usize>(
+    layer: &Layer,
+    input: &Bordered,
+    reads: &[usize],
+    last: usize,
+    index: usize,
+    slot: usize,
+    out: &mut [u16],
+) {
+    let spec = layer.spec;
+    let w = layer.weights;
+    let (sy, sx) = spec.stride;
+    // Every read lies inside the bordered copy (the output shape came from the bordered size),
+    // checked once per pixel rather than per value.
+    let windows: [&[f32]; P] = std::array::from_fn(|p| {
+        let (oy, ox) = ((index + p) / layer.out_width, (index + p) % layer.out_width);
+        let corner = oy * sy * input.width + ox * sx;
+        &input.data[corner..=corner + last]
+    });
+    for c0 in (0..w.stride).step_by(2 * LANES) {
+        // SAFETY: AVX-512 (the caller's); each read is at most `last`, inside its window; the
+        // weight rows hold `stride` values and c0 + 2 * LANES <= stride (a multiple of 32), as
+        // do the bias, the residual's pixels and the output's pixels.
+        unsafe {
+            let mut sums = [[lanes::splat(0.0); 2]; P];
+            for (r, &read) in reads.iter().enumerate() {
+                let row = w.taps.as_ptr().add(r * w.stride + c0);
+                let (low, high) = (lanes::load(row), lanes::load(row.add(LANES)));
+                for (sum, window) in sums.iter_mut().zip(&windows) {
+                    let v = lanes::splat(*window.get_unchecked(read));
+                    sum[0] = lanes::mul_add(v, low, sum[0]);
+                    sum[1] = lanes::mul_add(v, high, sum[1]);
+                }
+            }
+            for (p, sum) in sums.iter().enumerate() {
+                let pixel = out[(slot + p) * layer.out_stride + layer.offset..].as_mut_ptr();
+                let residual = layer.residual.map(|r| r.data[(index + p) * w.stride..].as_ptr());
+                for (half, &part) in sum.iter().enumerate() {
+                    let c = c0 + half * LANES;
+                    let mut v = lanes::add(part, lanes::load(w.bias.as_ptr().add(c)));
                     if let Some(r) = residual {
                         v = lanes::add(v, lanes::load_bf16(r.add(c)));
                     }
-                    lanes::store_bf16(
-                        pixel.as_mut_ptr().add(c),
-                        lanes::activate(v, spec.activation),
-                    );
+                    lanes::store_bf16(pixel.add(c), lanes::activate(v, spec.activation));
                 }
             }
         }
