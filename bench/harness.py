@@ -1,7 +1,8 @@
 """The driver behind bench/run: every system on the same weights and input, one process each.
 
 Order: trigrasp's native CPU backend (`trigrasp bench model`, which also saves the input tensor
-and its outputs), trigrasp on the software adapter and on a hardware GPU where there is one, the
+and its outputs; f32, then bf16 on AMX, then both again on rayon's pool with
+TRIGRASP_CPU_POOL=rayon against the spinning team), trigrasp on the software adapter and on a hardware GPU where there is one, the
 ONNX export of the PyTorch twin, the Python peers (bench/peers.py: PyTorch, then ONNX Runtime
 and OpenVINO f32 and bf16 on the exported file), the AVX2-only rows (trigrasp with TRIGRASP_SIMD=narrow,
 OpenVINO f32 with ONEDNN_MAX_CPU_ISA=AVX2, PyTorch eager fp32 with ATEN_CPU_CAPABILITY=avx2; each
@@ -54,6 +55,15 @@ AVX2_LIMITS = {
     OPENVINO_F32_AVX2: {"ONEDNN_MAX_CPU_ISA": "AVX2"},
     TORCH_EAGER_AVX2: {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2"},
 }
+# The native kernels' loops on rayon's pool instead of trigrasp's spinning team: their own table.
+POOL_SUFFIX = ", rayon pool"
+POOL_ROWS = {  # team row -> the same run on rayon's pool
+    TRIGRASP_CPU: TRIGRASP_CPU + POOL_SUFFIX,
+    TRIGRASP_PEAKS: "trigrasp cpu, heads at 5 peaks" + POOL_SUFFIX,
+    TRIGRASP_BF16: TRIGRASP_BF16 + POOL_SUFFIX,
+    TRIGRASP_BF16_PEAKS: TRIGRASP_BF16_PEAKS + POOL_SUFFIX,
+}
+POOL_ENV = {"TRIGRASP_CPU_POOL": "rayon"}
 SPREAD_KEYS = ("median_ms", "min_ms", "max_ms", "p90_ms", "runs")
 
 
@@ -242,6 +252,10 @@ class Bench:
             self.systems[TRIGRASP_PEAKS] = {**spread_of(peaks), "peak_rss_mib": self.systems[TRIGRASP_CPU]["peak_rss_mib"]}
             log(f"{TRIGRASP_PEAKS}: {peaks['median_ms']:.2f} ms median")
         self.run_trigrasp_bf16()
+        if a.no_pools:
+            self.notes.append("The rayon-pool rows were skipped (--no-pools).")
+        else:
+            self.run_pools()
         for flag, backend, adapter_kind, runs, warmup in (
             ("no_software", "software", "software", a.software_runs, 1),
             ("no_gpu", "gpu", "hardware", a.runs, a.warmup),
@@ -259,6 +273,22 @@ class Bench:
             if self.trigrasp_model(name, backend, runs, warmup, ["--layer-runs", "0", "--gemm-size", "0", "--save-outputs", str(dump)]):
                 self.systems[name]["max_abs_diff"] = compare(dump, self.reference)
                 self.systems[name]["adapter"] = adapter
+
+    def run_pools(self) -> None:
+        """The f32 and bf16 rows again with the kernels' loops on rayon's pool (TRIGRASP_CPU_POOL=rayon),
+        right after the team's rows: what the spinning team gains."""
+        a = self.args
+        for precision, dense, peaks_row in (("f32", TRIGRASP_CPU, TRIGRASP_PEAKS),
+                                            ("bf16", TRIGRASP_BF16, TRIGRASP_BF16_PEAKS)):
+            if "median_ms" not in self.systems.get(dense, {}):
+                continue
+            log(f"trigrasp bench model --precision {precision} with TRIGRASP_CPU_POOL=rayon")
+            report = self.trigrasp_model(POOL_ROWS[dense], "cpu", a.runs, a.warmup,
+                                         ["--precision", precision, "--layer-runs", "0", "--gemm-size", "0"], POOL_ENV)
+            peaks = report and report["backends"][0].get("heads_at_peaks")
+            if peaks:
+                self.systems[POOL_ROWS[peaks_row]] = {**spread_of(peaks),
+                                                      "peak_rss_mib": self.systems[POOL_ROWS[dense]]["peak_rss_mib"]}
 
     def run_trigrasp_bf16(self) -> None:
         """The cpu backend with bf16 convolutions, where the CPU has AMX."""
@@ -606,6 +636,28 @@ def avx2_verdict(systems: dict, report: dict | None) -> str:
                                                         ", in the detector's inference")
 
 
+def pool_section(bench: "Bench") -> list[str]:
+    """The team against rayon's pool: each trigrasp cpu row and the same run with TRIGRASP_CPU_POOL=rayon."""
+    systems = bench.systems
+    pairs = [(team, pool) for team, pool in POOL_ROWS.items()
+             if "median_ms" in systems.get(team, {}) and "median_ms" in systems.get(pool, {})]
+    if not pairs:
+        return []
+    L = ["", "## The native kernels' threads: the spinning team against rayon's pool",
+         "Within an inference every parallel loop of the native kernels runs on trigrasp's team "
+         "(`src/backend/native/team.rs`): helper threads that spin between the plan's some seventy short layers "
+         "instead of sleeping and being woken for each, as rayon's workers are. The same runs with "
+         "`TRIGRASP_CPU_POOL=rayon` (the loops on rayon's pool, as before the team), measured right after the "
+         "team's rows in this run:", "",
+         "| system | team median ms | rayon pool median ms | team p90 | rayon pool p90 | rayon pool / team |",
+         "|---|---:|---:|---:|---:|---:|"]
+    for team, pool in pairs:
+        t, r = systems[team], systems[pool]
+        L.append(f"| {team} | {t['median_ms']:.2f} | {r['median_ms']:.2f} | {t['p90_ms']:.2f} | {r['p90_ms']:.2f} "
+                 f"| {r['median_ms'] / t['median_ms']:.2f}x |")
+    return L
+
+
 def avx2_section(bench: "Bench") -> list[str]:
     """The AVX2-only table: each limited system, its limit, what it reported running, its times."""
     systems = bench.systems
@@ -689,7 +741,8 @@ def versions(systems: dict) -> list[str]:
 def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float) -> str:
     a, systems, rep = bench.args, bench.systems, bench.trigrasp_report or {}
     ours = systems[TRIGRASP_CPU]["median_ms"]
-    forward = {k: v for k, v in systems.items() if not k.startswith("trigrasp serve") and not k.endswith(AVX2_SUFFIX)}
+    forward = {k: v for k, v in systems.items()
+               if not k.startswith("trigrasp serve") and not k.endswith(AVX2_SUFFIX) and not k.endswith(POOL_SUFFIX)}
     L = [
         "# Benchmarks",
         "",
@@ -754,6 +807,7 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
     if (hv := http_verdict(bench.http)) is not None:
         L.append(f"- {hv}.")
     L += avx2_section(bench)
+    L += pool_section(bench)
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
     g = rep.get("gemm")
     if cpu and g:
@@ -899,6 +953,7 @@ def main() -> int:
     ap.add_argument("--no-http", action="store_true", help="skip the HTTP benchmark")
     ap.add_argument("--no-scales", action="store_true", help="skip the multi-scale detector timing")
     ap.add_argument("--no-avx2", action="store_true", help="skip the AVX2-only rows (trigrasp, OpenVINO, PyTorch limited)")
+    ap.add_argument("--no-pools", action="store_true", help="skip the trigrasp rows rerun on rayon's pool (TRIGRASP_CPU_POOL=rayon)")
     ap.add_argument("--scales-runs", type=int, help="timed detections per scale set (default 20; quick 3)")
     ap.add_argument("--runs", type=int, help="timed forward passes per system (default 100; quick 5)")
     ap.add_argument("--warmup", type=int, help="untimed passes first (default 10; quick 2)")
