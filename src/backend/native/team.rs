@@ -247,7 +247,13 @@ fn helper(shared: &Shared) {
                 shared.sleepers.fetch_sub(1, Ordering::SeqCst);
                 break;
             }
-            std::hint::spin_loop();
+            if spins.is_multiple_of(256) {
+                // Where the cores are shared with other work, let it run: a spinning helper
+                // would take its time slices (and so the driver's).
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
         }
         seen = shared.generation.load(Ordering::Acquire);
         let ticket = shared.ticket.lock().unwrap_or_else(|e| e.into_inner()).clone();
