@@ -7,11 +7,11 @@
 
 mod common;
 
-use common::{all_conv_cases, assert_close, bf16_cases};
+use common::{all_conv_cases, assert_close, bf16_cases, winograd_cases};
 use trigrasp::backend::native::amx::{self, round_to_bf16};
 use trigrasp::backend::native::{
-    conv2d_native_into, runs_in_bf16, ConvScratch, NativeOptions, Precision, PrecisionChoice,
-    PrecisionError,
+    conv2d_native_into, runs_in_bf16, winograd_enabled, ConvScratch, ConvStrategy, NativeOptions,
+    Precision, PrecisionChoice, PrecisionError,
 };
 use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
 use trigrasp::ops::conv2d::Conv2dWeights;
@@ -40,6 +40,47 @@ fn native_convolution_matches_the_twin_on_every_case() {
             .unwrap();
             assert_close(
                 &format!("native conv {:?} on {} ({threads} threads)", case.spec, case.input),
+                &out,
+                &d.expected,
+                1e-4,
+            );
+        }
+    }
+}
+
+/// The f32 3x3 layers Winograd's F(2x2, 3x3) runs (its transforms round differently from the
+/// twin's direct sums; the same tolerance holds).
+#[test]
+fn winograd_convolution_matches_the_twin() {
+    let mut scratch = ConvScratch::default();
+    for threads in [1, 2] {
+        let options = NativeOptions { threads, precision: Precision::F32 };
+        for (seed, case) in winograd_cases().into_iter().enumerate() {
+            let strategy = ConvStrategy::of(&case.spec, case.input, options);
+            let want =
+                if winograd_enabled() { ConvStrategy::Winograd } else { ConvStrategy::PerTap };
+            assert!(
+                strategy == want || (!winograd_enabled() && strategy == ConvStrategy::Im2col),
+                "{:?} on {} runs as {strategy:?}",
+                case.spec,
+                case.input
+            );
+            let d = case.data(seed as u64 + 1000);
+            let mut out = d.prefill.clone();
+            conv2d_native_into(
+                &d.input,
+                &d.weights,
+                &case.spec,
+                d.residual.as_ref(),
+                &mut out,
+                ChannelOffset(case.offset),
+                &mut scratch,
+                options,
+                None,
+            )
+            .unwrap();
+            assert_close(
+                &format!("winograd conv {:?} on {} ({threads} threads)", case.spec, case.input),
                 &out,
                 &d.expected,
                 1e-4,

@@ -232,6 +232,31 @@ pub fn wide_cases() -> Vec<ConvCase> {
     ]
 }
 
+/// Layers the native backend's f32 Winograd path takes (3x3, stride 1, at least 32 inputs, 16
+/// outputs, 16x16 outputs): odd and even sides, partial tile blocks, residual, activations,
+/// channel offsets, no padding.
+pub fn winograd_cases() -> Vec<ConvCase> {
+    vec![
+        conv(
+            Conv2dSpec::new(35, 19, 3).padding(1).activation(Activation::Relu),
+            Shape::new(2, 35, 17, 22),
+        ),
+        ConvCase {
+            spec: Conv2dSpec::new(32, 16, 3).padding(1).activation(Activation::Relu6),
+            input: Shape::new(1, 32, 16, 33),
+            residual: true,
+            offset: 3,
+        },
+        conv(Conv2dSpec::new(40, 24, 3), Shape::new(1, 40, 21, 18)),
+        ConvCase {
+            spec: Conv2dSpec::new(64, 32, 3).padding(1),
+            input: Shape::new(1, 64, 40, 40),
+            residual: false,
+            offset: 1,
+        },
+    ]
+}
+
 /// Layers the bf16 path takes (16 or more output channels, one group) through each of its
 /// three routes, with edge sizes: rows not a multiple of 32, odd K, pixels not a multiple of 32.
 pub fn bf16_cases() -> Vec<ConvCase> {

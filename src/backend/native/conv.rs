@@ -1,7 +1,7 @@
 //! The planar f32 convolution: checks the call, picks the layer's [`ConvStrategy`], runs it
 //! per image (and per group). The strategies' kernels: [`super::depthwise`],
-//! [`super::few_outputs`], [`super::per_tap`], [`super::pixel_chunks`] (1x1 and im2col); every
-//! GEMM covers at most a chunk of output pixels. With [`super::Precision::Bf16`] (AMX hosts) the
+//! [`super::few_outputs`], [`super::per_tap`], [`super::winograd`], [`super::pixel_chunks`]
+//! (1x1 and im2col); every GEMM covers at most a chunk of output pixels (or a block of tiles). With [`super::Precision::Bf16`] (AMX hosts) the
 //! dense strategies multiply bf16 tiles instead ([`super::amx`]), with the weights packed once
 //! per layer ([`PackedConv`]).
 
@@ -13,6 +13,7 @@ use super::per_tap::{per_tap, per_tap_bf16};
 use super::pixel_chunks::pixel_chunks;
 use super::scratch::ConvScratch;
 use super::strategy::ConvStrategy;
+use super::winograd::winograd;
 use super::NativeOptions;
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{ChannelOffset, OpError};
@@ -67,6 +68,10 @@ pub fn conv2d_native_into(
                     }
                     ConvStrategy::PerTap => {
                         per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, threads)
+                    }
+                    ConvStrategy::Winograd => {
+                        let u = packed.winograd(weights, opg, ipg);
+                        winograd(image, is, os, spec, g * ipg, u, group_dst, scratch, threads)
                     }
                     ConvStrategy::PerTapBf16 => {
                         let taps = packed.taps(weights, opg, ipg, spec.kernel.0 * spec.kernel.1);

@@ -11,6 +11,7 @@
 //!   [`ChannelsLastKind::of`] for channels-last bf16);
 //! - the planar convolution, "check, pick the strategy, run it": `conv.rs`
 //!   ([`conv2d_native_into`]); its kernels `depthwise.rs`, `few_outputs.rs`, `per_tap.rs`,
+//!   `winograd.rs` (f32 3x3 by F(2x2, 3x3)),
 //!   `pixel_chunks.rs` (1x1 and im2col in pixel chunks, over `im2col.rs`), on the products of
 //!   `gemm.rs` (f32 `gemm` crate, bf16 [`amx`] tiles), finished by `epilogue.rs`;
 //! - the packed weights both layouts multiply: `packing.rs` ([`PackedConv`], [`LayerWeights`]);
@@ -42,6 +43,7 @@ mod sgemm;
 mod simd;
 mod strategy;
 pub mod team;
+mod winograd;
 
 use std::sync::Arc;
 
@@ -54,6 +56,7 @@ pub use sgemm::{sgemm, SgemmKernels};
 pub(crate) use simd::wide_simd;
 pub use simd::{has_wide_simd, narrow_simd_forced, SIMD_ENV};
 pub use strategy::{runs_in_bf16, ChannelsLastKind, ConvStrategy};
+pub use winograd::{winograd_enabled, WINOGRAD_ENV};
 
 use super::{Backend, BackendError, LoadedModel, PreparedPlan};
 /// The user's choice and its errors live in `backend::precision` (they span the backends);

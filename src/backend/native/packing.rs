@@ -1,5 +1,6 @@
 //! A layer's weights in the layouts the bf16 kernels multiply, packed once per layer and kept
-//! as long as the weights live: the planar layout's AMX A operands ([`PackedConv`]) and the
+//! as long as the weights live: the planar layout's AMX A operands and Winograd-transformed f32
+//! weights ([`PackedConv`]) and the
 //! channels-last kernels' W operands and biases ([`LayerWeights`], one of a `PackedConv`'s
 //! layouts). Both layouts' kernels read these; the weights depend on neither.
 
@@ -8,17 +9,20 @@ use std::sync::OnceLock;
 use super::amx::{self, PackedA};
 use super::channels_last::CHANNEL_ALIGN;
 use super::strategy::ChannelsLastKind;
+use super::winograd::transform_weights;
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 
 /// A layer's weights in the tile layouts of the bf16 path, packed on first use: the whole
 /// `out x (in * taps)` matrix (1x1 and im2col convolutions), one `out x in` matrix per tap
-/// (the per-tap path), and the channels-last kernels' layout. Keep one per layer for as long
+/// (the per-tap path), the channels-last kernels' layout, and the f32 weights transformed for
+/// Winograd (the f32 3x3 layers [`super::ConvStrategy::Winograd`] runs). Keep one per layer for as long
 /// as its weights live.
 #[derive(Default)]
 pub struct PackedConv {
     whole: OnceLock<PackedA>,
     taps: OnceLock<Vec<PackedA>>,
     channels_last: OnceLock<LayerWeights>,
+    winograd: OnceLock<Vec<f32>>,
 }
 
 impl PackedConv {
@@ -36,6 +40,12 @@ impl PackedConv {
         kind: ChannelsLastKind,
     ) -> &LayerWeights {
         self.channels_last.get_or_init(|| LayerWeights::new(spec, weights, kind))
+    }
+
+    /// The f32 weights of a 3x3 layer of `m` outputs and `ipg` inputs transformed for Winograd's
+    /// F(2x2, 3x3) ([`super::winograd`]).
+    pub(super) fn winograd(&self, weights: &Conv2dWeights, m: usize, ipg: usize) -> &[f32] {
+        self.winograd.get_or_init(|| transform_weights(&weights.weight, m, ipg))
     }
 
     /// One `m x ipg` matrix per kernel tap (the per-tap path).

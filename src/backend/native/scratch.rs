@@ -17,7 +17,7 @@ use super::depthwise::PlaneLayout;
 pub struct ConvScratch {
     /// The im2col matrix of the whole layer (`k x pixels`).
     pub(super) columns: Vec<f32>,
-    /// The zero-padded input (the f32 per-tap path).
+    /// The zero-padded input (the f32 per-tap and Winograd paths).
     pub(super) padded: Vec<f32>,
     /// The per-tap sums, as wide as the padded input.
     pub(super) tile: Vec<f32>,
@@ -52,6 +52,10 @@ pub(super) struct ThreadScratch {
     pub(super) task_rows: RefCell<Vec<u16>>,
     /// A channels-last task's product sums.
     pub(super) task_sums: RefCell<Vec<f32>>,
+    /// A Winograd block's transformed input tiles (`winograd`).
+    pub(super) winograd_tiles: RefCell<Vec<f32>>,
+    /// A Winograd block's products, before the output transform (`winograd`).
+    pub(super) winograd_products: RefCell<Vec<f32>>,
 }
 
 thread_local! {
@@ -70,6 +74,8 @@ impl ThreadScratch {
             bordered: RefCell::new(Vec::new()),
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
+            winograd_tiles: RefCell::new(Vec::new()),
+            winograd_products: RefCell::new(Vec::new()),
         }
     }
 

@@ -5,6 +5,7 @@
 
 use super::amx;
 use super::channels_last::MAX_TAPS;
+use super::winograd::winograd_enabled;
 use super::{NativeOptions, Precision};
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
@@ -17,6 +18,26 @@ fn per_tap_wastes_little(spec: &Conv2dSpec, in_w: usize, out_w: usize) -> bool {
 
 /// Output pixels up to which a stride-1 layer always runs per tap.
 const TINY_MAP: usize = 64;
+
+/// The least input channels, output channels and output side of a layer Winograd runs: below
+/// these the transforms cost more than the multiplications they save.
+const WINOGRAD_MIN_INPUTS: usize = 32;
+const WINOGRAD_MIN_OUTPUTS: usize = 16;
+const WINOGRAD_MIN_SIDE: usize = 16;
+
+/// Whether an f32 layer runs by Winograd's F(2x2, 3x3): dense (one group) 3x3, stride 1,
+/// dilation 1, with enough channels and an output at least 16 pixels each way (so never the
+/// heads' windows at the peaks), unless `TRIGRASP_WINOGRAD=off`.
+fn runs_winograd(spec: &Conv2dSpec, out: Option<Shape>) -> bool {
+    spec.groups == 1
+        && spec.kernel == (3, 3)
+        && spec.stride == (1, 1)
+        && spec.dilation == (1, 1)
+        && spec.in_channels >= WINOGRAD_MIN_INPUTS
+        && spec.out_channels >= WINOGRAD_MIN_OUTPUTS
+        && out.is_some_and(|o| o.h >= WINOGRAD_MIN_SIDE && o.w >= WINOGRAD_MIN_SIDE)
+        && winograd_enabled()
+}
 
 /// 1x1 layers with at most this many outputs (the heads' last layers) sum directly: a GEMM of
 /// so few rows spends its time packing.
@@ -52,6 +73,10 @@ pub enum ConvStrategy {
     /// Stride 1 where the padded grid wastes little or the map is tiny: one GEMM per kernel tap
     /// over a zero-padded copy of the input (no im2col).
     PerTap,
+    /// f32 dense 3x3, stride 1, dilation 1, on maps of at least 16x16 with at least 32 inputs and
+    /// 16 outputs: Winograd's F(2x2, 3x3) over 4x4 tiles of a zero-padded copy
+    /// (`TRIGRASP_WINOGRAD=off`: [`Self::PerTap`] or [`Self::Im2col`] instead).
+    Winograd,
     /// [`Self::PerTap`] on AMX tiles, every tap summed in the tiles.
     PerTapBf16,
     /// The rest (strided, or small maps with large atrous padding): im2col, then GEMM, in pixel
@@ -78,6 +103,9 @@ impl ConvStrategy {
         // the map is tiny (the heads' windows at the peaks, where im2col's short runs cost more
         // than the wasted grid columns); small maps with large atrous padding (ASPP) do better
         // with im2col.
+        if !bf16 && runs_winograd(spec, out) {
+            return Self::Winograd;
+        }
         let tiny = spec.stride == (1, 1) && out.is_some_and(|o| o.h * o.w <= TINY_MAP);
         let little_waste = out.is_some_and(|o| per_tap_wastes_little(spec, input.w, o.w));
         match (pointwise, little_waste || tiny, bf16) {
@@ -150,6 +178,8 @@ mod tests {
     #[test]
     fn each_planar_layer_shape_gets_its_strategy() {
         let f32 = NativeOptions { threads: 2, precision: Precision::F32 };
+        let winograd =
+            if winograd_enabled() { ConvStrategy::Winograd } else { ConvStrategy::PerTap };
         let map = |c: usize, side: usize| Shape::new(1, c, side, side);
         let cases = [
             (
@@ -159,8 +189,15 @@ mod tests {
             ),
             (Conv2dSpec::new(64, 4, 1), map(64, 80), ConvStrategy::FewOutputs),
             (Conv2dSpec::new(64, 96, 1), map(64, 80), ConvStrategy::Pointwise),
-            // A wide map with a small border: the per-tap grid wastes 2.5%.
-            (Conv2dSpec::new(304, 64, 3).padding(1), map(304, 80), ConvStrategy::PerTap),
+            // A wide map with a small border: Winograd (per tap, whose grid wastes 2.5%, when
+            // switched off).
+            (Conv2dSpec::new(304, 64, 3).padding(1), map(304, 80), winograd),
+            (Conv2dSpec::new(64, 32, 3).padding(1), map(64, 80), winograd),
+            // Too few inputs, or a map too small, for Winograd.
+            (Conv2dSpec::new(31, 64, 3).padding(1), map(31, 80), ConvStrategy::PerTap),
+            (Conv2dSpec::new(64, 32, 3).padding(1), map(64, 15), ConvStrategy::PerTap),
+            // Dilated: never Winograd.
+            (Conv2dSpec::new(64, 64, 3).padding(2).dilation(2), map(64, 80), ConvStrategy::PerTap),
             // A tiny map (a head's window at a peak): per tap whatever the waste.
             (Conv2dSpec::new(304, 64, 3), map(304, 8), ConvStrategy::PerTap),
             (Conv2dSpec::new(3, 32, 3).stride(2).padding(1), map(3, 80), ConvStrategy::Im2col),
@@ -181,7 +218,7 @@ mod tests {
         let expect_bf16 = |strategy: ConvStrategy| match strategy {
             _ if !amx::available() => strategy,
             ConvStrategy::Pointwise => ConvStrategy::PointwiseBf16,
-            ConvStrategy::PerTap => ConvStrategy::PerTapBf16,
+            ConvStrategy::PerTap | ConvStrategy::Winograd => ConvStrategy::PerTapBf16,
             ConvStrategy::Im2col => ConvStrategy::Im2colBf16,
             other => other,
         };
