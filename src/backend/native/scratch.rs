@@ -54,6 +54,8 @@ pub(super) struct ThreadScratch {
     pub(super) task_sums: RefCell<Vec<f32>>,
     /// A Winograd block's transformed input tiles (`winograd`).
     pub(super) winograd_tiles: RefCell<Vec<f32>>,
+    /// A Winograd run of tiles' column-transformed rows (`winograd`).
+    pub(super) winograd_rows: RefCell<Vec<f32>>,
     /// A Winograd block's products, before the output transform (`winograd`).
     pub(super) winograd_products: RefCell<Vec<f32>>,
 }
@@ -75,6 +77,7 @@ impl ThreadScratch {
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
             winograd_tiles: RefCell::new(Vec::new()),
+            winograd_rows: RefCell::new(Vec::new()),
             winograd_products: RefCell::new(Vec::new()),
         }
     }

@@ -14,8 +14,8 @@
 use super::gemm::DstBlock;
 use super::scratch::{ConvScratch, ThreadScratch};
 use super::sgemm::{sgemm, Parallelism};
-use super::team;
 use super::wide_simd;
+use super::{for_each_chunk, team};
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
 
@@ -101,19 +101,11 @@ pub(super) fn winograd(
     let grid = Grid { tw, th, wp, padded_plane: hp * wp };
     scratch.padded.clear();
     scratch.padded.resize(ipg * grid.padded_plane, 0.0);
-    let half = tw + 1;
-    for (ic, plane) in scratch.padded.chunks_mut(grid.padded_plane).enumerate() {
+    let copy_plane = |(ic, plane): (usize, &mut [f32])| {
         let src = &image[(first_channel + ic) * is.h * is.w..][..is.h * is.w];
-        for (y, row) in src.chunks(is.w).enumerate() {
-            // Each padded row split into its even columns, then its odd ones.
-            let (even, odd) = plane[(y + py) * wp..][..wp].split_at_mut(half);
-            for (x, &value) in row.iter().enumerate() {
-                let column = x + px;
-                let side = if column % 2 == 0 { &mut *even } else { &mut *odd };
-                side[column / 2] = value;
-            }
-        }
-    }
+        split_plane(src, is.w, (py, px), grid, plane);
+    };
+    for_each_chunk(&mut scratch.padded, grid.padded_plane, threads > 1, copy_plane);
     let padded = &scratch.padded[..];
     let tiles = th * tw;
     let out = DstBlock { ptr: dst.as_mut_ptr(), row_stride: os.h * os.w };
@@ -129,7 +121,11 @@ pub(super) fn winograd(
             if m.len() < POSITIONS * opg * n {
                 m.resize(POSITIONS * opg * n, 0.0);
             }
-            input_tiles(padded, grid, ipg, first, n, &mut v);
+            let mut rows = scratch.winograd_rows.borrow_mut();
+            if rows.len() < 8 * (tw + 1) {
+                rows.resize(8 * (tw + 1), 0.0);
+            }
+            input_tiles(padded, grid, ipg, (first, n), &mut v, &mut rows);
             for xi in 0..POSITIONS {
                 // SAFETY: U's matrix xi is opg x ipg (asserted length), V's ipg x n and M's
                 // opg x n lie inside the buffers just sized; M is this thread's own.
@@ -167,23 +163,58 @@ pub(super) fn winograd(
     }
 }
 
-/// The runs of consecutive tiles `first..first + n` that share a tile row: `f(j, ty, tx0, run)`
-/// for block position `j`, tile row `ty`, first column `tx0`.
-fn tile_runs(grid: Grid, first: usize, n: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
-    let mut j = 0;
-    while j < n {
-        let t = first + j;
-        let (ty, tx0) = (t / grid.tw, t % grid.tw);
-        let run = (grid.tw - tx0).min(n - j);
-        debug_assert!(ty < grid.th);
-        f(j, ty, tx0, run);
-        j += run;
+/// The tile row, first tile column and length of the run of tiles from block position `j` on
+/// (tiles `first..first + n`) that share a tile row.
+#[inline(always)]
+fn run_at(grid: Grid, first: usize, j: usize, n: usize) -> (usize, usize, usize) {
+    let t = first + j;
+    let (ty, tx0) = (t / grid.tw, t % grid.tw);
+    debug_assert!(ty < grid.th);
+    (ty, tx0, (grid.tw - tx0).min(n - j))
+}
+
+wide_simd! {
+    /// Copies one input plane (`width` wide) into its zero-padded plane of `grid`, offset by
+    /// `padding` (rows, columns), each padded row split into its even columns (`tw + 1`), then
+    /// its odd ones: a tile's four columns are then two runs of each.
+    fn split_plane(src: &[f32], width: usize, padding: (usize, usize), grid: Grid, plane: &mut [f32]) => split_plane_inline
+}
+
+#[inline(always)]
+fn split_plane_inline(
+    src: &[f32],
+    width: usize,
+    (py, px): (usize, usize),
+    grid: Grid,
+    plane: &mut [f32],
+) {
+    let (wp, half) = (grid.wp, grid.tw + 1);
+    for (y, row) in src.chunks(width).enumerate() {
+        let (even, odd) = plane[(y + py) * wp..][..wp].split_at_mut(half);
+        // Column x + px of the padded row; an odd padding starts with an odd column.
+        let lead = px % 2;
+        if lead == 1 {
+            odd[px / 2] = row[0];
+        }
+        let start = (px + lead) / 2;
+        let pairs = row[lead..].chunks_exact(2);
+        let last = pairs.remainder();
+        let count = pairs.len();
+        for ((pair, e), o) in
+            pairs.zip(&mut even[start..start + count]).zip(&mut odd[start..start + count])
+        {
+            (*e, *o) = (pair[0], pair[1]);
+        }
+        if let [value] = last {
+            even[start + count] = *value;
+        }
     }
 }
 
 wide_simd! {
-    /// `V = B^T d B` of tiles `first..first + n` into `v` (16 row-major `ipg x n` matrices).
-    fn input_tiles(padded: &[f32], grid: Grid, ipg: usize, first: usize, n: usize, v: &mut [f32]) => input_tiles_inline
+    /// `V = B^T d B` of tiles `first..first + n` into `v` (16 row-major `ipg x n` matrices);
+    /// `rows` holds a run's column-transformed rows (8 (tw + 1) values at least).
+    fn input_tiles(padded: &[f32], grid: Grid, ipg: usize, block: (usize, usize), v: &mut [f32], rows: &mut [f32]) => input_tiles_inline
 }
 
 #[inline(always)]
@@ -191,51 +222,62 @@ fn input_tiles_inline(
     padded: &[f32],
     grid: Grid,
     ipg: usize,
-    first: usize,
-    n: usize,
+    (first, n): (usize, usize),
     v: &mut [f32],
+    rows: &mut [f32],
 ) {
     let (wp, half) = (grid.wp, grid.tw + 1);
     let stride = ipg * n;
     for c in 0..ipg {
         let plane = &padded[c * grid.padded_plane..][..grid.padded_plane];
-        tile_runs(grid, first, n, |j, ty, tx0, run| {
-            // Tile tx reads columns 2 tx .. 2 tx + 3: even[tx], odd[tx], even[tx + 1], odd[tx + 1].
-            let even: [&[f32]; 4] =
-                std::array::from_fn(|r| &plane[(2 * ty + r) * wp + tx0..][..run + 1]);
-            let odd: [&[f32]; 4] =
-                std::array::from_fn(|r| &plane[(2 * ty + r) * wp + half + tx0..][..run + 1]);
-            let out: [&mut [f32]; POSITIONS] = {
-                let mut rest = &mut v[c * n + j..];
-                std::array::from_fn(|xi| {
-                    let (this, tail) = std::mem::take(&mut rest)
-                        .split_at_mut(if xi + 1 < POSITIONS { stride } else { run });
-                    rest = tail;
-                    &mut this[..run]
-                })
-            };
-            let [v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15] = out;
-            for k in 0..run {
-                // e = B^T d, B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1], per column of the
-                // tile (s = 0..3: even[k], odd[k], even[k + 1], odd[k + 1]); then e B.
-                let column = |s: usize| {
-                    let (rows, at) = ([&even, &odd][s % 2], k + s / 2);
-                    let (d0, d1, d2, d3) = (rows[0][at], rows[1][at], rows[2][at], rows[3][at]);
-                    [d0 - d2, d1 + d2, d2 - d1, d1 - d3]
-                };
-                let e = [column(0), column(1), column(2), column(3)];
-                let row = |a: usize| {
-                    let (e0, e1, e2, e3) = (e[0][a], e[1][a], e[2][a], e[3][a]);
-                    [e0 - e2, e1 + e2, e2 - e1, e1 - e3]
-                };
-                let [r0, r1, r2, r3] = [row(0), row(1), row(2), row(3)];
-                (v0[k], v1[k], v2[k], v3[k]) = (r0[0], r0[1], r0[2], r0[3]);
-                (v4[k], v5[k], v6[k], v7[k]) = (r1[0], r1[1], r1[2], r1[3]);
-                (v8[k], v9[k], v10[k], v11[k]) = (r2[0], r2[1], r2[2], r2[3]);
-                (v12[k], v13[k], v14[k], v15[k]) = (r3[0], r3[1], r3[2], r3[3]);
+        let mut j = 0;
+        while j < n {
+            let (ty, tx0, run) = run_at(grid, first, j, n);
+            // Tile tx reads columns 2 tx .. 2 tx + 3 of its four rows: even[tx], odd[tx],
+            // even[tx + 1], odd[tx + 1]. First e = B^T d down the columns, B^T = [1 0 -1 0;
+            // 0 1 1 0; 0 -1 1 0; 0 1 0 -1], on the run's even and odd columns (`run + 1` each).
+            let len = run + 1;
+            for side in 0..2 {
+                let d = |r: usize| &plane[(2 * ty + r) * wp + side * half + tx0..][..len];
+                let e = &mut rows[side * 4 * len..][..4 * len];
+                let (e01, e23) = e.split_at_mut(2 * len);
+                let ((e0, e1), (e2, e3)) = (e01.split_at_mut(len), e23.split_at_mut(len));
+                column_transform([d(0), d(1), d(2), d(3)], [e0, e1, e2, e3]);
             }
-        });
+            // Then e B across each row a of e: V[a][0..4] of the run's tiles.
+            let (even, odd) = rows[..8 * len].split_at(4 * len);
+            let at = c * n + j;
+            for (a, group) in v.chunks_mut(4 * stride).take(4).enumerate() {
+                let mut out = group.chunks_mut(stride).map(|p| &mut p[at..at + run]);
+                let mut next = || out.next().expect("four positions per row of V");
+                let v = [next(), next(), next(), next()];
+                row_transform(&even[a * len..][..len], &odd[a * len..][..len], v);
+            }
+            j += run;
+        }
     }
+}
+
+/// `e = B^T d` elementwise over four rows `d`: `d0 - d2, d1 + d2, d2 - d1, d1 - d3`.
+#[inline(always)]
+fn column_transform([d0, d1, d2, d3]: [&[f32]; 4], [e0, e1, e2, e3]: [&mut [f32]; 4]) {
+    e0.iter_mut().zip(d0).zip(d2).for_each(|((e, a), b)| *e = a - b);
+    e1.iter_mut().zip(d1).zip(d2).for_each(|((e, a), b)| *e = a + b);
+    e2.iter_mut().zip(d2).zip(d1).for_each(|((e, a), b)| *e = a - b);
+    e3.iter_mut().zip(d1).zip(d3).for_each(|((e, a), b)| *e = a - b);
+}
+
+/// `e B` of a row of tiles from its even and odd columns (`run + 1` each): tile k's four
+/// columns are `even[k], odd[k], even[k + 1], odd[k + 1]`, and `v0..v3` get
+/// `c0 - c2, c1 + c2, c2 - c1, c1 - c3`.
+#[inline(always)]
+fn row_transform(even: &[f32], odd: &[f32], [v0, v1, v2, v3]: [&mut [f32]; 4]) {
+    let run = v0.len();
+    let (e0, e1, o0, o1) = (&even[..run], &even[1..=run], &odd[..run], &odd[1..=run]);
+    v0.iter_mut().zip(e0).zip(e1).for_each(|((v, a), b)| *v = a - b);
+    v1.iter_mut().zip(o0).zip(e1).for_each(|((v, a), b)| *v = a + b);
+    v2.iter_mut().zip(e1).zip(o0).for_each(|((v, a), b)| *v = a - b);
+    v3.iter_mut().zip(o0).zip(o1).for_each(|((v, a), b)| *v = a - b);
 }
 
 /// `Y = A^T M A` of tiles `first..first + n` (`m`: 16 row-major `opg x n` matrices) added onto
@@ -256,7 +298,9 @@ unsafe fn output_tiles(
 ) {
     let stride = opg * n;
     for o in 0..opg {
-        tile_runs(grid, first, n, |j, ty, tx0, run| {
+        let mut j = 0;
+        while j < n {
+            let (ty, tx0, run) = run_at(grid, first, j, n);
             let at = o * n + j;
             let mm: [&[f32]; POSITIONS] = std::array::from_fn(|xi| &m[xi * stride + at..][..run]);
             // The tiles whose two columns both lie inside the map (the last of a row may not).
@@ -306,7 +350,8 @@ unsafe fn output_tiles(
                     bottom[2 * whole] += y[1][0];
                 }
             }
-        });
+            j += run;
+        }
     }
 }
 
