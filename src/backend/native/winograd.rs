@@ -99,14 +99,17 @@ pub(super) fn winograd(
     // enough for whole tiles (oh + 2 <= 2 th + 2, and oh + 2 = ih + 2 py).
     let (hp, wp) = (2 * th + 2, 2 * tw + 2);
     let grid = Grid { tw, th, wp, padded_plane: hp * wp };
-    scratch.padded.clear();
-    scratch.padded.resize(ipg * grid.padded_plane, 0.0);
+    // Each plane is zeroed where it is copied (in parallel, while in cache).
+    if scratch.padded.len() < ipg * grid.padded_plane {
+        scratch.padded.resize(ipg * grid.padded_plane, 0.0);
+    }
     let copy_plane = |(ic, plane): (usize, &mut [f32])| {
         let src = &image[(first_channel + ic) * is.h * is.w..][..is.h * is.w];
         split_plane(src, is.w, (py, px), grid, plane);
     };
-    for_each_chunk(&mut scratch.padded, grid.padded_plane, threads > 1, copy_plane);
-    let padded = &scratch.padded[..];
+    let padded = &mut scratch.padded[..ipg * grid.padded_plane];
+    for_each_chunk(padded, grid.padded_plane, threads > 1, copy_plane);
+    let padded = &*padded;
     let tiles = th * tw;
     let out = DstBlock { ptr: dst.as_mut_ptr(), row_stride: os.h * os.w };
     let run_block = |block: usize| {
@@ -189,6 +192,7 @@ fn split_plane_inline(
     plane: &mut [f32],
 ) {
     let (wp, half) = (grid.wp, grid.tw + 1);
+    plane.fill(0.0);
     for (y, row) in src.chunks(width).enumerate() {
         let (even, odd) = plane[(y + py) * wp..][..wp].split_at_mut(half);
         // Column x + px of the padded row; an odd padding starts with an odd column.
@@ -310,47 +314,59 @@ unsafe fn output_tiles(
             let width = (2 * run).min(os.w - ox);
             // SAFETY: rows oy (and oy + 1 when inside) of plane o, columns ox..ox + width: inside
             // the plane, the pixels of these tiles only, which this task alone writes.
-            let mut dst: [&mut [f32]; 2] = std::array::from_fn(|r| unsafe {
+            let dst: [&mut [f32]; 2] = std::array::from_fn(|r| unsafe {
                 let start = o * out.row_stride + (oy + r.min(rows - 1)) * os.w + ox;
                 std::slice::from_raw_parts_mut(out.ptr.add(start), if r < rows { width } else { 0 })
             });
-            let [top, bottom] = &mut dst;
-            // A^T = [1 1 1 0; 0 1 -1 -1]: across first (s0, s1 per row of M), then down.
-            let tile = |k: usize| {
-                let s0: [f32; 4] =
-                    std::array::from_fn(|r| mm[4 * r][k] + mm[4 * r + 1][k] + mm[4 * r + 2][k]);
-                let s1: [f32; 4] =
-                    std::array::from_fn(|r| mm[4 * r + 1][k] - mm[4 * r + 2][k] - mm[4 * r + 3][k]);
-                [
-                    [s0[0] + s0[1] + s0[2], s1[0] + s1[1] + s1[2]],
-                    [s0[1] - s0[2] - s0[3], s1[1] - s1[2] - s1[3]],
-                ]
-            };
-            if rows == 2 {
-                let (top, bottom) = (&mut top[..2 * whole], &mut bottom[..2 * whole]);
-                for k in 0..whole {
-                    let y = tile(k);
-                    top[2 * k] += y[0][0];
-                    top[2 * k + 1] += y[0][1];
-                    bottom[2 * k] += y[1][0];
-                    bottom[2 * k + 1] += y[1][1];
-                }
-            } else {
-                let top = &mut top[..2 * whole];
-                for k in 0..whole {
-                    let y = tile(k);
-                    top[2 * k] += y[0][0];
-                    top[2 * k + 1] += y[0][1];
-                }
-            }
-            if whole < run {
-                let y = tile(whole);
-                top[2 * whole] += y[0][0];
-                if rows == 2 {
-                    bottom[2 * whole] += y[1][0];
-                }
-            }
+            let [top, bottom] = dst;
+            add_tiles(&mm, whole, top, bottom);
             j += run;
+        }
+    }
+}
+
+wide_simd! {
+    /// Adds `Y = A^T M A` of a run of tiles (`mm`: their 16 positions, a run each) onto the
+    /// output rows `top` and `bottom` (empty past the map's last row), two columns a tile; the
+    /// tiles past `whole` (at most one) have their first column only.
+    fn add_tiles(mm: &[&[f32]; POSITIONS], whole: usize, top: &mut [f32], bottom: &mut [f32]) => add_tiles_inline
+}
+
+#[inline(always)]
+fn add_tiles_inline(mm: &[&[f32]; POSITIONS], whole: usize, top: &mut [f32], bottom: &mut [f32]) {
+    // A^T = [1 1 1 0; 0 1 -1 -1]: across first (s0, s1 per row of M), then down.
+    let tile = |k: usize| {
+        let s0: [f32; 4] =
+            std::array::from_fn(|r| mm[4 * r][k] + mm[4 * r + 1][k] + mm[4 * r + 2][k]);
+        let s1: [f32; 4] =
+            std::array::from_fn(|r| mm[4 * r + 1][k] - mm[4 * r + 2][k] - mm[4 * r + 3][k]);
+        [
+            [s0[0] + s0[1] + s0[2], s1[0] + s1[1] + s1[2]],
+            [s0[1] - s0[2] - s0[3], s1[1] - s1[2] - s1[3]],
+        ]
+    };
+    let run = mm[0].len();
+    if !bottom.is_empty() {
+        let (top, bottom) = (&mut top[..2 * whole], &mut bottom[..2 * whole]);
+        for (k, (t, b)) in top.chunks_exact_mut(2).zip(bottom.chunks_exact_mut(2)).enumerate() {
+            let y = tile(k);
+            t[0] += y[0][0];
+            t[1] += y[0][1];
+            b[0] += y[1][0];
+            b[1] += y[1][1];
+        }
+    } else {
+        for (k, t) in top[..2 * whole].chunks_exact_mut(2).enumerate() {
+            let y = tile(k);
+            t[0] += y[0][0];
+            t[1] += y[0][1];
+        }
+    }
+    if whole < run {
+        let y = tile(whole);
+        top[2 * whole] += y[0][0];
+        if let Some(b) = bottom.get_mut(2 * whole) {
+            *b += y[1][0];
         }
     }
 }
@@ -460,6 +476,8 @@ mod tests {
             (Conv2dSpec::new(7, 9, 3).padding(1), Shape::new(1, 7, 3, 6), true),
             // No padding, odd and even: 5x4 output.
             (Conv2dSpec::new(6, 5, 3), Shape::new(1, 6, 7, 6), false),
+            // A wide map (101 tiles across): blocks that end mid-row.
+            (Conv2dSpec::new(5, 3, 3).padding(1), Shape::new(1, 5, 3, 201), true),
             // Several blocks of tiles with a partial last one, two images.
             (
                 Conv2dSpec::new(33, 17, 3).padding(1).activation(Activation::Relu),
