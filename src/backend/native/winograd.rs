@@ -8,8 +8,10 @@
 //! products single-threaded. Which layers run so: [`super::ConvStrategy::of`];
 //! `TRIGRASP_WINOGRAD=off` ([`WINOGRAD_ENV`]) keeps them per tap.
 //!
-//! Each output's sum depends only on its own tile and the layer, never on the block it lands
-//! in or on the batch, so a batch item equals the item run alone bit for bit.
+//! The blocks depend only on the map's size, so each batch item (run apart by the caller) runs
+//! the very blocks and products it runs alone, and equals it bit for bit. The heads' windows at
+//! the peaks ([`super::peak_heads`]) are too small for Winograd and run per tap: they equal the
+//! dense maps up to f32 rounding, as before (the tests' 1e-4 tolerance).
 
 use super::gemm::DstBlock;
 use super::scratch::{ConvScratch, ThreadScratch};
