@@ -352,9 +352,9 @@ impl NativePlan {
         self.execute(network, plan, input, plan.nodes.iter().enumerate())?;
         let o = plan.outputs;
         Ok(MapOutputs {
-            confidence: self.take(o.confidence),
-            angle: self.take(o.angle),
-            width: self.take(o.width),
+            confidence: self.values[o.confidence.0].clone(),
+            angle: self.values[o.angle.0].clone(),
+            width: self.values[o.width.0].clone(),
         })
     }
 
@@ -367,15 +367,7 @@ impl NativePlan {
         input: &Tensor,
     ) -> Result<Tensor, BackendError> {
         self.execute(network, plan, input, plan.nodes_without_angle_width())?;
-        Ok(self.take(plan.outputs.confidence))
-    }
-
-    /// Output value `v` handed over, a new zeroed tensor in its place for the next run: cheaper
-    /// than a copy (the angle logits at full resolution are 15 MB at 320x320; a copy reads and
-    /// writes them, a fresh allocation only zeroes).
-    fn take(&mut self, v: ValueId) -> Tensor {
-        let shape = self.values[v.0].shape();
-        std::mem::replace(&mut self.values[v.0], Tensor::zeros(shape))
+        Ok(self.values[plan.outputs.confidence.0].clone())
     }
 
     /// The angle logits and width at output pixels `(x, y)` of batch item `item`, from the
