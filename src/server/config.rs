@@ -59,10 +59,11 @@ pub const DEFAULT_BATCH_WAIT_US: u64 = 0;
 /// How many waiting requests a worker runs as one batch (`--max-batch`, `TRIGRASP_MAX_BATCH`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum MaxBatch {
-    /// 1 on the CPU backends and the software adapter (a batch there costs at least what its
-    /// requests cost one by one: 0.84-0.87x the throughput of max-batch 1 at 8 clients on the
-    /// cpu backend in docs/benchmarks.md, "Dynamic batching"; about 1.1x, within noise, once on
-    /// the software adapter), [`AUTO_MAX_BATCH_GPU`] on a hardware GPU.
+    /// 1 on the CPU backends and the software adapter (a batch there gains little over its
+    /// requests one by one: 1.02-1.09x the throughput of max-batch 1 at 8 clients on the cpu
+    /// backend in docs/benchmarks.md, "Dynamic batching", 0.84-0.87x in the run before it;
+    /// about 1.1x, within noise, once on the software adapter, and a lone request never waits
+    /// at 1), [`AUTO_MAX_BATCH_GPU`] on a hardware GPU.
     #[default]
     Auto,
     /// This many, 1 to [`MAX_BATCH_LIMIT`].
