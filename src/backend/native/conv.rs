@@ -13,6 +13,7 @@ use super::per_tap::{per_tap, per_tap_bf16};
 use super::pixel_chunks::pixel_chunks;
 use super::scratch::ConvScratch;
 use super::strategy::ConvStrategy;
+use super::valid_taps::valid_taps;
 use super::winograd::winograd;
 use super::NativeOptions;
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
@@ -68,6 +69,9 @@ pub fn conv2d_native_into(
                     }
                     ConvStrategy::PerTap => {
                         per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, threads)
+                    }
+                    ConvStrategy::ValidTaps => {
+                        valid_taps(image, is, os, spec, g * ipg, lhs, group_dst, scratch)
                     }
                     ConvStrategy::Winograd => {
                         let u = packed.winograd(weights, opg, ipg);

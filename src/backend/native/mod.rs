@@ -43,6 +43,7 @@ mod sgemm;
 mod simd;
 mod strategy;
 pub mod team;
+mod valid_taps;
 mod winograd;
 
 use std::sync::Arc;

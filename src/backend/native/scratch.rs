@@ -52,6 +52,8 @@ pub(super) struct ThreadScratch {
     pub(super) task_rows: RefCell<Vec<u16>>,
     /// A channels-last task's product sums.
     pub(super) task_sums: RefCell<Vec<f32>>,
+    /// A tap's sums before they are added onto the output (`valid_taps`).
+    pub(super) tap_sums: RefCell<Vec<f32>>,
     /// A Winograd block's transformed input tiles (`winograd`).
     pub(super) winograd_tiles: RefCell<Vec<f32>>,
     /// A Winograd run of tiles' column-transformed rows (`winograd`).
@@ -76,6 +78,7 @@ impl ThreadScratch {
             bordered: RefCell::new(Vec::new()),
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
+            tap_sums: RefCell::new(Vec::new()),
             winograd_tiles: RefCell::new(Vec::new()),
             winograd_rows: RefCell::new(Vec::new()),
             winograd_products: RefCell::new(Vec::new()),

@@ -5,6 +5,7 @@
 
 use super::amx;
 use super::channels_last::MAX_TAPS;
+use super::valid_taps::valid_share;
 use super::winograd::winograd_enabled;
 use super::{NativeOptions, Precision};
 use crate::ops::conv2d::Conv2dSpec;
@@ -14,6 +15,12 @@ use crate::tensor::Shape;
 /// output width (`in_w`, `out_w`): stride 1 and at most 15% more.
 fn per_tap_wastes_little(spec: &Conv2dSpec, in_w: usize, out_w: usize) -> bool {
     spec.stride == (1, 1) && 20 * (in_w + 2 * spec.padding.1) <= 23 * out_w
+}
+
+/// Whether a stride-1 layer's taps read padding for at least a tenth of their products, so that
+/// multiplying each only where it reads the input ([`ConvStrategy::ValidTaps`]) saves that much.
+fn skips_enough(spec: &Conv2dSpec, input: Shape, out: Shape) -> bool {
+    spec.stride == (1, 1) && valid_share(spec, input, out) <= 0.9
 }
 
 /// Output pixels up to which a stride-1 layer always runs per tap.
@@ -79,8 +86,12 @@ pub enum ConvStrategy {
     Winograd,
     /// [`Self::PerTap`] on AMX tiles, every tap summed in the tiles.
     PerTapBf16,
-    /// The rest (strided, or small maps with large atrous padding): im2col, then GEMM, in pixel
-    /// chunks.
+    /// f32 stride 1 where a tenth or more of the taps' products would read zero padding (small
+    /// maps with large atrous padding: the ASPP): each tap one GEMM over the outputs it reaches
+    /// inside the input (`valid_taps.rs`).
+    ValidTaps,
+    /// The rest (strided, or small maps with large atrous padding in bf16): im2col, then GEMM,
+    /// in pixel chunks.
     Im2col,
     /// [`Self::Im2col`] on AMX tiles.
     Im2colBf16,
@@ -113,6 +124,9 @@ impl ConvStrategy {
             (false, true, true) => Self::PerTapBf16,
             (true, _, false) => Self::Pointwise,
             (true, _, true) => Self::PointwiseBf16,
+            (false, false, false) if out.is_some_and(|o| skips_enough(spec, input, o)) => {
+                Self::ValidTaps
+            }
             (false, false, false) => Self::Im2col,
             (false, false, true) => Self::Im2colBf16,
         }
@@ -202,10 +216,17 @@ mod tests {
             // A tiny map (a head's window at a peak): per tap whatever the waste.
             (Conv2dSpec::new(304, 64, 3), map(304, 8), ConvStrategy::PerTap),
             (Conv2dSpec::new(3, 32, 3).stride(2).padding(1), map(3, 80), ConvStrategy::Im2col),
-            // Atrous padding on a small map widens the grid by 60%: im2col.
+            // Atrous padding on a small map: 36% of the products read padding, so each tap only
+            // over the outputs it reaches (in bf16 im2col, whose grid this padding widens by 60%).
             (
                 Conv2dSpec::new(320, 256, 3).padding(6).dilation(6),
                 map(320, 20),
+                ConvStrategy::ValidTaps,
+            ),
+            // More than nine tenths of the products inside (90.2%), a grid 20% wider: im2col.
+            (
+                Conv2dSpec::new(64, 64, 3).padding(1),
+                Shape::new(1, 64, 20, 10),
                 ConvStrategy::Im2col,
             ),
             // Grouped, not depthwise: each group's 1x1 product apart.
@@ -220,7 +241,7 @@ mod tests {
             _ if !amx::available() => strategy,
             ConvStrategy::Pointwise => ConvStrategy::PointwiseBf16,
             ConvStrategy::PerTap | ConvStrategy::Winograd => ConvStrategy::PerTapBf16,
-            ConvStrategy::Im2col => ConvStrategy::Im2colBf16,
+            ConvStrategy::Im2col | ConvStrategy::ValidTaps => ConvStrategy::Im2colBf16,
             other => other,
         };
         for (spec, input, want) in cases {
