@@ -60,8 +60,8 @@ pub const DEFAULT_BATCH_WAIT_US: u64 = 0;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum MaxBatch {
     /// 1 on the CPU backends and the software adapter (a batch there gains little over its
-    /// requests one by one: 1.02-1.09x the throughput of max-batch 1 at 8 clients on the cpu
-    /// backend in docs/benchmarks.md, "Dynamic batching", 0.84-0.87x in the run before it;
+    /// requests one by one: 0.96-1.04x the throughput of max-batch 1 at 8 clients on the cpu
+    /// backend in docs/benchmarks.md, "Dynamic batching", 0.84-0.87x in an earlier run;
     /// about 1.1x, within noise, once on the software adapter, and a lone request never waits
     /// at 1), [`AUTO_MAX_BATCH_GPU`] on a hardware GPU.
     #[default]
