@@ -18,26 +18,38 @@ use trigrasp::ops::conv2d::Conv2dWeights;
 use trigrasp::ops::ChannelOffset;
 use trigrasp::tensor::Tensor;
 
+/// `case` run by the native kernels on its data `d` under `options`, into a copy of `d`'s
+/// prefilled output.
+fn native_output(
+    case: &common::ConvCase,
+    d: &common::ConvData,
+    scratch: &mut ConvScratch,
+    options: NativeOptions,
+) -> Tensor {
+    let mut out = d.prefill.clone();
+    conv2d_native_into(
+        &d.input,
+        &d.weights,
+        &case.spec,
+        d.residual.as_ref(),
+        &mut out,
+        ChannelOffset(case.offset),
+        scratch,
+        options,
+        None,
+    )
+    .unwrap();
+    out
+}
+
 #[test]
 fn native_convolution_matches_the_twin_on_every_case() {
     let mut scratch = ConvScratch::default();
     for threads in [1, 2] {
         for (seed, case) in all_conv_cases() {
             let d = case.data(seed);
-            let mut out = d.prefill.clone();
             let options = NativeOptions { threads, ..NativeOptions::default() };
-            conv2d_native_into(
-                &d.input,
-                &d.weights,
-                &case.spec,
-                d.residual.as_ref(),
-                &mut out,
-                ChannelOffset(case.offset),
-                &mut scratch,
-                options,
-                None,
-            )
-            .unwrap();
+            let out = native_output(&case, &d, &mut scratch, options);
             assert_close(
                 &format!("native conv {:?} on {} ({threads} threads)", case.spec, case.input),
                 &out,
@@ -66,19 +78,7 @@ fn winograd_convolution_matches_the_twin() {
                 case.input
             );
             let d = case.data(seed as u64 + 1000);
-            let mut out = d.prefill.clone();
-            conv2d_native_into(
-                &d.input,
-                &d.weights,
-                &case.spec,
-                d.residual.as_ref(),
-                &mut out,
-                ChannelOffset(case.offset),
-                &mut scratch,
-                options,
-                None,
-            )
-            .unwrap();
+            let out = native_output(&case, &d, &mut scratch, options);
             assert_close(
                 &format!("winograd conv {:?} on {} ({threads} threads)", case.spec, case.input),
                 &out,
@@ -137,20 +137,8 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
             d.expected.clone()
         };
         for threads in [1, 2] {
-            let mut out = d.prefill.clone();
             let options = NativeOptions { threads, ..options };
-            conv2d_native_into(
-                &d.input,
-                &d.weights,
-                &case.spec,
-                d.residual.as_ref(),
-                &mut out,
-                ChannelOffset(case.offset),
-                &mut scratch,
-                options,
-                None,
-            )
-            .unwrap();
+            let out = native_output(&case, &d, &mut scratch, options);
             assert_close(
                 &format!("bf16 conv {:?} on {} ({threads} threads)", case.spec, case.input),
                 &out,
