@@ -60,59 +60,44 @@ pub(super) unsafe fn gemm_into(
             && rhs.len() >= (k - 1) * rhs_row_stride + n
     );
     let parallel = threads > 1 && m * n * k > 1 << 16;
-    if let Some(team) = team::size_here().filter(|_| parallel) {
-        // On the team: two pieces of whole column blocks per thread, each one product.
-        let per = n.div_ceil(2 * team).div_ceil(TEAM_COLUMNS) * TEAM_COLUMNS;
-        team::for_each_index(n.div_ceil(per), |piece| {
-            let first = piece * per;
-            let columns = per.min(n - first);
-            // SAFETY: the pieces are disjoint column ranges of the caller's block (each index
-            // runs once), inside lhs and rhs as asserted for the whole.
-            unsafe {
-                let part = dst.shifted(first);
-                sgemm(
-                    m,
-                    columns,
-                    k,
-                    part.ptr,
-                    1,
-                    part.row_stride as isize,
-                    true,
-                    lhs.as_ptr(),
-                    lhs_strides.1 as isize,
-                    lhs_strides.0 as isize,
-                    rhs.as_ptr().add(first),
-                    1,
-                    rhs_row_stride as isize,
-                    1.0f32,
-                    1.0f32,
-                    Parallelism::None,
-                )
-            };
-        });
-        return;
-    }
-    let parallelism = if parallel { Parallelism::Rayon(threads) } else { Parallelism::None };
-    // SAFETY: lhs and rhs cover their strided extents (asserted); dst is the caller's promise.
-    unsafe {
-        sgemm(
-            m,
-            n,
-            k,
-            dst.ptr,
-            1,
-            dst.row_stride as isize,
-            true,
-            lhs.as_ptr(),
-            lhs_strides.1 as isize,
-            lhs_strides.0 as isize,
-            rhs.as_ptr(),
-            1,
-            rhs_row_stride as isize,
-            1.0f32,
-            1.0f32,
-            parallelism,
-        );
+    // Columns `first..first + columns` of the product, accumulated into the block's.
+    let columns_of = |first: usize, columns: usize, parallelism: Parallelism| {
+        // SAFETY: lhs and rhs cover their strided extents (asserted), the columns lie inside the
+        // caller's block, and each caller below hands a column range to one product only.
+        unsafe {
+            let part = dst.shifted(first);
+            sgemm(
+                m,
+                columns,
+                k,
+                part.ptr,
+                1,
+                part.row_stride as isize,
+                true,
+                lhs.as_ptr(),
+                lhs_strides.1 as isize,
+                lhs_strides.0 as isize,
+                rhs.as_ptr().add(first),
+                1,
+                rhs_row_stride as isize,
+                1.0f32,
+                1.0f32,
+                parallelism,
+            )
+        }
+    };
+    match team::size_here().filter(|_| parallel) {
+        Some(team) => {
+            // On the team: two pieces of whole column blocks per thread, each one product
+            // (each index runs once, so the pieces are disjoint).
+            let per = n.div_ceil(2 * team).div_ceil(TEAM_COLUMNS) * TEAM_COLUMNS;
+            team::for_each_index(n.div_ceil(per), |piece| {
+                let first = piece * per;
+                columns_of(first, per.min(n - first), Parallelism::None)
+            });
+        }
+        None if parallel => columns_of(0, n, Parallelism::Rayon(threads)),
+        None => columns_of(0, n, Parallelism::None),
     }
 }
 
