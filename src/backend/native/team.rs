@@ -20,7 +20,7 @@ use std::any::Any;
 use std::cell::Cell;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, OnceLock, PoisonError};
 use std::time::{Duration, Instant};
 
 /// How long a helper keeps watching for the next loop before it sleeps.
@@ -29,6 +29,12 @@ pub const SPIN: Duration = Duration::from_millis(2);
 /// The environment variable choosing the pool of the parallel loops: `team` (the default) or
 /// `rayon`.
 pub const POOL_ENV: &str = "TRIGRASP_CPU_POOL";
+
+/// `mutex` locked, whether or not a panic poisoned it: every value behind the team's locks
+/// stays valid across a panic (bodies' panics are caught before they reach one).
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(PoisonError::into_inner)
+}
 
 /// One parallel loop: `body(i)` for every `i < count`, each index claimed once.
 struct Ticket {
@@ -55,7 +61,7 @@ impl Ticket {
             // it and the body it borrows lives until `finished` counts this call.
             let body = unsafe { &*self.body };
             if let Err(payload) = catch_unwind(AssertUnwindSafe(|| body(i))) {
-                self.panic.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(payload);
+                lock(&self.panic).get_or_insert(payload);
             }
             self.finished.fetch_add(1, Ordering::Release);
         }
@@ -192,10 +198,10 @@ impl Team {
             panic: Mutex::new(None),
         });
         let shared = &self.shared;
-        *shared.ticket.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::clone(&ticket));
+        *lock(&shared.ticket) = Some(Arc::clone(&ticket));
         shared.generation.fetch_add(1, Ordering::SeqCst);
         if shared.sleepers.load(Ordering::SeqCst) > 0 {
-            let _sleep = shared.sleep.lock().unwrap_or_else(|e| e.into_inner());
+            let _sleep = lock(&shared.sleep);
             shared.wake.notify_all();
         }
         ticket.work();
@@ -209,8 +215,8 @@ impl Team {
                 std::hint::spin_loop();
             }
         }
-        shared.ticket.lock().unwrap_or_else(|e| e.into_inner()).take();
-        let panicked = ticket.panic.lock().unwrap_or_else(|e| e.into_inner()).take();
+        lock(&shared.ticket).take();
+        let panicked = lock(&ticket.panic).take();
         if let Some(payload) = panicked {
             resume_unwind(payload);
         }
@@ -222,7 +228,7 @@ impl Drop for Team {
         let shared = &self.shared;
         shared.shutdown.store(true, Ordering::SeqCst);
         shared.generation.fetch_add(1, Ordering::SeqCst);
-        let _sleep = shared.sleep.lock().unwrap_or_else(|e| e.into_inner());
+        let _sleep = lock(&shared.sleep);
         shared.wake.notify_all();
     }
 }
@@ -239,10 +245,10 @@ fn helper(shared: &Shared) {
             spins = spins.wrapping_add(1);
             let resting = || shared.scopes.load(Ordering::Relaxed) == 0 || started.elapsed() > SPIN;
             if spins.is_multiple_of(256) && resting() {
-                let mut sleep = shared.sleep.lock().unwrap_or_else(|e| e.into_inner());
+                let mut sleep = lock(&shared.sleep);
                 shared.sleepers.fetch_add(1, Ordering::SeqCst);
                 while shared.generation.load(Ordering::SeqCst) == seen {
-                    sleep = shared.wake.wait(sleep).unwrap_or_else(|e| e.into_inner());
+                    sleep = shared.wake.wait(sleep).unwrap_or_else(PoisonError::into_inner);
                 }
                 shared.sleepers.fetch_sub(1, Ordering::SeqCst);
                 break;
@@ -256,7 +262,7 @@ fn helper(shared: &Shared) {
             }
         }
         seen = shared.generation.load(Ordering::Acquire);
-        let ticket = shared.ticket.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let ticket = lock(&shared.ticket).clone();
         if let Some(ticket) = ticket {
             ticket.work();
         }
