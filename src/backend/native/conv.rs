@@ -71,7 +71,7 @@ pub fn conv2d_native_into(
                         per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, threads)
                     }
                     ConvStrategy::ValidTaps => {
-                        valid_taps(image, is, os, spec, g * ipg, lhs, group_dst, scratch)
+                        valid_taps(image, is, os, spec, g * ipg, lhs, group_dst, scratch, threads)
                     }
                     ConvStrategy::Winograd => {
                         let u = packed.winograd(weights, opg, ipg);

@@ -8,9 +8,9 @@
 //! taps, channel by channel, and its sums added onto the output (straight into it where the
 //! rectangle spans whole output rows, else through a small buffer).
 
+use super::for_each_chunk;
 use super::gemm::gemm_accumulate;
 use super::scratch::{ConvScratch, ThreadScratch};
-use super::team;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
 
@@ -87,6 +87,7 @@ pub(super) fn valid_taps(
     lhs: &[f32],
     dst: &mut [f32],
     scratch: &mut ConvScratch,
+    threads: usize,
 ) {
     let (kh, kw) = spec.kernel;
     let (py, px) = spec.padding;
@@ -103,7 +104,7 @@ pub(super) fn valid_taps(
     scratch.columns.resize(scratch.columns.len().max(ipg * columns), 0.0);
     let gathered = &mut scratch.columns[..ipg * columns];
     let plane = is.h * is.w;
-    team::for_each_chunk_mut(gathered, columns, |(ic, row)| {
+    for_each_chunk(gathered, columns, threads > 1, |(ic, row)| {
         let channel = &image[(first_channel + ic) * plane..][..plane];
         for (t, reach) in reaches.iter().enumerate() {
             let Some(r) = reach else { continue };
@@ -117,7 +118,7 @@ pub(super) fn valid_taps(
     });
     let gathered = &scratch.columns[..ipg * columns];
     let k = ipg * taps;
-    team::for_each_chunk_mut(dst, TASK_CHANNELS * out_plane, |(task, block)| {
+    for_each_chunk(dst, TASK_CHANNELS * out_plane, threads > 1, |(task, block)| {
         let (first, m) = (task * TASK_CHANNELS, block.len() / out_plane);
         let weights = &lhs[first * k..];
         for (t, reach) in reaches.iter().enumerate() {
@@ -216,12 +217,17 @@ mod tests {
             };
             let input = Tensor::from_vec(is, values(is.len(), 7)).unwrap();
             let want = conv2d_cpu(&input, &weights, &spec, None).unwrap();
-            let mut dst: Vec<f32> =
+            let seeded: Vec<f32> =
                 (0..os.c).flat_map(|c| std::iter::repeat_n(weights.bias[c], os.h * os.w)).collect();
             let mut scratch = ConvScratch::default();
-            valid_taps(input.data(), is, os, &spec, 0, &weights.weight, &mut dst, &mut scratch);
-            let worst = dst.iter().zip(want.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-            assert!(worst < 1e-4, "{spec:?} on {is}: {worst}");
+            for threads in [1, 2] {
+                let mut dst = seeded.clone();
+                let lhs = &weights.weight;
+                valid_taps(input.data(), is, os, &spec, 0, lhs, &mut dst, &mut scratch, threads);
+                let worst =
+                    dst.iter().zip(want.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+                assert!(worst < 1e-4, "{spec:?} on {is}, {threads} threads: {worst}");
+            }
         }
     }
 }
