@@ -49,9 +49,11 @@ fn detect() -> bool {
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 fn detect() -> bool {
+    // The channels-last kernels round their outputs with AVX512-BF16's conversions.
     let has_avx512 = !super::narrow_simd_forced()
         && is_x86_feature_detected!("avx512f")
-        && is_x86_feature_detected!("avx512bw");
+        && is_x86_feature_detected!("avx512bw")
+        && is_x86_feature_detected!("avx512bf16");
     let leaf7 = std::arch::x86_64::__cpuid_count(7, 0);
     let amx = (leaf7.edx >> 22) & 1 == 1 && (leaf7.edx >> 24) & 1 == 1;
     const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;

@@ -8,6 +8,7 @@ use std::sync::OnceLock;
 
 use super::amx::{self, PackedA};
 use super::channels_last::CHANNEL_ALIGN;
+use super::simd::split_order;
 use super::strategy::ChannelsLastKind;
 use super::winograd::transform_weights;
 use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
@@ -90,9 +91,13 @@ impl LayerWeights {
         let taps_per_channel = spec.kernel.0 * spec.kernel.1;
         let (mut pairs, mut k, mut taps) = (Vec::new(), 0, Vec::new());
         if kind == ChannelsLastKind::Depthwise {
+            // The depthwise kernel loads its channels split by parity: weights and bias alike.
+            let mut split = vec![0.0; stride];
+            bias.iter().enumerate().for_each(|(c, &v)| split[split_order(c)] = v);
+            bias = split;
             taps = vec![0.0; taps_per_channel * stride];
             for (c, w) in weights.weight.chunks(taps_per_channel).enumerate() {
-                w.iter().enumerate().for_each(|(t, &v)| taps[t * stride + c] = v);
+                w.iter().enumerate().for_each(|(t, &v)| taps[t * stride + split_order(c)] = v);
             }
         } else {
             let sums = spec.in_channels * taps_per_channel;

@@ -10,8 +10,8 @@ use super::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
 use super::peak_heads::{chain_at, FeatureMap};
 use super::team;
 use super::{
-    amx, conv2d_native_into, resize_bilinear_native_into, ConvScratch, NativeOptions, PackedConv,
-    Precision,
+    amx, conv2d_native_into, for_each_chunk, resize_bilinear_native_into, ConvScratch,
+    NativeOptions, PackedConv, Precision,
 };
 use crate::backend::reference::concat::copy_channels_cpu_into;
 use crate::backend::reference::pool::{
@@ -349,13 +349,21 @@ impl NativePlan {
         plan: &Plan,
         input: &Tensor,
     ) -> Result<MapOutputs, BackendError> {
-        self.execute(network, plan, input, plan.nodes.iter().enumerate())?;
-        let o = plan.outputs;
-        Ok(MapOutputs {
-            confidence: self.values[o.confidence.0].clone(),
-            angle: self.values[o.angle.0].clone(),
-            width: self.values[o.width.0].clone(),
-        })
+        let on_team = self.on_team();
+        let mut run = || {
+            self.execute_nodes(network, plan, input, plan.nodes.iter().enumerate())?;
+            let o = plan.outputs;
+            let v = &self.values;
+            Ok(MapOutputs {
+                confidence: copy_out(&v[o.confidence.0], on_team)?,
+                angle: copy_out(&v[o.angle.0], on_team)?,
+                width: copy_out(&v[o.width.0], on_team)?,
+            })
+        };
+        match on_team {
+            true => team::scope(run),
+            false => run(),
+        }
     }
 
     /// Runs the plan without the angle and width heads; returns the confidence logits. The
@@ -558,6 +566,24 @@ impl NativePlan {
         }
         Ok(())
     }
+}
+
+/// A copy of an output map for the caller, made on the team's threads where the plan runs on
+/// them (`parallel`): the angle head's bins alone are 15 MB at 320x320, a copy one thread
+/// makes in about a millisecond.
+fn copy_out(map: &Tensor, parallel: bool) -> Result<Tensor, BackendError> {
+    const PIECE: usize = 1 << 16;
+    let source = map.data();
+    let mut data: Vec<f32> = Vec::with_capacity(source.len());
+    let spare = &mut data.spare_capacity_mut()[..source.len()];
+    for_each_chunk(spare, PIECE, parallel, |(i, piece)| {
+        for (d, &s) in piece.iter_mut().zip(&source[i * PIECE..]) {
+            d.write(s);
+        }
+    });
+    // SAFETY: the pieces cover the first `source.len()` elements, and each was written above.
+    unsafe { data.set_len(source.len()) };
+    Tensor::from_vec(map.shape(), data).map_err(|e| BackendError::Graph(e.to_string()))
 }
 
 /// A native plan with the model and plan it runs: the backend's [`PreparedPlan`].

@@ -87,19 +87,51 @@ pub fn conv(
     Ok(())
 }
 
-/// Runs a checked layer (not per tap) in tasks of output pixels, two per thread at least, in
-/// whole tile blocks.
+/// Runs a checked layer (not per tap) in tasks of output pixels: a multiple of the threads in
+/// number, of at most [`TASK_PIXELS`] each, their sizes within one 16-pixel step of each other
+/// ([`balanced_tasks`]).
 fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
     let pixels = out.pixels();
     let stride = out.stride;
-    let task_pixels =
-        pixels.div_ceil(2 * threads.max(1)).div_ceil(32).clamp(1, TASK_PIXELS / 32) * 32;
-    let task = |(index, chunk): (usize, &mut [u16])| {
+    let mut rest = &mut out.data[..pixels * stride];
+    let mut tasks = Vec::new();
+    for (first, n) in balanced_tasks(pixels, threads) {
+        let (task, tail) = std::mem::take(&mut rest).split_at_mut(n * stride);
+        tasks.push((first, task));
+        rest = tail;
+    }
+    let task = |(_, one): (usize, &mut [(usize, &mut [u16])])| {
+        let (first, chunk) = &mut one[0];
         // SAFETY: AMX (and so AVX-512) checked by the caller; the operands were checked against
         // the spec.
-        unsafe { run_task(layer, input, index * task_pixels, chunk) }
+        unsafe { run_task(layer, input, *first, chunk) }
     };
-    for_each_chunk(&mut out.data[..pixels * stride], task_pixels * stride, threads > 1, task);
+    for_each_chunk(&mut tasks, 1, threads > 1, task);
+}
+
+/// Pixels a task's size is a multiple of (but the last): one AMX tile of rows.
+const TASK_STEP: usize = 16;
+
+/// `(first pixel, pixels)` of the tasks a layer of `pixels` output pixels runs in on `threads`
+/// threads: the fewest that are a multiple of the threads in number and hold at most
+/// [`TASK_PIXELS`] each, as even as whole [`TASK_STEP`]s allow. Tasks are claimed as threads
+/// come free, so on two threads a 20x20 map (400 pixels) runs as 208 + 192 rather than as
+/// fixed 128-pixel tasks, which leave one thread 256 and the other 144.
+fn balanced_tasks(pixels: usize, threads: usize) -> Vec<(usize, usize)> {
+    let steps = pixels.div_ceil(TASK_STEP);
+    let threads = threads.max(1);
+    let per_round = threads * (TASK_PIXELS / TASK_STEP);
+    let count = (steps.div_ceil(per_round) * threads).min(steps).max(1);
+    let mut first = 0;
+    (0..count)
+        .map(|i| {
+            // The first `steps % count` tasks take one step more.
+            let n = (steps / count + usize::from(i < steps % count)) * TASK_STEP;
+            let task = (first, n.min(pixels - first));
+            first += task.1;
+            task
+        })
+        .collect()
 }
 
 /// What every task of one layer shares.
@@ -119,7 +151,10 @@ pub(super) struct Layer<'a> {
 ///
 /// # Safety
 /// AMX must be available; the operands must fit the layer (as [`conv`] checks).
-#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+#[cfg_attr(
+    target_arch = "x86_64",
+    target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16,avx2,fma")
+)]
 unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16]) {
     let w = layer.weights;
     let n = out.len() / layer.out_stride;
@@ -151,5 +186,34 @@ unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16
             // SAFETY: AMX available (the caller's); the rows cover n + the slack rows of k values.
             unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn balanced_tasks_cover_the_pixels_evenly() {
+        for pixels in [1, 15, 16, 17, 100, 400, 1600, 6400, 25600, 25601] {
+            for threads in 1..=4 {
+                let tasks = balanced_tasks(pixels, threads);
+                let mut next = 0;
+                for &(first, n) in &tasks {
+                    assert_eq!(first, next, "{pixels} pixels, {threads} threads: a gap");
+                    assert!(n > 0 && n <= TASK_PIXELS, "{pixels}/{threads}: a task of {n}");
+                    next += n;
+                }
+                assert_eq!(next, pixels);
+                let steps = pixels.div_ceil(TASK_STEP);
+                if steps >= threads {
+                    assert!(tasks.len().is_multiple_of(threads), "{pixels}/{threads}: {tasks:?}");
+                }
+                let sizes = tasks.iter().map(|t| t.1.div_ceil(TASK_STEP));
+                let (least, most) = (sizes.clone().min().unwrap(), sizes.max().unwrap());
+                assert!(most - least <= 1, "{pixels}/{threads}: {tasks:?}");
+            }
+        }
+        assert_eq!(balanced_tasks(400, 2), vec![(0, 208), (208, 192)]);
     }
 }

@@ -1,6 +1,8 @@
 //! Channels-last depthwise layers: per output pixel the input pixels its taps read are found
 //! once, then each run of channels sums them in AVX-512 registers; neighbours of one row whose
-//! 3x3 windows lie inside the image share the weights' registers.
+//! 3x3 windows lie inside the image share the weights' registers. Each 32 bf16 channels load
+//! as one register split by parity (a shift and a mask, no widening shuffles), so the layer's
+//! weights and bias are kept in that split order ([`LayerWeights::new`]).
 
 use super::conv::Layer;
 use super::ChannelsLast;
@@ -82,7 +84,7 @@ pub(super) fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, 
         while c0 + 4 * LANES <= stride {
             // SAFETY: the reads lie inside the image, c0 + 4 * LANES <= stride.
             unsafe {
-                depthwise_lanes::<4>(
+                depthwise_lanes::<2>(
                     image,
                     w,
                     reads,
@@ -98,7 +100,7 @@ pub(super) fn depthwise_task(layer: &Layer, image: &ChannelsLast, first: usize, 
             // SAFETY: the reads lie inside the image; the stride is a whole number of tiles
             // (32 channels), so c0 + 2 * LANES <= stride.
             unsafe {
-                depthwise_lanes::<2>(
+                depthwise_lanes::<1>(
                     image,
                     w,
                     reads,
@@ -134,40 +136,65 @@ unsafe fn depthwise_group(
     outs: [*mut u16; GROUP],
 ) {
     let (x, taps, bias) = (image.data.as_ptr(), w.taps.as_ptr(), w.bias.as_ptr());
-    // SAFETY: the caller's.
+    // SAFETY: the caller's; the stride is a whole number of tiles (32 channels), the weights
+    // and bias in split order (`LayerWeights::new`).
     unsafe {
-        for c0 in (0..w.stride).step_by(LANES) {
-            let weights: [lanes::F32x16; MAX_TAPS] =
-                std::array::from_fn(|t| lanes::load(taps.add(t * w.stride + c0)));
-            let mut sums = [lanes::load(bias.add(c0)); GROUP];
+        for c0 in (0..w.stride).step_by(2 * LANES) {
+            let weights: [[lanes::F32x16; 2]; MAX_TAPS] = std::array::from_fn(|t| {
+                let at = taps.add(t * w.stride + c0);
+                [lanes::load(at), lanes::load(at.add(LANES))]
+            });
+            let start = [lanes::load(bias.add(c0)), lanes::load(bias.add(c0 + LANES))];
+            let mut sums = [start; GROUP];
             for (t, &offset) in inside.iter().enumerate() {
                 for (sum, &base) in sums.iter_mut().zip(&bases) {
-                    *sum = lanes::mul_add(
-                        weights[t],
-                        lanes::load_bf16(x.add(base + offset + c0)),
-                        *sum,
-                    );
+                    let (even, odd) = lanes::load_bf16_split(x.add(base + offset + c0));
+                    sum[0] = lanes::mul_add(weights[t][0], even, sum[0]);
+                    sum[1] = lanes::mul_add(weights[t][1], odd, sum[1]);
                 }
             }
             for ((&sum, residual), out) in sums.iter().zip(residuals).zip(outs) {
-                let sum = match residual {
-                    Some(r) => lanes::add(sum, lanes::load_bf16(r.add(c0))),
-                    None => sum,
-                };
-                lanes::store_bf16(out.add(c0), lanes::activate(sum, activation));
+                finish_split(sum, residual.map(|r| r.add(c0)), activation, out.add(c0));
             }
         }
     }
 }
 
-/// Channels `c0..c0 + V * LANES` of one depthwise output pixel, its taps' (input pixel, weight)
+/// Adds the residual's 32 values at `residual` (if any) to split sums, activates them and
+/// stores them at `out` in their natural order.
+///
+/// # Safety
+/// `residual` readable and `out` writable for 32 values; AVX-512 and AVX512-BF16 present.
+#[inline(always)]
+unsafe fn finish_split(
+    [mut even, mut odd]: [lanes::F32x16; 2],
+    residual: Option<*const u16>,
+    activation: Activation,
+    out: *mut u16,
+) {
+    // SAFETY: the caller's.
+    unsafe {
+        if let Some(r) = residual {
+            let (r_even, r_odd) = lanes::load_bf16_split(r);
+            (even, odd) = (lanes::add(even, r_even), lanes::add(odd, r_odd));
+        }
+        lanes::store_bf16_split(
+            out,
+            lanes::activate(even, activation),
+            lanes::activate(odd, activation),
+        );
+    }
+}
+
+/// Channels `c0..c0 + 32 * B` of one depthwise output pixel, its taps' (input pixel, weight)
 /// offsets in `reads`.
 ///
 /// # Safety
-/// Every read and `c0 + V * LANES` channels past it inside the image (and the weights); `out`
-/// and `residual` valid for `V * LANES` values.
+/// Every read and `c0 + 32 * B` channels past it inside the image (and the weights, in split
+/// order); `out` valid for `32 * B` values, `residual` (the pixel's first channel) for
+/// `c0 + 32 * B`.
 #[inline(always)]
-unsafe fn depthwise_lanes<const V: usize>(
+unsafe fn depthwise_lanes<const B: usize>(
     image: &ChannelsLast,
     w: &LayerWeights,
     reads: &[(usize, usize)],
@@ -178,24 +205,21 @@ unsafe fn depthwise_lanes<const V: usize>(
 ) {
     // SAFETY: the caller's.
     unsafe {
-        let mut sums: [lanes::F32x16; V] =
-            std::array::from_fn(|v| lanes::load(w.bias.as_ptr().add(c0 + v * LANES)));
+        let bias = w.bias.as_ptr().add(c0);
+        let mut sums: [[lanes::F32x16; 2]; B] = std::array::from_fn(|b| {
+            [lanes::load(bias.add(2 * b * LANES)), lanes::load(bias.add((2 * b + 1) * LANES))]
+        });
         for &(pixel, tap) in reads {
             let (x, wt) = (image.data.as_ptr().add(pixel + c0), w.taps.as_ptr().add(tap + c0));
-            for (v, sum) in sums.iter_mut().enumerate() {
-                *sum = lanes::mul_add(
-                    lanes::load(wt.add(v * LANES)),
-                    lanes::load_bf16(x.add(v * LANES)),
-                    *sum,
-                );
+            for (b, sum) in sums.iter_mut().enumerate() {
+                let (even, odd) = lanes::load_bf16_split(x.add(2 * b * LANES));
+                sum[0] = lanes::mul_add(lanes::load(wt.add(2 * b * LANES)), even, sum[0]);
+                sum[1] = lanes::mul_add(lanes::load(wt.add((2 * b + 1) * LANES)), odd, sum[1]);
             }
         }
-        for (v, &sum) in sums.iter().enumerate() {
-            let sum = match residual {
-                Some(r) => lanes::add(sum, lanes::load_bf16(r.add(c0 + v * LANES))),
-                None => sum,
-            };
-            lanes::store_bf16(out.add(v * LANES), lanes::activate(sum, activation));
+        for (b, &sum) in sums.iter().enumerate() {
+            let at = 2 * b * LANES;
+            finish_split(sum, residual.map(|r| r.add(c0 + at)), activation, out.add(at));
         }
     }
 }

@@ -81,7 +81,10 @@ fn grid_rows(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize)
 ///
 /// # Safety
 /// AMX available; `grid` made for this layer.
-#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+#[cfg_attr(
+    target_arch = "x86_64",
+    target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16,avx2,fma")
+)]
 unsafe fn per_tap_task(
     layer: &Layer,
     grid: &Grid,

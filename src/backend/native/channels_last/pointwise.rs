@@ -79,15 +79,36 @@ pub(super) fn finish_pixel(layer: &Layer, sums: &[f32], pixel: usize, out: &mut 
     let w = layer.weights;
     let out = &mut out[layer.offset..][..w.stride];
     let residual = layer.residual.map(|r| r.data[pixel * w.stride..][..w.stride].as_ptr());
-    for c0 in (0..w.stride).step_by(LANES) {
-        // SAFETY: c0 + LANES <= stride, the length of every row here.
+    for c0 in (0..w.stride).step_by(2 * LANES) {
+        // SAFETY: the stride is a whole number of tiles (32 channels): c0 + 32 <= stride, the
+        // length of every row here.
         unsafe {
-            let mut v =
-                lanes::add(lanes::load(sums[c0..].as_ptr()), lanes::load(w.bias[c0..].as_ptr()));
-            if let Some(r) = residual {
-                v = lanes::add(v, lanes::load_bf16(r.add(c0)));
-            }
-            lanes::store_bf16(out[c0..].as_mut_ptr(), lanes::activate(v, layer.spec.activation));
+            let (low, high) =
+                (finished(layer, sums, residual, c0), finished(layer, sums, residual, c0 + LANES));
+            lanes::store_bf16x2(out[c0..].as_mut_ptr(), low, high);
         }
+    }
+}
+
+/// Channels `c..c + LANES` of a pixel's sums, bias, residual and activation applied. (A
+/// function, not a closure: closures do not take on the kernels' target features.)
+///
+/// # Safety
+/// `c + LANES` within the sums, the bias and the residual's pixel.
+#[inline(always)]
+unsafe fn finished(
+    layer: &Layer,
+    sums: &[f32],
+    residual: Option<*const u16>,
+    c: usize,
+) -> lanes::F32x16 {
+    // SAFETY: the caller's.
+    unsafe {
+        let w = layer.weights;
+        let mut v = lanes::add(lanes::load(sums[c..].as_ptr()), lanes::load(w.bias[c..].as_ptr()));
+        if let Some(r) = residual {
+            v = lanes::add(v, lanes::load_bf16(r.add(c)));
+        }
+        lanes::activate(v, layer.spec.activation)
     }
 }

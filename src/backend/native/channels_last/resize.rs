@@ -59,13 +59,16 @@ pub fn resize_bilinear(
 ///
 /// # Safety
 /// AVX-512 present; the four runs readable and `out` writable for `len` values.
-#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+#[cfg_attr(
+    target_arch = "x86_64",
+    target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16,avx2,fma")
+)]
 unsafe fn mix_runs([a, b, c, d]: [*const u16; 4], fx: f32, fy: f32, len: usize, out: *mut u16) {
     // SAFETY: the caller's.
     unsafe {
         let (fx, gx, fy, gy) =
             (lanes::splat(fx), lanes::splat(1.0 - fx), lanes::splat(fy), lanes::splat(1.0 - fy));
-        for c0 in (0..len).step_by(LANES) {
+        let mix = |c0: usize| {
             let top = lanes::add(
                 lanes::mul(gx, lanes::load_bf16(a.add(c0))),
                 lanes::mul(fx, lanes::load_bf16(b.add(c0))),
@@ -74,7 +77,10 @@ unsafe fn mix_runs([a, b, c, d]: [*const u16; 4], fx: f32, fy: f32, len: usize, 
                 lanes::mul(gx, lanes::load_bf16(c.add(c0))),
                 lanes::mul(fx, lanes::load_bf16(d.add(c0))),
             );
-            lanes::store_bf16(out.add(c0), lanes::add(lanes::mul(gy, top), lanes::mul(fy, bottom)));
+            lanes::add(lanes::mul(gy, top), lanes::mul(fy, bottom))
+        };
+        for c0 in (0..len).step_by(2 * LANES) {
+            lanes::store_bf16x2(out.add(c0), mix(c0), mix(c0 + LANES));
         }
     }
 }

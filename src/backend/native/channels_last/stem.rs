@@ -56,7 +56,10 @@ pub(super) fn with_bordered_input<R>(
 /// # Safety
 /// AVX-512 available (AMX implies it, and the caller checked AMX); `input` bordered for this
 /// layer's input and padding.
-#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+#[cfg_attr(
+    target_arch = "x86_64",
+    target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16,avx2,fma")
+)]
 pub(super) unsafe fn stem_task(layer: &Layer, input: &Bordered, first: usize, out: &mut [u16]) {
     let spec = layer.spec;
     let ((kh, kw), (dy, dx)) = (spec.kernel, spec.dilation);
@@ -136,14 +139,16 @@ unsafe fn stem_pixels<const P: usize>(
             for (p, sum) in sums.iter().enumerate() {
                 let pixel = out[(slot + p) * layer.out_stride + layer.offset..].as_mut_ptr();
                 let residual = layer.residual.map(|r| r.data[(index + p) * w.stride..].as_ptr());
-                for (half, &part) in sum.iter().enumerate() {
+                let mut halves = [lanes::splat(0.0); 2];
+                for (half, v) in halves.iter_mut().enumerate() {
                     let c = c0 + half * LANES;
-                    let mut v = lanes::add(part, lanes::load(w.bias.as_ptr().add(c)));
+                    *v = lanes::add(sum[half], lanes::load(w.bias.as_ptr().add(c)));
                     if let Some(r) = residual {
-                        v = lanes::add(v, lanes::load_bf16(r.add(c)));
+                        *v = lanes::add(*v, lanes::load_bf16(r.add(c)));
                     }
-                    lanes::store_bf16(pixel.add(c), lanes::activate(v, spec.activation));
+                    *v = lanes::activate(*v, spec.activation);
                 }
+                lanes::store_bf16x2(pixel.add(c0), halves[0], halves[1]);
             }
         }
     }

@@ -29,6 +29,12 @@ pub unsafe fn mul_add(_: F32x16, _: F32x16, _: F32x16) -> F32x16 {
 pub unsafe fn activate(_: F32x16, _: Activation) -> F32x16 {
     unreachable!()
 }
-pub unsafe fn store_bf16(_: *mut u16, _: F32x16) {
+pub unsafe fn store_bf16x2(_: *mut u16, _: F32x16, _: F32x16) {
+    unreachable!()
+}
+pub unsafe fn load_bf16_split(_: *const u16) -> (F32x16, F32x16) {
+    unreachable!()
+}
+pub unsafe fn store_bf16_split(_: *mut u16, _: F32x16, _: F32x16) {
     unreachable!()
 }

@@ -20,6 +20,12 @@ pub(super) use x86_64 as lanes;
 /// f32 lanes of one AVX-512 register (`lanes::F32x16`).
 pub(super) const LANES: usize = 16;
 
+/// Where value `c` of a run of channels sits once each block of 32 is split by parity, as
+/// `lanes::load_bf16_split` splits it: the even ones first, then the odd ones.
+pub(super) fn split_order(c: usize) -> usize {
+    c / 32 * 32 + (c % 2) * 16 + (c % 32) / 2
+}
+
 /// The environment variable that forces the narrow SIMD paths: `TRIGRASP_SIMD=narrow` runs the
 /// native kernels as they run on a CPU without AVX-512 (AVX2-only hosts), whatever this CPU has.
 pub const SIMD_ENV: &str = "TRIGRASP_SIMD";
@@ -71,3 +77,20 @@ macro_rules! wide_simd {
     };
 }
 pub(crate) use wide_simd;
+
+#[cfg(test)]
+mod tests {
+    use super::split_order;
+
+    #[test]
+    fn the_split_order_is_a_permutation_of_each_block() {
+        let mut seen = [false; 96];
+        for c in 0..96 {
+            let at = split_order(c);
+            assert_eq!(at / 32, c / 32, "value {c} leaves its block");
+            assert!(!seen[at], "two values at {at}");
+            seen[at] = true;
+        }
+        assert_eq!((split_order(2), split_order(3), split_order(33)), (1, 17, 48));
+    }
+}
