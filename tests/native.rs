@@ -541,7 +541,7 @@ fn channels_last_images_round_trip_bf16_values() {
 
 /// The separable native resize against the twin, bitwise: upsampling by 4 (the decoder), by 4
 /// to the input size (the heads), odd sizes, downsampling, both corner alignments, a batch of
-/// two written at a channel offset.
+/// two written at a channel offset, rows whose pass across runs shuffled with a scalar tail.
 #[test]
 fn native_resize_equals_the_twin_bitwise() {
     use common::Rng;
@@ -555,6 +555,9 @@ fn native_resize_equals_the_twin_bitwise() {
         (Shape::new(2, 5, 7, 13), (19, 6), CornerAlignment::Corners, 3),
         (Shape::new(1, 3, 17, 17), (5, 9), CornerAlignment::HalfPixel, 1),
         (Shape::new(1, 1, 1, 4), (3, 1), CornerAlignment::Corners, 0),
+        // Upsampling rows of 8 or more: the shuffled pass across, with a scalar tail (37 = 4 x 8 + 5).
+        (Shape::new(1, 3, 9, 10), (27, 37), CornerAlignment::Corners, 0),
+        (Shape::new(1, 2, 8, 8), (20, 30), CornerAlignment::HalfPixel, 1),
     ];
     for (case, &(is, (out_h, out_w), alignment, offset)) in cases.iter().enumerate() {
         let spec = ResizeSpec { out_h, out_w, alignment };

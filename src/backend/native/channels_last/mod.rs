@@ -127,9 +127,16 @@ impl ChannelsLast {
             });
         }
         let plane = self.pixels();
-        team::for_each_chunk_mut(out.data_mut(), plane, |(c, values)| {
-            for (i, v) in values.iter_mut().enumerate() {
-                *v = from_bf16(self.data[i * self.stride + c]);
+        // A few planes per task, so each pixel's run is read once per task rather than once
+        // per plane.
+        const PLANES: usize = 4;
+        team::for_each_chunk_mut(out.data_mut(), PLANES * plane, |(task, planes)| {
+            let c0 = task * PLANES;
+            let mut planes: Vec<&mut [f32]> = planes.chunks_exact_mut(plane).collect();
+            for (i, run) in self.data.chunks_exact(self.stride).take(plane).enumerate() {
+                for (dst, &v) in planes.iter_mut().zip(&run[c0..]) {
+                    dst[i] = from_bf16(v);
+                }
             }
         });
         Ok(())

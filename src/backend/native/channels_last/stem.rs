@@ -12,6 +12,7 @@ use crate::backend::native::amx::round_to_bf16;
 use crate::backend::native::scratch::ThreadScratch;
 use crate::backend::native::simd::{lanes, LANES};
 use crate::backend::native::team;
+use crate::backend::native::wide_simd;
 use crate::tensor::Tensor;
 
 /// A planar input rounded to bf16 inside a zero border of the layer's padding: channel `c`,
@@ -33,20 +34,38 @@ pub(super) fn with_bordered_input<R>(
     let (height, width) = (s.h + 2 * py, s.w + 2 * px);
     ThreadScratch::with(|scratch| {
         let mut buffer = scratch.planar_bordered.borrow_mut();
-        buffer.clear();
-        buffer.resize(s.c * height * width, 0.0);
+        let len = s.c * height * width;
+        if buffer.len() < len {
+            buffer.resize(len, 0.0);
+        }
         let input = tensor.data();
-        team::for_each_chunk_mut(&mut buffer[..], height * width, |(c, plane)| {
+        // Every value is written, the border zeroed: the buffer may hold another size's copy.
+        team::for_each_chunk_mut(&mut buffer[..len], height * width, |(c, plane)| {
             let source = &input[c * s.h * s.w..][..s.h * s.w];
-            for (row, values) in plane[py * width..].chunks_exact_mut(width).zip(source.chunks(s.w))
-            {
-                for (d, &v) in row[px..px + s.w].iter_mut().zip(values) {
-                    *d = round_to_bf16(v);
-                }
+            let (top, rest) = plane.split_at_mut(py * width);
+            let (rows, bottom) = rest.split_at_mut(s.h * width);
+            top.fill(0.0);
+            bottom.fill(0.0);
+            for (row, values) in rows.chunks_exact_mut(width).zip(source.chunks(s.w)) {
+                row[..px].fill(0.0);
+                round_row(values, &mut row[px..px + s.w]);
+                row[px + s.w..].fill(0.0);
             }
         });
-        f(Bordered { data: &buffer, height, width })
+        f(Bordered { data: &buffer[..len], height, width })
     })
+}
+
+wide_simd! {
+    /// `values` rounded to bf16 (kept as f32) into `out`.
+    fn round_row(values: &[f32], out: &mut [f32]) => round_row_inline
+}
+
+#[inline(always)]
+fn round_row_inline(values: &[f32], out: &mut [f32]) {
+    for (d, &v) in out.iter_mut().zip(values) {
+        *d = round_to_bf16(v);
+    }
 }
 
 /// Output pixels `first..` (as many as `out` holds) of a planar-input layer, from `input`
