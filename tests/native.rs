@@ -347,6 +347,13 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
             true,
             0,
         ),
+        (
+            Conv2dSpec::new(64, 48, 3).padding(1).activation(Activation::Relu),
+            Shape::new(1, 64, 20, 10),
+            true,
+            true,
+            32,
+        ),
     ];
     for (case, &(spec, is, input_channels_last, with_residual, offset)) in cases.iter().enumerate()
     {
@@ -435,7 +442,8 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
 }
 
 /// Every channels-last kind is among the cases above: 1x1, depthwise, per tap (wide maps),
-/// gathered (small atrous maps), im2col (planar input).
+/// valid regions (small atrous maps), gathered (a narrow map with little padding), the direct
+/// planar-input kernel.
 #[test]
 fn channels_last_cases_cover_every_kind() {
     use trigrasp::backend::native::channels_last::ChannelsLastKind;
@@ -456,6 +464,10 @@ fn channels_last_cases_cover_every_kind() {
     );
     assert_eq!(
         of(Conv2dSpec::new(40, 64, 3).dilation(6).padding(6), Shape::new(1, 40, 11, 9), true),
+        Some(ChannelsLastKind::ValidRegions)
+    );
+    assert_eq!(
+        of(Conv2dSpec::new(64, 48, 3).padding(1), Shape::new(1, 64, 20, 10), true),
         Some(ChannelsLastKind::Dense)
     );
     assert_eq!(

@@ -297,10 +297,11 @@ pub fn product_bf16(
     if !(available() && whole(m) && whole(k) && whole(n) && fits) {
         return None;
     }
+    let only = [RowTap { row_shift: 0, weight_tap: 0 }];
     // SAFETY: AMX is available; m is a whole number of 32-row blocks, so a's m rows of k values
     // and dst's m rows of n values (checked above) are all the kernel reads and writes; w holds
     // the packed k x n (k / 2 pair rows of n).
-    unsafe { gemm_bf16_rows(m, k, n, a.as_ptr(), k, &[0], w.as_ptr(), dst.as_mut_ptr(), n) };
+    unsafe { gemm_bf16_rows(m, k, n, a.as_ptr(), k, &only, w.as_ptr(), 1, dst.as_mut_ptr(), n) };
     Some(())
 }
 
@@ -318,17 +319,27 @@ pub fn pack_weight_blocks(k: usize, n: usize, w: impl Fn(usize, usize) -> f32) -
     blocks
 }
 
-/// `dst = sum over taps t of A_t (m x k) * W_t (k x n)` on the calling thread: A_t row-major
-/// bf16, its row `i` at `a + (i + row_offsets[t]) * a_stride` (channels-last activations, each
-/// tap a shift of the same rows), W_t rows `t * k..(t + 1) * k` of one `(taps * k) x n` matrix
-/// as [`pack_weight_blocks`] lays it out; dst row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of
-/// 32. The sums are stored straight from the tiles in whole 32-row blocks, and read only later:
-/// reading a tile's store back at once stalls.
+/// One term of [`gemm_bf16_rows`]'s sum: A's rows `row_shift` rows further on, times the
+/// `weight_tap`-th block of `k` rows of W (a convolution's kernel tap).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct RowTap {
+    pub(crate) row_shift: usize,
+    pub(crate) weight_tap: usize,
+}
+
+/// `dst = sum over the terms of A_t (m x k) * W_t (k x n)` on the calling thread: for term
+/// `RowTap { row_shift, weight_tap }`, A_t is row-major bf16, its row `i` at
+/// `a + (i + row_shift) * a_stride` (channels-last activations, each tap a shift of the same
+/// rows), and W_t rows `weight_tap * k..(weight_tap + 1) * k` of one `(w_taps * k) x n` matrix
+/// as [`pack_weight_blocks`] lays it out (the terms may skip and need not follow W's taps); dst
+/// row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of 32. The terms are
+/// summed in their order. The sums are stored straight from the tiles in whole 32-row blocks,
+/// and read only later: reading a tile's store back at once stalls.
 ///
 /// # Safety
 /// [`available`] must be true; every A_t must be readable and dst writable for `m` rounded up
 /// to 32 rows (A's rows past `m` may hold anything; dst's get garbage), A_t for `k` values a
-/// row, W for `taps x k x n` values, dst for `n` values a row.
+/// row, W for `w_taps x k x n` values, dst for `n` values a row.
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn gemm_bf16_rows(
     m: usize,
@@ -336,11 +347,13 @@ pub(crate) unsafe fn gemm_bf16_rows(
     n: usize,
     a: *const u16,
     a_stride: usize,
-    row_offsets: &[usize],
+    taps: &[RowTap],
     w: *const u32,
+    w_taps: usize,
     dst: *mut f32,
     dst_stride: usize,
 ) {
+    assert!(taps.iter().all(|tap| tap.weight_tap < w_taps), "a term past W's taps");
     assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
     let mut config = TileConfig {
         palette: 1,
@@ -358,10 +371,10 @@ pub(crate) unsafe fn gemm_bf16_rows(
         for n0 in (0..n).step_by(BLOCK_N) {
             // SAFETY: inside A, W and dst (this function's contract).
             unsafe {
-                let block = w.add(n0 * row_offsets.len() * k / 2);
-                let steps = row_offsets.iter().enumerate().flat_map(move |(t, &shift)| {
-                    let (rows, block) =
-                        (a.add((m0 + shift) * a_stride), block.add(t * k / 2 * BLOCK_N));
+                let block = w.add(n0 * w_taps * k / 2);
+                let steps = taps.iter().flat_map(move |tap| {
+                    let rows = a.add((m0 + tap.row_shift) * a_stride);
+                    let block = block.add(tap.weight_tap * k / 2 * BLOCK_N);
                     (0..k / TILE_K).map(move |kb| {
                         (
                             rows.add(kb * TILE_K),
@@ -533,22 +546,25 @@ mod tests {
     }
 
     #[test]
-    fn row_products_sum_every_tap_and_skip_the_rows_past_m() {
+    fn row_products_sum_their_taps_and_skip_the_rows_past_m() {
         if !available() {
             eprintln!("not run: no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)");
             return;
         }
-        // Two taps reading the same rows shifted by 0 and 3 (a per-tap convolution's grid).
-        let (m, k, n, shifts): (usize, usize, usize, [usize; 2]) = (45, 64, 64, [0, 3]);
+        // W holds three taps; the terms read the same rows shifted by 0 and 3 (a per-tap
+        // convolution's grid) with W's taps 2 and 0: out of order, tap 1 skipped.
+        let (m, k, n): (usize, usize, usize) = (45, 64, 64);
+        let terms =
+            [RowTap { row_shift: 0, weight_tap: 2 }, RowTap { row_shift: 3, weight_tap: 0 }];
         let rows = m.div_ceil(32) * 32 + 3;
         let a = values(rows * k, 5);
         let a_bits: Vec<u16> = a.iter().map(|&v| bf16_bits(v) as u16).collect();
-        let w: Vec<Vec<f32>> = (0..2).map(|t| values(k * n, 9 + t)).collect();
-        let packed = pack_weight_blocks(2 * k, n, |kk, j| w[kk / k][(kk % k) * n + j]);
+        let w: Vec<Vec<f32>> = (0..3).map(|t| values(k * n, 9 + t)).collect();
+        let packed = pack_weight_blocks(3 * k, n, |kk, j| w[kk / k][(kk % k) * n + j]);
         let mut out = vec![f32::NAN; m.div_ceil(32) * 32 * n];
-        // SAFETY: AMX available (checked above); `a_bits` holds every row the shifted taps read
-        // (m rounded up to 32, plus the largest shift), `packed` both taps' k x n weights, and
-        // `out` m rounded up to 32 rows of n.
+        // SAFETY: AMX available (checked above); `a_bits` holds every row the shifted terms read
+        // (m rounded up to 32, plus the largest shift), `packed` the three taps' k x n weights,
+        // and `out` m rounded up to 32 rows of n.
         unsafe {
             gemm_bf16_rows(
                 m,
@@ -556,21 +572,22 @@ mod tests {
                 n,
                 a_bits.as_ptr(),
                 k,
-                &shifts,
+                &terms,
                 packed.as_ptr(),
+                3,
                 out.as_mut_ptr(),
                 n,
             )
         };
         for i in 0..m {
             for j in 0..n {
-                let want: f64 = shifts
+                let want: f64 = terms
                     .iter()
-                    .zip(&w)
-                    .map(|(&s, w)| {
+                    .map(|term| {
+                        let w = &w[term.weight_tap];
                         (0..k)
                             .map(|kk| {
-                                round_to_bf16(a[(i + s) * k + kk]) as f64
+                                round_to_bf16(a[(i + term.row_shift) * k + kk]) as f64
                                     * round_to_bf16(w[kk * n + j]) as f64
                             })
                             .sum::<f64>()

@@ -97,11 +97,13 @@ impl LayerWeights {
         } else {
             let sums = spec.in_channels * taps_per_channel;
             // The product row of input channel ic, tap t: tap-major, each tap as wide as the
-            // input's stride, for the gathered runs and the per-tap products; the planar im2col
-            // is channel-major.
+            // input's stride, for the gathered runs, the per-tap and the valid-region products;
+            // the planar im2col is channel-major.
             let in_stride = spec.in_channels.div_ceil(CHANNEL_ALIGN) * CHANNEL_ALIGN;
             let (rows_used, row_of): (usize, &dyn Fn(usize, usize) -> usize) = match kind {
-                ChannelsLastKind::Dense | ChannelsLastKind::PerTap => {
+                ChannelsLastKind::Dense
+                | ChannelsLastKind::PerTap
+                | ChannelsLastKind::ValidRegions => {
                     (taps_per_channel * in_stride, &|ic, t| t * in_stride + ic)
                 }
                 _ => (sums, &|ic, t| ic * taps_per_channel + t),

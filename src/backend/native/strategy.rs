@@ -4,7 +4,7 @@
 //! ([`super::channels_last::conv`]). The thresholds of both choices live here.
 
 use super::amx;
-use super::channels_last::MAX_TAPS;
+use super::channels_last::{MAX_AXIS_TAPS, MAX_TAPS};
 use super::valid_taps::valid_share;
 use super::winograd::winograd_enabled;
 use super::{NativeOptions, Precision};
@@ -18,7 +18,8 @@ fn per_tap_wastes_little(spec: &Conv2dSpec, in_w: usize, out_w: usize) -> bool {
 }
 
 /// Whether a stride-1 layer's taps read padding for at least a tenth of their products, so that
-/// multiplying each only where it reads the input ([`ConvStrategy::ValidTaps`]) saves that much.
+/// multiplying each only where it reads the input ([`ConvStrategy::ValidTaps`],
+/// [`ChannelsLastKind::ValidRegions`]) saves that much.
 fn skips_enough(spec: &Conv2dSpec, input: Shape, out: Shape) -> bool {
     spec.stride == (1, 1) && valid_share(spec, input, out) <= 0.9
 }
@@ -154,6 +155,11 @@ pub enum ChannelsLastKind {
     /// Dense (one group), stride 1, on a map the zero border widens little: one product per
     /// tap over a bordered copy of the channels-last input.
     PerTap,
+    /// Dense (one group), stride 1, up to 7 taps along each axis, over a channels-last input,
+    /// where a tenth or more of the taps' products would read zero padding (small maps with
+    /// large atrous padding: the ASPP): the output split into rectangles of the same taps inside
+    /// the input, each multiplied by those taps only.
+    ValidRegions,
     /// Dense (one group), any kernel, over a channels-last input: the taps' channel runs
     /// gathered per output pixel.
     Dense,
@@ -168,12 +174,15 @@ impl ChannelsLastKind {
     pub fn of(spec: &Conv2dSpec, input: Shape, input_channels_last: bool) -> Option<Self> {
         let (kh, kw) = spec.kernel;
         let pointwise = (kh, kw) == (1, 1) && spec.stride == (1, 1) && spec.padding == (0, 0);
-        let little_waste =
-            spec.output_shape(input).is_ok_and(|out| per_tap_wastes_little(spec, input.w, out.w));
+        let out = spec.output_shape(input).ok();
+        let little_waste = out.is_some_and(|out| per_tap_wastes_little(spec, input.w, out.w));
+        let skips_padding =
+            kh.max(kw) <= MAX_AXIS_TAPS && out.is_some_and(|out| skips_enough(spec, input, out));
         match (input_channels_last, spec.is_depthwise(), spec.groups == 1) {
             (true, true, _) => (kh * kw <= MAX_TAPS).then_some(Self::Depthwise),
             (true, false, true) if pointwise => Some(Self::Pointwise),
             (true, false, true) if little_waste => Some(Self::PerTap),
+            (true, false, true) if skips_padding => Some(Self::ValidRegions),
             (true, false, true) => Some(Self::Dense),
             // A planar 1x1 input is better multiplied where it is (im2col would only copy it).
             (false, false, true) if !pointwise => {
@@ -248,6 +257,38 @@ mod tests {
             // Few outputs, depthwise and grouped layers stay f32 (fewer than 16 rows, or groups).
             let want = if spec.groups == 1 { expect_bf16(want) } else { want };
             assert_eq!(ConvStrategy::of(&spec, input, bf16), want, "bf16: {spec:?} on {input}");
+        }
+    }
+
+    /// The channels-last kinds of dense layers on channels-last inputs: the ASPP's atrous 3x3 on
+    /// its 20x20 map skips the padding at every rate, as the f32 layers do (`ValidTaps`).
+    #[test]
+    fn each_channels_last_dense_shape_gets_its_kind() {
+        let map = |c: usize, h: usize, w: usize| Shape::new(1, c, h, w);
+        let aspp = |rate: usize| Conv2dSpec::new(320, 256, 3).dilation(rate).padding(rate);
+        let cases = [
+            (aspp(6), map(320, 20, 20), ChannelsLastKind::ValidRegions),
+            (aspp(12), map(320, 20, 20), ChannelsLastKind::ValidRegions),
+            (aspp(18), map(320, 20, 20), ChannelsLastKind::ValidRegions),
+            // The heads' 3x3 on the 80x80 map: a grid 2.5% wider, per tap.
+            (Conv2dSpec::new(304, 64, 3).padding(1), map(304, 80, 80), ChannelsLastKind::PerTap),
+            // 90.2% of the products inside, a grid 20% wider: gathered.
+            (Conv2dSpec::new(64, 64, 3).padding(1), map(64, 20, 10), ChannelsLastKind::Dense),
+            // Strided, or more taps along an axis than the regions hold: gathered.
+            (
+                Conv2dSpec::new(64, 64, 3).stride(2).padding(6).dilation(6),
+                map(64, 20, 20),
+                ChannelsLastKind::Dense,
+            ),
+            (Conv2dSpec::new(16, 32, 9).padding(4), map(16, 12, 12), ChannelsLastKind::Dense),
+            (
+                Conv2dSpec::new(16, 32, 7).padding(3),
+                map(16, 12, 12),
+                ChannelsLastKind::ValidRegions,
+            ),
+        ];
+        for (spec, input, want) in cases {
+            assert_eq!(ChannelsLastKind::of(&spec, input, true), Some(want), "{spec:?} on {input}");
         }
     }
 }

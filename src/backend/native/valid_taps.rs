@@ -36,8 +36,8 @@ impl Reach {
 }
 
 /// Output positions `0..out` along one axis whose tap at offset `tap * dilation - padding`
-/// reads inside `0..input`.
-fn axis_range(
+/// reads inside `0..input` (stride 1).
+pub(super) fn axis_range(
     out: usize,
     input: usize,
     tap: usize,

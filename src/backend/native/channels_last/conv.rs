@@ -1,11 +1,13 @@
 //! A channels-last convolution: the call checked against the layer's kind, then its kernel
-//! run in tasks of output pixels (per-tap layers in tasks of output rows).
+//! run in tasks of output pixels (per-tap layers in tasks of output rows, valid-regions layers
+//! in tasks of their regions' pixels).
 
 use super::depthwise::depthwise_task;
 use super::gathered::gathered_rows;
 use super::per_tap::per_tap;
 use super::pointwise::{pointwise_task, product_task};
 use super::stem::{stem_task, with_bordered_input, Bordered};
+use super::valid_regions::valid_regions;
 use super::{check_amx, fits_at_offset, ChannelsLast, OP, SLACK_PIXELS, TASK_PIXELS};
 use crate::backend::native::for_each_chunk;
 use crate::backend::native::packing::LayerWeights;
@@ -79,17 +81,21 @@ pub fn conv(
         offset,
         bordered: None,
     };
-    if let (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) = (weights.kind, input) {
-        per_tap(&layer, image, out, threads);
-        return Ok(());
+    match (weights.kind, input) {
+        (ChannelsLastKind::PerTap, ConvInput::ChannelsLast(image)) => {
+            per_tap(&layer, image, out, threads)
+        }
+        (ChannelsLastKind::ValidRegions, ConvInput::ChannelsLast(image)) => {
+            valid_regions(&layer, image, out, threads)
+        }
+        _ => run_tasks(&layer, input, out, threads),
     }
-    run_tasks(&layer, input, out, threads);
     Ok(())
 }
 
-/// Runs a checked layer (not per tap) in tasks of output pixels, two per thread at least, in
-/// whole tile blocks.
-fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
+/// Runs a checked layer (neither per tap nor valid regions) in tasks of output pixels, two per
+/// thread at least, in whole tile blocks.
+pub(super) fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
     let pixels = out.pixels();
     let stride = out.stride;
     let task_pixels =

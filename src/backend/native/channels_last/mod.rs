@@ -12,9 +12,13 @@
 //! - a dense stride-1 convolution on a wide map (the heads' 3x3) is one product per kernel
 //!   tap over a zero-bordered copy of the input, whose rows for a tap are the output rows
 //!   shifted: no im2col at all, the taps summed in the tiles (`per_tap.rs`);
-//! - another dense convolution (the ASPP's atrous 3x3) gathers each output pixel's taps as
-//!   whole channel runs (a pixel-major im2col of plain copies) and multiplies them in one
-//!   product (`gathered.rs`);
+//! - a dense stride-1 convolution whose taps read zero padding for a tenth or more of their
+//!   products (the ASPP's atrous 3x3 on a small map) splits its output into rectangles whose
+//!   pixels read inside the input for the same taps, and multiplies each rectangle's pixels by
+//!   those taps only, in one product, its inputs gathered tap after tap (`valid_regions.rs`);
+//! - another dense convolution (strided, or whose taps read little padding) gathers each
+//!   output pixel's taps as whole channel runs (a pixel-major im2col of plain copies) and
+//!   multiplies them in one product (`gathered.rs`);
 //! - a bilinear resize mixes whole channel runs of four pixels (`resize.rs`);
 //! - a dense convolution with few values per output (the stem: 3 channels x 3 x 3) reads a
 //!   bf16-rounded, zero-bordered copy of its planar f32 input and sums each output's window
@@ -37,11 +41,13 @@ mod per_tap;
 mod pointwise;
 mod resize;
 mod stem;
+mod valid_regions;
 
 pub use self::broadcast::broadcast;
 pub use self::conv::{conv, ConvInput};
 pub(super) use self::depthwise::MAX_TAPS;
 pub use self::resize::resize_bilinear;
+pub(super) use self::valid_regions::MAX_AXIS_TAPS;
 use super::amx::{self, from_bf16, to_bf16};
 pub use super::packing::LayerWeights;
 pub use super::strategy::ChannelsLastKind;

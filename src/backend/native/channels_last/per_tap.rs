@@ -5,20 +5,20 @@
 use super::conv::Layer;
 use super::pointwise::finish_pixel;
 use super::{ChannelsLast, SLACK_PIXELS, TASK_PIXELS};
-use crate::backend::native::amx;
+use crate::backend::native::amx::{self, RowTap};
 use crate::backend::native::for_each_chunk;
 use crate::backend::native::scratch::ThreadScratch;
 use crate::backend::native::team;
 use crate::ops::conv2d::Conv2dSpec;
 
 /// A per-tap layer's input with its zero border, as a grid: output pixel `(y, x)` is grid
-/// position `y * width + x`, and tap `t` reads grid row `q + offsets[t]` of `pixels` (grid
-/// positions past the output width are computed and dropped).
+/// position `y * width + x`, and tap `t` reads grid row `q + taps[t].row_shift` of `pixels`
+/// (grid positions past the output width are computed and dropped).
 struct Grid<'a> {
     pixels: &'a [u16],
     stride: usize,
     width: usize,
-    offsets: Vec<usize>,
+    taps: Vec<RowTap>,
 }
 
 impl<'a> Grid<'a> {
@@ -42,8 +42,10 @@ impl<'a> Grid<'a> {
                 .copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
             row[px * stride + interior..].fill(0);
         });
-        let offsets = (0..kh * kw).map(|t| (t / kw) * dy * width + (t % kw) * dx).collect();
-        Self { pixels: grid, stride, width, offsets }
+        let taps = (0..kh * kw)
+            .map(|t| RowTap { row_shift: (t / kw) * dy * width + (t % kw) * dx, weight_tap: t })
+            .collect();
+        Self { pixels: grid, stride, width, taps }
     }
 }
 
@@ -102,12 +104,13 @@ unsafe fn per_tap_task(
     unsafe {
         amx::gemm_bf16_rows(
             m,
-            w.k / grid.offsets.len(),
+            w.k / grid.taps.len(),
             w.stride,
             a,
             grid.stride,
-            &grid.offsets,
+            &grid.taps,
             w.pairs.as_ptr(),
+            grid.taps.len(),
             sums.as_mut_ptr(),
             w.stride,
         )

@@ -4,7 +4,7 @@
 
 use super::conv::Layer;
 use super::ChannelsLast;
-use crate::backend::native::amx;
+use crate::backend::native::amx::{self, RowTap};
 use crate::backend::native::simd::{lanes, LANES};
 
 /// A 1x1 layer's output pixels `first..` (as many as `out` holds) into `out`.
@@ -51,6 +51,7 @@ pub(super) unsafe fn product_task(
     if sums.len() < len {
         sums.resize(len, 0.0);
     }
+    let only = [RowTap { row_shift: 0, weight_tap: 0 }];
     // SAFETY: the caller's for A; W holds k x stride; sums hold whole blocks.
     unsafe {
         amx::gemm_bf16_rows(
@@ -59,8 +60,9 @@ pub(super) unsafe fn product_task(
             w.stride,
             a,
             a_stride,
-            &[0],
+            &only,
             w.pairs.as_ptr(),
+            1,
             sums.as_mut_ptr(),
             w.stride,
         )

@@ -1,0 +1,490 @@
+//! Channels-last dense stride-1 layers whose taps often read zero padding (the ASPP's atrous
+//! 3x3 on small maps): each output pixel multiplied by the kernel taps that read inside the
+//! input only.
+//!
+//! At rates 6, 12 and 18 on a 20x20 map, 36%, 64% and 84% of the gathered kernel's products
+//! (`gathered.rs`) multiply the zeros of taps outside the input. Along one axis, the taps that
+//! read inside the input at an output coordinate are a contiguous range that changes at two
+//! coordinates per tap at most, so the output map splits into a few rectangles, regions, inside
+//! each of which every pixel has the same taps (at rate 18 on 20x20: rows and columns 0..2,
+//! 2..18 and 18..20, nine regions of four, two or one taps). Each region, in chunks of whole
+//! 32-row blocks, is one task: its pixels' inputs gathered tap after tap (plain copies of the
+//! input's channel runs), then one AMX product summing exactly those taps in the tiles, each
+//! term multiplied by its kernel tap's rows of W (packed tap-major, as for the gathered kernel),
+//! the sums into the task's own piece of one buffer. A second pass, over output rows, finishes
+//! each pixel from its region's sums. The products are the gathered kernel's less the zero
+//! ones, summed in the same order.
+
+use super::conv::Layer;
+use super::pointwise::finish_pixel;
+use super::{ChannelsLast, TASK_PIXELS};
+use crate::backend::native::amx::{self, RowTap};
+use crate::backend::native::for_each_chunk;
+use crate::backend::native::scratch::ThreadScratch;
+use crate::backend::native::valid_taps::axis_range;
+use crate::ops::conv2d::Conv2dSpec;
+
+/// The most kernel taps along one axis of a layer of this kind: its regions then fit fixed
+/// arrays, so that a call allocates nothing.
+pub(in crate::backend::native) const MAX_AXIS_TAPS: usize = 7;
+/// Intervals one axis splits into at most: two bounds per tap, and the map's ends.
+const MAX_INTERVALS: usize = 2 * MAX_AXIS_TAPS + 1;
+/// Rows of one AMX product block: a task's chunk of pixels is a whole number of them.
+const BLOCK_ROWS: usize = 32;
+
+/// Output coordinates `start..end` along one axis, at each of which the kernel taps
+/// `first_tap..end_tap` along that axis, and only they, read inside the input.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Interval {
+    start: usize,
+    end: usize,
+    first_tap: usize,
+    end_tap: usize,
+}
+
+/// One axis's output coordinates `0..out`, split into intervals of the same taps, in order.
+#[derive(Clone, Copy, Debug)]
+struct Axis {
+    intervals: [Interval; MAX_INTERVALS],
+    len: usize,
+}
+
+impl Axis {
+    /// The intervals of `out` output coordinates of a stride-1 kernel of `taps` taps
+    /// (`MAX_AXIS_TAPS` at most), `dilation` apart, over `input` coordinates padded by
+    /// `padding` on each side.
+    fn new(out: usize, input: usize, taps: usize, dilation: usize, padding: usize) -> Self {
+        assert!(taps <= MAX_AXIS_TAPS, "{taps} taps along an axis, {MAX_AXIS_TAPS} at most");
+        let reach = |tap| axis_range(out, input, tap, dilation, padding);
+        // Where a tap starts or stops reading inside the input, and the ends of the map.
+        let mut bounds = [0; 2 * MAX_AXIS_TAPS + 2];
+        for tap in 0..taps {
+            (bounds[2 * tap], bounds[2 * tap + 1]) = reach(tap);
+        }
+        bounds[2 * taps + 1] = out;
+        let bounds = &mut bounds[..2 * taps + 2];
+        bounds.sort_unstable();
+        let mut axis = Self { intervals: [Interval::default(); MAX_INTERVALS], len: 0 };
+        for pair in bounds.windows(2).filter(|pair| pair[0] < pair[1]) {
+            // Each tap reads inside for one range of coordinates whose ends are bounds, so the
+            // taps read at `start` read throughout `start..end`; they are contiguous (tap
+            // `t` reads coordinate `start + t * dilation - padding`, inside for a range of t).
+            let reads = |tap| (reach(tap).0..reach(tap).1).contains(&pair[0]);
+            let first_tap = (0..taps).find(|&t| reads(t)).unwrap_or(taps);
+            let end_tap = (first_tap..taps).find(|&t| !reads(t)).unwrap_or(taps);
+            axis.intervals[axis.len] =
+                Interval { start: pair[0], end: pair[1], first_tap, end_tap };
+            axis.len += 1;
+        }
+        axis
+    }
+
+    fn intervals(&self) -> &[Interval] {
+        &self.intervals[..self.len]
+    }
+
+    /// The index of the interval holding coordinate `c` (inside the map).
+    fn index_of(&self, c: usize) -> usize {
+        self.intervals().iter().position(|i| c < i.end).expect("a coordinate inside the map")
+    }
+}
+
+/// The rectangle of one y interval and one x interval: its pixels row-major, each with the
+/// kernel taps `(ky, kx)` of the intervals' ranges.
+#[derive(Clone, Copy, Debug)]
+struct Region {
+    y: Interval,
+    x: Interval,
+}
+
+impl Region {
+    fn width(&self) -> usize {
+        self.x.end - self.x.start
+    }
+
+    fn pixels(&self) -> usize {
+        (self.y.end - self.y.start) * self.width()
+    }
+
+    /// The kernel taps `(ky, kx)` every pixel of the region reads inside the input, in the
+    /// kernel's (and W's) order.
+    fn taps(&self) -> impl Iterator<Item = (usize, usize)> {
+        let (y, x) = (self.y, self.x);
+        (y.first_tap..y.end_tap)
+            .flat_map(move |ky| (x.first_tap..x.end_tap).map(move |kx| (ky, kx)))
+    }
+}
+
+/// A layer's output map split into regions (row-major over the y and x intervals), and its
+/// tasks: each region's pixels in chunks of `chunk` (a multiple of 32), the sums of task `t`
+/// rows `t * chunk..` of the layer's sums buffer.
+struct Regions {
+    ys: Axis,
+    xs: Axis,
+    chunk: usize,
+    /// Region `r`'s first task; entry `regions` is the number of tasks.
+    first_task: [usize; MAX_INTERVALS * MAX_INTERVALS + 1],
+}
+
+impl Regions {
+    /// The regions of a stride-1 layer `spec` (at most `MAX_AXIS_TAPS` taps along either axis)
+    /// from an input of `input` (height, width) to an output of `out`.
+    fn new(spec: &Conv2dSpec, input: (usize, usize), out: (usize, usize), chunk: usize) -> Self {
+        debug_assert!(spec.stride == (1, 1) && chunk.is_multiple_of(BLOCK_ROWS) && chunk > 0);
+        let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
+        let ys = Axis::new(out.0, input.0, kh, dy, py);
+        let xs = Axis::new(out.1, input.1, kw, dx, px);
+        let mut regions =
+            Self { ys, xs, chunk, first_task: [0; MAX_INTERVALS * MAX_INTERVALS + 1] };
+        for r in 0..regions.count() {
+            regions.first_task[r + 1] =
+                regions.first_task[r] + regions.region(r).pixels().div_ceil(chunk);
+        }
+        regions
+    }
+
+    fn count(&self) -> usize {
+        self.ys.len * self.xs.len
+    }
+
+    fn tasks(&self) -> usize {
+        self.first_task[self.count()]
+    }
+
+    fn region(&self, r: usize) -> Region {
+        Region { y: self.ys.intervals[r / self.xs.len], x: self.xs.intervals[r % self.xs.len] }
+    }
+
+    /// Task `task`'s region and the index of its chunk there.
+    fn task(&self, task: usize) -> (Region, usize) {
+        let r = self.first_task[..=self.count()].partition_point(|&first| first <= task) - 1;
+        (self.region(r), task - self.first_task[r])
+    }
+
+    /// The row of the sums buffer that holds output pixel `(y, x)` of region `r`.
+    fn sums_row(&self, r: usize, y: usize, x: usize) -> usize {
+        let region = self.region(r);
+        self.first_task[r] * self.chunk
+            + (y - region.y.start) * region.width()
+            + (x - region.x.start)
+    }
+}
+
+/// A checked layer of this kind on `image` into `out`: the products, in tasks of region
+/// chunks, into the calling thread's sums buffer, then every output pixel finished from it, in
+/// tasks of output rows.
+pub(super) fn valid_regions(
+    layer: &Layer,
+    image: &ChannelsLast,
+    out: &mut ChannelsLast,
+    threads: usize,
+) {
+    let w = layer.weights;
+    let (height, width) = (out.height, out.width);
+    let pixels = height * width;
+    let chunk =
+        pixels.div_ceil(2 * threads.max(1)).div_ceil(BLOCK_ROWS).clamp(1, TASK_PIXELS / BLOCK_ROWS)
+            * BLOCK_ROWS;
+    let regions = Regions::new(layer.spec, (image.height, image.width), (height, width), chunk);
+    let regions = &regions;
+    ThreadScratch::with(|scratch| {
+        let mut sums = scratch.region_sums.borrow_mut();
+        let len = regions.tasks() * chunk * w.stride;
+        if sums.len() < len {
+            sums.resize(len, 0.0);
+        }
+        let sums = &mut sums[..len];
+        for_each_chunk(sums, chunk * w.stride, threads > 1, |(task, piece)| {
+            ThreadScratch::with(|thread| {
+                let rows = &mut *thread.task_rows.borrow_mut();
+                // SAFETY: AMX checked by the caller; `image` is the layer's checked input and
+                // `regions` were made for it; `piece` holds the task's chunk of rows.
+                unsafe { region_task(layer, image, regions, task, rows, piece) }
+            })
+        });
+        let sums = &*sums;
+        let rows_per_task = height.div_ceil(2 * threads.max(1)).max(1);
+        let out = &mut out.data[..pixels * layer.out_stride];
+        let row_len = width * layer.out_stride;
+        for_each_chunk(out, rows_per_task * row_len, threads > 1, |(index, rows)| {
+            // SAFETY: AVX-512 (AMX, which has it, checked by the caller); `sums` holds every
+            // task's sums.
+            unsafe { finish_rows(layer, regions, sums, index * rows_per_task, rows) }
+        });
+    })
+}
+
+/// Task `task` of a layer: its chunk of a region's pixels gathered tap after tap into `rows`
+/// (each tap's rows rounded up to whole blocks), then one product of the region's taps into
+/// `sums` (the task's piece of the sums buffer: `regions.chunk` rows).
+///
+/// # Safety
+/// AMX available; `image` the layer's checked input; `regions` made for the layer and image.
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+unsafe fn region_task(
+    layer: &Layer,
+    image: &ChannelsLast,
+    regions: &Regions,
+    task: usize,
+    rows: &mut Vec<u16>,
+    sums: &mut [f32],
+) {
+    let (spec, w) = (layer.spec, layer.weights);
+    let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
+    let run = image.stride;
+    // W holds every tap's rows, the input's stride each (tap-major, as `packing` lays it out).
+    assert!(w.k == kh * kw * run && sums.len() >= regions.chunk * w.stride);
+    let (region, chunk) = regions.task(task);
+    let first = chunk * regions.chunk;
+    let n = regions.chunk.min(region.pixels() - first);
+    let tap_rows = n.div_ceil(BLOCK_ROWS) * BLOCK_ROWS;
+    let len = region.taps().count() * tap_rows * run;
+    if rows.len() < len {
+        rows.resize(len, 0);
+    }
+    let mut terms = [RowTap::default(); MAX_AXIS_TAPS * MAX_AXIS_TAPS];
+    let mut count = 0;
+    for (ky, kx) in region.taps() {
+        let gathered = &mut rows[count * tap_rows * run..][..n * run];
+        // Region pixel i is output pixel (region.y.start + i / width, region.x.start + i %
+        // width); the tap reads inside the input there (region.taps), a run of whole pixels
+        // along each of the region's rows.
+        let mut i = first;
+        while i < first + n {
+            let (ry, rx) = (i / region.width(), i % region.width());
+            let pixels = (region.width() - rx).min(first + n - i);
+            let iy = region.y.start + ry + ky * dy - py;
+            let ix = region.x.start + rx + kx * dx - px;
+            gathered[(i - first) * run..][..pixels * run]
+                .copy_from_slice(&image.data[(iy * image.width + ix) * run..][..pixels * run]);
+            i += pixels;
+        }
+        terms[count] = RowTap { row_shift: count * tap_rows, weight_tap: ky * kw + kx };
+        count += 1;
+    }
+    // SAFETY: AMX available (the caller's); every term's rows, n rounded up to a whole block,
+    // lie in `rows` (the rows past n stale but readable); W holds kh x kw taps of `run` rows
+    // (checked above); `sums` holds `chunk` rows, at least n rounded up to a whole block.
+    unsafe {
+        amx::gemm_bf16_rows(
+            n,
+            run,
+            w.stride,
+            rows.as_ptr(),
+            run,
+            &terms[..count],
+            w.pairs.as_ptr(),
+            kh * kw,
+            sums.as_mut_ptr(),
+            w.stride,
+        )
+    };
+}
+
+/// Output rows `first_row..` (as many as `out` holds) finished from their regions' sums.
+///
+/// # Safety
+/// AVX-512 available; `sums` holds the sums of every task of `regions`.
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
+unsafe fn finish_rows(
+    layer: &Layer,
+    regions: &Regions,
+    sums: &[f32],
+    first_row: usize,
+    out: &mut [u16],
+) {
+    let stride = layer.weights.stride;
+    let width = layer.out_width;
+    for (r, out_row) in out.chunks_exact_mut(width * layer.out_stride).enumerate() {
+        let y = first_row + r;
+        let first_region = regions.ys.index_of(y) * regions.xs.len;
+        for (ix, xs) in regions.xs.intervals().iter().enumerate() {
+            for x in xs.start..xs.end {
+                let row = regions.sums_row(first_region + ix, y, x);
+                finish_pixel(
+                    layer,
+                    &sums[row * stride..][..stride],
+                    y * width + x,
+                    &mut out_row[x * layer.out_stride..][..layer.out_stride],
+                );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::conv::run_tasks;
+    use super::super::{conv, ConvInput};
+    use super::*;
+    use crate::backend::native::packing::LayerWeights;
+    use crate::backend::native::strategy::ChannelsLastKind;
+    use crate::ops::conv2d::Conv2dWeights;
+    use crate::ops::Activation;
+    use crate::tensor::{Shape, Tensor};
+
+    fn values(len: usize, seed: u32) -> Vec<f32> {
+        let mut state = seed;
+        (0..len)
+            .map(|_| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    fn aspp(rate: usize) -> Conv2dSpec {
+        Conv2dSpec::new(80, 70, 3).dilation(rate).padding(rate).activation(Activation::Relu)
+    }
+
+    /// Dilations and paddings apart along the axes (an output wider than the input).
+    fn uneven() -> Conv2dSpec {
+        Conv2dSpec { dilation: (3, 5), padding: (2, 7), ..Conv2dSpec::new(40, 64, 3) }
+    }
+
+    /// A 1x3 kernel whose padding leaves the first and last output columns no tap inside.
+    fn row() -> Conv2dSpec {
+        Conv2dSpec {
+            kernel: (1, 3),
+            dilation: (1, 4),
+            padding: (0, 9),
+            ..Conv2dSpec::new(40, 64, 3)
+        }
+    }
+
+    #[test]
+    fn regions_split_the_output_into_rectangles_of_the_same_taps() {
+        let cases = [
+            (aspp(6), (20, 20)),
+            (aspp(12), (20, 20)),
+            (aspp(18), (20, 20)),
+            (aspp(18), (14, 14)),
+            (aspp(2), (13, 20)),
+            (uneven(), (13, 20)),
+            (row(), (3, 10)),
+            (Conv2dSpec::new(8, 8, 5).dilation(2).padding(3), (9, 7)),
+            (Conv2dSpec::new(8, 8, 7).padding(3), (6, 11)),
+            (Conv2dSpec::new(8, 8, 3), (6, 11)),
+        ];
+        for (spec, (h, w)) in cases {
+            let os = spec.output_shape(Shape::new(1, spec.in_channels, h, w)).unwrap();
+            let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
+            let inside = |y: usize, x: usize, t: usize| {
+                let iy = (y + (t / kw) * dy) as isize - py as isize;
+                let ix = (x + (t % kw) * dx) as isize - px as isize;
+                (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix)
+            };
+            for chunk in [32, 64] {
+                let regions = Regions::new(&spec, (h, w), (os.h, os.w), chunk);
+                let what = format!("{spec:?} on {h}x{w}, chunks of {chunk}");
+                let mut covered = vec![0; os.h * os.w];
+                let mut rows = vec![false; regions.tasks() * chunk];
+                for r in 0..regions.count() {
+                    let region = regions.region(r);
+                    assert!(region.pixels() > 0, "{what}: region {r} is empty");
+                    let taps: Vec<usize> = region.taps().map(|(ky, kx)| ky * kw + kx).collect();
+                    for y in region.y.start..region.y.end {
+                        for x in region.x.start..region.x.end {
+                            covered[y * os.w + x] += 1;
+                            let valid: Vec<usize> =
+                                (0..kh * kw).filter(|&t| inside(y, x, t)).collect();
+                            assert_eq!(taps, valid, "{what}: the taps of pixel ({y}, {x})");
+                            let row = regions.sums_row(r, y, x);
+                            assert!(!rows[row], "{what}: ({y}, {x}) shares sums row {row}");
+                            rows[row] = true;
+                        }
+                    }
+                }
+                assert!(covered.iter().all(|&c| c == 1), "{what}: not a partition: {covered:?}");
+                for task in 0..regions.tasks() {
+                    let (region, index) = regions.task(task);
+                    assert!(index * chunk < region.pixels(), "{what}: task {task} past its region");
+                }
+            }
+        }
+        // Rate 18 on 20x20: rows 0..2 read the centre and lower taps, 2..18 the centre only,
+        // 18..20 the upper and centre ones; nine regions, a task each.
+        let regions = Regions::new(&aspp(18), (20, 20), (20, 20), 256);
+        let bounds: Vec<_> = regions
+            .ys
+            .intervals()
+            .iter()
+            .map(|i| (i.start, i.end, i.first_tap, i.end_tap))
+            .collect();
+        assert_eq!(bounds, [(0, 2, 1, 3), (2, 18, 1, 2), (18, 20, 0, 2)]);
+        assert_eq!((regions.count(), regions.tasks()), (9, 9));
+    }
+
+    /// The layer against the gathered kernel (`ChannelsLastKind::Dense`, itself checked against
+    /// the twin in `tests/native.rs`) on the same weights and inputs.
+    #[test]
+    fn valid_regions_equal_the_gathered_kernel() {
+        if !amx::available() {
+            eprintln!("not run: no AMX on this CPU (the channels-last kernels need amx-bf16)");
+            return;
+        }
+        // (spec, input height and width, with a residual, output channel offset)
+        let cases = [
+            (aspp(2), (20, 20), false, 0),
+            (aspp(6), (20, 20), true, 32),
+            (aspp(12), (20, 20), false, 0),
+            (aspp(18), (20, 20), true, 64),
+            (aspp(6), (13, 20), true, 32),
+            (uneven(), (13, 20), false, 32),
+            (row(), (3, 10), true, 0),
+        ];
+        for (case, (spec, (h, w), with_residual, offset)) in cases.into_iter().enumerate() {
+            let is = Shape::new(1, spec.in_channels, h, w);
+            let os = spec.output_shape(is).unwrap();
+            let kind = ChannelsLastKind::of(&spec, is, true);
+            assert_eq!(kind, Some(ChannelsLastKind::ValidRegions), "case {case}: {spec:?}");
+            let taps = spec.kernel.0 * spec.kernel.1;
+            let weights = Conv2dWeights {
+                weight: values(spec.out_channels * spec.in_channels * taps, 3 + case as u32),
+                bias: values(spec.out_channels, 5),
+            };
+            let image = |shape: Shape, seed| {
+                ChannelsLast::from_planar(
+                    &Tensor::from_vec(shape, values(shape.len(), seed)).unwrap(),
+                )
+                .unwrap()
+            };
+            let input = image(is, 7);
+            let residual = with_residual.then(|| image(os, 11));
+            // The layer's channels at `offset` of a wider image, whose other channels it must
+            // leave as they are.
+            let start = image(Shape::new(1, offset + os.c, os.h, os.w), 13);
+            let regions = LayerWeights::new(&spec, &weights, ChannelsLastKind::ValidRegions);
+            let gathered = LayerWeights::new(&spec, &weights, ChannelsLastKind::Dense);
+            for threads in [1, 2] {
+                let mut want = start.clone();
+                let layer = Layer {
+                    spec: &spec,
+                    weights: &gathered,
+                    residual: residual.as_ref(),
+                    out_width: os.w,
+                    out_stride: want.stride,
+                    offset,
+                    bordered: None,
+                };
+                run_tasks(&layer, ConvInput::ChannelsLast(&input), &mut want, threads);
+                let mut got = start.clone();
+                let source = ConvInput::ChannelsLast(&input);
+                conv(source, &spec, &regions, residual.as_ref(), &mut got, offset, threads)
+                    .unwrap();
+                let what = format!("case {case} ({spec:?} on {h}x{w}, {threads} threads)");
+                // The gathered kernel's products less its zero ones, summed in the same order
+                // (a zero product leaves an f32 sum as it is): equal bit for bit.
+                let differ = got.data.iter().zip(&want.data).filter(|(a, b)| a != b).count();
+                assert_eq!(differ, 0, "{what}: values unlike the gathered kernel's");
+                let stride = got.stride;
+                for (pixel, (got, start)) in
+                    got.data.chunks_exact(stride).zip(start.data.chunks_exact(stride)).enumerate()
+                {
+                    assert_eq!(got[..offset], start[..offset], "{what}: pixel {pixel}'s channels");
+                }
+                assert!(got.data != start.data, "{what}: nothing written");
+            }
+        }
+    }
+}
