@@ -261,13 +261,16 @@ mod tests {
     }
 
     /// The channels-last kinds of dense layers on channels-last inputs: the ASPP's atrous 3x3 on
-    /// its 20x20 map skips the padding at every rate, as the f32 layers do (`ValidTaps`).
+    /// its 20x20 map skips the padding at every rate (the shipped model's 3, 6, 9 and the
+    /// paper's 6, 12, 18), as the f32 layers do (`ValidTaps`).
     #[test]
     fn each_channels_last_dense_shape_gets_its_kind() {
         let map = |c: usize, h: usize, w: usize| Shape::new(1, c, h, w);
         let aspp = |rate: usize| Conv2dSpec::new(320, 256, 3).dilation(rate).padding(rate);
         let cases = [
+            (aspp(3), map(320, 20, 20), ChannelsLastKind::ValidRegions),
             (aspp(6), map(320, 20, 20), ChannelsLastKind::ValidRegions),
+            (aspp(9), map(320, 20, 20), ChannelsLastKind::ValidRegions),
             (aspp(12), map(320, 20, 20), ChannelsLastKind::ValidRegions),
             (aspp(18), map(320, 20, 20), ChannelsLastKind::ValidRegions),
             // The heads' 3x3 on the 80x80 map: a grid 2.5% wider, per tap.

@@ -2,8 +2,9 @@
 //! 3x3 on small maps): each output pixel multiplied by the kernel taps that read inside the
 //! input only.
 //!
-//! At rates 6, 12 and 18 on a 20x20 map, 36%, 64% and 84% of the gathered kernel's products
-//! (`gathered.rs`) multiply the zeros of taps outside the input. Along one axis, the taps that
+//! At rates 3, 6 and 9 on a 20x20 map (the shipped model's ASPP), 19%, 36% and 51% of the
+//! gathered kernel's products (`gathered.rs`) multiply the zeros of taps outside the input (at
+//! rates 6, 12 and 18, 36%, 64% and 84%). Along one axis, the taps that
 //! read inside the input at an output coordinate are a contiguous range that changes at two
 //! coordinates per tap at most, so the output map splits into a few rectangles, regions, inside
 //! each of which every pixel has the same taps (at rate 18 on 20x20: rows and columns 0..2,
@@ -13,7 +14,9 @@
 //! term multiplied by its kernel tap's rows of W (packed tap-major, as for the gathered kernel),
 //! the sums into the task's own piece of one buffer. A second pass, over output rows, finishes
 //! each pixel from its region's sums. The products are the gathered kernel's less the zero
-//! ones, summed in the same order.
+//! ones, summed in the same order. A region's rows are multiplied in whole 16-row tiles, so
+//! small regions give back part of the saving: at rates 3, 6 and 9 on 20x20 the tiles'
+//! products drop by 9%, 31% and 32% (at 18, by 79%).
 
 use super::conv::Layer;
 use super::pointwise::finish_pixel;
