@@ -52,9 +52,6 @@ pub(super) struct ThreadScratch {
     pub(super) task_rows: RefCell<Vec<u16>>,
     /// A channels-last task's product sums.
     pub(super) task_sums: RefCell<Vec<f32>>,
-    /// The calling thread's sums of a channels-last valid-regions layer, every task's chunk of
-    /// rows (`channels_last::valid_regions`).
-    pub(super) region_sums: RefCell<Vec<f32>>,
     /// A tap's sums before they are added onto the output (`valid_taps`).
     pub(super) tap_sums: RefCell<Vec<f32>>,
     /// A Winograd block's transformed input tiles (`winograd`).
@@ -81,7 +78,6 @@ impl ThreadScratch {
             bordered: RefCell::new(Vec::new()),
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
-            region_sums: RefCell::new(Vec::new()),
             tap_sums: RefCell::new(Vec::new()),
             winograd_tiles: RefCell::new(Vec::new()),
             winograd_rows: RefCell::new(Vec::new()),

@@ -12,9 +12,9 @@
 //! 32-row blocks, is one task: its pixels' inputs gathered tap after tap (plain copies of the
 //! input's channel runs), then one AMX product summing exactly those taps in the tiles, each
 //! term multiplied by its kernel tap's rows of W (packed tap-major, as for the gathered kernel),
-//! the sums into the task's own piece of one buffer. A second pass, over output rows, finishes
-//! each pixel from its region's sums. The products are the gathered kernel's less the zero
-//! ones, summed in the same order. A region's rows are multiplied in whole 16-row tiles, so
+//! and its pixels finished into the output (the tasks' pixels partition it, so each task writes
+//! its own; a separate finishing pass over a shared sums buffer measured no faster). The
+//! products are the gathered kernel's less the zero ones, summed in the same order. A region's rows are multiplied in whole 16-row tiles, so
 //! small regions give back part of the saving: at rates 3, 6 and 9 on 20x20 the tiles'
 //! products drop by 9%, 31% and 32% (at 18, by 79%).
 
@@ -22,8 +22,8 @@ use super::conv::Layer;
 use super::pointwise::finish_pixel;
 use super::{ChannelsLast, TASK_PIXELS};
 use crate::backend::native::amx::{self, RowTap};
-use crate::backend::native::for_each_chunk;
 use crate::backend::native::scratch::ThreadScratch;
+use crate::backend::native::team;
 use crate::backend::native::valid_taps::axis_range;
 use crate::ops::conv2d::Conv2dSpec;
 
@@ -81,15 +81,6 @@ impl Axis {
         }
         axis
     }
-
-    fn intervals(&self) -> &[Interval] {
-        &self.intervals[..self.len]
-    }
-
-    /// The index of the interval holding coordinate `c` (inside the map).
-    fn index_of(&self, c: usize) -> usize {
-        self.intervals().iter().position(|i| c < i.end).expect("a coordinate inside the map")
-    }
 }
 
 /// The rectangle of one y interval and one x interval: its pixels row-major, each with the
@@ -119,8 +110,7 @@ impl Region {
 }
 
 /// A layer's output map split into regions (row-major over the y and x intervals), and its
-/// tasks: each region's pixels in chunks of `chunk` (a multiple of 32), the sums of task `t`
-/// rows `t * chunk..` of the layer's sums buffer.
+/// tasks: each region's pixels in chunks of `chunk` (a multiple of 32), one task a chunk.
 struct Regions {
     ys: Axis,
     xs: Axis,
@@ -164,65 +154,68 @@ impl Regions {
         (self.region(r), task - self.first_task[r])
     }
 
-    /// The row of the sums buffer that holds output pixel `(y, x)` of region `r`.
-    fn sums_row(&self, r: usize, y: usize, x: usize) -> usize {
-        let region = self.region(r);
-        self.first_task[r] * self.chunk
-            + (y - region.y.start) * region.width()
-            + (x - region.x.start)
+    /// The output pixels (row-major indices) of task `task`, in the order of its rows.
+    fn task_pixels(&self, task: usize, out_width: usize) -> impl Iterator<Item = usize> {
+        let (region, chunk) = self.task(task);
+        let first = chunk * self.chunk;
+        (first..region.pixels().min(first + self.chunk)).map(move |i| {
+            (region.y.start + i / region.width()) * out_width + region.x.start + i % region.width()
+        })
     }
 }
 
-/// A checked layer of this kind on `image` into `out`: the products, in tasks of region
-/// chunks, into the calling thread's sums buffer, then every output pixel finished from it, in
-/// tasks of output rows.
+/// An output image's pixels, shared by the tasks of one layer, each of which writes the pixels
+/// of its own chunk of a region only ([`Regions::task_pixels`]).
+struct OutputPixels {
+    base: *mut u16,
+    pixels: usize,
+    stride: usize,
+}
+
+// SAFETY: the tasks sharing it write disjoint pixels (the regions' chunks partition the output
+// map, as the tests check), and it lives only while `valid_regions` borrows the image mutably.
+unsafe impl Sync for OutputPixels {}
+
+/// A checked layer of this kind on `image` into `out`, in tasks of region chunks (each its
+/// products, then its pixels finished into `out`), two per thread at least.
 pub(super) fn valid_regions(
     layer: &Layer,
     image: &ChannelsLast,
     out: &mut ChannelsLast,
     threads: usize,
 ) {
-    let w = layer.weights;
     let (height, width) = (out.height, out.width);
     let pixels = height * width;
     let chunk =
         pixels.div_ceil(2 * threads.max(1)).div_ceil(BLOCK_ROWS).clamp(1, TASK_PIXELS / BLOCK_ROWS)
             * BLOCK_ROWS;
     let regions = Regions::new(layer.spec, (image.height, image.width), (height, width), chunk);
-    let regions = &regions;
-    ThreadScratch::with(|scratch| {
-        let mut sums = scratch.region_sums.borrow_mut();
-        let len = regions.tasks() * chunk * w.stride;
-        if sums.len() < len {
-            sums.resize(len, 0.0);
-        }
-        let sums = &mut sums[..len];
-        for_each_chunk(sums, chunk * w.stride, threads > 1, |(task, piece)| {
-            ThreadScratch::with(|thread| {
-                let rows = &mut *thread.task_rows.borrow_mut();
-                // SAFETY: AMX checked by the caller; `image` is the layer's checked input and
-                // `regions` were made for it; `piece` holds the task's chunk of rows.
-                unsafe { region_task(layer, image, regions, task, rows, piece) }
-            })
-        });
-        let sums = &*sums;
-        let rows_per_task = height.div_ceil(2 * threads.max(1)).max(1);
-        let out = &mut out.data[..pixels * layer.out_stride];
-        let row_len = width * layer.out_stride;
-        for_each_chunk(out, rows_per_task * row_len, threads > 1, |(index, rows)| {
-            // SAFETY: AVX-512 (AMX, which has it, checked by the caller); `sums` holds every
-            // task's sums.
-            unsafe { finish_rows(layer, regions, sums, index * rows_per_task, rows) }
-        });
-    })
+    let out = OutputPixels { base: out.data.as_mut_ptr(), pixels, stride: out.stride };
+    let (regions, out) = (&regions, &out);
+    let task = |task: usize| {
+        ThreadScratch::with(|thread| {
+            let rows = &mut *thread.task_rows.borrow_mut();
+            let sums = &mut *thread.task_sums.borrow_mut();
+            // SAFETY: AMX checked by the caller; `image` is the layer's checked input, `regions`
+            // were made for it and `out` is its output, whose pixels of this task no other
+            // task writes.
+            unsafe { region_task(layer, image, regions, task, rows, sums, out) }
+        })
+    };
+    if threads > 1 {
+        team::for_each_index(regions.tasks(), task);
+    } else {
+        (0..regions.tasks()).for_each(task);
+    }
 }
 
 /// Task `task` of a layer: its chunk of a region's pixels gathered tap after tap into `rows`
-/// (each tap's rows rounded up to whole blocks), then one product of the region's taps into
-/// `sums` (the task's piece of the sums buffer: `regions.chunk` rows).
+/// (each tap's rows rounded up to whole blocks), one product of the region's taps into `sums`,
+/// then each pixel finished into `out`.
 ///
 /// # Safety
-/// AMX available; `image` the layer's checked input; `regions` made for the layer and image.
+/// AMX available; `image` the layer's checked input; `regions` made for the layer and image;
+/// `out` the layer's output, the task's pixels of which no other thread touches meanwhile.
 #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
 unsafe fn region_task(
     layer: &Layer,
@@ -230,13 +223,14 @@ unsafe fn region_task(
     regions: &Regions,
     task: usize,
     rows: &mut Vec<u16>,
-    sums: &mut [f32],
+    sums: &mut Vec<f32>,
+    out: &OutputPixels,
 ) {
     let (spec, w) = (layer.spec, layer.weights);
     let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
     let run = image.stride;
     // W holds every tap's rows, the input's stride each (tap-major, as `packing` lays it out).
-    assert!(w.k == kh * kw * run && sums.len() >= regions.chunk * w.stride);
+    assert!(w.k == kh * kw * run && out.stride == layer.out_stride);
     let (region, chunk) = regions.task(task);
     let first = chunk * regions.chunk;
     let n = regions.chunk.min(region.pixels() - first);
@@ -244,6 +238,9 @@ unsafe fn region_task(
     let len = region.taps().count() * tap_rows * run;
     if rows.len() < len {
         rows.resize(len, 0);
+    }
+    if sums.len() < tap_rows * w.stride {
+        sums.resize(tap_rows * w.stride, 0.0);
     }
     let mut terms = [RowTap::default(); MAX_AXIS_TAPS * MAX_AXIS_TAPS];
     let mut count = 0;
@@ -267,7 +264,7 @@ unsafe fn region_task(
     }
     // SAFETY: AMX available (the caller's); every term's rows, n rounded up to a whole block,
     // lie in `rows` (the rows past n stale but readable); W holds kh x kw taps of `run` rows
-    // (checked above); `sums` holds `chunk` rows, at least n rounded up to a whole block.
+    // (checked above); `sums` holds n rounded up to a whole block of rows.
     unsafe {
         amx::gemm_bf16_rows(
             n,
@@ -282,36 +279,14 @@ unsafe fn region_task(
             w.stride,
         )
     };
-}
-
-/// Output rows `first_row..` (as many as `out` holds) finished from their regions' sums.
-///
-/// # Safety
-/// AVX-512 available; `sums` holds the sums of every task of `regions`.
-#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma"))]
-unsafe fn finish_rows(
-    layer: &Layer,
-    regions: &Regions,
-    sums: &[f32],
-    first_row: usize,
-    out: &mut [u16],
-) {
-    let stride = layer.weights.stride;
-    let width = layer.out_width;
-    for (r, out_row) in out.chunks_exact_mut(width * layer.out_stride).enumerate() {
-        let y = first_row + r;
-        let first_region = regions.ys.index_of(y) * regions.xs.len;
-        for (ix, xs) in regions.xs.intervals().iter().enumerate() {
-            for x in xs.start..xs.end {
-                let row = regions.sums_row(first_region + ix, y, x);
-                finish_pixel(
-                    layer,
-                    &sums[row * stride..][..stride],
-                    y * width + x,
-                    &mut out_row[x * layer.out_stride..][..layer.out_stride],
-                );
-            }
-        }
+    for (sums, pixel) in sums.chunks_exact(w.stride).zip(regions.task_pixels(task, layer.out_width))
+    {
+        assert!(pixel < out.pixels);
+        // SAFETY: inside the image (checked); this task's pixel, which no other task writes
+        // (the caller's), and no reference to the image lives meanwhile.
+        let out =
+            unsafe { std::slice::from_raw_parts_mut(out.base.add(pixel * out.stride), out.stride) };
+        finish_pixel(layer, sums, pixel, out);
     }
 }
 
@@ -381,7 +356,6 @@ mod tests {
                 let regions = Regions::new(&spec, (h, w), (os.h, os.w), chunk);
                 let what = format!("{spec:?} on {h}x{w}, chunks of {chunk}");
                 let mut covered = vec![0; os.h * os.w];
-                let mut rows = vec![false; regions.tasks() * chunk];
                 for r in 0..regions.count() {
                     let region = regions.region(r);
                     assert!(region.pixels() > 0, "{what}: region {r} is empty");
@@ -392,28 +366,33 @@ mod tests {
                             let valid: Vec<usize> =
                                 (0..kh * kw).filter(|&t| inside(y, x, t)).collect();
                             assert_eq!(taps, valid, "{what}: the taps of pixel ({y}, {x})");
-                            let row = regions.sums_row(r, y, x);
-                            assert!(!rows[row], "{what}: ({y}, {x}) shares sums row {row}");
-                            rows[row] = true;
                         }
                     }
                 }
                 assert!(covered.iter().all(|&c| c == 1), "{what}: not a partition: {covered:?}");
+                // The tasks' pixels partition the map too (each task writes its own): each in
+                // one task, at most `chunk` a task, none empty.
+                let mut written = vec![0; os.h * os.w];
                 for task in 0..regions.tasks() {
                     let (region, index) = regions.task(task);
-                    assert!(index * chunk < region.pixels(), "{what}: task {task} past its region");
+                    let pixels: Vec<usize> = regions.task_pixels(task, os.w).collect();
+                    assert!(!pixels.is_empty() && pixels.len() <= chunk, "{what}: task {task}");
+                    for &p in &pixels {
+                        let (y, x) = (p / os.w, p % os.w);
+                        let inside = (region.y.start..region.y.end).contains(&y)
+                            && (region.x.start..region.x.end).contains(&x);
+                        assert!(inside, "{what}: task {task} (chunk {index}) writes ({y}, {x})");
+                        written[p] += 1;
+                    }
                 }
+                assert!(written.iter().all(|&c| c == 1), "{what}: tasks overlap: {written:?}");
             }
         }
         // Rate 18 on 20x20: rows 0..2 read the centre and lower taps, 2..18 the centre only,
         // 18..20 the upper and centre ones; nine regions, a task each.
         let regions = Regions::new(&aspp(18), (20, 20), (20, 20), 256);
-        let bounds: Vec<_> = regions
-            .ys
-            .intervals()
-            .iter()
-            .map(|i| (i.start, i.end, i.first_tap, i.end_tap))
-            .collect();
+        let ys = &regions.ys.intervals[..regions.ys.len];
+        let bounds: Vec<_> = ys.iter().map(|i| (i.start, i.end, i.first_tap, i.end_tap)).collect();
         assert_eq!(bounds, [(0, 2, 1, 3), (2, 18, 1, 2), (18, 20, 0, 2)]);
         assert_eq!((regions.count(), regions.tasks()), (9, 9));
     }
