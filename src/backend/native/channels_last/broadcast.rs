@@ -25,7 +25,7 @@ pub fn broadcast(values: &Tensor, out: &mut ChannelsLast, offset: usize) -> Resu
     let pixel: Vec<u16> = values.data().iter().map(|&v| to_bf16(v)).collect();
     let (pixels, stride) = (out.pixels(), out.stride);
     team::for_each_chunk_mut(
-        &mut out.data[..pixels * stride],
+        &mut out.values_to_write()[..pixels * stride],
         stride * BROADCAST_PIXELS,
         |(_, run)| {
             for p in run.chunks_exact_mut(stride) {

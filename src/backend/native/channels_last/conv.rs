@@ -99,7 +99,7 @@ pub fn conv(
 pub(super) fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast, threads: usize) {
     let pixels = out.pixels();
     let stride = out.stride;
-    let mut rest = &mut out.data[..pixels * stride];
+    let mut rest = &mut out.values_to_write()[..pixels * stride];
     let mut tasks = Vec::new();
     for (first, n) in balanced_tasks(pixels, threads) {
         let (task, tail) = std::mem::take(&mut rest).split_at_mut(n * stride);

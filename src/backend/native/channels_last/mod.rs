@@ -54,6 +54,7 @@ pub use super::strategy::ChannelsLastKind;
 use super::team;
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
+use std::sync::OnceLock;
 
 /// Channels are stored in whole multiples of this (one AMX tile row of bf16).
 pub const CHANNEL_ALIGN: usize = 32;
@@ -74,6 +75,17 @@ pub struct ChannelsLast {
     channels: usize,
     stride: usize,
     data: Vec<u16>,
+    /// The image inside a zero border, kept for the next per-tap layer with the same padding
+    /// (the three heads' first layers read one image): `per_tap.rs` fills it, every write to
+    /// `data` ([`Self::values_to_write`]) empties it.
+    bordered: OnceLock<Bordered>,
+}
+
+/// A copy of an image inside a zero border of `padding` pixels (`per_tap.rs`'s grid).
+#[derive(Clone, Debug)]
+struct Bordered {
+    padding: (usize, usize),
+    pixels: Vec<u16>,
 }
 
 impl ChannelsLast {
@@ -86,7 +98,14 @@ impl ChannelsLast {
             channels: shape.c,
             stride,
             data: vec![0; (shape.h * shape.w + SLACK_PIXELS) * stride],
+            bordered: OnceLock::new(),
         }
+    }
+
+    /// The values, to write: any bordered copy of the old ones is dropped.
+    fn values_to_write(&mut self) -> &mut [u16] {
+        self.bordered = OnceLock::new();
+        &mut self.data
     }
 
     /// The image's shape, as a planar tensor's (`[1, c, h, w]`).
@@ -114,6 +133,7 @@ impl ChannelsLast {
                 detail: format!("channels-last images hold one batch item, got {shape}"),
             });
         }
+        // A new image: nothing bordered yet to drop.
         let mut image = Self::zeros(shape);
         let plane = image.pixels();
         for (c, values) in tensor.data().chunks(plane).enumerate() {

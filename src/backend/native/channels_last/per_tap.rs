@@ -4,7 +4,7 @@
 
 use super::conv::Layer;
 use super::pointwise::finish_pixel;
-use super::{ChannelsLast, SLACK_PIXELS, TASK_PIXELS};
+use super::{Bordered, ChannelsLast, SLACK_PIXELS, TASK_PIXELS};
 use crate::backend::native::amx::{self, RowTap};
 use crate::backend::native::for_each_chunk;
 use crate::backend::native::scratch::ThreadScratch;
@@ -22,46 +22,70 @@ struct Grid<'a> {
 }
 
 impl<'a> Grid<'a> {
-    /// Copies `image` into `buffer` inside a border of `spec.padding` zero pixels (plus zero
-    /// slack for the last tile rows).
-    fn new(spec: &Conv2dSpec, image: &ChannelsLast, buffer: &'a mut Vec<u16>) -> Self {
-        let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
-        let (stride, width) = (image.stride, image.width + 2 * px);
-        let rows = image.height + 2 * py;
-        let len = (rows * width + width + 2 * SLACK_PIXELS) * stride;
-        buffer.resize(buffer.len().max(len), 0);
-        let grid = &mut buffer[..len];
-        let row_len = width * stride;
-        grid[..py * row_len].fill(0);
-        grid[(py + image.height) * row_len..].fill(0);
-        let interior = image.width * stride;
-        let rows = &mut grid[py * row_len..(py + image.height) * row_len];
-        team::for_each_chunk_mut(rows, row_len, |(y, row)| {
-            row[..px * stride].fill(0);
-            row[px * stride..px * stride + interior]
-                .copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
-            row[px * stride + interior..].fill(0);
+    /// `image` inside a border of `spec.padding` zero pixels, for `spec`'s taps: the image's
+    /// own bordered copy where it has one for this padding or none yet (then made and kept
+    /// there for the next layer that reads the image with this padding), else a copy in
+    /// `buffer`.
+    fn of(spec: &Conv2dSpec, image: &'a ChannelsLast, buffer: &'a mut Vec<u16>) -> Self {
+        let kept = image.bordered.get_or_init(|| {
+            let mut pixels = Vec::new();
+            fill_bordered(spec.padding, image, &mut pixels);
+            Bordered { padding: spec.padding, pixels }
         });
+        let pixels: &'a [u16] = if kept.padding == spec.padding {
+            &kept.pixels
+        } else {
+            fill_bordered(spec.padding, image, buffer)
+        };
+        let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
+        let width = image.width + 2 * px;
+        debug_assert!(pixels.len() >= (image.height + 2 * py) * width * image.stride);
         let taps = (0..kh * kw)
             .map(|t| RowTap { row_shift: (t / kw) * dy * width + (t % kw) * dx, weight_tap: t })
             .collect();
-        Self { pixels: grid, stride, width, taps }
+        Self { pixels, stride: image.stride, width, taps }
     }
 }
 
-/// A checked per-tap layer on `image` into `out`: the image copied inside its zero border into
-/// the calling thread's buffer, then the products in tasks of whole output rows.
+/// Copies `image` into `buffer` inside a border of `(py, px)` zero pixels (plus zero slack for
+/// the last tile rows); returns the copy.
+fn fill_bordered<'b>(
+    (py, px): (usize, usize),
+    image: &ChannelsLast,
+    buffer: &'b mut Vec<u16>,
+) -> &'b [u16] {
+    let (stride, width) = (image.stride, image.width + 2 * px);
+    let rows = image.height + 2 * py;
+    let len = (rows * width + width + 2 * SLACK_PIXELS) * stride;
+    buffer.resize(buffer.len().max(len), 0);
+    let grid = &mut buffer[..len];
+    let row_len = width * stride;
+    grid[..py * row_len].fill(0);
+    grid[(py + image.height) * row_len..].fill(0);
+    let interior = image.width * stride;
+    let rows = &mut grid[py * row_len..(py + image.height) * row_len];
+    team::for_each_chunk_mut(rows, row_len, |(y, row)| {
+        row[..px * stride].fill(0);
+        row[px * stride..px * stride + interior]
+            .copy_from_slice(&image.data[y * interior..(y + 1) * interior]);
+        row[px * stride + interior..].fill(0);
+    });
+    grid
+}
+
+/// A checked per-tap layer on `image` into `out`: the image inside its zero border (kept with
+/// the image, see [`Grid::of`]), then the products in tasks of whole output rows.
 pub(super) fn per_tap(layer: &Layer, image: &ChannelsLast, out: &mut ChannelsLast, threads: usize) {
     ThreadScratch::with(|scratch| {
         let mut bordered = scratch.bordered.borrow_mut();
-        let grid = Grid::new(layer.spec, image, &mut bordered);
+        let grid = Grid::of(layer.spec, image, &mut bordered);
         grid_rows(layer, &grid, out, threads);
     })
 }
 
 /// A per-tap layer over `grid` into `out`, in tasks of whole output rows.
 fn grid_rows(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize) {
-    let (height, width) = (out.height, out.width);
+    let (height, width, out_stride) = (out.height, out.width, out.stride);
     let rows_per_task =
         (TASK_PIXELS / grid.width).clamp(1, height.div_ceil(2 * threads.max(1)).max(1));
     let task = |(index, chunk): (usize, &mut [u16])| {
@@ -72,7 +96,7 @@ fn grid_rows(layer: &Layer, grid: &Grid, out: &mut ChannelsLast, threads: usize)
         })
     };
     for_each_chunk(
-        &mut out.data[..height * width * out.stride],
+        &mut out.values_to_write()[..height * width * out_stride],
         rows_per_task * width * layer.out_stride,
         threads > 1,
         task,
@@ -128,5 +152,69 @@ unsafe fn per_tap_task(
                 out,
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{broadcast, conv, ConvInput};
+    use super::*;
+    use crate::backend::native::amx;
+    use crate::backend::native::packing::LayerWeights;
+    use crate::backend::native::strategy::ChannelsLastKind;
+    use crate::ops::conv2d::Conv2dWeights;
+    use crate::tensor::{Shape, Tensor};
+
+    fn values(len: usize, seed: u32) -> Vec<f32> {
+        let mut state = seed;
+        (0..len)
+            .map(|_| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// The layer's output on `image`, as bits.
+    fn run(spec: &Conv2dSpec, weights: &LayerWeights, image: &ChannelsLast) -> Vec<u16> {
+        let shape = spec.output_shape(image.shape()).unwrap();
+        let mut out = ChannelsLast::zeros(shape);
+        conv(ConvInput::ChannelsLast(image), spec, weights, None, &mut out, 0, 2).unwrap();
+        out.data
+    }
+
+    /// A per-tap layer keeps its input's bordered copy for the next layer with that padding;
+    /// a layer with another padding makes its own, and a write to the image drops the copy.
+    #[test]
+    fn a_kept_border_follows_its_image() {
+        if !amx::available() {
+            eprintln!("skipped: this CPU has no AMX, so no channels-last layers to run");
+            return;
+        }
+        let shape = Shape::new(1, 32, 40, 40);
+        let planar = |seed| Tensor::from_vec(shape, values(shape.len(), seed)).unwrap();
+        let layer = |spec: Conv2dSpec, seed| {
+            let w = Conv2dWeights { weight: values(32 * 32 * 9, seed), bias: values(32, seed + 1) };
+            assert_eq!(ChannelsLastKind::of(&spec, shape, true), Some(ChannelsLastKind::PerTap));
+            let packed = LayerWeights::new(&spec, &w, ChannelsLastKind::PerTap);
+            (spec, packed)
+        };
+        let (near, near_w) = layer(Conv2dSpec::new(32, 32, 3).padding(1), 7);
+        let (wide, wide_w) = layer(Conv2dSpec::new(32, 32, 3).padding(2).dilation(2), 9);
+        let mut image = ChannelsLast::from_planar(&planar(1)).unwrap();
+        let fresh = || ChannelsLast::from_planar(&planar(1)).unwrap();
+        let first = run(&near, &near_w, &image);
+        assert!(image.bordered.get().is_some_and(|b| b.padding == (1, 1)), "the copy is kept");
+        assert_eq!(run(&near, &near_w, &image), first, "the kept copy gives the same output");
+        assert_eq!(run(&wide, &wide_w, &image), run(&wide, &wide_w, &fresh()));
+        // A broadcast over the image's channels rewrites every pixel: the copy must go with it.
+        let pixel = Tensor::from_vec(Shape::new(1, 32, 1, 1), values(32, 5)).unwrap();
+        broadcast(&pixel, &mut image, 0).unwrap();
+        assert!(image.bordered.get().is_none(), "a write drops the copy");
+        let mut rewritten = fresh();
+        broadcast(&pixel, &mut rewritten, 0).unwrap();
+        let after = run(&near, &near_w, &image);
+        assert_ne!(after, first);
+        assert_eq!(after, run(&near, &near_w, &rewritten));
     }
 }

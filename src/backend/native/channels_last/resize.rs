@@ -33,7 +33,7 @@ pub fn resize_bilinear(
     let ys: Vec<_> =
         (0..os.h).map(|y| source_taps(y, input.height, os.h, spec.alignment)).collect();
     let out_stride = out.stride;
-    let rows = &mut out.data[..os.h * os.w * out_stride];
+    let rows = &mut out.values_to_write()[..os.h * os.w * out_stride];
     team::for_each_chunk_mut(rows, os.w * out_stride, |(y, row)| {
         let (y0, y1, fy) = ys[y];
         for (pixel, &(x0, x1, fx)) in row.chunks_exact_mut(out_stride).zip(&xs) {

@@ -190,7 +190,8 @@ pub(super) fn valid_regions(
         pixels.div_ceil(2 * threads.max(1)).div_ceil(BLOCK_ROWS).clamp(1, TASK_PIXELS / BLOCK_ROWS)
             * BLOCK_ROWS;
     let regions = Regions::new(layer.spec, (image.height, image.width), (height, width), chunk);
-    let out = OutputPixels { base: out.data.as_mut_ptr(), pixels, stride: out.stride };
+    let stride = out.stride;
+    let out = OutputPixels { base: out.values_to_write().as_mut_ptr(), pixels, stride };
     let (regions, out) = (&regions, &out);
     let task = |task: usize| {
         ThreadScratch::with(|thread| {
