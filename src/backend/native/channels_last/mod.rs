@@ -54,7 +54,7 @@ pub use super::strategy::ChannelsLastKind;
 use super::team;
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock, PoisonError};
 
 /// Channels are stored in whole multiples of this (one AMX tile row of bf16).
 pub const CHANNEL_ALIGN: usize = 32;
@@ -79,6 +79,18 @@ pub struct ChannelsLast {
     /// (the three heads' first layers read one image): `per_tap.rs` fills it, every write to
     /// `data` ([`Self::values_to_write`]) empties it.
     bordered: OnceLock<Bordered>,
+    /// The allocation of the last bordered copy dropped, for the next one.
+    spare: Spare,
+}
+
+/// A dropped bordered copy's allocation (a clone of the image starts without one).
+#[derive(Debug, Default)]
+struct Spare(Mutex<Vec<u16>>);
+
+impl Clone for Spare {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
 }
 
 /// A copy of an image inside a zero border of `padding` pixels (`per_tap.rs`'s grid).
@@ -99,13 +111,21 @@ impl ChannelsLast {
             stride,
             data: vec![0; (shape.h * shape.w + SLACK_PIXELS) * stride],
             bordered: OnceLock::new(),
+            spare: Spare::default(),
         }
     }
 
     /// The values, to write: any bordered copy of the old ones is dropped.
     fn values_to_write(&mut self) -> &mut [u16] {
-        self.bordered = OnceLock::new();
+        if let Some(old) = self.bordered.take() {
+            *self.spare.0.get_mut().unwrap_or_else(PoisonError::into_inner) = old.pixels;
+        }
         &mut self.data
+    }
+
+    /// The allocation a new bordered copy fills (the last one dropped, or none).
+    fn take_spare(&self) -> Vec<u16> {
+        std::mem::take(&mut *self.spare.0.lock().unwrap_or_else(PoisonError::into_inner))
     }
 
     /// The image's shape, as a planar tensor's (`[1, c, h, w]`).

@@ -28,7 +28,7 @@ impl<'a> Grid<'a> {
     /// `buffer`.
     fn of(spec: &Conv2dSpec, image: &'a ChannelsLast, buffer: &'a mut Vec<u16>) -> Self {
         let kept = image.bordered.get_or_init(|| {
-            let mut pixels = Vec::new();
+            let mut pixels = image.take_spare();
             fill_bordered(spec.padding, image, &mut pixels);
             Bordered { padding: spec.padding, pixels }
         });
@@ -211,6 +211,7 @@ mod tests {
         let pixel = Tensor::from_vec(Shape::new(1, 32, 1, 1), values(32, 5)).unwrap();
         broadcast(&pixel, &mut image, 0).unwrap();
         assert!(image.bordered.get().is_none(), "a write drops the copy");
+        assert!(!image.take_spare().is_empty(), "and keeps its allocation for the next one");
         let mut rewritten = fresh();
         broadcast(&pixel, &mut rewritten, 0).unwrap();
         let after = run(&near, &near_w, &image);
