@@ -43,6 +43,8 @@ mod sgemm;
 mod simd;
 mod strategy;
 pub mod team;
+#[cfg(test)]
+mod test_values;
 mod valid_taps;
 mod winograd;
 

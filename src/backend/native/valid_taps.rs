@@ -153,19 +153,10 @@ pub(super) fn valid_taps(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend::native::test_values::values;
     use crate::backend::reference::conv2d::conv2d_cpu;
     use crate::ops::conv2d::Conv2dWeights;
     use crate::tensor::Tensor;
-
-    fn values(len: usize, seed: u32) -> Vec<f32> {
-        let mut state = seed;
-        (0..len)
-            .map(|_| {
-                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
 
     #[test]
     fn reaches_cover_exactly_the_products_inside_the_input() {

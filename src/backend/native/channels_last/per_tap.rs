@@ -162,18 +162,9 @@ mod tests {
     use crate::backend::native::amx;
     use crate::backend::native::packing::LayerWeights;
     use crate::backend::native::strategy::ChannelsLastKind;
+    use crate::backend::native::test_values::values;
     use crate::ops::conv2d::Conv2dWeights;
     use crate::tensor::{Shape, Tensor};
-
-    fn values(len: usize, seed: u32) -> Vec<f32> {
-        let mut state = seed;
-        (0..len)
-            .map(|_| {
-                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
 
     /// The layer's output on `image`, as bits.
     fn run(spec: &Conv2dSpec, weights: &LayerWeights, image: &ChannelsLast) -> Vec<u16> {
