@@ -86,28 +86,31 @@ pub(super) fn finish_pixel(layer: &Layer, sums: &[f32], pixel: usize, out: &mut 
         // length of every row here.
         unsafe {
             let (low, high) =
-                (finished(layer, sums, residual, c0), finished(layer, sums, residual, c0 + LANES));
+                (lanes::load(sums[c0..].as_ptr()), lanes::load(sums[c0 + LANES..].as_ptr()));
+            let low = finished(layer, low, residual, c0);
+            let high = finished(layer, high, residual, c0 + LANES);
             lanes::store_bf16x2(out[c0..].as_mut_ptr(), low, high);
         }
     }
 }
 
-/// Channels `c..c + LANES` of a pixel's sums, bias, residual and activation applied. (A
-/// function, not a closure: closures do not take on the kernels' target features.)
+/// Channels `c..c + LANES` of an output pixel finished from their sums `sum`: the layer's
+/// bias, the residual's pixel (at `residual`) and the activation applied. Every product's
+/// finishing and the stem's. (A function, not a closure: closures do not take on the
+/// kernels' target features.)
 ///
 /// # Safety
-/// `c + LANES` within the sums, the bias and the residual's pixel.
+/// `c + LANES` within the bias and the residual's pixel.
 #[inline(always)]
-unsafe fn finished(
+pub(super) unsafe fn finished(
     layer: &Layer,
-    sums: &[f32],
+    sum: lanes::F32x16,
     residual: Option<*const u16>,
     c: usize,
 ) -> lanes::F32x16 {
     // SAFETY: the caller's.
     unsafe {
-        let w = layer.weights;
-        let mut v = lanes::add(lanes::load(sums[c..].as_ptr()), lanes::load(w.bias[c..].as_ptr()));
+        let mut v = lanes::add(sum, lanes::load(layer.weights.bias[c..].as_ptr()));
         if let Some(r) = residual {
             v = lanes::add(v, lanes::load_bf16(r.add(c)));
         }

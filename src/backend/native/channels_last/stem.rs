@@ -8,6 +8,7 @@
 //! what the tiles would; only the order of the sums differs.
 
 use super::conv::Layer;
+use super::pointwise::finished;
 use crate::backend::native::amx::round_to_bf16;
 use crate::backend::native::scratch::ThreadScratch;
 use crate::backend::native::simd::{lanes, LANES};
@@ -158,16 +159,9 @@ unsafe fn stem_pixels<const P: usize>(
             for (p, sum) in sums.iter().enumerate() {
                 let pixel = out[(slot + p) * layer.out_stride + layer.offset..].as_mut_ptr();
                 let residual = layer.residual.map(|r| r.data[(index + p) * w.stride..].as_ptr());
-                let mut halves = [lanes::splat(0.0); 2];
-                for (half, v) in halves.iter_mut().enumerate() {
-                    let c = c0 + half * LANES;
-                    *v = lanes::add(sum[half], lanes::load(w.bias.as_ptr().add(c)));
-                    if let Some(r) = residual {
-                        *v = lanes::add(*v, lanes::load_bf16(r.add(c)));
-                    }
-                    *v = lanes::activate(*v, spec.activation);
-                }
-                lanes::store_bf16x2(pixel.add(c0), halves[0], halves[1]);
+                let low = finished(layer, sum[0], residual, c0);
+                let high = finished(layer, sum[1], residual, c0 + LANES);
+                lanes::store_bf16x2(pixel.add(c0), low, high);
             }
         }
     }
