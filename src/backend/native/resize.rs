@@ -69,11 +69,18 @@ fn resize_plane_inline(
 ) {
     let out_w = xs.len();
     for (row, src) in across.chunks_exact_mut(out_w).zip(plane.chunks_exact(in_w)) {
-        for (a, &(x0, x1, fx)) in row.iter_mut().zip(xs) {
-            *a = (1.0 - fx) * src[x0] + fx * src[x1];
-        }
+        mix_across(src, xs, row);
     }
     down_inline(across, ys, dst);
+}
+
+/// One input row `src` across at the taps `xs` into `row`, value by value: the twin's
+/// arithmetic, which the shuffled runs ([`AcrossGroups`]) reproduce.
+#[inline(always)]
+fn mix_across(src: &[f32], xs: &[(usize, usize, f32)], row: &mut [f32]) {
+    for (a, &(x0, x1, fx)) in row.iter_mut().zip(xs) {
+        *a = (1.0 - fx) * src[x0] + fx * src[x1];
+    }
 }
 
 wide_simd! {
@@ -162,9 +169,7 @@ impl AcrossGroups {
         };
         #[cfg(not(target_arch = "x86_64"))]
         let _ = runs;
-        for (a, &(x0, x1, fx)) in rest.iter_mut().zip(&self.tail) {
-            *a = (1.0 - fx) * src[x0] + fx * src[x1];
-        }
+        mix_across(src, &self.tail, rest);
     }
 
     /// # Safety
