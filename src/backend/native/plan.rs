@@ -350,7 +350,7 @@ impl NativePlan {
         input: &Tensor,
     ) -> Result<MapOutputs, BackendError> {
         let on_team = self.on_team();
-        let mut run = || {
+        team::scope_if(on_team, || {
             self.execute_nodes(network, plan, input, plan.nodes.iter().enumerate())?;
             let o = plan.outputs;
             let v = &self.values;
@@ -359,11 +359,7 @@ impl NativePlan {
                 angle: copy_out(&v[o.angle.0], on_team)?,
                 width: copy_out(&v[o.width.0], on_team)?,
             })
-        };
-        match on_team {
-            true => team::scope(run),
-            false => run(),
-        }
+        })
     }
 
     /// Runs the plan without the angle and width heads; returns the confidence logits. The
@@ -408,16 +404,12 @@ impl NativePlan {
         let scratch = &mut self.head_scratch[..points.len()];
         if self.options.threads > 1 {
             let mut work: Vec<_> = scratch.iter_mut().map(|s| (s, None)).collect();
-            let mut run = || {
+            team::scope_if(on_team, || {
                 team::for_each_chunk_mut(&mut work, 1, |(i, one)| {
                     let (scratch, result) = &mut one[0];
                     *result = Some(sample((&points[i], &mut **scratch)));
                 })
-            };
-            match on_team {
-                true => team::scope(run),
-                false => run(),
-            }
+            });
             work.into_iter().map(|(_, r)| r.expect("every point was sampled")).collect()
         } else {
             points.iter().zip(scratch.iter_mut()).map(sample).collect()
@@ -437,10 +429,7 @@ impl NativePlan {
         input: &Tensor,
         nodes: impl Iterator<Item = (usize, &'p Node)>,
     ) -> Result<(), BackendError> {
-        match self.on_team() {
-            true => team::scope(|| self.execute_nodes(network, plan, input, nodes)),
-            false => self.execute_nodes(network, plan, input, nodes),
-        }
+        team::scope_if(self.on_team(), || self.execute_nodes(network, plan, input, nodes))
     }
 
     fn execute_nodes<'p>(

@@ -125,6 +125,14 @@ pub fn scope<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// `f()`, inside [`scope`] where `enabled` (a plan whose loops run on the team), else as it is.
+pub fn scope_if<R>(enabled: bool, f: impl FnOnce() -> R) -> R {
+    match enabled {
+        true => scope(f),
+        false => f(),
+    }
+}
+
 impl Team {
     /// The process's team, sized like rayon's global pool, made on first use; `None` under
     /// `TRIGRASP_CPU_POOL=rayon` or with one thread.
