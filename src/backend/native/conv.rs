@@ -8,6 +8,7 @@
 use super::depthwise::depthwise;
 use super::epilogue::Finish;
 use super::few_outputs::few_outputs;
+use super::group::GroupInput;
 use super::packing::PackedConv;
 use super::per_tap::{per_tap, per_tap_bf16};
 use super::pixel_chunks::pixel_chunks;
@@ -62,35 +63,21 @@ pub fn conv2d_native_into(
             for g in 0..spec.groups {
                 let lhs = &weights.weight[g * opg * k..(g + 1) * opg * k];
                 let group_dst = &mut dst[g * opg * plane..(g + 1) * opg * plane];
+                let group = GroupInput { image, is, os, spec, first_channel: g * ipg };
                 match strategy {
                     ConvStrategy::FewOutputs => {
                         let group_input = &image[g * ipg * plane..(g + 1) * ipg * plane];
                         few_outputs(group_input, lhs, group_dst, plane, threads)
                     }
-                    ConvStrategy::PerTap => {
-                        per_tap(image, is, os, spec, g * ipg, lhs, group_dst, scratch, threads)
-                    }
-                    ConvStrategy::ValidTaps => {
-                        valid_taps(image, is, os, spec, g * ipg, lhs, group_dst, scratch, threads)
-                    }
+                    ConvStrategy::PerTap => per_tap(group, lhs, group_dst, scratch, threads),
+                    ConvStrategy::ValidTaps => valid_taps(group, lhs, group_dst, scratch, threads),
                     ConvStrategy::Winograd => {
                         let u = packed.winograd(weights, opg, ipg);
-                        winograd(image, is, os, spec, g * ipg, u, group_dst, scratch, threads)
+                        winograd(group, u, group_dst, scratch, threads)
                     }
                     ConvStrategy::PerTapBf16 => {
                         let taps = packed.taps(weights, opg, ipg, spec.kernel.0 * spec.kernel.1);
-                        per_tap_bf16(
-                            image,
-                            is,
-                            os,
-                            spec,
-                            g * ipg,
-                            taps,
-                            group_dst,
-                            &finish,
-                            scratch,
-                            threads,
-                        )
+                        per_tap_bf16(group, taps, group_dst, &finish, scratch, threads)
                     }
                     ConvStrategy::Pointwise
                     | ConvStrategy::PointwiseBf16

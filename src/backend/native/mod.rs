@@ -31,6 +31,7 @@ mod depthwise;
 mod epilogue;
 mod few_outputs;
 mod gemm;
+mod group;
 mod im2col;
 mod packing;
 pub mod peak_heads;

@@ -7,8 +7,8 @@ use super::amx::{self, PackedA};
 use super::epilogue::Finish;
 use super::for_each_chunk;
 use super::gemm::gemm_accumulate;
+use super::group::GroupInput;
 use super::scratch::ConvScratch;
-use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
 
 /// Grid positions per chunk of the per-tap path (chunks run in parallel).
@@ -19,18 +19,14 @@ const TAP_CHUNK: usize = 512;
 /// pixel (oy, ox) is then position `q = oy * wp + ox` of a grid as wide as the padded input, and
 /// tap (ky, kx) reads every input channel at `q + ky * dy * wp + kx * dx`: a plain strided matrix,
 /// so no im2col is written. Grid positions past the output width are computed and dropped.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn per_tap(
-    image: &[f32],
-    is: Shape,
-    os: Shape,
-    spec: &Conv2dSpec,
-    first_channel: usize,
+    input: GroupInput,
     lhs: &[f32],
     dst: &mut [f32],
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
+    let GroupInput { is, os, spec, .. } = input;
     let (kh, kw) = spec.kernel;
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
@@ -42,8 +38,7 @@ pub(super) fn per_tap(
     scratch.padded.clear();
     scratch.padded.resize(padded_len, 0.0);
     for (ic, plane) in scratch.padded[..ipg * padded_plane].chunks_mut(padded_plane).enumerate() {
-        let src = &image[(first_channel + ic) * is.h * is.w..][..is.h * is.w];
-        for (y, row) in src.chunks(is.w).enumerate() {
+        for (y, row) in input.plane(ic).chunks(is.w).enumerate() {
             plane[(y + py) * wp + px..][..is.w].copy_from_slice(row);
         }
     }
@@ -122,17 +117,14 @@ fn scatter_grid_tiles(
 /// pairs and every tap's product is summed in the tiles before they are stored.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn per_tap_bf16(
-    image: &[f32],
-    is: Shape,
-    os: Shape,
-    spec: &Conv2dSpec,
-    first_channel: usize,
+    input: GroupInput,
     taps: &[PackedA],
     dst: &mut [f32],
     finish: &Finish,
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
+    let GroupInput { is, os, spec, first_channel, .. } = input;
     let (kh, kw) = spec.kernel;
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
@@ -147,13 +139,12 @@ pub(super) fn per_tap_bf16(
     if pairs.len() < rows * row_stride {
         pairs.resize(rows * row_stride, 0);
     }
-    let input_plane = |c: usize| &image[(first_channel + c) * is.h * is.w..][..is.h * is.w];
     let pair_row = |(p, out): (usize, &mut [u32])| {
         out.fill(0);
         if 2 * p >= ipg {
             return;
         }
-        let (low, high) = (input_plane(2 * p), (2 * p + 1 < ipg).then(|| input_plane(2 * p + 1)));
+        let (low, high) = (input.plane(2 * p), (2 * p + 1 < ipg).then(|| input.plane(2 * p + 1)));
         for y in 0..is.h {
             let row = (y * is.w)..(y + 1) * is.w;
             amx::pair_slices(

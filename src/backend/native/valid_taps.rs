@@ -10,6 +10,7 @@
 
 use super::for_each_chunk;
 use super::gemm::gemm_accumulate;
+use super::group::GroupInput;
 use super::scratch::{ConvScratch, ThreadScratch};
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
@@ -77,18 +78,14 @@ pub(super) fn valid_share(spec: &Conv2dSpec, is: Shape, os: Shape) -> f64 {
 /// A stride-1 convolution of one group, each tap multiplied over the outputs it reaches,
 /// accumulating into `dst` (`opg` planes, seeded with the bias). `lhs` holds the group's
 /// weights, output-major, each output's `ipg x taps` values input-major.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn valid_taps(
-    image: &[f32],
-    is: Shape,
-    os: Shape,
-    spec: &Conv2dSpec,
-    first_channel: usize,
+    input: GroupInput,
     lhs: &[f32],
     dst: &mut [f32],
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
+    let GroupInput { is, os, spec, .. } = input;
     let (kh, kw) = spec.kernel;
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
@@ -103,9 +100,8 @@ pub(super) fn valid_taps(
     // Gathered inputs: channel ic's row holds every tap's rectangle, one after the other.
     scratch.columns.resize(scratch.columns.len().max(ipg * columns), 0.0);
     let gathered = &mut scratch.columns[..ipg * columns];
-    let plane = is.h * is.w;
     for_each_chunk(gathered, columns, threads > 1, |(ic, row)| {
-        let channel = &image[(first_channel + ic) * plane..][..plane];
+        let channel = input.plane(ic);
         for (t, reach) in reaches.iter().enumerate() {
             let Some(r) = reach else { continue };
             let (iy0, ix0) = (r.y0 + (t / kw) * dy - py, r.x0 + (t % kw) * dx - px);
@@ -214,7 +210,9 @@ mod tests {
             for threads in [1, 2] {
                 let mut dst = seeded.clone();
                 let lhs = &weights.weight;
-                valid_taps(input.data(), is, os, &spec, 0, lhs, &mut dst, &mut scratch, threads);
+                let group =
+                    GroupInput { image: input.data(), is, os, spec: &spec, first_channel: 0 };
+                valid_taps(group, lhs, &mut dst, &mut scratch, threads);
                 let worst =
                     dst.iter().zip(want.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
                 assert!(worst < 1e-4, "{spec:?} on {is}, {threads} threads: {worst}");

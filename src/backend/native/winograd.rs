@@ -14,11 +14,11 @@
 //! dense maps up to f32 rounding, as before (the tests' 1e-4 tolerance).
 
 use super::gemm::DstBlock;
+use super::group::GroupInput;
 use super::scratch::{ConvScratch, ThreadScratch};
 use super::sgemm::{sgemm, Parallelism};
 use super::wide_simd;
 use super::{for_each_chunk, team};
-use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
 
 /// The environment switch: `TRIGRASP_WINOGRAD=off` runs the layers Winograd would take per tap
@@ -80,18 +80,14 @@ struct Grid {
 /// A 3x3, stride-1, dilation-1 convolution of one group by F(2x2, 3x3), accumulating into
 /// `dst` (`opg` planes of `os`; the caller seeds them with the bias and residual and applies
 /// the activation after, as for [`super::per_tap`]). `u` is [`transform_weights`] of the layer.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn winograd(
-    image: &[f32],
-    is: Shape,
-    os: Shape,
-    spec: &Conv2dSpec,
-    first_channel: usize,
+    input: GroupInput,
     u: &[f32],
     dst: &mut [f32],
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
+    let GroupInput { is, os, spec, .. } = input;
     let (py, px) = spec.padding;
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
     assert!(spec.kernel == (3, 3) && spec.stride == (1, 1) && spec.dilation == (1, 1));
@@ -106,8 +102,7 @@ pub(super) fn winograd(
         scratch.padded.resize(ipg * grid.padded_plane, 0.0);
     }
     let copy_plane = |(ic, plane): (usize, &mut [f32])| {
-        let src = &image[(first_channel + ic) * is.h * is.w..][..is.h * is.w];
-        split_plane(src, is.w, (py, px), grid, plane);
+        split_plane(input.plane(ic), is.w, (py, px), grid, plane);
     };
     let padded = &mut scratch.padded[..ipg * grid.padded_plane];
     for_each_chunk(padded, grid.padded_plane, threads > 1, copy_plane);
@@ -378,7 +373,7 @@ mod tests {
     use super::*;
     use crate::backend::native::epilogue::Finish;
     use crate::backend::reference::conv2d::conv2d_cpu_into;
-    use crate::ops::conv2d::Conv2dWeights;
+    use crate::ops::conv2d::{Conv2dSpec, Conv2dWeights};
     use crate::ops::{Activation, ChannelOffset};
     use crate::tensor::Tensor;
 
@@ -440,7 +435,8 @@ mod tests {
             let finish =
                 Finish { bias: &weights.bias, residual, plane, activation: spec.activation };
             finish.seed(dst);
-            winograd(one, input, os, spec, 0, &u, dst, &mut scratch, threads);
+            let group = GroupInput { image: one, is: input, os, spec, first_channel: 0 };
+            winograd(group, &u, dst, &mut scratch, threads);
             finish.activate(dst);
         }
         (got, expected)
@@ -527,7 +523,9 @@ mod tests {
             let u = transform_weights(weights.data(), 8, 9);
             let os = spec.output_shape(alone).unwrap();
             let mut dst = vec![0.0f32; os.len()];
-            winograd(one.data(), alone, os, &spec, 0, &u, &mut dst, &mut ConvScratch::default(), 1);
+            let group =
+                GroupInput { image: one.data(), is: alone, os, spec: &spec, first_channel: 0 };
+            winograd(group, &u, &mut dst, &mut ConvScratch::default(), 1);
             let bias = tensor(Shape::new(1, 1, 1, 8), seed + 2);
             let want = &batch.data()[item * os.len()..(item + 1) * os.len()];
             let plane = os.h * os.w;
