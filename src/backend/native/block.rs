@@ -7,10 +7,10 @@
 
 use super::depthwise::{depthwise_plane, with_padded_plane, PlaneLayout};
 use super::epilogue::Finish;
+use super::for_each_index;
 use super::gemm::{finished_product, DstBlock};
 use super::packing::PackedConv;
 use super::scratch::ThreadScratch;
-use super::team;
 use super::{runs_in_bf16, NativeOptions};
 use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{ChannelOffset, OpError};
@@ -226,11 +226,7 @@ impl InvertedResidual<'_> {
                     };
                 })
             };
-            if options.threads > 1 {
-                team::for_each_index(bands, band);
-            } else {
-                (0..bands).for_each(band);
-            }
+            for_each_index(bands, options.threads > 1, band);
         }
         Ok(())
     }

@@ -1,8 +1,8 @@
 //! 1x1 planar layers with few outputs (the heads' last layers), summed directly: a GEMM of so
 //! few rows spends its time packing. Which layers run so: [`super::ConvStrategy::of`].
 
+use super::for_each_index;
 use super::gemm::DstBlock;
-use super::team;
 use super::wide_simd;
 
 /// `dst[o] += sum over i of lhs[o][i] * input[i]` for every pixel of the `plane`-long planes,
@@ -33,11 +33,7 @@ pub(super) fn few_outputs(
             }
         }
     };
-    if threads > 1 && chunks > 1 {
-        team::for_each_index(chunks, run);
-    } else {
-        (0..chunks).for_each(run);
-    }
+    for_each_index(chunks, threads > 1 && chunks > 1, run);
 }
 
 wide_simd! {

@@ -142,6 +142,16 @@ pub(crate) fn for_each_chunk<T: Send>(
     }
 }
 
+/// `f(i)` for each `i < count`: spread over the threads where `parallel` (as
+/// [`for_each_chunk`] spreads its pieces), else in order on the calling thread.
+pub(crate) fn for_each_index(count: usize, parallel: bool, f: impl Fn(usize) + Sync + Send) {
+    if parallel {
+        team::for_each_index(count, f);
+    } else {
+        (0..count).for_each(f);
+    }
+}
+
 /// The arithmetic of the native convolutions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Precision {

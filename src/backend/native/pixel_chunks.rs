@@ -5,11 +5,10 @@
 
 use super::amx::PackedA;
 use super::epilogue::Finish;
-use super::for_each_chunk;
 use super::gemm::{chunk_bf16, gemm_into, DstBlock};
 use super::im2col::im2col;
 use super::scratch::ConvScratch;
-use super::team;
+use super::{for_each_chunk, for_each_index};
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
 
@@ -91,11 +90,7 @@ pub(super) fn pixel_chunks(
     };
     let parallel = threads > 1 && chunks > 1;
     if pointwise {
-        if parallel {
-            team::for_each_index(chunks, |i| run(i, None));
-        } else {
-            (0..chunks).for_each(|i| run(i, None));
-        }
+        for_each_index(chunks, parallel, |i| run(i, None));
     } else {
         scratch.columns.resize(scratch.columns.len().max(k * plane), 0.0);
         let columns = &mut scratch.columns[..k * plane];

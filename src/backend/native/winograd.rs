@@ -18,7 +18,7 @@ use super::group::GroupInput;
 use super::scratch::{ConvScratch, ThreadScratch};
 use super::sgemm::{sgemm, Parallelism};
 use super::wide_simd;
-use super::{for_each_chunk, team};
+use super::{for_each_chunk, for_each_index};
 use crate::tensor::Shape;
 
 /// The environment switch: `TRIGRASP_WINOGRAD=off` runs the layers Winograd would take per tap
@@ -156,11 +156,7 @@ pub(super) fn winograd(
         })
     };
     let blocks = tiles.div_ceil(TILE_BLOCK);
-    if threads > 1 {
-        team::for_each_index(blocks, run_block);
-    } else {
-        (0..blocks).for_each(run_block);
-    }
+    for_each_index(blocks, threads > 1, run_block);
 }
 
 /// The tile row, first tile column and length of the run of tiles from block position `j` on

@@ -22,8 +22,8 @@ use super::conv::Layer;
 use super::pointwise::finish_pixel;
 use super::{ChannelsLast, TASK_PIXELS};
 use crate::backend::native::amx::{self, RowTap};
+use crate::backend::native::for_each_index;
 use crate::backend::native::scratch::ThreadScratch;
-use crate::backend::native::team;
 use crate::backend::native::valid_taps::axis_range;
 use crate::ops::conv2d::Conv2dSpec;
 
@@ -203,11 +203,7 @@ pub(super) fn valid_regions(
             unsafe { region_task(layer, image, regions, task, rows, sums, out) }
         })
     };
-    if threads > 1 {
-        team::for_each_index(regions.tasks(), task);
-    } else {
-        (0..regions.tasks()).for_each(task);
-    }
+    for_each_index(regions.tasks(), threads > 1, task);
 }
 
 /// Task `task` of a layer: its chunk of a region's pixels gathered tap after tap into `rows`
