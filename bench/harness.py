@@ -911,7 +911,7 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
                      f"{s.get('inference_num_threads')}, INFERENCE_PRECISION_HINT {s.get('inference_precision_hint')} "
                      f"(as the compiled model reports them), in {s.get('setup_s', 0):.1f} s (not timed).")
     L += ["- Systems: trigrasp cpu = the native backend in f32, the default (GEMM convolutions on the `gemm` crate, "
-          "direct depthwise, the wide 3x3 layers by Winograd F(2x2,3x3), MobileNetV2 blocks fused in row bands, preallocated plan, "
+          "direct depthwise, the wide 3x3 layers by Winograd F(4x4,3x3), MobileNetV2 blocks fused in row bands, preallocated plan, "
           "its loops on a spinning thread team); trigrasp cpu bf16 = the same with "
           "`--precision bf16`: activations stored in bf16, channels last, from the stem to the heads, every "
           "convolution multiplying bf16 values on AMX tiles and summing in f32 (what PyTorch's compiled bf16 does "

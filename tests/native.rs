@@ -60,7 +60,7 @@ fn native_convolution_matches_the_twin_on_every_case() {
     }
 }
 
-/// The f32 3x3 layers Winograd's F(2x2, 3x3) runs (its transforms round differently from the
+/// The f32 3x3 layers Winograd's F(4x4, 3x3) runs (its transforms round differently from the
 /// twin's direct sums; the same tolerance holds).
 #[test]
 fn winograd_convolution_matches_the_twin() {

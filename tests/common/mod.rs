@@ -180,6 +180,8 @@ pub fn grouped_cases() -> Vec<ConvCase> {
             Shape::new(1, 13, 15, 9),
         ),
         conv(Conv2dSpec::new(13, 13, 3).groups(13).padding(1).stride(2), Shape::new(2, 13, 15, 9)),
+        // Stride 2 without padding (its columns split into pairs from the first).
+        conv(Conv2dSpec::new(6, 6, 3).groups(6).stride(2), Shape::new(1, 6, 9, 42)),
         conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(2).dilation(2), Shape::new(1, 8, 7, 23)),
         conv(Conv2dSpec::new(8, 8, 3).groups(8).padding(12).dilation(12), Shape::new(1, 8, 30, 5)),
         conv(Conv2dSpec::new(12, 18, 3).groups(3).padding(1), Shape::new(1, 12, 9, 11)),

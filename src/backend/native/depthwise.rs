@@ -101,6 +101,9 @@ fn depthwise_plane_inline(
         let row = &mut padded[(y + top) * row_len..][..row_len];
         if sx == 1 {
             row[left..left + is.w].copy_from_slice(src);
+        } else if sx == 2 {
+            let (even, odd) = row.split_at_mut(phase_width);
+            split_pairs(src, left, even, odd);
         } else {
             for (phase, run) in row.chunks_mut(phase_width).enumerate() {
                 // Run index j holds padded column j * sx + phase, input column j * sx + phase - left.
@@ -132,6 +135,29 @@ fn depthwise_plane_inline(
                 out_row.iter_mut().zip(src).for_each(|(o, &v)| *o += wv * v);
             }
         }
+    }
+}
+
+/// Splits one input row into the even and odd columns of its zero-padded row (`left` zeros
+/// first): padded column `x + left` of input column `x` at `even[(x + left) / 2]` or
+/// `odd[(x + left) / 2]`.
+#[inline(always)]
+fn split_pairs(src: &[f32], left: usize, even: &mut [f32], odd: &mut [f32]) {
+    let lead = (left % 2).min(src.len());
+    if lead == 1 {
+        odd[left / 2] = src[0];
+    }
+    let start = (left + lead) / 2;
+    let pairs = src[lead..].chunks_exact(2);
+    let last = pairs.remainder();
+    let count = pairs.len();
+    for ((pair, e), o) in
+        pairs.zip(&mut even[start..start + count]).zip(&mut odd[start..start + count])
+    {
+        (*e, *o) = (pair[0], pair[1]);
+    }
+    if let [value] = last {
+        even[start + count] = *value;
     }
 }
 

@@ -11,13 +11,14 @@
 //!   [`ChannelsLastKind::of`] for channels-last bf16);
 //! - the planar convolution, "check, pick the strategy, run it": `conv.rs`
 //!   ([`conv2d_native_into`]); its kernels `depthwise.rs`, `few_outputs.rs`, `per_tap.rs`,
-//!   `winograd.rs` (f32 3x3 by F(2x2, 3x3)),
+//!   `winograd.rs` (f32 3x3 by F(4x4, 3x3)),
 //!   `pixel_chunks.rs` (1x1 and im2col in pixel chunks, over `im2col.rs`), on the products of
 //!   `gemm.rs` (f32 `gemm` crate, bf16 [`amx`] tiles), finished by `epilogue.rs`;
 //! - the packed weights both layouts multiply: `packing.rs` ([`PackedConv`], [`LayerWeights`]);
 //! - every buffer reused between calls: `scratch.rs` ([`ConvScratch`], one per caller, and
 //!   the per-thread buffers);
-//! - the SIMD chosen at run time: `simd/` ([`has_wide_simd`], `wide_simd!`, AVX-512 lanes);
+//! - the SIMD chosen at run time: `simd/` ([`has_wide_simd`], [`has_avx2`], `wide_simd!`,
+//!   AVX-512 lanes);
 //! - the channels-last image and its kernels: [`channels_last`]; fused inverted-residual
 //!   blocks: [`block`]; the planar resize: `resize.rs`.
 
@@ -58,7 +59,7 @@ pub use resize::resize_bilinear_native_into;
 pub use scratch::ConvScratch;
 pub use sgemm::{sgemm, SgemmKernels};
 pub(crate) use simd::wide_simd;
-pub use simd::{has_wide_simd, narrow_simd_forced, SIMD_ENV};
+pub use simd::{has_avx2, has_wide_simd, narrow_simd_forced, SIMD_ENV};
 pub use strategy::{runs_in_bf16, ChannelsLastKind, ConvStrategy};
 pub use winograd::{winograd_enabled, WINOGRAD_ENV};
 

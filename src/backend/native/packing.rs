@@ -44,7 +44,7 @@ impl PackedConv {
     }
 
     /// The f32 weights of a 3x3 layer of `m` outputs and `ipg` inputs transformed for Winograd's
-    /// F(2x2, 3x3) ([`super::winograd`]).
+    /// F(4x4, 3x3) ([`super::winograd`]).
     pub(super) fn winograd(&self, weights: &Conv2dWeights, m: usize, ipg: usize) -> &[f32] {
         self.winograd.get_or_init(|| transform_weights(&weights.weight, m, ipg))
     }

@@ -1,7 +1,8 @@
 //! Every buffer the native kernels reuse between calls, in two kinds:
 //! - [`ConvScratch`], owned by the caller of [`super::conv2d_native_into`] (one per plan, one
 //!   per point the heads are evaluated at): what a planar layer fills once and its parallel
-//!   tasks then share (the im2col columns, the padded input, the per-tap sums);
+//!   tasks then share (the im2col columns, the padded input, the per-tap sums, the Winograd
+//!   tiles and products);
 //! - [`ThreadScratch`], one per thread: what each task (a pixel chunk, a band, a plane) fills
 //!   for itself while it runs.
 //!
@@ -25,6 +26,10 @@ pub struct ConvScratch {
     pub(super) pairs: Vec<u32>,
     /// Per-tap offsets into `pairs`.
     pub(super) tap_offsets: Vec<usize>,
+    /// A Winograd layer's transformed input tiles, 36 rows per input channel (`winograd`).
+    pub(super) winograd_tiles: Vec<f32>,
+    /// A Winograd layer's products, 36 rows per output channel (`winograd`).
+    pub(super) winograd_products: Vec<f32>,
 }
 
 /// Each thread's own buffers, one cell each: a kernel borrows only its own, so a task that
@@ -54,12 +59,10 @@ pub(super) struct ThreadScratch {
     pub(super) task_sums: RefCell<Vec<f32>>,
     /// A tap's sums before they are added onto the output (`valid_taps`).
     pub(super) tap_sums: RefCell<Vec<f32>>,
-    /// A Winograd block's transformed input tiles (`winograd`).
-    pub(super) winograd_tiles: RefCell<Vec<f32>>,
-    /// A Winograd run of tiles' column-transformed rows (`winograd`).
-    pub(super) winograd_rows: RefCell<Vec<f32>>,
-    /// A Winograd block's products, before the output transform (`winograd`).
-    pub(super) winograd_products: RefCell<Vec<f32>>,
+    /// One input channel's zero-padded phase planes (`winograd`).
+    pub(super) winograd_phases: RefCell<Vec<f32>>,
+    /// One output channel's outputs, before they are interleaved (`winograd`).
+    pub(super) winograd_outputs: RefCell<Vec<f32>>,
 }
 
 thread_local! {
@@ -79,9 +82,8 @@ impl ThreadScratch {
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
             tap_sums: RefCell::new(Vec::new()),
-            winograd_tiles: RefCell::new(Vec::new()),
-            winograd_rows: RefCell::new(Vec::new()),
-            winograd_products: RefCell::new(Vec::new()),
+            winograd_phases: RefCell::new(Vec::new()),
+            winograd_outputs: RefCell::new(Vec::new()),
         }
     }
 

@@ -33,7 +33,7 @@ const WINOGRAD_MIN_INPUTS: usize = 32;
 const WINOGRAD_MIN_OUTPUTS: usize = 16;
 const WINOGRAD_MIN_SIDE: usize = 16;
 
-/// Whether an f32 layer runs by Winograd's F(2x2, 3x3): dense (one group) 3x3, stride 1,
+/// Whether an f32 layer runs by Winograd's F(4x4, 3x3): dense (one group) 3x3, stride 1,
 /// dilation 1, with enough channels and an output at least 16 pixels each way (so never the
 /// heads' windows at the peaks), unless `TRIGRASP_WINOGRAD=off`.
 fn runs_winograd(spec: &Conv2dSpec, out: Option<Shape>) -> bool {
@@ -82,7 +82,7 @@ pub enum ConvStrategy {
     /// over a zero-padded copy of the input (no im2col).
     PerTap,
     /// f32 dense 3x3, stride 1, dilation 1, on maps of at least 16x16 with at least 32 inputs and
-    /// 16 outputs: Winograd's F(2x2, 3x3) over 4x4 tiles of a zero-padded copy
+    /// 16 outputs: Winograd's F(4x4, 3x3) over 6x6 tiles of a zero-padded copy
     /// (`TRIGRASP_WINOGRAD=off`: [`Self::PerTap`] or [`Self::Im2col`] instead).
     Winograd,
     /// [`Self::PerTap`] on AMX tiles, every tap summed in the tiles.

@@ -1,12 +1,13 @@
-//! Dense 3x3 stride-1 planar f32 convolutions by Winograd's F(2x2, 3x3): 2.25x fewer
+//! Dense 3x3 stride-1 planar f32 convolutions by Winograd's F(4x4, 3x3): 4x fewer
 //! multiplications than one product per tap ([`super::per_tap`]). The weights are transformed
 //! once per layer ([`transform_weights`], `U = G g G^T`, kept in [`super::PackedConv`]); each
-//! 2x2 block of outputs reads a 4x4 tile of the zero-padded input (`V = B^T d B`), the 16
-//! transformed positions are 16 products `M = U V` (output channels x input channels times
-//! input channels x tiles) and the outputs come back as `Y = A^T M A`. Tiles run in blocks
-//! (each block's transformed tiles and products stay in L2), blocks in parallel, each block's
-//! products single-threaded. Which layers run so: [`super::ConvStrategy::of`];
-//! `TRIGRASP_WINOGRAD=off` ([`WINOGRAD_ENV`]) keeps them per tap.
+//! 4x4 block of outputs reads a 6x6 tile of the zero-padded input (`V = B^T d B`), the 36
+//! transformed positions are 36 products `M = U V` (output channels x input channels times
+//! input channels x tiles) and the outputs come back as `Y = A^T M A` (the matrices of Lavin
+//! and Gray, interpolating at 0, +-1, +-2 and infinity). Tiles run in blocks (each block's
+//! transformed tiles and products stay in L2), blocks in parallel, each block's products
+//! single-threaded. Which layers run so: [`super::ConvStrategy::of`]; `TRIGRASP_WINOGRAD=off`
+//! ([`WINOGRAD_ENV`]) keeps them per tap.
 //!
 //! The blocks depend only on the map's size, so each batch item (run apart by the caller) runs
 //! the very blocks and products it runs alone, and equals it bit for bit. The heads' windows at
@@ -32,34 +33,44 @@ pub fn winograd_enabled() -> bool {
         .get_or_init(|| !std::env::var(WINOGRAD_ENV).is_ok_and(|v| v.eq_ignore_ascii_case("off")))
 }
 
-/// Transformed positions per tile (4 x 4).
-const POSITIONS: usize = 16;
+/// Output pixels along each side of a tile.
+const OUT_SIDE: usize = 4;
 
-/// Tiles per block: the block's transformed input (`16 x in x 64` values, 1.2 MB at 304
-/// channels) and products stay in L2 and each product is still 64 columns wide.
-const TILE_BLOCK: usize = 64;
+/// Input pixels along each side of a tile (`OUT_SIDE + 3 - 1`).
+const IN_SIDE: usize = 6;
 
-/// The weights `weight` (`opg x ipg x 3 x 3`) transformed for F(2x2, 3x3): `U = G g G^T` per
-/// output and input channel, laid out as 16 row-major `opg x ipg` matrices, position
-/// `xi = 4 a + b` at `xi * opg * ipg`.
+/// Transformed positions per tile (6 x 6).
+const POSITIONS: usize = IN_SIDE * IN_SIDE;
+
+/// `G` of F(4x4, 3x3) applied to a kernel column (or row) `g`: row `a` of `G g`.
+fn kernel_transform(a: usize, [g0, g1, g2]: [f64; 3]) -> f64 {
+    match a {
+        0 => g0 / 4.0,
+        1 => -(g0 + g1 + g2) / 6.0,
+        2 => -(g0 - g1 + g2) / 6.0,
+        3 => g0 / 24.0 + g1 / 12.0 + g2 / 6.0,
+        4 => g0 / 24.0 - g1 / 12.0 + g2 / 6.0,
+        _ => g2,
+    }
+}
+
+/// The weights `weight` (`opg x ipg x 3 x 3`) transformed for F(4x4, 3x3): `U = G g G^T` per
+/// output and input channel (summed in f64, rounded once), laid out as 36 row-major
+/// `opg x ipg` matrices, position `xi = 6 a + b` at `xi * opg * ipg`.
 pub(super) fn transform_weights(weight: &[f32], opg: usize, ipg: usize) -> Vec<f32> {
     let mut u = vec![0.0f32; POSITIONS * opg * ipg];
     for o in 0..opg {
         for c in 0..ipg {
             let g = &weight[(o * ipg + c) * 9..][..9];
-            // t = G g (4 x 3), G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1].
-            let mut t = [[0.0f32; 3]; 4];
-            for j in 0..3 {
-                let (g0, g1, g2) = (g[j], g[3 + j], g[6 + j]);
-                t[0][j] = g0;
-                t[1][j] = 0.5 * (g0 + g1 + g2);
-                t[2][j] = 0.5 * (g0 - g1 + g2);
-                t[3][j] = g2;
-            }
-            for (a, [r0, r1, r2]) in t.into_iter().enumerate() {
-                let row = [r0, 0.5 * (r0 + r1 + r2), 0.5 * (r0 - r1 + r2), r2];
-                for (b, value) in row.into_iter().enumerate() {
-                    u[(a * 4 + b) * opg * ipg + o * ipg + c] = value;
+            let tap = |r: usize, s: usize| f64::from(g[3 * r + s]);
+            // t = G g (6 x 3), then U = t G^T (6 x 6).
+            let t: [[f64; 3]; IN_SIDE] = std::array::from_fn(|a| {
+                std::array::from_fn(|s| kernel_transform(a, [tap(0, s), tap(1, s), tap(2, s)]))
+            });
+            for (a, row) in t.into_iter().enumerate() {
+                for b in 0..IN_SIDE {
+                    u[(a * IN_SIDE + b) * opg * ipg + o * ipg + c] =
+                        kernel_transform(b, row) as f32;
                 }
             }
         }
@@ -67,17 +78,50 @@ pub(super) fn transform_weights(weight: &[f32], opg: usize, ipg: usize) -> Vec<f
     u
 }
 
-/// The tile grid of a layer: the zero-padded input, `tw` tiles across and `th` down.
+/// Tiles the transforms take at once: one AVX-512 register of f32 per value of a tile.
+const LANES: usize = 16;
+
+/// The tile grid of a layer: `tw` tiles across and `th` down. The zero-padded input (`4 th + 2`
+/// rows of `4 tw + 2`) is stored as 16 phase planes, plane `4 (y % 4) + x % 4` holding pixel
+/// `(y, x)` at `(y / 4) stride + x / 4` (`stride = tw + 1`). Tile `(ty, tx)` is then slot
+/// `s = ty stride + tx`, and its tap `(r, c)` is value `s + (r / 4) stride + c / 4` of plane
+/// `4 (r % 4) + c % 4`: for each tap, consecutive slots read consecutive values. The slots
+/// with `tx == tw` are not tiles; they are transformed and multiplied with the rest (one in
+/// `tw + 1`) and dropped at the output.
 #[derive(Clone, Copy)]
 struct Grid {
     tw: usize,
     th: usize,
-    /// The padded input's width (`2 tw + 2`) and plane (`(2 th + 2) wp`).
-    wp: usize,
-    padded_plane: usize,
+    /// Values per row of a phase plane (`tw + 1`).
+    stride: usize,
+    /// Values per phase plane: `th + 1` rows and the reads of the last slots past them.
+    phase_plane: usize,
 }
 
-/// A 3x3, stride-1, dilation-1 convolution of one group by F(2x2, 3x3), accumulating into
+impl Grid {
+    fn of(os: Shape) -> Self {
+        let (th, tw) = (os.h.div_ceil(OUT_SIDE), os.w.div_ceil(OUT_SIDE));
+        let stride = tw + 1;
+        Grid { tw, th, stride, phase_plane: (th + 1) * stride + LANES }
+    }
+
+    /// The values of one input channel's 16 phase planes.
+    fn padded_plane(self) -> usize {
+        OUT_SIDE * OUT_SIDE * self.phase_plane
+    }
+
+    /// The slots: `th` rows of `stride`.
+    fn slots(self) -> usize {
+        self.th * self.stride
+    }
+
+    /// The values of each row of V and M: the slots, rounded up to whole chunks of lanes.
+    fn width(self) -> usize {
+        self.slots().next_multiple_of(LANES)
+    }
+}
+
+/// A 3x3, stride-1, dilation-1 convolution of one group by F(4x4, 3x3), accumulating into
 /// `dst` (`opg` planes of `os`; the caller seeds them with the bias and residual and applies
 /// the activation after, as for [`super::per_tap`]). `u` is [`transform_weights`] of the layer.
 pub(super) fn winograd(
@@ -91,89 +135,85 @@ pub(super) fn winograd(
     let (py, px) = spec.padding;
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
     assert!(spec.kernel == (3, 3) && spec.stride == (1, 1) && spec.dilation == (1, 1));
-    assert!(u.len() == POSITIONS * opg * ipg && dst.len() >= opg * os.h * os.w);
-    let (th, tw) = (os.h.div_ceil(2), os.w.div_ceil(2));
-    // Tiles of the last row and column may reach past the output: the padded copy is large
-    // enough for whole tiles (oh + 2 <= 2 th + 2, and oh + 2 = ih + 2 py).
-    let (hp, wp) = (2 * th + 2, 2 * tw + 2);
-    let grid = Grid { tw, th, wp, padded_plane: hp * wp };
-    // Each plane is zeroed where it is copied (in parallel, while in cache).
-    if scratch.padded.len() < ipg * grid.padded_plane {
-        scratch.padded.resize(ipg * grid.padded_plane, 0.0);
+    let plane = os.h * os.w;
+    assert!(u.len() == POSITIONS * opg * ipg && dst.len() >= opg * plane);
+    // Tiles of the last row and column may reach past the output: the padded input is large
+    // enough for whole tiles (oh + 2 <= 4 th + 2, and oh + 2 = ih + 2 py).
+    let grid = Grid::of(os);
+    let (slots, width) = (grid.slots(), grid.width());
+    // V and M hold each channel's 36 rows together: channel c's row xi at (36 c + xi) width.
+    let per_channel = POSITIONS * width;
+    for (buffer, len) in [
+        (&mut scratch.winograd_tiles, ipg * per_channel),
+        (&mut scratch.winograd_products, opg * per_channel),
+    ] {
+        if buffer.len() < len {
+            buffer.resize(len, 0.0);
+        }
     }
-    let copy_plane = |(ic, plane): (usize, &mut [f32])| {
-        split_plane(input.plane(ic), is.w, (py, px), grid, plane);
-    };
-    let padded = &mut scratch.padded[..ipg * grid.padded_plane];
-    for_each_chunk(padded, grid.padded_plane, threads > 1, copy_plane);
-    let padded = &*padded;
-    let tiles = th * tw;
-    let out = DstBlock { ptr: dst.as_mut_ptr(), row_stride: os.h * os.w };
-    let run_block = |block: usize| {
-        let first = block * TILE_BLOCK;
-        let n = TILE_BLOCK.min(tiles - first);
+    let parallel = threads > 1;
+    let v = &mut scratch.winograd_tiles[..ipg * per_channel];
+    let input_channel = |(c, v_rows): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
-            let mut v = scratch.winograd_tiles.borrow_mut();
-            let mut m = scratch.winograd_products.borrow_mut();
-            if v.len() < POSITIONS * ipg * n {
-                v.resize(POSITIONS * ipg * n, 0.0);
+            let mut phases = scratch.winograd_phases.borrow_mut();
+            if phases.len() < grid.padded_plane() {
+                phases.resize(grid.padded_plane(), 0.0);
             }
-            if m.len() < POSITIONS * opg * n {
-                m.resize(POSITIONS * opg * n, 0.0);
-            }
-            let mut rows = scratch.winograd_rows.borrow_mut();
-            if rows.len() < 8 * (tw + 1) {
-                rows.resize(8 * (tw + 1), 0.0);
-            }
-            input_tiles(padded, grid, ipg, (first, n), &mut v, &mut rows);
-            for xi in 0..POSITIONS {
-                // SAFETY: U's matrix xi is opg x ipg (asserted length), V's ipg x n and M's
-                // opg x n lie inside the buffers just sized; M is this thread's own.
-                unsafe {
-                    sgemm(
-                        opg,
-                        n,
-                        ipg,
-                        m[xi * opg * n..].as_mut_ptr(),
-                        1,
-                        n as isize,
-                        false,
-                        u[xi * opg * ipg..].as_ptr(),
-                        1,
-                        ipg as isize,
-                        v[xi * ipg * n..].as_ptr(),
-                        1,
-                        n as isize,
-                        0.0,
-                        1.0,
-                        Parallelism::None,
-                    )
-                };
-            }
-            // SAFETY: the block's tiles cover output pixels no other block touches (each block
-            // index runs once), inside dst's opg planes (asserted).
-            unsafe { output_tiles(&m, grid, os, opg, first, n, out) };
+            let phases = &mut phases[..grid.padded_plane()];
+            split_plane(input.plane(c), is.w, (py, px), grid, phases);
+            input_tiles(phases, grid, v_rows);
         })
     };
-    let blocks = tiles.div_ceil(TILE_BLOCK);
-    for_each_index(blocks, threads > 1, run_block);
-}
-
-/// The tile row, first tile column and length of the run of tiles from block position `j` on
-/// (tiles `first..first + n`) that share a tile row.
-#[inline(always)]
-fn run_at(grid: Grid, first: usize, j: usize, n: usize) -> (usize, usize, usize) {
-    let t = first + j;
-    let (ty, tx0) = (t / grid.tw, t % grid.tw);
-    debug_assert!(ty < grid.th);
-    (ty, tx0, (grid.tw - tx0).min(n - j))
+    for_each_chunk(v, per_channel, parallel, input_channel);
+    let v = &scratch.winograd_tiles[..ipg * per_channel];
+    let m = &mut scratch.winograd_products[..opg * per_channel];
+    let products = DstBlock { ptr: m.as_mut_ptr(), row_stride: per_channel };
+    let multiply = |xi: usize| {
+        let products = &products;
+        // SAFETY: U's matrix xi is opg x ipg (asserted length); V's rows xi of the ipg
+        // channels and M's rows xi of the opg channels (slots values each, per_channel apart)
+        // lie inside the buffers just sized. Each position's rows of M are its task's alone.
+        unsafe {
+            sgemm(
+                opg,
+                slots,
+                ipg,
+                products.ptr.add(xi * width),
+                1,
+                products.row_stride as isize,
+                false,
+                u[xi * opg * ipg..].as_ptr(),
+                1,
+                ipg as isize,
+                v[xi * width..].as_ptr(),
+                1,
+                per_channel as isize,
+                0.0,
+                1.0,
+                Parallelism::None,
+            )
+        };
+    };
+    for_each_index(POSITIONS, parallel, multiply);
+    let m = &*m;
+    let output_channel = |(o, out): (usize, &mut [f32])| {
+        ThreadScratch::with(|scratch| {
+            let mut ys = scratch.winograd_outputs.borrow_mut();
+            if ys.len() < OUT_SIDE * OUT_SIDE * width {
+                ys.resize(OUT_SIDE * OUT_SIDE * width, 0.0);
+            }
+            let ys = &mut ys[..OUT_SIDE * OUT_SIDE * width];
+            tile_outputs(&m[o * per_channel..][..per_channel], ys);
+            output_rows(ys, grid, os, out);
+        })
+    };
+    for_each_chunk(&mut dst[..opg * plane], plane, parallel, output_channel);
 }
 
 wide_simd! {
-    /// Copies one input plane (`width` wide) into its zero-padded plane of `grid`, offset by
-    /// `padding` (rows, columns), each padded row split into its even columns (`tw + 1`), then
-    /// its odd ones: a tile's four columns are then two runs of each.
-    fn split_plane(src: &[f32], width: usize, padding: (usize, usize), grid: Grid, plane: &mut [f32]) => split_plane_inline
+    /// Copies one input plane (`width` wide) into its channel's 16 zero-padded phase planes of
+    /// `grid` (`planes`), offset by `padding` (rows, columns).
+    fn split_plane(src: &[f32], width: usize, padding: (usize, usize), grid: Grid, planes: &mut [f32]) => split_plane_inline
 }
 
 #[inline(always)]
@@ -182,185 +222,214 @@ fn split_plane_inline(
     width: usize,
     (py, px): (usize, usize),
     grid: Grid,
-    plane: &mut [f32],
+    planes: &mut [f32],
 ) {
-    let (wp, half) = (grid.wp, grid.tw + 1);
-    plane.fill(0.0);
-    for (y, row) in src.chunks(width).enumerate() {
-        let (even, odd) = plane[(y + py) * wp..][..wp].split_at_mut(half);
-        // Column x + px of the padded row; an odd padding starts with an odd column.
-        let lead = px % 2;
-        if lead == 1 {
-            odd[px / 2] = row[0];
+    planes.fill(0.0);
+    // The source columns before the first padded column of phase 0, then whole groups of four.
+    let lead = ((OUT_SIDE - px % OUT_SIDE) % OUT_SIDE).min(width);
+    let start = (px + lead) / OUT_SIDE;
+    let (stride, phase_plane) = (grid.stride, grid.phase_plane);
+    for (y, src_row) in src.chunks(width).enumerate() {
+        let (row_phase, row) = ((y + py) % OUT_SIDE, (y + py) / OUT_SIDE);
+        // The padded row's four column phases: planes 4 row_phase + 0..4, row `row`.
+        let mut phases = planes[OUT_SIDE * row_phase * phase_plane + row * stride..]
+            .chunks_mut(phase_plane)
+            .map(|plane| &mut plane[..stride]);
+        let mut next = || phases.next().expect("four column phases");
+        let [p0, p1, p2, p3] = [next(), next(), next(), next()];
+        let (head, rest) = src_row.split_at(lead);
+        for (x, &value) in head.iter().enumerate() {
+            let column = x + px;
+            let i = column / OUT_SIDE;
+            match column % OUT_SIDE {
+                1 => p1[i] = value,
+                2 => p2[i] = value,
+                _ => p3[i] = value,
+            }
         }
-        let start = (px + lead) / 2;
-        let pairs = row[lead..].chunks_exact(2);
-        let last = pairs.remainder();
-        let count = pairs.len();
-        for ((pair, e), o) in
-            pairs.zip(&mut even[start..start + count]).zip(&mut odd[start..start + count])
-        {
-            (*e, *o) = (pair[0], pair[1]);
+        let quads = rest.chunks_exact(OUT_SIDE);
+        let tail = quads.remainder();
+        let count = quads.len();
+        let outs = p0[start..start + count]
+            .iter_mut()
+            .zip(&mut p1[start..start + count])
+            .zip(&mut p2[start..start + count])
+            .zip(&mut p3[start..start + count]);
+        for (quad, (((a, b), c), d)) in quads.zip(outs) {
+            (*a, *b, *c, *d) = (quad[0], quad[1], quad[2], quad[3]);
         }
-        if let [value] = last {
-            even[start + count] = *value;
+        let i = start + count;
+        for (p, &value) in tail.iter().enumerate() {
+            match p {
+                0 => p0[i] = value,
+                1 => p1[i] = value,
+                _ => p2[i] = value,
+            }
+        }
+    }
+}
+
+/// `LANES` values of `values` from `at` on.
+#[inline(always)]
+fn lanes_at(values: &[f32], at: usize) -> &[f32; LANES] {
+    values[at..at + LANES].try_into().expect("LANES values")
+}
+
+/// `LANES` values of `values` from `at` on, to write.
+#[inline(always)]
+fn lanes_at_mut(values: &mut [f32], at: usize) -> &mut [f32; LANES] {
+    (&mut values[at..at + LANES]).try_into().expect("LANES values")
+}
+
+wide_simd! {
+    /// `V = B^T d B` of every slot of one channel (its 16 phase planes `phases`) into its 36
+    /// rows of V (`v_rows`, `grid.width()` values each), `LANES` slots at a time.
+    fn input_tiles(phases: &[f32], grid: Grid, v_rows: &mut [f32]) => input_tiles_inline
+}
+
+#[inline(always)]
+fn input_tiles_inline(phases: &[f32], grid: Grid, v_rows: &mut [f32]) {
+    let width = grid.width();
+    for slot in (0..width).step_by(LANES) {
+        // e = d B across each row r of the tiles (e[b][r]), then B^T e down each column b.
+        let mut e = [[[0.0f32; LANES]; IN_SIDE]; IN_SIDE];
+        for r in 0..IN_SIDE {
+            let at = |c: usize| {
+                let plane = OUT_SIDE * (r % OUT_SIDE) + c % OUT_SIDE;
+                lanes_at(phases, plane * grid.phase_plane + slot + r / 4 * grid.stride + c / 4)
+            };
+            let d = [at(0), at(1), at(2), at(3), at(4), at(5)];
+            for lane in 0..LANES {
+                let t = transform_six([
+                    d[0][lane], d[1][lane], d[2][lane], d[3][lane], d[4][lane], d[5][lane],
+                ]);
+                for (column, value) in e.iter_mut().zip(t) {
+                    column[r][lane] = value;
+                }
+            }
+        }
+        for (b, column) in e.iter().enumerate() {
+            let mut t = [[0.0f32; LANES]; IN_SIDE];
+            for lane in 0..LANES {
+                let down = transform_six([
+                    column[0][lane],
+                    column[1][lane],
+                    column[2][lane],
+                    column[3][lane],
+                    column[4][lane],
+                    column[5][lane],
+                ]);
+                for (row, value) in t.iter_mut().zip(down) {
+                    row[lane] = value;
+                }
+            }
+            for (a, values) in t.iter().enumerate() {
+                *lanes_at_mut(v_rows, (IN_SIDE * a + b) * width + slot) = *values;
+            }
+        }
+    }
+}
+
+/// `B^T x` of six values (B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0;
+/// 0 -2 -1 2 1 0; 0 2 -1 -2 1 0; 0 4 0 -5 0 1]).
+#[inline(always)]
+fn transform_six([x0, x1, x2, x3, x4, x5]: [f32; IN_SIDE]) -> [f32; IN_SIDE] {
+    let (t1, t2) = (x4 - 4.0 * x2, x3 - 4.0 * x1);
+    let (t3, t4) = (x4 - x2, 2.0 * (x3 - x1));
+    [4.0 * x0 - 5.0 * x2 + x4, t1 + t2, t1 - t2, t3 + t4, t3 - t4, 4.0 * x1 - 5.0 * x3 + x5]
+}
+
+/// `A^T x` of six values (A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]).
+#[inline(always)]
+fn output_four([x0, x1, x2, x3, x4, x5]: [f32; IN_SIDE]) -> [f32; OUT_SIDE] {
+    let (s12, d12, s34, d34) = (x1 + x2, x1 - x2, x3 + x4, x3 - x4);
+    [x0 + s12 + s34, d12 + 2.0 * d34, s12 + 4.0 * s34, d12 + 8.0 * d34 + x5]
+}
+
+/// Adds one output channel's `Y` (`ys`, from [`tile_outputs`]) onto its plane `out` (`os`),
+/// tile row by tile row; the slots that are not tiles, and outputs past the map, are dropped.
+fn output_rows(ys: &[f32], grid: Grid, os: Shape, out: &mut [f32]) {
+    let width = grid.width();
+    for ty in 0..grid.th {
+        let oy = OUT_SIDE * ty;
+        for r in 0..(os.h - oy).min(OUT_SIDE) {
+            let y = |c: usize| &ys[(OUT_SIDE * r + c) * width + ty * grid.stride..][..grid.tw];
+            add_row([y(0), y(1), y(2), y(3)], &mut out[(oy + r) * os.w..][..os.w]);
         }
     }
 }
 
 wide_simd! {
-    /// `V = B^T d B` of tiles `first..first + n` into `v` (16 row-major `ipg x n` matrices);
-    /// `rows` holds a run's column-transformed rows (8 (tw + 1) values at least).
-    fn input_tiles(padded: &[f32], grid: Grid, ipg: usize, block: (usize, usize), v: &mut [f32], rows: &mut [f32]) => input_tiles_inline
+    /// `Y = A^T M A` of every slot of one output channel (its 36 rows of M, `m_rows`) into
+    /// `ys`: output row `r`, column `c` of every slot at `(4 r + c) width`, `LANES` slots at a
+    /// time.
+    fn tile_outputs(m_rows: &[f32], ys: &mut [f32]) => tile_outputs_inline
 }
 
 #[inline(always)]
-fn input_tiles_inline(
-    padded: &[f32],
-    grid: Grid,
-    ipg: usize,
-    (first, n): (usize, usize),
-    v: &mut [f32],
-    rows: &mut [f32],
-) {
-    let (wp, half) = (grid.wp, grid.tw + 1);
-    let stride = ipg * n;
-    for c in 0..ipg {
-        let plane = &padded[c * grid.padded_plane..][..grid.padded_plane];
-        let mut j = 0;
-        while j < n {
-            let (ty, tx0, run) = run_at(grid, first, j, n);
-            // Tile tx reads columns 2 tx .. 2 tx + 3 of its four rows: even[tx], odd[tx],
-            // even[tx + 1], odd[tx + 1]. First e = B^T d down the columns, B^T = [1 0 -1 0;
-            // 0 1 1 0; 0 -1 1 0; 0 1 0 -1], on the run's even and odd columns (`run + 1` each).
-            let len = run + 1;
-            for side in 0..2 {
-                let d = |r: usize| &plane[(2 * ty + r) * wp + side * half + tx0..][..len];
-                let e = &mut rows[side * 4 * len..][..4 * len];
-                let (e01, e23) = e.split_at_mut(2 * len);
-                let ((e0, e1), (e2, e3)) = (e01.split_at_mut(len), e23.split_at_mut(len));
-                column_transform([d(0), d(1), d(2), d(3)], [e0, e1, e2, e3]);
+fn tile_outputs_inline(m_rows: &[f32], ys: &mut [f32]) {
+    let width = ys.len() / (OUT_SIDE * OUT_SIDE);
+    for slot in (0..width).step_by(LANES) {
+        // Across each row a of M first (across[c][a]), then down each of the four columns c.
+        let mut across = [[[0.0f32; LANES]; IN_SIDE]; OUT_SIDE];
+        for a in 0..IN_SIDE {
+            let p = |b: usize| lanes_at(m_rows, (IN_SIDE * a + b) * width + slot);
+            let mm = [p(0), p(1), p(2), p(3), p(4), p(5)];
+            for lane in 0..LANES {
+                let y = output_four([
+                    mm[0][lane],
+                    mm[1][lane],
+                    mm[2][lane],
+                    mm[3][lane],
+                    mm[4][lane],
+                    mm[5][lane],
+                ]);
+                for (column, value) in across.iter_mut().zip(y) {
+                    column[a][lane] = value;
+                }
             }
-            // Then e B across each row a of e: V[a][0..4] of the run's tiles.
-            let (even, odd) = rows[..8 * len].split_at(4 * len);
-            let at = c * n + j;
-            for (a, group) in v.chunks_mut(4 * stride).take(4).enumerate() {
-                let mut out = group.chunks_mut(stride).map(|p| &mut p[at..at + run]);
-                let mut next = || out.next().expect("four positions per row of V");
-                let v = [next(), next(), next(), next()];
-                row_transform(&even[a * len..][..len], &odd[a * len..][..len], v);
-            }
-            j += run;
         }
-    }
-}
-
-/// `e = B^T d` elementwise over four rows `d`: `d0 - d2, d1 + d2, d2 - d1, d1 - d3`.
-#[inline(always)]
-fn column_transform([d0, d1, d2, d3]: [&[f32]; 4], [e0, e1, e2, e3]: [&mut [f32]; 4]) {
-    e0.iter_mut().zip(d0).zip(d2).for_each(|((e, a), b)| *e = a - b);
-    e1.iter_mut().zip(d1).zip(d2).for_each(|((e, a), b)| *e = a + b);
-    e2.iter_mut().zip(d2).zip(d1).for_each(|((e, a), b)| *e = a - b);
-    e3.iter_mut().zip(d1).zip(d3).for_each(|((e, a), b)| *e = a - b);
-}
-
-/// `e B` of a row of tiles from its even and odd columns (`run + 1` each): tile k's four
-/// columns are `even[k], odd[k], even[k + 1], odd[k + 1]`, and `v0..v3` get
-/// `c0 - c2, c1 + c2, c2 - c1, c1 - c3`.
-#[inline(always)]
-fn row_transform(even: &[f32], odd: &[f32], [v0, v1, v2, v3]: [&mut [f32]; 4]) {
-    let run = v0.len();
-    let (e0, e1, o0, o1) = (&even[..run], &even[1..=run], &odd[..run], &odd[1..=run]);
-    v0.iter_mut().zip(e0).zip(e1).for_each(|((v, a), b)| *v = a - b);
-    v1.iter_mut().zip(o0).zip(e1).for_each(|((v, a), b)| *v = a + b);
-    v2.iter_mut().zip(e1).zip(o0).for_each(|((v, a), b)| *v = a - b);
-    v3.iter_mut().zip(o0).zip(o1).for_each(|((v, a), b)| *v = a - b);
-}
-
-/// `Y = A^T M A` of tiles `first..first + n` (`m`: 16 row-major `opg x n` matrices) added onto
-/// the output planes at `out` (`out.row_stride` values each); outputs past the map are dropped.
-///
-/// # Safety
-/// `out` must be valid for the `opg` planes of `os` and no other thread may touch these tiles'
-/// output pixels meanwhile.
-#[allow(clippy::too_many_arguments)]
-unsafe fn output_tiles(
-    m: &[f32],
-    grid: Grid,
-    os: Shape,
-    opg: usize,
-    first: usize,
-    n: usize,
-    out: DstBlock,
-) {
-    let stride = opg * n;
-    for o in 0..opg {
-        let mut j = 0;
-        while j < n {
-            let (ty, tx0, run) = run_at(grid, first, j, n);
-            let at = o * n + j;
-            let mm: [&[f32]; POSITIONS] = std::array::from_fn(|xi| &m[xi * stride + at..][..run]);
-            // The tiles whose two columns both lie inside the map (the last of a row may not).
-            let whole = run - usize::from(tx0 + run == grid.tw && os.w % 2 == 1);
-            let (oy, ox) = (2 * ty, 2 * tx0);
-            let rows = if oy + 1 < os.h { 2 } else { 1 };
-            let width = (2 * run).min(os.w - ox);
-            // SAFETY: rows oy (and oy + 1 when inside) of plane o, columns ox..ox + width: inside
-            // the plane, the pixels of these tiles only, which this task alone writes.
-            let dst: [&mut [f32]; 2] = std::array::from_fn(|r| unsafe {
-                let start = o * out.row_stride + (oy + r.min(rows - 1)) * os.w + ox;
-                std::slice::from_raw_parts_mut(out.ptr.add(start), if r < rows { width } else { 0 })
-            });
-            let [top, bottom] = dst;
-            add_tiles(&mm, whole, top, bottom);
-            j += run;
+        for (c, column) in across.iter().enumerate() {
+            let mut down = [[0.0f32; LANES]; OUT_SIDE];
+            for lane in 0..LANES {
+                let y = output_four([
+                    column[0][lane],
+                    column[1][lane],
+                    column[2][lane],
+                    column[3][lane],
+                    column[4][lane],
+                    column[5][lane],
+                ]);
+                for (row, value) in down.iter_mut().zip(y) {
+                    row[lane] = value;
+                }
+            }
+            for (r, values) in down.iter().enumerate() {
+                *lanes_at_mut(ys, (OUT_SIDE * r + c) * width + slot) = *values;
+            }
         }
     }
 }
 
 wide_simd! {
-    /// Adds `Y = A^T M A` of a run of tiles (`mm`: their 16 positions, a run each) onto the
-    /// output rows `top` and `bottom` (empty past the map's last row), two columns a tile; the
-    /// tiles past `whole` (at most one) have their first column only.
-    fn add_tiles(mm: &[&[f32]; POSITIONS], whole: usize, top: &mut [f32], bottom: &mut [f32]) => add_tiles_inline
+    /// Adds one output row of a run of tiles (`columns`: its 4 columns, a run each) onto
+    /// `dst`, interleaved (tile k's column c at `4 k + c`); `dst` may end inside the last tile.
+    fn add_row(columns: [&[f32]; OUT_SIDE], dst: &mut [f32]) => add_row_inline
 }
 
 #[inline(always)]
-fn add_tiles_inline(mm: &[&[f32]; POSITIONS], whole: usize, top: &mut [f32], bottom: &mut [f32]) {
-    // A^T = [1 1 1 0; 0 1 -1 -1]: across first (s0, s1 per row of M), then down.
-    let tile = |k: usize| {
-        let s0: [f32; 4] =
-            std::array::from_fn(|r| mm[4 * r][k] + mm[4 * r + 1][k] + mm[4 * r + 2][k]);
-        let s1: [f32; 4] =
-            std::array::from_fn(|r| mm[4 * r + 1][k] - mm[4 * r + 2][k] - mm[4 * r + 3][k]);
-        [
-            [s0[0] + s0[1] + s0[2], s1[0] + s1[1] + s1[2]],
-            [s0[1] - s0[2] - s0[3], s1[1] - s1[2] - s1[3]],
-        ]
-    };
-    let run = mm[0].len();
-    if !bottom.is_empty() {
-        let (top, bottom) = (&mut top[..2 * whole], &mut bottom[..2 * whole]);
-        for (k, (t, b)) in top.chunks_exact_mut(2).zip(bottom.chunks_exact_mut(2)).enumerate() {
-            let y = tile(k);
-            t[0] += y[0][0];
-            t[1] += y[0][1];
-            b[0] += y[1][0];
-            b[1] += y[1][1];
-        }
-    } else {
-        for (k, t) in top[..2 * whole].chunks_exact_mut(2).enumerate() {
-            let y = tile(k);
-            t[0] += y[0][0];
-            t[1] += y[0][1];
-        }
+fn add_row_inline([y0, y1, y2, y3]: [&[f32]; OUT_SIDE], dst: &mut [f32]) {
+    let whole = dst.len() / OUT_SIDE;
+    let (quads, tail) = dst.split_at_mut(OUT_SIDE * whole);
+    let columns = y0[..whole].iter().zip(&y1[..whole]).zip(&y2[..whole]).zip(&y3[..whole]);
+    for (quad, (((a, b), c), d)) in quads.chunks_exact_mut(OUT_SIDE).zip(columns) {
+        quad[0] += a;
+        quad[1] += b;
+        quad[2] += c;
+        quad[3] += d;
     }
-    if whole < run {
-        let y = tile(whole);
-        top[2 * whole] += y[0][0];
-        if let Some(b) = bottom.get_mut(2 * whole) {
-            *b += y[1][0];
-        }
+    for (c, value) in tail.iter_mut().enumerate() {
+        *value += [y0, y1, y2][c][whole];
     }
 }
 
@@ -452,10 +521,11 @@ mod tests {
         let mut g = [0.0f32; 9];
         g[4] = 1.0;
         let u = transform_weights(&g, 1, 1);
-        let column = [0.0, 0.5, -0.5, 0.0];
-        for a in 0..4 {
-            for b in 0..4 {
-                assert_eq!(u[a * 4 + b], column[a] * column[b], "U[{a}][{b}]");
+        let column = [0.0, -1.0 / 6.0, 1.0 / 6.0, 1.0 / 12.0, -1.0 / 12.0, 0.0f64];
+        for a in 0..IN_SIDE {
+            for b in 0..IN_SIDE {
+                let want = (column[a] * column[b]) as f32;
+                assert_eq!(u[a * IN_SIDE + b], want, "U[{a}][{b}]");
             }
         }
     }
@@ -470,7 +540,10 @@ mod tests {
             (Conv2dSpec::new(7, 9, 3).padding(1), Shape::new(1, 7, 3, 6), true),
             // No padding, odd and even: 5x4 output.
             (Conv2dSpec::new(6, 5, 3), Shape::new(1, 6, 7, 6), false),
-            // A wide map (101 tiles across): blocks that end mid-row.
+            // Padding 2 and 3: the copy starts at column phase 2 and 3 (8x10 and 9x11 outputs).
+            (Conv2dSpec::new(4, 3, 3).padding(2), Shape::new(1, 4, 6, 8), true),
+            (Conv2dSpec::new(4, 5, 3).padding(3), Shape::new(1, 4, 5, 7), false),
+            // A wide map (51 tiles across): blocks that end mid-row.
             (Conv2dSpec::new(5, 3, 3).padding(1), Shape::new(1, 5, 3, 201), true),
             // Several blocks of tiles with a partial last one, two images.
             (

@@ -1,6 +1,7 @@
 //! The SIMD the native kernels pick at run time. The crate is built for the x86-64 baseline
 //! (4 f32 lanes); where the CPU has AVX-512 the hot loops run copies compiled for it:
-//! - [`wide_simd!`] gives a plain loop a `#[target_feature]` twin, chosen by [`has_wide_simd`];
+//! - [`wide_simd!`] gives a plain loop `#[target_feature]` twins for AVX-512 and for AVX2,
+//!   chosen by [`has_wide_simd`] and [`has_avx2`];
 //! - `lanes` is one AVX-512 register of f32 and the operations the channels-last kernels'
 //!   finishing loops need (`x86_64.rs`; elsewhere the never-called `fallback.rs`).
 //!
@@ -53,9 +54,23 @@ pub fn has_wide_simd() -> bool {
     false
 }
 
+/// Whether the CPU has AVX2 and FMA, the tier below [`has_wide_simd`]: what an AVX2-only CPU
+/// (and [`SIMD_ENV`]'s narrow paths here) runs the `wide_simd!` loops on, 8 lanes wide.
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// `wide_simd!(fn name(args) => body_fn)` defines `name`, which runs the `#[inline(always)]`
 /// function `body_fn` compiled for AVX-512 where the CPU has it (its loops then vectorise 16
-/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else as built.
+/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else for AVX2
+/// and FMA where it has those ([`has_avx2`], 8 lanes), else as built. The loops are plain
+/// (no float reassociation), so each copy computes the same values bit for bit.
 macro_rules! wide_simd {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
         $(#[$meta])*
@@ -68,9 +83,20 @@ macro_rules! wide_simd {
                 $body($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn avx2($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
             if $crate::backend::native::has_wide_simd() {
                 // SAFETY: the features were detected on this CPU.
                 return unsafe { wide($($arg),*) };
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::backend::native::has_avx2() {
+                // SAFETY: the features were detected on this CPU.
+                return unsafe { avx2($($arg),*) };
             }
             $body($($arg),*)
         }
