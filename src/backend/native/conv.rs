@@ -69,8 +69,16 @@ pub fn conv2d_native_into(
                         let group_input = &image[g * ipg * plane..(g + 1) * ipg * plane];
                         few_outputs(group_input, lhs, group_dst, plane, threads)
                     }
-                    ConvStrategy::PerTap => per_tap(group, lhs, group_dst, scratch, threads),
-                    ConvStrategy::ValidTaps => valid_taps(group, lhs, group_dst, scratch, threads),
+                    ConvStrategy::PerTap | ConvStrategy::ValidTaps => {
+                        let taps = spec.kernel.0 * spec.kernel.1;
+                        let all = packed.f32_taps(weights, opg, ipg, taps);
+                        let taps = &all[g * taps * opg * ipg..][..taps * opg * ipg];
+                        if strategy == ConvStrategy::PerTap {
+                            per_tap(group, taps, group_dst, scratch, threads)
+                        } else {
+                            valid_taps(group, taps, group_dst, scratch, threads)
+                        }
+                    }
                     ConvStrategy::Winograd => {
                         let u = packed.winograd(weights, opg, ipg);
                         winograd(group, u, group_dst, scratch, threads)

@@ -24,6 +24,7 @@ pub struct PackedConv {
     taps: OnceLock<Vec<PackedA>>,
     channels_last: OnceLock<LayerWeights>,
     winograd: OnceLock<Vec<f32>>,
+    f32_taps: OnceLock<Vec<f32>>,
 }
 
 impl PackedConv {
@@ -47,6 +48,30 @@ impl PackedConv {
     /// F(4x4, 3x3) ([`super::winograd`]).
     pub(super) fn winograd(&self, weights: &Conv2dWeights, m: usize, ipg: usize) -> &[f32] {
         self.winograd.get_or_init(|| transform_weights(&weights.weight, m, ipg))
+    }
+
+    /// The f32 weights as one row-major `m x ipg` matrix per group and tap (`m` outputs and
+    /// `ipg` inputs a group, `taps` taps each), group `g`'s tap `t` at `(g taps + t) m ipg`:
+    /// what the f32 per-tap and valid-taps kernels multiply, read in place of every
+    /// `taps`-th weight.
+    pub(super) fn f32_taps(
+        &self,
+        weights: &Conv2dWeights,
+        m: usize,
+        ipg: usize,
+        taps: usize,
+    ) -> &[f32] {
+        self.f32_taps.get_or_init(|| {
+            let mut out = vec![0.0f32; weights.weight.len()];
+            let group = m * ipg;
+            for (row, tap_weights) in weights.weight.chunks_exact(taps).enumerate() {
+                let (g, within) = (row / group, row % group);
+                for (t, &value) in tap_weights.iter().enumerate() {
+                    out[(g * taps + t) * group + within] = value;
+                }
+            }
+            out
+        })
     }
 
     /// One `m x ipg` matrix per kernel tap (the per-tap path).

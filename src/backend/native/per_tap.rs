@@ -19,9 +19,11 @@ const TAP_CHUNK: usize = 512;
 /// pixel (oy, ox) is then position `q = oy * wp + ox` of a grid as wide as the padded input, and
 /// tap (ky, kx) reads every input channel at `q + ky * dy * wp + kx * dx`: a plain strided matrix,
 /// so no im2col is written. Grid positions past the output width are computed and dropped.
+/// `tap_weights` holds one row-major `opg x ipg` matrix per tap ([`super::PackedConv`]'s
+/// `f32_taps`).
 pub(super) fn per_tap(
     input: GroupInput,
-    lhs: &[f32],
+    tap_weights: &[f32],
     dst: &mut [f32],
     scratch: &mut ConvScratch,
     threads: usize,
@@ -43,7 +45,6 @@ pub(super) fn per_tap(
         }
     }
     let taps = kh * kw;
-    let k_stride = ipg * taps;
     let grid = os.h * wp;
     // Chunks run in parallel, each with its own tile and single-threaded GEMMs: a 64 x 512 x 304
     // product is too small to share between threads (the crate's own threading costs more than
@@ -65,8 +66,8 @@ pub(super) fn per_tap(
                 ipg,
                 tile,
                 n,
-                &lhs[tap..],
-                (k_stride, taps),
+                &tap_weights[tap * opg * ipg..],
+                (ipg, 1),
                 rhs,
                 padded_plane,
                 1,

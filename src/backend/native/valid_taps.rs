@@ -76,21 +76,21 @@ pub(super) fn valid_share(spec: &Conv2dSpec, is: Shape, os: Shape) -> f64 {
 }
 
 /// A stride-1 convolution of one group, each tap multiplied over the outputs it reaches,
-/// accumulating into `dst` (`opg` planes, seeded with the bias). `lhs` holds the group's
-/// weights, output-major, each output's `ipg x taps` values input-major.
+/// accumulating into `dst` (`opg` planes, seeded with the bias). `tap_weights` holds the
+/// group's weights as one row-major `opg x ipg` matrix per tap ([`super::PackedConv`]'s
+/// `f32_taps`).
 pub(super) fn valid_taps(
     input: GroupInput,
-    lhs: &[f32],
+    tap_weights: &[f32],
     dst: &mut [f32],
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
     let GroupInput { is, os, spec, .. } = input;
-    let (kh, kw) = spec.kernel;
+    let kw = spec.kernel.1;
     let (py, px) = spec.padding;
     let (dy, dx) = spec.dilation;
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
-    let taps = kh * kw;
     let (reaches, columns) = reaches(spec, is, os);
     let out_plane = os.h * os.w;
     debug_assert_eq!(dst.len(), opg * out_plane);
@@ -113,10 +113,10 @@ pub(super) fn valid_taps(
         }
     });
     let gathered = &scratch.columns[..ipg * columns];
-    let k = ipg * taps;
+    let tap_matrix = opg * ipg;
     for_each_chunk(dst, TASK_CHANNELS * out_plane, threads > 1, |(task, block)| {
         let (first, m) = (task * TASK_CHANNELS, block.len() / out_plane);
-        let weights = &lhs[first * k..];
+        let weights = |t: usize| &tap_weights[t * tap_matrix + first * ipg..];
         for (t, reach) in reaches.iter().enumerate() {
             let Some(r) = reach else { continue };
             let n = r.pixels();
@@ -124,7 +124,7 @@ pub(super) fn valid_taps(
             if (r.x0, r.x1) == (0, os.w) {
                 // Whole output rows: the sums land where they belong.
                 let start = r.y0 * os.w;
-                let (w, rs) = (&weights[t..], (k, taps));
+                let (w, rs) = (weights(t), (ipg, 1));
                 gemm_accumulate(m, n, ipg, &mut block[start..], out_plane, w, rs, rhs, columns, 1);
                 continue;
             }
@@ -132,7 +132,7 @@ pub(super) fn valid_taps(
                 let mut sums = thread.tap_sums.borrow_mut();
                 sums.clear();
                 sums.resize(m * n, 0.0);
-                gemm_accumulate(m, n, ipg, &mut sums, n, &weights[t..], (k, taps), rhs, columns, 1);
+                gemm_accumulate(m, n, ipg, &mut sums, n, weights(t), (ipg, 1), rhs, columns, 1);
                 let width = r.x1 - r.x0;
                 for (o, sums) in sums.chunks_exact(n).enumerate() {
                     let out = &mut block[o * out_plane..][..out_plane];
@@ -150,6 +150,7 @@ pub(super) fn valid_taps(
 mod tests {
     use super::*;
     use crate::backend::native::test_values::values;
+    use crate::backend::native::PackedConv;
     use crate::backend::reference::conv2d::conv2d_cpu;
     use crate::ops::conv2d::Conv2dWeights;
     use crate::tensor::Tensor;
@@ -207,12 +208,13 @@ mod tests {
             let seeded: Vec<f32> =
                 (0..os.c).flat_map(|c| std::iter::repeat_n(weights.bias[c], os.h * os.w)).collect();
             let mut scratch = ConvScratch::default();
+            let packed = PackedConv::default();
+            let tap_weights = packed.f32_taps(&weights, spec.out_channels, spec.in_channels, taps);
             for threads in [1, 2] {
                 let mut dst = seeded.clone();
-                let lhs = &weights.weight;
                 let group =
                     GroupInput { image: input.data(), is, os, spec: &spec, first_channel: 0 };
-                valid_taps(group, lhs, &mut dst, &mut scratch, threads);
+                valid_taps(group, tap_weights, &mut dst, &mut scratch, threads);
                 let worst =
                     dst.iter().zip(want.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
                 assert!(worst < 1e-4, "{spec:?} on {is}, {threads} threads: {worst}");
