@@ -6,6 +6,7 @@
 use super::epilogue::Finish;
 use super::scratch::ThreadScratch;
 use super::team;
+use super::simd::LANES;
 use super::wide_simd;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
@@ -162,15 +163,39 @@ fn split_pairs(src: &[f32], left: usize, even: &mut [f32], odd: &mut [f32]) {
 }
 
 /// `out[i] = sum over taps t of w[t] * src[offsets[t] + i]`, the taps summed in order: one
-/// pass with all nine taps per output (vectorised over `i`) instead of nine passes over `out`.
+/// pass with all nine taps per output instead of nine passes over `out`, [`LANES`] outputs at
+/// a time. The loop's own vectorising would leave rows shorter than its unrolled width (the
+/// 20- and 40-wide maps) scalar; a row's last partial chunk is summed whole into a copy where
+/// `src` has the values, else one output at a time, in the same order either way.
 #[inline(always)]
 fn stencil9(out: &mut [f32], src: &[f32], offsets: &[usize; 9], w: &[f32; 9]) {
     let n = out.len();
-    let taps: [&[f32]; 9] = offsets.map(|o| &src[o..o + n]);
-    for (i, o) in out.iter_mut().enumerate() {
+    let chunk_at = |i: usize| {
+        let mut sum = [0.0f32; LANES];
+        for (&offset, &weight) in offsets.iter().zip(w) {
+            let values: &[f32; LANES] = src[offset + i..][..LANES].try_into().expect("LANES values");
+            for (s, &v) in sum.iter_mut().zip(values) {
+                *s += weight * v;
+            }
+        }
+        sum
+    };
+    let whole = n / LANES * LANES;
+    for (i, chunk) in (0..whole).step_by(LANES).zip(out.chunks_exact_mut(LANES)) {
+        chunk.copy_from_slice(&chunk_at(i));
+    }
+    if whole == n {
+        return;
+    }
+    let furthest = offsets.iter().max().copied().unwrap_or(0);
+    if furthest + whole + LANES <= src.len() {
+        out[whole..].copy_from_slice(&chunk_at(whole)[..n - whole]);
+        return;
+    }
+    for (i, o) in out.iter_mut().enumerate().skip(whole) {
         let mut sum = 0.0;
         for t in 0..9 {
-            sum += w[t] * taps[t][i];
+            sum += w[t] * src[offsets[t] + i];
         }
         *o = sum;
     }
