@@ -5,8 +5,8 @@
 
 use super::epilogue::Finish;
 use super::scratch::ThreadScratch;
-use super::team;
 use super::simd::LANES;
+use super::team;
 use super::wide_simd;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
@@ -173,7 +173,8 @@ fn stencil9(out: &mut [f32], src: &[f32], offsets: &[usize; 9], w: &[f32; 9]) {
     let chunk_at = |i: usize| {
         let mut sum = [0.0f32; LANES];
         for (&offset, &weight) in offsets.iter().zip(w) {
-            let values: &[f32; LANES] = src[offset + i..][..LANES].try_into().expect("LANES values");
+            let values: &[f32; LANES] =
+                src[offset + i..][..LANES].try_into().expect("LANES values");
             for (s, &v) in sum.iter_mut().zip(values) {
                 *s += weight * v;
             }

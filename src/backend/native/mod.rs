@@ -44,6 +44,7 @@ mod scratch;
 mod sgemm;
 mod simd;
 mod strategy;
+mod tasks;
 pub mod team;
 #[cfg(test)]
 mod test_values;

@@ -8,6 +8,7 @@ use super::epilogue::Finish;
 use super::gemm::{chunk_bf16, gemm_into, DstBlock};
 use super::im2col::im2col;
 use super::scratch::ConvScratch;
+use super::tasks::balanced_tasks;
 use super::{for_each_chunk, for_each_index};
 use crate::ops::conv2d::Conv2dSpec;
 use crate::tensor::Shape;
@@ -16,6 +17,9 @@ use crate::tensor::Shape;
 /// 320x320) at 52 GFLOP/s here but 120 GFLOP/s in pieces of 400-800 columns, and the im2col piece of a
 /// chunk stays in cache.
 const PIXEL_CHUNK: usize = 256;
+
+/// Pixels a balanced 1x1 chunk's size is a multiple of (but the last): one AVX-512 register.
+const PIXEL_STEP: usize = 16;
 
 /// Group `g` of a layer on `image` into `group_dst` (the group's `opg` output planes), chunk by
 /// chunk: a 1x1 layer (`pointwise`) reads its input planes in place, any other goes through
@@ -41,12 +45,22 @@ pub(super) fn pixel_chunks(
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
     let k = ipg * spec.kernel.0 * spec.kernel.1;
     // Pixel chunks run in parallel, each with single-threaded GEMMs writing its own
-    // columns (a chunk's GEMM is too small to share); one chunk uses all threads.
-    let chunks = plane.div_ceil(PIXEL_CHUNK);
+    // columns (a chunk's GEMM is too small to share); one chunk uses all threads. The 1x1
+    // layers' chunks are balanced across the threads (a 20x20 map as 208 + 192, not 256 +
+    // 144); the im2col chunks keep the fixed size their column buffers are cut in.
+    let tasks = if pointwise {
+        balanced_tasks(plane, threads, PIXEL_CHUNK, PIXEL_STEP)
+    } else {
+        (0..plane.div_ceil(PIXEL_CHUNK))
+            .map(|i| (i * PIXEL_CHUNK, PIXEL_CHUNK.min(plane - i * PIXEL_CHUNK)))
+            .collect()
+    };
+    let chunks = tasks.len();
     let inner_threads = if chunks > 1 { 1 } else { threads };
     let block = DstBlock { ptr: group_dst.as_mut_ptr(), row_stride: plane };
     let run = |index: usize, columns: Option<&mut [f32]>| {
-        let pixels = index * PIXEL_CHUNK..plane.min((index + 1) * PIXEL_CHUNK);
+        let (first, n) = tasks[index];
+        let pixels = first..first + n;
         let (start, n) = (pixels.start, pixels.len());
         // SAFETY: chunk `index` writes only columns `pixels` of the group's
         // opg x plane output, which it borrows exclusively (`group_dst`).

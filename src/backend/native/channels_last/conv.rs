@@ -13,6 +13,7 @@ use crate::backend::native::for_each_chunk;
 use crate::backend::native::packing::LayerWeights;
 use crate::backend::native::scratch::ThreadScratch;
 use crate::backend::native::strategy::ChannelsLastKind;
+use crate::backend::native::tasks::balanced_tasks;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::ops::OpError;
 use crate::tensor::Tensor;
@@ -101,7 +102,7 @@ pub(super) fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast,
     let stride = out.stride;
     let mut rest = &mut out.values_to_write()[..pixels * stride];
     let mut tasks = Vec::new();
-    for (first, n) in balanced_tasks(pixels, threads) {
+    for (first, n) in balanced_tasks(pixels, threads, TASK_PIXELS, TASK_STEP) {
         let (task, tail) = std::mem::take(&mut rest).split_at_mut(n * stride);
         tasks.push((first, task));
         rest = tail;
@@ -117,28 +118,6 @@ pub(super) fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast,
 
 /// Pixels a task's size is a multiple of (but the last): one AMX tile of rows.
 const TASK_STEP: usize = 16;
-
-/// `(first pixel, pixels)` of the tasks a layer of `pixels` output pixels runs in on `threads`
-/// threads: the fewest that are a multiple of the threads in number and hold at most
-/// [`TASK_PIXELS`] each, as even as whole [`TASK_STEP`]s allow. Tasks are claimed as threads
-/// come free, so on two threads a 20x20 map (400 pixels) runs as 208 + 192 rather than as
-/// fixed 128-pixel tasks, which leave one thread 256 and the other 144.
-fn balanced_tasks(pixels: usize, threads: usize) -> Vec<(usize, usize)> {
-    let steps = pixels.div_ceil(TASK_STEP);
-    let threads = threads.max(1);
-    let per_round = threads * (TASK_PIXELS / TASK_STEP);
-    let count = (steps.div_ceil(per_round) * threads).min(steps).max(1);
-    let mut first = 0;
-    (0..count)
-        .map(|i| {
-            // The first `steps % count` tasks take one step more.
-            let n = (steps / count + usize::from(i < steps % count)) * TASK_STEP;
-            let task = (first, n.min(pixels - first));
-            first += task.1;
-            task
-        })
-        .collect()
-}
 
 /// What every task of one layer shares.
 pub(super) struct Layer<'a> {
@@ -192,34 +171,5 @@ unsafe fn run_task(layer: &Layer, input: ConvInput, first: usize, out: &mut [u16
             // SAFETY: AMX available (the caller's); the rows cover n + the slack rows of k values.
             unsafe { product_task(layer, rows.as_ptr(), w.k, first, sums, out) }
         }),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn balanced_tasks_cover_the_pixels_evenly() {
-        for pixels in [1, 15, 16, 17, 100, 400, 1600, 6400, 25600, 25601] {
-            for threads in 1..=4 {
-                let tasks = balanced_tasks(pixels, threads);
-                let mut next = 0;
-                for &(first, n) in &tasks {
-                    assert_eq!(first, next, "{pixels} pixels, {threads} threads: a gap");
-                    assert!(n > 0 && n <= TASK_PIXELS, "{pixels}/{threads}: a task of {n}");
-                    next += n;
-                }
-                assert_eq!(next, pixels);
-                let steps = pixels.div_ceil(TASK_STEP);
-                if steps >= threads {
-                    assert!(tasks.len().is_multiple_of(threads), "{pixels}/{threads}: {tasks:?}");
-                }
-                let sizes = tasks.iter().map(|t| t.1.div_ceil(TASK_STEP));
-                let (least, most) = (sizes.clone().min().unwrap(), sizes.max().unwrap());
-                assert!(most - least <= 1, "{pixels}/{threads}: {tasks:?}");
-            }
-        }
-        assert_eq!(balanced_tasks(400, 2), vec![(0, 208), (208, 192)]);
     }
 }
