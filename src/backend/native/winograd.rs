@@ -143,16 +143,10 @@ pub(super) fn winograd(
     let (slots, width) = (grid.slots(), grid.width());
     // V and M hold each channel's 36 rows together: channel c's row xi at (36 c + xi) width.
     let per_channel = POSITIONS * width;
-    for (buffer, len) in [
-        (&mut scratch.winograd_tiles, ipg * per_channel),
-        (&mut scratch.winograd_products, opg * per_channel),
-    ] {
-        if buffer.len() < len {
-            buffer.resize(len, 0.0);
-        }
-    }
+    // Both start on a cache line (rows are whole lines too): each store of 16 values then
+    // fills one line, where one split across two would make the core read both first.
+    let v = aligned(&mut scratch.winograd_tiles, ipg * per_channel);
     let parallel = threads > 1;
-    let v = &mut scratch.winograd_tiles[..ipg * per_channel];
     let input_channel = |(c, v_rows): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
             let mut phases = scratch.winograd_phases.borrow_mut();
@@ -165,8 +159,8 @@ pub(super) fn winograd(
         })
     };
     for_each_chunk(v, per_channel, parallel, input_channel);
-    let v = &scratch.winograd_tiles[..ipg * per_channel];
-    let m = &mut scratch.winograd_products[..opg * per_channel];
+    let v = &*v;
+    let m = aligned(&mut scratch.winograd_products, opg * per_channel);
     let products = DstBlock { ptr: m.as_mut_ptr(), row_stride: per_channel };
     let multiply = |xi: usize| {
         let products = &products;
@@ -208,6 +202,18 @@ pub(super) fn winograd(
         })
     };
     for_each_chunk(&mut dst[..opg * plane], plane, parallel, output_channel);
+}
+
+/// Values of a cache line.
+const LINE: usize = 64 / std::mem::size_of::<f32>();
+
+/// `len` values of `buffer` (grown as needed) from its first cache-line boundary on.
+fn aligned(buffer: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buffer.len() < len + LINE {
+        buffer.resize(len + LINE, 0.0);
+    }
+    let skip = buffer.as_ptr().align_offset(64).min(LINE);
+    &mut buffer[skip..skip + len]
 }
 
 wide_simd! {
