@@ -30,6 +30,11 @@ use trigrasp::grasp::{
 use trigrasp::server::probe::{probe, ProbeConfig};
 use trigrasp::server::ServeArgs;
 
+mod line_alloc;
+
+#[global_allocator]
+static ALLOCATOR: line_alloc::LineAligned = line_alloc::LineAligned;
+
 #[derive(Parser)]
 #[command(
     name = "trigrasp",
