@@ -8,6 +8,22 @@ use std::alloc::{GlobalAlloc, Layout, System};
 /// The allocator `main` installs ([`LineAligned`]).
 pub struct LineAligned;
 
+/// Keeps large blocks in the heap, where freed ones are reused, instead of mapping each afresh
+/// (call once, first thing in `main`). glibc raises its threshold for mapping a block after
+/// freeing a mapped one, but not for aligned blocks, so without this every output a run
+/// allocates would be mapped, faulted in page by page and unmapped again (about 900 page faults
+/// a whole-map and detector run pair). Other C libraries keep their own policy.
+pub fn keep_large_blocks_in_the_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before any other thread starts.
+    unsafe {
+        // glibc's largest mapping threshold (32 MiB on 64-bit), and trimming the heap's top
+        // only past 128 MiB free.
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 128 << 20);
+    }
+}
+
 /// Blocks from this size on are aligned to [`LINE_BYTES`].
 const LARGE: usize = 4096;
 /// One cache line.

@@ -169,6 +169,15 @@ pub fn strided_cases() -> Vec<ConvCase> {
         ),
         conv(Conv2dSpec::new(8, 12, 1).stride(2), Shape::new(1, 8, 9, 10)),
         conv(Conv2dSpec::new(5, 6, 3).stride(2).dilation(2).padding(2), Shape::new(1, 5, 19, 14)),
+        // The GNAC stem's shape on rows of 40 and 11 outputs, a stride of 3, and a dilated
+        // stride-1 layer with few inputs.
+        conv(
+            Conv2dSpec::new(3, 32, 3).stride(2).padding(1).activation(Activation::Relu6),
+            Shape::new(2, 3, 23, 80),
+        ),
+        conv(Conv2dSpec::new(3, 32, 3).stride(2).padding(1), Shape::new(1, 3, 9, 21)),
+        conv(Conv2dSpec::new(3, 7, 3).stride(3).padding(1), Shape::new(1, 3, 17, 50)),
+        conv(Conv2dSpec::new(2, 5, 3).dilation(2).padding(2), Shape::new(1, 2, 12, 19)),
     ]
 }
 

@@ -100,21 +100,7 @@ fn depthwise_plane_inline(
     let PlaneLayout { row_len, phase_width, top, left, .. } = *layout;
     for (y, src) in src.chunks(is.w).enumerate() {
         let row = &mut padded[(y + top) * row_len..][..row_len];
-        if sx == 1 {
-            row[left..left + is.w].copy_from_slice(src);
-        } else if sx == 2 {
-            let (even, odd) = row.split_at_mut(phase_width);
-            split_pairs(src, left, even, odd);
-        } else {
-            for (phase, run) in row.chunks_mut(phase_width).enumerate() {
-                // Run index j holds padded column j * sx + phase, input column j * sx + phase - left.
-                let first = (left.saturating_sub(phase)).div_ceil(sx);
-                let end = (left + is.w).saturating_sub(phase).div_ceil(sx).min(phase_width);
-                for (j, slot) in run.iter_mut().enumerate().take(end).skip(first) {
-                    *slot = src[j * sx + phase - left];
-                }
-            }
-        }
+        copy_row_in_phases(src, left, sx, phase_width, row);
     }
     // Tap (ky, kx) of output row oy reads the run starting at oy * sy * row_len + offset(ky, kx).
     let offset =
@@ -134,6 +120,27 @@ fn depthwise_plane_inline(
                 let src = &padded[oy * sy * row_len + offset(ky, kx)..][..os.w];
                 let wv = w[ky * kw + kx];
                 out_row.iter_mut().zip(src).for_each(|(o, &v)| *o += wv * v);
+            }
+        }
+    }
+}
+
+/// One input row into its zero-padded row (`left` zeros first, then `src`), the padded row's
+/// columns in `sx` phases: padded column `x` at `(x % sx) * phase_width + x / sx`.
+#[inline(always)]
+fn copy_row_in_phases(src: &[f32], left: usize, sx: usize, phase_width: usize, row: &mut [f32]) {
+    if sx == 1 {
+        row[left..left + src.len()].copy_from_slice(src);
+    } else if sx == 2 {
+        let (even, odd) = row.split_at_mut(phase_width);
+        split_pairs(src, left, even, odd);
+    } else {
+        for (phase, run) in row.chunks_mut(phase_width).enumerate() {
+            // Run index j holds padded column j * sx + phase, input column j * sx + phase - left.
+            let first = (left.saturating_sub(phase)).div_ceil(sx);
+            let end = (left + src.len()).saturating_sub(phase).div_ceil(sx).min(phase_width);
+            for (j, slot) in run.iter_mut().enumerate().take(end).skip(first) {
+                *slot = src[j * sx + phase - left];
             }
         }
     }
