@@ -59,8 +59,9 @@ pub(super) struct ThreadScratch {
     pub(super) task_sums: RefCell<Vec<f32>>,
     /// A tap's sums before they are added onto the output (`valid_taps`).
     pub(super) tap_sums: RefCell<Vec<f32>>,
-    /// One input channel's zero-padded phase planes (`winograd`).
-    pub(super) winograd_phases: RefCell<Vec<f32>>,
+    /// One input channel's zero-padded phase planes, and the layout their zeros are for
+    /// (`winograd`: tiles across and down, padding, input size).
+    pub(super) winograd_phases: RefCell<(Vec<f32>, Option<[usize; 6]>)>,
     /// One output channel's outputs, before they are interleaved (`winograd`).
     pub(super) winograd_outputs: RefCell<Vec<f32>>,
 }
@@ -82,7 +83,7 @@ impl ThreadScratch {
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
             tap_sums: RefCell::new(Vec::new()),
-            winograd_phases: RefCell::new(Vec::new()),
+            winograd_phases: RefCell::new((Vec::new(), None)),
             winograd_outputs: RefCell::new(Vec::new()),
         }
     }

@@ -149,9 +149,15 @@ pub(super) fn winograd(
     let parallel = threads > 1;
     let input_channel = |(c, v_rows): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
-            let mut phases = scratch.winograd_phases.borrow_mut();
-            if phases.len() < grid.padded_plane() {
+            let mut cell = scratch.winograd_phases.borrow_mut();
+            let (phases, zeroed_for) = &mut *cell;
+            // Every channel of a layout writes the same interior: the rest stays zero, so it
+            // is zeroed only when the layout changes.
+            let layout = [grid.tw, grid.th, py, px, is.h, is.w];
+            if *zeroed_for != Some(layout) {
+                phases.clear();
                 phases.resize(grid.padded_plane(), 0.0);
+                *zeroed_for = Some(layout);
             }
             let phases = &mut phases[..grid.padded_plane()];
             split_plane(input.plane(c), is.w, (py, px), grid, phases);
@@ -217,8 +223,8 @@ fn aligned(buffer: &mut Vec<f32>, len: usize) -> &mut [f32] {
 }
 
 wide_simd! {
-    /// Copies one input plane (`width` wide) into its channel's 16 zero-padded phase planes of
-    /// `grid` (`planes`), offset by `padding` (rows, columns).
+    /// Copies one input plane (`width` wide) into its channel's 16 phase planes of `grid`
+    /// (`planes`, zero outside the values copied), offset by `padding` (rows, columns).
     fn split_plane(src: &[f32], width: usize, padding: (usize, usize), grid: Grid, planes: &mut [f32]) => split_plane_inline
 }
 
@@ -230,7 +236,6 @@ fn split_plane_inline(
     grid: Grid,
     planes: &mut [f32],
 ) {
-    planes.fill(0.0);
     // The source columns before the first padded column of phase 0, then whole groups of four.
     let lead = ((OUT_SIDE - px % OUT_SIDE) % OUT_SIDE).min(width);
     let start = (px + lead) / OUT_SIDE;
