@@ -309,36 +309,34 @@ fn input_tiles_inline(phases: &[f32], grid: Grid, v_rows: &mut [f32]) {
                 let plane = OUT_SIDE * (r % OUT_SIDE) + c % OUT_SIDE;
                 lanes_at(phases, plane * grid.phase_plane + slot + r / 4 * grid.stride + c / 4)
             };
-            let d = [at(0), at(1), at(2), at(3), at(4), at(5)];
-            for lane in 0..LANES {
-                let t = transform_six([
-                    d[0][lane], d[1][lane], d[2][lane], d[3][lane], d[4][lane], d[5][lane],
-                ]);
-                for (column, value) in e.iter_mut().zip(t) {
-                    column[r][lane] = value;
-                }
+            let across = lanewise([at(0), at(1), at(2), at(3), at(4), at(5)], transform_six);
+            for (column, values) in e.iter_mut().zip(across) {
+                column[r] = values;
             }
         }
         for (b, column) in e.iter().enumerate() {
-            let mut t = [[0.0f32; LANES]; IN_SIDE];
-            for lane in 0..LANES {
-                let down = transform_six([
-                    column[0][lane],
-                    column[1][lane],
-                    column[2][lane],
-                    column[3][lane],
-                    column[4][lane],
-                    column[5][lane],
-                ]);
-                for (row, value) in t.iter_mut().zip(down) {
-                    row[lane] = value;
-                }
-            }
-            for (a, values) in t.iter().enumerate() {
+            for (a, values) in lanewise(column.each_ref(), transform_six).iter().enumerate() {
                 *lanes_at_mut(v_rows, (IN_SIDE * a + b) * width + slot) = *values;
             }
         }
     }
+}
+
+/// `f` of each lane's six values, one from each of `rows`: lane `l` of output `i` is
+/// `f([rows[0][l], .., rows[5][l]])[i]`.
+#[inline(always)]
+fn lanewise<const N: usize>(
+    rows: [&[f32; LANES]; IN_SIDE],
+    f: impl Fn([f32; IN_SIDE]) -> [f32; N],
+) -> [[f32; LANES]; N] {
+    let mut out = [[0.0f32; LANES]; N];
+    for lane in 0..LANES {
+        let y = f(rows.map(|row| row[lane]));
+        for (o, value) in out.iter_mut().zip(y) {
+            o[lane] = value;
+        }
+    }
+    out
 }
 
 /// `B^T x` of six values (B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0;
@@ -385,37 +383,13 @@ fn tile_outputs_inline(m_rows: &[f32], ys: &mut [f32]) {
         let mut across = [[[0.0f32; LANES]; IN_SIDE]; OUT_SIDE];
         for a in 0..IN_SIDE {
             let p = |b: usize| lanes_at(m_rows, (IN_SIDE * a + b) * width + slot);
-            let mm = [p(0), p(1), p(2), p(3), p(4), p(5)];
-            for lane in 0..LANES {
-                let y = output_four([
-                    mm[0][lane],
-                    mm[1][lane],
-                    mm[2][lane],
-                    mm[3][lane],
-                    mm[4][lane],
-                    mm[5][lane],
-                ]);
-                for (column, value) in across.iter_mut().zip(y) {
-                    column[a][lane] = value;
-                }
+            let row = lanewise([p(0), p(1), p(2), p(3), p(4), p(5)], output_four);
+            for (column, values) in across.iter_mut().zip(row) {
+                column[a] = values;
             }
         }
         for (c, column) in across.iter().enumerate() {
-            let mut down = [[0.0f32; LANES]; OUT_SIDE];
-            for lane in 0..LANES {
-                let y = output_four([
-                    column[0][lane],
-                    column[1][lane],
-                    column[2][lane],
-                    column[3][lane],
-                    column[4][lane],
-                    column[5][lane],
-                ]);
-                for (row, value) in down.iter_mut().zip(y) {
-                    row[lane] = value;
-                }
-            }
-            for (r, values) in down.iter().enumerate() {
+            for (r, values) in lanewise(column.each_ref(), output_four).iter().enumerate() {
                 *lanes_at_mut(ys, (OUT_SIDE * r + c) * width + slot) = *values;
             }
         }
