@@ -1,5 +1,6 @@
 //! The backend-generic suite: every GNAC variant builds and runs on every backend, and each
-//! backend agrees with the reference backend (the CPU twins) on the whole maps, on a second run
+//! backend agrees with the reference backend (the CPU twins) on the whole maps (again on
+//! another input), on a second run
 //! of the same plan, and on the heads read at chosen pixels through `Features`. One module of
 //! tests per backend (`backend_suite!`), each tolerance stated once. Weights are random here
 //! (tests/golden.rs checks against PyTorch; tests/kernels.rs and tests/native.rs check each
@@ -66,6 +67,13 @@ fn check_against_reference(
     assert_close(&what("width"), &actual.width, &expected.width, tolerance);
     let again = engine.run(&input).unwrap();
     assert_eq!(again.confidence.data(), actual.confidence.data(), "{}", what("a second run"));
+    // Another input on the same prepared plan: nothing the first runs computed is reused (the
+    // native plan keeps the heads' shared transformed input within a run only).
+    let other = Rng::new(seed + 2).tensor(Shape::new(1, 3, size, size));
+    let (want, got) = (reference.run(&other).unwrap(), engine.run(&other).unwrap());
+    assert_close(&what("confidence, another input"), &got.confidence, &want.confidence, tolerance);
+    assert_close(&what("angle, another input"), &got.angle, &want.angle, tolerance);
+    assert_close(&what("width, another input"), &got.width, &want.width, tolerance);
     // The decoding path: the confidence, then the heads at chosen pixels (corners included).
     let points = [(0, 0), (size - 1, size - 1), (size / 2, 3), (5, size / 3)];
     let mut features = engine.confidence(&input).unwrap();
@@ -106,6 +114,13 @@ macro_rules! backend_suite {
             #[test]
             fn mobilenet_v2_with_aspp_1_2_4_6() {
                 check(small(Backbone::MobilenetV2, 16, vec![1, 2, 4, 6], 48), 1);
+            }
+
+            /// Heads on a 16x16 map with 40 decoder channels: the native backend runs their
+            /// first layers by Winograd, sharing one transformed input within a run.
+            #[test]
+            fn mobilenet_v2_at_64_with_heads_by_winograd() {
+                check(small(Backbone::MobilenetV2, 16, vec![1, 2], 64), 5);
             }
 
             #[test]

@@ -319,7 +319,9 @@ impl NativePlan {
                 .enumerate()
                 .map(|v| Tensor::zeros(planar_shape(v)))
                 .collect(),
-            scratch: ConvScratch::default(),
+            // Each value is written once per run, before it is read: the three heads' first
+            // layers share one transformed input.
+            scratch: ConvScratch::keeping_inputs(),
             head_scratch: Vec::new(),
             options,
             packed: std::iter::repeat_with(PackedConv::default)
@@ -448,6 +450,7 @@ impl NativePlan {
             )));
         }
         slot.data_mut().copy_from_slice(input.data());
+        self.scratch.next_run();
         let mut inside_block = 0;
         for (index, node) in nodes {
             if inside_block > 0 {

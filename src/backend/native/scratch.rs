@@ -26,10 +26,80 @@ pub struct ConvScratch {
     pub(super) pairs: Vec<u32>,
     /// Per-tap offsets into `pairs`.
     pub(super) tap_offsets: Vec<usize>,
-    /// A Winograd layer's transformed input tiles, 36 rows per input channel (`winograd`).
+    /// A Winograd layer's transformed input tiles, 36 rows per input channel (`winograd`),
+    /// where inputs are not kept ([`Self::keeping_inputs`]).
     pub(super) winograd_tiles: Vec<f32>,
+    /// Where inputs are kept: the last two inputs' transformed tiles, and which of the two was
+    /// used last.
+    pub(super) winograd_kept: [KeptTiles; 2],
+    pub(super) winograd_recent: usize,
+    /// Whether transformed inputs are kept between calls ([`Self::keeping_inputs`]).
+    keep_inputs: bool,
+    /// The caller's run ([`Self::next_run`]): kept tiles of another run never match.
+    run: u64,
     /// A Winograd layer's products, 36 rows per output channel (`winograd`).
     pub(super) winograd_products: Vec<f32>,
+}
+
+/// One input's transformed Winograd tiles and what they were transformed from.
+#[derive(Default)]
+pub(super) struct KeptTiles {
+    pub(super) key: Option<TilesKey>,
+    pub(super) values: Vec<f32>,
+}
+
+/// What a Winograd layer's transformed input depends on: the input's address and channels,
+/// the tile layout (tiles across and down, padding, input size), and the caller's run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct TilesKey {
+    pub(super) input: usize,
+    pub(super) channels: (usize, usize),
+    pub(super) layout: [usize; 6],
+    pub(super) run: u64,
+}
+
+impl ConvScratch {
+    /// A scratch that keeps the last two Winograd layers' transformed inputs, for a caller whose
+    /// inputs stay unchanged between the writes that start each of its runs (a plan's arena:
+    /// each value written once per run, before it is read), and which calls [`Self::next_run`]
+    /// before those writes. The three heads' first layers read one input: the second and
+    /// third skip its transform.
+    pub fn keeping_inputs() -> Self {
+        Self { keep_inputs: true, ..Self::default() }
+    }
+
+    /// Forgets every kept input: the caller's inputs are about to be rewritten.
+    pub fn next_run(&mut self) {
+        self.run += 1;
+    }
+
+    /// The key of a Winograd input under this scratch's run.
+    pub(super) fn tiles_key(
+        &self,
+        input: usize,
+        channels: (usize, usize),
+        layout: [usize; 6],
+    ) -> TilesKey {
+        TilesKey { input, channels, layout, run: self.run }
+    }
+
+    /// The buffer for the transformed tiles of `key`, and whether they must be computed (the
+    /// buffer holds them already where they are kept); with the products' buffer.
+    pub(super) fn winograd_buffers(
+        &mut self,
+        key: TilesKey,
+    ) -> (&mut Vec<f32>, bool, &mut Vec<f32>) {
+        let products = &mut self.winograd_products;
+        if !self.keep_inputs {
+            return (&mut self.winograd_tiles, true, products);
+        }
+        let hit = self.winograd_kept.iter().position(|kept| kept.key == Some(key));
+        let index = hit.unwrap_or(1 - self.winograd_recent);
+        self.winograd_recent = index;
+        let kept = &mut self.winograd_kept[index];
+        kept.key = Some(key);
+        (&mut kept.values, hit.is_none(), products)
+    }
 }
 
 /// Each thread's own buffers, one cell each: a kernel borrows only its own, so a task that

@@ -143,9 +143,12 @@ pub(super) fn winograd(
     let (slots, width) = (grid.slots(), grid.width());
     // V and M hold each channel's 36 rows together: channel c's row xi at (36 c + xi) width.
     let per_channel = POSITIONS * width;
+    let layout = [grid.tw, grid.th, py, px, is.h, is.w];
+    let key = scratch.tiles_key(input.image.as_ptr() as usize, (input.first_channel, ipg), layout);
+    let (tiles, transform, products) = scratch.winograd_buffers(key);
     // Both start on a cache line (rows are whole lines too): each store of 16 values then
     // fills one line, where one split across two would make the core read both first.
-    let v = aligned(&mut scratch.winograd_tiles, ipg * per_channel);
+    let v = aligned(tiles, ipg * per_channel);
     let parallel = threads > 1;
     let input_channel = |(c, v_rows): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
@@ -153,7 +156,6 @@ pub(super) fn winograd(
             let (phases, zeroed_for) = &mut *cell;
             // Every channel of a layout writes the same interior: the rest stays zero, so it
             // is zeroed only when the layout changes.
-            let layout = [grid.tw, grid.th, py, px, is.h, is.w];
             if *zeroed_for != Some(layout) {
                 phases.clear();
                 phases.resize(grid.padded_plane(), 0.0);
@@ -164,9 +166,11 @@ pub(super) fn winograd(
             input_tiles(phases, grid, v_rows);
         })
     };
-    for_each_chunk(v, per_channel, parallel, input_channel);
+    if transform {
+        for_each_chunk(v, per_channel, parallel, input_channel);
+    }
     let v = &*v;
-    let m = aligned(&mut scratch.winograd_products, opg * per_channel);
+    let m = aligned(products, opg * per_channel);
     let products = DstBlock { ptr: m.as_mut_ptr(), row_stride: per_channel };
     let multiply = |xi: usize| {
         let products = &products;
@@ -555,6 +559,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_kept_input_is_reused_within_a_run_and_forgotten_after() {
+        // Two layers on input A, one on input B between them, then A rewritten for a new run.
+        let spec = Conv2dSpec::new(6, 5, 3).padding(1);
+        let shape = Shape::new(1, 6, 9, 13);
+        let os = spec.output_shape(shape).unwrap();
+        let (a, b) = (tensor(shape, 1), tensor(shape, 2));
+        let weights = [tensor(Shape::new(5, 6, 3, 3), 3), tensor(Shape::new(5, 6, 3, 3), 4)];
+        let u: Vec<Vec<f32>> = weights.iter().map(|w| transform_weights(w.data(), 5, 6)).collect();
+        let run = |scratch: &mut ConvScratch, image: &[f32], u: &[f32]| {
+            let mut dst = vec![0.0f32; os.len()];
+            let group = GroupInput { image, is: shape, os, spec: &spec, first_channel: 0 };
+            winograd(group, u, &mut dst, scratch, 2);
+            dst
+        };
+        let alone = |image: &[f32], u: &[f32]| run(&mut ConvScratch::default(), image, u);
+        let mut kept = ConvScratch::keeping_inputs();
+        let mut input = a.data().to_vec();
+        kept.next_run();
+        assert_eq!(run(&mut kept, &input, &u[0]), alone(&input, &u[0]));
+        assert_eq!(run(&mut kept, b.data(), &u[0]), alone(b.data(), &u[0]));
+        assert_eq!(run(&mut kept, &input, &u[1]), alone(&input, &u[1]), "A's tiles, reused");
+        assert!(kept
+            .winograd_kept
+            .iter()
+            .any(|k| k.key.is_some_and(|k| k.input == input.as_ptr() as usize)));
+        // Rewritten without a new run (which a plan never does), A's old tiles are what runs:
+        // the proof that they were kept rather than transformed again.
+        input.copy_from_slice(b.data());
+        assert_eq!(run(&mut kept, &input, &u[0]), alone(a.data(), &u[0]), "kept within the run");
+        kept.next_run();
+        assert_eq!(run(&mut kept, &input, &u[1]), alone(b.data(), &u[1]), "a new run, new values");
     }
 
     #[test]
