@@ -5,7 +5,7 @@
 
 use super::epilogue::Finish;
 use super::scratch::ThreadScratch;
-use super::simd::LANES;
+use super::simd::{lanes_at, LANES};
 use super::team;
 use super::wide_simd;
 use crate::ops::conv2d::Conv2dSpec;
@@ -54,13 +54,8 @@ pub(super) fn depthwise(
 /// border is zeroed only when the layout changes).
 pub(super) fn with_padded_plane<R>(layout: PlaneLayout, f: impl FnOnce(&mut [f32]) -> R) -> R {
     ThreadScratch::with(|scratch| {
-        let (padded, last_layout) = &mut *scratch.depthwise_plane.borrow_mut();
-        if *last_layout != Some(layout) {
-            padded.clear();
-            padded.resize(layout.hp * layout.row_len, 0.0);
-            *last_layout = Some(layout);
-        }
-        f(padded)
+        let mut padded = scratch.depthwise_plane.borrow_mut();
+        f(padded.for_layout(layout, layout.hp * layout.row_len))
     })
 }
 
@@ -180,9 +175,7 @@ fn stencil9(out: &mut [f32], src: &[f32], offsets: &[usize; 9], w: &[f32; 9]) {
     let chunk_at = |i: usize| {
         let mut sum = [0.0f32; LANES];
         for (&offset, &weight) in offsets.iter().zip(w) {
-            let values: &[f32; LANES] =
-                src[offset + i..][..LANES].try_into().expect("LANES values");
-            for (s, &v) in sum.iter_mut().zip(values) {
+            for (s, &v) in sum.iter_mut().zip(lanes_at(src, offset + i)) {
                 *s += weight * v;
             }
         }

@@ -3,6 +3,7 @@
 //! ([`crate::ops::resize::bilinear_sample`]: across, then down, in the same order), so the
 //! results are bitwise equal; the work per value drops from four gathers to one vectorised mix.
 
+use super::has_avx2;
 use super::scratch::ThreadScratch;
 use super::team;
 use super::wide_simd;
@@ -200,16 +201,6 @@ impl AcrossGroups {
             }
         }
     }
-}
-
-/// Whether this CPU has AVX2 (every AVX2-only host the narrow paths stand for has it too).
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
 }
 
 #[cfg(test)]

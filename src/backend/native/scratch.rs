@@ -41,6 +41,30 @@ pub struct ConvScratch {
     pub(super) winograd_products: Vec<f32>,
 }
 
+/// A zero-bordered buffer whose border is zeroed only when its layout `K` changes: every
+/// use under one layout writes the same interior positions, so the rest stays zero.
+pub(super) struct ZeroedFor<K> {
+    values: Vec<f32>,
+    layout: Option<K>,
+}
+
+impl<K: Copy + PartialEq> ZeroedFor<K> {
+    const fn new() -> Self {
+        Self { values: Vec::new(), layout: None }
+    }
+
+    /// `len` values for `layout`: all zero when the last call's layout was another, else as
+    /// that call left them.
+    pub(super) fn for_layout(&mut self, layout: K, len: usize) -> &mut [f32] {
+        if self.layout != Some(layout) || self.values.len() < len {
+            self.values.clear();
+            self.values.resize(len, 0.0);
+            self.layout = Some(layout);
+        }
+        &mut self.values[..len]
+    }
+}
+
 /// One input's transformed Winograd tiles and what they were transformed from.
 #[derive(Default)]
 pub(super) struct KeptTiles {
@@ -108,9 +132,8 @@ impl ConvScratch {
 pub(super) struct ThreadScratch {
     /// The bf16 pairs of a pixel chunk's B operand (`gemm::chunk_bf16`).
     pub(super) chunk_pairs: RefCell<Vec<u32>>,
-    /// The zero-padded plane a depthwise task convolves, and the layout its border was zeroed
-    /// for (`depthwise::with_padded_plane`).
-    pub(super) depthwise_plane: RefCell<(Vec<f32>, Option<PlaneLayout>)>,
+    /// The zero-padded plane a depthwise task convolves (`depthwise::with_padded_plane`).
+    pub(super) depthwise_plane: RefCell<ZeroedFor<PlaneLayout>>,
     /// A fused block band's expanded rows (`block`).
     pub(super) band_expanded: RefCell<Vec<f32>>,
     /// A fused block band's depthwise rows (`block`).
@@ -129,9 +152,9 @@ pub(super) struct ThreadScratch {
     pub(super) task_sums: RefCell<Vec<f32>>,
     /// A tap's sums before they are added onto the output (`valid_taps`).
     pub(super) tap_sums: RefCell<Vec<f32>>,
-    /// One input channel's zero-padded phase planes, and the layout their zeros are for
-    /// (`winograd`: tiles across and down, padding, input size).
-    pub(super) winograd_phases: RefCell<(Vec<f32>, Option<[usize; 6]>)>,
+    /// One input channel's zero-padded phase planes (`winograd`; keyed by tiles across and
+    /// down, padding and input size).
+    pub(super) winograd_phases: RefCell<ZeroedFor<[usize; 6]>>,
     /// One output channel's outputs, before they are interleaved (`winograd`).
     pub(super) winograd_outputs: RefCell<Vec<f32>>,
 }
@@ -144,7 +167,7 @@ impl ThreadScratch {
     const fn new() -> Self {
         Self {
             chunk_pairs: RefCell::new(Vec::new()),
-            depthwise_plane: RefCell::new((Vec::new(), None)),
+            depthwise_plane: RefCell::new(ZeroedFor::new()),
             band_expanded: RefCell::new(Vec::new()),
             band_depthwise: RefCell::new(Vec::new()),
             across: RefCell::new(Vec::new()),
@@ -153,7 +176,7 @@ impl ThreadScratch {
             task_rows: RefCell::new(Vec::new()),
             task_sums: RefCell::new(Vec::new()),
             tap_sums: RefCell::new(Vec::new()),
-            winograd_phases: RefCell::new((Vec::new(), None)),
+            winograd_phases: RefCell::new(ZeroedFor::new()),
             winograd_outputs: RefCell::new(Vec::new()),
         }
     }

@@ -18,6 +18,8 @@ use super::gemm::DstBlock;
 use super::group::GroupInput;
 use super::scratch::{ConvScratch, ThreadScratch};
 use super::sgemm::{sgemm, Parallelism};
+// The transforms take LANES tiles at once: one AVX-512 register of f32 per value of a tile.
+use super::simd::{lanes_at, lanes_at_mut, LANES};
 use super::wide_simd;
 use super::{for_each_chunk, for_each_index};
 use crate::tensor::Shape;
@@ -77,9 +79,6 @@ pub(super) fn transform_weights(weight: &[f32], opg: usize, ipg: usize) -> Vec<f
     }
     u
 }
-
-/// Tiles the transforms take at once: one AVX-512 register of f32 per value of a tile.
-const LANES: usize = 16;
 
 /// The tile grid of a layer: `tw` tiles across and `th` down. The zero-padded input (`4 th + 2`
 /// rows of `4 tw + 2`) is stored as 16 phase planes, plane `4 (y % 4) + x % 4` holding pixel
@@ -146,22 +145,15 @@ pub(super) fn winograd(
     let layout = [grid.tw, grid.th, py, px, is.h, is.w];
     let key = scratch.tiles_key(input.image.as_ptr() as usize, (input.first_channel, ipg), layout);
     let (tiles, transform, products) = scratch.winograd_buffers(key);
-    // Both start on a cache line (rows are whole lines too): each store of 16 values then
-    // fills one line, where one split across two would make the core read both first.
-    let v = aligned(tiles, ipg * per_channel);
+    // Rows are whole cache lines; the binary's allocator starts both buffers on one
+    // (`line_alloc`), so each store of 16 values fills one line.
+    let v = grown(tiles, ipg * per_channel);
     let parallel = threads > 1;
     let input_channel = |(c, v_rows): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
-            let mut cell = scratch.winograd_phases.borrow_mut();
-            let (phases, zeroed_for) = &mut *cell;
-            // Every channel of a layout writes the same interior: the rest stays zero, so it
-            // is zeroed only when the layout changes.
-            if *zeroed_for != Some(layout) {
-                phases.clear();
-                phases.resize(grid.padded_plane(), 0.0);
-                *zeroed_for = Some(layout);
-            }
-            let phases = &mut phases[..grid.padded_plane()];
+            // Every channel of a layout writes the same interior: the rest stays zero.
+            let mut phases = scratch.winograd_phases.borrow_mut();
+            let phases = phases.for_layout(layout, grid.padded_plane());
             split_plane(input.plane(c), is.w, (py, px), grid, phases);
             input_tiles(phases, grid, v_rows);
         })
@@ -170,7 +162,7 @@ pub(super) fn winograd(
         for_each_chunk(v, per_channel, parallel, input_channel);
     }
     let v = &*v;
-    let m = aligned(products, opg * per_channel);
+    let m = grown(products, opg * per_channel);
     let products = DstBlock { ptr: m.as_mut_ptr(), row_stride: per_channel };
     let multiply = |xi: usize| {
         let products = &products;
@@ -203,10 +195,7 @@ pub(super) fn winograd(
     let output_channel = |(o, out): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
             let mut ys = scratch.winograd_outputs.borrow_mut();
-            if ys.len() < OUT_SIDE * OUT_SIDE * width {
-                ys.resize(OUT_SIDE * OUT_SIDE * width, 0.0);
-            }
-            let ys = &mut ys[..OUT_SIDE * OUT_SIDE * width];
+            let ys = grown(&mut ys, OUT_SIDE * OUT_SIDE * width);
             tile_outputs(&m[o * per_channel..][..per_channel], ys);
             output_rows(ys, grid, os, out);
         })
@@ -214,16 +203,12 @@ pub(super) fn winograd(
     for_each_chunk(&mut dst[..opg * plane], plane, parallel, output_channel);
 }
 
-/// Values of a cache line.
-const LINE: usize = 64 / std::mem::size_of::<f32>();
-
-/// `len` values of `buffer` (grown as needed) from its first cache-line boundary on.
-fn aligned(buffer: &mut Vec<f32>, len: usize) -> &mut [f32] {
-    if buffer.len() < len + LINE {
-        buffer.resize(len + LINE, 0.0);
+/// The first `len` values of `buffer`, grown to hold them.
+fn grown(buffer: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buffer.len() < len {
+        buffer.resize(len, 0.0);
     }
-    let skip = buffer.as_ptr().align_offset(64).min(LINE);
-    &mut buffer[skip..skip + len]
+    &mut buffer[..len]
 }
 
 wide_simd! {
@@ -282,18 +267,6 @@ fn split_plane_inline(
             }
         }
     }
-}
-
-/// `LANES` values of `values` from `at` on.
-#[inline(always)]
-fn lanes_at(values: &[f32], at: usize) -> &[f32; LANES] {
-    values[at..at + LANES].try_into().expect("LANES values")
-}
-
-/// `LANES` values of `values` from `at` on, to write.
-#[inline(always)]
-fn lanes_at_mut(values: &mut [f32], at: usize) -> &mut [f32; LANES] {
-    (&mut values[at..at + LANES]).try_into().expect("LANES values")
 }
 
 wide_simd! {

@@ -21,6 +21,19 @@ pub(super) use x86_64 as lanes;
 /// f32 lanes of one AVX-512 register (`lanes::F32x16`).
 pub(super) const LANES: usize = 16;
 
+/// [`LANES`] values of `values` from `at` on, as a fixed-size chunk the plain loops over it
+/// vectorise whole.
+#[inline(always)]
+pub(super) fn lanes_at(values: &[f32], at: usize) -> &[f32; LANES] {
+    values[at..at + LANES].try_into().expect("LANES values")
+}
+
+/// [`lanes_at`], to write.
+#[inline(always)]
+pub(super) fn lanes_at_mut(values: &mut [f32], at: usize) -> &mut [f32; LANES] {
+    (&mut values[at..at + LANES]).try_into().expect("LANES values")
+}
+
 /// Where value `c` of a run of channels sits once each block of 32 is split by parity, as
 /// `lanes::load_bf16_split` splits it: the even ones first, then the odd ones.
 pub(super) fn split_order(c: usize) -> usize {
