@@ -13,7 +13,8 @@
 //!   ([`conv2d_native_into`]); its kernels `depthwise.rs`, `few_outputs.rs`, `per_tap.rs`,
 //!   `winograd.rs` (f32 3x3 by F(4x4, 3x3)),
 //!   `pixel_chunks.rs` (1x1 and im2col in pixel chunks, over `im2col.rs`), on the products of
-//!   `gemm.rs` (f32 `gemm` crate, bf16 [`amx`] tiles), finished by `epilogue.rs`;
+//!   `gemm.rs` (f32 `gemm` crate, bf16 [`amx`] tiles), finished by `epilogue.rs`; layers of
+//!   one input run as one Winograd layer: `siblings.rs`;
 //! - the packed weights both layouts multiply: `packing.rs` ([`PackedConv`], [`LayerWeights`]);
 //! - every buffer reused between calls: `scratch.rs` ([`ConvScratch`], one per caller, and
 //!   the per-thread buffers);
@@ -42,6 +43,7 @@ mod plan;
 mod resize;
 mod scratch;
 mod sgemm;
+mod siblings;
 mod simd;
 mod strategy;
 mod tasks;
@@ -56,7 +58,7 @@ use std::sync::Arc;
 pub use conv::conv2d_native_into;
 pub use packing::{LayerWeights, PackedConv};
 pub use plan::NativePlan;
-pub use resize::resize_bilinear_native_into;
+pub use resize::{resize_bilinear_native, resize_bilinear_native_into};
 pub use scratch::ConvScratch;
 pub use sgemm::{sgemm, SgemmKernels};
 pub(crate) use simd::wide_simd;

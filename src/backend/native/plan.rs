@@ -1,5 +1,5 @@
 //! Runs a plan on the native CPU kernels: every value preallocated when the plan is prepared,
-//! so an inference allocates nothing but its output copies. Besides the whole plan it can run
+//! so an inference allocates nothing but the maps it returns. Besides the whole plan it can run
 //! all but the angle and width heads and then evaluate those at chosen pixels
 //! ([`super::peak_heads`]).
 
@@ -8,10 +8,11 @@ use std::sync::Arc;
 use super::block::{is_inverted_residual, BlockLayer, InvertedResidual};
 use super::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
 use super::peak_heads::{chain_at, FeatureMap};
+use super::siblings::{find_siblings, SiblingConvs};
 use super::team;
 use super::{
-    amx, conv2d_native_into, for_each_chunk, resize_bilinear_native_into, ConvScratch,
-    NativeOptions, PackedConv, Precision,
+    amx, conv2d_native_into, for_each_chunk, resize_bilinear_native, resize_bilinear_native_into,
+    ConvScratch, NativeOptions, PackedConv, Precision,
 };
 use crate::backend::reference::concat::copy_channels_cpu_into;
 use crate::backend::reference::pool::{
@@ -41,6 +42,37 @@ pub struct NativePlan {
     block_bands: Vec<Option<usize>>,
     /// The nodes that run channels-last, and their values.
     channels_last: ChannelsLastLayout,
+    /// Per plan node: the sibling convolutions it starts, run together when a run computes
+    /// all of them (the whole maps: the three heads' first layers).
+    siblings: Vec<Option<SiblingConvs>>,
+    /// Per value: whether it is a map the plan returns, written whole by one resize into a new
+    /// tensor each run and moved out to the caller (no zeroed buffer, no copy); the arena
+    /// holds it only between that resize and the end of the run.
+    handed_out: Vec<bool>,
+}
+
+/// Per value: whether it is a map `plan` returns whose only writer is a planar resize of all
+/// its channels (`channels_last` nodes never write those maps).
+fn handed_out_maps(plan: &Plan, channels_last: &[bool]) -> Vec<bool> {
+    let mut writers = vec![Vec::new(); plan.values.len()];
+    plan.nodes.iter().enumerate().for_each(|(i, n)| writers[n.output().0].push(i));
+    let o = plan.outputs;
+    let returned = [o.confidence, o.angle, o.width];
+    (0..plan.values.len())
+        .map(|v| {
+            let whole_resize = |&i: &usize| match &plan.nodes[i] {
+                Node::Resize { input, output, offset: ChannelOffset(0), .. } => {
+                    plan.values[input.0].c == plan.values[output.0].c
+                        && !channels_last.get(i).copied().unwrap_or(false)
+                }
+                _ => false,
+            };
+            returned.contains(&ValueId(v))
+                && v != plan.input.0
+                && writers[v].len() == 1
+                && writers[v].iter().all(whole_resize)
+        })
+        .collect()
 }
 
 /// Which plan nodes run on channels-last bf16 images ([`channels_last`]), in bf16 on AMX hosts
@@ -303,10 +335,14 @@ impl NativePlan {
     pub fn new(network: &Network, plan: &Plan, options: NativeOptions) -> Self {
         let channels_last = ChannelsLastLayout::new(network, plan, options);
         let block_bands = find_blocks(network, plan, options.threads, &channels_last);
-        // Values only channels-last nodes read keep no planar copy.
+        let siblings = find_siblings(network, plan, options, &channels_last.nodes);
+        let handed_out = handed_out_maps(plan, &channels_last.nodes);
+        // Values only channels-last nodes read keep no planar copy; the maps handed out are
+        // made at each run.
         let planar_shape = |(i, s): (usize, &Shape)| {
-            if channels_last.images.get(i).is_some_and(Option::is_some) && !channels_last.planar[i]
-            {
+            let image_only = channels_last.images.get(i).is_some_and(Option::is_some)
+                && !channels_last.planar[i];
+            if image_only || handed_out[i] {
                 Shape::new(0, 0, 0, 0)
             } else {
                 *s
@@ -330,6 +366,8 @@ impl NativePlan {
             profile: None,
             block_bands,
             channels_last,
+            siblings,
+            handed_out,
         }
     }
 
@@ -353,13 +391,12 @@ impl NativePlan {
     ) -> Result<MapOutputs, BackendError> {
         let on_team = self.on_team();
         team::scope_if(on_team, || {
-            self.execute_nodes(network, plan, input, plan.nodes.iter().enumerate())?;
+            self.execute_nodes(network, plan, input, plan.nodes.iter().enumerate(), true)?;
             let o = plan.outputs;
-            let v = &self.values;
             Ok(MapOutputs {
-                confidence: copy_out(&v[o.confidence.0], on_team)?,
-                angle: copy_out(&v[o.angle.0], on_team)?,
-                width: copy_out(&v[o.width.0], on_team)?,
+                confidence: self.hand_out(o.confidence, on_team)?,
+                angle: self.hand_out(o.angle, on_team)?,
+                width: self.hand_out(o.width, on_team)?,
             })
         })
     }
@@ -373,7 +410,7 @@ impl NativePlan {
         input: &Tensor,
     ) -> Result<Tensor, BackendError> {
         self.execute(network, plan, input, plan.nodes_without_angle_width())?;
-        Ok(self.values[plan.outputs.confidence.0].clone())
+        self.hand_out(plan.outputs.confidence, self.on_team())
     }
 
     /// The angle logits and width at output pixels `(x, y)` of batch item `item`, from the
@@ -431,7 +468,7 @@ impl NativePlan {
         input: &Tensor,
         nodes: impl Iterator<Item = (usize, &'p Node)>,
     ) -> Result<(), BackendError> {
-        team::scope_if(self.on_team(), || self.execute_nodes(network, plan, input, nodes))
+        team::scope_if(self.on_team(), || self.execute_nodes(network, plan, input, nodes, false))
     }
 
     fn execute_nodes<'p>(
@@ -440,6 +477,7 @@ impl NativePlan {
         plan: &Plan,
         input: &Tensor,
         nodes: impl Iterator<Item = (usize, &'p Node)>,
+        all_nodes: bool,
     ) -> Result<(), BackendError> {
         let slot = &mut self.values[plan.input.0];
         if input.shape() != slot.shape() {
@@ -452,12 +490,27 @@ impl NativePlan {
         slot.data_mut().copy_from_slice(input.data());
         self.scratch.next_run();
         let mut inside_block = 0;
+        // Sibling convolutions run at the first of them, where the run computes every node.
+        let mut ran_early: Vec<usize> = Vec::new();
         for (index, node) in nodes {
             if inside_block > 0 {
                 inside_block -= 1;
                 continue;
             }
+            if ran_early.contains(&index) {
+                continue;
+            }
             let started = self.profile.is_some().then(std::time::Instant::now);
+            if let (true, Some(Some(group)), Node::Conv { input, .. }) =
+                (all_nodes, self.siblings.get(index), node)
+            {
+                ran_early.extend(group.nodes.iter().skip(1));
+                self.run_siblings(network, plan, index, *input)?;
+                if let (Some(started), Some(profile)) = (started, &mut self.profile) {
+                    profile[index] += started.elapsed().as_secs_f64();
+                }
+                continue;
+            }
             let block = match (&plan.nodes[index..], self.block_bands.get(index).copied().flatten())
             {
                 (
@@ -532,6 +585,11 @@ impl NativePlan {
                     )
                     .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
                 }
+                (Node::Resize { spec, input, .. }, None) if self.handed_out[out_id.0] => {
+                    resize_bilinear_native(&v[input.0], spec)
+                        .map(|map| out = map)
+                        .map_err(Into::into)
+                }
                 (Node::Resize { spec, input, offset, .. }, None) => {
                     resize_bilinear_native_into(&v[input.0], spec, &mut out, *offset)
                         .map_err(Into::into)
@@ -557,6 +615,58 @@ impl NativePlan {
             result?;
         }
         Ok(())
+    }
+}
+
+impl NativePlan {
+    /// The map `id` for the caller: moved out of the arena where the run made it for the
+    /// caller ([`Self::handed_out`]), else a copy.
+    fn hand_out(&mut self, id: ValueId, parallel: bool) -> Result<Tensor, BackendError> {
+        if self.handed_out[id.0] {
+            let empty = Tensor::zeros(Shape::new(0, 0, 0, 0));
+            Ok(std::mem::replace(&mut self.values[id.0], empty))
+        } else {
+            copy_out(&self.values[id.0], parallel)
+        }
+    }
+
+    /// Runs the sibling convolutions node `first` starts on `input` into their values.
+    fn run_siblings(
+        &mut self,
+        network: &Network,
+        plan: &Plan,
+        first: usize,
+        input: ValueId,
+    ) -> Result<(), BackendError> {
+        let Some(Some(group)) = self.siblings.get(first) else {
+            return Err(BackendError::Graph(format!(
+                "node {first} starts no sibling convolutions"
+            )));
+        };
+        let layers = group.layers(network, plan);
+        // Nodes never read the value they write: move the outputs out while writing.
+        let mut outputs: Vec<Tensor> = group
+            .nodes
+            .iter()
+            .map(|&i| {
+                let slot = &mut self.values[plan.nodes[i].output().0];
+                std::mem::replace(slot, Tensor::zeros(Shape::new(0, 0, 0, 0)))
+            })
+            .collect();
+        let result = group.run_into(
+            &layers,
+            &self.values[input.0],
+            &mut outputs,
+            &mut self.scratch,
+            self.options,
+        );
+        for (&i, out) in group.nodes.iter().zip(outputs) {
+            self.values[plan.nodes[i].output().0] = out;
+        }
+        result.map_err(|e| {
+            let names: Vec<&str> = layers.iter().map(|l| l.name.as_str()).collect();
+            BackendError::Graph(format!("{} (run together): {e}", names.join(", ")))
+        })
     }
 }
 

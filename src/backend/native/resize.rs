@@ -2,6 +2,10 @@
 //! every output row mixes two of those rows. The arithmetic per output value is the twin's
 //! ([`crate::ops::resize::bilinear_sample`]: across, then down, in the same order), so the
 //! results are bitwise equal; the work per value drops from four gathers to one vectorised mix.
+//! [`resize_bilinear_native`] writes a new tensor once, without zeroing it first: the maps a
+//! plan hands its caller.
+
+use std::mem::MaybeUninit;
 
 use super::has_avx2;
 use super::scratch::ThreadScratch;
@@ -21,58 +25,110 @@ pub fn resize_bilinear_native_into(
     let is = input.shape();
     let os = spec.output_shape(is)?;
     check_output("resize_bilinear (native)", os, out.shape(), offset)?;
-    let plane_len = os.h * os.w;
-    if plane_len == 0 || is.c == 0 {
-        return Ok(());
-    }
-    let xs: Vec<_> = (0..os.w).map(|x| source_taps(x, is.w, os.w, spec.alignment)).collect();
-    let ys: Vec<_> = (0..os.h).map(|y| source_taps(y, is.h, os.h, spec.alignment)).collect();
-    let groups = AcrossGroups::new(&xs, is.w);
+    let taps = Taps::new(spec, is, os);
     let total = out.shape();
     for n in 0..is.n {
         let start = total.index(n, offset.0, 0, 0);
-        let planes = &mut out.data_mut()[start..start + is.c * plane_len];
+        let planes = &mut out.data_mut()[start..start + is.c * os.h * os.w];
+        taps.item(input, n, planes);
+    }
+    Ok(())
+}
+
+/// [`resize_bilinear_native_into`] into a new tensor of the output shape, each value written
+/// once: no zeroing first, nor a copy after (the plan's maps for its caller, the angle bins
+/// alone 15 MB at 320x320).
+pub fn resize_bilinear_native(input: &Tensor, spec: &ResizeSpec) -> Result<Tensor, OpError> {
+    let is = input.shape();
+    let os = spec.output_shape(is)?;
+    let taps = Taps::new(spec, is, os);
+    let mut data: Vec<f32> = Vec::with_capacity(os.len());
+    let fresh = &mut data.spare_capacity_mut()[..os.len()];
+    let per_item = is.c * os.h * os.w;
+    for n in 0..is.n {
+        taps.item(input, n, &mut fresh[n * per_item..][..per_item]);
+    }
+    // SAFETY: the items cover the first `os.len()` values, and `Taps::item` writes every value
+    // of its planes (each plane's rows through `down`, which writes each value of its rows).
+    unsafe { data.set_len(os.len()) };
+    Tensor::from_vec(os, data)
+        .map_err(|e| OpError::Shape { op: "resize_bilinear (native)", detail: e.to_string() })
+}
+
+/// The taps of one resize: each output column's and row's two inputs and weights.
+struct Taps {
+    xs: Vec<(usize, usize, f32)>,
+    ys: Vec<(usize, usize, f32)>,
+    groups: Option<AcrossGroups>,
+    is: crate::tensor::Shape,
+    os: crate::tensor::Shape,
+}
+
+impl Taps {
+    fn new(spec: &ResizeSpec, is: crate::tensor::Shape, os: crate::tensor::Shape) -> Self {
+        let xs: Vec<_> = (0..os.w).map(|x| source_taps(x, is.w, os.w, spec.alignment)).collect();
+        let ys: Vec<_> = (0..os.h).map(|y| source_taps(y, is.h, os.h, spec.alignment)).collect();
+        let groups = AcrossGroups::new(&xs, is.w);
+        Self { xs, ys, groups, is, os }
+    }
+
+    /// Batch item `n` of `input` into `planes` (its `c` output planes), every value written.
+    fn item<T: Store>(&self, input: &Tensor, n: usize, planes: &mut [T]) {
+        let (is, os) = (self.is, self.os);
+        let plane_len = os.h * os.w;
+        if plane_len == 0 || is.c == 0 {
+            return;
+        }
         team::for_each_chunk_mut(planes, plane_len, |(c, dst)| {
             ThreadScratch::with(|scratch| {
                 let mut across = scratch.across.borrow_mut();
                 across.resize(is.h * os.w, 0.0);
                 let plane = input.plane(n, c);
-                match &groups {
-                    Some(groups) => {
-                        for (row, src) in
-                            across.chunks_exact_mut(os.w).zip(plane.chunks_exact(is.w))
-                        {
-                            groups.row(src, row);
-                        }
-                        down(&across, &ys, dst);
+                for (row, src) in across.chunks_exact_mut(os.w).zip(plane.chunks_exact(is.w)) {
+                    match &self.groups {
+                        Some(groups) => groups.row(src, row),
+                        None => across_row(src, &self.xs, row),
                     }
-                    None => resize_plane(plane, is.w, &xs, &ys, &mut across, dst),
                 }
+                T::down(&across, &self.ys, dst);
             })
         });
     }
-    Ok(())
+}
+
+/// A value the last pass of a resize writes: a plane's value, or fresh memory it initialises.
+trait Store: Send + Sized {
+    /// Every output row of a plane mixed from two rows of `across` into `dst`, each value of
+    /// `dst` written.
+    fn down(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [Self]);
+    fn set(&mut self, value: f32);
+}
+
+impl Store for f32 {
+    fn down(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [Self]) {
+        down(across, ys, dst)
+    }
+
+    #[inline(always)]
+    fn set(&mut self, value: f32) {
+        *self = value;
+    }
+}
+
+impl Store for MaybeUninit<f32> {
+    fn down(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [Self]) {
+        down_fresh(across, ys, dst)
+    }
+
+    #[inline(always)]
+    fn set(&mut self, value: f32) {
+        self.write(value);
+    }
 }
 
 wide_simd! {
-    /// One plane: every input row across into `across` (`in_h x out_w`), then the rows down into `dst`.
-    fn resize_plane(plane: &[f32], in_w: usize, xs: &[(usize, usize, f32)], ys: &[(usize, usize, f32)], across: &mut [f32], dst: &mut [f32]) => resize_plane_inline
-}
-
-#[inline(always)]
-fn resize_plane_inline(
-    plane: &[f32],
-    in_w: usize,
-    xs: &[(usize, usize, f32)],
-    ys: &[(usize, usize, f32)],
-    across: &mut [f32],
-    dst: &mut [f32],
-) {
-    let out_w = xs.len();
-    for (row, src) in across.chunks_exact_mut(out_w).zip(plane.chunks_exact(in_w)) {
-        mix_across(src, xs, row);
-    }
-    down_inline(across, ys, dst);
+    /// One input row `src` across at the taps `xs` into `row` ([`mix_across`]).
+    fn across_row(src: &[f32], xs: &[(usize, usize, f32)], row: &mut [f32]) => mix_across
 }
 
 /// One input row `src` across at the taps `xs` into `row`, value by value: the twin's
@@ -89,13 +145,18 @@ wide_simd! {
     fn down(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [f32]) => down_inline
 }
 
+wide_simd! {
+    /// [`down`] into fresh memory.
+    fn down_fresh(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [MaybeUninit<f32>]) => down_inline
+}
+
 #[inline(always)]
-fn down_inline(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [f32]) {
+fn down_inline<T: Store>(across: &[f32], ys: &[(usize, usize, f32)], dst: &mut [T]) {
     let out_w = dst.len() / ys.len().max(1);
     for (out, &(y0, y1, fy)) in dst.chunks_exact_mut(out_w).zip(ys) {
         let (top, bottom) = (&across[y0 * out_w..][..out_w], &across[y1 * out_w..][..out_w]);
         for ((o, &t), &b) in out.iter_mut().zip(top).zip(bottom) {
-            *o = (1.0 - fy) * t + fy * b;
+            o.set((1.0 - fy) * t + fy * b);
         }
     }
 }
@@ -207,6 +268,31 @@ impl AcrossGroups {
 mod tests {
     use super::*;
     use crate::ops::resize::CornerAlignment;
+
+    #[test]
+    fn a_new_map_equals_the_resize_into_a_zeroed_one() {
+        use crate::backend::native::test_values::values;
+        use crate::tensor::Shape;
+        let cases = [
+            // The heads' upsampling (shuffled runs where the CPU has AVX2), two items.
+            (Shape::new(2, 3, 20, 20), (80, 80), CornerAlignment::HalfPixel),
+            // Odd sizes with a tail after the runs; corners mapped.
+            (Shape::new(1, 2, 10, 10), (37, 41), CornerAlignment::Corners),
+            // Downsampling: the scalar pass across.
+            (Shape::new(1, 4, 64, 48), (16, 12), CornerAlignment::HalfPixel),
+            // Nothing to write.
+            (Shape::new(1, 0, 8, 8), (16, 16), CornerAlignment::HalfPixel),
+        ];
+        for (is, (out_h, out_w), alignment) in cases {
+            let input = Tensor::from_vec(is, values(is.len(), is.len() as u32)).unwrap();
+            let spec = ResizeSpec { out_h, out_w, alignment };
+            let fresh = resize_bilinear_native(&input, &spec).unwrap();
+            let mut zeroed = Tensor::zeros(spec.output_shape(is).unwrap());
+            resize_bilinear_native_into(&input, &spec, &mut zeroed, ChannelOffset(0)).unwrap();
+            assert_eq!(fresh.shape(), zeroed.shape(), "{is} to {out_h}x{out_w}");
+            assert_eq!(fresh.data(), zeroed.data(), "{is} to {out_h}x{out_w}");
+        }
+    }
 
     #[test]
     fn upsampling_runs_shuffled_where_the_cpu_has_avx2() {

@@ -130,12 +130,31 @@ pub(super) fn winograd(
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
+    let planes = input.spec.out_per_group() * input.os.h * input.os.w;
+    winograd_outputs(input, u, &mut [&mut dst[..planes]], scratch, threads);
+}
+
+/// [`winograd`] of several layers at once that read one input and differ only in their
+/// outputs (the three heads' first layers): `u` is [`transform_weights`] of their weights
+/// stacked output after output (`Σ opg` outputs), `dsts` each layer's output planes in that
+/// order (`opg` planes of `os` each, `input.spec` the first layer's). One product per
+/// position for all of them reads the transformed input once, where one per layer read it
+/// once each.
+pub(super) fn winograd_outputs(
+    input: GroupInput,
+    u: &[f32],
+    dsts: &mut [&mut [f32]],
+    scratch: &mut ConvScratch,
+    threads: usize,
+) {
     let GroupInput { is, os, spec, .. } = input;
     let (py, px) = spec.padding;
-    let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
+    let ipg = spec.in_per_group();
     assert!(spec.kernel == (3, 3) && spec.stride == (1, 1) && spec.dilation == (1, 1));
     let plane = os.h * os.w;
-    assert!(u.len() == POSITIONS * opg * ipg && dst.len() >= opg * plane);
+    assert!(dsts.iter().all(|dst| dst.len().is_multiple_of(plane)));
+    let opg: usize = dsts.iter().map(|dst| dst.len() / plane).sum();
+    assert!(u.len() == POSITIONS * opg * ipg);
     // Tiles of the last row and column may reach past the output: the padded input is large
     // enough for whole tiles (oh + 2 <= 4 th + 2, and oh + 2 = ih + 2 py).
     let grid = Grid::of(os);
@@ -192,7 +211,7 @@ pub(super) fn winograd(
     };
     for_each_index(POSITIONS, parallel, multiply);
     let m = &*m;
-    let output_channel = |(o, out): (usize, &mut [f32])| {
+    let output_channel = |m: &[f32], (o, out): (usize, &mut [f32])| {
         ThreadScratch::with(|scratch| {
             let mut ys = scratch.winograd_outputs.borrow_mut();
             let ys = grown(&mut ys, OUT_SIDE * OUT_SIDE * width);
@@ -200,7 +219,13 @@ pub(super) fn winograd(
             output_rows(ys, grid, os, out);
         })
     };
-    for_each_chunk(&mut dst[..opg * plane], plane, parallel, output_channel);
+    let mut first = 0;
+    for dst in dsts {
+        let planes = dst.len() / plane;
+        let m = &m[first * per_channel..][..planes * per_channel];
+        for_each_chunk(dst, plane, parallel, |(o, out)| output_channel(m, (o, out)));
+        first += planes;
+    }
 }
 
 /// The first `len` values of `buffer`, grown to hold them.
