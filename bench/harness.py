@@ -6,8 +6,9 @@ TRIGRASP_CPU_POOL=rayon against the spinning team), trigrasp on the software ada
 ONNX export of the PyTorch twin, the Python peers (bench/peers.py: PyTorch, then ONNX Runtime
 and OpenVINO f32 and bf16 on the exported file), the AVX2-only rows (trigrasp with TRIGRASP_SIMD=narrow,
 OpenVINO f32 with ONEDNN_MAX_CPU_ISA=AVX2, PyTorch eager fp32 with ATEN_CPU_CAPABILITY=avx2; each
-reporting the kernels it ran), then `trigrasp serve` under wrk at concurrency
-1 and 8. Each process's peak RSS comes from wait4; the server's from its /proc status (VmHWM).
+reporting the kernels it ran), the rows the targets compare again in back-to-back rounds
+(--rematch-rounds, default 3: the verdicts take the median round's ratio), then `trigrasp serve`
+under wrk at concurrency 1 and 8. Each process's peak RSS comes from wait4; the server's from its /proc status (VmHWM).
 Writes OUT/benchmarks.md and OUT/benchmarks.json and prints the table. Run it through bench/run,
 which makes the venv, installs wrk and builds the release binary.
 """
@@ -21,6 +22,7 @@ import platform
 import shlex
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -199,6 +201,8 @@ class Bench:
         self.avx2_report: dict | None = None
         self.http: dict = {}
         self.scales: list[dict] = []
+        # The target rows measured again back to back (run_rematches): per round, row -> median ms.
+        self.rematch_rounds: list[dict[str, float]] = []
         self.notes: list[str] = []
         runtime = Path(tempfile.mkdtemp(prefix="bench-xdg-"))
         runtime.chmod(0o700)
@@ -221,12 +225,15 @@ class Bench:
             return None
         return child.stdout.splitlines()[0].removeprefix("adapter: ").strip()
 
-    def trigrasp_model(self, name: str, backend: str, runs: int, warmup: int, extra: list[str],
-                       env: dict | None = None) -> dict | None:
+    def trigrasp_child(self, backend: str, runs: int, warmup: int, extra: list[str], env: dict | None = None) -> Child:
         a = self.args
         cmd = [self.trigrasp, "bench", "model", "--backend", backend, "--size", str(a.size), "--runs", str(runs),
                "--warmup", str(warmup), "--image", str(a.frame), "--json", *extra]
-        child = run_child(cmd, a.timeout, {**self.env, **(env or {})})
+        return run_child(cmd, a.timeout, {**self.env, **(env or {})})
+
+    def trigrasp_model(self, name: str, backend: str, runs: int, warmup: int, extra: list[str],
+                       env: dict | None = None) -> dict | None:
+        child = self.trigrasp_child(backend, runs, warmup, extra, env)
         if child.rc != 0:
             self.record(name, child, {"error": child.failure()})
             return None
@@ -331,8 +338,8 @@ class Bench:
                     log(f"  {report['backend']}, heads {r['heads']}, scales {r['scales']}: {r['median_ms']:.2f} ms, "
                         f"{r['ratio_to_one_scale']:.2f}x, {r['ms_per_extra_scale']:.2f} ms per extra scale")
 
-    def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None,
-             env: dict | None = None) -> None:
+    def peer_result(self, name: str, system: str, extra: list[str], timeout: float | None = None,
+                    env: dict | None = None) -> tuple[Child, dict]:
         a = self.args
         cmd = [sys.executable, str(ROOT / "bench" / "peers.py"), "run", system, "--weights", str(a.weights),
                "--input", str(self.input), "--size", str(a.size), "--reference", str(self.reference),
@@ -343,6 +350,11 @@ class Bench:
             result = child.json()
         except ValueError as e:
             result = {"error": f"{child.failure()} ({e})"[:2000]}
+        return child, result
+
+    def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None,
+             env: dict | None = None) -> None:
+        child, result = self.peer_result(name, system, extra, timeout, env)
         fields = {k: v for k, v in result.items() if k not in ("system", "traceback")}
         for first in ("unsupported", "error"):
             if first in result:
@@ -368,6 +380,7 @@ class Bench:
         exporter = child.json()
         self.notes.append(f"ONNX model exported from the PyTorch twin by torch.onnx's {exporter['exporter']} exporter "
                           f"(torch {exporter['torch']}) in {child.wall_s:.0f} s; ONNX Runtime and OpenVINO read this one file.")
+        self.onnx = onnx
         self.peer(ONNXRUNTIME, "onnxruntime", ["--onnx", str(onnx)])
         self.peer(OPENVINO_F32, "openvino-f32", ["--onnx", str(onnx)])
         self.peer(OPENVINO_BF16, "openvino-bf16", ["--onnx", str(onnx)])
@@ -396,6 +409,63 @@ class Bench:
                 self.systems[TRIGRASP_AVX2_PEAKS] = {**spread_of(peaks), "peak_rss_mib": row["peak_rss_mib"]}
         self.peer(OPENVINO_F32_AVX2, "openvino-f32", ["--onnx", str(onnx)], env=AVX2_LIMITS[OPENVINO_F32_AVX2])
         self.peer(TORCH_EAGER_AVX2, "torch-eager", [], env=AVX2_LIMITS[TORCH_EAGER_AVX2])
+
+    def run_rematches(self) -> None:
+        """The rows the targets compare, measured again in back-to-back rounds: in each round, each trigrasp
+        process next to the peers it is judged against (first in odd rounds, last in even ones). On a shared machine
+        whose speed drifts over the minutes between the table's rows, each round's ratio compares runs seconds apart;
+        the verdicts take the median round."""
+        a = self.args
+        onnx = getattr(self, "onnx", None)
+        on_onnx = ["--onnx", str(onnx)]
+        # (trigrasp's extra args, env, {report part -> row}), then its peers: (row, system, extra, env, timeout).
+        groups: list[tuple[tuple[list[str], dict | None, dict[str, str]], list[tuple]]] = [
+            ((["--precision", "bf16"], None, {"dense": TRIGRASP_BF16, "peaks": TRIGRASP_BF16_PEAKS}),
+             [(OPENVINO_BF16, "openvino-bf16", on_onnx, None, None)]
+             + ([] if a.no_compile else [(TORCH_COMPILED, "torch-compile-bf16", [], None, a.compile_timeout)])),
+            ((["--precision", "f32"], None, {"dense": TRIGRASP_CPU}),
+             [(OPENVINO_F32, "openvino-f32", on_onnx, None, None), (ONNXRUNTIME, "onnxruntime", on_onnx, None, None)]),
+        ]
+        if not a.no_avx2:
+            groups.append(((["--precision", "f32"], AVX2_LIMITS[TRIGRASP_AVX2], {"dense": TRIGRASP_AVX2}),
+                           [(OPENVINO_F32_AVX2, "openvino-f32", on_onnx, AVX2_LIMITS[OPENVINO_F32_AVX2], None),
+                            (TORCH_EAGER_AVX2, "torch-eager", [], AVX2_LIMITS[TORCH_EAGER_AVX2], None)]))
+        # Only rows the table measured (the ONNX peers only where the export ran).
+        measured = lambda row: "median_ms" in self.systems.get(row, {})  # noqa: E731
+        groups = [(ours, [p for p in peers if measured(p[0]) and (onnx or p[2] != on_onnx)])
+                  for ours, peers in groups if all(measured(r) for r in ours[2].values())]
+        groups = [(ours, peers) for ours, peers in groups if peers]
+
+        def measure_ours(extra: list[str], env: dict | None, rows: dict[str, str], medians: dict[str, float]) -> None:
+            log(f"rematch: trigrasp bench model {' '.join(extra)}" + (" (AVX2 only)" if env else ""))
+            child = self.trigrasp_child("cpu", a.runs, a.warmup, [*extra, "--layer-runs", "0", "--gemm-size", "0"], env)
+            if child.rc != 0:
+                return
+            backend = child.json()["backends"][0]
+            parts = {"dense": backend, "peaks": backend.get("heads_at_peaks") or {}}
+            for part, row in rows.items():
+                if "median_ms" in parts[part]:
+                    medians[row] = parts[part]["median_ms"]
+
+        def measure_peer(name: str, system: str, extra: list[str], env: dict | None, timeout: float | None,
+                         medians: dict[str, float]) -> None:
+            _, result = self.peer_result(f"rematch: {name}", system, extra, timeout, env)
+            if "median_ms" in result:
+                medians[name] = result["median_ms"]
+
+        for r in range(a.rematch_rounds if groups else 0):
+            medians: dict[str, float] = {}
+            for ours, peers in groups:
+                steps = [lambda: measure_ours(*ours, medians)] + \
+                        [lambda p=p: measure_peer(*p, medians) for p in peers]
+                for step in (steps if r % 2 == 0 else steps[::-1]):
+                    step()
+            log(f"rematch round {r + 1}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in medians.items()))
+            self.rematch_rounds.append(medians)
+
+    def paired(self, ours: str, peer: str) -> list[float]:
+        """The peer's median over trigrasp's in each rematch round that measured both."""
+        return [m[peer] / m[ours] for m in self.rematch_rounds if ours in m and peer in m]
 
     # ------------------------------------------------------------ HTTP
 
@@ -546,6 +616,20 @@ def ratio_said(peer_ms: float, ours_ms: float) -> str:
         (f"trigrasp {r:.2f}x faster)" if r >= 1 else f"the peer {1 / r:.2f}x faster)")
 
 
+def judged_ratio(bench: "Bench", ours_name: str, peer_name: str) -> tuple[float, str]:
+    """The ratio a target is judged by, and how it was measured: the median round of the back-to-back rematch
+    where it ran (the table's one-shot ratio said beside it), else the table's rows."""
+    ours, peer = bench.systems[ours_name]["median_ms"], bench.systems[peer_name]["median_ms"]
+    rounds = bench.paired(ours_name, peer_name)
+    if not rounds:
+        return peer / ours, ratio_said(peer, ours)
+    judged = statistics.median(rounds)
+    who = f"trigrasp {judged:.2f}x faster" if judged >= 1 else f"the peer {1 / judged:.2f}x faster"
+    return judged, (f"{judged:.2f}x, the median of {len(rounds)} back-to-back rounds "
+                    f"({', '.join(f'{x:.2f}' for x in rounds)}: {who}); the table's rows alone give "
+                    + ratio_said(peer, ours))
+
+
 def held_back(stage: dict | None, table: str, where: str = "") -> str:
     """What a missed target's line adds: the largest stage of `table`, or that there is none."""
     if not stage:
@@ -580,8 +664,8 @@ def runtime_verdicts(bench: Bench, table: str = "the stage table below") -> list
         if not (peer and "median_ms" in peer):
             lines.append(f"{head}: not judged, {unmeasured(peer_name, peer)}")
             continue
-        said = ratio_said(peer["median_ms"], ours["median_ms"])
-        if peer["median_ms"] / ours["median_ms"] >= target:
+        ratio, said = judged_ratio(bench, ours_name, peer_name)
+        if ratio >= target:
             lines.append(f"{head}: **met**, {said}")
             continue
         line = f"{head}: **missed**, {said}" + held_back(stage, table)
@@ -617,9 +701,10 @@ def isa_evidence(name: str, s: dict) -> str:
     return "-"
 
 
-def avx2_verdict(systems: dict, report: dict | None) -> str:
+def avx2_verdict(bench: "Bench") -> str:
     """The AVX2-only target: trigrasp (whole maps, TRIGRASP_SIMD=narrow) against the best peer run
-    under the same limit; a miss names the largest stage of that run's stage table (`report`)."""
+    under the same limit (the fastest in the table); a miss names the largest stage of that run's stage table."""
+    systems, report = bench.systems, bench.avx2_report
     ours = systems.get(TRIGRASP_AVX2)
     peers = {k: v for k, v in systems.items()
              if k.endswith(AVX2_SUFFIX) and not k.startswith("trigrasp") and "median_ms" in v}
@@ -629,8 +714,9 @@ def avx2_verdict(systems: dict, report: dict | None) -> str:
     if not peers:
         return f"{head}: not judged, no limited peer was measured (see notes)"
     best = min(peers, key=lambda k: peers[k]["median_ms"])
-    said = f"`{best}`, " + ratio_said(peers[best]["median_ms"], ours["median_ms"])
-    if peers[best]["median_ms"] >= ours["median_ms"]:
+    ratio, said = judged_ratio(bench, TRIGRASP_AVX2, best)
+    said = f"`{best}`, {said}"
+    if ratio >= 1:
         return f"{head}: **met**, {said}"
     return f"{head}: **missed**, {said}" + held_back(largest_stage(report), "the AVX2-only run's stage table",
                                                         ", in the detector's inference")
@@ -681,7 +767,23 @@ def avx2_section(bench: "Bench") -> list[str]:
             continue
         L.append(f"| {name} | {env} | {isa_evidence(name, s)} | {s['median_ms']:.2f} | {s['p90_ms']:.2f} "
                  f"| {s['runs']} | {fmt(s.get('max_abs_diff'))} |")
-    L += ["", f"- {avx2_verdict(systems, bench.avx2_report)}."]
+    L += ["", f"- {avx2_verdict(bench)}."]
+    return L
+
+
+def rematch_table(bench: "Bench") -> list[str]:
+    """The back-to-back rounds the targets are judged by: each round's median per row."""
+    rounds = bench.rematch_rounds
+    if not rounds:
+        return ["", "No back-to-back rounds ran (`--rematch-rounds 0`, or a row they need was not measured): the "
+                "targets are judged by the table's rows."]
+    rows = list(dict.fromkeys(k for m in rounds for k in m))
+    L = ["", f"The targets' rows in {len(rounds)} back-to-back rounds (median ms of {bench.args.runs} runs after "
+         f"{bench.args.warmup} warm-ups each, a process per row as in the table):", "",
+         "| row | " + " | ".join(f"round {i + 1}" for i in range(len(rounds))) + " |",
+         "|---|" + "---:|" * len(rounds)]
+    for row in rows:
+        L.append(f"| {row} | " + " | ".join(fmt(m.get(row)) for m in rounds) + " |")
     return L
 
 
@@ -797,13 +899,17 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
           "(`src/backend/native/peak_heads.rs`; `trigrasp eval` gives identical per-image results with `--heads dense`). "
           "The peers compute the whole maps; the rows above them compare like with like."]
     L += ["", "## Against the strongest CPU runtime: OpenVINO",
-          "The targets of the issue \"CPU speed against the strongest CPU runtime\", each computed from two rows of the "
-          "table above (this one run): ratio = the peer's median / trigrasp's, above 1 when trigrasp is faster. OpenVINO "
+          "The targets of the issue \"CPU speed against the strongest CPU runtime\", each a ratio of two of this run's "
+          "medians: the peer's / trigrasp's, above 1 when trigrasp is faster. Each target is judged by the median of the "
+          "back-to-back rounds below (both systems measured again seconds apart, trigrasp first in odd rounds and last in "
+          "even ones, so that the machine's drift over the minutes between the table's rows does not decide it); the "
+          "ratio of the table's own rows is given beside it. OpenVINO "
           "reads the same ONNX file as ONNX Runtime and gets the same input tensor, compiled for the CPU with "
           f"`PERFORMANCE_HINT=LATENCY`, `INFERENCE_NUM_THREADS={a.threads}` and `INFERENCE_PRECISION_HINT` f32 or bf16. "
           "A missed target names the stage that holds trigrasp back: the largest stage of the stage table below "
           "(the detector's inference in that precision).", ""]
     L += [f"- {v}." for v in runtime_verdicts(bench)]
+    L += rematch_table(bench)
     if (hv := http_verdict(bench.http)) is not None:
         L.append(f"- {hv}.")
     L += avx2_section(bench)
@@ -956,6 +1062,8 @@ def main() -> int:
     ap.add_argument("--no-avx2", action="store_true", help="skip the AVX2-only rows (trigrasp, OpenVINO, PyTorch limited)")
     ap.add_argument("--no-pools", action="store_true", help="skip the trigrasp rows rerun on rayon's pool (TRIGRASP_CPU_POOL=rayon)")
     ap.add_argument("--scales-runs", type=int, help="timed detections per scale set (default 20; quick 3)")
+    ap.add_argument("--rematch-rounds", type=int,
+                    help="back-to-back rounds of the targets' rows the verdicts are judged by (default 3; quick 1; 0: none)")
     ap.add_argument("--runs", type=int, help="timed forward passes per system (default 100; quick 5)")
     ap.add_argument("--warmup", type=int, help="untimed passes first (default 10; quick 2)")
     ap.add_argument("--software-runs", type=int, help="timed passes on the software adapter (default 3; quick 1)")
@@ -972,7 +1080,7 @@ def main() -> int:
     args = ap.parse_args()
     q = args.quick
     for name, full, quick in (("runs", 100, 5), ("warmup", 10, 2), ("software_runs", 3, 1), ("layer_runs", 10, 2),
-                              ("http_seconds", 20, 3), ("scales_runs", 20, 3)):
+                              ("http_seconds", 20, 3), ("scales_runs", 20, 3), ("rematch_rounds", 3, 1)):
         if getattr(args, name) is None:
             setattr(args, name, quick if q else full)
     args.http_warmup = 1 if q else 3
@@ -992,6 +1100,7 @@ def main() -> int:
     else:
         bench.run_scales()
     bench.run_peers()
+    bench.run_rematches()
     if args.no_http:
         bench.notes.append("The HTTP benchmark was skipped (--no-http).")
     else:
@@ -1004,7 +1113,8 @@ def main() -> int:
     wall = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "benchmarks.md").write_text(render(bench, m, command, started, wall))
-    results = {**bench.systems, **({"multi_scale": bench.scales} if bench.scales else {})}
+    results = {**bench.systems, **({"multi_scale": bench.scales} if bench.scales else {}),
+               **({"rematch_rounds": bench.rematch_rounds} if bench.rematch_rounds else {})}
     (args.out / "benchmarks.json").write_text(json.dumps(results, indent=2) + "\n")
     print(summary(bench))
     log(f"wrote {args.out / 'benchmarks.md'} and {args.out / 'benchmarks.json'} in {wall / 60:.1f} min")
