@@ -7,7 +7,7 @@ ONNX export of the PyTorch twin, the Python peers (bench/peers.py: PyTorch, then
 and OpenVINO f32 and bf16 on the exported file), the AVX2-only rows (trigrasp with TRIGRASP_SIMD=narrow,
 OpenVINO f32 with ONEDNN_MAX_CPU_ISA=AVX2, PyTorch eager fp32 with ATEN_CPU_CAPABILITY=avx2; each
 reporting the kernels it ran), the rows the targets compare again in back-to-back rounds
-(--rematch-rounds, default 3: the verdicts take the median round's ratio), then `trigrasp serve`
+(--rematch-rounds, default 5: the verdicts take the median round's ratio), then `trigrasp serve`
 under wrk at concurrency 1 and 8. Each process's peak RSS comes from wait4; the server's from its /proc status (VmHWM).
 Writes OUT/benchmarks.md and OUT/benchmarks.json and prints the table. Run it through bench/run,
 which makes the venv, installs wrk and builds the release binary.
@@ -1063,7 +1063,7 @@ def main() -> int:
     ap.add_argument("--no-pools", action="store_true", help="skip the trigrasp rows rerun on rayon's pool (TRIGRASP_CPU_POOL=rayon)")
     ap.add_argument("--scales-runs", type=int, help="timed detections per scale set (default 20; quick 3)")
     ap.add_argument("--rematch-rounds", type=int,
-                    help="back-to-back rounds of the targets' rows the verdicts are judged by (default 3; quick 1; 0: none)")
+                    help="back-to-back rounds of the targets' rows the verdicts are judged by (default 5; quick 1; 0: none)")
     ap.add_argument("--runs", type=int, help="timed forward passes per system (default 100; quick 5)")
     ap.add_argument("--warmup", type=int, help="untimed passes first (default 10; quick 2)")
     ap.add_argument("--software-runs", type=int, help="timed passes on the software adapter (default 3; quick 1)")
@@ -1080,7 +1080,7 @@ def main() -> int:
     args = ap.parse_args()
     q = args.quick
     for name, full, quick in (("runs", 100, 5), ("warmup", 10, 2), ("software_runs", 3, 1), ("layer_runs", 10, 2),
-                              ("http_seconds", 20, 3), ("scales_runs", 20, 3), ("rematch_rounds", 3, 1)):
+                              ("http_seconds", 20, 3), ("scales_runs", 20, 3), ("rematch_rounds", 5, 1)):
         if getattr(args, name) is None:
             setattr(args, name, quick if q else full)
     args.http_warmup = 1 if q else 3
