@@ -930,7 +930,7 @@ def render(bench: Bench, m: dict, command: str, started: datetime, wall_s: float
     L += [f"- {v}." for v in runtime_verdicts(bench)]
     L += rematch_table(bench)
     if (hv := http_verdict(bench.http)) is not None:
-        L.append(f"- {hv}.")
+        L += ["", f"- {hv}."]
     L += avx2_section(bench)
     L += pool_section(bench)
     cpu = next((b for b in rep.get("backends", []) if b["backend"] == "cpu"), None)
