@@ -57,6 +57,17 @@ AVX2_LIMITS = {
     OPENVINO_F32_AVX2: {"ONEDNN_MAX_CPU_ISA": "AVX2"},
     TORCH_EAGER_AVX2: {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2"},
 }
+# Each peer row: the bench/peers.py system that measures it, whether it reads the ONNX export, and its environment.
+PEER_ROWS: dict[str, tuple[str, bool, dict | None]] = {
+    "pytorch eager fp32": ("torch-eager", False, None),
+    "pytorch eager fp32 channels-last": ("torch-eager-cl", False, None),
+    TORCH_COMPILED: ("torch-compile-bf16", False, None),
+    ONNXRUNTIME: ("onnxruntime", True, None),
+    OPENVINO_F32: ("openvino-f32", True, None),
+    OPENVINO_BF16: ("openvino-bf16", True, None),
+    OPENVINO_F32_AVX2: ("openvino-f32", True, AVX2_LIMITS[OPENVINO_F32_AVX2]),
+    TORCH_EAGER_AVX2: ("torch-eager", False, AVX2_LIMITS[TORCH_EAGER_AVX2]),
+}
 # The native kernels' loops on rayon's pool instead of trigrasp's spinning team: their own table.
 POOL_SUFFIX = ", rayon pool"
 POOL_ROWS = {  # team row -> the same run on rayon's pool
@@ -207,6 +218,8 @@ class Bench:
         runtime = Path(tempfile.mkdtemp(prefix="bench-xdg-"))
         runtime.chmod(0o700)
         self.env = {"XDG_RUNTIME_DIR": os.environ.get("XDG_RUNTIME_DIR", str(runtime))}
+        # The ONNX export the ONNX peers read, once run_peers has made it.
+        self.onnx: Path | None = None
 
     def record(self, name: str, child: Child, fields: dict) -> None:
         self.systems[name] = {**fields, "peak_rss_mib": round(child.peak_rss_mib, 1)}
@@ -338,23 +351,25 @@ class Bench:
                     log(f"  {report['backend']}, heads {r['heads']}, scales {r['scales']}: {r['median_ms']:.2f} ms, "
                         f"{r['ratio_to_one_scale']:.2f}x, {r['ms_per_extra_scale']:.2f} ms per extra scale")
 
-    def peer_result(self, name: str, system: str, extra: list[str], timeout: float | None = None,
-                    env: dict | None = None) -> tuple[Child, dict]:
+    def peer_result(self, name: str, label: str | None = None) -> tuple[Child, dict]:
+        """Peer row `name` (PEER_ROWS) measured once, logged as `label`."""
         a = self.args
+        system, reads_onnx, env = PEER_ROWS[name]
+        extra = ["--onnx", str(self.onnx)] if reads_onnx else []
+        timeout = a.compile_timeout if name == TORCH_COMPILED else a.timeout
         cmd = [sys.executable, str(ROOT / "bench" / "peers.py"), "run", system, "--weights", str(a.weights),
                "--input", str(self.input), "--size", str(a.size), "--reference", str(self.reference),
                "--threads", str(a.threads), "--warmup", str(a.warmup), "--runs", str(a.runs), *extra]
-        log(f"{name} ({system})" + (f" with {' '.join(f'{k}={v}' for k, v in env.items())}" if env else ""))
-        child = run_child(cmd, timeout or a.timeout, env)
+        log(f"{label or name} ({system})" + (f" with {' '.join(f'{k}={v}' for k, v in env.items())}" if env else ""))
+        child = run_child(cmd, timeout, env)
         try:
             result = child.json()
         except ValueError as e:
             result = {"error": f"{child.failure()} ({e})"[:2000]}
         return child, result
 
-    def peer(self, name: str, system: str, extra: list[str], timeout: float | None = None,
-             env: dict | None = None) -> None:
-        child, result = self.peer_result(name, system, extra, timeout, env)
+    def peer(self, name: str) -> None:
+        child, result = self.peer_result(name)
         fields = {k: v for k, v in result.items() if k not in ("system", "traceback")}
         for first in ("unsupported", "error"):
             if first in result:
@@ -363,12 +378,12 @@ class Bench:
 
     def run_peers(self) -> None:
         a = self.args
-        self.peer("pytorch eager fp32", "torch-eager", [])
-        self.peer("pytorch eager fp32 channels-last", "torch-eager-cl", [])
+        self.peer("pytorch eager fp32")
+        self.peer("pytorch eager fp32 channels-last")
         if a.no_compile:
             self.notes.append("PyTorch compiled bf16 was skipped (--no-compile).")
         else:
-            self.peer(TORCH_COMPILED, "torch-compile-bf16", [], timeout=a.compile_timeout)
+            self.peer(TORCH_COMPILED)
         onnx = self.scratch / f"gnac-{a.size}.onnx"
         log("exporting the PyTorch twin to ONNX")
         child = run_child([sys.executable, str(ROOT / "bench" / "peers.py"), "export", "--weights", str(a.weights),
@@ -381,15 +396,15 @@ class Bench:
         self.notes.append(f"ONNX model exported from the PyTorch twin by torch.onnx's {exporter['exporter']} exporter "
                           f"(torch {exporter['torch']}) in {child.wall_s:.0f} s; ONNX Runtime and OpenVINO read this one file.")
         self.onnx = onnx
-        self.peer(ONNXRUNTIME, "onnxruntime", ["--onnx", str(onnx)])
-        self.peer(OPENVINO_F32, "openvino-f32", ["--onnx", str(onnx)])
-        self.peer(OPENVINO_BF16, "openvino-bf16", ["--onnx", str(onnx)])
+        self.peer(ONNXRUNTIME)
+        self.peer(OPENVINO_F32)
+        self.peer(OPENVINO_BF16)
         if a.no_avx2:
             self.notes.append("The AVX2-only rows were skipped (--no-avx2).")
         else:
-            self.run_avx2(onnx)
+            self.run_avx2()
 
-    def run_avx2(self, onnx: Path) -> None:
+    def run_avx2(self) -> None:
         """The issue's AVX2-only target: each system limited to AVX2 as far as it can be (AVX2_LIMITS),
         with what each reports of the kernels it then ran, so the limit is shown and not assumed."""
         a = self.args
@@ -407,8 +422,8 @@ class Bench:
             peaks = report["backends"][0].get("heads_at_peaks")
             if peaks:
                 self.systems[TRIGRASP_AVX2_PEAKS] = {**spread_of(peaks), "peak_rss_mib": row["peak_rss_mib"]}
-        self.peer(OPENVINO_F32_AVX2, "openvino-f32", ["--onnx", str(onnx)], env=AVX2_LIMITS[OPENVINO_F32_AVX2])
-        self.peer(TORCH_EAGER_AVX2, "torch-eager", [], env=AVX2_LIMITS[TORCH_EAGER_AVX2])
+        self.peer(OPENVINO_F32_AVX2)
+        self.peer(TORCH_EAGER_AVX2)
 
     def run_rematches(self) -> None:
         """The rows the targets compare, measured again in back-to-back rounds: in each round, each trigrasp
@@ -416,23 +431,18 @@ class Bench:
         whose speed drifts over the minutes between the table's rows, each round's ratio compares runs seconds apart;
         the verdicts take the median round."""
         a = self.args
-        onnx = getattr(self, "onnx", None)
-        on_onnx = ["--onnx", str(onnx)]
-        # (trigrasp's extra args, env, {report part -> row}), then its peers: (row, system, extra, env, timeout).
-        groups: list[tuple[tuple[list[str], dict | None, dict[str, str]], list[tuple]]] = [
+        # (trigrasp's extra args, env, {report part -> row}), then the peer rows it is judged against.
+        groups: list[tuple[tuple[list[str], dict | None, dict[str, str]], list[str]]] = [
             ((["--precision", "bf16"], None, {"dense": TRIGRASP_BF16, "peaks": TRIGRASP_BF16_PEAKS}),
-             [(OPENVINO_BF16, "openvino-bf16", on_onnx, None, None)]
-             + ([] if a.no_compile else [(TORCH_COMPILED, "torch-compile-bf16", [], None, a.compile_timeout)])),
-            ((["--precision", "f32"], None, {"dense": TRIGRASP_CPU}),
-             [(OPENVINO_F32, "openvino-f32", on_onnx, None, None), (ONNXRUNTIME, "onnxruntime", on_onnx, None, None)]),
+             [OPENVINO_BF16] + ([] if a.no_compile else [TORCH_COMPILED])),
+            ((["--precision", "f32"], None, {"dense": TRIGRASP_CPU}), [OPENVINO_F32, ONNXRUNTIME]),
         ]
         if not a.no_avx2:
             groups.append(((["--precision", "f32"], AVX2_LIMITS[TRIGRASP_AVX2], {"dense": TRIGRASP_AVX2}),
-                           [(OPENVINO_F32_AVX2, "openvino-f32", on_onnx, AVX2_LIMITS[OPENVINO_F32_AVX2], None),
-                            (TORCH_EAGER_AVX2, "torch-eager", [], AVX2_LIMITS[TORCH_EAGER_AVX2], None)]))
+                           [OPENVINO_F32_AVX2, TORCH_EAGER_AVX2]))
         # Only rows the table measured (the ONNX peers only where the export ran).
         measured = lambda row: "median_ms" in self.systems.get(row, {})  # noqa: E731
-        groups = [(ours, [p for p in peers if measured(p[0]) and (onnx or p[2] != on_onnx)])
+        groups = [(ours, [p for p in peers if measured(p) and (self.onnx or not PEER_ROWS[p][1])])
                   for ours, peers in groups if all(measured(r) for r in ours[2].values())]
         groups = [(ours, peers) for ours, peers in groups if peers]
 
@@ -447,9 +457,8 @@ class Bench:
                 if "median_ms" in parts[part]:
                     medians[row] = parts[part]["median_ms"]
 
-        def measure_peer(name: str, system: str, extra: list[str], env: dict | None, timeout: float | None,
-                         medians: dict[str, float]) -> None:
-            _, result = self.peer_result(f"rematch: {name}", system, extra, timeout, env)
+        def measure_peer(name: str, medians: dict[str, float]) -> None:
+            _, result = self.peer_result(name, f"rematch: {name}")
             if "median_ms" in result:
                 medians[name] = result["median_ms"]
 
@@ -457,7 +466,7 @@ class Bench:
             medians: dict[str, float] = {}
             for ours, peers in groups:
                 steps = [lambda: measure_ours(*ours, medians)] + \
-                        [lambda p=p: measure_peer(*p, medians) for p in peers]
+                        [lambda p=p: measure_peer(p, medians) for p in peers]
                 for step in (steps if r % 2 == 0 else steps[::-1]):
                     step()
             log(f"rematch round {r + 1}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in medians.items()))

@@ -138,6 +138,14 @@ impl Plan {
         self.nodes.iter().enumerate().filter(move |(i, _)| !a.contains(i) && !w.contains(i))
     }
 
+    /// Per value, the nodes that write it, in plan order (several for a concatenation, none
+    /// for the input).
+    pub fn writers(&self) -> Vec<Vec<usize>> {
+        let mut writers = vec![Vec::new(); self.values.len()];
+        self.nodes.iter().enumerate().for_each(|(i, n)| writers[n.output().0].push(i));
+        writers
+    }
+
     /// Multiply-accumulates of one forward pass.
     pub fn macs(&self, network: &Network) -> u64 {
         self.nodes

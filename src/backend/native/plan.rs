@@ -54,25 +54,20 @@ pub struct NativePlan {
 /// Per value: whether it is a map `plan` returns whose only writer is a planar resize of all
 /// its channels (`channels_last` nodes never write those maps).
 fn handed_out_maps(plan: &Plan, channels_last: &[bool]) -> Vec<bool> {
-    let mut writers = vec![Vec::new(); plan.values.len()];
-    plan.nodes.iter().enumerate().for_each(|(i, n)| writers[n.output().0].push(i));
+    let writers = plan.writers();
+    let whole_resize = |i: usize| match &plan.nodes[i] {
+        Node::Resize { input, output, offset: ChannelOffset(0), .. } => {
+            plan.values[input.0].c == plan.values[output.0].c
+                && !channels_last.get(i).copied().unwrap_or(false)
+        }
+        _ => false,
+    };
+    let mut handed_out = vec![false; plan.values.len()];
     let o = plan.outputs;
-    let returned = [o.confidence, o.angle, o.width];
-    (0..plan.values.len())
-        .map(|v| {
-            let whole_resize = |&i: &usize| match &plan.nodes[i] {
-                Node::Resize { input, output, offset: ChannelOffset(0), .. } => {
-                    plan.values[input.0].c == plan.values[output.0].c
-                        && !channels_last.get(i).copied().unwrap_or(false)
-                }
-                _ => false,
-            };
-            returned.contains(&ValueId(v))
-                && v != plan.input.0
-                && writers[v].len() == 1
-                && writers[v].iter().all(whole_resize)
-        })
-        .collect()
+    for v in [o.confidence, o.angle, o.width] {
+        handed_out[v.0] = matches!(writers[v.0][..], [only] if whole_resize(only));
+    }
+    handed_out
 }
 
 /// Which plan nodes run on channels-last bf16 images ([`channels_last`]), in bf16 on AMX hosts
@@ -102,8 +97,7 @@ impl ChannelsLastLayout {
         {
             return Self::default();
         }
-        let mut writers = vec![Vec::new(); plan.values.len()];
-        plan.nodes.iter().enumerate().for_each(|(i, n)| writers[n.output().0].push(i));
+        let writers = plan.writers();
         let mut capable = vec![false; plan.nodes.len()];
         // Per value, once decided (when first read, after the nodes writing it): an image or not.
         let mut is_image: Vec<Option<bool>> = vec![None; plan.values.len()];

@@ -44,8 +44,7 @@ pub(super) fn find_siblings(
     options: NativeOptions,
     channels_last: &[bool],
 ) -> Vec<Option<SiblingConvs>> {
-    let mut writers = vec![0usize; plan.values.len()];
-    plan.nodes.iter().for_each(|n| writers[n.output().0] += 1);
+    let writers = plan.writers();
     let candidate = |i: usize| -> Option<(ValueId, Conv2dSpec)> {
         let Node::Conv { layer, input, residual: None, output, offset: ChannelOffset(0) } =
             &plan.nodes[i]
@@ -55,7 +54,7 @@ pub(super) fn find_siblings(
         let spec = &network.layers[layer.0].spec;
         let winograd =
             ConvStrategy::of(spec, plan.values[input.0], options) == ConvStrategy::Winograd;
-        let alone = writers[output.0] == 1 && plan.values[output.0].c == spec.out_channels;
+        let alone = writers[output.0].len() == 1 && plan.values[output.0].c == spec.out_channels;
         (winograd && alone && !channels_last.get(i).copied().unwrap_or(false))
             .then(|| (*input, shared_spec(spec)))
     };
@@ -140,17 +139,17 @@ impl SiblingConvs {
             transform_weights(&weights, outputs, ipg)
         });
         let plane = os.h * os.w;
+        let finishes: Vec<Finish> = layers
+            .iter()
+            .map(|l| Finish {
+                bias: &l.weights.bias,
+                residual: None,
+                plane,
+                activation: l.spec.activation,
+            })
+            .collect();
         for n in 0..is.n {
             let image = &input.data()[n * is.c * is.h * is.w..][..is.c * is.h * is.w];
-            let finishes: Vec<Finish> = layers
-                .iter()
-                .map(|l| Finish {
-                    bias: &l.weights.bias,
-                    residual: None,
-                    plane,
-                    activation: l.spec.activation,
-                })
-                .collect();
             let mut dsts: Vec<&mut [f32]> = outputs
                 .iter_mut()
                 .zip(layers)
