@@ -126,6 +126,8 @@ def main() -> None:
                     help="base d (network-input px) of the triangle metric (default: the model's configured base); "
                          "the strict triangle metric always takes each ground-truth rectangle's jaw size")
     ap.add_argument("--verbose", action="store_true", help="print every image's grasp")
+    ap.add_argument("--limit", type=int, default=None,
+                    help="only the first N test crops (file-name order, as `trigrasp eval --limit`)")
     args = ap.parse_args()
     if args.base is not None and not args.base > 0:
         ap.error("--base must be positive")
@@ -134,7 +136,7 @@ def main() -> None:
     cfg = model.cfg
     base = cfg.base if args.base is None else args.base
     split = read_split(args.split, args.splits_dir)
-    samples = test_samples(resolve_data_root(args.data), split)
+    samples = test_samples(resolve_data_root(args.data), split)[: args.limit]
     t0 = time.time()
     acc = evaluate_model(model, samples, cfg, args.batch_size, args.blur, base=base)
     if args.verbose:

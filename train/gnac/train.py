@@ -19,12 +19,15 @@ atomically (temp file + rename), so killing the run at any time leaves usable fi
 
 from __future__ import annotations
 
-import argparse
+import time
+
+PROCESS_START = time.time()  # a chunk's minutes count from here, before torch's import
+
+import argparse  # noqa: E402
 import csv
 import json
 import shlex
 import sys
-import time
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -42,6 +45,7 @@ from .export import (DTYPES, atomic_write, calibrate_batch_norm, export, folded_
                      read_folded)
 from .model import Gnac
 from .pretrained import load_imagenet_mobilenet_v2
+from .run_state import StateError, StopRequest, cpu_has_bf16, has_state, load_state, machine, same_position, save_state
 from .splits import SPLITS_DIR, read_split
 
 RUNS_DIR = REPO_ROOT / "train" / "runs"
@@ -175,7 +179,9 @@ def write_csv(path: Path, rows: list[dict], kinds: list[str]) -> None:
     atomic_write(path, write)
 
 
-def plot_history(path: Path, rows: list[dict], kinds: list[str]) -> None:
+def plot_history(path: Path, rows: list[dict], kinds: list[str], validations: list[dict] | None = None) -> None:
+    """Losses per epoch and the validation accuracy: every validation of `validations` (epoch
+    ends and chunk ends, at fractional epochs) when given, else the rows' own columns."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -188,14 +194,16 @@ def plot_history(path: Path, rows: list[dict], kinds: list[str]) -> None:
     a1.set_xlabel("epoch")
     a1.legend()
     a1.set_title("training loss")
+    points = rows if validations is None else validations
     for kind in kinds:
         for m in METRICS:
-            pts = [(r["epoch"], r[f"{m}_{kind}"]) for r in rows if r.get(f"{m}_{kind}") not in (None, "")]
+            pts = [(r["epoch"], r[f"{m}_{kind}"]) for r in points if r.get(f"{m}_{kind}") not in (None, "")]
             if pts:
                 a2.plot([e for e, _ in pts], [v for _, v in pts], marker=".", label=f"{m.replace('_', ' ')} {kind}")
     a2.set_xlabel("epoch")
     a2.set_ylabel("top-1 accuracy (%)")
-    a2.legend()
+    if a2.lines:
+        a2.legend()
     a2.grid(alpha=0.3)
     a2.set_title("validation accuracy")
     fig.tight_layout()
@@ -302,8 +310,9 @@ def parse_args(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--workers", type=int, default=0,
                     help="data loader processes (0: measured fastest on 2 cores, 0.62 vs 1.3 s/step)")
-    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True,
-                    help="bf16 autocast (measured: 0.71 s vs 1.0 s per step on AMX CPUs)")
+    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                    help="bf16 autocast (default: on CUDA and on CPUs with bf16 hardware, AMX or AVX512-BF16; "
+                         "measured 0.71 s vs 1.0 s per step on AMX)")
     ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                     help="cuda: model and validation on the GPU, --bf16 autocast on cuda, pinned loaders")
     ap.add_argument("--packed", type=Path, default=None,
@@ -318,6 +327,16 @@ def parse_args(argv=None):
     ap.add_argument("--model-id", default=None)
     ap.add_argument("--replace-better", action="store_true",
                     help="export even if the existing file's card reports a better accuracy on this split")
+    ap.add_argument("--state-dir", type=Path, default=None,
+                    help="the run's committed state (gnac.run_state): resumed from when present, written after "
+                         "every epoch and at the end of the chunk")
+    ap.add_argument("--checkpoint-dir", type=Path, default=None,
+                    help="where the full checkpoint last.pt (with the optimizer) lives (default runs/<name>/)")
+    ap.add_argument("--chunk-min", type=float, default=None,
+                    help="train for this many minutes of wall time from the run's state, validate, write the "
+                         "state and exit 0 within them (SIGTERM: write the state at once and exit 0)")
+    ap.add_argument("--warmup-steps", type=int, default=100,
+                    help="lr warm-up after a warm restart from committed weights (fresh optimizer)")
     ap.add_argument("--max-steps", type=int, default=None, help="steps per epoch (smoke tests)")
     ap.add_argument("--val-limit", type=int, default=None, help="validate on the first N test crops only")
     return ap.parse_args(argv)
@@ -343,10 +362,51 @@ def existing_bar(path: Path, kinds: list[str]) -> float:
         return -1.0
 
 
+def new_progress(args, cfg: GnacConfig, model_id: str, steps_per_epoch: int, init_desc: str) -> dict:
+    """The progress record of a run that has not trained yet (gnac.run_state describes it)."""
+    return {"run": args.name, "position": {"epoch": 0, "step": 0}, "samples_seen": 0, "elapsed_s": 0.0,
+            "epoch_partial": None, "best": -1.0, "history": [], "validations": [], "chunks": [],
+            "config": cfg.to_json(), "model_id": model_id, "commands": [], "seed": args.seed,
+            "steps_per_epoch": steps_per_epoch, "batch_size": args.batch_size, "init": init_desc,
+            "val_s_last": None, "save_s_last": None}
+
+
+def where_to_resume(args, run_dir: Path) -> tuple[dict | None, tuple[dict, dict] | None, str]:
+    """(full checkpoint, committed (state dict, progress), how the run resumes: exact | warm | new).
+
+    An explicit `--resume` is taken as it is. Otherwise, with a committed state, the full
+    checkpoint is used only when it stands at the committed position (else it is older or another
+    run's, and the committed weights start the chunk warm)."""
+    committed = load_state(args.state_dir) if args.state_dir and has_state(args.state_dir) else None
+    if committed is not None and committed[1].get("run") != args.name:
+        raise StateError(f"{args.state_dir}: the state of run {committed[1].get('run')!r}, not {args.name!r}")
+    if args.resume:
+        path = run_dir / "last.pt" if args.resume == "auto" else Path(args.resume)
+        full = torch.load(path, map_location="cpu", weights_only=False)
+        if "progress" not in full:
+            raise StateError(f"{path}: a checkpoint without a progress record (made before run states)")
+        print(f"resuming exactly from {path}", flush=True)
+        return full, committed, "exact"
+    path = args.checkpoint_dir / "last.pt"
+    if committed is not None and path.is_file():
+        full = torch.load(path, map_location="cpu", weights_only=False)
+        if same_position(full.get("progress", {}), committed[1]):
+            print(f"resuming exactly from {path} (at the committed position)", flush=True)
+            return full, committed, "exact"
+        print(f"{path} is not at the committed position: starting warm from the committed weights", flush=True)
+    if committed is not None:
+        p = committed[1]["position"]
+        print(f"resuming warm from {args.state_dir}: epoch {p['epoch']} step {p['step']}, fresh optimizer "
+              f"with a {args.warmup_steps}-step lr warm-up", flush=True)
+        return None, committed, "warm"
+    return None, None, "new"
+
+
 def main(argv=None) -> None:
+    t_start = PROCESS_START if argv is None else time.time()
+    stop = StopRequest().install()
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
     if args.packed is not None:
         args.data = str(args.packed)
     device = torch.device(args.device)
@@ -355,8 +415,12 @@ def main(argv=None) -> None:
             sys.exit("--device cuda: CUDA is not available on this machine")
         torch.backends.cudnn.benchmark = True
         print(f"device: {torch.cuda.get_device_name(0)}", flush=True)
+    if args.bf16 is None:  # autocast only where bf16 is hardware: emulated bf16 is slower than f32
+        args.bf16 = device.type == "cuda" or cpu_has_bf16()
     run_dir = args.runs_dir / args.name
     run_dir.mkdir(parents=True, exist_ok=True)
+    args.checkpoint_dir = Path(args.checkpoint_dir) if args.checkpoint_dir else run_dir
+    args.checkpoint_dir.mkdir(parents=True, exist_ok=True)
     command = "cd train && python -m gnac.train " + shlex.join(sys.argv[1:] if argv is None else argv)
     milestones = [int(m) for m in args.milestones.split(",") if m.strip()]
     schedule = Schedule(args.lr, args.epochs, milestones,
@@ -365,12 +429,10 @@ def main(argv=None) -> None:
                         args.stop_after_min * 60 if args.stop_after_min else None)
     print(f"schedule: {schedule.describe()}")
 
-    resume = None
-    if args.resume:
-        rpath = run_dir / "last.pt" if args.resume == "auto" else Path(args.resume)
-        resume = torch.load(rpath, map_location="cpu", weights_only=False)
-        cfg = GnacConfig.from_json(resume["config"])
-        print(f"resuming {rpath} after epoch {resume['epoch']}")
+    full, committed, resumed = where_to_resume(args, run_dir)
+    stored = full["progress"] if full is not None else committed[1] if committed is not None else None
+    if stored is not None:
+        cfg = GnacConfig.from_json(stored["config"])
     elif args.init:
         cfg = read_folded(args.init)[0]
     else:
@@ -392,14 +454,18 @@ def main(argv=None) -> None:
     lo, hi = (float(v) for v in args.scale_range.split(","))
     augment = AugmentParams(scale=(lo, hi), log_scale=args.log_scale)
     dataset = GraspDataset(train_samples, cfg, augment, repeat_raw=args.repeat_raw, seed=args.seed)
-    print(f"data {data_root}: {len(dataset)} training samples/epoch ({len(train_ids)} ids), "
-          f"{len(val_samples)} validation crops ({split['kind']} test ids)")
+    steps_per_epoch = len(dataset) // args.batch_size
+    if args.max_steps is not None:
+        steps_per_epoch = min(args.max_steps, steps_per_epoch)
+    print(f"data {data_root}: {len(dataset)} training samples/epoch ({len(train_ids)} ids, {steps_per_epoch} "
+          f"steps of {args.batch_size}), {len(val_samples)} validation crops ({split['kind']} test ids)")
 
     model = Gnac(cfg)
     init_desc = "random"
-    if resume is not None:
-        model.load_state_dict(resume["model"])
-        init_desc = resume["card"].get("init", "?") if resume.get("card") else "?"
+    if full is not None:
+        model.load_state_dict(full["model"])
+    elif committed is not None:
+        model.load_state_dict(committed[0])
     elif args.init:
         _, tensors, _ = read_folded(args.init)
         load_folded_into(model, tensors)
@@ -412,23 +478,23 @@ def main(argv=None) -> None:
         init_desc = f"ImageNet MobileNetV2 (torchvision mobilenet_v2-b0353104.pth, {n} tensors)"
     model = model.to(device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    if full is not None:
+        opt.load_state_dict(full["optimizer"])
     loss_fn = GraspLoss(args.pos_weight, args.w_angle, args.w_width)
 
-    model_id = args.model_id or default_model_id(cfg, split["kind"])
+    model_id = stored["model_id"] if stored else args.model_id or default_model_id(cfg, split["kind"])
+    progress = stored if stored is not None else new_progress(args, cfg, model_id, steps_per_epoch, init_desc)
+    if progress["steps_per_epoch"] != steps_per_epoch or progress["batch_size"] != args.batch_size:
+        raise StateError(f"the run's epochs were {progress['steps_per_epoch']} steps of {progress['batch_size']}, "
+                         f"these arguments make {steps_per_epoch} of {args.batch_size}: not the same run")
+    progress["commands"].append(command)
+    torch.manual_seed(args.seed + progress["samples_seen"])  # dropout: a fresh stream per chunk
     export_path = args.export or default_export_path(cfg, split["kind"])
-    history: list[dict] = []
-    commands = [command]
-    start_epoch, elapsed, best = 0, 0.0, -1.0
-    if resume is not None:
-        opt.load_state_dict(resume["optimizer"])
-        start_epoch, elapsed, best = resume["epoch"], resume["elapsed_s"], resume["best"]
-        history = resume["history"]
-        commands = resume.get("commands", []) + [command]
     if not args.replace_better and args.select == "best":
         floor = existing_bar(export_path, kinds)
-        if floor > best:
+        if floor > progress["best"]:
             print(f"{export_path} already reports {floor:.2f}% on {split['kind']}: exporting only above it")
-            best = floor
+            progress["best"] = floor
 
     def validate() -> tuple[dict[str, Accuracy], float]:
         """Accuracy per split of the weights as exported: folded, rounded to the export dtype,
@@ -450,32 +516,114 @@ def main(argv=None) -> None:
     def describe(accs: dict[str, Accuracy]) -> str:
         return " | ".join(f"{k} {' '.join(a.lines())}" for k, a in accs.items())
 
-    if args.init and resume is None:
+    if args.init and stored is None:
         accs, _ = validate()
-        best = max(best, score(accs))  # export only what beats the start
+        progress["best"] = max(progress["best"], score(accs))  # export only what beats the start
         print(f"initial weights: {describe(accs)}")
 
-    for epoch in range(start_epoch, args.epochs):
-        if schedule.out_of_time(elapsed):
+    def card_of(accs: dict[str, Accuracy], epoch_done: float) -> dict:
+        return {
+            "model_id": model_id, "weights": str(export_path.resolve().relative_to(REPO_ROOT))
+            if export_path.resolve().is_relative_to(REPO_ROOT) else str(export_path),
+            "dtype": args.export_dtype, "epoch": round(epoch_done, 3), "schedule": schedule.describe(),
+            "seed": args.seed, "split_seed": split["seed"], "train_ids": len(split["train"]),
+            "test_ids": ", ".join(f"{len(ids)} {k}" for k, ids in split["tests"].items()) or "none",
+            "held_out": list(split["tests"]),
+            "train_samples": len(dataset), "select": args.select,
+            "data": str(args.data or "../shared/data/cornell"), "init": progress["init"],
+            "augment": f"rotation 0-360 deg, mirror, scale {lo:g}-{hi:g}"
+            + (" log-uniform" if args.log_scale else "") + f", shift, colour; raw frames x{args.repeat_raw}",
+            "pos_weight": args.pos_weight, "w_angle": args.w_angle, "w_width": args.w_width,
+            "train_time_min": progress["elapsed_s"] / 60.0,
+            "device": (f"CUDA {torch.cuda.get_device_name(0)}" if device.type == "cuda" else f"CPU, {args.threads} threads")
+            + (", bf16 autocast" if args.bf16 else ""),
+            "chunks": len(progress["chunks"]) + 1,
+            "command": repo_relative(" ; resumed: ".join(progress["commands"])),
+            "time": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "accuracy": {k: {"n": a.n, **{m: Accuracy.pct(getattr(a, m), a.n) for m in METRICS},
+                             **{f"{m}_k": getattr(a, m) for m in METRICS}} for k, a in accs.items()},
+        }
+
+    def record_validation(accs: dict[str, Accuracy], val_s: float, epoch_done: float, at: str) -> None:
+        """Log a validation, keep it in the progress, export the weights when the selection says so."""
+        progress["val_s_last"] = val_s
+        entry = {"epoch": round(epoch_done, 4), "samples_seen": progress["samples_seen"], "at": at,
+                 "val_s": round(val_s, 1)}
+        for k, a in accs.items():
+            for m in METRICS:
+                entry[f"{m}_{k}"] = Accuracy.pct(getattr(a, m), a.n)
+        progress["validations"].append(entry)
+        print(f"  val at epoch {epoch_done:.3f} ({at}): {describe(accs)} ({val_s:.0f} s)", flush=True)
+        if args.select == "last" or score(accs) > progress["best"]:
+            progress["best"] = score(accs) if args.select == "best" else max(progress["best"], score(accs))
+            card = card_of(accs, epoch_done)
+            export(model.eval(), export_path, model_id, args.export_dtype, card)
+            model_card(export_path.with_suffix(".md"), card, cfg)
+            model.train()
+            print(f"  exported {export_path}", flush=True)
+
+    def save_all(with_optimizer: bool = True) -> None:
+        t = time.time()
+        if with_optimizer:
+            save_checkpoint(args.checkpoint_dir / "last.pt", {
+                "model": model.state_dict(), "optimizer": opt.state_dict(), "progress": progress,
+                "args": vars(args) | {"export": str(export_path)}})
+        if args.state_dir:
+            save_state(args.state_dir, model.state_dict(), progress)
+            write_csv(Path(args.state_dir) / "metrics.csv", progress["history"], kinds)
+        write_csv(run_dir / "metrics.csv", progress["history"], kinds)
+        plot_history(run_dir / "metrics.png", progress["history"], kinds, progress["validations"])
+        progress["save_s_last"] = time.time() - t
+
+    def reserve_s() -> float:
+        """Time kept back at the end of a chunk for its validation and the writes."""
+        chunk_s = args.chunk_min * 60
+        val = (1.3 * progress["val_s_last"] if progress["val_s_last"] is not None
+               else min(0.25 * chunk_s, 300.0)) if split["tests"] else 0.0
+        return val + 1.5 * (progress["save_s_last"] if progress["save_s_last"] is not None else 10.0)
+
+    deadline = t_start + args.chunk_min * 60 if args.chunk_min else None
+    chunk = {"started_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+             "threads": args.threads, "bf16": bool(args.bf16), "device": device.type, "resumed": resumed,
+             "from": dict(progress["position"]), "steps": 0, "train_s": 0.0}
+    if deadline:
+        print(f"chunk: {args.chunk_min:g} min, resumed {resumed} at epoch {progress['position']['epoch']} step "
+              f"{progress['position']['step']}, keeping {reserve_s():.0f} s for validation and writes", flush=True)
+    step_losses: list[float] = []
+    warmup_left = args.warmup_steps if resumed == "warm" else 0
+    stop_reason = "schedule end"
+    validated_here = False
+    while progress["position"]["epoch"] < args.epochs:
+        epoch, step = progress["position"]["epoch"], progress["position"]["step"]
+        if schedule.out_of_time(progress["elapsed_s"]):
+            stop_reason = "time budget"
             break
-        lr = schedule.lr(epoch, elapsed)
-        for g in opt.param_groups:
-            g["lr"] = lr
         dataset.set_epoch(epoch)
-        loader = DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True,
-                            num_workers=args.workers, generator=torch.Generator().manual_seed(args.seed + epoch),
-                            pin_memory=device.type == "cuda", persistent_workers=False)
+        order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(args.seed + epoch))
+        order = order[step * args.batch_size: steps_per_epoch * args.batch_size].tolist()
+        loader = DataLoader(dataset, batch_size=args.batch_size, sampler=order, drop_last=True,
+                            num_workers=args.workers, pin_memory=device.type == "cuda")
+        partial = progress["epoch_partial"] or {"sums": {k: 0.0 for k in LOSS_KEYS}, "steps": 0, "train_s": 0.0}
         model.train()
-        sums = {k: 0.0 for k in LOSS_KEYS}
-        steps = len(loader) if args.max_steps is None else min(args.max_steps, len(loader))
         t0 = time.time()
-        bar = tqdm(zip(range(steps), loader), total=steps, desc=f"epoch {epoch + 1}/{args.epochs}",
+        bar = tqdm(loader, total=steps_per_epoch - step, desc=f"epoch {epoch + 1}/{args.epochs}",
                    mininterval=1.0 if sys.stderr.isatty() else 60.0, ascii=True, file=sys.stderr)
-        done_steps = 0
-        for _, (x, conf_t, angle_t, width_t) in bar:
-            if schedule.out_of_time(elapsed + time.time() - t0):
-                print(f"time budget spent after {done_steps} steps of epoch {epoch + 1}", flush=True)
+        stopped = None
+        for x, conf_t, angle_t, width_t in bar:
+            if stop.requested:
+                stopped = f"signal {stop.signal}"
+            elif deadline and time.time() + reserve_s() >= deadline:
+                stopped = "chunk time"
+            elif schedule.out_of_time(progress["elapsed_s"] + time.time() - t0):
+                stopped = "time budget"
+            if stopped:
                 break
+            lr = schedule.lr(epoch, progress["elapsed_s"] + time.time() - t0)
+            if warmup_left:  # a warm restart: Adam's moments start from nothing
+                lr *= 1.0 - warmup_left / (args.warmup_steps + 1)
+                warmup_left -= 1
+            for g in opt.param_groups:
+                g["lr"] = lr
             if device.type == "cuda":
                 x, conf_t, angle_t, width_t = (t.to(device, non_blocking=True) for t in (x, conf_t, angle_t, width_t))
             x = x.contiguous(memory_format=torch.channels_last)
@@ -485,66 +633,70 @@ def main(argv=None) -> None:
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             opt.step()
-            for k in sums:
-                sums[k] += losses[k].item()
-            bar.set_postfix(loss=f"{losses['loss'].item():.3f}", refresh=False)
-            done_steps += 1
+            for k in LOSS_KEYS:
+                partial["sums"][k] += losses[k].item()
+            step_losses.append(losses["loss"].item())
+            bar.set_postfix(loss=f"{step_losses[-1]:.3f}", refresh=False)
+            step += 1
+            validated_here = False
+            partial["steps"] = step
+            progress["samples_seen"] += args.batch_size
+            chunk["steps"] += 1
         bar.close()
-        steps = done_steps
         train_s = time.time() - t0
-        final = epoch + 1 == args.epochs or schedule.out_of_time(elapsed + train_s)
+        partial["train_s"] += train_s
+        chunk["train_s"] += train_s
+        progress["elapsed_s"] += train_s
+        progress["position"] = {"epoch": epoch, "step": step}
+        progress["epoch_partial"] = partial
+        if stopped:
+            stop_reason = stopped
+            break
+        # the epoch is complete
+        n = max(partial["steps"], 1)
+        row = {"epoch": epoch + 1, "steps": partial["steps"], "lr": schedule.lr(epoch, progress["elapsed_s"]),
+               **{k: v / n for k, v in partial["sums"].items()}, "train_s": round(partial["train_s"], 1)}
+        final = epoch + 1 == args.epochs
         accs, val_s = validate() if final or (epoch + 1) % args.val_every == 0 else (None, 0.0)
-        elapsed += train_s + val_s
-        row = {"epoch": epoch + 1, "steps": steps, "lr": lr, **{k: v / max(steps, 1) for k, v in sums.items()},
-               "train_s": round(train_s, 1), "val_s": round(val_s, 1), "elapsed_s": round(elapsed, 1)}
+        progress["elapsed_s"] += val_s
+        row.update({"val_s": round(val_s, 1), "elapsed_s": round(progress["elapsed_s"], 1)})
         for k, a in (accs or {}).items():
             for m in METRICS:
                 row[f"{m}_{k}"] = Accuracy.pct(getattr(a, m), a.n)
-        history.append(row)
-        print(f"epoch {epoch + 1}: lr {lr:g} loss {row['loss']:.4f} (conf {row['loss_confidence']:.4f} "
+        progress["history"].append(row)
+        progress["position"], progress["epoch_partial"] = {"epoch": epoch + 1, "step": 0}, None
+        print(f"epoch {epoch + 1}: lr {row['lr']:g} loss {row['loss']:.4f} (conf {row['loss_confidence']:.4f} "
               f"angle {row['loss_angle']:.4f} width {row['loss_width']:.5f}) | "
-              f"val {describe(accs) if accs else '-'} | "
-              f"{train_s / max(steps, 1):.3f} s/step, train {train_s:.0f} s, val {val_s:.0f} s", flush=True)
+              f"{partial['train_s'] / n:.3f} s/step, train {partial['train_s']:.0f} s", flush=True)
+        validated_here = accs is not None and bool(accs)
+        if validated_here:
+            record_validation(accs, val_s, epoch + 1.0, "epoch end")
+        save_all()
 
-        card = {
-            "model_id": model_id, "weights": str(export_path.resolve().relative_to(REPO_ROOT))
-            if export_path.resolve().is_relative_to(REPO_ROOT) else str(export_path),
-            "dtype": args.export_dtype, "epoch": epoch + 1, "schedule": schedule.describe(),
-            "seed": args.seed, "split_seed": split["seed"], "train_ids": len(split["train"]),
-            "test_ids": ", ".join(f"{len(ids)} {k}" for k, ids in split["tests"].items()) or "none",
-            "held_out": list(split["tests"]),
-            "train_samples": len(dataset), "select": args.select,
-            "data": str(args.data or "../shared/data/cornell"), "init": init_desc,
-            "augment": f"rotation 0-360 deg, mirror, scale {lo:g}-{hi:g}"
-            + (" log-uniform" if args.log_scale else "") + f", shift, colour; raw frames x{args.repeat_raw}",
-            "pos_weight": args.pos_weight, "w_angle": args.w_angle, "w_width": args.w_width,
-            "train_time_min": elapsed / 60.0, "device": (f"CUDA {torch.cuda.get_device_name(0)}" if device.type == "cuda"
-                                                        else f"CPU, {args.threads} threads")
-            + (", bf16 autocast" if args.bf16 else ""), "command": repo_relative(" ; resumed: ".join(commands)),
-            "time": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "accuracy": {k: {"n": a.n, **{m: Accuracy.pct(getattr(a, m), a.n) for m in METRICS},
-                             **{f"{m}_k": getattr(a, m) for m in METRICS}} for k, a in (accs or {}).items()},
-        }
-        improved = accs is not None and (score(accs) > best or args.select == "last")
-        if improved:
-            best = score(accs) if args.select == "best" else max(best, score(accs))
-            export(model.eval(), export_path, model_id, args.export_dtype, card)
-            model_card(export_path.with_suffix(".md"), card, cfg)
-            model.train()
-            print(f"  {'exported' if args.select == 'last' else f'new best {score(accs):.2f}%: exported'} "
-                  f"{export_path}", flush=True)
-        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1,
-                 "elapsed_s": elapsed, "best": best, "history": history, "config": cfg.to_json(),
-                 "model_id": model_id, "card": card, "commands": commands, "args": vars(args) | {"export": str(export_path)}}
-        save_checkpoint(run_dir / "last.pt", state)
-        if improved:
-            save_checkpoint(run_dir / "best.pt", state)
-        write_csv(run_dir / "metrics.csv", history, kinds)
-        plot_history(run_dir / "metrics.png", history, kinds)
-    if split["tests"]:
-        print(f"done: {'last' if args.select == 'last' else 'best'} mean triangle accuracy {best:.2f}% ({split['kind']})")
-    else:
-        print(f"done: {split['kind']} (no test set; the per-split runs of the same recipe measure it)")
+    # the chunk ends: validate where the run stands (not after a signal: that stop is at once)
+    pos = progress["position"]
+    epoch_done = pos["epoch"] + pos["step"] / steps_per_epoch
+    if split["tests"] and not validated_here and not stop.requested and chunk["steps"] > 0:
+        accs, val_s = validate()
+        progress["elapsed_s"] += val_s
+        record_validation(accs, val_s, epoch_done, "chunk end")
+    k = min(10, len(step_losses))
+    chunk.update({"to": dict(pos), "stop": stop_reason, "wall_s": round(time.time() - t_start, 1),
+                  "train_s": round(chunk["train_s"], 1),
+                  "samples_per_s": round(chunk["steps"] * args.batch_size / chunk["train_s"], 3) if chunk["train_s"] else None,
+                  "loss_first": sum(step_losses[:k]) / k if k else None,
+                  "loss_last": sum(step_losses[-k:]) / k if k else None})
+    progress["chunks"].append(chunk)
+    save_all()
+    print(f"chunk done ({stop_reason}): epoch {pos['epoch']} step {pos['step']} of {args.epochs} epochs, "
+          f"{chunk['steps']} steps in {chunk['train_s']:.0f} s ({chunk['samples_per_s'] or 0:.2f} samples/s), "
+          f"wall {chunk['wall_s']:.0f} s", flush=True)
+    if pos["epoch"] >= args.epochs:
+        if split["tests"]:
+            print(f"done: {'last' if args.select == 'last' else 'best'} mean triangle accuracy "
+                  f"{progress['best']:.2f}% ({split['kind']})")
+        else:
+            print(f"done: {split['kind']} (no test set; the per-split runs of the same recipe measure it)")
 
 
 if __name__ == "__main__":

@@ -351,10 +351,6 @@ class DecodeTest(unittest.TestCase):
         self.assertAlmostEqual(g.width, 30.0, places=4)
 
 
-if __name__ == "__main__":
-    unittest.main()
-
-
 class AllDataSplitTest(unittest.TestCase):
     """`--split all`: the production model trains on every labelled id and holds nothing out."""
 
@@ -401,3 +397,78 @@ class PackTest(unittest.TestCase):
                     self.assertEqual(sa.image.shape, sb.image.shape)
                     diff = np.abs(sa.image.astype(np.int16) - sb.image.astype(np.int16)).mean()
                     self.assertLess(diff, 3.0, sa.name)
+
+
+class TorchvisionResNetTest(unittest.TestCase):
+    """Our ResNet backbone is torchvision's (v1.5 bottlenecks, `replace_stride_with_dilation`
+    for the output stride): torchvision's weights, renamed, give the same features."""
+
+    @staticmethod
+    def renamed(tv_state: dict) -> dict:
+        """torchvision resnet keys -> ours (`conv1`/`bn1` -> `stem.conv`/`stem.bn`,
+        `layerL.B.convK`/`bnK` -> `layerL.B.convK.conv`/`.bn`, `downsample.0/1` -> `downsample.conv/bn`)."""
+        out = {}
+        for k, v in tv_state.items():
+            if k.startswith("fc."):
+                continue
+            k = re.sub(r"^conv1\.", "stem.conv.", k)
+            k = re.sub(r"^bn1\.", "stem.bn.", k)
+            k = re.sub(r"\.conv(\d)\.", r".conv\1.conv.", k)
+            k = re.sub(r"\.bn(\d)\.", r".conv\1.bn.", k)
+            k = k.replace(".downsample.0.", ".downsample.conv.").replace(".downsample.1.", ".downsample.bn.")
+            out[k] = v
+        return out
+
+    def check(self, output_stride: int, dilate: list[bool]) -> None:
+        import torchvision
+        from gnac.model import ResNetBackbone
+        torch.manual_seed(5)
+        tv = torchvision.models.resnet101(weights=None, replace_stride_with_dilation=dilate).eval()
+        g = torch.Generator().manual_seed(6)
+        for m in tv.modules():  # non-trivial batch norms, so a misplaced one shows
+            if isinstance(m, torch.nn.BatchNorm2d):
+                n = m.num_features
+                m.weight.data = torch.rand(n, generator=g) * 0.5 + 0.5
+                m.bias.data = torch.randn(n, generator=g) * 0.1
+                m.running_mean = torch.randn(n, generator=g) * 0.1
+                m.running_var = torch.rand(n, generator=g) + 0.5
+        ours = ResNetBackbone((3, 4, 23, 3), output_stride).eval()
+        ours.load_state_dict(self.renamed(tv.state_dict()), strict=True)
+        x = torch.randn(1, 3, 96, 96, generator=g)
+        with torch.no_grad():
+            low, high = ours(x)
+            t = tv.maxpool(tv.relu(tv.bn1(tv.conv1(x))))
+            tv_low = tv.layer1(t)
+            tv_high = tv.layer4(tv.layer3(tv.layer2(tv_low)))
+        self.assertEqual(high.shape[-1], 96 // output_stride)
+        torch.testing.assert_close(low, tv_low, rtol=0, atol=0)
+        torch.testing.assert_close(high, tv_high, rtol=1e-5, atol=1e-5 * float(tv_high.abs().max()))
+
+    def test_resnet101_output_stride_16_is_torchvision_with_layer4_dilated(self):
+        self.check(16, [False, False, True])
+
+    def test_resnet101_output_stride_8_is_torchvision_with_layers_3_and_4_dilated(self):
+        self.check(8, [False, True, True])
+
+
+class PinnedEvaluationTest(unittest.TestCase):
+    """The shipped weights' exact k/n on a fixed crop subset (`tests/eval_pinned.json`): a scorer,
+    decoder or data-reading change that moves one crop's verdict fails here (and the Rust
+    evaluator is pinned to the same counts in tests/eval.rs)."""
+
+    def test_shipped_weights_score_the_pinned_counts(self):
+        from gnac.data import resolve_data_root
+        from gnac.evaluate import evaluate_model, test_samples
+        from gnac.splits import read_split
+        pinned = json.loads((REPO_ROOT / "tests" / "eval_pinned.json").read_text())
+        model, meta = load_folded(REPO_ROOT / pinned["weights"])
+        self.assertEqual(meta["trigrasp.model_id"], pinned["model_id"],
+                         "the shipped weights changed: redo tests/eval_pinned.json (its 'about' says how)")
+        samples = test_samples(resolve_data_root(None), read_split(pinned["split"]))[: pinned["limit"]]
+        acc = evaluate_model(model, samples, model.cfg)
+        for metric in ("triangle", "triangle_strict", "rectangle"):
+            self.assertEqual([getattr(acc, metric), acc.n], pinned[metric], metric)
+
+
+if __name__ == "__main__":
+    unittest.main()
