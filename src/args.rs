@@ -29,8 +29,9 @@ pub struct ModelArgs {
     /// (the kernel twins).
     #[arg(long, env = "TRIGRASP_BACKEND", default_value = "auto", value_parser = parse_backend)]
     pub backend: BackendChoice,
-    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu backend; the same
-    /// grasps for less work) or dense (whole maps).
+    /// Angle and width heads: peaks (only at the confidence peaks, on the cpu, gpu and software
+    /// backends; cpu-reference computes whole maps; the same grasps for less work) or dense
+    /// (whole maps).
     #[arg(long, env = "TRIGRASP_HEADS", default_value = "peaks", value_parser = parse_heads)]
     pub heads: HeadEvaluation,
     /// Arithmetic: f32, f16 (storage of the GPU backends, adapters with SHADER_F16), bf16 (the

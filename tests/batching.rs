@@ -20,7 +20,7 @@ use common::{gpu_shared, random_model};
 use image::{Rgb, RgbImage};
 use trigrasp::backend::native::amx;
 use trigrasp::backend::wgpu::WgpuBackend;
-use trigrasp::backend::{Backend, BackendChoice, Engine, PrecisionChoice};
+use trigrasp::backend::{Backend, BackendChoice, Engine, HardwarePath, PrecisionChoice};
 use trigrasp::grasp::{DetectOptions, Detection, Detector, ImageLimits, Roi};
 use trigrasp::model::{Backbone, Model, ModelConfig};
 
@@ -201,8 +201,7 @@ fn a_batch_on_the_native_backend_in_bf16_equals_each_request_alone() {
     if !amx::available() {
         // Without AMX bf16 cannot run: the backend refuses it (and there is nothing to batch).
         assert!(opened.is_err(), "bf16 opens only with AMX");
-        eprintln!("no AMX on this CPU: the bf16 batch was not run");
-        return;
+        return HardwarePath::Amx.not_run("the bf16 batch", "no AMX on this CPU");
     }
     let backend = opened.unwrap();
     assert_eq!(backend.precision(), "bf16");

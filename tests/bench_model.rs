@@ -4,6 +4,12 @@
 
 use std::path::Path;
 use std::process::Command;
+use std::sync::Arc;
+
+use trigrasp::backend::reference::ReferenceBackend;
+use trigrasp::backend::Engine;
+use trigrasp::model::Model;
+use trigrasp::tensor::{Shape, Tensor};
 
 const WEIGHTS: &str = "tests/golden/mbv2_noaspp/weights.safetensors";
 
@@ -80,13 +86,28 @@ fn json_report_covers_each_backend_and_dumps_input_and_outputs() {
         backends[1]["conv_layers"].is_null() && backends[1]["forward_share_of_gemm_peak"].is_null()
     );
     assert!(backends[0]["detector_nodes"].is_null(), "the node table only when asked (--nodes)");
-    let plane_bytes = 32 * 32 * 4;
-    assert_eq!(std::fs::metadata(&input).unwrap().len(), 3 * plane_bytes);
-    let output_bytes = std::fs::metadata(&outputs).unwrap().len();
-    assert!(
-        output_bytes > 3 * plane_bytes && output_bytes % plane_bytes == 0,
-        "confidence, angle and width planes: {output_bytes}"
-    );
+    // The dumps are what bench/run hands to the Python peers: the input tensor as it ran, and
+    // the first backend's confidence, angle and width maps of exactly that input. The maps must
+    // be the model's on that input (the reference backend computes them again here).
+    let read_f32 = |path: &Path| -> Vec<f32> {
+        let bytes = std::fs::read(path).unwrap();
+        assert_eq!(bytes.len() % 4, 0, "{}: whole f32 values", path.display());
+        bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+    };
+    let input_values = read_f32(&input);
+    assert_eq!(input_values.len(), 3 * 32 * 32);
+    assert!(input_values.iter().all(|v| v.is_finite()) && input_values.iter().any(|&v| v != 0.0));
+    let model =
+        Arc::new(Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join(WEIGHTS)).unwrap());
+    let tensor = Tensor::from_vec(Shape::new(1, 3, 32, 32), input_values).unwrap();
+    let maps = Engine::new(model, Arc::new(ReferenceBackend)).unwrap().run(&tensor).unwrap();
+    let expected: Vec<f32> =
+        [maps.confidence.data(), maps.angle.data(), maps.width.data()].concat();
+    let dumped = read_f32(&outputs);
+    assert_eq!(dumped.len(), expected.len(), "confidence, angle and width, in that order");
+    let scale = expected.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    let worst = dumped.iter().zip(&expected).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-3 * scale, "the dumped maps differ from the model's by {worst}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

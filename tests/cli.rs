@@ -197,10 +197,11 @@ fn predict_with_depth_gives_grasps_in_metres() {
     );
 }
 
-/// The README's worked example (a Cornell frame, its depth, the nominal Kinect intrinsics and
-/// the README's gripper, shipped weights): its top grasp's figures in metres; the same depth as
-/// a float TIFF in metres gives the same answer; `--overlay` with a gripper too small for every
-/// grasp draws them dashed in the infeasible colour, and without depth it is the plain drawing.
+/// The worked example of docs/spatial.md (a Cornell frame, its depth, the nominal Kinect
+/// intrinsics and its gripper, shipped weights): its top grasp's figures in metres; the same
+/// depth as a float TIFF in metres gives the same answer; `--overlay` with a gripper too small
+/// for every grasp draws them dashed in the infeasible colour, and without depth it is the
+/// plain drawing.
 #[test]
 fn predict_reproduces_the_readme_example_from_png_or_float_tiff_depth() {
     let raw = repo().join("../shared/data/cornell/raw");
@@ -232,7 +233,7 @@ fn predict_reproduces_the_readme_example_from_png_or_float_tiff_depth() {
     let g = &answer["grasps"][0];
     let s = &g["spatial"];
     let num = |v: &serde_json::Value| v.as_f64().unwrap();
-    // The README's numbers: 1.016 m, 0.101 m open, d 20.7 px, approach [-0.05, 0.69, 0.72].
+    // docs/spatial.md's numbers: 1.016 m, 0.101 m open, d 20.7 px, approach [-0.05, 0.69, 0.72].
     assert_eq!(num(&s["depth_m"]) as f32, 1.016, "{s}");
     assert!((num(&s["opening_m"]) - 0.1009).abs() < 0.002, "{s}");
     assert!((num(&g["d"]) - 20.67).abs() < 0.01, "{g}");

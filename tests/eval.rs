@@ -332,3 +332,46 @@ fn the_roi_sweep_prints_one_row_per_window_scale() {
     assert!(!out.status.success(), "--roi-policy needs --set raw");
     assert!(String::from_utf8_lossy(&out.stderr).contains("add --set raw"));
 }
+
+/// The shipped weights' exact counts on the first IW test crops (`tests/eval_pinned.json`, the
+/// same counts the PyTorch evaluator is pinned to in `train/tests`): a change of the decoder,
+/// the scorer or the data reading that moves one crop's verdict fails here.
+#[test]
+fn the_shipped_weights_score_their_pinned_counts() {
+    let pinned: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(MANIFEST).join("tests/eval_pinned.json")).unwrap(),
+    )
+    .unwrap();
+    let weights = Path::new(MANIFEST).join(pinned["weights"].as_str().unwrap());
+    let card = trigrasp::model::WeightsFile::open(&weights).unwrap();
+    assert_eq!(
+        card.model_id,
+        pinned["model_id"].as_str().unwrap(),
+        "the shipped weights changed: redo tests/eval_pinned.json (its 'about' says how)"
+    );
+    let limit = pinned["limit"].as_u64().unwrap().to_string();
+    let split = pinned["split"].as_str().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_trigrasp"))
+        .args(["eval", "--split", split, "--limit", &limit, "--backend", "cpu"])
+        .args(["--precision", "f32"])
+        .arg("--weights")
+        .arg(&weights)
+        .current_dir(MANIFEST)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    for (name, key) in [
+        ("triangle", "triangle"),
+        ("triangle strict", "triangle_strict"),
+        ("rectangle", "rectangle"),
+    ] {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(&format!("{name}: ")))
+            .unwrap_or_else(|| panic!("no {name} line: {stdout}"));
+        let counts = line.split_once("% (").unwrap().1.trim_end_matches(')');
+        let want = &pinned[key];
+        assert_eq!(counts, format!("{}/{}", want[0], want[1]), "{name}: {stdout}");
+    }
+}

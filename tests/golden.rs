@@ -14,7 +14,7 @@ use common::{assert_close, gpu_shared};
 use trigrasp::backend::native::NativeBackend;
 use trigrasp::backend::reference::ReferenceBackend;
 use trigrasp::backend::wgpu::WgpuBackend;
-use trigrasp::backend::{Backend, Engine};
+use trigrasp::backend::{Backend, Engine, HardwarePath};
 use trigrasp::model::{Model, WeightsFile};
 use trigrasp::tensor::{Shape, Tensor};
 
@@ -122,7 +122,10 @@ fn native_cpu_bf16_stays_near_pytorch() {
             }
         }
         // Without AMX there is no bf16 path to check; the refusal is what such a host gets.
-        Err(e) => assert_eq!(e, PrecisionError::NoAmx),
+        Err(e) => {
+            assert_eq!(e, PrecisionError::NoAmx);
+            HardwarePath::Amx.not_run("native bf16 against PyTorch", e);
+        }
     }
 }
 
@@ -154,7 +157,33 @@ fn wgpu_f16_stays_near_pytorch() {
         // Without SHADER_F16 there is no f16 path to check; the refusal is what it gets.
         Err(e) => {
             assert!(matches!(e, PrecisionError::NoShaderF16 { .. }), "{e}");
-            eprintln!("NOT RUN: f16 against PyTorch: {e}");
+            HardwarePath::F16.not_run("wgpu f16 against PyTorch", e);
         }
     }
+}
+
+/// The environment variable naming a folder of golden cases made on demand (not committed:
+/// a ResNet's fixed widths make even layers [1,1,1,1] about 20 MB of weights).
+const EXTRA_GOLDEN_ENV: &str = "TRIGRASP_GOLDEN_EXTRA";
+
+/// ResNet against PyTorch: `.ci/run` makes `resnet_tiny_aspp1369` with `train/gnac/golden.py
+/// --case resnet_tiny_aspp1369 --out DIR` and runs this with `TRIGRASP_GOLDEN_EXTRA=DIR` (the
+/// PyTorch ResNet is itself checked against torchvision's in `train/tests`). Run by hand:
+/// `cd train && python -m gnac.golden --case resnet_tiny_aspp1369 --out /tmp/g`, then
+/// `TRIGRASP_GOLDEN_EXTRA=/tmp/g cargo test --test golden -- --ignored`.
+#[test]
+#[ignore = "needs a ResNet golden made by PyTorch in TRIGRASP_GOLDEN_EXTRA (.ci/run makes one)"]
+fn resnet_matches_pytorch_on_every_backend() {
+    let root = std::env::var_os(EXTRA_GOLDEN_ENV)
+        .unwrap_or_else(|| panic!("{EXTRA_GOLDEN_ENV} names no folder of golden cases"));
+    let dir = Path::new(&root).join("resnet_tiny_aspp1369");
+    let config = WeightsFile::open(&dir.join("weights.safetensors")).unwrap().config;
+    assert!(
+        matches!(config.backbone, trigrasp::model::Backbone::Resnet { .. }),
+        "{}: not a ResNet case",
+        dir.display()
+    );
+    check_case(&dir, Arc::new(ReferenceBackend));
+    check_case(&dir, NativeBackend::arc(trigrasp::backend::native::NativeOptions::default()));
+    check_case(&dir, WgpuBackend::arc(gpu_shared().clone()));
 }

@@ -37,7 +37,7 @@ use trigrasp::backend::wgpu::{
     submit, ConvKernel, ConvMode, Gather, GpuError, GpuPrecision, GpuTensor, WgpuBackend,
     WgpuOptions,
 };
-use trigrasp::backend::PrecisionError;
+use trigrasp::backend::{HardwarePath, PrecisionError};
 use trigrasp::ops::conv2d::{Conv2dSpec, Conv2dWeights};
 use trigrasp::ops::pool::MaxPoolSpec;
 use trigrasp::ops::resize::{CornerAlignment, ResizeSpec};
@@ -92,7 +92,8 @@ fn in_f16(test: &str, check: fn(Storage)) {
         WgpuOptions { precision: F16.precision, ..Default::default() },
     );
     assert!(matches!(refused, Err(PrecisionError::NoShaderF16 { .. })), "f16 must be refused");
-    eprintln!("NOT RUN: {test}: the adapter {} lacks SHADER_F16 (refusal checked)", ctx.adapter);
+    let why = format!("the adapter {} lacks SHADER_F16 (refusal checked)", ctx.adapter);
+    HardwarePath::F16.not_run(test, why);
 }
 
 /// One `#[test]` per storage: `name` in f32, `name_f16` in f16 (see [`in_f16`]), each running
@@ -517,6 +518,6 @@ fn the_pipeline_cache_compiles_one_pipeline_per_tiling() {
         assert!(!std::sync::Arc::ptr_eq(&a, &half));
         assert_eq!(cache.len(), 3, "the same tiling in f16 is a pipeline of its own");
     } else {
-        eprintln!("no SHADER_F16 on this adapter: the f16 key was NOT checked");
+        HardwarePath::F16.not_run("the f16 pipeline key", "no SHADER_F16 on this adapter");
     }
 }

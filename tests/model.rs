@@ -17,7 +17,7 @@ use trigrasp::backend::native::{NativeBackend, NativeOptions, Precision};
 use trigrasp::backend::reference::ReferenceBackend;
 use trigrasp::backend::wgpu::{ConvMode, GpuPrecision, WgpuBackend, WgpuOptions};
 use trigrasp::backend::{
-    Backend, BackendChoice, BackendError, Engine, PrecisionChoice, PrecisionError,
+    Backend, BackendChoice, BackendError, Engine, HardwarePath, PrecisionChoice, PrecisionError,
 };
 use trigrasp::model::{Backbone, ModelConfig};
 use trigrasp::tensor::{Shape, Tensor};
@@ -94,20 +94,21 @@ fn check_against_reference(
     }
 }
 
-/// The same checks on every backend: `backend_suite! { name => backend (or None), tolerance; }`
-/// makes one module of tests per backend, each variant against the reference. A backend this
-/// host cannot run (bf16 without AMX, f16 without SHADER_F16) says so plainly and checks
-/// nothing.
+/// The same checks on every backend: `backend_suite! { name => backend, tolerance; }` makes
+/// one module of tests per backend, each variant against the reference. `backend` is a
+/// `Result<Arc<dyn Backend>, Unavailable>`: a backend this host cannot run (bf16 without AMX,
+/// f16 without SHADER_F16) checks that it is refused for that reason and says so plainly, or
+/// fails where `TRIGRASP_REQUIRE` names the path; any other error is a failure.
 macro_rules! backend_suite {
     ($($name:ident => $backend:expr, $tolerance:expr;)*) => {$(
         mod $name {
             use super::*;
 
             fn check(config: ModelConfig, seed: u64) {
-                let backend: Option<Arc<dyn Backend>> = $backend;
+                let backend: Result<Arc<dyn Backend>, Unavailable> = $backend;
                 match backend {
-                    Some(backend) => check_against_reference(&backend, $tolerance, config, seed),
-                    None => eprintln!("not run: {} is not available here", stringify!($name)),
+                    Ok(backend) => check_against_reference(&backend, $tolerance, config, seed),
+                    Err(Unavailable(path, why)) => path.not_run(stringify!($name), why),
                 }
             }
 
@@ -148,12 +149,30 @@ fn native(threads: usize, precision: Precision) -> Arc<dyn Backend> {
     NativeBackend::arc(NativeOptions { threads, precision })
 }
 
-/// The wgpu backend on the tests' adapter in `precision`, where the adapter runs it, its dense
-/// convolutions on the kernels `conv` says.
-fn wgpu(precision: GpuPrecision, conv: ConvMode) -> Option<Arc<dyn Backend>> {
+/// Why a backend of the suite cannot run here: the hardware path it lacks, and the refusal.
+struct Unavailable(HardwarePath, PrecisionError);
+
+/// The native backend in bf16, where this CPU has AMX; the refusal must be `NoAmx`.
+fn native_bf16() -> Result<Arc<dyn Backend>, Unavailable> {
+    match Precision::Bf16.check_supported() {
+        Ok(p) => Ok(native(2, p)),
+        Err(e @ PrecisionError::NoAmx) => Err(Unavailable(HardwarePath::Amx, e)),
+        Err(e) => panic!("bf16 refused for a reason other than AMX: {e}"),
+    }
+}
+
+/// The wgpu backend on the tests' adapter in `precision`, its dense convolutions on the
+/// kernels `conv` says. Only f16 on an adapter without SHADER_F16 may be refused; any other
+/// error (the backend failing to build) fails the test.
+fn wgpu(precision: GpuPrecision, conv: ConvMode) -> Result<Arc<dyn Backend>, Unavailable> {
     let ctx = gpu_shared().clone();
-    let backend = WgpuBackend::with_options(ctx, WgpuOptions { precision, conv }).ok()?;
-    Some(Arc::new(backend))
+    match WgpuBackend::with_options(ctx, WgpuOptions { precision, conv }) {
+        Ok(backend) => Ok(Arc::new(backend)),
+        Err(e @ PrecisionError::NoShaderF16 { .. }) if precision == GpuPrecision::F16 => {
+            Err(Unavailable(HardwarePath::F16, e))
+        }
+        Err(e) => panic!("the wgpu backend ({precision:?}, {conv:?}) failed to build: {e}"),
+    }
 }
 
 // Tolerances against the reference, relative to each map's largest value, stated once here:
@@ -163,10 +182,10 @@ fn wgpu(precision: GpuPrecision, conv: ConvMode) -> Option<Arc<dyn Backend>> {
 // storage rounds every stored value (activations, weights, biases) to 11 significant bits
 // (2^-11 relative) and sums in f32: WGPU_F16_TOLERANCE.
 backend_suite! {
-    native_f32 => Some(native(2, Precision::F32)), 1e-3;
-    native_f32_one_thread => Some(native(1, Precision::F32)), 1e-3;
-    native_bf16 => Precision::Bf16.check_supported().ok().map(|p| native(2, p)), 0.1;
-    wgpu => Some(WgpuBackend::arc(gpu_shared().clone())), 1e-3;
+    native_f32 => Ok(native(2, Precision::F32)), 1e-3;
+    native_f32_one_thread => Ok(native(1, Precision::F32)), 1e-3;
+    native_bf16 => native_bf16(), 0.1;
+    wgpu => Ok(WgpuBackend::arc(gpu_shared().clone())), 1e-3;
     wgpu_f16 => wgpu(GpuPrecision::F16, ConvMode::Auto), WGPU_F16_TOLERANCE;
     // Every dense layer forced onto one kernel (the stem and the narrow heads included).
     wgpu_direct => wgpu(GpuPrecision::F32, ConvMode::Direct), 1e-3;

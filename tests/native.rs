@@ -14,6 +14,7 @@ use trigrasp::backend::native::{
     Precision, PrecisionChoice, PrecisionError,
 };
 use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
+use trigrasp::backend::HardwarePath;
 use trigrasp::ops::conv2d::Conv2dWeights;
 use trigrasp::ops::ChannelOffset;
 use trigrasp::tensor::Tensor;
@@ -108,6 +109,7 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
         assert_eq!(Precision::Bf16.check_supported(), Err(PrecisionError::NoAmx));
         assert_eq!(PrecisionChoice::Auto.native(), Ok(Precision::F32));
         assert!(bf16_cases().iter().all(|c| !runs_in_bf16(&c.spec, options)));
+        HardwarePath::Amx.not_run("bf16 convolutions (their f32 fallback is checked)", "no AMX");
     }
     let mut scratch = ConvScratch::default();
     let cases = bf16_cases()
@@ -423,6 +425,7 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
                     result.is_err(),
                     "case {case}: without AMX the channels-last kernels refuse to run"
                 );
+                HardwarePath::Amx.not_run(&format!("channels-last conv case {case}"), "no AMX");
                 continue;
             }
             result.unwrap();
@@ -505,6 +508,7 @@ fn channels_last_resize_matches_the_twin() {
             resize_bilinear(&ChannelsLast::from_planar(&input).unwrap(), &spec, &mut out, offset);
         if !amx::available() {
             assert!(result.is_err());
+            HardwarePath::Amx.not_run(&format!("channels-last resize case {case}"), "no AMX");
             continue;
         }
         result.unwrap();

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use trigrasp::backend::native::NativeBackend;
 use trigrasp::backend::native::NativeOptions;
 use trigrasp::backend::reference::ReferenceBackend;
-use trigrasp::backend::{Engine, HeadEvaluation, HeadSample};
+use trigrasp::backend::{Engine, HardwarePath, HeadEvaluation, HeadSample};
 use trigrasp::model::{MapOutputs, Model};
 use trigrasp::tensor::{Shape, Tensor};
 
@@ -148,7 +148,10 @@ fn heads_at_pixels_stay_near_the_dense_maps_in_bf16() {
     use trigrasp::backend::native::{Precision, PrecisionError};
     let precision = match Precision::Bf16.check_supported() {
         Ok(p) => p,
-        Err(e) => return assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16"),
+        Err(e) => {
+            assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16");
+            return HardwarePath::Amx.not_run("heads at the peaks in bf16", e);
+        }
     };
     let points =
         |size: usize| vec![(0, 0), (size - 1, size - 1), (size / 2, size / 3), (3, size - 2)];

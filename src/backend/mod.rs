@@ -20,6 +20,7 @@ mod engine;
 pub mod native;
 mod precision;
 pub mod reference;
+pub mod required;
 pub mod wgpu;
 
 use std::sync::Arc;
@@ -33,6 +34,7 @@ pub use auto::{
 };
 pub use engine::{Engine, DEFAULT_PLAN_CAPACITY};
 pub use precision::{PrecisionChoice, PrecisionError};
+pub use required::HardwarePath;
 
 use crate::model::{MapOutputs, Model, ModelError, Plan};
 use crate::ops::peaks::{Peak, PeakSearch};
@@ -66,8 +68,8 @@ pub struct HeadSample {
 /// How [`PreparedPlan::confidence`] gets the angle and width values.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum HeadEvaluation {
-    /// Only at the requested pixels, where the backend can (the native one): the same values
-    /// up to summation order, for a fraction of the heads' cost.
+    /// Only at the requested pixels, where the backend can (the native one, and wgpu on the
+    /// device): the same values up to summation order, for a fraction of the heads' cost.
     #[default]
     AtPeaks,
     /// Whole maps on every backend, then read at the pixels.

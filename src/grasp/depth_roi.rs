@@ -284,13 +284,11 @@ impl std::str::FromStr for RoiChoice {
 mod tests {
     use super::*;
 
+    /// The window's width worked by hand (321 px x 1.141 m / 525 px = 0.6976 m); the table
+    /// depth itself is measured again on the data in `tests/depth_roi.rs`.
     #[test]
     fn the_constant_is_the_window_at_cornell_depth() {
-        assert!((TRAINING_WINDOW_M - 0.6976).abs() < 1e-3, "{TRAINING_WINDOW_M}");
-        assert!(
-            (TRAINING_WINDOW_M * CORNELL_FX / CORNELL_TABLE_DEPTH_M - TRAINING_WINDOW_PX).abs()
-                < 1e-3
-        );
+        assert!((TRAINING_WINDOW_M - 0.6976).abs() < 1e-4, "{TRAINING_WINDOW_M}");
     }
 
     #[test]

@@ -20,8 +20,8 @@ spec:
     #   seriesQuery: 'trigrasp_queue_depth{namespace!="",pod!=""}'
     #   resources: {overrides: {namespace: {resource: namespace}, pod: {resource: pod}}}
     #   metricsQuery: 'max_over_time(<<.Series>>{<<.LabelMatchers>>}[1m])'
-    # ). Two waiting requests per pod add two inferences (about 25 ms each in bf16,
-    # docs/benchmarks.md) to a request's latency.
+    # ). Two waiting requests per pod add two inferences (the time of one: docs/benchmarks.md)
+    # to a request's latency.
     # - type: Pods
     #   pods:
     #     metric: {name: trigrasp_queue_depth}

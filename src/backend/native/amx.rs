@@ -523,6 +523,8 @@ unsafe fn block_kernel<const TWO_M: bool, const TWO_N: bool>(
 mod tests {
     use super::*;
 
+    const NO_AMX: &str = "no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)";
+
     /// A * B on the values AMX sees (both rounded to bf16), summed in f64.
     fn reference(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &[f32]) -> Vec<f32> {
         let mut out = c.to_vec();
@@ -550,8 +552,7 @@ mod tests {
     #[test]
     fn row_products_sum_their_taps_and_skip_the_rows_past_m() {
         if !available() {
-            eprintln!("not run: no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)");
-            return;
+            return crate::backend::HardwarePath::Amx.not_run("AMX row products", NO_AMX);
         }
         // W holds three taps; the terms read the same rows shifted by 0 and 3 (a per-tap
         // convolution's grid) with W's taps 2 and 0: out of order, tap 1 skipped.
@@ -618,8 +619,8 @@ mod tests {
     fn products_match_the_bf16_reference_at_every_edge_shape() {
         if !available() {
             // Hosts without AMX never take this path: the conv layer checks available().
-            eprintln!("not run: no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)");
-            return;
+            return crate::backend::HardwarePath::Amx
+                .not_run("AMX products at edge shapes", NO_AMX);
         }
         for &(m, n, k) in
             &[(16, 16, 32), (32, 32, 64), (64, 70, 304), (48, 33, 17), (1, 5, 3), (40, 100, 2736)]

@@ -99,6 +99,28 @@ mod tests {
         assert_eq!(max_pool2d_cpu(&input, &spec).unwrap().data(), &[4.0]);
     }
 
+    /// Every window worked by hand on negative values, so a padding read as 0 (or a window one
+    /// step off) changes the result; written at a channel offset into a wider output.
+    #[test]
+    fn max_pool_values_with_padding_on_negative_inputs() {
+        let spec = MaxPoolSpec { kernel: 3, stride: 2, padding: 1 };
+        #[rustfmt::skip]
+        let values = vec![
+            -9.0, -8.0, -7.0, -6.0, -5.0,
+            -4.0, -3.0, -2.0, -1.0, -10.0,
+            3.0, -20.0, -30.0, 2.0, -40.0,
+            -50.0, -60.0, 1.0, -70.0, -80.0,
+        ];
+        let input = Tensor::from_vec(Shape::new(1, 1, 4, 5), values).unwrap();
+        assert_eq!(
+            max_pool2d_cpu(&input, &spec).unwrap().data(),
+            &[-3.0, -1.0, -1.0, 3.0, 2.0, 2.0]
+        );
+        let mut wide = Tensor::from_vec(Shape::new(1, 2, 2, 3), vec![7.0; 12]).unwrap();
+        max_pool2d_cpu_into(&input, &spec, &mut wide, ChannelOffset(1)).unwrap();
+        assert_eq!(wide.data(), &[7.0, 7.0, 7.0, 7.0, 7.0, 7.0, -3.0, -1.0, -1.0, 3.0, 2.0, 2.0]);
+    }
+
     #[test]
     fn average_then_broadcast_fills_the_plane() {
         let input = Tensor::from_vec(Shape::new(1, 1, 2, 2), vec![1.0, 2.0, 3.0, 6.0]).unwrap();

@@ -179,8 +179,9 @@ mod tests {
     #[test]
     fn a_kept_border_follows_its_image() {
         if !amx::available() {
-            eprintln!("skipped: this CPU has no AMX, so no channels-last layers to run");
-            return;
+            let why = "this CPU has no AMX, so no channels-last layers to run";
+            return crate::backend::HardwarePath::Amx
+                .not_run("a kept border follows its image", why);
         }
         let shape = Shape::new(1, 32, 40, 40);
         let planar = |seed| Tensor::from_vec(shape, values(shape.len(), seed)).unwrap();

@@ -393,8 +393,9 @@ mod tests {
     #[test]
     fn valid_regions_equal_the_gathered_kernel() {
         if !amx::available() {
-            eprintln!("not run: no AMX on this CPU (the channels-last kernels need amx-bf16)");
-            return;
+            let why = "no AMX on this CPU (the channels-last kernels need amx-bf16)";
+            return crate::backend::HardwarePath::Amx
+                .not_run("valid regions against the gathered kernel", why);
         }
         // (spec, input height and width, with a residual, output channel offset)
         let cases = [
