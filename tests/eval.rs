@@ -235,7 +235,20 @@ fn evaluation_runs_the_detector_and_counts_add_up() {
     assert_eq!(progress, [(2, 4), (4, 4)]);
     assert_eq!(report.images, 4);
     assert_eq!((report.evaluated, report.skipped, report.failed), (3, 1, 1));
-    assert!(report.triangle_correct <= 2 && report.rectangle_correct <= 2, "{report:?}");
+    // The counts are the verdicts of the images' outcomes (this random model's scores mean
+    // nothing; the shipped weights' are pinned in `the_shipped_weights_score_their_pinned_counts`).
+    let verdicts: Vec<_> = outcomes
+        .iter()
+        .filter_map(|o| match o {
+            Outcome::Scored { verdict, .. } => Some(*verdict),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(verdicts.len(), 2);
+    let count = |f: fn(&trigrasp::eval::Verdict) -> bool| verdicts.iter().filter(|v| f(v)).count();
+    assert_eq!(report.triangle_correct, count(|v| v.triangle), "{report:?}");
+    assert_eq!(report.triangle_strict_correct, count(|v| v.triangle_strict), "{report:?}");
+    assert_eq!(report.rectangle_correct, count(|v| v.rectangle), "{report:?}");
     assert_eq!(outcomes[2], Outcome::Unlabelled);
     assert!(
         matches!(&outcomes[3], Outcome::Failed(why) if why.contains("pcd9999_1.png")),
