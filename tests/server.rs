@@ -4,9 +4,9 @@
 
 mod server_common;
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::net::{SocketAddr, TcpStream};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
 
@@ -532,23 +532,6 @@ fn metrics_and_latency_count_what_happened() {
     println!("latency after 4 requests (ms): {}", latency["stages"]);
 }
 
-/// POSTs each PNG from its own client thread, all released at the same moment; the answers in
-/// order.
-fn post_all_at_once(addr: SocketAddr, path: &'static str, pngs: Vec<Vec<u8>>) -> Vec<Answer> {
-    let barrier = Arc::new(Barrier::new(pngs.len()));
-    let handles: Vec<_> = pngs
-        .into_iter()
-        .map(|png| {
-            let barrier = barrier.clone();
-            std::thread::spawn(move || {
-                barrier.wait();
-                post_png(addr, path, &png)
-            })
-        })
-        .collect();
-    handles.into_iter().map(|h| h.join().unwrap()).collect()
-}
-
 #[test]
 fn concurrent_requests_all_succeed_with_the_same_answers() {
     let server = TestServer::start_with(|c| {
@@ -1002,49 +985,19 @@ fn shutdown_turns_readiness_off_and_drains_in_flight_requests() {
     server.shutdown().expect("a clean stop");
 }
 
-/// A child process, killed and reaped if the test fails before it exits.
-struct Reaped(std::process::Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn sigterm_drains_and_exits_the_binary() {
-    let mut child = Reaped(
-        Command::new(env!("CARGO_BIN_EXE_trigrasp"))
-            .arg("serve")
-            .env("TRIGRASP_ADDR", "127.0.0.1:0")
-            .env("TRIGRASP_WEIGHTS", test_weights())
-            .env("TRIGRASP_BACKEND", "cpu")
-            .env("TRIGRASP_QUEUE", "4")
-            .env("TRIGRASP_DRAIN_DELAY_MS", "200")
-            .env("TRIGRASP_LOG_FORMAT", "text")
-            .env("TRIGRASP_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let (lines_tx, lines_rx) = std::sync::mpsc::channel::<String>();
-    let stderr = child.0.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = lines_tx.send(line);
-        }
-    });
-    let mut log = Vec::new();
-    let addr: SocketAddr = loop {
-        let line = lines_rx.recv_timeout(Duration::from_secs(60)).expect("no 'listening' line");
-        log.push(line.clone());
-        if let Some(rest) = line.split("listening addr=").nth(1) {
-            break rest.trim().parse().unwrap();
-        }
-    };
-    wait_until(&format!("readiness; log: {log:?}"), Duration::from_secs(60), || {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_trigrasp"));
+    command
+        .arg("serve")
+        .env("TRIGRASP_ADDR", "127.0.0.1:0")
+        .env("TRIGRASP_WEIGHTS", test_weights())
+        .env("TRIGRASP_BACKEND", "cpu")
+        .env("TRIGRASP_QUEUE", "4")
+        .env("TRIGRASP_DRAIN_DELAY_MS", "200");
+    let mut child = ServeProcess::start(command);
+    let addr = child.addr;
+    wait_until(&format!("readiness; log: {:?}", child.log), Duration::from_secs(60), || {
         get(addr, "/health/ready").status == 200
     });
     assert_eq!(
@@ -1057,15 +1010,18 @@ fn sigterm_drains_and_exits_the_binary() {
     wait_until("the slow upload to be in flight", WAIT, || {
         metric(&get(addr, "/metrics").text(), "trigrasp_http_requests_in_flight") == Some(2.0)
     });
-    let killed = Command::new("kill").args(["-TERM", &child.0.id().to_string()]).status().unwrap();
+    let killed =
+        Command::new("kill").args(["-TERM", &child.child.id().to_string()]).status().unwrap();
     assert!(killed.success());
     // Readiness off (the log says so), then the listener closed after the drain delay: the
     // request in flight is still served.
     let deadline = Instant::now() + WAIT;
-    while !log.iter().any(|l| l.contains("shutdown signal")) {
-        match lines_rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
-            Ok(line) => log.push(line),
-            Err(_) => panic!("no 'shutdown signal' line within {WAIT:?} of SIGTERM: {log:?}"),
+    while !child.log.iter().any(|l| l.contains("shutdown signal")) {
+        match child.lines.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(line) => child.log.push(line),
+            Err(_) => {
+                panic!("no 'shutdown signal' line within {WAIT:?} of SIGTERM: {:?}", child.log)
+            }
         }
     }
     wait_refused(addr, "the binary to stop accepting after the drain delay");
@@ -1074,15 +1030,15 @@ fn sigterm_drains_and_exits_the_binary() {
     assert_eq!(answer.status, 200, "{}", answer.text());
     let mut exited = None;
     wait_until("the server to exit after SIGTERM", Duration::from_secs(20), || {
-        exited = child.0.try_wait().unwrap();
+        exited = child.child.try_wait().unwrap();
         exited.is_some()
     });
     let status = exited.unwrap();
     assert!(status.success(), "exit status {status}");
-    while let Ok(line) = lines_rx.recv_timeout(Duration::from_secs(5)) {
-        log.push(line);
+    while let Ok(line) = child.lines.recv_timeout(Duration::from_secs(5)) {
+        child.log.push(line);
     }
-    let log = log.join("\n");
+    let log = child.log.join("\n");
     assert!(log.contains("shutdown signal"), "{log}");
     assert!(log.contains("request{id="), "request spans with ids in the log: {log}");
 }

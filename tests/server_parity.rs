@@ -7,10 +7,9 @@
 
 mod server_common;
 
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -233,15 +232,6 @@ fn the_service_answers_the_detectors_grasps_bit_for_bit() {
 }
 
 /// The binary's server, killed when dropped (a failing test leaves no process behind).
-struct Served(Child);
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// `trigrasp serve --backend software` (the binary, as a user starts it) with the shipped
 /// weights: a real detection over HTTP from the WGSL kernels, on the adapter
 /// `TRIGRASP_REQUIRE_ADAPTER` names where it is set (CI: llvmpipe), equal bit for bit to the
@@ -250,39 +240,19 @@ impl Drop for Served {
 #[test]
 fn serve_backend_software_answers_what_the_detector_finds_on_that_adapter() {
     let weights = shipped_weights();
-    let mut child = Served(
-        Command::new(env!("CARGO_BIN_EXE_trigrasp"))
-            .args(["serve", "--backend", "software", "--addr", "127.0.0.1:0", "--weights"])
-            .arg(&weights)
-            .env("TRIGRASP_LOG_FORMAT", "text")
-            .env("TRIGRASP_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let (lines_tx, lines_rx) = std::sync::mpsc::channel::<String>();
-    let stderr = child.0.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = lines_tx.send(line);
-        }
-    });
-    let mut log = Vec::new();
-    let addr: SocketAddr = loop {
-        let line = lines_rx
-            .recv_timeout(Duration::from_secs(60))
-            .unwrap_or_else(|_| panic!("no 'listening' line; log: {log:?}"));
-        log.push(line.clone());
-        if let Some(rest) = line.split("listening addr=").nth(1) {
-            break rest.trim().parse().unwrap();
-        }
-    };
+    let mut command = Command::new(env!("CARGO_BIN_EXE_trigrasp"));
+    command
+        .args(["serve", "--backend", "software", "--addr", "127.0.0.1:0", "--weights"])
+        .arg(&weights);
+    let mut child = ServeProcess::start(command);
+    let addr = child.addr;
     wait_until("readiness of serve --backend software", Duration::from_secs(300), || {
-        while let Ok(line) = lines_rx.try_recv() {
-            log.push(line);
-        }
-        assert!(child.0.try_wait().unwrap().is_none(), "the server exited; log: {log:#?}");
+        child.read_log();
+        assert!(
+            child.child.try_wait().unwrap().is_none(),
+            "the server exited; log: {:#?}",
+            child.log
+        );
         get(addr, "/health/ready").status == 200
     });
 

@@ -9,7 +9,7 @@
 mod server_common;
 
 use std::net::SocketAddr;
-use std::sync::{Arc, Barrier, Mutex};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -256,7 +256,11 @@ fn a_batch_that_panics_is_rerun_job_by_job_and_only_its_bad_jobs_get_500() {
     let frames = cornell_frames();
     let good: Vec<Vec<u8>> = frames[..2].iter().map(|p| std::fs::read(p).unwrap()).collect();
     let expected = grasps_alone(&[&good[0], &good[1]]);
-    let answers = post_all(server.addr, vec![good[0].clone(), flat(0), flat(255), good[1].clone()]);
+    let answers = post_all_at_once(
+        server.addr,
+        QUERY,
+        vec![good[0].clone(), flat(0), flat(255), good[1].clone()],
+    );
     for (i, answer) in [(0, &answers[0]), (1, &answers[3])] {
         assert_eq!(answer.status, 200, "good frame {i} beside a panic: {}", answer.text());
         let json = answer.json();
@@ -270,8 +274,11 @@ fn a_batch_that_panics_is_rerun_job_by_job_and_only_its_bad_jobs_get_500() {
 
     // A failing job (no panic) in a batch: the detector reruns the batch's jobs one by one,
     // the failing one gets its 500, the others their grasps.
-    let answers =
-        post_all(server.addr, vec![good[1].clone(), good[0].clone(), flat(255), good[1].clone()]);
+    let answers = post_all_at_once(
+        server.addr,
+        QUERY,
+        vec![good[1].clone(), good[0].clone(), flat(255), good[1].clone()],
+    );
     assert_eq!(server.take_runs(), [4, 1, 1, 1, 1], "a batch of 4 that failed, then one by one");
     for (i, frame) in [(0, 1), (1, 0), (3, 1)] {
         assert_eq!(answers[i].status, 200, "frame {i} beside a failure: {}", answers[i].text());
@@ -281,29 +288,13 @@ fn a_batch_that_panics_is_rerun_job_by_job_and_only_its_bad_jobs_get_500() {
 
     // The worker lives on: the next batch (four good frames, so that it runs at once) is
     // answered, each with its grasps alone.
-    let again = post_all(server.addr, (0..4).map(|i| good[i % 2].clone()).collect());
+    let again = post_all_at_once(server.addr, QUERY, (0..4).map(|i| good[i % 2].clone()).collect());
     assert_eq!(server.take_runs(), [4], "one batch of four, no panic");
     for (i, answer) in again.iter().enumerate() {
         assert_eq!(answer.status, 200, "after the panic, frame {i}: {}", answer.text());
         assert_eq!(answer.json()["grasps"], expected[i % 2], "after the panic, frame {i}");
         assert_eq!(answer.json()["batch_size"], 4);
     }
-}
-
-/// POSTs every PNG at once from its own thread; the answers in order.
-fn post_all(addr: SocketAddr, pngs: Vec<Vec<u8>>) -> Vec<Answer> {
-    let barrier = Arc::new(Barrier::new(pngs.len()));
-    let handles: Vec<_> = pngs
-        .into_iter()
-        .map(|png| {
-            let barrier = barrier.clone();
-            std::thread::spawn(move || {
-                barrier.wait();
-                post_png(addr, QUERY, &png)
-            })
-        })
-        .collect();
-    handles.into_iter().map(|h| h.join().unwrap()).collect()
 }
 
 /// Without batching: a job whose detection panics gets 500 `internal` naming the panic (the

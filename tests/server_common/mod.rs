@@ -347,3 +347,82 @@ pub fn metric(text: &str, series: &str) -> Option<f64> {
             .map(|v| v.trim().parse().unwrap())
     })
 }
+
+/// A `trigrasp serve` child process started by [`ServeProcess::start`]: its stderr lines
+/// arrive on `lines` (and those read so far are in `log`); killed and reaped when dropped, so a
+/// failing test leaves no server behind.
+pub struct ServeProcess {
+    /// The process.
+    pub child: std::process::Child,
+    /// The address its "listening addr=" log line names.
+    pub addr: SocketAddr,
+    /// Its stderr lines not yet moved into `log`.
+    pub lines: std::sync::mpsc::Receiver<String>,
+    /// Its stderr lines read so far.
+    pub log: Vec<String>,
+}
+
+impl ServeProcess {
+    /// Spawns `command` (a `trigrasp serve` whose log is text at info level, so it names the
+    /// address it bound) with stderr piped, and waits up to a minute for that address.
+    pub fn start(mut command: std::process::Command) -> Self {
+        use std::io::{BufRead, BufReader};
+        use std::process::Stdio;
+        let mut child = command
+            .env("TRIGRASP_LOG_FORMAT", "text")
+            .env("TRIGRASP_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (lines_tx, lines) = std::sync::mpsc::channel::<String>();
+        let stderr = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = lines_tx.send(line);
+            }
+        });
+        let mut log = Vec::new();
+        let addr = loop {
+            let line = lines
+                .recv_timeout(Duration::from_secs(60))
+                .unwrap_or_else(|_| panic!("no 'listening' line; log: {log:?}"));
+            log.push(line.clone());
+            if let Some(rest) = line.split("listening addr=").nth(1) {
+                break rest.trim().parse().unwrap();
+            }
+        };
+        Self { child, addr, lines, log }
+    }
+
+    /// Moves the lines that have arrived into `log`.
+    pub fn read_log(&mut self) {
+        while let Ok(line) = self.lines.try_recv() {
+            self.log.push(line);
+        }
+    }
+}
+
+impl Drop for ServeProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// POSTs each PNG to `path` from its own client thread, all released at the same moment; the
+/// answers in order.
+pub fn post_all_at_once(addr: SocketAddr, path: &str, pngs: Vec<Vec<u8>>) -> Vec<Answer> {
+    let barrier = std::sync::Arc::new(std::sync::Barrier::new(pngs.len()));
+    let handles: Vec<_> = pngs
+        .into_iter()
+        .map(|png| {
+            let (barrier, path) = (barrier.clone(), path.to_string());
+            std::thread::spawn(move || {
+                barrier.wait();
+                post_png(addr, &path, &png)
+            })
+        })
+        .collect();
+    handles.into_iter().map(|h| h.join().unwrap()).collect()
+}
