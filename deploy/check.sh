@@ -66,7 +66,7 @@ step() {
 have_kubectl() { command -v kubectl >/dev/null 2>&1 && kubectl kustomize --help >/dev/null 2>&1; }
 
 shell_scripts() {
-  local scripts=(scripts/test scripts/live-server.sh .ci/run deploy/*.sh tests/attack/run.sh tests/schemathesis/run.sh tests/bench_gpu/run.sh bench/gpu bench/run clients/python/run-tests.sh clients/triton/run-tests.sh)
+  local scripts=(scripts/test scripts/hardware-paths scripts/live-server.sh .ci/run train/run-tests.sh train/recipe.sh train/gpu deploy/*.sh tests/attack/run.sh tests/schemathesis/run.sh tests/bench_gpu/run.sh bench/gpu bench/run clients/python/run-tests.sh clients/triton/run-tests.sh)
   "$venv/bin/shellcheck" -x "${scripts[@]}" || return 1
   echo "shellcheck: ${scripts[*]} clean"
 }

@@ -46,7 +46,7 @@ export OMP_WAIT_POLICY=PASSIVE PYTHONUNBUFFERED=1
 # Started with setsid (its own session), the chunk has an autogroup of its own, and the kernel
 # shares the CPU between autogroups before it looks at nice: give the group this process's nice,
 # so `nice -n 19` really yields to builds and benchmarks.
-if [ -w /proc/self/autogroup ]; then echo "$(nice)" > /proc/self/autogroup 2>/dev/null || true; fi
+if [ -w /proc/self/autogroup ]; then nice > /proc/self/autogroup 2>/dev/null || true; fi
 mapfile -t args < <(recipe_args "$split")
 # exec: a SIGTERM sent to this script's process reaches gnac.train itself
 exec "$python" -m gnac.train --name "$name" "${args[@]}" --threads "$threads" \
