@@ -20,7 +20,13 @@ use std::path::{Path, PathBuf};
 const SOURCES: &[&str] = &["docs/benchmarks.md", "docs/accuracy.md", "docs/benchmarks-gpu.md"];
 
 /// Scanned besides `docs/*.md`.
-const TOP_LEVEL: &[&str] = &["README.md", "ARCHITECTURE.md", "deploy/README.md"];
+const TOP_LEVEL: &[&str] = &[
+    "README.md",
+    "ARCHITECTURE.md",
+    "deploy/README.md",
+    "train/README.md",
+    "clients/python/README.md",
+];
 
 /// Documents that record measurements of their own (inside `measured` fences only).
 const RECORDS: &[&str] = &["deploy/README.md", "docs/reliability.md", "docs/gpu-conv-kernels.md"];
@@ -98,6 +104,11 @@ const DESIGN: &[(&str, &str, &str)] = &[
     ("docs/reference.md", "window scale 0.6x-1.5x", "the sweep's range, eval::SWEEP_SCALES"),
     ("docs/reference.md", "f32 runs 100 times after 10 warm-ups", "bench/gpu's --runs default"),
     ("docs/service.md", "buckets 1 ms to 30 s", "the stage histograms' buckets"),
+    ("train/README.md", "lr halved at 50/75/90% of the budget", "--budget-milestones' default"),
+    ("train/README.md", "a hard stop inside 8 minutes", "train/gpu's STOP_MIN plus validation"),
+    ("train/README.md", "give it about 9 minutes", "the time to give train/gpu's 8-minute stop"),
+    ("train/README.md", "fit in the GPU's 6.5 minutes", "train/gpu's --stop-after-min default"),
+    ("train/README.md", "a GPU host in under 8 minutes", "train/gpu's hard stop"),
     ("docs/service.md", "retried after 50 ms", "the accept loop's back-off"),
     (
         "docs/spatial.md",
