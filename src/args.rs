@@ -45,8 +45,15 @@ pub struct ModelArgs {
 /// Why the model could not be made ready.
 #[derive(Debug, Error)]
 pub enum LoadError {
+    /// The weights file could not be read or parsed, or does not match its configuration.
     #[error("loading weights {path}: {source}")]
-    Weights { path: String, source: ModelError },
+    Weights {
+        /// The weights file tried, as given or found.
+        path: String,
+        /// Why loading it failed.
+        source: ModelError,
+    },
+    /// The chosen backend could not be opened or could not take the model.
     #[error(transparent)]
     Backend(#[from] BackendError),
 }

@@ -6,9 +6,13 @@ use thiserror::Error;
 /// A shape in NCHW order: batch, channels, height, width.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Shape {
+    /// Batch: items.
     pub n: usize,
+    /// Channels.
     pub c: usize,
+    /// Height, pixels (rows).
     pub h: usize,
+    /// Width, pixels (columns).
     pub w: usize,
 }
 
@@ -49,14 +53,35 @@ impl std::fmt::Display for Shape {
 /// Errors when building a tensor from parts.
 #[derive(Debug, Error, PartialEq, Eq)]
 pub enum TensorError {
+    /// The data's length is not the shape's element count.
     #[error("tensor data holds {actual} values but shape {shape} needs {expected}")]
-    LengthMismatch { shape: Shape, expected: usize, actual: usize },
+    LengthMismatch {
+        /// The shape given.
+        shape: Shape,
+        /// Values the shape needs.
+        expected: usize,
+        /// Values given.
+        actual: usize,
+    },
+    /// Stacking was asked of no tensors.
     #[error("cannot stack an empty list of tensors")]
     EmptyStack,
+    /// Tensors to stack differ in channels, height or width.
     #[error("cannot stack a tensor of shape {actual} onto tensors of shape {expected}")]
-    StackMismatch { expected: Shape, actual: Shape },
+    StackMismatch {
+        /// The first tensor's shape.
+        expected: Shape,
+        /// The shape of the first one that differs.
+        actual: Shape,
+    },
+    /// A batch item past the tensor's batch size was asked for.
     #[error("batch item {item} requested of a tensor of shape {shape}")]
-    ItemOutOfRange { item: usize, shape: Shape },
+    ItemOutOfRange {
+        /// The item asked for.
+        item: usize,
+        /// The tensor's shape.
+        shape: Shape,
+    },
 }
 
 /// A dense NCHW tensor of `f32` in host memory.

@@ -9,8 +9,9 @@ use crate::grasp::{Detection, Grasp};
 /// One grasp on the wire.
 #[derive(Debug, Serialize)]
 pub struct GraspJson {
-    /// Grasp point, image pixels.
+    /// Grasp point, x (column) in image pixels.
     pub x: f32,
+    /// Grasp point, y (row, downwards) in image pixels.
     pub y: f32,
     /// Radians in [0, 2*pi), counter-clockwise on screen from +x, apex towards base.
     pub theta: f32,
@@ -57,24 +58,33 @@ impl From<&Grasp> for GraspJson {
 /// Image size on the wire.
 #[derive(Debug, Serialize)]
 pub struct ImageJson {
+    /// Width of the decoded image, pixels.
     pub width: u32,
+    /// Height of the decoded image, pixels.
     pub height: u32,
 }
 
 /// Per-stage milliseconds on the wire.
 #[derive(Debug, Serialize)]
 pub struct TimingsJson {
+    /// Image bytes to pixels, ms.
     pub decode: f64,
+    /// ROI crop, resize and normalisation (and choosing the ROI from depth), ms.
     pub preprocess: f64,
+    /// The network, ms.
     pub inference: f64,
+    /// Maps to grasps and mapping them back to the image, ms.
     pub postprocess: f64,
+    /// Sum of the four stages, ms.
     pub total: f64,
 }
 
 /// The answer to one detection request.
 #[derive(Debug, Serialize)]
 pub struct DetectionJson {
+    /// The grasps found, in image pixels, best first.
     pub grasps: Vec<GraspJson>,
+    /// Size of the image the grasps are in.
     pub image: ImageJson,
     /// Region of interest used, [x, y, w, h].
     pub roi: [u32; 4],
@@ -82,6 +92,7 @@ pub struct DetectionJson {
     pub model: String,
     /// Backend that ran the network.
     pub backend: String,
+    /// Where the time went, per stage, in milliseconds.
     pub timings_ms: TimingsJson,
     /// Requests in the batch of the network this one ran in (1: alone; `--max-batch`).
     pub batch_size: usize,

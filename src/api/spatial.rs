@@ -10,8 +10,11 @@ use crate::grasp::spatial::{FramePoints, Grasp3d, Pose};
 /// (approach) axes.
 #[derive(Debug, Serialize)]
 pub struct PoseJson {
+    /// Position of the grasp point `[x, y, z]`, metres.
     pub position: [f32; 3],
+    /// Orientation as a unit quaternion `[x, y, z, w]` (w >= 0).
     pub quaternion: [f32; 4],
+    /// Orientation as a row-major 3x3 rotation matrix (columns: gripper x, y, z axes).
     pub rotation: [[f32; 3]; 3],
 }
 
@@ -24,13 +27,17 @@ impl From<&Pose> for PoseJson {
 /// The grasp's points and pose in one frame, metres.
 #[derive(Debug, Serialize)]
 pub struct FrameJson {
+    /// The grasp point `[x, y, z]`, metres.
     pub center: [f32; 3],
+    /// The single (apex) finger `[x, y, z]`, metres.
     pub apex: [f32; 3],
+    /// The two base fingers, `[[x, y, z], [x, y, z]]`, metres.
     pub fingers: [[f32; 3]; 2],
     /// Unit approach direction (into the surface).
     pub approach: [f32; 3],
     /// Unit surface normal (towards the camera).
     pub normal: [f32; 3],
+    /// The gripper's 6-DoF pose at the grasp point.
     pub pose: PoseJson,
 }
 
@@ -50,9 +57,13 @@ impl From<&FramePoints> for FrameJson {
 /// The checks a controller needs before executing the grasp.
 #[derive(Debug, Serialize)]
 pub struct FlagsJson {
+    /// No valid depth reading near the grasp point: nothing metric could be computed.
     pub no_valid_depth: bool,
+    /// The readings around the grasp are patchy (too many holes) or scattered about their plane.
     pub depth_unreliable: bool,
+    /// The opening in metres is outside the gripper's range.
     pub opening_out_of_range: bool,
+    /// Something stands above the grasp point by more than the clearance where a finger goes.
     pub finger_collision: bool,
 }
 
@@ -61,15 +72,19 @@ pub struct FlagsJson {
 pub struct SpatialJson {
     /// Whether every check passed.
     pub feasible: bool,
+    /// Which checks failed (true: failed).
     pub flags: FlagsJson,
     /// Depth of the grasp point and the surface's spread about its fitted plane, metres; null
     /// without a reading.
     pub depth_m: Option<f32>,
+    /// Robust spread of the surface around the grasp about its fitted plane, metres; null
+    /// without a reading.
     pub depth_spread_m: Option<f32>,
     /// Share of the pixels around the grasp without a reading.
     pub holes: Option<f32>,
     /// Opening and the gripper's base, metres.
     pub opening_m: Option<f32>,
+    /// Distance between the gripper's two base fingers, metres; null without a reading.
     pub base_m: Option<f32>,
     /// In the camera optical frame (x right, y down, z forward).
     pub camera: Option<FrameJson>,

@@ -44,14 +44,20 @@ use crate::tensor::Tensor;
 /// Errors from preparing or running a model on a backend.
 #[derive(Debug, Error)]
 pub enum BackendError {
+    /// The model itself (weights, configuration, plan) is at fault.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// A plan or its layers cannot be prepared or run here (a layer the backend refuses, head
+    /// maps of mismatched sizes, auto finding no backend that runs); the message says which.
     #[error("model graph: {0}")]
     Graph(String),
+    /// An operation refused its shapes or parameters.
     #[error(transparent)]
     Op(#[from] OpError),
+    /// The GPU runtime failed: no adapter, no device, a buffer too large, a failed readback.
     #[error(transparent)]
     Gpu(#[from] wgpu::GpuError),
+    /// The precision asked for cannot be run by this backend or adapter.
     #[error(transparent)]
     Precision(#[from] PrecisionError),
 }

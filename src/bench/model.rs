@@ -42,10 +42,20 @@ pub enum ModelBenchError {
     Size(usize),
     /// The input image could not be read, decoded or preprocessed.
     #[error("input image {path}: {message}")]
-    Image { path: PathBuf, message: String },
+    Image {
+        /// The image file given.
+        path: PathBuf,
+        /// Why it could not be used.
+        message: String,
+    },
     /// Writing a tensor dump failed.
     #[error("writing {path}: {message}")]
-    Write { path: PathBuf, message: String },
+    Write {
+        /// The file being written.
+        path: PathBuf,
+        /// The I/O error.
+        message: String,
+    },
 }
 
 /// What to measure.

@@ -75,13 +75,32 @@ impl Default for DecodeConfig {
 pub enum DecodeError {
     /// A map has the wrong number of channels.
     #[error("the {map} map has {actual} channels, expected {expected}")]
-    Channels { map: &'static str, expected: usize, actual: usize },
+    Channels {
+        /// Which map: "confidence", "angle" or "width".
+        map: &'static str,
+        /// Channels it must have (confidence 2, angle the configured bins, width 1).
+        expected: usize,
+        /// Channels it has.
+        actual: usize,
+    },
     /// The maps do not share batch size and spatial size.
     #[error("map shapes disagree: confidence {confidence}, angle {angle}, width {width}")]
-    ShapeMismatch { confidence: Shape, angle: Shape, width: Shape },
+    ShapeMismatch {
+        /// Shape of the confidence map.
+        confidence: Shape,
+        /// Shape of the angle map.
+        angle: Shape,
+        /// Shape of the width map.
+        width: Shape,
+    },
     /// The requested batch item does not exist.
     #[error("batch item {index} requested but the maps hold {batch}")]
-    BatchIndex { index: usize, batch: usize },
+    BatchIndex {
+        /// The batch item asked for.
+        index: usize,
+        /// Items the maps hold.
+        batch: usize,
+    },
     /// The configuration cannot be used.
     #[error("invalid decode configuration: {0}")]
     Config(&'static str),

@@ -189,16 +189,24 @@ impl Detection {
 /// request), the rest not.
 #[derive(Debug, Error)]
 pub enum DetectError {
+    /// The image bytes could not be decoded (empty, unsupported, corrupt, too large).
     #[error(transparent)]
     Image(#[from] ImageError),
+    /// The image could not be prepared for the network: a bad region of interest, input size or
+    /// normalisation.
     #[error(transparent)]
     Preprocess(#[from] PreprocessError),
+    /// A detection option the client set is malformed or out of range (e.g. top_k,
+    /// min_confidence, scales).
     #[error("invalid option: {0}")]
     Options(String),
+    /// The backend failed to run the network.
     #[error("model failure: {0}")]
     Model(#[from] BackendError),
+    /// The network's maps could not be turned into grasps.
     #[error("decoding the network's maps failed: {0}")]
     Decode(#[from] DecodeError),
+    /// The region of interest could not be chosen from depth.
     #[error(transparent)]
     DepthRoi(#[from] DepthRoiError),
 }

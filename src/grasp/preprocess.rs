@@ -40,16 +40,32 @@ pub enum ImageError {
     Empty,
     /// Not PNG or JPEG (`detected` names the format when it was recognised).
     #[error("unsupported image format{}; send PNG or JPEG", .detected.as_ref().map(|d| format!(" ({d})")).unwrap_or_default())]
-    UnsupportedFormat { detected: Option<String> },
+    UnsupportedFormat {
+        /// The format recognised, or `None` when the bytes matched no known format.
+        detected: Option<String>,
+    },
     /// The bytes claim to be PNG/JPEG but cannot be decoded: corrupt or truncated.
     #[error("the image is corrupt or truncated: {reason}")]
-    Corrupt { reason: String },
+    Corrupt {
+        /// Why decoding failed, as the decoder (or the truncation check) reported it.
+        reason: String,
+    },
     /// The header declares more pixels than allowed; nothing was decoded.
     #[error("the image is {width}x{height} = {} pixels, more than the limit of {max_pixels}", *.width as u64 * *.height as u64)]
-    TooManyPixels { width: u32, height: u32, max_pixels: u64 },
+    TooManyPixels {
+        /// Width the header declares, pixels.
+        width: u32,
+        /// Height the header declares, pixels.
+        height: u32,
+        /// Most pixels (width * height) allowed.
+        max_pixels: u64,
+    },
     /// Decoding would need more memory than allowed (e.g. a huge compressed colour profile).
     #[error("decoding the image would need more memory than allowed: {reason}")]
-    TooLarge { reason: String },
+    TooLarge {
+        /// The decoder's limit error.
+        reason: String,
+    },
 }
 
 impl ImageError {
@@ -170,13 +186,26 @@ pub struct Roi {
 pub enum RoiError {
     /// Not of the form `x,y,w,h` with four non-negative integers.
     #[error("region of interest {input:?} is not four non-negative integers \"x,y,w,h\"")]
-    Syntax { input: String },
+    Syntax {
+        /// The text given.
+        input: String,
+    },
     /// Width or height is 0.
     #[error("region of interest {roi} has zero width or height")]
-    ZeroSize { roi: Roi },
+    ZeroSize {
+        /// The region given.
+        roi: Roi,
+    },
     /// The region does not lie wholly inside the image.
     #[error("region of interest {roi} (x,y,w,h) does not fit inside the {width}x{height} image")]
-    OutsideImage { roi: Roi, width: u32, height: u32 },
+    OutsideImage {
+        /// The region given.
+        roi: Roi,
+        /// Image width, pixels.
+        width: u32,
+        /// Image height, pixels.
+        height: u32,
+    },
 }
 
 impl Roi {

@@ -37,20 +37,53 @@ pub struct ConvLayer {
 pub enum Node {
     /// `output[offset..] = act(conv(input) + bias + residual)`.
     Conv {
+        /// The network's layer: spec and weights.
         layer: LayerId,
+        /// The value convolved.
         input: ValueId,
+        /// A value of the output's shape added before the activation, if any.
         residual: Option<ValueId>,
+        /// The value written.
         output: ValueId,
+        /// First channel of `output` written.
         offset: ChannelOffset,
     },
     /// Bilinear resize into `output[offset..]`.
-    Resize { spec: ResizeSpec, input: ValueId, output: ValueId, offset: ChannelOffset },
+    Resize {
+        /// Target size and corner alignment.
+        spec: ResizeSpec,
+        /// The value resized.
+        input: ValueId,
+        /// The value written.
+        output: ValueId,
+        /// First channel of `output` written.
+        offset: ChannelOffset,
+    },
     /// `[N, C, H, W] -> [N, C, 1, 1]`.
-    GlobalAvgPool { input: ValueId, output: ValueId },
+    GlobalAvgPool {
+        /// The value averaged.
+        input: ValueId,
+        /// The `[N, C, 1, 1]` value written.
+        output: ValueId,
+    },
     /// `[N, C, 1, 1]` copied over every pixel of `output[offset..]`.
-    Broadcast { input: ValueId, output: ValueId, offset: ChannelOffset },
+    Broadcast {
+        /// The `[N, C, 1, 1]` value copied.
+        input: ValueId,
+        /// The value written.
+        output: ValueId,
+        /// First channel of `output` written.
+        offset: ChannelOffset,
+    },
     /// Max pooling into `output`.
-    MaxPool { spec: MaxPoolSpec, input: ValueId, output: ValueId },
+    MaxPool {
+        /// Window, stride and padding.
+        spec: MaxPoolSpec,
+        /// The value pooled.
+        input: ValueId,
+        /// The value written.
+        output: ValueId,
+    },
 }
 
 impl Node {

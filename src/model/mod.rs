@@ -21,20 +21,41 @@ use crate::tensor::{Shape, Tensor};
 /// Errors from loading or running a model.
 #[derive(Debug, Error)]
 pub enum ModelError {
+    /// The weights file could not be read from disk.
     #[error("cannot read {path}: {message}")]
-    Io { path: String, message: String },
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        message: String,
+    },
+    /// The file is not safetensors, or its metadata lacks the configuration or holds bad JSON.
     #[error("not a valid weights file: {0}")]
     Format(String),
+    /// The model configuration does not parse or its values cannot build a network.
     #[error("invalid model configuration: {0}")]
     Config(String),
+    /// A tensor the architecture needs is not in the weights file; holds its name.
     #[error("the weights file lacks tensor {0}")]
     MissingTensor(String),
+    /// A stored tensor's shape differs from the one the configuration needs.
     #[error("tensor {name} has shape {actual:?}, the configuration needs {expected:?}")]
-    TensorShape { name: String, expected: Vec<usize>, actual: Vec<usize> },
+    TensorShape {
+        /// The tensor's name in the weights file.
+        name: String,
+        /// The shape the configuration needs.
+        expected: Vec<usize>,
+        /// The shape stored.
+        actual: Vec<usize>,
+    },
+    /// The weights file holds tensors the architecture never reads; holds their names.
     #[error("the weights file holds tensors the configuration does not use: {}", .0.join(", "))]
     ExtraTensors(Vec<String>),
+    /// The architecture cannot be planned (a layer defined twice or used with two shapes, an
+    /// input that is not RGB, a size the layers refuse).
     #[error("model graph: {0}")]
     Graph(String),
+    /// An operation refused its shapes or parameters.
     #[error(transparent)]
     Op(#[from] OpError),
 }

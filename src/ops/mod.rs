@@ -24,10 +24,22 @@ use crate::tensor::Shape;
 /// Errors from building or running an operation.
 #[derive(Debug, Error)]
 pub enum OpError {
+    /// A call's tensors do not have the shapes the op needs (input, output, offset, weights).
     #[error("{op}: {detail}")]
-    Shape { op: &'static str, detail: String },
+    Shape {
+        /// The op, e.g. `conv2d`.
+        op: &'static str,
+        /// Which shapes disagree.
+        detail: String,
+    },
+    /// The op's parameters cannot be used (e.g. a zero stride, padding over half the window).
     #[error("{op}: invalid parameters: {detail}")]
-    Spec { op: &'static str, detail: String },
+    Spec {
+        /// The op, e.g. `max_pool2d`.
+        op: &'static str,
+        /// Which parameter is wrong.
+        detail: String,
+    },
 }
 
 /// Activation applied in a fused epilogue.
