@@ -304,6 +304,7 @@ fn batches_and_the_amx_peak_are_reported() {
         assert!(amx["gflops"].as_f64().unwrap() > 0.0);
     } else {
         assert!(amx.is_null(), "no AMX here: no AMX peak, got {amx}");
+        trigrasp::backend::HardwarePath::Amx.not_run("the AMX GEMM peak", "no AMX on this CPU");
         eprintln!("no AMX on this CPU: the AMX peak was NOT measured (asserted absent)");
     }
     for bad in [["--batches", "1"], ["--batches", "65"], ["--amx-gemm-size", "48"]] {

@@ -1073,6 +1073,8 @@ fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
             Err(ServerError::Load(message)) => assert!(message.contains("AMX"), "{message}"),
             other => panic!("expected a load error, got {other:?}"),
         }
+        let why = "no AMX on this CPU (the refusal was checked)";
+        trigrasp::backend::HardwarePath::Amx.not_run("serving in bf16", why);
     }
 }
 
