@@ -91,18 +91,26 @@ def same_position(a: dict, b: dict) -> bool:
     return all(a.get(k) == b.get(k) for k in keys)
 
 
+def cpu_info() -> tuple[str, set[str]]:
+    """The first CPU's model name and flags from /proc/cpuinfo (the platform's machine name and
+    no flags where it cannot be read)."""
+    model, flags = platform.machine(), set()
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return model, flags
+    for line in lines:
+        if line.startswith("model name"):
+            model = line.split(":", 1)[1].strip()
+        elif line.startswith("flags"):
+            flags = set(line.split(":", 1)[1].split())
+            break
+    return model, flags
+
+
 def machine() -> str:
     """The CPU this chunk ran on, in the terms the project's figures use."""
-    model, flags = platform.processor() or platform.machine(), set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name") and model in ("", platform.machine(), platform.processor()):
-                model = line.split(":", 1)[1].strip()
-            elif line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                break
-    except OSError:
-        pass
+    model, flags = cpu_info()
     isa = ("AMX" if "amx_bf16" in flags else "AVX512-BF16" if "avx512_bf16" in flags
            else "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "baseline")
     return f"{model} ({isa}, {os.cpu_count()} cores)"
@@ -111,11 +119,7 @@ def machine() -> str:
 def cpu_has_bf16() -> bool:
     """Whether this CPU has bf16 arithmetic in hardware (AMX or AVX512-BF16); without it bf16
     autocast is emulated and slower than f32."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    flags = cpu_info()[1]
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
