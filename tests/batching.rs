@@ -18,7 +18,7 @@ use std::sync::Arc;
 
 use common::{gpu_shared, random_model};
 use image::{Rgb, RgbImage};
-use trigrasp::backend::native::amx;
+use trigrasp::backend::native::kernels::amx;
 use trigrasp::backend::wgpu::WgpuBackend;
 use trigrasp::backend::{Backend, BackendChoice, Engine, HardwarePath, PrecisionChoice};
 use trigrasp::grasp::{DetectOptions, Detection, Detector, ImageLimits, Roi};

@@ -299,7 +299,7 @@ fn batches_and_the_amx_peak_are_reported() {
         }
     }
     let amx = &report["amx_gemm"];
-    if trigrasp::backend::native::amx::available() {
+    if trigrasp::backend::native::kernels::amx::available() {
         assert_eq!(amx["size"], 64);
         assert!(amx["gflops"].as_f64().unwrap() > 0.0);
     } else {

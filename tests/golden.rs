@@ -110,8 +110,9 @@ const BF16_TOLERANCE: f32 = 0.1;
 
 #[test]
 fn native_cpu_bf16_stays_near_pytorch() {
-    use trigrasp::backend::native::{NativeOptions, Precision, PrecisionError};
-    match Precision::Bf16.check_supported() {
+    use trigrasp::backend::native::NativeOptions;
+    use trigrasp::backend::{PrecisionChoice, PrecisionError};
+    match PrecisionChoice::Bf16.native() {
         Ok(precision) => {
             for dir in cases() {
                 check_case_within(

@@ -9,10 +9,10 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use trigrasp::backend::native::PrecisionChoice;
 use trigrasp::backend::wgpu::{
     AdapterPreference, GpuContext, GpuOptions, TimestampSupport, WgpuBackend,
 };
+use trigrasp::backend::PrecisionChoice;
 use trigrasp::backend::{AutoOptions, Backend, BackendChoice, Engine, HeadEvaluation};
 use trigrasp::model::Model;
 use trigrasp::ops::peaks::PeakSearch;

@@ -443,7 +443,7 @@ fn api_keys_guard_v2_http_and_grpc() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("keys");
     std::fs::write(&file, "grpc-and-http-key-0123456789\n").unwrap();
-    let keys = trigrasp::server::auth::ApiKeys::read(&file).unwrap();
+    let keys = trigrasp::server::keys::ApiKeys::read(&file).unwrap();
     let grpc_addr = free_port();
     let server = TestServer::start_with(|c| {
         c.grpc_addr = Some(grpc_addr);

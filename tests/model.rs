@@ -154,7 +154,7 @@ struct Unavailable(HardwarePath, PrecisionError);
 
 /// The native backend in bf16, where this CPU has AMX; the refusal must be `NoAmx`.
 fn native_bf16() -> Result<Arc<dyn Backend>, Unavailable> {
-    match Precision::Bf16.check_supported() {
+    match PrecisionChoice::Bf16.native() {
         Ok(p) => Ok(native(2, p)),
         Err(e @ PrecisionError::NoAmx) => Err(Unavailable(HardwarePath::Amx, e)),
         Err(e) => panic!("bf16 refused for a reason other than AMX: {e}"),

@@ -8,13 +8,14 @@
 mod common;
 
 use common::{all_conv_cases, assert_close, bf16_cases, winograd_cases};
-use trigrasp::backend::native::amx::{self, round_to_bf16};
+use trigrasp::backend::native::kernels::amx::{self, round_to_bf16};
 use trigrasp::backend::native::{
     conv2d_native_into, runs_in_bf16, winograd_enabled, ConvScratch, ConvStrategy, NativeOptions,
-    Precision, PrecisionChoice, PrecisionError,
+    Precision,
 };
 use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
 use trigrasp::backend::HardwarePath;
+use trigrasp::backend::{PrecisionChoice, PrecisionError};
 use trigrasp::ops::conv2d::Conv2dWeights;
 use trigrasp::ops::ChannelOffset;
 use trigrasp::tensor::Tensor;
@@ -106,7 +107,7 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
     } else {
         // A host without AMX refuses bf16 when asked and keeps f32 where auto; a conv called
         // with bf16 options anyway runs f32 (checked below against the unrounded twin).
-        assert_eq!(Precision::Bf16.check_supported(), Err(PrecisionError::NoAmx));
+        assert_eq!(PrecisionChoice::Bf16.native(), Err(PrecisionError::NoAmx));
         assert_eq!(PrecisionChoice::Auto.native(), Ok(Precision::F32));
         assert!(bf16_cases().iter().all(|c| !runs_in_bf16(&c.spec, options)));
         HardwarePath::Amx.not_run("bf16 convolutions (their f32 fallback is checked)", "no AMX");
@@ -157,7 +158,9 @@ fn bf16_convolution_matches_the_twin_on_the_operands_it_multiplies() {
 #[test]
 fn fused_inverted_residual_block_equals_its_layers_run_apart() {
     use common::Rng;
-    use trigrasp::backend::native::block::{is_inverted_residual, BlockLayer, InvertedResidual};
+    use trigrasp::backend::native::layers::block::{
+        is_inverted_residual, BlockLayer, InvertedResidual,
+    };
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::ops::Activation;
     use trigrasp::tensor::Shape;

@@ -145,8 +145,8 @@ fn heads_at_pixels_equal_the_dense_maps() {
 /// place moves them by the whole scale.
 #[test]
 fn heads_at_pixels_stay_near_the_dense_maps_in_bf16() {
-    use trigrasp::backend::native::{Precision, PrecisionError};
-    let precision = match Precision::Bf16.check_supported() {
+    use trigrasp::backend::{PrecisionChoice, PrecisionError};
+    let precision = match PrecisionChoice::Bf16.native() {
         Ok(p) => p,
         Err(e) => {
             assert_eq!(e, PrecisionError::NoAmx, "a host without AMX refuses bf16");

@@ -1045,7 +1045,7 @@ fn sigterm_drains_and_exits_the_binary() {
 
 #[test]
 fn the_service_runs_the_precision_it_is_given_and_refuses_one_the_cpu_lacks() {
-    use trigrasp::backend::native::amx;
+    use trigrasp::backend::native::kernels::amx;
     use trigrasp::backend::PrecisionChoice;
     let mut config = test_config();
     config.precision = PrecisionChoice::Auto;

@@ -275,7 +275,7 @@ fn with_api_keys_only_the_probes_and_documents_are_open() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("keys");
     std::fs::write(&file, "# the cell's key\nk3y-0f-the-cell-0123456789\n").unwrap();
-    let keys = trigrasp::server::auth::ApiKeys::read(&file).unwrap();
+    let keys = trigrasp::server::keys::ApiKeys::read(&file).unwrap();
     let server = TestServer::start_with(|c| c.access.api_keys = Some(keys));
     let addr = server.addr;
     for open in ["/health/live", "/health/ready", "/openapi.json", "/"] {

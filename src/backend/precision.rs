@@ -36,7 +36,8 @@ impl PrecisionChoice {
         match self {
             Self::Auto => Ok(Precision::fastest()),
             Self::F32 => Ok(Precision::F32),
-            Self::Bf16 => Precision::Bf16.check_supported(),
+            Self::Bf16 if Precision::Bf16.runs_here() => Ok(Precision::Bf16),
+            Self::Bf16 => Err(PrecisionError::NoAmx),
             Self::F16 => Err(PrecisionError::NotOnBackend {
                 precision: "f16",
                 backend: "cpu",
@@ -120,7 +121,7 @@ pub enum PrecisionError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backend::native::amx;
+    use crate::backend::native::kernels::amx;
 
     #[test]
     fn names_parse_and_unknown_ones_are_refused() {

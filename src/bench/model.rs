@@ -332,7 +332,7 @@ pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
 /// the channels-last layers), its rows split across `threads` threads: the AMX peak as trigrasp's
 /// own kernel reaches it. `None` without AMX or when `size` is not a positive multiple of 32.
 pub fn amx_gemm_peak(size: usize, threads: usize, runs: usize) -> Option<GemmPeak> {
-    use crate::backend::native::amx;
+    use crate::backend::native::kernels::amx;
     use rayon::prelude::*;
     if !amx::available() || size == 0 || !size.is_multiple_of(32) {
         return None;

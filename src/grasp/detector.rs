@@ -550,7 +550,7 @@ impl Detector {
         };
         // Inference is the network up to the confidence map, the peak search, then the angle
         // and width heads at the peaks (computed there alone where the backend can: see
-        // backend::native::peak_heads); searching peaks on the host counts as postprocessing.
+        // backend::native::layers::peak_heads); searching peaks on the host counts as postprocessing.
         let host_search_ms = points.host_search_seconds * 1e3;
         for (&(i, k), found) in items.iter().zip(points.items) {
             let start = Instant::now();

@@ -201,6 +201,36 @@ pub fn check_call(
     Ok(result)
 }
 
+/// Output positions `0..out` along one axis whose tap at offset `tap * dilation - padding`
+/// reads inside `0..input` (stride 1): the half-open range `(first, last)`, empty where the tap
+/// never does.
+pub fn tap_axis_range(
+    out: usize,
+    input: usize,
+    tap: usize,
+    dilation: usize,
+    padding: usize,
+) -> (usize, usize) {
+    let shift = (tap * dilation) as isize - padding as isize;
+    let first = (-shift).clamp(0, out as isize) as usize;
+    let last = (input as isize - shift).clamp(first as isize, out as isize) as usize;
+    (first, last)
+}
+
+/// The share of a stride-1 layer's (tap, output pixel) products, from `is` to `os`, that read
+/// inside the input rather than its zero padding.
+pub fn valid_tap_share(spec: &Conv2dSpec, is: Shape, os: Shape) -> f64 {
+    let ((kh, kw), (py, px), (dy, dx)) = (spec.kernel, spec.padding, spec.dilation);
+    let inside: usize = (0..kh * kw)
+        .map(|t| {
+            let (y0, y1) = tap_axis_range(os.h, is.h, t / kw, dy, py);
+            let (x0, x1) = tap_axis_range(os.w, is.w, t % kw, dx, px);
+            (y1 - y0) * (x1 - x0)
+        })
+        .sum();
+    inside as f64 / (kh * kw * os.h * os.w).max(1) as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

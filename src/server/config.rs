@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use super::auth::ApiKeys;
+use super::keys::{ApiKeys, KeyFileError};
 use crate::args::ModelArgs;
 use crate::backend::PrecisionChoice;
 use crate::backend::{BackendChoice, HeadEvaluation};
@@ -256,13 +256,8 @@ pub enum ConfigError {
         reason: String,
     },
     /// The API key file cannot be used.
-    #[error("API key file {path}: {reason}")]
-    ApiKeys {
-        /// The file.
-        path: String,
-        /// Why.
-        reason: String,
-    },
+    #[error(transparent)]
+    ApiKeys(#[from] KeyFileError),
     /// A CORS origin is not `scheme://host[:port]`.
     #[error("CORS origin {0:?} is not of the form scheme://host[:port]")]
     CorsOrigin(String),

@@ -21,6 +21,7 @@ pub mod conn;
 pub mod error;
 pub mod handlers;
 pub mod input;
+pub mod keys;
 pub mod kserve;
 pub mod latency;
 mod logging;

@@ -27,7 +27,7 @@ use thiserror::Error;
 use tokio::sync::oneshot;
 
 use super::panic::panic_message;
-use crate::backend::native::team;
+use crate::backend::native::runtime::team;
 use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::spatial::{CameraSetup, DepthImage, SpatialError};
 use crate::grasp::{

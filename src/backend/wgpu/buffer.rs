@@ -6,7 +6,8 @@ use std::sync::mpsc;
 
 use wgpu::util::DeviceExt;
 
-use super::context::{GpuContext, GpuError};
+use super::context::GpuContext;
+use super::error::GpuError;
 use super::GpuPrecision;
 use crate::tensor::{Shape, Tensor};
 

@@ -16,7 +16,7 @@ use std::ops::Range;
 use super::ops::conv2d::GpuConv2dWeights;
 use super::ops::peak_heads::GpuPeakHeads;
 use super::ops::peaks::{GpuPeakSearch, PeakRecords};
-use super::plan::GpuWeights;
+use super::weights::GpuWeights;
 use super::{zeroed_words, GpuContext, GpuTensor, PreparedDispatch, WordReadback};
 use crate::backend::{BackendError, GraspPoint, GraspPoints, HeadEvaluation, HeadSample};
 use crate::model::graph::{HeadChain, Plan, ValueId};

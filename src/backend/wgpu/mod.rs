@@ -12,6 +12,7 @@ mod context;
 mod conv_kernel;
 mod detect;
 mod dispatch;
+mod error;
 mod kernel;
 pub mod ops;
 mod params;
@@ -21,16 +22,16 @@ mod precision;
 mod profile;
 mod tiling;
 mod traffic;
+mod weights;
 
 pub use buffer::{
     buffer_init, words_buffer, zeroed_words, Gather, GpuTensor, Readback, WordReadback,
 };
-pub use context::{
-    AdapterPreference, AdapterSummary, GpuContext, GpuError, GpuOptions, TimestampSupport,
-};
+pub use context::{AdapterPreference, AdapterSummary, GpuContext, GpuOptions, TimestampSupport};
 pub use conv_kernel::{ConvKernel, ConvMode, CONV_MODE_ENV, GEMM_MIN_SPATIAL_INPUTS};
 pub use detect::MAX_DEVICE_TOP_K;
 pub use dispatch::{Dispatch, WORKGROUP_SIZE};
+pub use error::GpuError;
 pub use kernel::{submit, PreparedDispatch};
 pub use pipeline::{header, PipelineCache, PipelineConstants, ShaderFamily};
 pub use precision::{common_precision, GpuPrecision};
@@ -105,7 +106,7 @@ impl Backend for WgpuBackend {
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
         let precision = self.options.precision;
         let conv = self.options.conv.resolve()?;
-        let weights = plan::GpuWeights::upload(&self.ctx, model.network(), precision, conv)?;
+        let weights = weights::GpuWeights::upload(&self.ctx, model.network(), precision, conv)?;
         Ok(Box::new(WgpuModel { ctx: Arc::clone(&self.ctx), model, weights }))
     }
 
@@ -122,7 +123,7 @@ impl Backend for WgpuBackend {
 struct WgpuModel {
     ctx: Arc<GpuContext>,
     model: Arc<Model>,
-    weights: plan::GpuWeights,
+    weights: weights::GpuWeights,
 }
 
 impl LoadedModel for WgpuModel {

@@ -10,54 +10,22 @@
 use std::sync::Arc;
 
 use super::detect::DetectPath;
-use super::ops::conv2d::{conv2d_gpu, GpuConv2dWeights};
+use super::ops::conv2d::conv2d_gpu;
 use super::ops::peaks::PeakRecords;
 use super::ops::pool::{broadcast_plane_gpu, global_avg_pool_gpu, max_pool2d_gpu};
 use super::ops::resize::resize_bilinear_gpu;
 use super::profile::GpuProfiler;
-use super::{
-    ConvMode, Gather, GpuContext, GpuPrecision, GpuTensor, PlanTraffic, PreparedDispatch, Readback,
-};
+use super::weights::GpuWeights;
+use super::{Gather, GpuContext, GpuTensor, PlanTraffic, PreparedDispatch, Readback};
 use crate::backend::{
     check_head_points, grasp_points_on_host, BackendError, Features, GraspPoints, HeadEvaluation,
     HeadSample, HeadSource, PreparedPlan,
 };
-use crate::model::graph::{LayerId, Network, Node, Plan, ValueId};
+use crate::model::graph::{Network, Node, Plan, ValueId};
 use crate::model::MapOutputs;
 use crate::ops::peaks::PeakSearch;
 use crate::ops::ChannelOffset;
 use crate::tensor::Tensor;
-
-/// A network's weights on the device, shared by its prepared plans.
-pub struct GpuWeights {
-    layers: Vec<GpuConv2dWeights>,
-    precision: GpuPrecision,
-}
-
-impl GpuWeights {
-    /// Uploads every layer of `network` in `precision`, each for the kernel `conv` gives it.
-    pub fn upload(
-        ctx: &GpuContext,
-        network: &Network,
-        precision: GpuPrecision,
-        conv: ConvMode,
-    ) -> Result<Self, BackendError> {
-        let layers = network
-            .layers
-            .iter()
-            .map(|l| {
-                GpuConv2dWeights::with_mode(ctx, l.spec, &l.weights, precision, conv)
-                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
-            })
-            .collect::<Result<_, _>>()?;
-        Ok(Self { layers, precision })
-    }
-
-    /// The weights of `layer`.
-    pub(super) fn layer(&self, layer: LayerId) -> &GpuConv2dWeights {
-        &self.layers[layer.0]
-    }
-}
 
 /// A plan ready to run on the device.
 pub struct GpuPlan {
@@ -85,7 +53,7 @@ impl GpuPlan {
         network: &Network,
         plan: &Plan,
     ) -> Result<Self, BackendError> {
-        let precision = weights.precision;
+        let precision = weights.precision();
         let values = plan
             .values
             .iter()
@@ -100,7 +68,7 @@ impl GpuPlan {
                         Node::Conv { layer, input, residual, output, offset } => conv2d_gpu(
                             &ctx,
                             v(*input),
-                            &weights.layers[layer.0],
+                            weights.layer(*layer),
                             residual.map(v),
                             v(*output),
                             *offset,

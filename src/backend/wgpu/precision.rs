@@ -6,7 +6,7 @@
 
 use half::f16;
 
-use super::GpuError;
+use super::error::GpuError;
 
 /// The type values are stored in on the device.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]

@@ -2,8 +2,8 @@
 //! (the ASPP's pooled branch, written at its offset of the concatenation).
 
 use super::{check_amx, fits_at_offset, ChannelsLast, OP};
-use crate::backend::native::amx::to_bf16;
-use crate::backend::native::team;
+use crate::backend::native::kernels::amx::to_bf16;
+use crate::backend::native::runtime::team;
 use crate::ops::OpError;
 use crate::tensor::Tensor;
 

@@ -4,16 +4,17 @@
 
 use super::depthwise::depthwise_task;
 use super::gathered::gathered_rows;
+use super::kind::ChannelsLastKind;
+use super::layer::Layer;
 use super::per_tap::per_tap;
 use super::pointwise::{pointwise_task, product_task};
-use super::stem::{stem_task, with_bordered_input, Bordered};
+use super::stem::{stem_task, with_bordered_input};
 use super::valid_regions::valid_regions;
+use super::weights::LayerWeights;
 use super::{check_amx, fits_at_offset, ChannelsLast, OP, SLACK_PIXELS, TASK_PIXELS};
 use crate::backend::native::for_each_chunk;
-use crate::backend::native::packing::LayerWeights;
-use crate::backend::native::scratch::ThreadScratch;
-use crate::backend::native::strategy::ChannelsLastKind;
-use crate::backend::native::tasks::balanced_tasks;
+use crate::backend::native::runtime::scratch::ThreadScratch;
+use crate::backend::native::runtime::tasks::balanced_tasks;
 use crate::ops::conv2d::Conv2dSpec;
 use crate::ops::OpError;
 use crate::tensor::Tensor;
@@ -118,19 +119,6 @@ pub(super) fn run_tasks(layer: &Layer, input: ConvInput, out: &mut ChannelsLast,
 
 /// Pixels a task's size is a multiple of (but the last): one AMX tile of rows.
 const TASK_STEP: usize = 16;
-
-/// What every task of one layer shares.
-pub(super) struct Layer<'a> {
-    pub(super) spec: &'a Conv2dSpec,
-    pub(super) weights: &'a LayerWeights,
-    pub(super) residual: Option<&'a ChannelsLast>,
-    pub(super) out_width: usize,
-    /// The output image's channel stride, and the channel this layer's outputs start at.
-    pub(super) out_stride: usize,
-    pub(super) offset: usize,
-    /// A planar-input layer's input, rounded to bf16 and bordered once for all its tasks.
-    pub(super) bordered: Option<&'a Bordered<'a>>,
-}
 
 /// Output pixels `first..` (as many as `out` holds) of one layer.
 ///

@@ -4,14 +4,12 @@
 //! as one register split by parity (a shift and a mask, no widening shuffles), so the layer's
 //! weights and bias are kept in that split order ([`LayerWeights::new`]).
 
-use super::conv::Layer;
+use super::kind::MAX_TAPS;
+use super::layer::Layer;
 use super::ChannelsLast;
-use crate::backend::native::packing::LayerWeights;
-use crate::backend::native::simd::{lanes, LANES};
+use crate::backend::native::channels_last::LayerWeights;
+use crate::backend::native::kernels::simd::{lanes, LANES};
 use crate::ops::Activation;
-
-/// The most taps of a channels-last depthwise kernel (3x3).
-pub(in crate::backend::native) const MAX_TAPS: usize = 9;
 
 /// A depthwise layer's output pixels `first..` into `out`: for each pixel the input pixels its
 /// taps read are found once, then each run of channels sums all of them in registers.

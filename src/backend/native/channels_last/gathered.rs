@@ -2,7 +2,7 @@
 //! output pixel's taps gathered as whole channel runs of the input (a pixel-major im2col of
 //! plain copies), then multiplied in one product ([`super::pointwise`]).
 
-use super::conv::Layer;
+use super::layer::Layer;
 use super::ChannelsLast;
 
 /// The gathered rows (one per output pixel, `k` bf16 values: each tap's whole channel run of

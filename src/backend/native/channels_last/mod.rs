@@ -27,31 +27,37 @@
 //!   ([`fits_at_offset`]), a broadcast included (`broadcast.rs`).
 //!
 //! [`conv`] checks a layer and runs its kernel, which [`ChannelsLastKind::of`] picks
-//! (`super::strategy`); its weights are packed by [`LayerWeights::new`] (`super::packing`).
+//! (`kind.rs`); its weights are packed by [`LayerWeights::new`] (`weights.rs`); what all of a
+//! layer's tasks share is `layer.rs`.
 //!
 //! Every layer sums in f32 and rounds its finished outputs (bias, residual and activation
 //! applied) to bf16, as PyTorch's bf16 autocast stores them. Channels are padded with zeros to
 //! whole tiles; zero weights and biases keep the padding zero from layer to layer.
+//!
+//! May import: the kernels and the runtime rooms (`super::kernels`, `super::runtime`), `crate::ops`,
+//! `crate::tensor`; never the planar layers or the planner (the layers use this room: a planar
+//! layer's packed weights keep its channels-last form).
 
 mod broadcast;
 mod conv;
 mod depthwise;
 mod gathered;
+pub(crate) mod kind;
+mod layer;
 mod per_tap;
 mod pointwise;
 mod resize;
 mod stem;
 mod valid_regions;
+pub(crate) mod weights;
 
 pub use self::broadcast::broadcast;
 pub use self::conv::{conv, ConvInput};
-pub(super) use self::depthwise::MAX_TAPS;
+pub use self::kind::ChannelsLastKind;
 pub use self::resize::resize_bilinear;
-pub(super) use self::valid_regions::MAX_AXIS_TAPS;
-use super::amx::{self, from_bf16, to_bf16};
-pub use super::packing::LayerWeights;
-pub use super::strategy::ChannelsLastKind;
-use super::team;
+pub use self::weights::LayerWeights;
+use super::kernels::amx::{self, from_bf16, to_bf16};
+use super::runtime::team;
 use crate::ops::OpError;
 use crate::tensor::{Shape, Tensor};
 use std::sync::{Mutex, OnceLock, PoisonError};

@@ -2,13 +2,13 @@
 //! input copied once inside a zero border, so that a tap's rows are the output rows shifted
 //! (no im2col), every tap summed in the tiles.
 
-use super::conv::Layer;
+use super::layer::Layer;
 use super::pointwise::finish_pixel;
 use super::{Bordered, ChannelsLast, SLACK_PIXELS, TASK_PIXELS};
-use crate::backend::native::amx::{self, RowTap};
 use crate::backend::native::for_each_chunk;
-use crate::backend::native::scratch::ThreadScratch;
-use crate::backend::native::team;
+use crate::backend::native::kernels::amx::{self, RowTap};
+use crate::backend::native::runtime::scratch::ThreadScratch;
+use crate::backend::native::runtime::team;
 use crate::ops::conv2d::Conv2dSpec;
 
 /// A per-tap layer's input with its zero border, as a grid: output pixel `(y, x)` is grid
@@ -159,9 +159,9 @@ unsafe fn per_tap_task(
 mod tests {
     use super::super::{broadcast, conv, ConvInput};
     use super::*;
-    use crate::backend::native::amx;
-    use crate::backend::native::packing::LayerWeights;
-    use crate::backend::native::strategy::ChannelsLastKind;
+    use crate::backend::native::channels_last::ChannelsLastKind;
+    use crate::backend::native::channels_last::LayerWeights;
+    use crate::backend::native::kernels::amx;
     use crate::backend::native::test_values::values;
     use crate::ops::conv2d::Conv2dWeights;
     use crate::tensor::{Shape, Tensor};

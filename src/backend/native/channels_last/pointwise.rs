@@ -2,10 +2,10 @@
 //! whole kernel (A is the image itself, its pixels' channel runs read in place), and the last
 //! step of the gathered, stem and per-tap kernels (A their gathered rows or bordered grid).
 
-use super::conv::Layer;
+use super::layer::Layer;
 use super::ChannelsLast;
-use crate::backend::native::amx::{self, RowTap};
-use crate::backend::native::simd::{lanes, LANES};
+use crate::backend::native::kernels::amx::{self, RowTap};
+use crate::backend::native::kernels::simd::{lanes, LANES};
 
 /// A 1x1 layer's output pixels `first..` (as many as `out` holds) into `out`.
 ///

@@ -2,8 +2,8 @@
 //! of its four source pixels, with the planar twin's arithmetic.
 
 use super::{check_amx, fits_at_offset, ChannelsLast, OP};
-use crate::backend::native::simd::{lanes, LANES};
-use crate::backend::native::team;
+use crate::backend::native::kernels::simd::{lanes, LANES};
+use crate::backend::native::runtime::team;
 use crate::ops::resize::{source_taps, ResizeSpec};
 use crate::ops::OpError;
 

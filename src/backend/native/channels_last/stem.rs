@@ -7,29 +7,21 @@
 //! more than the arithmetic. Products of bf16 values are exact in f32, so the FMAs multiply
 //! what the tiles would; only the order of the sums differs.
 
-use super::conv::Layer;
+use super::layer::{Layer, PlanarBordered};
 use super::pointwise::finished;
-use crate::backend::native::amx::round_to_bf16;
-use crate::backend::native::scratch::ThreadScratch;
-use crate::backend::native::simd::{lanes, LANES};
-use crate::backend::native::team;
+use crate::backend::native::kernels::amx::round_to_bf16;
+use crate::backend::native::kernels::simd::{lanes, LANES};
+use crate::backend::native::runtime::scratch::ThreadScratch;
+use crate::backend::native::runtime::team;
 use crate::backend::native::wide_simd;
 use crate::tensor::Tensor;
-
-/// A planar input rounded to bf16 inside a zero border of the layer's padding: channel `c`,
-/// bordered row `y`, column `x` at `data[(c * height + y) * width + x]`.
-pub(super) struct Bordered<'a> {
-    pub(super) data: &'a [f32],
-    pub(super) height: usize,
-    pub(super) width: usize,
-}
 
 /// Runs `f` with the calling thread's bordered, bf16-rounded copy of `tensor` (batch 1) for a
 /// layer padded by `(py, px)` (filled on the team's threads).
 pub(super) fn with_bordered_input<R>(
     tensor: &Tensor,
     (py, px): (usize, usize),
-    f: impl FnOnce(Bordered) -> R,
+    f: impl FnOnce(PlanarBordered) -> R,
 ) -> R {
     let s = tensor.shape();
     let (height, width) = (s.h + 2 * py, s.w + 2 * px);
@@ -53,7 +45,7 @@ pub(super) fn with_bordered_input<R>(
                 row[px + s.w..].fill(0.0);
             }
         });
-        f(Bordered { data: &buffer[..len], height, width })
+        f(PlanarBordered { data: &buffer[..len], height, width })
     })
 }
 
@@ -80,7 +72,12 @@ fn round_row_inline(values: &[f32], out: &mut [f32]) {
     target_arch = "x86_64",
     target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16,avx2,fma")
 )]
-pub(super) unsafe fn stem_task(layer: &Layer, input: &Bordered, first: usize, out: &mut [u16]) {
+pub(super) unsafe fn stem_task(
+    layer: &Layer,
+    input: &PlanarBordered,
+    first: usize,
+    out: &mut [u16],
+) {
     let spec = layer.spec;
     let ((kh, kw), (dy, dx)) = (spec.kernel, spec.dilation);
     let plane = input.height * input.width;
@@ -124,7 +121,7 @@ const GROUP: usize = 4;
 #[allow(clippy::too_many_arguments)]
 unsafe fn stem_pixels<const P: usize>(
     layer: &Layer,
-    input: &Bordered,
+    input: &PlanarBordered,
     reads: &[usize],
     last: usize,
     index: usize,

@@ -18,18 +18,16 @@
 //! small regions give back part of the saving: at rates 3, 6 and 9 on 20x20 the tiles'
 //! products drop by 9%, 31% and 32% (at 18, by 79%).
 
-use super::conv::Layer;
+use super::kind::MAX_AXIS_TAPS;
+use super::layer::Layer;
 use super::pointwise::finish_pixel;
 use super::{ChannelsLast, TASK_PIXELS};
-use crate::backend::native::amx::{self, RowTap};
 use crate::backend::native::for_each_index;
-use crate::backend::native::scratch::ThreadScratch;
-use crate::backend::native::valid_taps::axis_range;
+use crate::backend::native::kernels::amx::{self, RowTap};
+use crate::backend::native::runtime::scratch::ThreadScratch;
+use crate::ops::conv2d::tap_axis_range as axis_range;
 use crate::ops::conv2d::Conv2dSpec;
 
-/// The most kernel taps along one axis of a layer of this kind: its regions then fit fixed
-/// arrays, so that a call allocates nothing.
-pub(in crate::backend::native) const MAX_AXIS_TAPS: usize = 7;
 /// Intervals one axis splits into at most: two bounds per tap, and the map's ends.
 const MAX_INTERVALS: usize = 2 * MAX_AXIS_TAPS + 1;
 /// Rows of one AMX product block: a task's chunk of pixels is a whole number of them.
@@ -295,8 +293,8 @@ mod tests {
     use super::super::conv::run_tasks;
     use super::super::{conv, ConvInput};
     use super::*;
-    use crate::backend::native::packing::LayerWeights;
-    use crate::backend::native::strategy::ChannelsLastKind;
+    use crate::backend::native::channels_last::ChannelsLastKind;
+    use crate::backend::native::channels_last::LayerWeights;
     use crate::backend::native::test_values::values;
     use crate::ops::conv2d::Conv2dWeights;
     use crate::ops::Activation;

@@ -1,7 +1,7 @@
 //! The WGSL kernels (wgpu backend): a head chain (the angle or the width head) evaluated only
 //! at the peaks the device found, or a whole map read there. Shader: `shaders/peak_heads.wgsl`.
 //!
-//! The design, per peak (exact, as `backend::native::peak_heads` is on the CPU): a value of the
+//! The design, per peak (exact, as `backend::native::layers::peak_heads` is on the CPU): a value of the
 //! upsampled head map at pixel `(x, y)` is the bilinear mix of the head logits at the
 //! upsampling's source taps, rows `y0, y1` and columns `x0, x1` (`y1 <= y0 + 1`), so a 2x2
 //! window of logits at `(y0, x0)` holds every logit it needs. A same-size convolution of

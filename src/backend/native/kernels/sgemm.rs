@@ -1,0 +1,269 @@
+//! The one door to the `gemm` crate's f32 product. The crate picks its AVX-512 kernels by CPUID
+//! alone, so under `TRIGRASP_SIMD=narrow` ([`crate::backend::native::narrow_simd_forced`]) this calls its FMA
+//! (AVX2) kernels directly instead: the narrow switch then runs every f32 product as an
+//! AVX2-only CPU would, not only our own loops.
+
+pub use gemm::Parallelism;
+
+/// Which kernels an f32 product runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SgemmKernels {
+    /// The `gemm` crate's own choice (AVX-512 where the CPU has it).
+    Native,
+    /// The crate's FMA (AVX2, 8-lane) kernels, as on an AVX2-only CPU.
+    Avx2,
+}
+
+impl SgemmKernels {
+    /// The kernels this process uses: [`SgemmKernels::Avx2`] under `TRIGRASP_SIMD=narrow` on a
+    /// CPU with AVX2 and FMA, else [`SgemmKernels::Native`].
+    pub fn current() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            static KERNELS: std::sync::OnceLock<SgemmKernels> = std::sync::OnceLock::new();
+            *KERNELS.get_or_init(|| {
+                if crate::backend::native::narrow_simd_forced()
+                    && is_x86_feature_detected!("avx2")
+                    && is_x86_feature_detected!("fma")
+                {
+                    SgemmKernels::Avx2
+                } else {
+                    SgemmKernels::Native
+                }
+            })
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        SgemmKernels::Native
+    }
+
+    /// A short name for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            SgemmKernels::Native => "native",
+            SgemmKernels::Avx2 => "avx2 (fma)",
+        }
+    }
+}
+
+/// `dst := alpha * dst + beta * lhs * rhs` (`alpha` ignored unless `read_dst`) with the
+/// arguments of `gemm::gemm` (element strides in elements; every stride non-negative), on the
+/// kernels of [`SgemmKernels::current`].
+///
+/// # Safety
+/// As `gemm::gemm`: each pointer valid for its strided `m x k`, `k x n`, `m x n` extent, `dst`
+/// not aliasing `lhs` or `rhs`, and no other thread touching `dst`'s block meanwhile.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn sgemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_cs: isize,
+    dst_rs: isize,
+    read_dst: bool,
+    lhs: *const f32,
+    lhs_cs: isize,
+    lhs_rs: isize,
+    rhs: *const f32,
+    rhs_cs: isize,
+    rhs_rs: isize,
+    alpha: f32,
+    beta: f32,
+    parallelism: Parallelism,
+) {
+    debug_assert!([dst_cs, dst_rs, lhs_cs, lhs_rs, rhs_cs, rhs_rs].iter().all(|&s| s >= 0));
+    #[cfg(target_arch = "x86_64")]
+    if SgemmKernels::current() == SgemmKernels::Avx2 {
+        // SAFETY: the caller's, and AVX2 + FMA were detected (SgemmKernels::current).
+        unsafe {
+            avx2_sgemm(
+                m,
+                n,
+                k,
+                dst,
+                dst_cs,
+                dst_rs,
+                read_dst,
+                lhs,
+                lhs_cs,
+                lhs_rs,
+                rhs,
+                rhs_cs,
+                rhs_rs,
+                alpha,
+                beta,
+                parallelism,
+            )
+        };
+        return;
+    }
+    // SAFETY: the caller's.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            dst_cs,
+            dst_rs,
+            read_dst,
+            lhs,
+            lhs_cs,
+            lhs_rs,
+            rhs,
+            rhs_cs,
+            rhs_rs,
+            alpha,
+            beta,
+            false,
+            false,
+            false,
+            parallelism,
+        )
+    };
+}
+
+/// What `gemm::gemm` does for f32 once it has chosen the FMA kernels: the same transposition to a
+/// column-oriented destination (the microkernels' preference), then the generic driver with the
+/// FMA microkernels of `gemm-f32` (8 lanes, `gemm_common::simd::V3`).
+///
+/// # Safety
+/// As [`sgemm`], and the CPU has AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn avx2_sgemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_cs: isize,
+    dst_rs: isize,
+    read_dst: bool,
+    lhs: *const f32,
+    lhs_cs: isize,
+    lhs_rs: isize,
+    rhs: *const f32,
+    rhs_cs: isize,
+    rhs_rs: isize,
+    alpha: f32,
+    beta: f32,
+    parallelism: Parallelism,
+) {
+    use gemm_common::simd::{MixedSimd, V3};
+    use gemm_f32::microkernel::fma::f32 as fma;
+    /// f32 lanes of one AVX2 register: the `N` gemm-f32 instantiates its FMA driver with.
+    const LANES: usize = 8;
+
+    let (m, n, dst_cs, dst_rs, lhs, lhs_cs, lhs_rs, rhs, rhs_cs, rhs_rs) = if dst_cs < dst_rs {
+        (n, m, dst_rs, dst_cs, rhs, rhs_rs, rhs_cs, lhs, lhs_rs, lhs_cs)
+    } else {
+        (m, n, dst_cs, dst_rs, lhs, lhs_cs, lhs_rs, rhs, rhs_cs, rhs_rs)
+    };
+    let Some(simd) = <V3 as MixedSimd<f32, f32, f32, f32>>::try_new() else {
+        unreachable!("SgemmKernels::Avx2 is chosen only where AVX2 and FMA were detected");
+    };
+    // SAFETY: the caller's (valid extents, no aliasing, AVX2 + FMA present); the dispatch
+    // tables are gemm-f32's own for these const parameters, as its gemm_def! pairs them.
+    unsafe {
+        gemm_common::gemm::gemm_basic_generic::<
+            V3,
+            f32,
+            LANES,
+            { fma::MR_DIV_N * LANES },
+            { fma::NR },
+            { fma::MR_DIV_N },
+            { fma::H_M },
+            { fma::H_N },
+        >(
+            simd,
+            m,
+            n,
+            k,
+            dst,
+            dst_cs,
+            dst_rs,
+            read_dst,
+            lhs,
+            lhs_cs,
+            lhs_rs,
+            rhs,
+            rhs_cs,
+            rhs_rs,
+            alpha,
+            beta,
+            false,
+            false,
+            false,
+            |a, b, c| a * b + c,
+            &fma::UKR,
+            &fma::H_UKR,
+            false,
+            parallelism,
+        )
+    };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 path against a plain triple loop, on awkward sizes and both destination
+    /// orientations (the narrow switch cannot be set per test, so this calls it directly).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_kernels_multiply_like_the_definition() {
+        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+            eprintln!("no AVX2 + FMA on this CPU: the AVX2 sgemm path was NOT tested");
+            return;
+        }
+        for &(m, n, k) in &[(1, 1, 1), (7, 13, 5), (64, 33, 70), (130, 9, 257)] {
+            let lhs: Vec<f32> = (0..m * k).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.25).collect();
+            let rhs: Vec<f32> = (0..k * n).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.5).collect();
+            let start: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
+            let mut want = start.clone();
+            for i in 0..m {
+                for j in 0..n {
+                    let dot: f32 = (0..k).map(|p| lhs[i * k + p] * rhs[p * n + j]).sum();
+                    want[i * n + j] += 2.0 * dot;
+                }
+            }
+            for parallelism in [Parallelism::None, Parallelism::Rayon(2)] {
+                let mut dst = start.clone();
+                // SAFETY: row-major m x k, k x n, m x n buffers of exactly those sizes.
+                unsafe {
+                    avx2_sgemm(
+                        m,
+                        n,
+                        k,
+                        dst.as_mut_ptr(),
+                        1,
+                        n as isize,
+                        true,
+                        lhs.as_ptr(),
+                        1,
+                        k as isize,
+                        rhs.as_ptr(),
+                        1,
+                        n as isize,
+                        1.0,
+                        2.0,
+                        parallelism,
+                    )
+                };
+                for (got, want) in dst.iter().zip(&want) {
+                    assert!(
+                        (got - want).abs() <= 1e-3 * want.abs().max(1.0),
+                        "{m}x{n}x{k}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_default_kernels_are_the_crates_own() {
+        if !crate::backend::native::narrow_simd_forced() {
+            assert_eq!(SgemmKernels::current(), SgemmKernels::Native);
+        }
+    }
+}

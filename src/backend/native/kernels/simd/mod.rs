@@ -1,0 +1,135 @@
+//! The SIMD the native kernels pick at run time. The crate is built for the x86-64 baseline
+//! (4 f32 lanes); where the CPU has AVX-512 the hot loops run copies compiled for it:
+//! - [`wide_simd!`] gives a plain loop `#[target_feature]` twins for AVX-512 and for AVX2,
+//!   chosen by [`has_wide_simd`] and [`has_avx2`];
+//! - `lanes` is one AVX-512 register of f32 and the operations the channels-last kernels'
+//!   finishing loops need (`x86_64.rs`; elsewhere the never-called `fallback.rs`).
+//!
+//! [`SIMD_ENV`] (`TRIGRASP_SIMD=narrow`) turns both off, as on an AVX2-only CPU (and AMX with
+//! them: [`super::amx::available`] asks [`narrow_simd_forced`]).
+
+#[cfg(not(target_arch = "x86_64"))]
+pub(crate) mod fallback;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod x86_64;
+
+#[cfg(not(target_arch = "x86_64"))]
+pub(crate) use fallback as lanes;
+#[cfg(target_arch = "x86_64")]
+pub(crate) use x86_64 as lanes;
+
+/// f32 lanes of one AVX-512 register (`lanes::F32x16`).
+pub(crate) const LANES: usize = 16;
+
+/// [`LANES`] values of `values` from `at` on, as a fixed-size chunk the plain loops over it
+/// vectorise whole.
+#[inline(always)]
+pub(crate) fn lanes_at(values: &[f32], at: usize) -> &[f32; LANES] {
+    values[at..at + LANES].try_into().expect("LANES values")
+}
+
+/// [`lanes_at`], to write.
+#[inline(always)]
+pub(crate) fn lanes_at_mut(values: &mut [f32], at: usize) -> &mut [f32; LANES] {
+    (&mut values[at..at + LANES]).try_into().expect("LANES values")
+}
+
+/// Where value `c` of a run of channels sits once each block of 32 is split by parity, as
+/// `lanes::load_bf16_split` splits it: the even ones first, then the odd ones.
+pub(crate) fn split_order(c: usize) -> usize {
+    c / 32 * 32 + (c % 2) * 16 + (c % 32) / 2
+}
+
+/// The environment variable that forces the narrow SIMD paths: `TRIGRASP_SIMD=narrow` runs the
+/// native kernels as they run on a CPU without AVX-512 (AVX2-only hosts), whatever this CPU has.
+pub const SIMD_ENV: &str = "TRIGRASP_SIMD";
+
+/// Whether [`SIMD_ENV`] asks for the narrow paths (no AVX-512, so no AMX either).
+pub fn narrow_simd_forced() -> bool {
+    std::env::var(SIMD_ENV).is_ok_and(|v| v.eq_ignore_ascii_case("narrow"))
+}
+
+/// Whether the `wide_simd!` copies of hot loops run: the CPU has the AVX-512 subset they are
+/// compiled for, and [`SIMD_ENV`] does not ask for the narrow paths.
+pub fn has_wide_simd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *WIDE.get_or_init(|| {
+            !narrow_simd_forced()
+                && is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Whether the CPU has AVX2 and FMA, the tier below [`has_wide_simd`]: what an AVX2-only CPU
+/// (and [`SIMD_ENV`]'s narrow paths here) runs the `wide_simd!` loops on, 8 lanes wide.
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// `wide_simd!(fn name(args) => body_fn)` defines `name`, which runs the `#[inline(always)]`
+/// function `body_fn` compiled for AVX-512 where the CPU has it (its loops then vectorise 16
+/// lanes wide instead of the 4 of the x86-64 baseline this crate is built for), else for AVX2
+/// and FMA where it has those ([`has_avx2`], 8 lanes), else as built. The loops are plain
+/// (no float reassociation), so each copy computes the same values bit for bit.
+macro_rules! wide_simd {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn wide($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn avx2($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::backend::native::has_wide_simd() {
+                // SAFETY: the features were detected on this CPU.
+                return unsafe { wide($($arg),*) };
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::backend::native::has_avx2() {
+                // SAFETY: the features were detected on this CPU.
+                return unsafe { avx2($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use wide_simd;
+
+#[cfg(test)]
+mod tests {
+    use super::split_order;
+
+    #[test]
+    fn the_split_order_is_a_permutation_of_each_block() {
+        let mut seen = [false; 96];
+        for c in 0..96 {
+            let at = split_order(c);
+            assert_eq!(at / 32, c / 32, "value {c} leaves its block");
+            assert!(!seen[at], "two values at {at}");
+            seen[at] = true;
+        }
+        assert_eq!((split_order(2), split_order(3), split_order(33)), (1, 17, 48));
+    }
+}
