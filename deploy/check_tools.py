@@ -1,7 +1,6 @@
 #!/usr/bin/env python3
 """Helpers of deploy/check.sh (run with the venv's python, which has PyYAML):
 
-  check_tools.py same A.yaml B.yaml         the two renderings hold the same resources
   check_tools.py manifests BASE.yaml GPU.yaml
                                             the rules of deploy/README.md that no linter checks
                                             (manifests, compose.yaml, deploy/Dockerfile's targets)
@@ -59,22 +58,6 @@ def readme_table(skips: list[tuple[str, str]]) -> str:
 def load(path: str) -> list[dict]:
     with open(path, encoding="utf-8") as f:
         return [d for d in yaml.safe_load_all(f) if d is not None]
-
-
-def key(r: dict) -> tuple[str, str, str, str]:
-    m = r.get("metadata", {})
-    return (r.get("apiVersion", ""), r.get("kind", ""), m.get("namespace", ""), m.get("name", ""))
-
-
-def cmd_same(args: list[str]) -> None:
-    a, b = (sorted(load(p), key=key) for p in args)
-    if a != b:
-        only_a = sorted(set(map(key, a)) - set(map(key, b)))
-        only_b = sorted(set(map(key, b)) - set(map(key, a)))
-        differ = [key(x) for x in a if key(x) in set(map(key, b)) and x not in b]
-        fail(f"{args[0]} and {args[1]} differ: only in the first {only_a}, only in the second "
-             f"{only_b}, different {differ} (diff -u the two files to see where)")
-    print(f"same {len(a)} resources: {args[0]} and {args[1]}")
 
 
 def cargo_version() -> str:
@@ -293,7 +276,7 @@ def cmd_checkov(args: list[str]) -> None:
         sys.exit(1)
 
 
-COMMANDS = {"same": (cmd_same, 2), "manifests": (cmd_manifests, 2), "checkov": (cmd_checkov, -1)}
+COMMANDS = {"manifests": (cmd_manifests, 2), "checkov": (cmd_checkov, -1)}
 
 if __name__ == "__main__":
     if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
