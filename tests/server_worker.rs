@@ -67,10 +67,6 @@ impl Backend for Faulty {
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
         Ok(Box::new(FaultyModel { inner: self.inner.load(model)?, runs: self.runs.clone() }))
     }
-
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
-    }
 }
 
 impl LoadedModel for FaultyModel {

@@ -99,10 +99,38 @@ pub trait Backend: Send + Sync {
         None
     }
 
-    /// The backend as its own type, for what only one backend offers (benchmarks of the native
-    /// kernels).
-    fn as_any(&self) -> &dyn std::any::Any;
+    /// Whether the backend runs on this host's cores with kernels of its own (the native
+    /// backend): what benchmarks compare with the host's GEMM peak and always profile.
+    fn runs_host_kernels(&self) -> bool {
+        false
+    }
+
+    /// A run of one convolution `layer` alone on this backend's kernels, from `input` (plus
+    /// `residual`) into channels `offset..` of `output`, for benchmarks that time layers one by
+    /// one; `None` where the backend runs layers only as a whole plan (the default).
+    fn conv_layer_run<'a>(
+        &self,
+        _layer: &'a crate::model::graph::ConvLayer,
+        _input: ConvLayerInput,
+    ) -> Option<ConvLayerRun<'a>> {
+        None
+    }
 }
+
+/// The tensors one convolution run alone reads and writes ([`Backend::conv_layer_run`]).
+pub struct ConvLayerInput {
+    /// The layer's input.
+    pub input: Tensor,
+    /// Added before the activation, if the layer has a residual.
+    pub residual: Option<Tensor>,
+    /// Written at channels `offset..`.
+    pub output: Tensor,
+    /// The first output channel the layer writes.
+    pub offset: crate::ops::ChannelOffset,
+}
+
+/// One convolution layer's run, repeatable ([`Backend::conv_layer_run`]).
+pub type ConvLayerRun<'a> = Box<dyn FnMut() -> Result<(), BackendError> + 'a>;
 
 /// A model bound to a backend.
 pub trait LoadedModel: Send {

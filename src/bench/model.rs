@@ -12,12 +12,11 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{filled, gflops, Spread};
-use crate::backend::native::{
-    conv2d_native_into, sgemm, ConvScratch, NativeBackend, NativeOptions, PackedConv, SgemmKernels,
-};
+use crate::backend::native::{sgemm, NativeOptions, SgemmKernels};
 use crate::backend::wgpu::PlanTraffic;
 use crate::backend::{
-    spread_pixels, Backend, BackendChoice, BackendError, Engine, HeadEvaluation, PrecisionChoice,
+    spread_pixels, Backend, BackendChoice, BackendError, ConvLayerInput, Engine, HeadEvaluation,
+    PrecisionChoice,
 };
 use crate::grasp::{decode_image, preprocess, ImageLimits, PreprocessConfig};
 use crate::model::graph::Node;
@@ -389,41 +388,33 @@ fn write_f32(path: &Path, parts: &[&[f32]]) -> Result<(), ModelBenchError> {
         .map_err(|e| ModelBenchError::Write { path: path.to_owned(), message: e.to_string() })
 }
 
-/// Times every convolution of `plan` alone on the native kernels.
+/// Times every convolution of `plan` alone on `backend`'s kernels; `None` where the backend
+/// runs layers only as a whole plan.
 fn conv_layers(
     model: &Model,
     plan: &Plan,
-    options: NativeOptions,
+    backend: &dyn Backend,
     runs: usize,
     peak: Option<&GemmPeak>,
-) -> Result<ConvLayers, ModelBenchError> {
+) -> Result<Option<ConvLayers>, ModelBenchError> {
     let network = model.network();
-    let mut scratch = ConvScratch::default();
     let mut layers = Vec::new();
     let mut groups: Vec<LayerGroup> = Vec::new();
     for node in &plan.nodes {
         let Node::Conv { layer, input, residual, output, offset } = node else { continue };
         let l = &network.layers[layer.0];
         let x = filled(plan.values[input.0]);
-        let r = residual.map(|r| filled(plan.values[r.0]));
-        let mut y = Tensor::zeros(plan.values[output.0]);
-        let packed = PackedConv::default();
-        let mut call = || {
-            conv2d_native_into(
-                &x,
-                &l.weights,
-                &l.spec,
-                r.as_ref(),
-                &mut y,
-                *offset,
-                &mut scratch,
-                options,
-                Some(&packed),
-            )
+        let input_shape = x.shape();
+        let tensors = ConvLayerInput {
+            input: x,
+            residual: residual.map(|r| filled(plan.values[r.0])),
+            output: Tensor::zeros(plan.values[output.0]),
+            offset: *offset,
         };
+        let Some(mut call) = backend.conv_layer_run(l, tensors) else { return Ok(None) };
         call()?; // grows the scratch
         let median_ms = Spread::measure(runs, &mut call)?.median_ms;
-        let macs = l.spec.macs(x.shape())?;
+        let macs = l.spec.macs(input_shape)?;
         let part = l.name.split('.').next().unwrap_or(&l.name);
         match groups.iter_mut().find(|g| g.name == part) {
             Some(g) => {
@@ -446,13 +437,13 @@ fn conv_layers(
     }
     let total_ms = groups.iter().map(|g| g.ms).sum();
     let total = gflops(2 * groups.iter().map(|g| g.macs).sum::<u64>(), total_ms);
-    Ok(ConvLayers {
+    Ok(Some(ConvLayers {
         total_ms,
         gflops: total,
         share_of_gemm_peak: peak.map(|p| total / p.gflops),
         groups,
         layers,
-    })
+    }))
 }
 
 /// Times one backend's forward pass; returns its report and the last pass's outputs.
@@ -476,17 +467,15 @@ fn bench_backend(
     let plan = model.plan(input.shape())?;
     let flops = 2 * plan.macs(model.network());
     let forward_gflops = gflops(flops, spread.median_ms);
-    let native = engine.backend().as_any().downcast_ref::<NativeBackend>().map(|b| b.options);
-    let conv_layers = match native {
-        Some(options) if config.layer_runs > 0 => {
-            Some(conv_layers(model, &plan, options, config.layer_runs, peak)?)
-        }
-        _ => None,
+    let conv_layers = match config.layer_runs {
+        0 => None,
+        runs => conv_layers(model, &plan, engine.backend().as_ref(), runs, peak)?,
     };
+    let native = engine.backend().runs_host_kernels();
     let heads_at_peaks = Some(time_heads_at_peaks(&mut engine, input, config)?);
     let traffic =
         engine.prepared(input.shape())?.traffic().map(|t| TrafficReport::new(&t, spread.median_ms));
-    let profiled = if native.is_some() || config.nodes {
+    let profiled = if native || config.nodes {
         detector_stages(model, &plan, engine.backend(), input, config.runs.max(1))?
     } else {
         Err(String::new())
@@ -501,7 +490,7 @@ fn bench_backend(
         precision: engine.backend().precision().into(),
         spread,
         forward_gflops,
-        forward_share_of_gemm_peak: native.and(peak).map(|p| forward_gflops / p.gflops),
+        forward_share_of_gemm_peak: peak.filter(|_| native).map(|p| forward_gflops / p.gflops),
         conv_layers,
         heads_at_peaks,
         detector_stages,

@@ -39,7 +39,8 @@ pub use planner::plan::NativePlan;
 pub use runtime::scratch::ConvScratch;
 pub(crate) use runtime::{for_each_chunk, for_each_index};
 
-use super::{Backend, BackendError, LoadedModel, PreparedPlan};
+use super::{Backend, BackendError, ConvLayerInput, ConvLayerRun, LoadedModel, PreparedPlan};
+use crate::model::graph::ConvLayer;
 use crate::model::{Model, Plan};
 
 /// The native CPU kernels as a backend.
@@ -74,8 +75,32 @@ impl Backend for NativeBackend {
         Ok(Box::new(NativeModel { model, options: self.options }))
     }
 
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
+    fn runs_host_kernels(&self) -> bool {
+        true
+    }
+
+    fn conv_layer_run<'a>(
+        &self,
+        layer: &'a ConvLayer,
+        tensors: ConvLayerInput,
+    ) -> Option<ConvLayerRun<'a>> {
+        let ConvLayerInput { input, residual, mut output, offset } = tensors;
+        let (options, packed) = (self.options, PackedConv::default());
+        let mut scratch = ConvScratch::default();
+        Some(Box::new(move || {
+            let residual = residual.as_ref();
+            Ok(conv2d_native_into(
+                &input,
+                &layer.weights,
+                &layer.spec,
+                residual,
+                &mut output,
+                offset,
+                &mut scratch,
+                options,
+                Some(&packed),
+            )?)
+        }))
     }
 }
 

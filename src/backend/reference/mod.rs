@@ -40,10 +40,6 @@ impl Backend for ReferenceBackend {
     fn load(&self, model: Arc<Model>) -> Result<Box<dyn LoadedModel>, BackendError> {
         Ok(Box::new(ReferenceModel(model)))
     }
-
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
-    }
 }
 
 struct ReferenceModel(Arc<Model>);

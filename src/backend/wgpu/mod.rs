@@ -113,10 +113,6 @@ impl Backend for WgpuBackend {
     fn adapter(&self) -> Option<AdapterSummary> {
         Some(self.ctx.adapter.clone())
     }
-
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
-    }
 }
 
 /// A model's weights on the device, shared by its prepared plans.
