@@ -1,13 +1,13 @@
 //! Dynamic batching in the detector: on every backend here (the reference twins, the native CPU
 //! kernels in f32, in bf16 where the CPU has AMX, and the WGSL kernels on the software adapter),
-//! a batch of requests with different options ([`Detector::detect_batch`]) gives each request
-//! exactly the grasps it gets alone ([`Detector::detect`] with batching off), and runs in
+//! a batch of requests with different options ([`Detector::run_batch`]) gives each request
+//! exactly the grasps it gets alone ([`Detector::run`] with batching off), and runs in
 //! power-of-two batches only.
 //!
 //! Tolerance: none. A backend's batch items are computed by the same kernels in the same order
 //! as a batch of one (per item loops, per pixel sums), and each request keeps the peaks of the
 //! batch's loosest search that its own settings select, which is exact (see
-//! `Detector::detect_batch`). The comparison is of every grasp's fields, bit for bit. The native
+//! `Detector::run_batch`). The comparison is of every grasp's fields, bit for bit. The native
 //! bf16 path runs a batch item by item on its batch-1 plan (its channels-last layout serves
 //! batches of one; the planar bf16 kernels a larger batch would take round differently and
 //! moved a peak by 3 pixels): exact, and no faster than the requests one by one.
@@ -21,7 +21,9 @@ use image::{Rgb, RgbImage};
 use trigrasp::backend::native::amx;
 use trigrasp::backend::wgpu::WgpuBackend;
 use trigrasp::backend::{Backend, BackendChoice, Engine, HardwarePath, PrecisionChoice};
-use trigrasp::grasp::{DetectOptions, Detection, Detector, ImageLimits, Roi};
+use trigrasp::grasp::{
+    DetectError, DetectOptions, DetectRequest, Detection, Detector, ImageLimits, Roi,
+};
 use trigrasp::model::{Backbone, Model, ModelConfig};
 
 /// A small GNAC (random weights), quick on every backend.
@@ -138,9 +140,12 @@ fn check(
     max_batch: usize,
 ) -> usize {
     let requests = requests(&images(cornell));
+    let requests: Vec<DetectRequest> = requests
+        .iter()
+        .map(|(image, options)| DetectRequest::decoded(image).with_options(options.clone()))
+        .collect();
     let mut alone = detector(model, &backend, 1);
-    let singles: Vec<Detection> =
-        requests.iter().map(|(image, options)| alone.detect(image, options).unwrap()).collect();
+    let singles: Vec<Detection> = requests.iter().map(|r| alone.run(r).unwrap()).collect();
     assert!(singles.iter().all(|d| d.batch_size == 1), "{what}: alone is batch 1");
     assert!(
         alone.engine().planned_shapes().iter().all(|s| s.n == 1),
@@ -148,11 +153,9 @@ fn check(
     );
 
     let mut batching = detector(model, &backend, max_batch);
-    let prepared: Vec<_> =
-        requests.iter().map(|(image, options)| batching.prepare(image, options).unwrap()).collect();
-    let passes: usize = prepared.iter().map(|p| p.passes()).sum();
+    let passes: usize = requests.iter().map(|r| r.options.scales.len()).sum();
     assert_eq!(passes, 6, "five requests, one of two scales");
-    let batched = batching.detect_batch(&prepared);
+    let batched = batching.run_batch(&requests);
     assert_eq!(batched.len(), requests.len());
     for (i, (b, a)) in batched.iter().zip(&singles).enumerate() {
         let b = b.as_ref().unwrap_or_else(|e| panic!("{what}: request {i}: {e}"));
@@ -172,8 +175,8 @@ fn check(
     assert_eq!(sizes, expected, "{what}: the plans are the run sizes");
 
     // A batch of one is the same as alone too, and reports 1.
-    let one = batching.detect_prepared(&prepared[0]).unwrap();
-    assert_same(&format!("{what}, one prepared"), &one, &singles[0]);
+    let one = batching.run_batch(&requests[..1]).pop().unwrap().unwrap();
+    assert_same(&format!("{what}, a batch of one"), &one, &singles[0]);
     assert_eq!(one.batch_size, 1);
     // The first request of the batch kept only its own top 1 although the batch searched 20.
     assert!(batched[0].as_ref().unwrap().grasps.len() <= 1);
@@ -213,6 +216,31 @@ fn a_batch_on_the_software_adapter_equals_each_request_alone() {
     let backend: Arc<dyn Backend> = WgpuBackend::arc(gpu_shared().clone());
     assert!(check("software, small", &small_model(), backend.clone(), false, 8) > 0);
     assert!(check("software, shipped", &shipped_model(), backend, true, 8) >= 5);
+}
+
+#[test]
+fn a_request_that_fails_in_a_batch_gets_its_own_error() {
+    let images = images(false);
+    let bad = DetectOptions { top_k: 0, ..DetectOptions::default() };
+    let requests = [
+        DetectRequest::decoded(&images[0]),
+        DetectRequest::decoded(&images[1]).with_options(bad),
+        DetectRequest::encoded(b"not an image"),
+        DetectRequest::decoded(&images[2]).with_scales(vec![1.0, 0.67]),
+    ];
+    let backend = BackendChoice::CpuReference.open().unwrap();
+    let mut batching = detector(&small_model(), &backend, 8);
+    let batched = batching.run_batch(&requests);
+    assert_eq!(batched.len(), requests.len());
+    assert!(matches!(batched[1], Err(DetectError::Options(_))), "{:?}", batched[1]);
+    assert!(matches!(batched[2], Err(DetectError::Image(_))), "{:?}", batched[2]);
+    let mut alone = detector(&small_model(), &backend, 1);
+    for i in [0, 3] {
+        let b = batched[i].as_ref().unwrap();
+        assert_same(&format!("request {i}"), b, &alone.run(&requests[i]).unwrap());
+        assert_eq!(b.batch_size, 2, "the good requests' three passes ran in runs of 2 and 1");
+    }
+    assert!(batching.run_batch(&[]).is_empty());
 }
 
 #[test]

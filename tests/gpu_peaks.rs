@@ -323,7 +323,7 @@ fn a_larger_top_k_grows_the_buffers_and_past_the_device_cap_searches_on_the_host
 #[test]
 fn the_detector_on_the_software_adapter_finds_the_reference_grasps_reading_back_little() {
     use trigrasp::backend::BackendChoice;
-    use trigrasp::grasp::{DetectOptions, Detector, ImageLimits};
+    use trigrasp::grasp::{DetectOptions, DetectRequest, Detector, ImageLimits};
     use trigrasp::model::Model;
 
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -340,7 +340,8 @@ fn the_detector_on_the_software_adapter_finds_the_reference_grasps_reading_back_
             .flat_map(|name| {
                 let path = data.join(format!("crops224/images/{name}.png"));
                 let image = image::open(path).unwrap().to_rgb8();
-                detector.detect(&image, &options).unwrap().grasps
+                let request = DetectRequest::decoded(&image).with_options(options.clone());
+                detector.run(&request).unwrap().grasps
             })
             .collect::<Vec<_>>()
     };

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use trigrasp::backend::{BackendChoice, Engine};
-use trigrasp::grasp::{DetectOptions, Detection, Detector, Grasp, ImageLimits, Roi};
+use trigrasp::grasp::{DetectOptions, DetectRequest, Detection, Detector, Grasp, ImageLimits, Roi};
 use trigrasp::model::Model;
 
 fn fields(g: &Grasp) -> [u32; 6] {
@@ -26,17 +26,14 @@ fn each_scale_s_grasps_are_those_of_the_region_scaled_by_s() {
     let engine = Engine::new(model, BackendChoice::Cpu.open().unwrap()).unwrap();
     let mut detector = Detector::new(engine, ImageLimits::default());
     let options = DetectOptions { top_k: 10, min_confidence: 0.0, ..DetectOptions::default() };
-    let multi = detector
-        .detect(&image, &DetectOptions { scales: vec![1.0, 0.67], ..options.clone() })
-        .unwrap();
+    let request = DetectRequest::decoded(&image).with_options(options);
+    let multi = detector.run(&request.clone().with_scales(vec![1.0, 0.67])).unwrap();
     assert_eq!(multi.scales.len(), multi.grasps.len(), "one scale per grasp");
     let region = Roi::centered_square(w, h);
     assert_eq!(multi.roi, region);
     for scale in [1.0f32, 0.67] {
         let scaled = if scale == 1.0 { region } else { region.scaled(scale, w, h) };
-        let single: Detection = detector
-            .detect(&image, &DetectOptions { roi: Some(scaled), ..options.clone() })
-            .unwrap();
+        let single: Detection = detector.run(&request.clone().with_roi(scaled)).unwrap();
         let from_scale: Vec<&Grasp> = multi
             .grasps
             .iter()

@@ -195,7 +195,7 @@ fn heads_at_refuses_what_it_cannot_answer() {
 
 #[test]
 fn the_detector_finds_the_same_grasps_either_way() {
-    use trigrasp::grasp::{DetectOptions, Detector, ImageLimits};
+    use trigrasp::grasp::{DetectOptions, DetectRequest, Detector, ImageLimits};
     let image = image::RgbImage::from_fn(160, 120, |x, y| {
         image::Rgb([(x * 3 % 256) as u8, (y * 5 % 256) as u8, ((x * y) % 251) as u8])
     });
@@ -204,7 +204,7 @@ fn the_detector_finds_the_same_grasps_either_way() {
         let model = Arc::new(Model::load(&weights).unwrap());
         let detect = |heads| {
             Detector::new(engine(&model, heads), ImageLimits::default())
-                .detect(&image, &options)
+                .run(&DetectRequest::decoded(&image).with_options(options.clone()))
                 .unwrap()
                 .grasps
         };

@@ -18,7 +18,7 @@ use serde_json::Value;
 use server_common::*;
 use trigrasp::api::DetectionJson;
 use trigrasp::backend::{BackendChoice, Engine, HeadEvaluation, PrecisionChoice};
-use trigrasp::grasp::{DetectOptions, Detection, Detector, ImageLimits, Roi};
+use trigrasp::grasp::{DetectOptions, DetectRequest, Detection, Detector, ImageLimits, Roi};
 use trigrasp::model::Model;
 
 /// The weights the repository ships (the service's default).
@@ -181,17 +181,24 @@ fn the_service_answers_the_detectors_grasps_bit_for_bit() {
     let mosaic = mosaic_png();
     let looser =
         |top_k, min_confidence| DetectOptions { top_k, min_confidence, ..defaults.clone() };
-    let alone = detector.detect_bytes(&frame, &defaults).unwrap();
-    let unthresholded = detector.detect_bytes(&frame, &looser(defaults.top_k, 0.0)).unwrap();
+    let alone =
+        detector.run(&DetectRequest::encoded(&frame).with_options(defaults.clone())).unwrap();
+    let unthresholded = detector
+        .run(&DetectRequest::encoded(&frame).with_options(looser(defaults.top_k, 0.0)))
+        .unwrap();
     assert!(
         alone.grasps.len() < unthresholded.grasps.len(),
         "the default threshold must bind on the frame"
     );
-    let untopped = detector.detect_bytes(&mosaic, &looser(20, defaults.min_confidence)).unwrap();
+    let untopped = detector
+        .run(&DetectRequest::encoded(&mosaic).with_options(looser(20, defaults.min_confidence)))
+        .unwrap();
     assert!(untopped.grasps.len() > defaults.top_k, "the default top_k must bind on the mosaic");
     for (what, png, expected) in [
         ("frame", &frame, alone.clone()),
-        ("mosaic", &mosaic, { detector.detect_bytes(&mosaic, &defaults).unwrap() }),
+        ("mosaic", &mosaic, {
+            detector.run(&DetectRequest::encoded(&mosaic).with_options(defaults.clone())).unwrap()
+        }),
     ] {
         let answer = post_png(server.addr, "/v1/grasps", png);
         assert_eq!(answer.status, 200, "{what}: {}", answer.text());
@@ -214,7 +221,7 @@ fn the_service_answers_the_detectors_grasps_bit_for_bit() {
         base: Some(30.0),
         scales: vec![1.0, 0.67],
     };
-    let named = detector.detect_bytes(&frame, &options).unwrap();
+    let named = detector.run(&DetectRequest::encoded(&frame).with_options(options)).unwrap();
     assert!(named.grasps.len() > alone.grasps.len(), "the looser options find more grasps");
     assert_same_detection(&answer.json(), &named, &model, &backend);
 
@@ -225,7 +232,7 @@ fn the_service_answers_the_detectors_grasps_bit_for_bit() {
     let options = DetectOptions { top_k: 6, min_confidence: 0.0, ..defaults };
     assert_same_detection(
         &answer.json(),
-        &detector.detect_bytes(&jpeg, &options).unwrap(),
+        &detector.run(&DetectRequest::encoded(&jpeg).with_options(options)).unwrap(),
         &model,
         &backend,
     );
@@ -289,7 +296,7 @@ fn serve_backend_software_answers_what_the_detector_finds_on_that_adapter() {
         assert_eq!(answer.status, 200, "{name}: {}", answer.text());
         let json = answer.json();
         assert_eq!(json["image"], serde_json::json!({"width": 640, "height": 480}));
-        let alone = detector.detect_bytes(&frame, &options).unwrap();
+        let alone = detector.run(&DetectRequest::encoded(&frame).with_options(options)).unwrap();
         assert_same_detection(&json, &alone, &model, &backend);
     }
 }

@@ -23,7 +23,7 @@ use trigrasp::backend::{
     Backend, BackendChoice, BackendError, Engine, Features, GraspPoints, HeadEvaluation,
     LoadedModel, PreparedPlan,
 };
-use trigrasp::grasp::{DetectOptions, Detector, ImageLimits};
+use trigrasp::grasp::{DetectOptions, DetectRequest, Detector, ImageLimits};
 use trigrasp::model::{MapOutputs, Model, Plan};
 use trigrasp::ops::peaks::PeakSearch;
 use trigrasp::server::worker::{PoolConfig, WorkerPool};
@@ -227,7 +227,8 @@ fn grasps_alone(pngs: &[&[u8]]) -> Vec<Value> {
     let options = DetectOptions { top_k: 3, min_confidence: 0.0, ..DetectOptions::default() };
     pngs.iter()
         .map(|png| {
-            let detection = detector.detect_bytes(png, &options).unwrap();
+            let request = DetectRequest::encoded(png).with_options(options.clone());
+            let detection = detector.run(&request).unwrap();
             assert!(!detection.grasps.is_empty());
             // Through text, as the service sends it (f32 written as f32).
             let text = serde_json::to_vec(&DetectionJson::new(&detection, "", "")).unwrap();

@@ -1,5 +1,5 @@
 //! `trigrasp bench scales`: what multi-scale detection costs. The whole detector
-//! ([`Detector::detect`] on a decoded frame: preprocess, network, decoding, the merge) at each
+//! ([`Detector::run`] on a decoded frame: preprocess, network, decoding, the merge) at each
 //! set of scales, with the heads at the peaks and dense, timed in one process with the runs of
 //! every configuration interleaved (so background load falls on all of them alike); each row's
 //! cost per extra scale is its median minus the one-scale median of the same heads, over the
@@ -14,7 +14,9 @@ use thiserror::Error;
 use super::Spread;
 use crate::backend::PrecisionChoice;
 use crate::backend::{BackendChoice, BackendError, Engine, HeadEvaluation};
-use crate::grasp::{decode_image, DetectError, DetectOptions, Detector, ImageLimits};
+use crate::grasp::{
+    decode_image, DetectError, DetectOptions, DetectRequest, Detector, ImageLimits,
+};
 use crate::model::{Model, ModelError};
 
 /// Errors of the scales benchmark.
@@ -137,12 +139,14 @@ pub fn bench_scales(config: &ScalesBenchConfig) -> Result<ScalesBenchReport, Sca
     for o in &options {
         o.validate()?;
     }
+    let requests: Vec<DetectRequest> =
+        options.iter().map(|o| DetectRequest::decoded(&image).with_options(o.clone())).collect();
     // times[d][s]: (total, inference) per run.
     let mut times = vec![vec![Vec::new(); options.len()]; detectors.len()];
     for run in 0..config.warmup + config.runs {
         for (d, (_, detector)) in detectors.iter_mut().enumerate() {
-            for (s, o) in options.iter().enumerate() {
-                let t = detector.detect(&image, o)?.timings;
+            for (s, request) in requests.iter().enumerate() {
+                let t = detector.run(request)?.timings;
                 if run >= config.warmup {
                     times[d][s].push((t.total_ms(), t.inference_ms));
                 }

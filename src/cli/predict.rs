@@ -9,7 +9,9 @@ use trigrasp::api::DetectionJson;
 use trigrasp::args::ModelArgs;
 use trigrasp::grasp::depth_roi::RoiChoice;
 use trigrasp::grasp::spatial::{CameraSetup, DepthImage};
-use trigrasp::grasp::{draw_checked, DetectOptions, Detector, ImageLimits, OverlayStyle};
+use trigrasp::grasp::{
+    draw_checked, DepthInput, DetectOptions, DetectRequest, Detector, ImageLimits, OverlayStyle,
+};
 
 use super::{parse_scales_arg, Scales};
 
@@ -109,27 +111,23 @@ pub fn run(args: PredictArgs) -> Result<()> {
         }
         _ => None,
     };
-    let mut detection = match (&spatial, roi) {
-        (Some((depth, setup)), Some(RoiChoice::FromDepth)) => {
-            let (detection, _, chosen) =
-                detector.detect_decoded_depth_roi(&bytes, &options, depth, &setup.intrinsics)?;
-            if !json {
-                println!(
-                    "region from depth: {} (table at {:.3} m)",
-                    chosen.roi, chosen.table_depth_m
-                );
-            }
-            detection
-        }
-        (None, Some(RoiChoice::FromDepth)) => {
-            anyhow::bail!(
-                "--roi auto-depth chooses the region from depth: add --depth and --camera"
-            )
-        }
-        _ => detector.detect_bytes(&bytes, &options)?,
-    };
-    if let Some((depth, setup)) = &spatial {
-        detection.lift(depth, setup, reject_infeasible)?;
+    let from_depth = matches!(roi, Some(RoiChoice::FromDepth));
+    if from_depth && spatial.is_none() {
+        anyhow::bail!("--roi auto-depth chooses the region from depth: add --depth and --camera")
+    }
+    let mut request = DetectRequest::encoded(&bytes).with_options(options);
+    if let Some((depth, camera)) = &spatial {
+        request = request.with_depth(DepthInput {
+            depth,
+            camera,
+            roi_from_depth: from_depth,
+            reject_infeasible,
+        });
+    }
+    request.keep_image = overlay.is_some();
+    let mut detection = detector.run(&request)?;
+    if let (Some(chosen), false) = (&detection.depth_roi, json) {
+        println!("region from depth: {} (table at {:.3} m)", chosen.roi, chosen.table_depth_m);
     }
     if json {
         println!(
@@ -166,7 +164,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         );
     }
     if let Some(path) = overlay {
-        let mut picture = trigrasp::grasp::decode_image(&bytes, &detector.limits)?;
+        let mut picture = detection.image.take().context("the decoded image was not kept")?;
         let checks = detection.feasibility();
         draw_checked(&mut picture, &detection.grasps, checks.as_deref(), &OverlayStyle::default());
         picture.save(&path).with_context(|| format!("writing {}", path.display()))?;

@@ -7,7 +7,7 @@
 //!   ([`distance::FartherCamera`], `--camera-distance`).
 //! - [`metric`]: one prediction against its labels ([`score`]), and the tally ([`Report`]).
 //!
-//! Each image is decoded, run through [`Detector::detect`] with the image's region of interest
+//! Each image is decoded, run through [`Detector::run`] with the image's region of interest
 //! (the whole crop, or [`dataset::RAW_ROI`] of a raw frame), top-1 and no confidence threshold,
 //! and its best grasp scored. A failing image is counted wrong and the run goes on.
 
@@ -24,7 +24,7 @@ pub use metric::{score, JawSize, Outcome, Ratio, Report, ScoringConfig, Verdict}
 
 use crate::grasp::depth_roi::{roi_from_depth, DepthRoiConfig};
 use crate::grasp::spatial::DepthImage;
-use crate::grasp::{decode_image, DetectOptions, Detector, MatchCriteria, Roi};
+use crate::grasp::{decode_image, DetectOptions, DetectRequest, Detector, MatchCriteria, Roi};
 use distance::FartherCamera;
 
 /// How a run is done.
@@ -142,7 +142,7 @@ pub fn evaluate_sample(detector: &mut Detector, sample: &Sample, config: &EvalCo
         base: Some(base),
         scales: config.scales.clone(),
     };
-    match detector.detect(&image, &options) {
+    match detector.run(&DetectRequest::decoded(&image).with_options(options)) {
         Ok(detection) => {
             let grasp = detection.grasps.first().copied();
             let scoring = ScoringConfig { criteria: config.criteria, base, jaw: config.jaw };

@@ -16,8 +16,8 @@
 //! - [`depth_roi`]: the region of interest chosen from depth, so that the table lands at the
 //!   training scale ([`depth_roi::roi_from_depth`]).
 //! - [`detector`]: the whole path, bytes -> grasps in the image's pixels ([`Detector`]), with
-//!   per-stage timings; split in two ([`Detector::prepare`], [`Detector::detect_batch`]) so that
-//!   several requests run the network as one batch.
+//!   per-stage timings: [`Detector::run`] for one [`DetectRequest`], [`Detector::run_batch`] for
+//!   several run through the network as one batch.
 //!
 //! Units: pixels (f32), x right, y down; angles in radians, counter-clockwise on screen.
 
@@ -33,8 +33,8 @@ pub mod triangle;
 
 pub use decode::{find_grasp_peaks, grasp_at_peak, DecodeConfig, DecodeError, Peak};
 pub use detector::{
-    parse_scales, run_size_count, run_sizes, DetectError, DetectOptions, Detection, Detector,
-    PreparedInput, StageTimings, AUTO_SCALES, MAX_TOP_K,
+    parse_scales, run_size_count, run_sizes, DepthInput, DetectError, DetectImage, DetectOptions,
+    DetectRequest, Detection, Detector, StageTimings, AUTO_SCALES, MAX_TOP_K,
 };
 pub use overlay::{
     check_letters, draw_checked, draw_grasp, draw_grasps, grasp_colour, ColourBy, OverlayStyle,

@@ -139,6 +139,7 @@ impl From<DetectError> for ApiError {
             DetectError::Options(m) => ApiError::InvalidQuery(m),
             DetectError::DepthRoi(DepthRoiError::Camera(e)) => e.into(),
             DetectError::DepthRoi(e) => ApiError::InvalidDepth(e.to_string()),
+            DetectError::Spatial(e) => e.into(),
             other => ApiError::Internal(other.to_string()),
         }
     }

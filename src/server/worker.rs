@@ -5,14 +5,14 @@
 //!
 //! Dynamic batching: a worker that takes a job without depth gathers more such jobs from the
 //! queue (the ones waiting, and those arriving within `batch_wait`) up to `max_batch`, and runs
-//! them through the network as one batch ([`Detector::detect_batch`]: every job's grasps the same
+//! them through the network as one batch ([`Detector::run_batch`]: every job's grasps the same
 //! as alone); each job is decoded, preprocessed, answered and timed as its own. Depth jobs run
 //! alone (one taken while gathering runs after the batch). Every job taken off the queue is
-//! answered: a job that fails or panics in its own part gets its own error; a panic in the batched
-//! run is retried job by job. A gathering worker holds the queue while it waits, so with several
+//! answered: a job that fails in its own part gets its own error, one that fails in its drawing
+//! or panics there too; a panic in the batched detection (decoding, preprocessing or the network)
+//! is retried job by job. A gathering worker holds the queue while it waits, so with several
 //! workers the others take jobs again once its batch is full or its wait is over.
 
-use std::borrow::Cow;
 use std::io::Cursor;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -31,8 +31,8 @@ use crate::backend::native::team;
 use crate::backend::{Backend, BackendError, Engine, HeadEvaluation};
 use crate::grasp::spatial::{CameraSetup, DepthImage, SpatialError};
 use crate::grasp::{
-    draw_checked, DetectError, DetectOptions, Detection, Detector, ImageLimits, OverlayStyle,
-    PreparedInput,
+    draw_checked, DepthInput, DetectError, DetectImage, DetectOptions, DetectRequest, Detection,
+    Detector, ImageLimits, OverlayStyle,
 };
 use crate::model::Model;
 
@@ -102,7 +102,7 @@ pub struct JobResult {
 pub enum JobError {
     /// The detector refused or failed.
     #[error(transparent)]
-    Detect(#[from] DetectError),
+    Detect(DetectError),
     /// The depth or camera could not be used.
     #[error(transparent)]
     Spatial(#[from] SpatialError),
@@ -112,6 +112,17 @@ pub enum JobError {
     /// The worker panicked on this job (it survives and goes on with the next).
     #[error("the inference worker failed on this request: {0}")]
     Panicked(String),
+}
+
+impl From<DetectError> for JobError {
+    /// The detector's error, its depth and camera errors (from lifting the grasps) as
+    /// [`JobError::Spatial`], like the depth's own.
+    fn from(e: DetectError) -> Self {
+        match e {
+            DetectError::Spatial(e) => Self::Spatial(e),
+            e => Self::Detect(e),
+        }
+    }
 }
 
 /// Why a job was not queued.
@@ -220,68 +231,58 @@ fn ms_since(start: Instant) -> f64 {
     start.elapsed().as_secs_f64() * 1e3
 }
 
+/// The depth of a job, decoded: a 16-bit PNG or TIFF, a float TIFF, or raw f32 metres.
+fn job_depth(depth: &DepthJob) -> Result<DepthImage, SpatialError> {
+    match depth.raw_size {
+        Some((w, h)) => DepthImage::from_f32_le(&depth.bytes, w, h),
+        None => DepthImage::from_file_bytes(&depth.bytes, depth.setup.depth_scale),
+    }
+}
+
+/// The detector's request for `job` (with `depth`, its decoded depth): the image, its options,
+/// the depth and camera; the decoded image kept where the job draws on it.
+fn request<'j>(job: &'j Job, depth: Option<&'j DepthImage>) -> DetectRequest<'j> {
+    let image = match &job.image {
+        JobImage::Encoded(bytes) => DetectImage::Encoded(bytes),
+        JobImage::Pixels(image) => DetectImage::Decoded(image),
+    };
+    let depth = job.depth.as_ref().zip(depth).map(|(d, depth)| DepthInput {
+        depth,
+        camera: &d.setup,
+        roi_from_depth: d.roi_from_depth,
+        reject_infeasible: d.reject_infeasible,
+    });
+    let keep_image = job.output == Output::Overlay && matches!(job.image, JobImage::Encoded(_));
+    DetectRequest { image, options: job.options.clone(), depth, keep_image }
+}
+
 /// Runs one job on `detector`.
 fn process(
     detector: &mut Detector,
     job: &Job,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
-    let (detection, image) = match &job.depth {
-        None => match &job.image {
-            JobImage::Encoded(bytes) => {
-                let (detection, image) = detector.detect_decoded(bytes, &job.options)?;
-                (detection, Cow::Owned(image))
-            }
-            JobImage::Pixels(image) => {
-                (detector.detect(image, &job.options)?, Cow::Borrowed(image))
-            }
-        },
-        Some(d) => {
-            let depth = match d.raw_size {
-                Some((w, h)) => DepthImage::from_f32_le(&d.bytes, w, h)?,
-                None => DepthImage::from_file_bytes(&d.bytes, d.setup.depth_scale)?,
-            };
-            let intrinsics = &d.setup.intrinsics;
-            let (mut detection, image) = match (&job.image, d.roi_from_depth) {
-                (JobImage::Encoded(bytes), true) => {
-                    let (detection, image, _) = detector.detect_decoded_depth_roi(
-                        bytes,
-                        &job.options,
-                        &depth,
-                        intrinsics,
-                    )?;
-                    (detection, Cow::Owned(image))
-                }
-                (JobImage::Encoded(bytes), false) => {
-                    let (detection, image) = detector.detect_decoded(bytes, &job.options)?;
-                    (detection, Cow::Owned(image))
-                }
-                (JobImage::Pixels(image), true) => {
-                    let (detection, _) =
-                        detector.detect_depth_roi(image, &job.options, &depth, intrinsics)?;
-                    (detection, Cow::Borrowed(image))
-                }
-                (JobImage::Pixels(image), false) => {
-                    (detector.detect(image, &job.options)?, Cow::Borrowed(image))
-                }
-            };
-            detection.lift(&depth, &d.setup, d.reject_infeasible)?;
-            (detection, image)
-        }
-    };
-    finish(job, detection, image)
+    let depth = job.depth.as_ref().map(job_depth).transpose()?;
+    let detection = detector.run(&request(job, depth.as_ref()))?;
+    finish(job, detection)
 }
 
-/// The end of a job after its detection: the overlay, when asked for; the milliseconds it took.
+/// The end of a job after its detection: the overlay, when asked for (on the image the detection
+/// decoded and kept, or the job's pixels); the milliseconds it took.
 fn finish(
     job: &Job,
-    detection: Detection,
-    image: Cow<'_, RgbImage>,
+    mut detection: Detection,
 ) -> Result<(Detection, Option<Vec<u8>>, f64), JobError> {
     let start = Instant::now();
     let overlay = match job.output {
         Output::Grasps => None,
         Output::Overlay => {
-            let mut image = image.into_owned();
+            let mut image = match (detection.image.take(), &job.image) {
+                (Some(image), _) => image,
+                (None, JobImage::Pixels(image)) => image.clone(),
+                (None, JobImage::Encoded(_)) => {
+                    return Err(JobError::Encode("the decoded image was not kept".into()))
+                }
+            };
             let checks = detection.feasibility();
             draw_checked(
                 &mut image,
@@ -302,21 +303,6 @@ fn finish(
 /// Whether `job` may run in a batch with others (depth jobs run alone).
 fn batchable(job: &Job) -> bool {
     job.depth.is_none()
-}
-
-/// A job's first half ([`Detector::prepare`]): its decoded image (owned when the worker decoded
-/// it) and its prepared input.
-fn prepare<'j>(
-    detector: &Detector,
-    job: &'j Job,
-) -> Result<(PreparedInput, Cow<'j, RgbImage>), JobError> {
-    Ok(match &job.image {
-        JobImage::Encoded(bytes) => {
-            let (prepared, image) = detector.prepare_decoded(bytes, &job.options)?;
-            (prepared, Cow::Owned(image))
-        }
-        JobImage::Pixels(image) => (detector.prepare(image, &job.options)?, Cow::Borrowed(image)),
-    })
 }
 
 /// A result for a job, or the job error of a panic.
@@ -362,22 +348,11 @@ fn run_batch(index: usize, detector: &mut Detector, batch: Vec<Envelope>) {
         return;
     }
     let queue_ms: Vec<f64> = batch.iter().map(|e| ms_since(e.enqueued)).collect();
-    // Each job's own first half; a job that fails it is answered at once.
-    let mut ready = Vec::with_capacity(batch.len());
-    for (envelope, queue_ms) in batch.into_iter().zip(queue_ms) {
-        let job = &envelope.job;
-        match caught(index, catch_unwind(AssertUnwindSafe(|| prepare(detector, job)))) {
-            Ok((prepared, image)) => {
-                let image = image.into_owned();
-                ready.push((envelope, queue_ms, prepared, image));
-            }
-            Err(e) => answer(envelope, queue_ms, Err(e)),
-        }
-    }
-    let inputs: Vec<PreparedInput> = ready.iter().map(|(_, _, p, _)| p.clone()).collect();
+    // Batched jobs have no depth.
+    let requests: Vec<DetectRequest> = batch.iter().map(|e| request(&e.job, None)).collect();
     let detections: Vec<Result<Detection, JobError>> =
-        match catch_unwind(AssertUnwindSafe(|| detector.detect_batch(&inputs))) {
-            Ok(detections) if detections.len() == inputs.len() => {
+        match catch_unwind(AssertUnwindSafe(|| detector.run_batch(&requests))) {
+            Ok(detections) if detections.len() == requests.len() => {
                 detections.into_iter().map(|d| d.map_err(JobError::from)).collect()
             }
             outcome => {
@@ -389,18 +364,19 @@ fn run_batch(index: usize, detector: &mut Detector, batch: Vec<Envelope>) {
                         "worker panicked on a batch; running its jobs one by one"
                     );
                 }
-                let alone = |input: &PreparedInput| {
+                let alone = |request: &DetectRequest| {
                     let outcome = catch_unwind(AssertUnwindSafe(|| {
-                        detector.detect_prepared(input).map_err(JobError::from)
+                        detector.run(request).map_err(JobError::from)
                     }));
                     caught(index, outcome)
                 };
-                inputs.iter().map(alone).collect()
+                requests.iter().map(alone).collect()
             }
         };
-    for ((envelope, queue_ms, _, image), detection) in ready.into_iter().zip(detections) {
+    drop(requests);
+    for ((envelope, queue_ms), detection) in batch.into_iter().zip(queue_ms).zip(detections) {
         let job = &envelope.job;
-        let outcome = catch_unwind(AssertUnwindSafe(|| finish(job, detection?, Cow::Owned(image))));
+        let outcome = catch_unwind(AssertUnwindSafe(|| finish(job, detection?)));
         let result = caught(index, outcome);
         answer(envelope, queue_ms, result);
     }
@@ -438,11 +414,9 @@ fn work(
         detector.set_max_batch(config.max_batch);
         let side = detector.engine().model().config.input_size as u32;
         let start = Instant::now();
+        let grey = RgbImage::from_pixel(side, side, Rgb([128, 128, 128]));
         detector
-            .detect(
-                &RgbImage::from_pixel(side, side, Rgb([128, 128, 128])),
-                &DetectOptions::default(),
-            )
+            .run(&DetectRequest::decoded(&grey))
             .map_err(|e| StartError::WarmUp { worker: index, message: e.to_string() })?;
         tracing::info!(worker = index, warm_up_ms = ms_since(start), "worker warmed up");
         Ok(detector)
