@@ -262,7 +262,7 @@ impl Detector {
             return;
         }
         let pass = |(i, k): (usize, usize)| &inputs[i].passes[k];
-        // The loosest search of the run (see detect_prepared).
+        // The loosest search of the run (see run_batch).
         let options = items.iter().map(|&(i, _)| &inputs[i].options);
         let loosest = DecodeConfig {
             top_k: options.clone().map(|o| o.top_k).max().unwrap_or(1),
