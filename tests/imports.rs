@@ -21,7 +21,7 @@ const LAYERS: &[&[&str]] = &[
     &["grasp"],
     &["eval"],
     &["api"],
-    &["args", "server", "bench", "main"],
+    &["args", "server", "bench", "cli", "main"],
 ];
 
 /// Folders whose sub-folders are rooms in a fixed order, lowest first: a room uses only the
