@@ -92,7 +92,7 @@ impl FaultyPlan {
             panic!("{PANIC}");
         }
         if values.iter().flatten().any(|&v| v > 1.5) {
-            return Err(BackendError::Graph(FAILURE.into()));
+            return Err(BackendError::Internal(FAILURE.into()));
         }
         Ok(())
     }

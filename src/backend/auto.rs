@@ -189,7 +189,7 @@ impl BackendChoice {
         let timings = vec![timed(gpu_name, &gpu), timed(Self::Cpu.name(), &cpu)];
         let cpu_error = timings[1].ms.clone().err();
         let Some(auto) = decide(timings) else {
-            return Err(BackendError::Graph(format!(
+            return Err(BackendError::Unavailable(format!(
                 "backend auto: neither the GPU nor the CPU could run a detection (cpu: {})",
                 cpu_error.unwrap_or_default()
             )));

@@ -44,22 +44,40 @@ use crate::tensor::Tensor;
 /// Errors from preparing or running a model on a backend.
 #[derive(Debug, Error)]
 pub enum BackendError {
-    /// The model itself (weights, configuration, plan) is at fault.
+    /// The weights or the model's configuration are at fault: fix or replace the weights file.
     #[error(transparent)]
     Model(#[from] ModelError),
-    /// A plan or its layers cannot be prepared or run here (a layer the backend refuses, head
-    /// maps of mismatched sizes, auto finding no backend that runs); the message says which.
-    #[error("model graph: {0}")]
-    Graph(String),
-    /// An operation refused its shapes or parameters.
-    #[error(transparent)]
-    Op(#[from] OpError),
-    /// The GPU runtime failed: no adapter, no device, a buffer too large, a failed readback.
-    #[error(transparent)]
-    Gpu(#[from] wgpu::GpuError),
-    /// The precision asked for cannot be run by this backend or adapter.
+    /// The precision asked for does not run on this backend or machine: ask for another.
     #[error(transparent)]
     Precision(#[from] PrecisionError),
+    /// What the caller handed over cannot run (head samples outside the maps, an input of
+    /// another shape than the plan's): fix the call.
+    #[error("input refused: {0}")]
+    Input(String),
+    /// No device to run on (no adapter of the kind asked for, or it refused to open; auto found
+    /// no backend that runs): pick another backend, or install the driver.
+    #[error("no device: {0}")]
+    Unavailable(String),
+    /// The device lacks the memory, or a binding limit, for this input: send a smaller input or
+    /// batch.
+    #[error("out of device memory: {0}")]
+    OutOfMemory(String),
+    /// The device stopped answering (lost, or a read-back failed): reopen it (restart the
+    /// service).
+    #[error("device lost: {0}")]
+    DeviceLost(String),
+    /// A fault of trigrasp itself (a plan that does not hold together, an op refusing a shape
+    /// the plan gave it): report it.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl From<OpError> for BackendError {
+    /// An op refusing its call inside a prepared plan: the plan fixed every shape, so the fault
+    /// is trigrasp's.
+    fn from(e: OpError) -> Self {
+        Self::Internal(e.to_string())
+    }
 }
 
 /// The angle logits and the width value at one output pixel.
@@ -306,7 +324,7 @@ pub(crate) fn check_head_points(
     points: &[(usize, usize)],
 ) -> Result<(), BackendError> {
     match points.iter().find(|&&(x, y)| item >= shape.n || x >= shape.w || y >= shape.h) {
-        Some(&(x, y)) => Err(BackendError::Graph(format!(
+        Some(&(x, y)) => Err(BackendError::Input(format!(
             "head sample at item {item}, pixel ({x}, {y}) is outside the maps {shape}"
         ))),
         None => Ok(()),

@@ -130,7 +130,7 @@ impl Detector {
             .map(|(request, prepared)| {
                 let prepared = prepared?;
                 let detection = detections.next().unwrap_or_else(|| {
-                    Err(DetectError::Model(BackendError::Graph("an input did not run".into())))
+                    Err(DetectError::Model(BackendError::Internal("an input did not run".into())))
                 })?;
                 prepared.complete(request, detection)
             })
@@ -277,13 +277,13 @@ impl Detector {
             } else {
                 let tensors: Vec<&Tensor> = items.iter().map(|&it| &pass(it).input).collect();
                 stacked = Tensor::stack(&tensors)
-                    .map_err(|e| DetectError::Model(BackendError::Graph(e.to_string())))?;
+                    .map_err(|e| DetectError::Model(BackendError::Internal(e.to_string())))?;
                 &stacked
             };
             let start = Instant::now();
             let points = detector.engine.grasp_points(input, &loosest.peak_search())?;
             if points.items.len() != items.len() {
-                return Err(DetectError::Model(BackendError::Graph(format!(
+                return Err(DetectError::Model(BackendError::Internal(format!(
                     "a run of {} inputs gave the grasp points of {}",
                     items.len(),
                     points.items.len()
@@ -356,7 +356,7 @@ impl Detector {
         let mut found = Vec::new();
         for (pass, grasps) in input.passes.iter().zip(passes) {
             let grasps = grasps.ok_or_else(|| {
-                DetectError::Model(BackendError::Graph("a pass of the input did not run".into()))
+                DetectError::Model(BackendError::Internal("a pass of the input did not run".into()))
             })?;
             found.extend(grasps.into_iter().map(|g| (g, pass.scale)));
         }

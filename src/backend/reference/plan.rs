@@ -13,7 +13,7 @@ use crate::tensor::Tensor;
 /// Executes `plan` of `network` on `input`.
 pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs, BackendError> {
     if input.shape() != plan.values[plan.input.0] {
-        return Err(BackendError::Graph(format!(
+        return Err(BackendError::Internal(format!(
             "input {} does not match the plan's {}",
             input.shape(),
             plan.values[plan.input.0]
@@ -29,7 +29,7 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
         let get = |id: crate::model::graph::ValueId| {
             values[id.0]
                 .as_ref()
-                .ok_or_else(|| BackendError::Graph(format!("value {} read before written", id.0)))
+                .ok_or_else(|| BackendError::Internal(format!("value {} read before written", id.0)))
         };
         match node {
             Node::Conv { layer, input, residual, offset, .. } => {
@@ -43,7 +43,7 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
                     &mut out,
                     *offset,
                 )
-                .map_err(|e| BackendError::Graph(format!("{}: {e}", layer.name)))?;
+                .map_err(|e| BackendError::Internal(format!("{}: {e}", layer.name)))?;
             }
             Node::Resize { spec, input, offset, .. } => {
                 resize_bilinear_cpu_into(get(*input)?, spec, &mut out, *offset)?
@@ -63,7 +63,7 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
         values[output_id.0] = Some(out);
     }
     let mut take = |id: crate::model::graph::ValueId| {
-        values[id.0].take().ok_or_else(|| BackendError::Graph("an output was never written".into()))
+        values[id.0].take().ok_or_else(|| BackendError::Internal("an output was never written".into()))
     };
     Ok(MapOutputs {
         confidence: take(plan.outputs.confidence)?,

@@ -79,14 +79,14 @@ impl DetectPath {
         for map in [o.angle, o.width] {
             let s = plan.values[map.0];
             if (s.n, s.h, s.w) != (confidence.shape.n, confidence.shape.h, confidence.shape.w) {
-                return Err(BackendError::Graph(format!(
+                return Err(BackendError::Internal(format!(
                     "a head map {s} is not the size of the confidence map {}",
                     confidence.shape
                 )));
             }
         }
         if plan.values[o.width.0].c != 1 {
-            return Err(BackendError::Graph("the width map has more than one channel".into()));
+            return Err(BackendError::Internal("the width map has more than one channel".into()));
         }
         Ok(Self {
             features: h.features,
@@ -171,7 +171,7 @@ impl DetectPath {
     fn ready(&self) -> Result<&Stage, BackendError> {
         self.stage
             .as_ref()
-            .ok_or_else(|| BackendError::Graph("the peak search is not prepared".into()))
+            .ok_or_else(|| BackendError::Internal("the peak search is not prepared".into()))
     }
 
     /// Records the peak search and the heads at the peaks, after the network.

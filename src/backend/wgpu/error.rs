@@ -57,3 +57,41 @@ pub enum GpuError {
     #[error(transparent)]
     Op(#[from] crate::ops::OpError),
 }
+
+impl From<GpuError> for crate::backend::BackendError {
+    /// The GPU path's errors as what the user can do about them.
+    fn from(e: GpuError) -> Self {
+        use crate::backend::BackendError as B;
+        let message = e.to_string();
+        match e {
+            GpuError::NoAdapter { .. }
+            | GpuError::RequestDevice { .. }
+            | GpuError::UnknownPreference(_)
+            | GpuError::UnknownConvMode(_) => B::Unavailable(message),
+            GpuError::TooLarge { .. } => B::OutOfMemory(message),
+            GpuError::Readback(_) | GpuError::Device(_) => B::DeviceLost(message),
+            GpuError::MixedPrecision { .. } | GpuError::Op(_) => B::Internal(message),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::BackendError;
+
+    #[test]
+    fn gpu_errors_cross_the_trait_as_what_the_user_can_do() {
+        let no_adapter = GpuError::NoAdapter { wanted: "hardware GPU", seen: "none".into() };
+        let message = no_adapter.to_string();
+        let crossed = BackendError::from(no_adapter);
+        assert!(matches!(&crossed, BackendError::Unavailable(m) if *m == message), "{crossed:?}");
+        assert!(crossed.to_string().starts_with("no device: no hardware GPU adapter"), "{crossed}");
+        let too_large = GpuError::TooLarge { bytes: 1 << 40, limit: 1 << 27 };
+        assert!(matches!(BackendError::from(too_large), BackendError::OutOfMemory(_)));
+        let lost = GpuError::Device("lost".into());
+        assert!(matches!(BackendError::from(lost), BackendError::DeviceLost(_)));
+        let readback = GpuError::Readback("map failed".into());
+        assert!(matches!(BackendError::from(readback), BackendError::DeviceLost(_)));
+    }
+}

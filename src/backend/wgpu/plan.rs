@@ -74,7 +74,7 @@ impl GpuPlan {
                             *offset,
                         )
                         .map_err(|e| {
-                            BackendError::Graph(format!("{}: {e}", network.layers[layer.0].name))
+                            BackendError::Internal(format!("{}: {e}", network.layers[layer.0].name))
                         })?,
                         Node::Resize { spec, input, output, offset } => {
                             resize_bilinear_gpu(&ctx, v(*input), spec, v(*output), *offset)?

@@ -25,7 +25,7 @@ impl GpuWeights {
             .iter()
             .map(|l| {
                 GpuConv2dWeights::with_mode(ctx, l.spec, &l.weights, precision, conv)
-                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
+                    .map_err(|e| BackendError::Internal(format!("{}: {e}", l.name)))
             })
             .collect::<Result<_, _>>()?;
         Ok(Self { layers, precision })

@@ -59,7 +59,7 @@ pub fn chain_at(
     let fs = features.shape();
     let up = chain.upsample;
     if item >= fs.n || x >= up.out_w || y >= up.out_h {
-        return Err(BackendError::Graph(format!(
+        return Err(BackendError::Internal(format!(
             "head sample at item {item}, pixel ({x}, {y}) is outside the {}x{} output",
             up.out_w, up.out_h
         )));
@@ -74,7 +74,7 @@ pub fn chain_at(
             && s.padding.0 * 2 == s.dilation.0 * (s.kernel.0 - 1)
             && s.padding.1 * 2 == s.dilation.1 * (s.kernel.1 - 1);
         if !same_size {
-            return Err(BackendError::Graph(format!(
+            return Err(BackendError::Internal(format!(
                 "{}: heads evaluated at pixels need stride-1, same-size convolutions",
                 l.name
             )));
@@ -89,7 +89,7 @@ pub fn chain_at(
         let spec = crate::ops::conv2d::Conv2dSpec { padding: (0, 0), ..l.spec };
         let shape = spec
             .output_shape(window.values.shape())
-            .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
+            .map_err(|e| BackendError::Internal(format!("{}: {e}", l.name)))?;
         let mut out = Tensor::zeros(shape);
         conv2d_native_into(
             &window.values,
@@ -102,7 +102,7 @@ pub fn chain_at(
             options,
             packed.get(layer.0),
         )
-        .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
+        .map_err(|e| BackendError::Internal(format!("{}: {e}", l.name)))?;
         window = Window {
             top: window.top + l.spec.padding.0 as isize,
             left: window.left + l.spec.padding.1 as isize,

@@ -200,7 +200,7 @@ impl NativePlan {
     ) -> Result<(), BackendError> {
         let slot = &mut self.values[plan.input.0];
         if input.shape() != slot.shape() {
-            return Err(BackendError::Graph(format!(
+            return Err(BackendError::Internal(format!(
                 "input {} does not match the plan's {}",
                 input.shape(),
                 slot.shape()
@@ -284,7 +284,7 @@ impl NativePlan {
                         step.rows,
                     );
                     result.map_err(|e| {
-                        BackendError::Graph(format!("{} (fused block): {e}", step.name))
+                        BackendError::Internal(format!("{} (fused block): {e}", step.name))
                     })
                 }
                 (Node::Conv { layer, input, residual, offset, .. }, None) => {
@@ -302,7 +302,7 @@ impl NativePlan {
                         self.options,
                         packed,
                     )
-                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
+                    .map_err(|e| BackendError::Internal(format!("{}: {e}", l.name)))
                 }
                 (Node::Resize { spec, input, .. }, None) if self.handed_out[out_id.0] => {
                     resize_bilinear_native(&v[input.0], spec)
@@ -358,7 +358,7 @@ impl NativePlan {
         input: ValueId,
     ) -> Result<(), BackendError> {
         let Some(Some(group)) = self.siblings.get(first) else {
-            return Err(BackendError::Graph(format!(
+            return Err(BackendError::Internal(format!(
                 "node {first} starts no sibling convolutions"
             )));
         };
@@ -384,7 +384,7 @@ impl NativePlan {
         }
         result.map_err(|e| {
             let names: Vec<&str> = layers.iter().map(|l| l.name.as_str()).collect();
-            BackendError::Graph(format!("{} (run together): {e}", names.join(", ")))
+            BackendError::Internal(format!("{} (run together): {e}", names.join(", ")))
         })
     }
 }
@@ -404,5 +404,5 @@ fn copy_out(map: &Tensor, parallel: bool) -> Result<Tensor, BackendError> {
     });
     // SAFETY: the pieces cover the first `source.len()` elements, and each was written above.
     unsafe { data.set_len(source.len()) };
-    Tensor::from_vec(map.shape(), data).map_err(|e| BackendError::Graph(e.to_string()))
+    Tensor::from_vec(map.shape(), data).map_err(|e| BackendError::Internal(e.to_string()))
 }

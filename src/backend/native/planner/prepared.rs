@@ -80,7 +80,7 @@ impl ItemByItem {
     /// Refuses an input of another batch than the plan's.
     fn check(&self, input: &Tensor) -> Result<(), BackendError> {
         if input.shape().n != self.n {
-            return Err(BackendError::Graph(format!(
+            return Err(BackendError::Internal(format!(
                 "a plan for batches of {} was given the input {}",
                 self.n,
                 input.shape()
@@ -90,7 +90,7 @@ impl ItemByItem {
     }
 
     fn item(input: &Tensor, item: usize) -> Result<Tensor, BackendError> {
-        input.item(item).map_err(|e| BackendError::Graph(e.to_string()))
+        input.item(item).map_err(|e| BackendError::Internal(e.to_string()))
     }
 }
 
@@ -103,7 +103,7 @@ impl PreparedPlan for ItemByItem {
         }
         let stack = |pick: fn(&MapOutputs) -> &Tensor| {
             Tensor::stack(&maps.iter().map(pick).collect::<Vec<_>>())
-                .map_err(|e| BackendError::Graph(e.to_string()))
+                .map_err(|e| BackendError::Internal(e.to_string()))
         };
         Ok(MapOutputs {
             confidence: stack(|m| &m.confidence)?,

@@ -43,7 +43,7 @@ impl ChannelsLastStep<'_> {
     ) -> Result<(), BackendError> {
         let out_id = self.node.output();
         let Some(mut image) = layout.images[out_id.0].take() else {
-            return Err(BackendError::Graph("a channels-last node's output has no image".into()));
+            return Err(BackendError::Internal("a channels-last node's output has no image".into()));
         };
         let written = self.write(layout, packed, values, &mut image);
         let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(self.index);
@@ -66,7 +66,7 @@ impl ChannelsLastStep<'_> {
         image: &mut ChannelsLast,
     ) -> Result<(), BackendError> {
         let missing =
-            |what: &str| BackendError::Graph(format!("a channels-last node's {what} has no image"));
+            |what: &str| BackendError::Internal(format!("a channels-last node's {what} has no image"));
         match self.node {
             Node::Conv { layer, input, residual, offset, .. } => {
                 let l = &self.network.layers[layer.0];
@@ -79,7 +79,7 @@ impl ChannelsLastStep<'_> {
                     layout.images[input.0].is_some(),
                 )
                 .ok_or_else(|| {
-                    BackendError::Graph(format!("{} has no channels-last form here", l.name))
+                    BackendError::Internal(format!("{} has no channels-last form here", l.name))
                 })?;
                 let residual = match residual {
                     Some(r) => {
@@ -97,7 +97,7 @@ impl ChannelsLastStep<'_> {
                     offset.0,
                     self.threads,
                 )
-                .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
+                .map_err(|e| BackendError::Internal(format!("{}: {e}", l.name)))
             }
             Node::Broadcast { input, offset, .. } => {
                 Ok(channels_last::broadcast(&values[input.0], image, offset.0)?)
@@ -106,7 +106,7 @@ impl ChannelsLastStep<'_> {
                 let source = layout.images[input.0].as_ref().ok_or_else(|| missing("input"))?;
                 Ok(channels_last::resize_bilinear(source, spec, image, offset.0)?)
             }
-            _ => Err(BackendError::Graph(
+            _ => Err(BackendError::Internal(
                 "only convolutions, broadcasts and resizes run channels-last".into(),
             )),
         }
