@@ -351,3 +351,28 @@ fn eval_camera_distance_is_checked() {
         assert!(err.contains(says), "{extra:?}: {err}");
     }
 }
+
+#[test]
+fn devices_names_the_cpu_and_the_kernel_row_and_the_variable_narrows_it() {
+    let run = |simd: Option<&str>| {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_trigrasp"));
+        command.current_dir(repo()).args(["devices", "--adapter", "software"]);
+        match simd {
+            Some(value) => command.env("TRIGRASP_SIMD", value),
+            None => command.env_remove("TRIGRASP_SIMD"),
+        };
+        let out = command.output().expect("the binary runs");
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    // The CPU line comes first, whether or not an adapter opens after it.
+    let best = run(None);
+    let cpu = best.lines().next().unwrap_or_default();
+    assert!(cpu.starts_with("cpu: ") && cpu.contains(": kernels "), "{best}");
+    let portable = run(Some("portable"));
+    assert!(
+        portable.lines().next().unwrap_or_default().contains("kernels portable ("),
+        "{portable}"
+    );
+    let unknown = run(Some("avx1024"));
+    assert!(unknown.contains("\"avx1024\" ignored"), "{unknown}");
+}

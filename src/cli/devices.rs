@@ -1,7 +1,9 @@
-//! `trigrasp devices`: the GPU adapter that would be used, its limits and features.
+//! `trigrasp devices`: the CPU and the native kernels' row, then the GPU adapter that would be
+//! used, its limits and features.
 
 use anyhow::{Context, Result};
 
+use trigrasp::backend::native::kernel_table;
 use trigrasp::backend::wgpu::{AdapterPreference, GpuContext, GpuOptions};
 
 /// Opens the GPU context of `adapter` (auto, hardware, software).
@@ -11,8 +13,10 @@ pub fn open_gpu(adapter: &str) -> Result<GpuContext> {
         .context("creating the GPU context")
 }
 
-/// Prints the adapter `adapter` names, its limits and the features it offers.
+/// Prints the CPU's kernel row, then the adapter `adapter` names, its limits and the features it
+/// offers (the CPU line comes first: it stands where no adapter opens).
 pub fn run(adapter: &str) -> Result<()> {
+    println!("cpu: {}", kernel_table().describe());
     let ctx = open_gpu(adapter)?;
     println!("adapter: {}", ctx.adapter);
     println!("max storage binding: {} MiB", ctx.max_binding_bytes() >> 20);

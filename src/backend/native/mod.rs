@@ -27,9 +27,10 @@ mod test_values;
 use std::sync::Arc;
 
 pub use channels_last::{ChannelsLastKind, LayerWeights};
+pub use kernels::isa::{kernel_table, KernelRow, KernelTable, SIMD_ENV};
 pub use kernels::sgemm::{sgemm, SgemmKernels};
 pub(crate) use kernels::simd::wide_simd;
-pub use kernels::simd::{has_avx2, has_wide_simd, narrow_simd_forced, SIMD_ENV};
+pub use kernels::simd::{has_avx2, has_wide_simd, narrow_simd_forced};
 pub use kernels::winograd::{winograd_enabled, WINOGRAD_ENV};
 pub use layers::conv::conv2d_native_into;
 pub use layers::packing::PackedConv;

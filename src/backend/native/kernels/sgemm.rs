@@ -15,17 +15,16 @@ pub enum SgemmKernels {
 }
 
 impl SgemmKernels {
-    /// The kernels this process uses: [`SgemmKernels::Avx2`] under `TRIGRASP_SIMD=narrow` on a
-    /// CPU with AVX2 and FMA, else [`SgemmKernels::Native`].
+    /// The kernels this process uses: [`SgemmKernels::Avx2`] where `TRIGRASP_SIMD` narrows the
+    /// kernel table to AVX2 (the crate would pick AVX-512 by CPUID alone), else
+    /// [`SgemmKernels::Native`] (the crate's own choice).
     pub fn current() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             static KERNELS: std::sync::OnceLock<SgemmKernels> = std::sync::OnceLock::new();
             *KERNELS.get_or_init(|| {
-                if crate::backend::native::narrow_simd_forced()
-                    && is_x86_feature_detected!("avx2")
-                    && is_x86_feature_detected!("fma")
-                {
+                let table = super::isa::kernel_table();
+                if table.row == super::isa::KernelRow::Avx2 && table.limit.is_some() {
                     SgemmKernels::Avx2
                 } else {
                     SgemmKernels::Native

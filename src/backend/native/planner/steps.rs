@@ -43,7 +43,9 @@ impl ChannelsLastStep<'_> {
     ) -> Result<(), BackendError> {
         let out_id = self.node.output();
         let Some(mut image) = layout.images[out_id.0].take() else {
-            return Err(BackendError::Internal("a channels-last node's output has no image".into()));
+            return Err(BackendError::Internal(
+                "a channels-last node's output has no image".into(),
+            ));
         };
         let written = self.write(layout, packed, values, &mut image);
         let convert = layout.planar[out_id.0] && layout.last_writer[out_id.0] == Some(self.index);
@@ -65,8 +67,9 @@ impl ChannelsLastStep<'_> {
         values: &[Tensor],
         image: &mut ChannelsLast,
     ) -> Result<(), BackendError> {
-        let missing =
-            |what: &str| BackendError::Internal(format!("a channels-last node's {what} has no image"));
+        let missing = |what: &str| {
+            BackendError::Internal(format!("a channels-last node's {what} has no image"))
+        };
         match self.node {
             Node::Conv { layer, input, residual, offset, .. } => {
                 let l = &self.network.layers[layer.0];

@@ -18,8 +18,6 @@
 //! row-major bf16 as they lie in memory (a pixel's channels are one tile row), and W the
 //! weights in pairs, packed in contiguous column blocks ([`pack_weight_blocks`]).
 
-use std::sync::OnceLock;
-
 mod pack;
 mod tiles;
 
@@ -38,36 +36,11 @@ const TILE_N: usize = 16;
 /// bf16 values per A tile.
 const A_TILE: usize = 16 * TILE_K;
 
-/// Whether this CPU and kernel run AMX bf16 (CPUID amx-tile + amx-bf16, AVX-512BW for packing,
-/// and the kernel granted the tile state), and `TRIGRASP_SIMD=narrow` does not emulate an
-/// AVX2-only CPU ([`crate::backend::native::SIMD_ENV`]). Asked once per process.
+/// Whether the bf16 products run on AMX tiles: the kernel table's row is AMX (CPUID amx-tile +
+/// amx-bf16, AVX-512 and AVX512-BF16 for the packing and conversions, the tile state granted by
+/// the kernel, and `TRIGRASP_SIMD` not narrowing below it: `super::super::isa`).
 pub fn available() -> bool {
-    static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    *AVAILABLE.get_or_init(detect)
-}
-
-/// Other CPUs and systems have no AMX (or no way to ask Linux for it).
-#[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
-fn detect() -> bool {
-    false
-}
-
-#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
-fn detect() -> bool {
-    // The channels-last kernels round their outputs with AVX512-BF16's conversions.
-    let has_avx512 = !crate::backend::native::narrow_simd_forced()
-        && is_x86_feature_detected!("avx512f")
-        && is_x86_feature_detected!("avx512bw")
-        && is_x86_feature_detected!("avx512bf16");
-    let leaf7 = std::arch::x86_64::__cpuid_count(7, 0);
-    let amx = (leaf7.edx >> 22) & 1 == 1 && (leaf7.edx >> 24) & 1 == 1;
-    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
-    const XFEATURE_XTILEDATA: libc::c_long = 18;
-    // SAFETY: arch_prctl with this request only changes the process's xsave permissions.
-    has_avx512
-        && amx
-        && unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) }
-            == 0
+    super::isa::kernel_table().row == super::isa::KernelRow::Amx
 }
 
 /// `x` rounded to the nearest bf16 (ties to even), as the low 16 bits; NaN stays NaN.

@@ -5,8 +5,10 @@
 //! - `lanes` is one AVX-512 register of f32 and the operations the channels-last kernels'
 //!   finishing loops need (`x86_64.rs`; elsewhere the never-called `fallback.rs`).
 //!
-//! [`SIMD_ENV`] (`TRIGRASP_SIMD=narrow`) turns both off, as on an AVX2-only CPU (and AMX with
-//! them: [`super::amx::available`] asks [`narrow_simd_forced`]).
+//! Which copies run is the kernel table's row (`super::isa`), read once per process;
+//! [`SIMD_ENV`](super::isa::SIMD_ENV) (`TRIGRASP_SIMD=avx2`) narrows it, as on an AVX2-only CPU.
+
+use super::isa::{kernel_table, KernelRow};
 
 #[cfg(not(target_arch = "x86_64"))]
 pub(crate) mod fallback;
@@ -40,43 +42,22 @@ pub(crate) fn split_order(c: usize) -> usize {
     c / 32 * 32 + (c % 2) * 16 + (c % 32) / 2
 }
 
-/// The environment variable that forces the narrow SIMD paths: `TRIGRASP_SIMD=narrow` runs the
-/// native kernels as they run on a CPU without AVX-512 (AVX2-only hosts), whatever this CPU has.
-pub const SIMD_ENV: &str = "TRIGRASP_SIMD";
-
-/// Whether [`SIMD_ENV`] asks for the narrow paths (no AVX-512, so no AMX either).
+/// Whether [`SIMD_ENV`](super::isa::SIMD_ENV) narrows the kernels below AVX-512 (`TRIGRASP_SIMD=avx2`, `narrow` or
+/// `portable`): the native kernels then run as on a CPU without AVX-512, so without AMX too.
 pub fn narrow_simd_forced() -> bool {
-    std::env::var(SIMD_ENV).is_ok_and(|v| v.eq_ignore_ascii_case("narrow"))
+    kernel_table().limit.is_some_and(|limit| limit < KernelRow::Avx512)
 }
 
-/// Whether the `wide_simd!` copies of hot loops run: the CPU has the AVX-512 subset they are
-/// compiled for, and [`SIMD_ENV`] does not ask for the narrow paths.
+/// Whether the `wide_simd!` copies of hot loops run their AVX-512 twins: the kernel table's row
+/// is AVX-512 or above.
 pub fn has_wide_simd() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *WIDE.get_or_init(|| {
-            !narrow_simd_forced()
-                && is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512bw")
-                && is_x86_feature_detected!("avx512vl")
-                && is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    kernel_table().row >= KernelRow::Avx512
 }
 
-/// Whether the CPU has AVX2 and FMA, the tier below [`has_wide_simd`]: what an AVX2-only CPU
-/// (and [`SIMD_ENV`]'s narrow paths here) runs the `wide_simd!` loops on, 8 lanes wide.
+/// Whether the row is AVX2 + FMA or above, the tier below [`has_wide_simd`]: what an AVX2-only
+/// CPU (and [`SIMD_ENV`](super::isa::SIMD_ENV)'s narrow paths) runs the `wide_simd!` loops on, 8 lanes wide.
 pub fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVX2.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    kernel_table().row >= KernelRow::Avx2
 }
 
 /// `wide_simd!(fn name(args) => body_fn)` defines `name`, which runs the `#[inline(always)]`
