@@ -1,4 +1,5 @@
-//! ARCHITECTURE.md stays true to the tree: every file or folder it names in backticks exists.
+//! ARCHITECTURE.md and docs/code-map.md stay true to the tree: every file or folder they name
+//! in backticks exists.
 //! A name resolves when some path of the repository is it or ends with it (`plan.rs` under the
 //! folder the sentence is about, `backend/reference/` from `src/`); `*` and `<name>` stand for
 //! any part of one path segment (`shaders/<op>.wgsl`, `tests/golden/*`). Routes (`/v1/...`),
@@ -122,20 +123,31 @@ fn path_names(text: &str) -> Vec<String> {
     names
 }
 
+/// The maps whose paths are checked, each with the fewest path names a working scan finds.
+const MAPS: &[(&str, usize)] = &[("ARCHITECTURE.md", 40), ("docs/code-map.md", 100)];
+
 #[test]
 fn every_path_architecture_md_names_exists() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(root.join("ARCHITECTURE.md")).unwrap();
     let paths = repository_paths(root);
-    let names = path_names(&text);
-    assert!(names.len() > 100, "only {} path names found: the scan is broken", names.len());
-    let missing: Vec<&String> = names
-        .iter()
-        .filter(|n| !NOT_FILES.iter().any(|(f, _)| f == n) && !resolves(n, &paths))
-        .collect();
-    assert!(missing.is_empty(), "ARCHITECTURE.md names paths that do not exist: {missing:#?}");
+    let mut all_text = String::new();
+    for (map, fewest) in MAPS {
+        let text = std::fs::read_to_string(root.join(map)).unwrap();
+        let names = path_names(&text);
+        assert!(
+            names.len() > *fewest,
+            "{map}: only {} path names found: the scan is broken",
+            names.len()
+        );
+        let missing: Vec<&String> = names
+            .iter()
+            .filter(|n| !NOT_FILES.iter().any(|(f, _)| f == n) && !resolves(n, &paths))
+            .collect();
+        assert!(missing.is_empty(), "{map} names paths that do not exist: {missing:#?}");
+        all_text.push_str(&text);
+    }
     for (name, _) in NOT_FILES {
-        assert!(text.contains(&format!("`{name}`")), "NOT_FILES entry {name} no longer named");
+        assert!(all_text.contains(&format!("`{name}`")), "NOT_FILES entry {name} no longer named");
     }
 }
 
