@@ -27,9 +27,9 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
         let mut out =
             values[output_id.0].take().unwrap_or_else(|| Tensor::zeros(plan.values[output_id.0]));
         let get = |id: crate::model::graph::ValueId| {
-            values[id.0]
-                .as_ref()
-                .ok_or_else(|| BackendError::Internal(format!("value {} read before written", id.0)))
+            values[id.0].as_ref().ok_or_else(|| {
+                BackendError::Internal(format!("value {} read before written", id.0))
+            })
         };
         match node {
             Node::Conv { layer, input, residual, offset, .. } => {
@@ -63,7 +63,9 @@ pub fn run(network: &Network, plan: &Plan, input: &Tensor) -> Result<MapOutputs,
         values[output_id.0] = Some(out);
     }
     let mut take = |id: crate::model::graph::ValueId| {
-        values[id.0].take().ok_or_else(|| BackendError::Internal("an output was never written".into()))
+        values[id.0]
+            .take()
+            .ok_or_else(|| BackendError::Internal("an output was never written".into()))
     };
     Ok(MapOutputs {
         confidence: take(plan.outputs.confidence)?,
