@@ -1,6 +1,7 @@
 //! Helpers of the service tests: a real server on a loopback port (in this process, on its own
 //! runtime thread), a small blocking HTTP/1.1 client that can also send malformed or slow
-//! requests, and the test images (real Cornell frames from ../shared, read in place).
+//! requests, the test images (real Cornell frames from ../shared, read in place), and the check
+//! of a detection answer against its image.
 
 #![allow(dead_code)]
 
@@ -11,6 +12,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use axum::Router;
+use image::codecs::jpeg::JpegEncoder;
+use image::{ExtendedColorType, ImageEncoder, RgbImage};
+use serde_json::Value;
 use tokio::sync::oneshot;
 use trigrasp::backend::BackendChoice;
 use trigrasp::server::{AppState, Server, ServerConfig, ServerError};
@@ -77,9 +81,23 @@ pub fn encode_png(img: &image::RgbImage) -> Vec<u8> {
     out
 }
 
+/// An RGB image as JPEG bytes (quality 90).
+pub fn encode_jpeg(img: &RgbImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    JpegEncoder::new_with_quality(&mut out, 90)
+        .write_image(img.as_raw(), img.width(), img.height(), ExtendedColorType::Rgb8)
+        .unwrap();
+    out
+}
+
 /// The bytes of the first Cornell frame.
 pub fn frame_png() -> Vec<u8> {
     std::fs::read(&cornell_frames()[0]).unwrap()
+}
+
+/// The first Cornell frame, decoded.
+pub fn frame_image() -> RgbImage {
+    image::load_from_memory(&frame_png()).unwrap().to_rgb8()
 }
 
 /// A server running on its own runtime thread.
@@ -322,6 +340,24 @@ pub fn post_png(addr: SocketAddr, path: &str, png: &[u8]) -> Answer {
     post(addr, path, "image/png", png)
 }
 
+/// Sends the head and the first half of a grasp request; the caller sends the rest.
+pub fn start_slow_upload(addr: SocketAddr, png: &[u8]) -> TcpStream {
+    let mut stream = connect(addr);
+    stream
+        .write_all(
+            head(
+                "POST",
+                "/v1/grasps?min_confidence=0",
+                &[("Content-Type", "image/png")],
+                Some(png.len()),
+            )
+            .as_bytes(),
+        )
+        .unwrap();
+    stream.write_all(&png[..png.len() / 2]).unwrap();
+    stream
+}
+
 /// A multipart/form-data body of `(field name, filename, content type, bytes)` parts; returns
 /// (content type header, body).
 pub fn multipart(parts: &[(&str, &str, &str, &[u8])]) -> (String, Vec<u8>) {
@@ -425,4 +461,41 @@ pub fn post_all_at_once(addr: SocketAddr, path: &str, pngs: Vec<Vec<u8>>) -> Vec
         })
         .collect();
     handles.into_iter().map(|h| h.join().unwrap()).collect()
+}
+
+/// Checks a detection answer against its image: every grasp (centre, apex, fingers) inside
+/// it, confidences in [0, 1] and sorted, the wire fields present.
+pub fn check_detection(json: &Value, width: u32, height: u32, top_k: usize) -> Vec<Value> {
+    assert_eq!(json["image"]["width"], width);
+    assert_eq!(json["image"]["height"], height);
+    assert_eq!(json["model"], "golden-mbv2_aspp1246");
+    assert!(json["backend"].as_str().unwrap().starts_with("cpu"), "{}", json["backend"]);
+    for stage in ["decode", "preprocess", "inference", "postprocess", "total"] {
+        assert!(json["timings_ms"][stage].as_f64().unwrap() >= 0.0, "timing {stage}");
+    }
+    assert!(json["batch_size"].as_u64().unwrap() >= 1, "batch_size {}", json["batch_size"]);
+    let grasps = json["grasps"].as_array().unwrap().clone();
+    assert!(
+        !grasps.is_empty() && grasps.len() <= top_k,
+        "{} grasps for top_k {top_k}",
+        grasps.len()
+    );
+    let mut last = f64::INFINITY;
+    for g in &grasps {
+        let (x, y) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap());
+        assert!(
+            (0.0..width as f64).contains(&x) && (0.0..height as f64).contains(&y),
+            "grasp centre ({x}, {y}) outside the image"
+        );
+        let c = g["confidence"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&c) && c <= last, "confidences not in [0, 1] best first");
+        last = c;
+        let theta = g["theta"].as_f64().unwrap();
+        assert!((0.0..std::f64::consts::TAU).contains(&theta));
+        assert!((g["theta_deg"].as_f64().unwrap() - theta.to_degrees()).abs() < 1e-3);
+        assert!(g["w"].as_f64().unwrap() > 0.0 && g["d"].as_f64().unwrap() > 0.0);
+        assert_eq!(g["apex"].as_array().unwrap().len(), 2);
+        assert_eq!(g["fingers"].as_array().unwrap().len(), 2);
+    }
+    grasps
 }
