@@ -50,6 +50,9 @@ fn json_report_covers_each_backend_and_dumps_input_and_outputs() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
     assert_eq!(report["input_shape"], serde_json::json!([1, 3, 32, 32]));
     assert!(report["macs"].as_u64().unwrap() > 0);
+    // The kernel row the native kernels ran, named with the CPU.
+    let cpu = report["cpu_kernels"].as_str().unwrap();
+    assert!(cpu.contains(": kernels ") && cpu.contains(" ("), "{cpu}");
     let gemm = &report["gemm"];
     assert_eq!(gemm["size"], 64);
     assert!(gemm["gflops"].as_f64().unwrap() > 0.0);
@@ -132,7 +135,10 @@ fn text_report_from_a_real_frame_and_a_bad_size() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
     assert!(
-        stdout.contains("pcd0251r.png (centred square)") && stdout.contains("cpu ("),
+        stdout.contains("pcd0251r.png (centred square)")
+            && stdout.contains("cpu (")
+            && stdout.contains("\ncpu: ")
+            && stdout.contains(": kernels "),
         "{stdout}"
     );
     assert!(

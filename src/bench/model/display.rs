@@ -14,6 +14,7 @@ impl std::fmt::Display for ModelBenchReport {
             self.input,
             self.macs as f64 / 1e9
         )?;
+        writeln!(f, "cpu: {}", self.cpu_kernels)?;
         if let Some(g) = &self.gemm {
             writeln!(
                 f,

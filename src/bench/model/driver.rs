@@ -185,6 +185,7 @@ pub fn bench_model(config: &ModelBenchConfig) -> Result<ModelBenchReport, ModelB
         input_shape: [1, 3, config.size, config.size],
         input: input_name,
         macs: plan.macs(model.network()),
+        cpu_kernels: crate::backend::native::kernel_table().describe(),
         warmup: config.warmup,
         gemm,
         amx_gemm,

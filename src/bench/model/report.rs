@@ -260,6 +260,8 @@ pub struct ModelBenchReport {
     pub input: String,
     /// Multiply-accumulates of the convolutions of one forward pass.
     pub macs: u64,
+    /// The CPU and the native kernels' row, with why (`backend::native::kernel_table`).
+    pub cpu_kernels: String,
     /// Untimed passes before the timed ones.
     pub warmup: usize,
     /// The GEMM peak, when measured.
