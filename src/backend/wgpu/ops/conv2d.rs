@@ -3,7 +3,7 @@
 //! depthwise) and `shaders/conv_gemm.wgsl` (implicit GEMM, `super::conv_gemm`); which one runs a
 //! layer is [`ConvKernel::of`]'s rule, fixed when the weights are uploaded.
 
-use super::conv_gemm::{conv_gemm_dispatch, GemmBuffers, GemmWeights};
+use super::conv_gemm::{conv_gemm_dispatch, GemmBuffers, GemmShapes, GemmWeights};
 use crate::backend::wgpu::params::wgsl_params;
 use crate::backend::wgpu::{
     buffer_init, common_precision, ConvKernel, ConvMode, GpuContext, GpuError, GpuPrecision,
@@ -183,8 +183,8 @@ pub fn conv2d_gpu(
             residual: residual.map(|r| &r.buffer),
             output: &output.buffer,
         };
-        let out_total = output.shape.c;
-        return conv_gemm_dispatch(ctx, spec, gemm, precision, is, os, out_total, offset, buffers);
+        let shapes = GemmShapes { input: is, output: os, out_total: output.shape.c, offset };
+        return conv_gemm_dispatch(ctx, spec, gemm, precision, shapes, buffers);
     }
     let u = |v: usize| to_u32(OP, v);
     let x_blocks = os.w.div_ceil(LANES);

@@ -105,21 +105,31 @@ pub(crate) struct GemmBuffers<'a> {
     pub output: &'a wgpu::Buffer,
 }
 
-/// Prepares the GEMM convolution of an `is`-shaped input into channels `offset..` of an
-/// output of `out_total` channels, `os` the convolution's own output shape (the caller checked
-/// the shapes: `ops::conv2d::check_call`).
-#[allow(clippy::too_many_arguments)]
+/// The shapes of one GEMM convolution: its input, its own output (the caller checked them:
+/// `ops::conv2d::check_call`), and where that output lands in the tensor written.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct GemmShapes {
+    /// The input's shape.
+    pub input: Shape,
+    /// The convolution's own output shape.
+    pub output: Shape,
+    /// Channels of the tensor written.
+    pub out_total: usize,
+    /// The first of them the convolution writes.
+    pub offset: ChannelOffset,
+}
+
+/// Prepares the GEMM convolution of `shapes.input` into channels `shapes.offset..` of an
+/// output of `shapes.out_total` channels.
 pub(crate) fn conv_gemm_dispatch(
     ctx: &GpuContext,
     spec: &Conv2dSpec,
     gemm: &GemmWeights,
     precision: GpuPrecision,
-    is: Shape,
-    os: Shape,
-    out_total: usize,
-    offset: ChannelOffset,
+    shapes: GemmShapes,
     buffers: GemmBuffers<'_>,
 ) -> Result<PreparedDispatch, GpuError> {
+    let GemmShapes { input: is, output: os, out_total, offset } = shapes;
     let u = |v: usize| to_u32(OP, v);
     let t = gemm.tiling;
     let pixels = os.n * os.h * os.w;
