@@ -10,8 +10,8 @@ mod common;
 use common::{all_conv_cases, assert_close, bf16_cases, winograd_cases};
 use trigrasp::backend::native::kernels::amx::{self, round_to_bf16};
 use trigrasp::backend::native::{
-    conv2d_native_into, runs_in_bf16, winograd_enabled, ConvScratch, ConvStrategy, NativeOptions,
-    Precision,
+    conv2d_native_into, runs_in_bf16, winograd_enabled, ConvCall, ConvScratch, ConvStrategy,
+    NativeOptions, Precision,
 };
 use trigrasp::backend::reference::conv2d::conv2d_cpu_into;
 use trigrasp::backend::HardwarePath;
@@ -29,18 +29,15 @@ fn native_output(
     options: NativeOptions,
 ) -> Tensor {
     let mut out = d.prefill.clone();
-    conv2d_native_into(
-        &d.input,
-        &d.weights,
-        &case.spec,
-        d.residual.as_ref(),
-        &mut out,
-        ChannelOffset(case.offset),
-        scratch,
-        options,
-        None,
-    )
-    .unwrap();
+    let call = ConvCall {
+        input: &d.input,
+        weights: &d.weights,
+        spec: &case.spec,
+        residual: d.residual.as_ref(),
+        out: &mut out,
+        offset: ChannelOffset(case.offset),
+    };
+    conv2d_native_into(call, scratch, options, None).unwrap();
     out
 }
 
@@ -206,42 +203,33 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
                 let mut expanded = Tensor::zeros(expanded_shape);
                 let mut depthwise = Tensor::zeros(depthwise_shape);
                 let mut apart = prefill.clone();
-                conv2d_native_into(
-                    &input,
-                    &weights[0],
-                    &specs[0],
-                    None,
-                    &mut expanded,
-                    ChannelOffset(0),
-                    &mut scratch,
-                    options,
-                    None,
-                )
-                .unwrap();
-                conv2d_native_into(
-                    &expanded,
-                    &weights[1],
-                    &specs[1],
-                    None,
-                    &mut depthwise,
-                    ChannelOffset(0),
-                    &mut scratch,
-                    options,
-                    None,
-                )
-                .unwrap();
-                conv2d_native_into(
-                    &depthwise,
-                    &weights[2],
-                    &specs[2],
-                    residual.as_ref(),
-                    &mut apart,
-                    ChannelOffset(offset),
-                    &mut scratch,
-                    options,
-                    None,
-                )
-                .unwrap();
+                let call = ConvCall {
+                    input: &input,
+                    weights: &weights[0],
+                    spec: &specs[0],
+                    residual: None,
+                    out: &mut expanded,
+                    offset: ChannelOffset(0),
+                };
+                conv2d_native_into(call, &mut scratch, options, None).unwrap();
+                let call = ConvCall {
+                    input: &expanded,
+                    weights: &weights[1],
+                    spec: &specs[1],
+                    residual: None,
+                    out: &mut depthwise,
+                    offset: ChannelOffset(0),
+                };
+                conv2d_native_into(call, &mut scratch, options, None).unwrap();
+                let call = ConvCall {
+                    input: &depthwise,
+                    weights: &weights[2],
+                    spec: &specs[2],
+                    residual: residual.as_ref(),
+                    out: &mut apart,
+                    offset: ChannelOffset(offset),
+                };
+                conv2d_native_into(call, &mut scratch, options, None).unwrap();
                 let layer =
                     |i: usize| BlockLayer { weights: &weights[i], spec: &specs[i], packed: None };
                 let block =
@@ -277,7 +265,8 @@ fn fused_inverted_residual_block_equals_its_layers_run_apart() {
 fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
     use common::Rng;
     use trigrasp::backend::native::channels_last::{
-        broadcast, conv, fits_at_offset, ChannelsLast, ChannelsLastKind, ConvInput, LayerWeights,
+        broadcast, conv, fits_at_offset, ChannelsLast, ChannelsLastCall, ChannelsLastKind,
+        ConvInput, LayerWeights,
     };
     use trigrasp::ops::conv2d::Conv2dSpec;
     use trigrasp::ops::Activation;
@@ -421,8 +410,15 @@ fn channels_last_convolutions_match_the_twin_on_the_values_they_see() {
         }
         for threads in [1, 2] {
             let mut out = ChannelsLast::zeros(total);
-            let result =
-                conv(source, &spec, &packed, residual_image.as_ref(), &mut out, offset, threads);
+            let call = ChannelsLastCall {
+                input: source,
+                spec: &spec,
+                weights: &packed,
+                residual: residual_image.as_ref(),
+                out: &mut out,
+                offset,
+            };
+            let result = conv(call, threads);
             if !amx::available() {
                 assert!(
                     result.is_err(),

@@ -3,7 +3,7 @@
 //! milliseconds and GFLOP/s.
 
 use super::{filled, Spread};
-use crate::backend::native::{conv2d_native_into, ConvScratch, NativeOptions};
+use crate::backend::native::{conv2d_native_into, ConvCall, ConvScratch, NativeOptions};
 use crate::backend::reference::conv2d::conv2d_cpu_into;
 use crate::backend::reference::pointwise::softmax_channels_cpu;
 use crate::backend::reference::pool::{global_avg_pool_cpu, max_pool2d_cpu};
@@ -115,17 +115,15 @@ fn conv_case(
     let native = move |x: &Tensor| {
         let mut y = Tensor::zeros(out);
         let mut scratch = ConvScratch::default();
-        conv2d_native_into(
-            x,
-            &native_weights,
-            &spec,
-            None,
-            &mut y,
-            ChannelOffset(0),
-            &mut scratch,
-            NativeOptions::default(),
-            None,
-        )
+        let call = ConvCall {
+            input: x,
+            weights: &native_weights,
+            spec: &spec,
+            residual: None,
+            out: &mut y,
+            offset: ChannelOffset(0),
+        };
+        conv2d_native_into(call, &mut scratch, NativeOptions::default(), None)
     };
     Ok(Case {
         name: format!("conv2d {name}"),

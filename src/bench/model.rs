@@ -12,7 +12,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{filled, gflops, Spread};
-use crate::backend::native::{sgemm, NativeOptions, SgemmKernels};
+use crate::backend::native::{sgemm, GemmShape, NativeOptions, SgemmKernels, SgemmUpdate, Strided};
 use crate::backend::wgpu::PlanTraffic;
 use crate::backend::{
     spread_pixels, Backend, BackendChoice, BackendError, ConvLayerInput, Engine, HeadEvaluation,
@@ -289,27 +289,17 @@ pub fn gemm_peak(size: usize, threads: usize, runs: usize) -> GemmPeak {
     let mut c = vec![0.0f32; size * size];
     let parallelism =
         if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
-    let n = size as isize;
     let mut product = || -> Result<(), std::convert::Infallible> {
-        // SAFETY: a, b and c each hold size * size f32 in row-major order (row stride n, column
-        // stride 1); c does not alias a or b; read_dst is false, so c's contents are not read.
+        // SAFETY: a, b and c each hold size * size f32 in row-major order (each operand's
+        // row_stride size, col_stride 1); c does not alias a or b; SgemmUpdate::WRITE does not
+        // read dst, so c's contents are not read.
         unsafe {
             sgemm(
-                size,
-                size,
-                size,
-                c.as_mut_ptr(),
-                1,
-                n,
-                false,
-                a.as_ptr(),
-                1,
-                n,
-                b.as_ptr(),
-                1,
-                n,
-                0.0f32,
-                1.0f32,
+                GemmShape { m: size, n: size, k: size },
+                Strided::row_major(c.as_mut_ptr(), size),
+                Strided::row_major(a.as_ptr(), size),
+                Strided::row_major(b.as_ptr(), size),
+                SgemmUpdate::WRITE,
                 parallelism,
             );
         }

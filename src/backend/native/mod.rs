@@ -27,11 +27,12 @@ mod test_values;
 use std::sync::Arc;
 
 pub use channels_last::{ChannelsLastKind, LayerWeights};
-pub use kernels::sgemm::{sgemm, SgemmKernels};
+pub use kernels::operands::GemmShape;
+pub use kernels::sgemm::{sgemm, SgemmKernels, SgemmUpdate, Strided};
 pub(crate) use kernels::simd::wide_simd;
 pub use kernels::simd::{has_avx2, has_wide_simd, narrow_simd_forced, SIMD_ENV};
 pub use kernels::winograd::{winograd_enabled, WINOGRAD_ENV};
-pub use layers::conv::conv2d_native_into;
+pub use layers::conv::{conv2d_native_into, ConvCall};
 pub use layers::packing::PackedConv;
 pub use layers::resize::{resize_bilinear_native, resize_bilinear_native_into};
 pub use layers::strategy::{runs_in_bf16, ConvStrategy};
@@ -89,17 +90,15 @@ impl Backend for NativeBackend {
         let mut scratch = ConvScratch::default();
         Some(Box::new(move || {
             let residual = residual.as_ref();
-            Ok(conv2d_native_into(
-                &input,
-                &layer.weights,
-                &layer.spec,
+            let call = ConvCall {
+                input: &input,
+                weights: &layer.weights,
+                spec: &layer.spec,
                 residual,
-                &mut output,
+                out: &mut output,
                 offset,
-                &mut scratch,
-                options,
-                Some(&packed),
-            )?)
+            };
+            Ok(conv2d_native_into(call, &mut scratch, options, Some(&packed))?)
         }))
     }
 }

@@ -29,19 +29,27 @@ pub enum ConvInput<'a> {
     Planar(&'a Tensor),
 }
 
-/// Runs layer `spec` (weights packed by [`LayerWeights::new`]) on `input` into channels
-/// `offset..` of `out` (see [`fits_at_offset`]), plus `residual` before the activation, on
-/// `threads` threads.
-#[allow(clippy::too_many_arguments)]
-pub fn conv(
-    input: ConvInput,
-    spec: &Conv2dSpec,
-    weights: &LayerWeights,
-    residual: Option<&ChannelsLast>,
-    out: &mut ChannelsLast,
-    offset: usize,
-    threads: usize,
-) -> Result<(), OpError> {
+/// One channels-last layer's call: layer `spec` (weights packed by [`LayerWeights::new`]) on
+/// `input` into channels `offset..` of `out` (see [`fits_at_offset`]), plus `residual` before
+/// the activation.
+pub struct ChannelsLastCall<'a> {
+    /// The layer's input.
+    pub input: ConvInput<'a>,
+    /// The layer.
+    pub spec: &'a Conv2dSpec,
+    /// Its packed weights, of the kind [`ChannelsLastKind::of`] picks for `spec` and `input`.
+    pub weights: &'a LayerWeights,
+    /// Added before the activation, if the layer has a residual (the layer's output shape).
+    pub residual: Option<&'a ChannelsLast>,
+    /// The image written, at channels `offset..`.
+    pub out: &'a mut ChannelsLast,
+    /// The first channel of `out` the layer writes.
+    pub offset: usize,
+}
+
+/// Runs the layer `call` on `threads` threads.
+pub fn conv(call: ChannelsLastCall, threads: usize) -> Result<(), OpError> {
+    let ChannelsLastCall { input, spec, weights, residual, out, offset } = call;
     check_amx()?;
     let (input_shape, input_channels_last) = match input {
         ConvInput::ChannelsLast(image) => (image.shape(), true),

@@ -52,7 +52,7 @@ mod valid_regions;
 pub(crate) mod weights;
 
 pub use self::broadcast::broadcast;
-pub use self::conv::{conv, ConvInput};
+pub use self::conv::{conv, ChannelsLastCall, ConvInput};
 pub use self::kind::ChannelsLastKind;
 pub use self::resize::resize_bilinear;
 pub use self::weights::LayerWeights;

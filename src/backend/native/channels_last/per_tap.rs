@@ -6,7 +6,8 @@ use super::layer::Layer;
 use super::pointwise::finish_pixel;
 use super::{Bordered, ChannelsLast, SLACK_PIXELS, TASK_PIXELS};
 use crate::backend::native::for_each_chunk;
-use crate::backend::native::kernels::amx::{self, RowTap};
+use crate::backend::native::kernels::amx::{self, ActivationRows, RowTap, WeightBlocks};
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
 use crate::backend::native::runtime::scratch::ThreadScratch;
 use crate::backend::native::runtime::team;
 use crate::ops::conv2d::Conv2dSpec;
@@ -130,16 +131,11 @@ unsafe fn per_tap_task(
     // The weights hold every tap's rows (k in all); each tap sums the input's stride.
     unsafe {
         amx::gemm_bf16_rows(
-            m,
-            w.k / grid.taps.len(),
-            w.stride,
-            a,
-            grid.stride,
+            GemmShape { m, n: w.stride, k: w.k / grid.taps.len() },
+            ActivationRows { ptr: a, row_stride: grid.stride },
             &grid.taps,
-            w.pairs.as_ptr(),
-            grid.taps.len(),
-            sums.as_mut_ptr(),
-            w.stride,
+            WeightBlocks { ptr: w.pairs.as_ptr(), taps: grid.taps.len() },
+            DstBlock { ptr: sums.as_mut_ptr(), row_stride: w.stride },
         )
     };
     for (r, out_row) in out.chunks_exact_mut(layer.out_width * layer.out_stride).enumerate() {
@@ -157,7 +153,7 @@ unsafe fn per_tap_task(
 
 #[cfg(test)]
 mod tests {
-    use super::super::{broadcast, conv, ConvInput};
+    use super::super::{broadcast, conv, ChannelsLastCall, ConvInput};
     use super::*;
     use crate::backend::native::channels_last::ChannelsLastKind;
     use crate::backend::native::channels_last::LayerWeights;
@@ -170,7 +166,10 @@ mod tests {
     fn run(spec: &Conv2dSpec, weights: &LayerWeights, image: &ChannelsLast) -> Vec<u16> {
         let shape = spec.output_shape(image.shape()).unwrap();
         let mut out = ChannelsLast::zeros(shape);
-        conv(ConvInput::ChannelsLast(image), spec, weights, None, &mut out, 0, 2).unwrap();
+        let input = ConvInput::ChannelsLast(image);
+        let call =
+            ChannelsLastCall { input, spec, weights, residual: None, out: &mut out, offset: 0 };
+        conv(call, 2).unwrap();
         out.data
     }
 

@@ -4,7 +4,8 @@
 
 use super::layer::Layer;
 use super::ChannelsLast;
-use crate::backend::native::kernels::amx::{self, RowTap};
+use crate::backend::native::kernels::amx::{self, ActivationRows, RowTap, WeightBlocks};
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
 use crate::backend::native::kernels::simd::{lanes, LANES};
 
 /// A 1x1 layer's output pixels `first..` (as many as `out` holds) into `out`.
@@ -55,16 +56,11 @@ pub(super) unsafe fn product_task(
     // SAFETY: the caller's for A; W holds k x stride; sums hold whole blocks.
     unsafe {
         amx::gemm_bf16_rows(
-            n,
-            w.k,
-            w.stride,
-            a,
-            a_stride,
+            GemmShape { m: n, n: w.stride, k: w.k },
+            ActivationRows { ptr: a, row_stride: a_stride },
             &only,
-            w.pairs.as_ptr(),
-            1,
-            sums.as_mut_ptr(),
-            w.stride,
+            WeightBlocks { ptr: w.pairs.as_ptr(), taps: 1 },
+            DstBlock { ptr: sums.as_mut_ptr(), row_stride: w.stride },
         )
     };
     for (i, (sums, out)) in

@@ -89,6 +89,7 @@ pub(super) unsafe fn stem_task(
         })
         .collect();
     let last = reads.last().copied().unwrap_or(0);
+    let reads = WindowReads { offsets: &reads, last };
     let pixels = out.len() / layer.out_stride;
     let mut start = 0;
     while start < pixels {
@@ -98,11 +99,9 @@ pub(super) unsafe fn stem_task(
         // SAFETY: the caller's (AVX-512), and `first + start..` plus `group` pixels lie in `out`.
         unsafe {
             match group {
-                GROUP => {
-                    stem_pixels::<GROUP>(layer, input, &reads, last, first + start, start, out)
-                }
+                GROUP => stem_pixels::<GROUP>(layer, input, &reads, first + start, start, out),
                 _ => (0..group).for_each(|p| {
-                    stem_pixels::<1>(layer, input, &reads, last, first + start + p, start + p, out)
+                    stem_pixels::<1>(layer, input, &reads, first + start + p, start + p, out)
                 }),
             }
         }
@@ -113,21 +112,31 @@ pub(super) unsafe fn stem_task(
 /// Output pixels [`stem_task`] computes at once.
 const GROUP: usize = 4;
 
-/// `P` consecutive output pixels, the first `index` (its row `slot` of `out`).
+/// Where each value an output pixel sums reads, from its window's top-left bordered pixel.
+#[derive(Clone, Copy)]
+struct WindowReads<'a> {
+    /// One offset per weight row (`(c * kh + ky) * kw + kx`), in the bordered copy's values.
+    offsets: &'a [usize],
+    /// The largest of `offsets` (the last): a window spans `last + 1` values.
+    last: usize,
+}
+
+/// `P` consecutive output pixels, the first `index` (its row `slot` of `out`), each summing the
+/// values at `reads.offsets` of its window.
 ///
 /// # Safety
-/// AVX-512 available; `slot + P` rows in `out`; `input` bordered for the layer.
+/// AVX-512 available; `slot + P` rows in `out`; `input` bordered for the layer, and `reads`
+/// the layer's (every offset at most `reads.last`).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 unsafe fn stem_pixels<const P: usize>(
     layer: &Layer,
     input: &PlanarBordered,
-    reads: &[usize],
-    last: usize,
+    reads: &WindowReads,
     index: usize,
     slot: usize,
     out: &mut [u16],
 ) {
+    let WindowReads { offsets: reads, last } = *reads;
     let spec = layer.spec;
     let w = layer.weights;
     let (sy, sx) = spec.stride;
@@ -139,9 +148,9 @@ unsafe fn stem_pixels<const P: usize>(
         &input.data[corner..=corner + last]
     });
     for c0 in (0..w.stride).step_by(2 * LANES) {
-        // SAFETY: AVX-512 (the caller's); each read is at most `last`, inside its window; the
-        // weight rows hold `stride` values and c0 + 2 * LANES <= stride (a multiple of 32), as
-        // do the bias, the residual's pixels and the output's pixels.
+        // SAFETY: AVX-512 (the caller's); each of `reads.offsets` is at most `reads.last`, so
+        // inside its window; the weight rows hold `stride` values and c0 + 2 * LANES <= stride
+        // (a multiple of 32), as do the bias, the residual's pixels and the output's pixels.
         unsafe {
             let mut sums = [[lanes::splat(0.0); 2]; P];
             for (r, &read) in reads.iter().enumerate() {

@@ -23,7 +23,8 @@ use super::layer::Layer;
 use super::pointwise::finish_pixel;
 use super::{ChannelsLast, TASK_PIXELS};
 use crate::backend::native::for_each_index;
-use crate::backend::native::kernels::amx::{self, RowTap};
+use crate::backend::native::kernels::amx::{self, ActivationRows, RowTap, WeightBlocks};
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
 use crate::backend::native::runtime::scratch::ThreadScratch;
 use crate::ops::conv2d::tap_axis_range as axis_range;
 use crate::ops::conv2d::Conv2dSpec;
@@ -265,16 +266,11 @@ unsafe fn region_task(
     // (checked above); `sums` holds n rounded up to a whole block of rows.
     unsafe {
         amx::gemm_bf16_rows(
-            n,
-            run,
-            w.stride,
-            rows.as_ptr(),
-            run,
+            GemmShape { m: n, n: w.stride, k: run },
+            ActivationRows { ptr: rows.as_ptr(), row_stride: run },
             &terms[..count],
-            w.pairs.as_ptr(),
-            kh * kw,
-            sums.as_mut_ptr(),
-            w.stride,
+            WeightBlocks { ptr: w.pairs.as_ptr(), taps: kh * kw },
+            DstBlock { ptr: sums.as_mut_ptr(), row_stride: w.stride },
         )
     };
     for (sums, pixel) in sums.chunks_exact(w.stride).zip(regions.task_pixels(task, layer.out_width))
@@ -291,7 +287,7 @@ unsafe fn region_task(
 #[cfg(test)]
 mod tests {
     use super::super::conv::run_tasks;
-    use super::super::{conv, ConvInput};
+    use super::super::{conv, ChannelsLastCall, ConvInput};
     use super::*;
     use crate::backend::native::channels_last::ChannelsLastKind;
     use crate::backend::native::channels_last::LayerWeights;
@@ -441,9 +437,15 @@ mod tests {
                 };
                 run_tasks(&layer, ConvInput::ChannelsLast(&input), &mut want, threads);
                 let mut got = start.clone();
-                let source = ConvInput::ChannelsLast(&input);
-                conv(source, &spec, &regions, residual.as_ref(), &mut got, offset, threads)
-                    .unwrap();
+                let call = ChannelsLastCall {
+                    input: ConvInput::ChannelsLast(&input),
+                    spec: &spec,
+                    weights: &regions,
+                    residual: residual.as_ref(),
+                    out: &mut got,
+                    offset,
+                };
+                conv(call, threads).unwrap();
                 let what = format!("case {case} ({spec:?} on {h}x{w}, {threads} threads)");
                 // The gathered kernel's products less its zero ones, summed in the same order
                 // (a zero product leaves an f32 sum as it is): equal bit for bit.

@@ -1,87 +1,57 @@
 //! The matrix products under the planar kernels: f32 through the `gemm` crate (`sgemm.rs`; [`gemm_into`],
 //! [`gemm_accumulate`]), bf16 on AMX tiles for one pixel chunk ([`chunk_bf16`]), and either,
-//! finished, for one block ([`finished_product`], the fused blocks' 1x1 layers). [`DstBlock`]
-//! lets parallel tasks write disjoint column blocks of one output matrix.
+//! finished, for one block ([`finished_product`], the fused blocks' 1x1 layers). Their operands
+//! are `operands.rs`'s ([`DstBlock`] lets parallel tasks write disjoint column blocks of one
+//! output matrix).
 
-use crate::backend::native::kernels::amx::{self, PackedA};
+use crate::backend::native::kernels::amx::{self, PackedA, PairsB};
 use crate::backend::native::kernels::epilogue::Finish;
-use crate::backend::native::kernels::sgemm::{sgemm, Parallelism};
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape, Matrix, MatrixMut};
+use crate::backend::native::kernels::sgemm::{sgemm, Parallelism, SgemmUpdate, Strided};
 use crate::backend::native::runtime::scratch::ThreadScratch;
 use crate::backend::native::runtime::team;
 use crate::ops::conv2d::Conv2dWeights;
 
-/// Where a GEMM writes: element (i, j) at `ptr + i * row_stride + j`. Raw, so that threads can
-/// write disjoint column blocks of one output matrix.
-#[derive(Clone, Copy)]
-pub(crate) struct DstBlock {
-    pub(crate) ptr: *mut f32,
-    pub(crate) row_stride: usize,
-}
-
-// SAFETY: a DstBlock is only used to write the block its creator reserved for one task.
-unsafe impl Send for DstBlock {}
-// SAFETY: as for Send: tasks sharing one only write their own disjoint blocks through it.
-unsafe impl Sync for DstBlock {}
-
-impl DstBlock {
-    /// The block starting `columns` further right.
-    ///
-    /// # Safety
-    /// The result must stay inside the allocation `ptr` points into.
-    pub(crate) unsafe fn shifted(self, columns: usize) -> Self {
-        // SAFETY: the caller's (the shifted pointer stays inside the allocation).
-        Self { ptr: unsafe { self.ptr.add(columns) }, row_stride: self.row_stride }
-    }
-}
-
 /// Columns of the pieces a product is split into on the team: whole register blocks.
 const TEAM_COLUMNS: usize = 64;
 
-/// `dst (m x n) += lhs (m x k) * rhs (k x n)`; `lhs` element (i, j) at
-/// `i * lhs_strides.0 + j * lhs_strides.1`, `rhs` row-major with `rhs_row_stride`.
+/// `dst (m x n) += lhs (m x k) * rhs (k x n)` for `shape`'s sizes; `rhs` row-major (column
+/// stride 1).
 ///
 /// # Safety
 /// `dst` must be valid for writes of its `m x n` block, and no other thread may touch that
 /// block meanwhile.
-#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn gemm_into(
-    m: usize,
-    n: usize,
-    k: usize,
+    shape: GemmShape,
     dst: DstBlock,
-    lhs: &[f32],
-    lhs_strides: (usize, usize),
-    rhs: &[f32],
-    rhs_row_stride: usize,
+    lhs: Matrix,
+    rhs: Matrix,
     threads: usize,
 ) {
+    let GemmShape { m, n, k } = shape;
     assert!(
-        lhs.len() > (m - 1) * lhs_strides.0 + (k - 1) * lhs_strides.1
-            && rhs.len() >= (k - 1) * rhs_row_stride + n
+        lhs.values.len() > (m - 1) * lhs.row_stride + (k - 1) * lhs.col_stride
+            && rhs.col_stride == 1
+            && rhs.values.len() >= (k - 1) * rhs.row_stride + n
     );
     let parallel = threads > 1 && m * n * k > 1 << 16;
     // Columns `first..first + columns` of the product, accumulated into the block's.
     let columns_of = |first: usize, columns: usize, parallelism: Parallelism| {
-        // SAFETY: lhs and rhs cover their strided extents (asserted), the columns lie inside the
-        // caller's block, and each caller below hands a column range to one product only.
+        // SAFETY: lhs.values and rhs.values cover their strided extents (asserted), the columns
+        // lie inside the caller's block `dst`, and each caller below hands a column range to
+        // one product only.
         unsafe {
             let part = dst.shifted(first);
             sgemm(
-                m,
-                columns,
-                k,
-                part.ptr,
-                1,
-                part.row_stride as isize,
-                true,
-                lhs.as_ptr(),
-                lhs_strides.1 as isize,
-                lhs_strides.0 as isize,
-                rhs.as_ptr().add(first),
-                1,
-                rhs_row_stride as isize,
-                1.0f32,
-                1.0f32,
+                GemmShape { m, n: columns, k },
+                Strided::row_major(part.ptr, part.row_stride),
+                Strided {
+                    ptr: lhs.values.as_ptr(),
+                    row_stride: lhs.row_stride as isize,
+                    col_stride: lhs.col_stride as isize,
+                },
+                Strided::row_major(rhs.values.as_ptr().add(first), rhs.row_stride),
+                SgemmUpdate::ADD,
                 parallelism,
             )
         }
@@ -101,35 +71,19 @@ pub(crate) unsafe fn gemm_into(
     }
 }
 
-/// [`gemm_into`] on a slice holding the whole `m x n` block (row stride `dst_row_stride`).
-#[allow(clippy::too_many_arguments)]
+/// [`gemm_into`] on a slice holding the whole `m x n` block of `dst`.
 pub(crate) fn gemm_accumulate(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    dst_row_stride: usize,
-    lhs: &[f32],
-    lhs_strides: (usize, usize),
-    rhs: &[f32],
-    rhs_row_stride: usize,
+    shape: GemmShape,
+    dst: MatrixMut,
+    lhs: Matrix,
+    rhs: Matrix,
     threads: usize,
 ) {
-    assert!(dst.len() >= (m - 1) * dst_row_stride + n);
-    // SAFETY: the exclusive borrow covers the block.
-    unsafe {
-        gemm_into(
-            m,
-            n,
-            k,
-            DstBlock { ptr: dst.as_mut_ptr(), row_stride: dst_row_stride },
-            lhs,
-            lhs_strides,
-            rhs,
-            rhs_row_stride,
-            threads,
-        )
-    }
+    let GemmShape { m, n, .. } = shape;
+    assert!(dst.values.len() >= (m - 1) * dst.row_stride + n);
+    let block = DstBlock { ptr: dst.values.as_mut_ptr(), row_stride: dst.row_stride };
+    // SAFETY: the exclusive borrow of dst.values covers the block (asserted).
+    unsafe { gemm_into(shape, block, lhs, rhs, threads) }
 }
 
 /// `dst = a * B`, finished, on AMX tiles for one pixel chunk (pixels `first..first + n` of
@@ -159,11 +113,8 @@ pub(crate) unsafe fn chunk_bf16<'a>(
                 a.m(),
                 n,
                 std::slice::from_ref(a),
-                pairs.as_ptr(),
-                &[0],
-                stride,
-                dst.ptr,
-                dst.row_stride,
+                PairsB { ptr: pairs.as_ptr(), offsets: &[0], row_stride: stride },
+                dst,
             )
         }
         // Finished row by row while the chunk is in cache (whole rows vectorise better than blocks).
@@ -175,26 +126,27 @@ pub(crate) unsafe fn chunk_bf16<'a>(
     })
 }
 
-/// `dst (m x n) = finish(weights * B)` on the calling thread, B row `kk` at `rhs[kk * rhs_stride..][..n]`,
-/// in bf16 when `packed` is given (else f32 through the `gemm` crate): output channels
-/// `first_out..`, pixels `first..` for the finishing step.
+/// `dst (m x n) = finish(weights * rhs)` on the calling thread for `shape`'s sizes, `rhs` row
+/// major (row `kk` at `rhs.values[kk * rhs.row_stride..][..n]`), in bf16 when `packed` is given
+/// (else f32 through the `gemm` crate): output channels `first_out..`, pixels `first..` for the
+/// finishing step.
 ///
 /// # Safety
 /// As [`gemm_into`] for `dst`; with `packed`, AMX must be available.
-#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn finished_product(
     weights: &Conv2dWeights,
     packed: Option<&PackedA>,
-    (m, k, n): (usize, usize, usize),
-    rhs: &[f32],
-    rhs_stride: usize,
+    shape: GemmShape,
+    rhs: Matrix,
     dst: DstBlock,
     finish: &Finish,
     (first_out, first): (usize, usize),
 ) {
-    let row = |kk: usize| &rhs[kk * rhs_stride..][..n];
+    let GemmShape { m, n, k } = shape;
+    debug_assert_eq!(rhs.col_stride, 1, "a row-major rhs");
+    let row = |kk: usize| &rhs.values[kk * rhs.row_stride..][..n];
     match packed {
-        // SAFETY: the caller's.
+        // SAFETY: the caller's (dst, AMX).
         Some(a) => unsafe { chunk_bf16(a, (first_out, first, n), row, dst, finish) },
         None => {
             for i in 0..m {
@@ -203,9 +155,9 @@ pub(crate) unsafe fn finished_product(
                     unsafe { std::slice::from_raw_parts_mut(dst.ptr.add(i * dst.row_stride), n) };
                 out.fill(0.0);
             }
-            let lhs = &weights.weight[first_out * k..(first_out + m) * k];
-            // SAFETY: the caller's.
-            unsafe { gemm_into(m, n, k, dst, lhs, (k, 1), rhs, rhs_stride, 1) };
+            let lhs = Matrix::rows(&weights.weight[first_out * k..(first_out + m) * k], k);
+            // SAFETY: the caller's (dst).
+            unsafe { gemm_into(shape, dst, lhs, rhs, 1) };
             for i in 0..m {
                 // SAFETY: row i of dst's block; the GEMM is done with it.
                 let out =

@@ -2,7 +2,7 @@
 //! nothing that knows a layer. The SIMD lanes per instruction set (`simd/`: AVX-512 and AVX2
 //! in `x86_64.rs`, the portable loops in `fallback.rs`), the AMX bf16 tiles and their packed
 //! operands (`amx.rs`), the f32 GEMM over the `gemm` crate and the bf16 one over AMX
-//! (`gemm.rs`, `sgemm.rs`), im2col (`im2col.rs`), one group's input to a planar kernel (`group.rs`), the fused epilogues (bias, activation,
+//! (`gemm.rs`, `sgemm.rs`) and their operands (`operands.rs`), im2col (`im2col.rs`), one group's input to a planar kernel (`group.rs`), the fused epilogues (bias, activation,
 //! residual: `epilogue.rs`) and Winograd's F(4x4, 3x3) transforms (`winograd.rs`).
 //!
 //! May import: the runtime room (`super::runtime`: threads, scratch), `crate::ops`,
@@ -13,6 +13,7 @@ pub(crate) mod epilogue;
 pub(crate) mod gemm;
 pub(crate) mod group;
 pub(crate) mod im2col;
+pub(crate) mod operands;
 pub(crate) mod sgemm;
 pub(crate) mod simd;
 pub(crate) mod winograd;

@@ -5,6 +5,8 @@
 
 pub use gemm::Parallelism;
 
+use super::operands::GemmShape;
+
 /// Which kernels an f32 product runs on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SgemmKernels {
@@ -45,76 +47,97 @@ impl SgemmKernels {
     }
 }
 
-/// `dst := alpha * dst + beta * lhs * rhs` (`alpha` ignored unless `read_dst`) with the
-/// arguments of `gemm::gemm` (element strides in elements; every stride non-negative), on the
-/// kernels of [`SgemmKernels::current`].
+/// An f32 matrix operand of [`sgemm`]: element (i, j) at `ptr + i * row_stride + j *
+/// col_stride` (strides in elements, non-negative); `P` is `*const f32` for the factors and
+/// `*mut f32` for the destination.
+#[derive(Clone, Copy, Debug)]
+pub struct Strided<P> {
+    /// Element (0, 0).
+    pub ptr: P,
+    /// Elements from one row to the next.
+    pub row_stride: isize,
+    /// Elements from one column to the next.
+    pub col_stride: isize,
+}
+
+impl<P> Strided<P> {
+    /// A row-major operand: its columns contiguous, rows `row_stride` apart.
+    #[inline]
+    pub fn row_major(ptr: P, row_stride: usize) -> Self {
+        Self { ptr, row_stride: row_stride as isize, col_stride: 1 }
+    }
+}
+
+/// How [`sgemm`] combines the product with its destination: `dst := alpha * dst + beta * lhs *
+/// rhs` where `read_dst`, else `dst := beta * lhs * rhs` (`alpha` ignored, `dst` not read).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SgemmUpdate {
+    /// Whether the destination's values are read (and scaled by `alpha`).
+    pub read_dst: bool,
+    /// The destination's factor (where `read_dst`).
+    pub alpha: f32,
+    /// The product's factor.
+    pub beta: f32,
+}
+
+impl SgemmUpdate {
+    /// `dst += lhs * rhs`.
+    pub const ADD: Self = Self { read_dst: true, alpha: 1.0, beta: 1.0 };
+    /// `dst = lhs * rhs`, the destination not read.
+    pub const WRITE: Self = Self { read_dst: false, alpha: 0.0, beta: 1.0 };
+}
+
+/// `dst (m x n)` updated with `lhs (m x k) * rhs (k x n)` as `update` says (the arguments of
+/// `gemm::gemm`, grouped), on the kernels of [`SgemmKernels::current`].
 ///
 /// # Safety
-/// As `gemm::gemm`: each pointer valid for its strided `m x k`, `k x n`, `m x n` extent, `dst`
-/// not aliasing `lhs` or `rhs`, and no other thread touching `dst`'s block meanwhile.
-#[allow(clippy::too_many_arguments)]
+/// As `gemm::gemm`: each operand's `ptr` valid for its strided extent (`lhs` m x k, `rhs`
+/// k x n, `dst` m x n, every stride non-negative), `dst` not aliasing `lhs` or `rhs`, and no
+/// other thread touching `dst`'s block meanwhile.
 pub unsafe fn sgemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: *mut f32,
-    dst_cs: isize,
-    dst_rs: isize,
-    read_dst: bool,
-    lhs: *const f32,
-    lhs_cs: isize,
-    lhs_rs: isize,
-    rhs: *const f32,
-    rhs_cs: isize,
-    rhs_rs: isize,
-    alpha: f32,
-    beta: f32,
+    shape: GemmShape,
+    dst: Strided<*mut f32>,
+    lhs: Strided<*const f32>,
+    rhs: Strided<*const f32>,
+    update: SgemmUpdate,
     parallelism: Parallelism,
 ) {
-    debug_assert!([dst_cs, dst_rs, lhs_cs, lhs_rs, rhs_cs, rhs_rs].iter().all(|&s| s >= 0));
+    debug_assert!([
+        dst.col_stride,
+        dst.row_stride,
+        lhs.col_stride,
+        lhs.row_stride,
+        rhs.col_stride,
+        rhs.row_stride
+    ]
+    .iter()
+    .all(|&s| s >= 0));
     #[cfg(target_arch = "x86_64")]
     if SgemmKernels::current() == SgemmKernels::Avx2 {
-        // SAFETY: the caller's, and AVX2 + FMA were detected (SgemmKernels::current).
-        unsafe {
-            avx2_sgemm(
-                m,
-                n,
-                k,
-                dst,
-                dst_cs,
-                dst_rs,
-                read_dst,
-                lhs,
-                lhs_cs,
-                lhs_rs,
-                rhs,
-                rhs_cs,
-                rhs_rs,
-                alpha,
-                beta,
-                parallelism,
-            )
-        };
+        // SAFETY: the caller's (the operands' extents), and AVX2 + FMA were detected
+        // (SgemmKernels::current).
+        unsafe { avx2_sgemm(shape, dst, lhs, rhs, update, parallelism) };
         return;
     }
-    // SAFETY: the caller's.
+    let GemmShape { m, n, k } = shape;
+    // SAFETY: the caller's (each operand's ptr valid for its strided extent, no aliasing).
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst,
-            dst_cs,
-            dst_rs,
-            read_dst,
-            lhs,
-            lhs_cs,
-            lhs_rs,
-            rhs,
-            rhs_cs,
-            rhs_rs,
-            alpha,
-            beta,
+            dst.ptr,
+            dst.col_stride,
+            dst.row_stride,
+            update.read_dst,
+            lhs.ptr,
+            lhs.col_stride,
+            lhs.row_stride,
+            rhs.ptr,
+            rhs.col_stride,
+            rhs.row_stride,
+            update.alpha,
+            update.beta,
             false,
             false,
             false,
@@ -130,23 +153,12 @@ pub unsafe fn sgemm(
 /// # Safety
 /// As [`sgemm`], and the CPU has AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
 unsafe fn avx2_sgemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: *mut f32,
-    dst_cs: isize,
-    dst_rs: isize,
-    read_dst: bool,
-    lhs: *const f32,
-    lhs_cs: isize,
-    lhs_rs: isize,
-    rhs: *const f32,
-    rhs_cs: isize,
-    rhs_rs: isize,
-    alpha: f32,
-    beta: f32,
+    shape: GemmShape,
+    dst: Strided<*mut f32>,
+    lhs: Strided<*const f32>,
+    rhs: Strided<*const f32>,
+    update: SgemmUpdate,
     parallelism: Parallelism,
 ) {
     use gemm_common::simd::{MixedSimd, V3};
@@ -154,6 +166,11 @@ unsafe fn avx2_sgemm(
     /// f32 lanes of one AVX2 register: the `N` gemm-f32 instantiates its FMA driver with.
     const LANES: usize = 8;
 
+    let GemmShape { m, n, k } = shape;
+    let SgemmUpdate { read_dst, alpha, beta } = update;
+    let (dst, dst_cs, dst_rs) = (dst.ptr, dst.col_stride, dst.row_stride);
+    let (lhs, lhs_cs, lhs_rs) = (lhs.ptr, lhs.col_stride, lhs.row_stride);
+    let (rhs, rhs_cs, rhs_rs) = (rhs.ptr, rhs.col_stride, rhs.row_stride);
     let (m, n, dst_cs, dst_rs, lhs, lhs_cs, lhs_rs, rhs, rhs_cs, rhs_rs) = if dst_cs < dst_rs {
         (n, m, dst_rs, dst_cs, rhs, rhs_rs, rhs_cs, lhs, lhs_rs, lhs_cs)
     } else {
@@ -232,21 +249,11 @@ mod tests {
                 // SAFETY: row-major m x k, k x n, m x n buffers of exactly those sizes.
                 unsafe {
                     avx2_sgemm(
-                        m,
-                        n,
-                        k,
-                        dst.as_mut_ptr(),
-                        1,
-                        n as isize,
-                        true,
-                        lhs.as_ptr(),
-                        1,
-                        k as isize,
-                        rhs.as_ptr(),
-                        1,
-                        n as isize,
-                        1.0,
-                        2.0,
+                        GemmShape { m, n, k },
+                        Strided::row_major(dst.as_mut_ptr(), n),
+                        Strided::row_major(lhs.as_ptr(), k),
+                        Strided::row_major(rhs.as_ptr(), n),
+                        SgemmUpdate { read_dst: true, alpha: 1.0, beta: 2.0 },
                         parallelism,
                     )
                 };

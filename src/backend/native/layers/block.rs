@@ -7,8 +7,11 @@
 
 use crate::backend::native::for_each_index;
 use crate::backend::native::kernels::epilogue::Finish;
-use crate::backend::native::kernels::gemm::{finished_product, DstBlock};
-use crate::backend::native::layers::depthwise::{depthwise_plane, with_padded_plane};
+use crate::backend::native::kernels::gemm::finished_product;
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape, Matrix};
+use crate::backend::native::layers::depthwise::{
+    depthwise_plane, with_padded_plane, DepthwisePlane,
+};
 use crate::backend::native::layers::packing::PackedConv;
 use crate::backend::native::runtime::scratch::PlaneLayout;
 use crate::backend::native::runtime::scratch::ThreadScratch;
@@ -175,9 +178,8 @@ impl InvertedResidual<'_> {
                         finished_product(
                             e.weights,
                             packed_e,
-                            (es.c, is.c, n_e),
-                            &image[e0 * is.w..],
-                            plane_in,
+                            GemmShape { m: es.c, n: n_e, k: is.c },
+                            Matrix::rows(&image[e0 * is.w..], plane_in),
                             expanded_block,
                             &finish_e,
                             (0, e0 * is.w),
@@ -194,16 +196,15 @@ impl InvertedResidual<'_> {
                     };
                     let (band_in, band_out) =
                         (Shape::new(1, es.c, e1 - e0, is.w), Shape::new(1, ds.c, r1 - r0, os.w));
+                    let band_layer =
+                        DepthwisePlane { is: band_in, os: band_out, spec: d.spec, layout: &layout };
                     with_padded_plane(layout, |padded| {
                         for c in 0..ds.c {
                             let w = &d.weights.weight[c * kh * kw..][..kh * kw];
                             let values = &mut depthwise[c * n_o..][..n_o];
                             depthwise_plane(
+                                &band_layer,
                                 &expanded[c * n_e..][..n_e],
-                                band_in,
-                                band_out,
-                                d.spec,
-                                &layout,
                                 padded,
                                 w,
                                 values,
@@ -217,9 +218,8 @@ impl InvertedResidual<'_> {
                         finished_product(
                             p.weights,
                             packed_p,
-                            (os.c, ds.c, n_o),
-                            depthwise,
-                            n_o,
+                            GemmShape { m: os.c, n: n_o, k: ds.c },
+                            Matrix::rows(depthwise, n_o),
                             dst.shifted(r0 * os.w),
                             &finish_p,
                             (0, r0 * os.w),

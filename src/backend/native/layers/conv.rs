@@ -12,7 +12,7 @@ use crate::backend::native::layers::depthwise::depthwise;
 use crate::backend::native::layers::few_outputs::few_outputs;
 use crate::backend::native::layers::packing::PackedConv;
 use crate::backend::native::layers::per_tap::{per_tap, per_tap_bf16};
-use crate::backend::native::layers::pixel_chunks::pixel_chunks;
+use crate::backend::native::layers::pixel_chunks::{pixel_chunks, GroupWeights};
 use crate::backend::native::layers::strategy::ConvStrategy;
 use crate::backend::native::layers::valid_taps::valid_taps;
 use crate::backend::native::runtime::scratch::ConvScratch;
@@ -21,23 +21,35 @@ use crate::ops::conv2d::{check_call, Conv2dSpec, Conv2dWeights};
 use crate::ops::{ChannelOffset, OpError};
 use crate::tensor::Tensor;
 
-/// Native convolution into channels `offset..` of `out`: same contract as
+/// One convolution layer's call: layer `spec` with `weights` on `input`, plus `residual`
+/// (`None`: none) before the activation, into channels `offset..` of `out`.
+pub struct ConvCall<'a> {
+    /// The layer's input, `[N, C, H, W]`.
+    pub input: &'a Tensor,
+    /// The layer's weights and biases.
+    pub weights: &'a Conv2dWeights,
+    /// The layer.
+    pub spec: &'a Conv2dSpec,
+    /// Added before the activation, if the layer has a residual (the output's shape).
+    pub residual: Option<&'a Tensor>,
+    /// The tensor written, at channels `offset..`.
+    pub out: &'a mut Tensor,
+    /// The first channel of `out` the layer writes.
+    pub offset: ChannelOffset,
+}
+
+/// Native convolution `call`: same contract as
 /// [`crate::backend::reference::conv2d::conv2d_cpu_into`], computed through GEMM. With
 /// [`crate::backend::native::Precision::Bf16`] on an AMX host, dense layers of at least 16 output channels
 /// multiply in bf16 (`packed` keeps their packed weights between calls; `None` packs them for
 /// this call).
-#[allow(clippy::too_many_arguments)]
 pub fn conv2d_native_into(
-    input: &Tensor,
-    weights: &Conv2dWeights,
-    spec: &Conv2dSpec,
-    residual: Option<&Tensor>,
-    out: &mut Tensor,
-    offset: ChannelOffset,
+    call: ConvCall,
     scratch: &mut ConvScratch,
     options: NativeOptions,
     packed: Option<&PackedConv>,
 ) -> Result<(), OpError> {
+    let ConvCall { input, weights, spec, residual, out, offset } = call;
     let is = input.shape();
     let os = check_call(spec, is, Some(weights), residual.map(Tensor::shape), out.shape(), offset)?;
     let strategy = ConvStrategy::of(spec, is, options);
@@ -96,9 +108,9 @@ pub fn conv2d_native_into(
                             strategy,
                             ConvStrategy::Pointwise | ConvStrategy::PointwiseBf16
                         );
+                        let weights = GroupWeights { rows: lhs, packed: whole };
                         pixel_chunks(
-                            image, is, os, spec, g, lhs, whole, pointwise, group_dst, &finish,
-                            scratch, threads,
+                            group, weights, pointwise, group_dst, &finish, scratch, threads,
                         )
                     }
                     ConvStrategy::Depthwise => unreachable!("depthwise layers run whole, above"),

@@ -36,13 +36,14 @@ pub(crate) fn depthwise(
     let plane = os.h * os.w;
     let per_task = (DEPTHWISE_TASK / plane).clamp(1, spec.out_channels);
     let layout = PlaneLayout { hp, row_len, phase_width, top: py, left: px, sx, rows: is.h };
+    let plane_layer = DepthwisePlane { is, os, spec, layout: &layout };
     team::for_each_chunk_mut(out, plane * per_task, |(task, block)| {
         with_padded_plane(layout, |padded| {
             for (index, dst) in block.chunks_mut(plane).enumerate() {
                 let c = task * per_task + index;
                 let src = &input[c * is.h * is.w..][..is.h * is.w];
                 let w = &weights[c * kh * kw..][..kh * kw];
-                depthwise_plane(src, is, os, spec, &layout, padded, w, dst);
+                depthwise_plane(&plane_layer, src, padded, w, dst);
                 finish.apply(c, 0, dst);
             }
         })
@@ -59,23 +60,35 @@ pub(crate) fn with_padded_plane<R>(layout: PlaneLayout, f: impl FnOnce(&mut [f32
     })
 }
 
-wide_simd! {
-    /// One depthwise plane: `src` copied into `padded`'s interior, then every tap summed into `dst`.
-    pub(crate) fn depthwise_plane(src: &[f32], is: Shape, os: Shape, spec: &Conv2dSpec, layout: &PlaneLayout, padded: &mut [f32], w: &[f32], dst: &mut [f32]) => depthwise_plane_inline
+/// What every plane of a depthwise layer (or of a fused block's band) shares: the input and
+/// output plane sizes (`is`, `os`; their `h x w`), the layer, and the padded plane's layout.
+#[derive(Clone, Copy)]
+pub(crate) struct DepthwisePlane<'a> {
+    /// The input planes' shape (`h x w` of one plane).
+    pub(crate) is: Shape,
+    /// The output planes' shape (`h x w` of one plane).
+    pub(crate) os: Shape,
+    /// The layer: kernel, stride, dilation.
+    pub(crate) spec: &'a Conv2dSpec,
+    /// How a plane lies in the padded buffer.
+    pub(crate) layout: &'a PlaneLayout,
 }
 
-#[allow(clippy::too_many_arguments)]
+wide_simd! {
+    /// One depthwise plane of `layer`: `src` copied into `padded`'s interior, then every tap
+    /// summed into `dst`.
+    pub(crate) fn depthwise_plane(layer: &DepthwisePlane<'_>, src: &[f32], padded: &mut [f32], w: &[f32], dst: &mut [f32]) => depthwise_plane_inline
+}
+
 #[inline(always)]
 fn depthwise_plane_inline(
+    layer: &DepthwisePlane<'_>,
     src: &[f32],
-    is: Shape,
-    os: Shape,
-    spec: &Conv2dSpec,
-    layout: &PlaneLayout,
     padded: &mut [f32],
     w: &[f32],
     dst: &mut [f32],
 ) {
+    let DepthwisePlane { is, os, spec, layout } = *layer;
     let (kh, kw) = spec.kernel;
     let (sy, sx) = spec.stride;
     let (dy, dx) = spec.dilation;

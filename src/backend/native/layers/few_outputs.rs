@@ -2,7 +2,7 @@
 //! few rows spends its time packing. Which layers run so: [`crate::backend::native::ConvStrategy::of`].
 
 use crate::backend::native::for_each_index;
-use crate::backend::native::kernels::gemm::DstBlock;
+use crate::backend::native::kernels::operands::DstBlock;
 use crate::backend::native::wide_simd;
 
 /// `dst[o] += sum over i of lhs[o][i] * input[i]` for every pixel of the `plane`-long planes,

@@ -10,7 +10,9 @@
 //! results equal the dense maps up to floating-point summation order.
 
 use crate::backend::native::channels_last::ChannelsLast;
-use crate::backend::native::{conv2d_native_into, ConvScratch, NativeOptions, PackedConv};
+use crate::backend::native::{
+    conv2d_native_into, ConvCall, ConvScratch, NativeOptions, PackedConv,
+};
 use crate::backend::BackendError;
 use crate::model::graph::{HeadChain, Network};
 use crate::ops::resize::{bilinear_sample, source_taps};
@@ -42,20 +44,30 @@ struct Window {
     values: Tensor,
 }
 
+/// The network's layers as a plan runs them: their weights, the plan's packed forms, its
+/// threads and precision.
+#[derive(Clone, Copy)]
+pub struct PlanLayers<'a> {
+    /// The layers (and their weights).
+    pub network: &'a Network,
+    /// The plan's packed weights per network layer (may be empty: packed per call).
+    pub packed: &'a [PackedConv],
+    /// Threads and precision.
+    pub options: NativeOptions,
+}
+
 /// The values of `chain`'s output map at output pixel `(x, y)` of batch item `item`, computed
 /// from the decoder `features` (`[N, C, H, W]`, the map size of the head logits), with the
-/// plan's precision (`packed`: the plan's packed weights per network layer, may be empty).
-#[allow(clippy::too_many_arguments)]
+/// layers as `layers` runs them (its network's weights, packed forms and options).
 pub fn chain_at(
-    network: &Network,
+    layers: &PlanLayers,
     chain: &HeadChain,
     features: FeatureMap,
     item: usize,
     (x, y): (usize, usize),
     scratch: &mut ConvScratch,
-    options: NativeOptions,
-    packed: &[PackedConv],
 ) -> Result<Vec<f32>, BackendError> {
+    let PlanLayers { network, packed, options } = *layers;
     let fs = features.shape();
     let up = chain.upsample;
     if item >= fs.n || x >= up.out_w || y >= up.out_h {
@@ -91,18 +103,16 @@ pub fn chain_at(
             .output_shape(window.values.shape())
             .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
         let mut out = Tensor::zeros(shape);
-        conv2d_native_into(
-            &window.values,
-            &l.weights,
-            &spec,
-            None,
-            &mut out,
-            ChannelOffset(0),
-            scratch,
-            options,
-            packed.get(layer.0),
-        )
-        .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
+        let call = ConvCall {
+            input: &window.values,
+            weights: &l.weights,
+            spec: &spec,
+            residual: None,
+            out: &mut out,
+            offset: ChannelOffset(0),
+        };
+        conv2d_native_into(call, scratch, options, packed.get(layer.0))
+            .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))?;
         window = Window {
             top: window.top + l.spec.padding.0 as isize,
             left: window.left + l.spec.padding.1 as isize,

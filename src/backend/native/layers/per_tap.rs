@@ -4,10 +4,11 @@
 //! [`crate::backend::native::ConvStrategy::of`].
 
 use crate::backend::native::for_each_chunk;
-use crate::backend::native::kernels::amx::{self, PackedA};
+use crate::backend::native::kernels::amx::{self, PackedA, PairsB};
 use crate::backend::native::kernels::epilogue::Finish;
 use crate::backend::native::kernels::gemm::gemm_accumulate;
 use crate::backend::native::kernels::group::GroupInput;
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape, Matrix, MatrixMut};
 use crate::backend::native::runtime::scratch::ConvScratch;
 use crate::tensor::Shape;
 
@@ -61,15 +62,10 @@ pub(crate) fn per_tap(
             let (ky, kx) = (tap / kw, tap % kw);
             let rhs = &padded[start + ky * dy * wp + kx * dx..];
             gemm_accumulate(
-                opg,
-                n,
-                ipg,
-                tile,
-                n,
-                &tap_weights[tap * opg * ipg..],
-                (ipg, 1),
-                rhs,
-                padded_plane,
+                GemmShape { m: opg, n, k: ipg },
+                MatrixMut { values: tile, row_stride: n },
+                Matrix::rows(&tap_weights[tap * opg * ipg..], ipg),
+                Matrix::rows(rhs, padded_plane),
                 1,
             );
         }
@@ -116,7 +112,6 @@ fn scatter_grid_tiles(
 
 /// [`per_tap`] on AMX tiles, writing finished values: the padded input is written once as bf16
 /// pairs and every tap's product is summed in the tiles before they are stored.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn per_tap_bf16(
     input: GroupInput,
     taps: &[PackedA],
@@ -165,18 +160,20 @@ pub(crate) fn per_tap_bf16(
     let (pairs, tap_offsets) = (&pairs[..], &tap_offsets[..]);
     let tap_chunk = |(index, tile): (usize, &mut [f32])| {
         let n = tile.len() / opg;
-        // SAFETY: AMX is available (the caller's check); every tap's B lies inside `pairs`
-        // (row_stride covers the largest offset plus a padded block); the tile is this task's.
+        // SAFETY: AMX is available (the caller's check); every tap's B (PairsB's ptr plus each
+        // of its offsets) lies inside `pairs` (row_stride covers the largest offset plus a
+        // padded block); the DstBlock is this task's tile.
         unsafe {
             amx::gemm_bf16(
                 opg,
                 n,
                 taps,
-                pairs[index * TAP_CHUNK..].as_ptr(),
-                tap_offsets,
-                row_stride,
-                tile.as_mut_ptr(),
-                n,
+                PairsB {
+                    ptr: pairs[index * TAP_CHUNK..].as_ptr(),
+                    offsets: tap_offsets,
+                    row_stride,
+                },
+                DstBlock { ptr: tile.as_mut_ptr(), row_stride: n },
             )
         }
     };

@@ -5,13 +5,13 @@
 
 use crate::backend::native::kernels::amx::PackedA;
 use crate::backend::native::kernels::epilogue::Finish;
-use crate::backend::native::kernels::gemm::{chunk_bf16, gemm_into, DstBlock};
+use crate::backend::native::kernels::gemm::{chunk_bf16, gemm_into};
+use crate::backend::native::kernels::group::GroupInput;
 use crate::backend::native::kernels::im2col::im2col;
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape, Matrix};
 use crate::backend::native::runtime::scratch::ConvScratch;
 use crate::backend::native::runtime::tasks::balanced_tasks;
 use crate::backend::native::{for_each_chunk, for_each_index};
-use crate::ops::conv2d::Conv2dSpec;
-use crate::tensor::Shape;
 
 /// Output pixels per GEMM: the `gemm` crate runs a 64 x 6400 x 2736 product (a GNAC head at
 /// 320x320) at 52 GFLOP/s here but 120 GFLOP/s in pieces of 400-800 columns, and the im2col piece of a
@@ -21,28 +21,35 @@ const PIXEL_CHUNK: usize = 256;
 /// Pixels a balanced 1x1 chunk's size is a multiple of (but the last): one AVX-512 register.
 const PIXEL_STEP: usize = 16;
 
-/// Group `g` of a layer on `image` into `group_dst` (the group's `opg` output planes), chunk by
-/// chunk: a 1x1 layer (`pointwise`) reads its input planes in place, any other goes through
-/// the im2col columns in `scratch`. With `whole` (the packed weights) the chunks multiply on
-/// AMX tiles and write finished values; without, the f32 GEMMs add onto `group_dst`
+/// One group's weights for [`pixel_chunks`]: the f32 rows, and in bf16 the same packed for
+/// the AMX tiles, which the chunks then multiply instead.
+#[derive(Clone, Copy)]
+pub(crate) struct GroupWeights<'a> {
+    /// The group's `opg x k` weights, row-major (`k = ipg x kh x kw`).
+    pub(crate) rows: &'a [f32],
+    /// The layer's whole packed weights (bf16), or `None` for f32 products.
+    pub(crate) packed: Option<&'a PackedA>,
+}
+
+/// The group of `group` into `group_dst` (the group's `opg` output planes), chunk by chunk: a
+/// 1x1 layer (`pointwise`) reads its input planes in place, any other goes through the im2col
+/// columns in `scratch`. With `weights.packed` the chunks multiply on AMX tiles and write
+/// finished values; without, the f32 GEMMs of `weights.rows` add onto `group_dst`
 /// ([`Finish::seed`]) and `finish` is not applied.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn pixel_chunks(
-    image: &[f32],
-    is: Shape,
-    os: Shape,
-    spec: &Conv2dSpec,
-    g: usize,
-    lhs: &[f32],
-    whole: Option<&PackedA>,
+    group: GroupInput,
+    weights: GroupWeights,
     pointwise: bool,
     group_dst: &mut [f32],
     finish: &Finish,
     scratch: &mut ConvScratch,
     threads: usize,
 ) {
+    let GroupInput { image, is, os, spec, first_channel } = group;
+    let GroupWeights { rows: lhs, packed: whole } = weights;
     let plane = os.h * os.w;
     let (ipg, opg) = (spec.in_per_group(), spec.out_per_group());
+    let first_out = first_channel / ipg * opg;
     let k = ipg * spec.kernel.0 * spec.kernel.1;
     // Pixel chunks run in parallel, each with single-threaded GEMMs writing its own
     // columns (a chunk's GEMM is too small to share); one chunk uses all threads. The 1x1
@@ -70,34 +77,38 @@ pub(crate) fn pixel_chunks(
             (None, Some(a)) => unsafe {
                 chunk_bf16(
                     a,
-                    (g * opg, start, n),
-                    |kk| &image[(g * ipg + kk) * plane + start..][..n],
+                    (first_out, start, n),
+                    |kk| &image[(first_channel + kk) * plane + start..][..n],
                     dst,
                     finish,
                 )
             },
             (None, None) => {
-                let rhs = &image[g * ipg * plane + start..(g + 1) * ipg * plane];
+                let rhs = &image[first_channel * plane + start..(first_channel + ipg) * plane];
+                let (lhs, rhs) = (Matrix::rows(lhs, k), Matrix::rows(rhs, plane));
                 // SAFETY: dst as above.
-                unsafe { gemm_into(opg, n, k, dst, lhs, (k, 1), rhs, plane, inner_threads) }
+                unsafe { gemm_into(GemmShape { m: opg, n, k }, dst, lhs, rhs, inner_threads) }
             }
             (Some(columns), whole) => {
-                im2col(image, is, os, spec, g * ipg, pixels, columns);
+                im2col(image, is, os, spec, first_channel, pixels, columns);
                 match whole {
                     // SAFETY: AMX checked by the strategy (`runs_in_bf16`); dst as above.
                     Some(a) => unsafe {
                         chunk_bf16(
                             a,
-                            (g * opg, start, n),
+                            (first_out, start, n),
                             |kk| &columns[kk * n..][..n],
                             dst,
                             finish,
                         )
                     },
-                    // SAFETY: dst as above.
-                    None => unsafe {
-                        gemm_into(opg, n, k, dst, lhs, (k, 1), columns, n, inner_threads)
-                    },
+                    None => {
+                        let (lhs, rhs) = (Matrix::rows(lhs, k), Matrix::rows(columns, n));
+                        // SAFETY: dst as above.
+                        unsafe {
+                            gemm_into(GemmShape { m: opg, n, k }, dst, lhs, rhs, inner_threads)
+                        }
+                    }
                 }
             }
         }

@@ -171,7 +171,7 @@ impl SiblingConvs {
 mod tests {
     use super::*;
     use crate::backend::native::test_values::values;
-    use crate::backend::native::{conv2d_native_into, Precision};
+    use crate::backend::native::{conv2d_native_into, ConvCall, Precision};
     use crate::model::graph::{LayerId, LayerSource};
     use crate::model::{gnac, Backbone, ModelConfig, ModelError};
     use crate::ops::conv2d::Conv2dWeights;
@@ -287,18 +287,16 @@ mod tests {
                 .unwrap();
             for (layer, got) in layers.iter().zip(&together) {
                 let mut alone = Tensor::zeros(out_shape(layer));
-                conv2d_native_into(
-                    &input,
-                    &layer.weights,
-                    &layer.spec,
-                    None,
-                    &mut alone,
-                    ChannelOffset(0),
-                    &mut ConvScratch::default(),
-                    f32_options(threads),
-                    None,
-                )
-                .unwrap();
+                let call = ConvCall {
+                    input: &input,
+                    weights: &layer.weights,
+                    spec: &layer.spec,
+                    residual: None,
+                    out: &mut alone,
+                    offset: ChannelOffset(0),
+                };
+                conv2d_native_into(call, &mut ConvScratch::default(), f32_options(threads), None)
+                    .unwrap();
                 let scale = alone.data().iter().fold(1.0f32, |s, v| s.max(v.abs()));
                 let worst = got
                     .data()

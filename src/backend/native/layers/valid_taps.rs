@@ -11,6 +11,7 @@
 use crate::backend::native::for_each_chunk;
 use crate::backend::native::kernels::gemm::gemm_accumulate;
 use crate::backend::native::kernels::group::GroupInput;
+use crate::backend::native::kernels::operands::{GemmShape, Matrix, MatrixMut};
 use crate::backend::native::runtime::scratch::{ConvScratch, ThreadScratch};
 use crate::ops::conv2d::{tap_axis_range as axis_range, Conv2dSpec};
 use crate::tensor::Shape;
@@ -103,15 +104,26 @@ pub(crate) fn valid_taps(
             if (r.x0, r.x1) == (0, os.w) {
                 // Whole output rows: the sums land where they belong.
                 let start = r.y0 * os.w;
-                let (w, rs) = (weights(t), (ipg, 1));
-                gemm_accumulate(m, n, ipg, &mut block[start..], out_plane, w, rs, rhs, columns, 1);
+                gemm_accumulate(
+                    GemmShape { m, n, k: ipg },
+                    MatrixMut { values: &mut block[start..], row_stride: out_plane },
+                    Matrix::rows(weights(t), ipg),
+                    Matrix::rows(rhs, columns),
+                    1,
+                );
                 continue;
             }
             ThreadScratch::with(|thread| {
                 let mut sums = thread.tap_sums.borrow_mut();
                 sums.clear();
                 sums.resize(m * n, 0.0);
-                gemm_accumulate(m, n, ipg, &mut sums, n, weights(t), (ipg, 1), rhs, columns, 1);
+                gemm_accumulate(
+                    GemmShape { m, n, k: ipg },
+                    MatrixMut { values: &mut sums, row_stride: n },
+                    Matrix::rows(weights(t), ipg),
+                    Matrix::rows(rhs, columns),
+                    1,
+                );
                 let width = r.x1 - r.x0;
                 for (o, sums) in sums.chunks_exact(n).enumerate() {
                     let out = &mut block[o * out_plane..][..out_plane];

@@ -4,12 +4,12 @@
 //! ([`crate::backend::native::layers::peak_heads`]).
 
 use crate::backend::native::layers::block::InvertedResidual;
-use crate::backend::native::layers::peak_heads::{chain_at, FeatureMap};
+use crate::backend::native::layers::peak_heads::{chain_at, FeatureMap, PlanLayers};
 use crate::backend::native::layers::siblings::{find_siblings, SiblingConvs};
 use crate::backend::native::runtime::team;
 use crate::backend::native::{
     conv2d_native_into, for_each_chunk, resize_bilinear_native, resize_bilinear_native_into,
-    ConvScratch, NativeOptions, PackedConv,
+    ConvCall, ConvScratch, NativeOptions, PackedConv,
 };
 use crate::backend::reference::concat::copy_channels_cpu_into;
 use crate::backend::reference::pool::{
@@ -151,12 +151,10 @@ impl NativePlan {
         if self.head_scratch.len() < points.len() {
             self.head_scratch.resize_with(points.len(), ConvScratch::default);
         }
-        let packed = &self.packed;
+        let layers = PlanLayers { network, packed: &self.packed, options };
         let sample = |(&p, scratch): (&(usize, usize), &mut ConvScratch)| {
-            let angle =
-                chain_at(network, &plan.heads.angle, features, item, p, scratch, options, packed)?;
-            let width =
-                chain_at(network, &plan.heads.width, features, item, p, scratch, options, packed)?;
+            let angle = chain_at(&layers, &plan.heads.angle, features, item, p, scratch)?;
+            let width = chain_at(&layers, &plan.heads.width, features, item, p, scratch)?;
             Ok(HeadSample { angle, width: width[0] })
         };
         let scratch = &mut self.head_scratch[..points.len()];
@@ -291,18 +289,16 @@ impl NativePlan {
                     let l = &network.layers[layer.0];
                     let residual = residual.map(|r| &v[r.0]);
                     let packed = Some(&self.packed[layer.0]);
-                    conv2d_native_into(
-                        &v[input.0],
-                        &l.weights,
-                        &l.spec,
+                    let call = ConvCall {
+                        input: &v[input.0],
+                        weights: &l.weights,
+                        spec: &l.spec,
                         residual,
-                        &mut out,
-                        *offset,
-                        &mut self.scratch,
-                        self.options,
-                        packed,
-                    )
-                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
+                        out: &mut out,
+                        offset: *offset,
+                    };
+                    conv2d_native_into(call, &mut self.scratch, self.options, packed)
+                        .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
                 }
                 (Node::Resize { spec, input, .. }, None) if self.handed_out[out_id.0] => {
                     resize_bilinear_native(&v[input.0], spec)

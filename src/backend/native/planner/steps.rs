@@ -1,7 +1,9 @@
 //! The steps a prepared plan runs besides single layers: a fused inverted-residual block
 //! ([`FusedStep`]) and a layer on the channels-last layout ([`ChannelsLastStep`]).
 
-use crate::backend::native::channels_last::{self, ChannelsLast, ChannelsLastKind, ConvInput};
+use crate::backend::native::channels_last::{
+    self, ChannelsLast, ChannelsLastCall, ChannelsLastKind, ConvInput,
+};
 use crate::backend::native::layers::block::InvertedResidual;
 use crate::backend::native::PackedConv;
 use crate::backend::BackendError;
@@ -88,16 +90,16 @@ impl ChannelsLastStep<'_> {
                     None => None,
                 };
                 let weights = packed[layer.0].channels_last(&l.spec, &l.weights, kind);
-                channels_last::conv(
-                    source,
-                    &l.spec,
+                let call = ChannelsLastCall {
+                    input: source,
+                    spec: &l.spec,
                     weights,
                     residual,
-                    image,
-                    offset.0,
-                    self.threads,
-                )
-                .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
+                    out: image,
+                    offset: offset.0,
+                };
+                channels_last::conv(call, self.threads)
+                    .map_err(|e| BackendError::Graph(format!("{}: {e}", l.name)))
             }
             Node::Broadcast { input, offset, .. } => {
                 Ok(channels_last::broadcast(&values[input.0], image, offset.0)?)

@@ -25,7 +25,7 @@ mod tiles;
 
 pub use pack::{pack_pairs, pack_weight_blocks, pair_columns, pair_rows, pair_slices, PackedA};
 pub use tiles::product_bf16;
-pub(crate) use tiles::{gemm_bf16, gemm_bf16_rows, RowTap};
+pub(crate) use tiles::{gemm_bf16, gemm_bf16_rows, ActivationRows, PairsB, RowTap, WeightBlocks};
 
 /// Output rows (weight rows) per block: two tiles of 16.
 const BLOCK_M: usize = 32;
@@ -108,6 +108,7 @@ pub fn round_to_bf16(x: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
 
     const NO_AMX: &str = "no AMX on this CPU (the bf16 products need amx-tile and amx-bf16)";
 
@@ -156,16 +157,11 @@ mod tests {
         // and `out` m rounded up to 32 rows of n.
         unsafe {
             gemm_bf16_rows(
-                m,
-                k,
-                n,
-                a_bits.as_ptr(),
-                k,
+                GemmShape { m, n, k },
+                ActivationRows { ptr: a_bits.as_ptr(), row_stride: k },
                 &terms,
-                packed.as_ptr(),
-                3,
-                out.as_mut_ptr(),
-                n,
+                WeightBlocks { ptr: packed.as_ptr(), taps: 3 },
+                DstBlock { ptr: out.as_mut_ptr(), row_stride: n },
             )
         };
         for i in 0..m {
@@ -224,11 +220,8 @@ mod tests {
                     m,
                     n,
                     std::slice::from_ref(&packed),
-                    pairs.as_ptr(),
-                    &[0],
-                    stride,
-                    out.as_mut_ptr(),
-                    n,
+                    PairsB { ptr: pairs.as_ptr(), offsets: &[0], row_stride: stride },
+                    DstBlock { ptr: out.as_mut_ptr(), row_stride: n },
                 )
             };
             out.iter_mut().zip(&c).for_each(|(o, c)| *o += c);

@@ -6,6 +6,7 @@
 use std::arch::asm;
 
 use super::*;
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
 
 /// Tile palette 1, all eight tiles 16 rows x 64 bytes.
 #[repr(C, align(64))]
@@ -17,25 +18,30 @@ struct TileConfig {
     rows: [u8; 16],
 }
 
-/// `dst (m x n, row stride dst_stride) = sum over s of terms[s] * B_s`, where B_s is the pairs
-/// matrix whose pair (0, 0) is at `b + offsets[s]`, row stride `b_stride` (u32). Runs on the
-/// calling thread.
+/// The B operands of [`gemm_bf16`]'s terms, all in one buffer of pairs: term `s`'s matrix
+/// has its pair (0, 0) at `ptr + offsets[s]`, and its rows are `row_stride` pairs (u32) apart.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PairsB<'a> {
+    /// The buffer's first pair.
+    pub(crate) ptr: *const u32,
+    /// Where each term's matrix starts in the buffer, in pairs.
+    pub(crate) offsets: &'a [usize],
+    /// Pairs from one row to the next.
+    pub(crate) row_stride: usize,
+}
+
+/// `dst (m x n) = sum over s of terms[s] * B_s`, where B_s is the pairs matrix of `b` for term
+/// `s` (pair (0, 0) at `b.ptr + b.offsets[s]`, row stride `b.row_stride`). Runs on the calling
+/// thread.
 ///
 /// # Safety
 /// [`available`] must be true; every term must have `m` rows; from each B_s, `pair_rows(k)` rows
-/// of `pair_columns(n)` pairs must be readable (zero past `k`); `dst` must be valid for reads
-/// and writes of its `m x n` block, which no other thread touches meanwhile.
-#[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn gemm_bf16(
-    m: usize,
-    n: usize,
-    terms: &[PackedA],
-    b: *const u32,
-    offsets: &[usize],
-    b_stride: usize,
-    dst: *mut f32,
-    dst_stride: usize,
-) {
+/// of `pair_columns(n)` pairs must be readable from `b.ptr + b.offsets[s]` (zero past `k`);
+/// `dst.ptr` must be valid for reads and writes of its `m x n` block (row stride
+/// `dst.row_stride`), which no other thread touches meanwhile.
+pub(crate) unsafe fn gemm_bf16(m: usize, n: usize, terms: &[PackedA], b: PairsB, dst: DstBlock) {
+    let PairsB { ptr: b, offsets, row_stride: b_stride } = b;
+    let DstBlock { ptr: dst, row_stride: dst_stride } = dst;
     assert!(terms.len() == offsets.len() && terms.iter().all(|a| a.m == m));
     let mut config = TileConfig {
         palette: 1,
@@ -55,9 +61,9 @@ pub(crate) unsafe fn gemm_bf16(
             let rows = BLOCK_M.min(m - m0);
             let (two_m, two_n) = (rows > 16, cols > 16);
             let full = rows == 16 * (1 + two_m as usize) && cols == 16 * (1 + two_n as usize);
-            // The block lies inside dst (rows, cols clipped); staging holds 32 x 32.
+            // The block lies inside dst.ptr's (rows, cols clipped); staging holds 32 x 32.
             let (c, c_stride) = if full {
-                // SAFETY: a full block lies inside dst (this function's contract).
+                // SAFETY: a full block lies inside dst.ptr's m x n block (this function's contract).
                 (unsafe { dst.add(m0 * dst_stride + n0) }, dst_stride)
             } else {
                 (staging.as_mut_ptr(), BLOCK_N)
@@ -65,7 +71,7 @@ pub(crate) unsafe fn gemm_bf16(
             let block = m0 / BLOCK_M;
             let steps = terms.iter().zip(offsets).flat_map(|(a, &offset)| {
                 (0..a.k_blocks).map(move |kb| {
-                    // SAFETY: inside B_s (this function's contract).
+                    // SAFETY: inside B_s, from b.ptr + b.offsets[s] (this function's contract).
                     (a.tile(block, kb, 0), a.tile(block, kb, 1), unsafe {
                         b.add(offset + kb * 16 * b_stride + n0)
                     })
@@ -75,7 +81,7 @@ pub(crate) unsafe fn gemm_bf16(
             unsafe { block_kernel_for(two_m, two_n, steps, TILE_K * 2, b_stride * 4, c, c_stride) };
             if !full {
                 for r in 0..rows {
-                    // SAFETY: row r of the block, inside dst.
+                    // SAFETY: row r of the block, inside dst.ptr's.
                     let out = unsafe {
                         std::slice::from_raw_parts_mut(dst.add((m0 + r) * dst_stride + n0), cols)
                     };
@@ -109,7 +115,15 @@ pub fn product_bf16(
     // SAFETY: AMX is available; m is a whole number of 32-row blocks, so a's m rows of k values
     // and dst's m rows of n values (checked above) are all the kernel reads and writes; w holds
     // the packed k x n (k / 2 pair rows of n).
-    unsafe { gemm_bf16_rows(m, k, n, a.as_ptr(), k, &only, w.as_ptr(), 1, dst.as_mut_ptr(), n) };
+    unsafe {
+        gemm_bf16_rows(
+            GemmShape { m, n, k },
+            ActivationRows { ptr: a.as_ptr(), row_stride: k },
+            &only,
+            WeightBlocks { ptr: w.as_ptr(), taps: 1 },
+            DstBlock { ptr: dst.as_mut_ptr(), row_stride: n },
+        )
+    };
     Some(())
 }
 
@@ -121,32 +135,50 @@ pub(crate) struct RowTap {
     pub(crate) weight_tap: usize,
 }
 
-/// `dst = sum over the terms of A_t (m x k) * W_t (k x n)` on the calling thread: for term
-/// `RowTap { row_shift, weight_tap }`, A_t is row-major bf16, its row `i` at
-/// `a + (i + row_shift) * a_stride` (channels-last activations, each tap a shift of the same
-/// rows), and W_t rows `weight_tap * k..(weight_tap + 1) * k` of one `(w_taps * k) x n` matrix
-/// as [`pack_weight_blocks`] lays it out (the terms may skip and need not follow W's taps); dst
-/// row-major f32 (row stride `dst_stride`). `k` and `n` are multiples of 32. The terms are
-/// summed in their order. The sums are stored straight from the tiles in whole 32-row blocks,
-/// and read only later: reading a tile's store back at once stalls.
+/// The A operand of [`gemm_bf16_rows`]: row-major bf16 bits (channels-last activations), row
+/// `i` at `ptr + i * row_stride`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ActivationRows {
+    /// Row 0's first value.
+    pub(crate) ptr: *const u16,
+    /// Values from one row to the next.
+    pub(crate) row_stride: usize,
+}
+
+/// The W operand of [`gemm_bf16_rows`]: one `(taps * k) x n` matrix as [`pack_weight_blocks`]
+/// lays it out, a block of `k` rows per kernel tap.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WeightBlocks {
+    /// The packed matrix's first pair.
+    pub(crate) ptr: *const u32,
+    /// Blocks of `k` rows it holds.
+    pub(crate) taps: usize,
+}
+
+/// `dst = sum over the terms of A_t (m x k) * W_t (k x n)` on the calling thread, for `shape`'s
+/// sizes: for term `RowTap { row_shift, weight_tap }`, A_t is `a`'s rows from `row_shift` on
+/// (row `i` at `a.ptr + (i + row_shift) * a.row_stride`: channels-last activations, each tap a
+/// shift of the same rows), and W_t rows `weight_tap * k..(weight_tap + 1) * k` of `w` (the
+/// terms may skip and need not follow W's taps); dst row-major f32 (row stride
+/// `dst.row_stride`). `k` and `n` are multiples of 32. The terms are summed in their order. The
+/// sums are stored straight from the tiles in whole 32-row blocks, and read only later: reading
+/// a tile's store back at once stalls.
 ///
 /// # Safety
-/// [`available`] must be true; every A_t must be readable and dst writable for `m` rounded up
-/// to 32 rows (A's rows past `m` may hold anything; dst's get garbage), A_t for `k` values a
-/// row, W for `w_taps x k x n` values, dst for `n` values a row.
-#[allow(clippy::too_many_arguments)]
+/// [`available`] must be true; every A_t must be readable from `a.ptr` and `dst.ptr` writable
+/// for `m` rounded up to 32 rows (A's rows past `m` may hold anything; dst's get garbage), A_t
+/// for `k` values a row, `w.ptr` for `w.taps x k x n` values, `dst.ptr` for `n` values a row.
 pub(crate) unsafe fn gemm_bf16_rows(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: *const u16,
-    a_stride: usize,
+    shape: GemmShape,
+    a: ActivationRows,
     taps: &[RowTap],
-    w: *const u32,
-    w_taps: usize,
-    dst: *mut f32,
-    dst_stride: usize,
+    w: WeightBlocks,
+    dst: DstBlock,
 ) {
+    let GemmShape { m, n, k } = shape;
+    let ActivationRows { ptr: a, row_stride: a_stride } = a;
+    let WeightBlocks { ptr: w, taps: w_taps } = w;
+    let DstBlock { ptr: dst, row_stride: dst_stride } = dst;
     assert!(taps.iter().all(|tap| tap.weight_tap < w_taps), "a term past W's taps");
     assert!(k.is_multiple_of(TILE_K) && n.is_multiple_of(BLOCK_N));
     let mut config = TileConfig {
@@ -163,7 +195,7 @@ pub(crate) unsafe fn gemm_bf16_rows(
     for m0 in (0..m).step_by(BLOCK_M) {
         let two_m = m - m0 > 16;
         for n0 in (0..n).step_by(BLOCK_N) {
-            // SAFETY: inside A, W and dst (this function's contract).
+            // SAFETY: inside the extents of a.ptr, w.ptr and dst.ptr (this function's contract).
             unsafe {
                 let block = w.add(n0 * w_taps * k / 2);
                 let steps = taps.iter().flat_map(move |tap| {

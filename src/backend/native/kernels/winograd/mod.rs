@@ -14,9 +14,9 @@
 //! the peaks ([`crate::backend::native::layers::peak_heads`]) are too small for Winograd and run per tap: they equal the
 //! dense maps up to f32 rounding, as before (the tests' 1e-4 tolerance).
 
-use crate::backend::native::kernels::gemm::DstBlock;
 use crate::backend::native::kernels::group::GroupInput;
-use crate::backend::native::kernels::sgemm::{sgemm, Parallelism};
+use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
+use crate::backend::native::kernels::sgemm::{sgemm, Parallelism, SgemmUpdate, Strided};
 use crate::backend::native::runtime::scratch::{ConvScratch, ThreadScratch};
 // The transforms take LANES tiles at once: one AVX-512 register of f32 per value of a tile.
 use crate::backend::native::kernels::simd::{lanes_at, lanes_at_mut, LANES};
@@ -159,21 +159,11 @@ pub(crate) fn winograd_outputs(
         // lie inside the buffers just sized. Each position's rows of M are its task's alone.
         unsafe {
             sgemm(
-                opg,
-                slots,
-                ipg,
-                products.ptr.add(xi * width),
-                1,
-                products.row_stride as isize,
-                false,
-                u[xi * opg * ipg..].as_ptr(),
-                1,
-                ipg as isize,
-                v[xi * width..].as_ptr(),
-                1,
-                per_channel as isize,
-                0.0,
-                1.0,
+                GemmShape { m: opg, n: slots, k: ipg },
+                Strided::row_major(products.ptr.add(xi * width), products.row_stride),
+                Strided::row_major(u[xi * opg * ipg..].as_ptr(), ipg),
+                Strided::row_major(v[xi * width..].as_ptr(), per_channel),
+                SgemmUpdate::WRITE,
                 Parallelism::None,
             )
         };
