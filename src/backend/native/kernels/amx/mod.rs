@@ -17,6 +17,9 @@
 //! `gemm_bf16_rows` swaps the roles for channels-last activations: A is the activations,
 //! row-major bf16 as they lie in memory (a pixel's channels are one tile row), and W the
 //! weights in pairs, packed in contiguous column blocks ([`pack_weight_blocks`]).
+//!
+//! May import: the other kernels of `super` (the SIMD lanes, the kernel table) and `std`;
+//! nothing above the kernels room. `pack.rs` lays the operands out, `tiles.rs` multiplies them.
 
 mod pack;
 mod tiles;

@@ -7,6 +7,8 @@
 //!
 //! Which copies run is the kernel table's row (`super::isa`), read once per process;
 //! [`SIMD_ENV`](super::isa::SIMD_ENV) (`TRIGRASP_SIMD=avx2`) narrows it, as on an AVX2-only CPU.
+//!
+//! May import: the kernel table (`super::isa`) and `std`; every other kernel imports this.
 
 use super::isa::{kernel_table, KernelRow};
 

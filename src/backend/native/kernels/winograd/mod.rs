@@ -13,6 +13,9 @@
 //! the very blocks and products it runs alone, and equals it bit for bit. The heads' windows at
 //! the peaks ([`crate::backend::native::layers::peak_heads`]) are too small for Winograd and run per tap: they equal the
 //! dense maps up to f32 rounding, as before (the tests' 1e-4 tolerance).
+//!
+//! May import: the other kernels of `super` (GEMM, SIMD, the group input) and the runtime
+//! room's scratch and parallel loops; never the layers. `transforms.rs` holds the transforms.
 
 use crate::backend::native::kernels::group::GroupInput;
 use crate::backend::native::kernels::operands::{DstBlock, GemmShape};
