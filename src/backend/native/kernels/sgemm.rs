@@ -23,17 +23,12 @@ impl SgemmKernels {
     pub fn current() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            static KERNELS: std::sync::OnceLock<SgemmKernels> = std::sync::OnceLock::new();
-            *KERNELS.get_or_init(|| {
-                let table = super::isa::kernel_table();
-                if table.row == super::isa::KernelRow::Avx2 && table.limit.is_some() {
-                    SgemmKernels::Avx2
-                } else {
-                    SgemmKernels::Native
-                }
-            })
+            // The kernel table is read once per process; this is only a comparison on it.
+            let table = super::isa::kernel_table();
+            if table.row == super::isa::KernelRow::Avx2 && table.limit.is_some() {
+                return SgemmKernels::Avx2;
+            }
         }
-        #[cfg(not(target_arch = "x86_64"))]
         SgemmKernels::Native
     }
 
